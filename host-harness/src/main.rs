@@ -1,0 +1,170 @@
+//! `host-harness` command line.
+//!
+//! - `smoke`: checks that MuJoCo loads, steps and renders both ALOHA task
+//!   scenes offscreen and that libtorch trains and round-trips safetensors.
+//! - `render`: writes one camera frame of a scene to a PNG for a person to look at.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Instant;
+
+use anyhow::{ensure, Result};
+use clap::{Args, Parser, Subcommand};
+use host_harness::sim::{self, image, CameraRenderer, RenderOptions, Scene};
+use host_harness::torch_check;
+
+/// Host harness of the adaptive action-chunk selector (ALOHA MuJoCo + ACT).
+#[derive(Debug, Parser)]
+#[command(version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+/// The subcommands.
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Check MuJoCo (load, step, offscreen render) and libtorch (train, safetensors).
+    Smoke(SmokeArgs),
+    /// Render one camera of a scene to a PNG file.
+    Render(RenderArgs),
+}
+
+/// Options of `smoke`.
+#[derive(Debug, Args)]
+struct SmokeArgs {
+    /// Physics steps before rendering.
+    #[arg(long, default_value_t = 100)]
+    steps: usize,
+    /// Frames rendered per setting to time the renderer (0: skip timing).
+    #[arg(long, default_value_t = 20)]
+    timing_frames: usize,
+    /// Adam steps of the MLP check.
+    #[arg(long, default_value_t = 200)]
+    adam_steps: usize,
+}
+
+/// Options of `render`.
+#[derive(Debug, Args)]
+struct RenderArgs {
+    /// Scene file name in the assets folder, or a path to an MJCF file.
+    #[arg(long)]
+    scene: String,
+    /// Output PNG file.
+    #[arg(long)]
+    out: PathBuf,
+    /// Camera name.
+    #[arg(long, default_value = sim::TOP_CAMERA)]
+    camera: String,
+    /// Image height in pixels.
+    #[arg(long, default_value_t = 480)]
+    height: usize,
+    /// Image width in pixels.
+    #[arg(long, default_value_t = 640)]
+    width: usize,
+    /// Physics steps before rendering.
+    #[arg(long, default_value_t = 100)]
+    steps: usize,
+    /// Draw shadows.
+    #[arg(long)]
+    shadows: bool,
+    /// MSAA samples per pixel (0: off).
+    #[arg(long, default_value_t = 0)]
+    msaa: u32,
+}
+
+/// Image size used by `smoke` (ACT's camera resolution divided by four).
+const SMOKE_HEIGHT: usize = 120;
+/// See [`SMOKE_HEIGHT`].
+const SMOKE_WIDTH: usize = 160;
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Smoke(args) => smoke(&args),
+        Command::Render(args) => render(&args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+/// Runs the MuJoCo and libtorch checks, printing what it measures.
+fn smoke(args: &SmokeArgs) -> Result<()> {
+    for file in sim::TASK_SCENES {
+        let mut scene = Scene::load(file)?;
+        scene.step(args.steps);
+        let mut renderer =
+            CameraRenderer::new(&mut scene, sim::TOP_CAMERA, SMOKE_HEIGHT, SMOKE_WIDTH, RenderOptions::default())?;
+        let rgb = renderer.render(&mut scene)?;
+        let red = image::count_strongly_red(rgb);
+        println!(
+            "{file}: t = {:.3} s, {SMOKE_HEIGHT}x{SMOKE_WIDTH} `{}` frame, {red} strongly red pixels",
+            scene.time(),
+            sim::TOP_CAMERA
+        );
+        ensure!(!image::is_uniform(rgb), "{file}: the rendered frame is a single colour");
+        ensure!(red > 0, "{file}: no red object in view");
+
+        if args.timing_frames > 0 {
+            let settings = [
+                ("defaults", RenderOptions::default()),
+                ("shadows", RenderOptions { shadows: true, ..RenderOptions::default() }),
+                ("MSAA x4", RenderOptions { msaa_samples: 4, ..RenderOptions::default() }),
+            ];
+            for (label, options) in settings {
+                let mut renderer = CameraRenderer::new(&mut scene, sim::TOP_CAMERA, SMOKE_HEIGHT, SMOKE_WIDTH, options)?;
+                renderer.render(&mut scene)?; // warm-up: first frame uploads meshes
+                let start = Instant::now();
+                for _ in 0..args.timing_frames {
+                    renderer.render(&mut scene)?;
+                }
+                let ms = start.elapsed().as_secs_f64() * 1e3 / args.timing_frames as f64;
+                println!("  render {ms:.2} ms/frame ({label})");
+            }
+        }
+    }
+
+    tch::manual_seed(0);
+    let vs = tch::nn::VarStore::new(tch::Device::Cpu);
+    let net = torch_check::sine_mlp(&vs.root());
+    let (x, y) = torch_check::sine_batch(256);
+    let report = torch_check::fit(&vs, &net, &x, &y, args.adam_steps, 1e-2)?;
+    println!(
+        "tch MLP sin(x): loss {:.5} -> {:.5} after {} Adam steps",
+        report.initial_loss, report.final_loss, args.adam_steps
+    );
+    ensure!(report.final_loss < 0.5 * report.initial_loss, "the MLP loss did not halve");
+
+    let dir = std::env::temp_dir().join(format!("host-harness-smoke-{}", std::process::id()));
+    std::fs::create_dir_all(&dir)?;
+    let same = torch_check::safetensors_roundtrip(&vs, &net, &dir.join("mlp.safetensors"), &x);
+    let _ = std::fs::remove_dir_all(&dir);
+    ensure!(same?, "the reloaded MLP gives different outputs");
+    println!("tch safetensors save/load: outputs bitwise identical");
+    println!("smoke OK");
+    Ok(())
+}
+
+/// Renders one frame to a PNG.
+fn render(args: &RenderArgs) -> Result<()> {
+    let mut scene = Scene::load(&args.scene)?;
+    scene.step(args.steps);
+    let options = RenderOptions { shadows: args.shadows, msaa_samples: args.msaa };
+    let mut renderer = CameraRenderer::new(&mut scene, &args.camera, args.height, args.width, options)?;
+    let rgb = renderer.render(&mut scene)?;
+    image::write_png(&args.out, rgb, args.height, args.width)?;
+    println!(
+        "wrote {} ({}x{}, camera {}, {} strongly red pixels)",
+        args.out.display(),
+        args.height,
+        args.width,
+        args.camera,
+        image::count_strongly_red(rgb)
+    );
+    Ok(())
+}

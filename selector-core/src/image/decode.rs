@@ -1,0 +1,145 @@
+//! Validating decoder: `&[u8] -> DecodedImage`, checking everything before any
+//! weight is used.
+
+use super::layout::{Layout, Span};
+use super::{Header, HeaderBody, Preamble, CRC, CRC_LEN, FORMAT_VERSION, MAGIC};
+use crate::error::{Error, Section};
+use crate::quant;
+
+/// A checked image: its header, layout and the borrowed bytes.
+#[derive(Debug, Clone)]
+pub struct DecodedImage<'a> {
+    /// The validated header.
+    pub header: Header,
+    /// Where each array is.
+    pub layout: Layout,
+    /// The whole image, CRC included.
+    pub bytes: &'a [u8],
+}
+
+impl<'a> DecodedImage<'a> {
+    /// An f32 array, read in place.
+    pub fn f32s(&self, span: Span) -> &'a [f32] {
+        // Alignment and length were checked by `decode`; an empty slice is the
+        // safe answer should that ever not hold.
+        bytemuck::try_cast_slice(&self.bytes[span.start..span.end()]).unwrap_or(&[])
+    }
+
+    /// An i32 array, read in place.
+    pub fn i32s(&self, span: Span) -> &'a [i32] {
+        bytemuck::try_cast_slice(&self.bytes[span.start..span.end()]).unwrap_or(&[])
+    }
+
+    /// An i8 array, read in place.
+    pub fn i8s(&self, span: Span) -> &'a [i8] {
+        bytemuck::cast_slice(&self.bytes[span.start..span.end()])
+    }
+}
+
+/// Decodes and validates an image for a build whose scratch buffers hold at
+/// most `max_input` features and `max_hidden` hidden units.
+///
+/// Checks, in order: length, alignment, magic, version, header encoding, kind,
+/// dimensions, candidate list, total length, CRC, padding, then every value
+/// (finite weights, positive scales, valid requantisation parameters).
+pub fn decode(bytes: &[u8], max_input: usize, max_hidden: usize) -> Result<DecodedImage<'_>, Error> {
+    const MIN_LEN: usize = 4 + 1 + CRC_LEN;
+    if bytes.len() < MIN_LEN {
+        return Err(Error::Truncated { needed: MIN_LEN, available: bytes.len() });
+    }
+    if bytes.as_ptr() as usize % 4 != 0 {
+        return Err(Error::Misaligned { required: 4 });
+    }
+    let (preamble, rest) = postcard::take_from_bytes::<Preamble>(bytes).map_err(|_| Error::BadMagic)?;
+    if preamble.magic != MAGIC {
+        return Err(Error::BadMagic);
+    }
+    if preamble.version != FORMAT_VERSION {
+        return Err(Error::UnsupportedVersion { found: preamble.version, supported: FORMAT_VERSION });
+    }
+    let (body, rest) = postcard::take_from_bytes::<HeaderBody>(rest).map_err(|_| Error::MalformedHeader)?;
+    let header_len = bytes.len() - rest.len();
+    let header = Header::validate(&body, max_input, max_hidden)?;
+    let layout = Layout::new(&header, header_len);
+    if bytes.len() != layout.image_len() {
+        return Err(Error::LengthMismatch { expected: layout.image_len(), found: bytes.len() });
+    }
+
+    let (contents, trailer) = bytes.split_at(layout.payload_end);
+    let stored = u32::from_le_bytes([trailer[0], trailer[1], trailer[2], trailer[3]]);
+    let computed = CRC.checksum(contents);
+    if stored != computed {
+        return Err(Error::CrcMismatch { stored, computed });
+    }
+
+    let image = DecodedImage { header, layout, bytes };
+    check_padding(&image, header_len)?;
+    check_values(&image)?;
+    Ok(image)
+}
+
+/// Every array span of the layout, in payload order.
+fn spans_in_order(layout: &Layout) -> impl Iterator<Item = Span> + '_ {
+    [layout.norm_mean, layout.norm_std].into_iter().chain(layout.layers.iter().flat_map(|l| {
+        [l.weight, l.bias, l.multiplier, l.shift, l.output_scale, l.weight_scale]
+    }))
+}
+
+/// Bytes between the header and the arrays, and between arrays, must be zero,
+/// so an image has exactly one valid encoding.
+fn check_padding(image: &DecodedImage<'_>, header_len: usize) -> Result<(), Error> {
+    let mut covered = header_len;
+    for span in spans_in_order(&image.layout).filter(|s| s.len > 0) {
+        if image.bytes[covered..span.start].iter().any(|&b| b != 0) {
+            return Err(Error::NonZeroReserved);
+        }
+        covered = span.end();
+    }
+    Ok(())
+}
+
+fn check_finite(values: &[f32], section: Section) -> Result<(), Error> {
+    match values.iter().position(|v| !v.is_finite()) {
+        Some(index) => Err(Error::NonFiniteWeight { section, index }),
+        None => Ok(()),
+    }
+}
+
+fn check_scales(values: &[f32], section: Section) -> Result<(), Error> {
+    match values.iter().position(|v| !(v.is_finite() && *v > 0.0)) {
+        Some(index) => Err(Error::NonPositiveScale { section, index }),
+        None => Ok(()),
+    }
+}
+
+fn check_values(image: &DecodedImage<'_>) -> Result<(), Error> {
+    let layout = &image.layout;
+    if image.header.normalization {
+        check_finite(image.f32s(layout.norm_mean), Section::NormMean)?;
+        check_scales(image.f32s(layout.norm_std), Section::NormStd)?;
+    }
+    for (l, spans) in layout.layers.iter().enumerate() {
+        let n = l as u8;
+        match image.header.kind {
+            super::Kind::F32 => {
+                check_finite(image.f32s(spans.weight), Section::Weight(n))?;
+                check_finite(image.f32s(spans.bias), Section::Bias(n))?;
+            }
+            super::Kind::Q8 => {
+                check_scales(image.f32s(spans.weight_scale), Section::WeightScale(n))?;
+                if spans.output_scale.len > 0 {
+                    check_scales(image.f32s(spans.output_scale), Section::OutputScale)?;
+                }
+                let multipliers = image.i32s(spans.multiplier);
+                if let Some(row) = multipliers.iter().position(|&m| !quant::valid_multiplier(m)) {
+                    return Err(Error::InvalidRequantization { section: Section::Multiplier(n), index: row });
+                }
+                let shifts = image.i32s(spans.shift);
+                if let Some(row) = shifts.iter().position(|&s| !quant::valid_shift(s)) {
+                    return Err(Error::InvalidRequantization { section: Section::Shift(n), index: row });
+                }
+            }
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,214 @@
+//! The `.ksel` flash image: what the host trainer writes and the firmware boots.
+//!
+//! ```text
+//! offset            contents
+//! 0                 header, postcard: Preamble { magic "KSEL", version } then HeaderBody
+//! header_len        zero padding to a multiple of ALIGN (16)
+//! payload_start     payload: little-endian arrays, each starting at a multiple of ALIGN,
+//!                   zero padding between them (see `layout`)
+//! len - 4           CRC-32 (ISO-HDLC) of bytes [0, len - 4), little-endian
+//! ```
+//!
+//! Weights are read in place, so the image buffer must be 4-byte aligned
+//! (flash offsets are; on the host use `encode::AlignedImage`).
+
+mod decode;
+pub mod layout;
+
+pub use decode::{decode, DecodedImage};
+pub use layout::{Layout, Span};
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Dim, Error};
+use crate::MAX_CANDIDATES;
+
+/// The four bytes every image starts with.
+pub const MAGIC: [u8; 4] = *b"KSEL";
+
+/// The format version this build writes and reads.
+pub const FORMAT_VERSION: u16 = 1;
+
+/// Alignment of the payload and of every array in it.
+pub const ALIGN: usize = 16;
+
+/// Bytes of the CRC-32 trailer.
+pub const CRC_LEN: usize = 4;
+
+/// Largest D or H any build accepts, whatever its scratch limits. Keeps every
+/// q8 accumulator far from overflow (128 * 32767 * 65535 < 2^39).
+pub const FORMAT_MAX_DIM: u32 = 65_535;
+
+/// The CRC used for the trailer.
+pub const CRC: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC);
+
+/// Number representation of the weights.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Kind {
+    /// IEEE f32 weights, blocked by 8 output rows.
+    F32,
+    /// int8 weights with per-row scales, int16 activations, 64-bit accumulators.
+    Q8,
+}
+
+impl Kind {
+    /// The byte stored in the header.
+    pub fn to_byte(self) -> u8 {
+        match self {
+            Kind::F32 => 0,
+            Kind::Q8 => 1,
+        }
+    }
+
+    /// Parses the header byte.
+    pub fn from_byte(b: u8) -> Result<Self, Error> {
+        match b {
+            0 => Ok(Kind::F32),
+            1 => Ok(Kind::Q8),
+            other => Err(Error::UnknownKind(other)),
+        }
+    }
+}
+
+/// Decoded first, so a wrong magic or version is reported before anything else.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Preamble {
+    /// Must be [`MAGIC`].
+    pub magic: [u8; 4],
+    /// Must be [`FORMAT_VERSION`].
+    pub version: u16,
+}
+
+/// The rest of the header, as stored (version 1).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct HeaderBody {
+    /// [`Kind::to_byte`].
+    pub kind: u8,
+    /// D.
+    pub input_dim: u32,
+    /// H.
+    pub hidden_dim: u32,
+    /// C; must equal `candidates.len()`.
+    pub num_candidates: u32,
+    /// K, ACT's chunk length.
+    pub chunk_len: u16,
+    /// The chunk lengths the head chooses between, strictly increasing, in 1..=K.
+    pub candidates: heapless::Vec<u16, MAX_CANDIDATES>,
+    /// Whether a per-feature mean/std normalisation precedes the first layer.
+    pub normalization: bool,
+    /// q8: the scale of each linear layer's int16 input (real = q * scale).
+    /// f32: unused and zero.
+    pub activation_scales: [f32; crate::NUM_LAYERS],
+}
+
+/// A validated header.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Header {
+    /// Weight representation.
+    pub kind: Kind,
+    /// D.
+    pub input_dim: usize,
+    /// H.
+    pub hidden_dim: usize,
+    /// K.
+    pub chunk_len: u16,
+    /// Candidate chunk lengths (C = its length).
+    pub candidates: heapless::Vec<u16, MAX_CANDIDATES>,
+    /// Whether normalisation is present.
+    pub normalization: bool,
+    /// q8 activation scales (zero for f32).
+    pub activation_scales: [f32; crate::NUM_LAYERS],
+}
+
+impl Header {
+    /// C.
+    pub fn num_candidates(&self) -> usize {
+        self.candidates.len()
+    }
+
+    /// Multiply-accumulates per decision.
+    pub fn macs(&self) -> usize {
+        let (d, h, c) = (self.input_dim, self.hidden_dim, self.num_candidates());
+        d * h + 2 * h * h + h * c
+    }
+
+    /// Checks a stored header against the format rules and the caller's limits.
+    pub fn validate(body: &HeaderBody, max_input: usize, max_hidden: usize) -> Result<Self, Error> {
+        let kind = Kind::from_byte(body.kind)?;
+        check_dim(Dim::Input, body.input_dim, max_input)?;
+        check_dim(Dim::Hidden, body.hidden_dim, max_hidden)?;
+        if body.candidates.is_empty() {
+            return Err(Error::NoCandidates);
+        }
+        if body.num_candidates as usize != body.candidates.len() {
+            return Err(Error::CandidateCountMismatch {
+                header: body.num_candidates,
+                list: body.candidates.len(),
+            });
+        }
+        if body.chunk_len == 0 {
+            return Err(Error::DimensionOutOfRange { dim: Dim::ChunkLen, value: 0, max: u16::MAX as u32 });
+        }
+        for (i, &k) in body.candidates.iter().enumerate() {
+            if k == 0 || k > body.chunk_len {
+                return Err(Error::CandidateOutOfRange { candidate: k, chunk_len: body.chunk_len });
+            }
+            if i > 0 && k <= body.candidates[i - 1] {
+                return Err(Error::CandidatesNotIncreasing { index: i });
+            }
+        }
+        match kind {
+            Kind::F32 => {
+                if body.activation_scales.iter().any(|s| s.to_bits() != 0) {
+                    return Err(Error::NonZeroReserved);
+                }
+            }
+            Kind::Q8 => {
+                for (i, s) in body.activation_scales.iter().enumerate() {
+                    if !(s.is_finite() && *s > 0.0) {
+                        return Err(Error::NonPositiveScale {
+                            section: crate::error::Section::ActivationScale(i as u8),
+                            index: i,
+                        });
+                    }
+                }
+            }
+        }
+        Ok(Header {
+            kind,
+            input_dim: body.input_dim as usize,
+            hidden_dim: body.hidden_dim as usize,
+            chunk_len: body.chunk_len,
+            candidates: body.candidates.clone(),
+            normalization: body.normalization,
+            activation_scales: body.activation_scales,
+        })
+    }
+
+    /// The stored form of this header.
+    pub fn to_body(&self) -> HeaderBody {
+        HeaderBody {
+            kind: self.kind.to_byte(),
+            input_dim: self.input_dim as u32,
+            hidden_dim: self.hidden_dim as u32,
+            num_candidates: self.candidates.len() as u32,
+            chunk_len: self.chunk_len,
+            candidates: self.candidates.clone(),
+            normalization: self.normalization,
+            activation_scales: self.activation_scales,
+        }
+    }
+}
+
+fn check_dim(dim: Dim, value: u32, limit: usize) -> Result<(), Error> {
+    let max = (limit as u64).min(FORMAT_MAX_DIM as u64) as u32;
+    if value == 0 || value > max {
+        return Err(Error::DimensionOutOfRange { dim, value, max });
+    }
+    Ok(())
+}
+
+/// Rounds `n` up to a multiple of [`ALIGN`].
+pub const fn align_up(n: usize) -> usize {
+    n.div_ceil(ALIGN) * ALIGN
+}

@@ -1,0 +1,67 @@
+//! The adaptive action-chunk selector, as it runs on the robot's microcontroller.
+//!
+//! ACT predicts a chunk of `K` future joint targets. At every decision point this
+//! crate's small MLP looks at ACT's encoder features and picks how many of those
+//! actions to execute (`k'`, from a candidate set) before ACT is queried again.
+//!
+//! The crate is `#![no_std]` and never allocates. It is shared, unchanged, by the
+//! host trainer (x86_64) and the Cortex-M4F firmware; both produce bit-identical
+//! results because every dot product is summed in one fixed order with separate
+//! multiplies and adds (see [`mlp`]).
+//!
+//! * [`image`]: the `.ksel` flash image (postcard header, in-place weight
+//!   payload, CRC-32 trailer) and its validating decoder, [`Model::decode`].
+//! * [`mlp`]: f32 and fixed-point (q8) inference kernels.
+//! * [`Model::select`] / [`Model::select_sampled`] give a [`Decision`].
+//! * [`reward`]: the paper's five-term PPO reward and a semi-Markov alternative.
+//! * `encode` (feature `std`): the host-side image writer and q8 calibration.
+#![no_std]
+#![forbid(unsafe_code)]
+#![warn(missing_docs)]
+
+#[cfg(any(feature = "std", test))]
+extern crate std;
+
+pub mod decision;
+pub mod error;
+pub mod image;
+pub mod math;
+pub mod mlp;
+pub mod model;
+pub mod quant;
+pub mod reward;
+
+#[cfg(feature = "std")]
+pub mod encode;
+
+pub use decision::{Decision, Logits};
+pub use error::Error;
+pub use image::{Header, Kind};
+pub use model::{Model, Scratch};
+
+/// Most chunk-length candidates an image may hold (the size of the header's list).
+pub const MAX_CANDIDATES: usize = 16;
+
+/// Linear layers in the selector: three hidden blocks and the categorical head.
+pub const NUM_LAYERS: usize = 4;
+
+/// Hidden (Linear -> ReLU) blocks before the head.
+pub const NUM_HIDDEN_LAYERS: usize = 3;
+
+/// The paper's input size: 3 x d_model with d_model = 512.
+pub const PAPER_INPUT_DIM: usize = 1536;
+
+/// The paper's hidden width.
+pub const PAPER_HIDDEN_DIM: usize = 512;
+
+/// The paper's candidate chunk lengths.
+pub const PAPER_CANDIDATES: [u16; 6] = [1, 30, 50, 70, 90, 100];
+
+/// ACT's chunk length in the paper.
+pub const PAPER_CHUNK_LEN: u16 = 100;
+
+/// A model whose limits fit the paper-size selector (D = 1536, H = 512).
+pub type PaperModel<'a> = Model<'a, PAPER_INPUT_DIM, PAPER_HIDDEN_DIM>;
+
+/// Scratch buffers for a [`PaperModel`].
+pub type PaperScratch = Scratch<PAPER_INPUT_DIM, PAPER_HIDDEN_DIM>;

@@ -1,0 +1,225 @@
+//! A decoded selector and its forward pass.
+
+use crate::decision::{self, Decision, Logits};
+use crate::error::Error;
+use crate::image::{self, DecodedImage, Header, Kind};
+use crate::mlp::{DenseF32, DenseQ8, HeadQ8};
+use crate::{quant, NUM_HIDDEN_LAYERS, NUM_LAYERS};
+
+/// Activation buffers for a model with at most `MAX_INPUT` features and
+/// `MAX_HIDDEN` hidden units. Kept apart from [`Model`] so firmware can place
+/// them in a static and reuse them across decisions.
+pub struct Scratch<const MAX_INPUT: usize, const MAX_HIDDEN: usize> {
+    input: [f32; MAX_INPUT],
+    hidden: [[f32; MAX_HIDDEN]; 2],
+    q_input: [i16; MAX_INPUT],
+    q_hidden: [[i16; MAX_HIDDEN]; 2],
+}
+
+impl<const MAX_INPUT: usize, const MAX_HIDDEN: usize> Scratch<MAX_INPUT, MAX_HIDDEN> {
+    /// Zeroed buffers; `const` so they can live in a `static`.
+    pub const fn new() -> Self {
+        Scratch {
+            input: [0.0; MAX_INPUT],
+            hidden: [[0.0; MAX_HIDDEN]; 2],
+            q_input: [0; MAX_INPUT],
+            q_hidden: [[0; MAX_HIDDEN]; 2],
+        }
+    }
+}
+
+impl<const MAX_INPUT: usize, const MAX_HIDDEN: usize> Default for Scratch<MAX_INPUT, MAX_HIDDEN> {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// Per-feature `(x - mean) / std`, borrowed from the image.
+#[derive(Debug, Clone, Copy)]
+pub struct Normalization<'a> {
+    /// D means.
+    pub mean: &'a [f32],
+    /// D standard deviations, all > 0.
+    pub std: &'a [f32],
+}
+
+/// The weights, by kind.
+#[derive(Debug, Clone, Copy)]
+pub enum Weights<'a> {
+    /// Three hidden layers and the head, in f32.
+    F32 {
+        /// Linear layers 0..=3.
+        layers: [DenseF32<'a>; NUM_LAYERS],
+    },
+    /// Three q8 hidden layers and the q8 head.
+    Q8 {
+        /// Hidden layers 0..=2.
+        hidden: [DenseQ8<'a>; NUM_HIDDEN_LAYERS],
+        /// The head.
+        head: HeadQ8<'a>,
+        /// Scale of the first layer's int16 input.
+        input_scale: f32,
+    },
+}
+
+/// A validated selector whose dimensions fit `Scratch<MAX_INPUT, MAX_HIDDEN>`.
+/// Weights stay in the borrowed image; nothing is copied.
+#[derive(Debug, Clone)]
+pub struct Model<'a, const MAX_INPUT: usize, const MAX_HIDDEN: usize> {
+    header: Header,
+    normalization: Option<Normalization<'a>>,
+    weights: Weights<'a>,
+}
+
+impl<'a, const MAX_INPUT: usize, const MAX_HIDDEN: usize> Model<'a, MAX_INPUT, MAX_HIDDEN> {
+    /// Decodes and validates a `.ksel` image (see [`image::decode`]).
+    pub fn decode(bytes: &'a [u8]) -> Result<Self, Error> {
+        let image = image::decode(bytes, MAX_INPUT, MAX_HIDDEN)?;
+        Ok(Self::from_image(&image))
+    }
+
+    fn from_image(image: &DecodedImage<'a>) -> Self {
+        let layout = &image.layout;
+        let normalization = image.header.normalization.then(|| Normalization {
+            mean: image.f32s(layout.norm_mean),
+            std: image.f32s(layout.norm_std),
+        });
+        let weights = match image.header.kind {
+            Kind::F32 => Weights::F32 {
+                layers: core::array::from_fn(|l| {
+                    let s = &layout.layers[l];
+                    DenseF32 {
+                        out_dim: s.out_dim,
+                        in_dim: s.in_dim,
+                        weight: image.f32s(s.weight),
+                        bias: image.f32s(s.bias),
+                    }
+                }),
+            },
+            Kind::Q8 => {
+                let head = &layout.layers[NUM_LAYERS - 1];
+                Weights::Q8 {
+                    hidden: core::array::from_fn(|l| {
+                        let s = &layout.layers[l];
+                        DenseQ8 {
+                            out_dim: s.out_dim,
+                            in_dim: s.in_dim,
+                            weight: image.i8s(s.weight),
+                            bias: image.i32s(s.bias),
+                            multiplier: image.i32s(s.multiplier),
+                            shift: image.i32s(s.shift),
+                        }
+                    }),
+                    head: HeadQ8 {
+                        out_dim: head.out_dim,
+                        in_dim: head.in_dim,
+                        weight: image.i8s(head.weight),
+                        bias: image.i32s(head.bias),
+                        output_scale: image.f32s(head.output_scale),
+                    },
+                    input_scale: image.header.activation_scales[0],
+                }
+            }
+        };
+        Model { header: image.header.clone(), normalization, weights }
+    }
+
+    /// The validated header.
+    pub fn header(&self) -> &Header {
+        &self.header
+    }
+
+    /// The weights, for inspection and tests.
+    pub fn weights(&self) -> &Weights<'a> {
+        &self.weights
+    }
+
+    /// The head's logits for one feature vector.
+    pub fn logits(&self, features: &[f32], scratch: &mut Scratch<MAX_INPUT, MAX_HIDDEN>) -> Result<Logits, Error> {
+        let (d, h, c) = (self.header.input_dim, self.header.hidden_dim, self.header.num_candidates());
+        if features.len() != d {
+            return Err(Error::InputLength { expected: d, found: features.len() });
+        }
+        if let Some(index) = features.iter().position(|v| !v.is_finite()) {
+            return Err(Error::NonFiniteInput { index });
+        }
+        let x = &mut scratch.input[..d];
+        match &self.normalization {
+            Some(norm) => {
+                for (((out, &v), &m), &s) in x.iter_mut().zip(features).zip(norm.mean).zip(norm.std) {
+                    *out = (v - m) / s;
+                }
+                if !x.iter().all(|v| v.is_finite()) {
+                    return Err(Error::NonFiniteActivation { layer: 255 });
+                }
+            }
+            None => x.copy_from_slice(features),
+        }
+
+        let mut logits = Logits::new();
+        // C <= MAX_CANDIDATES was checked when the header was decoded.
+        let _ = logits.resize(c, 0.0);
+        match &self.weights {
+            Weights::F32 { layers } => {
+                let [a, b] = &mut scratch.hidden;
+                let (a, b) = (&mut a[..h], &mut b[..h]);
+                layers[0].forward(x, a, true);
+                check_finite(a, 0)?;
+                layers[1].forward(a, b, true);
+                check_finite(b, 1)?;
+                layers[2].forward(b, a, true);
+                check_finite(a, 2)?;
+                layers[3].forward(a, &mut logits, false);
+            }
+            Weights::Q8 { hidden, head, input_scale } => {
+                let q = &mut scratch.q_input[..d];
+                for (out, &v) in q.iter_mut().zip(x.iter()) {
+                    *out = quant::quantize_input(v, *input_scale);
+                }
+                let [a, b] = &mut scratch.q_hidden;
+                let (a, b) = (&mut a[..h], &mut b[..h]);
+                hidden[0].forward(q, a);
+                hidden[1].forward(a, b);
+                hidden[2].forward(b, a);
+                head.forward(a, &mut logits);
+            }
+        }
+        check_finite(&logits, 3)?;
+        Ok(logits)
+    }
+
+    /// Greedy decision: the candidate with the largest logit (ties: smaller index).
+    pub fn select(&self, features: &[f32], scratch: &mut Scratch<MAX_INPUT, MAX_HIDDEN>) -> Result<Decision, Error> {
+        let logits = self.logits(features, scratch)?;
+        let index = decision::argmax(&logits);
+        Ok(self.decision(index, logits))
+    }
+
+    /// Sampled decision: inverts softmax(logits)'s CDF at `uniform` in [0, 1).
+    pub fn select_sampled(
+        &self,
+        features: &[f32],
+        uniform: f32,
+        scratch: &mut Scratch<MAX_INPUT, MAX_HIDDEN>,
+    ) -> Result<Decision, Error> {
+        if !(uniform.is_finite() && (0.0..1.0).contains(&uniform)) {
+            return Err(Error::InvalidUniform);
+        }
+        let logits = self.logits(features, scratch)?;
+        let index = decision::sample(&logits, uniform)?;
+        Ok(self.decision(index, logits))
+    }
+
+    fn decision(&self, index: usize, logits: Logits) -> Decision {
+        Decision { index, k: self.header.candidates[index], logits }
+    }
+}
+
+fn check_finite(values: &[f32], layer: u8) -> Result<(), Error> {
+    if values.iter().all(|v| v.is_finite()) {
+        Ok(())
+    } else {
+        Err(Error::NonFiniteActivation { layer })
+    }
+}
+

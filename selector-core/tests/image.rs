@@ -1,0 +1,224 @@
+//! The `.ksel` format: round trips, corruption, and each validation error.
+
+mod common;
+
+use common::{features, params, Rng, PAPER};
+use proptest::prelude::*;
+use selector_core::encode::{calibrate, encode_f32, encode_q8, AlignedImage, SelectorParams};
+use selector_core::error::{Dim, Section};
+use selector_core::image::layout::blocked_index;
+use selector_core::image::{CRC, FORMAT_VERSION};
+use selector_core::model::Weights;
+use selector_core::{Error, Kind, Model};
+
+type TestModel<'a> = Model<'a, 128, 64>;
+
+fn q8_image(p: &SelectorParams, rng: &mut Rng) -> AlignedImage {
+    let feats = features(rng, p, 32);
+    let cal = calibrate(p, feats.iter().map(Vec::as_slice)).unwrap();
+    encode_q8(p, &cal).unwrap()
+}
+
+fn reseal(image: &mut AlignedImage) {
+    let bytes = image.as_bytes_mut();
+    let n = bytes.len() - 4;
+    let crc = CRC.checksum(&bytes[..n]);
+    bytes[n..].copy_from_slice(&crc.to_le_bytes());
+}
+
+/// Byte offset of the first element of `section`, found by decoding.
+fn offset_of(image: &AlignedImage, pick: impl Fn(&selector_core::image::Layout) -> usize) -> usize {
+    let decoded = selector_core::image::decode(image.as_bytes(), usize::MAX, usize::MAX).unwrap();
+    pick(&decoded.layout)
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(48))]
+
+    #[test]
+    fn round_trip(d in 1usize..=96, h in 1usize..=48, cands in proptest::collection::btree_set(1u16..=100, 1..=16),
+                  norm in any::<bool>(), seed in any::<u64>()) {
+        let cands: Vec<u16> = cands.into_iter().collect();
+        let mut rng = Rng(seed | 1);
+        let p = params(&mut rng, d, h, &cands, norm);
+        for image in [encode_f32(&p).unwrap(), q8_image(&p, &mut rng)] {
+            let model = TestModel::decode(image.as_bytes()).unwrap();
+            let hd = model.header();
+            prop_assert_eq!(hd.input_dim, d);
+            prop_assert_eq!(hd.hidden_dim, h);
+            prop_assert_eq!(hd.chunk_len, 100);
+            prop_assert_eq!(&hd.candidates[..], &cands[..]);
+            prop_assert_eq!(hd.normalization, norm);
+            match model.weights() {
+                Weights::F32 { layers } => {
+                    prop_assert_eq!(hd.kind, Kind::F32);
+                    for (got, want) in layers.iter().zip(&p.layers) {
+                        for r in 0..want.out_dim {
+                            for j in 0..want.in_dim {
+                                let g = got.weight[blocked_index(r, j, want.out_dim, want.in_dim)];
+                                prop_assert_eq!(g.to_bits(), want.weight[r * want.in_dim + j].to_bits());
+                            }
+                        }
+                        prop_assert_eq!(got.bias, &want.bias[..]);
+                    }
+                }
+                Weights::Q8 { hidden, head, .. } => {
+                    prop_assert_eq!(hd.kind, Kind::Q8);
+                    prop_assert_eq!(head.weight.len(), cands.len() * h);
+                    for (layer, want) in hidden.iter().zip(&p.layers) {
+                        // Each row's largest weight maps to +-127.
+                        for r in 0..want.out_dim {
+                            let row = &layer.weight[r * want.in_dim..(r + 1) * want.in_dim];
+                            prop_assert_eq!(row.iter().map(|w| w.unsigned_abs()).max(), Some(127));
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn random_bytes_never_panic(bytes in proptest::collection::vec(any::<u8>(), 0..2048)) {
+        let image = AlignedImage::from_bytes(&bytes);
+        prop_assert!(TestModel::decode(image.as_bytes()).is_err());
+    }
+}
+
+/// Every single-byte change (all 255 other values at every offset) and every
+/// truncation of a valid image is an error, and none panics.
+#[test]
+fn every_flip_and_truncation_is_rejected() {
+    let mut rng = Rng(42);
+    let p = params(&mut rng, 9, 5, &[1, 50, 100], true);
+    for image in [encode_f32(&p).unwrap(), q8_image(&p, &mut rng)] {
+        let len = image.as_bytes().len();
+        assert!(TestModel::decode(image.as_bytes()).is_ok());
+        for at in 0..len {
+            for delta in 1..=255u8 {
+                let mut bad = image.clone();
+                bad.as_bytes_mut()[at] ^= delta;
+                assert!(TestModel::decode(bad.as_bytes()).is_err(), "flip {delta:#x} at {at} of {len} accepted");
+            }
+        }
+        for cut in 0..len {
+            let bad = AlignedImage::from_bytes(&image.as_bytes()[..cut]);
+            assert!(TestModel::decode(bad.as_bytes()).is_err(), "truncation to {cut} accepted");
+        }
+        let mut longer = image.as_bytes().to_vec();
+        longer.push(0);
+        assert!(TestModel::decode(AlignedImage::from_bytes(&longer).as_bytes()).is_err());
+    }
+}
+
+#[test]
+fn each_failure_has_its_own_error() {
+    let mut rng = Rng(9);
+    let p = params(&mut rng, 8, 4, &PAPER, true);
+    let good = encode_f32(&p).unwrap();
+    let decode = |img: &AlignedImage| TestModel::decode(img.as_bytes()).map(|_| ());
+
+    let mut bad = good.clone();
+    bad.as_bytes_mut()[0] = b'X';
+    assert_eq!(decode(&bad), Err(Error::BadMagic));
+
+    // Version is a postcard varint right after the magic.
+    let mut bad = good.clone();
+    bad.as_bytes_mut()[4] = (FORMAT_VERSION + 1) as u8;
+    assert_eq!(decode(&bad), Err(Error::UnsupportedVersion { found: FORMAT_VERSION + 1, supported: FORMAT_VERSION }));
+
+    // The kind byte follows.
+    let mut bad = good.clone();
+    bad.as_bytes_mut()[5] = 7;
+    assert_eq!(decode(&bad), Err(Error::UnknownKind(7)));
+
+    // Payload length: the CRC and length both catch a truncation; length first.
+    let bad = AlignedImage::from_bytes(&good.as_bytes()[..good.as_bytes().len() - 8]);
+    assert!(matches!(decode(&bad), Err(Error::LengthMismatch { .. })));
+
+    let mut bad = good.clone();
+    let n = bad.as_bytes().len();
+    bad.as_bytes_mut()[n - 1] ^= 1;
+    assert!(matches!(decode(&bad), Err(Error::CrcMismatch { .. })));
+
+    // A NaN weight with a valid CRC.
+    let mut bad = good.clone();
+    let at = offset_of(&good, |l| l.layers[1].weight.start + 4 * 3);
+    bad.as_bytes_mut()[at..at + 4].copy_from_slice(&f32::NAN.to_le_bytes());
+    reseal(&mut bad);
+    assert_eq!(decode(&bad), Err(Error::NonFiniteWeight { section: Section::Weight(1), index: 3 }));
+
+    // A zero normalisation std.
+    let mut bad = good.clone();
+    let at = offset_of(&good, |l| l.norm_std.start + 4 * 2);
+    bad.as_bytes_mut()[at..at + 4].copy_from_slice(&0f32.to_le_bytes());
+    reseal(&mut bad);
+    assert_eq!(decode(&bad), Err(Error::NonPositiveScale { section: Section::NormStd, index: 2 }));
+
+    // Padding must be zero.
+    let mut bad = good.clone();
+    let at = offset_of(&good, |l| l.payload_start) - 1;
+    bad.as_bytes_mut()[at] = 1;
+    reseal(&mut bad);
+    assert_eq!(decode(&bad), Err(Error::NonZeroReserved));
+
+    // Dims over the const-generic limits.
+    let big = params(&mut rng, 129, 4, &PAPER, false);
+    let img = encode_f32(&big).unwrap();
+    assert_eq!(decode(&img), Err(Error::DimensionOutOfRange { dim: Dim::Input, value: 129, max: 128 }));
+    let wide = params(&mut rng, 8, 65, &PAPER, false);
+    let img = encode_f32(&wide).unwrap();
+    assert_eq!(decode(&img), Err(Error::DimensionOutOfRange { dim: Dim::Hidden, value: 65, max: 64 }));
+
+    // Candidate lists: the encoder applies the same rules as the decoder.
+    let mut cp = p.clone();
+    cp.candidates = vec![1, 50, 50, 70, 90, 100];
+    assert_eq!(encode_f32(&cp).unwrap_err(), Error::CandidatesNotIncreasing { index: 2 });
+    cp.candidates = vec![1, 30, 50, 70, 90, 101];
+    assert_eq!(encode_f32(&cp).unwrap_err(), Error::CandidateOutOfRange { candidate: 101, chunk_len: 100 });
+    cp.candidates = vec![0, 30, 50, 70, 90, 100];
+    assert_eq!(encode_f32(&cp).unwrap_err(), Error::CandidateOutOfRange { candidate: 0, chunk_len: 100 });
+    let mut empty = params(&mut rng, 8, 4, &[5], false);
+    empty.candidates.clear();
+    empty.layers[3].out_dim = 0;
+    empty.layers[3].weight.clear();
+    empty.layers[3].bias.clear();
+    assert_eq!(encode_f32(&empty).unwrap_err(), Error::NoCandidates);
+
+    // Wrong shapes are refused by the encoder, naming the array.
+    let mut sp = p.clone();
+    sp.layers[2].bias.pop();
+    assert!(matches!(encode_f32(&sp), Err(Error::ShapeMismatch { section: Section::Bias(2), .. })));
+
+    // Misaligned buffers are refused rather than read.
+    let mut shifted = vec![0u8];
+    shifted.extend_from_slice(good.as_bytes());
+    let padded = AlignedImage::from_bytes(&shifted);
+    assert_eq!(TestModel::decode(&padded.as_bytes()[1..]).map(|_| ()), Err(Error::Misaligned { required: 4 }));
+}
+
+#[test]
+fn q8_specific_checks() {
+    let mut rng = Rng(13);
+    let p = params(&mut rng, 8, 4, &PAPER, false);
+    let good = q8_image(&p, &mut rng);
+    let decode = |img: &AlignedImage| TestModel::decode(img.as_bytes()).map(|_| ());
+    assert_eq!(decode(&good), Ok(()));
+
+    let mut bad = good.clone();
+    let at = offset_of(&good, |l| l.layers[0].multiplier.start);
+    bad.as_bytes_mut()[at..at + 4].copy_from_slice(&5i32.to_le_bytes());
+    reseal(&mut bad);
+    assert_eq!(decode(&bad), Err(Error::InvalidRequantization { section: Section::Multiplier(0), index: 0 }));
+
+    let mut bad = good.clone();
+    let at = offset_of(&good, |l| l.layers[2].shift.start + 4);
+    bad.as_bytes_mut()[at..at + 4].copy_from_slice(&40i32.to_le_bytes());
+    reseal(&mut bad);
+    assert_eq!(decode(&bad), Err(Error::InvalidRequantization { section: Section::Shift(2), index: 1 }));
+
+    let mut bad = good.clone();
+    let at = offset_of(&good, |l| l.layers[3].output_scale.start);
+    bad.as_bytes_mut()[at..at + 4].copy_from_slice(&(-1f32).to_le_bytes());
+    reseal(&mut bad);
+    assert_eq!(decode(&bad), Err(Error::NonPositiveScale { section: Section::OutputScale, index: 0 }));
+}

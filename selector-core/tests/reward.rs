@@ -1,0 +1,116 @@
+//! The paper's reward terms at hand-computed points.
+
+use selector_core::reward::{paper_reward, semi_markov_reward, ChunkOutcome, RewardConfig, SemiMarkovConfig};
+use selector_core::Error;
+
+const EPS: f32 = 1e-6;
+
+fn outcome(stage_rewards: &[u8], k: u16) -> ChunkOutcome<'_> {
+    ChunkOutcome { stage_rewards, k, k_min: 1, k_max: 100, succeeded_before: false }
+}
+
+#[test]
+fn exploration_peaks_at_71_and_has_a_floor() {
+    let cfg = RewardConfig::default();
+    let zeros = [0u8; 100];
+    let at = |k: u16| paper_reward(&cfg, &outcome(&zeros[..k as usize], k)).unwrap().exploration;
+    assert!((at(71) - 0.5).abs() < EPS);
+    // 0.5 * (1 - 2 * |0.69 - 0.7|) = 0.49
+    assert!((at(70) - 0.49).abs() < EPS && (at(72) - 0.49).abs() < EPS);
+    // k' = 1: 1 - 2 * 0.7 = -0.4 -> floor 0.1 -> 0.05
+    assert!((at(1) - 0.05).abs() < EPS);
+    // k' = 100: 1 - 2 * 0.29 = 0.42 -> 0.21
+    assert!((at(100) - 0.21).abs() < EPS);
+    for k in 1..=100 {
+        assert!(at(k) <= at(71) + EPS);
+    }
+}
+
+#[test]
+fn effective_switches_sides_at_p_07() {
+    let cfg = RewardConfig::default();
+    // p = R_raw / 400. 280 = 0.7 exactly (not > 0.7); 284 > 0.7.
+    let at_threshold: Vec<u8> = [4u8; 70].into_iter().chain([0u8; 30]).collect();
+    let above: Vec<u8> = [4u8; 71].into_iter().chain([0u8; 29]).collect();
+    let t = paper_reward(&cfg, &outcome(&at_threshold, 100)).unwrap();
+    assert!((t.progress_ratio - 0.7).abs() < EPS);
+    // Not above: 1 - (100 - 100)/99 = 1.
+    assert!((t.effective - 1.0).abs() < EPS);
+    let t = paper_reward(&cfg, &outcome(&above, 100)).unwrap();
+    assert!((t.progress_ratio - 0.71).abs() < EPS);
+    // Above: (100 - 100)/99 = 0.
+    assert!(t.effective.abs() < EPS);
+    // Low progress, k' = 1: 1 - (1 - 100)/99 = 2.
+    let t = paper_reward(&cfg, &outcome(&[0], 1)).unwrap();
+    assert!((t.effective - 2.0).abs() < EPS);
+    // k' = 50, low progress: 1 - (50 - 100)/99 = 1.50505...
+    let t = paper_reward(&cfg, &outcome(&[1; 50], 50)).unwrap();
+    assert!((t.effective - (1.0 + 50.0 / 99.0)).abs() < EPS);
+}
+
+#[test]
+fn progress_is_normalised_by_k_not_k_prime() {
+    let cfg = RewardConfig::default();
+    // 30 steps at stage 2: R_raw = 60, p = 60 / 400 = 0.15, R_progress = 0.45.
+    let t = paper_reward(&cfg, &outcome(&[2; 30], 30)).unwrap();
+    assert_eq!(t.raw, 60.0);
+    assert!((t.progress_ratio - 0.15).abs() < EPS);
+    assert!((t.progress - 0.45).abs() < EPS);
+    assert!((t.efficiency - 0.30).abs() < EPS);
+}
+
+#[test]
+fn success_only_the_first_time() {
+    let cfg = RewardConfig::default();
+    let stages = [3u8, 3, 4, 4];
+    let first = paper_reward(&cfg, &outcome(&stages, 30)).unwrap();
+    assert_eq!(first.success, 10.0);
+    let again = paper_reward(&cfg, &ChunkOutcome { succeeded_before: true, ..outcome(&stages, 30) }).unwrap();
+    assert_eq!(again.success, 0.0);
+    let none = paper_reward(&cfg, &outcome(&[3, 3, 3], 30)).unwrap();
+    assert_eq!(none.success, 0.0);
+}
+
+#[test]
+fn total_is_the_sum_of_terms_at_a_worked_point() {
+    let cfg = RewardConfig::default();
+    // k' = 50, 50 steps: 10 at 1, 20 at 2, 10 at 3, 10 at 4 -> R_raw = 10+40+30+40 = 120.
+    let stages: Vec<u8> = [1u8; 10].into_iter().chain([2; 20]).chain([3; 10]).chain([4; 10]).collect();
+    let t = paper_reward(&cfg, &outcome(&stages, 50)).unwrap();
+    // p = 0.3; success 10; progress 0.9; efficiency 0.5;
+    // exploration 0.5 * (1 - 2 * |0.49 - 0.7|) = 0.29; effective 1 + 50/99.
+    let want = 10.0 + 0.9 + 0.5 + 0.29 + (1.0 + 50.0 / 99.0);
+    assert!((t.success - 10.0).abs() < EPS);
+    assert!((t.progress - 0.9).abs() < EPS);
+    assert!((t.efficiency - 0.5).abs() < EPS);
+    assert!((t.exploration - 0.29).abs() < EPS);
+    assert!((t.total - want).abs() < 1e-5, "{} vs {want}", t.total);
+    assert_eq!(t.total, t.success + t.progress + t.efficiency + t.exploration + t.effective);
+}
+
+#[test]
+fn weights_come_from_the_config() {
+    let cfg = RewardConfig { success_bonus: 1.0, progress_weight: 0.0, exploration_weight: 0.0, ..Default::default() };
+    let t = paper_reward(&cfg, &outcome(&[4; 10], 10)).unwrap();
+    assert_eq!(t.success, 1.0);
+    assert_eq!(t.progress, 0.0);
+    assert_eq!(t.exploration, 0.0);
+}
+
+#[test]
+fn bad_arguments_are_errors() {
+    let cfg = RewardConfig::default();
+    assert_eq!(paper_reward(&cfg, &outcome(&[5], 30)), Err(Error::StageRewardOutOfRange { step: 0, value: 5 }));
+    assert_eq!(paper_reward(&cfg, &outcome(&[0; 31], 30)), Err(Error::InvalidRewardArgument));
+    assert_eq!(paper_reward(&cfg, &outcome(&[], 101)), Err(Error::InvalidRewardArgument));
+    assert_eq!(paper_reward(&cfg, &outcome(&[], 0)), Err(Error::InvalidRewardArgument));
+}
+
+#[test]
+fn semi_markov_pays_success_minus_query_cost() {
+    let cfg = SemiMarkovConfig::default();
+    assert!((semi_markov_reward(&cfg, &[1, 2], false).unwrap() + 0.005).abs() < EPS);
+    assert!((semi_markov_reward(&cfg, &[3, 4], false).unwrap() - 0.995).abs() < EPS);
+    assert!((semi_markov_reward(&cfg, &[4, 4], true).unwrap() + 0.005).abs() < EPS);
+    assert!(semi_markov_reward(&cfg, &[9], false).is_err());
+}
