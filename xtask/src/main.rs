@@ -1,1 +1,173 @@
-fn main() {}
+//! `cargo xtask <command>`: project orchestration.
+//!
+//! * `setup`: install the native stacks (see `setup.rs`); idempotent.
+//! * `test`: setup, then the whole suite: host workspace tests (which include
+//!   the QEMU firmware tests) and a short decoder fuzz run. Ends with
+//!   `N passed, N failed`.
+//! * `run`: setup, then the smoke runs of every stack.
+//! * `fuzz [SECONDS]`: fuzz the `.ksel` decoder for SECONDS (default 60).
+//! * `firmware`: build the firmware and boot it once under QEMU.
+
+mod pins;
+mod setup;
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context, Result};
+
+const USAGE: &str = "usage: cargo xtask <setup | test | run | fuzz [SECONDS] | firmware>";
+
+fn main() {
+    if let Err(e) = real_main() {
+        eprintln!("xtask: error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn real_main() -> Result<()> {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let root = repo_root();
+    match args.first().map(String::as_str) {
+        Some("setup") => setup::run(&root),
+        Some("test") => test(&root),
+        Some("run") => run(&root),
+        Some("fuzz") => {
+            let secs = args.get(1).map(|s| s.parse::<f64>()).transpose().context("SECONDS must be a number")?;
+            fuzz(&root, secs.unwrap_or(60.0)).map(|_| ())
+        }
+        Some("firmware") => firmware_smoke().map(|_| ()),
+        _ => bail!("{USAGE}"),
+    }
+}
+
+fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("xtask/ has a parent").to_path_buf()
+}
+
+/// The cargo that runs us (rustup's), for host builds.
+fn cargo() -> Command {
+    let mut cmd = Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()));
+    cmd.current_dir(repo_root());
+    cmd
+}
+
+/// Passed and failed counts.
+#[derive(Default, Debug, Clone, Copy)]
+struct Tally {
+    passed: usize,
+    failed: usize,
+}
+
+/// Sums libtest's `test result: ... N passed; M failed; ...` lines.
+fn tally(output: &str) -> Tally {
+    let mut t = Tally::default();
+    for line in output.lines().filter(|l| l.trim_start().starts_with("test result:")) {
+        let count = |word: &str| -> usize {
+            line.split(';')
+                .find_map(|part| part.trim().strip_suffix(word).and_then(|n| n.trim().rsplit(' ').next()?.parse().ok()))
+                .unwrap_or(0)
+        };
+        t.passed += count(" passed");
+        t.failed += count(" failed");
+    }
+    t
+}
+
+/// Runs a command, echoing its output live, and returns stdout + stderr.
+fn run_echoing(mut cmd: Command) -> Result<(bool, String)> {
+    use std::io::{BufRead, BufReader};
+    let mut child = cmd.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().context("spawning command")?;
+    let stderr = child.stderr.take().expect("piped");
+    let err_thread = std::thread::spawn(move || {
+        let mut all = String::new();
+        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+            eprintln!("{line}");
+            all += &line;
+            all += "\n";
+        }
+        all
+    });
+    let mut all = String::new();
+    for line in BufReader::new(child.stdout.take().expect("piped")).lines().map_while(Result::ok) {
+        println!("{line}");
+        all += &line;
+        all += "\n";
+    }
+    let status = child.wait()?;
+    all += &err_thread.join().unwrap_or_default();
+    Ok((status.success(), all))
+}
+
+fn test(root: &Path) -> Result<()> {
+    let started = Instant::now();
+    setup::run(root)?;
+    let mut total = Tally::default();
+
+    println!("xtask test: host workspace (with the QEMU firmware tests)");
+    let mut cmd = cargo();
+    cmd.args(["test", "--workspace", "--all-features", "--no-fail-fast"]);
+    let (ok, output) = run_echoing(cmd)?;
+    let t = tally(&output);
+    total.passed += t.passed;
+    total.failed += t.failed;
+    if !ok && t.failed == 0 {
+        // A build error or a crashed test binary: count it, never hide it.
+        total.failed += 1;
+        println!("xtask test: cargo test failed without a failing test (build error?)");
+    }
+
+    println!("xtask test: fuzzing the .ksel decoder for 20 s");
+    match fuzz(root, 20.0) {
+        Ok(()) => total.passed += 1,
+        Err(e) => {
+            println!("xtask test: fuzz failed: {e:#}");
+            total.failed += 1;
+        }
+    }
+
+    println!("xtask test: finished in {:.0} s", started.elapsed().as_secs_f64());
+    println!("{} passed, {} failed", total.passed, total.failed);
+    if total.failed > 0 {
+        std::process::exit(1);
+    }
+    Ok(())
+}
+
+fn fuzz(_root: &Path, seconds: f64) -> Result<()> {
+    let mut cmd = cargo();
+    cmd.args(["run", "--quiet", "--release", "-p", "selector-core", "--features", "std", "--example", "fuzz_decode", "--"])
+        .arg(format!("{seconds}"));
+    let status = cmd.status().context("running the fuzzer")?;
+    if !status.success() {
+        bail!("the decoder fuzzer failed ({status})");
+    }
+    Ok(())
+}
+
+fn firmware_smoke() -> Result<String> {
+    let elf = cross_tests::firmware::build("firmware-sim").map_err(anyhow::Error::msg)?;
+    let run = cross_tests::firmware::run_qemu(&elf, &[], Duration::from_secs(60)).map_err(anyhow::Error::msg)?;
+    print!("{}", run.stdout);
+    if run.code != Some(0) {
+        bail!("firmware exited with {:?}:\n{}{}", run.code, run.stdout, run.stderr);
+    }
+    println!("firmware: {} booted on qemu mps2-an386 and exited cleanly", elf.display());
+    Ok(run.stdout)
+}
+
+fn run(root: &Path) -> Result<()> {
+    setup::run(root)?;
+    println!("xtask run: host-harness smoke (MuJoCo ALOHA scenes, offscreen render, tch)");
+    let mut cmd = cargo();
+    cmd.args(["run", "--quiet", "--release", "-p", "host-harness", "--", "smoke"]);
+    let status = cmd.status().context("running host-harness smoke")?;
+    if !status.success() {
+        bail!("host-harness smoke failed ({status})");
+    }
+    println!("xtask run: firmware smoke (selector-core on an emulated Cortex-M4F)");
+    firmware_smoke()?;
+    println!("xtask run: done. The training and evaluation pipeline lands with issues 5-7.");
+    Ok(())
+}

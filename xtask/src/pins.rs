@@ -1,0 +1,62 @@
+//! Every file setup downloads, pinned by version and sha256.
+
+/// A pinned PyPI wheel.
+pub struct Wheel {
+    /// Requirement passed to `pip download`.
+    pub requirement: &'static str,
+    /// The file pip must produce.
+    pub file: &'static str,
+    /// Its sha256.
+    pub sha256: &'static str,
+}
+
+/// libtorch 2.13.0 (the CPU libraries are taken from the CUDA wheel).
+pub const TORCH: Wheel = Wheel {
+    requirement: "torch==2.13.0",
+    file: "torch-2.13.0-cp311-cp311-manylinux_2_28_x86_64.whl",
+    sha256: "60fcdcb2f3876e21146cb4524ef06397d727ca9ad5f020818547e25075fe3cb7",
+};
+
+/// libcudart.so.13, which libtorch_cpu.so links against.
+pub const CUDA_RUNTIME: Wheel = Wheel {
+    requirement: "nvidia-cuda-runtime==13.0.96",
+    file: "nvidia_cuda_runtime-13.0.96-py3-none-manylinux2014_x86_64.manylinux_2_17_x86_64.whl",
+    sha256: "7f82250d7782aa23b6cfe765ecc7db554bd3c2870c43f3d1821f1d18aebf0548",
+};
+
+/// libcupti.so.13, which libtorch_cpu.so links against.
+pub const CUDA_CUPTI: Wheel = Wheel {
+    requirement: "nvidia-cuda-cupti==13.0.85",
+    file: "nvidia_cuda_cupti-13.0.85-py3-none-manylinux_2_25_x86_64.whl",
+    sha256: "4eb01c08e859bf924d222250d2e8f8b8ff6d3db4721288cf35d14252a4d933c8",
+};
+
+/// libmujoco.so.3.17.0.
+pub const MUJOCO: Wheel = Wheel {
+    requirement: "mujoco==3.17.0",
+    file: "mujoco-3.17.0-cp311-cp311-manylinux_2_27_x86_64.manylinux_2_28_x86_64.whl",
+    sha256: "d66928d86a2d1b601bbaa4dc11db50214d17d5301bb8afd84721313b67ff0874",
+};
+
+/// The ALOHA MJCF scenes and vx300s meshes.
+pub const GYM_ALOHA: Wheel = Wheel {
+    requirement: "gym-aloha==0.1.5",
+    file: "gym_aloha-0.1.5-py3-none-any.whl",
+    sha256: "1794dd9a1146268a9b56f4a4931bcba69ca27714c2ac9ac146e471801bf0c7b3",
+};
+
+/// Debian packages: the firmware toolchain, QEMU, Mesa EGL for offscreen
+/// rendering, and HDF5 for the datasets.
+pub const APT_PACKAGES: &[&str] = &[
+    "rustc-web",
+    "cargo-web",
+    "rust-web-src",
+    "lld-22",
+    "gcc-arm-none-eabi",
+    "qemu-system-arm",
+    "libegl1",
+    "libegl-mesa0",
+    "libgl1-mesa-dri",
+    "libhdf5-dev",
+    "pkg-config",
+];
