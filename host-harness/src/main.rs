@@ -117,7 +117,8 @@ fn smoke(args: &SmokeArgs) -> Result<()> {
                 ("MSAA x4", RenderOptions { msaa_samples: 4, ..RenderOptions::default() }),
             ];
             for (label, options) in settings {
-                let mut renderer = CameraRenderer::new(&mut scene, sim::TOP_CAMERA, SMOKE_HEIGHT, SMOKE_WIDTH, options)?;
+                let mut renderer =
+                    CameraRenderer::new(&mut scene, sim::TOP_CAMERA, SMOKE_HEIGHT, SMOKE_WIDTH, options)?;
                 renderer.render(&mut scene)?; // warm-up: first frame uploads meshes
                 let start = Instant::now();
                 for _ in 0..args.timing_frames {

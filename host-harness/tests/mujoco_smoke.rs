@@ -23,9 +23,8 @@ fn render_and_check(file: &str, min_red: usize) -> usize {
         "{file}: {STEPS} steps should advance time by {STEPS} x {dt} s"
     );
 
-    let rgb = scene
-        .render_rgb(sim::TOP_CAMERA, HEIGHT, WIDTH, RenderOptions::default())
-        .unwrap_or_else(|e| panic!("{e:#}"));
+    let rgb =
+        scene.render_rgb(sim::TOP_CAMERA, HEIGHT, WIDTH, RenderOptions::default()).unwrap_or_else(|e| panic!("{e:#}"));
     assert_eq!(rgb.len(), HEIGHT * WIDTH * 3, "{file}: wrong frame size");
     assert!(!image::is_uniform(&rgb), "{file}: the frame is a single colour (blank render)");
 

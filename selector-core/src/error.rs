@@ -172,6 +172,68 @@ pub enum Error {
     },
     /// Host-side q8 calibration got no feature vectors.
     EmptyCalibration,
+    /// A link frame does not fit its buffer.
+    FrameTooLarge,
+    /// A link frame is not valid COBS.
+    FrameCobs,
+    /// A link frame's CRC does not match.
+    FrameCrc,
+    /// A link frame passed its CRC but is not a known message.
+    FrameUnknown,
+}
+
+impl Error {
+    /// A stable numeric code for reporting over the link (1-based, in
+    /// declaration order).
+    pub fn code(&self) -> u16 {
+        use Error::*;
+        match self {
+            Truncated { .. } => 1,
+            BadMagic => 2,
+            UnsupportedVersion { .. } => 3,
+            UnknownKind(_) => 4,
+            MalformedHeader => 5,
+            DimensionOutOfRange { .. } => 6,
+            CandidateCountMismatch { .. } => 7,
+            NoCandidates => 8,
+            CandidatesNotIncreasing { .. } => 9,
+            CandidateOutOfRange { .. } => 10,
+            NonZeroReserved => 11,
+            LengthMismatch { .. } => 12,
+            Misaligned { .. } => 13,
+            CrcMismatch { .. } => 14,
+            NonFiniteWeight { .. } => 15,
+            NonPositiveScale { .. } => 16,
+            InvalidRequantization { .. } => 17,
+            InputLength { .. } => 18,
+            NonFiniteInput { .. } => 19,
+            NonFiniteActivation { .. } => 20,
+            InvalidUniform => 21,
+            StageRewardOutOfRange { .. } => 22,
+            InvalidRewardArgument => 23,
+            ShapeMismatch { .. } => 24,
+            EmptyCalibration => 25,
+            FrameTooLarge => 26,
+            FrameCobs => 27,
+            FrameCrc => 28,
+            FrameUnknown => 29,
+        }
+    }
+
+    /// A short name for a [`Error::code`], for host-side reports.
+    pub fn code_name(code: u16) -> &'static str {
+        const NAMES: [&str; 29] = [
+            "truncated", "bad magic", "unsupported version", "unknown kind", "malformed header",
+            "dimension out of range", "candidate count mismatch", "no candidates",
+            "candidates not increasing", "candidate out of range", "non-zero reserved",
+            "length mismatch", "misaligned", "CRC mismatch", "non-finite weight",
+            "non-positive scale", "invalid requantization", "input length", "non-finite input",
+            "non-finite activation", "invalid uniform", "stage reward out of range",
+            "invalid reward argument", "shape mismatch", "empty calibration", "frame too large",
+            "frame COBS", "frame CRC", "frame unknown",
+        ];
+        NAMES.get((code as usize).wrapping_sub(1)).copied().unwrap_or("unknown error")
+    }
 }
 
 impl fmt::Display for Error {
@@ -235,6 +297,10 @@ impl fmt::Display for Error {
                 write!(f, "{section:?} has {found} values, expected {expected}")
             }
             EmptyCalibration => write!(f, "q8 calibration needs at least one feature vector"),
+            FrameTooLarge => write!(f, "link frame does not fit its buffer"),
+            FrameCobs => write!(f, "link frame is not valid COBS"),
+            FrameCrc => write!(f, "link frame CRC mismatch"),
+            FrameUnknown => write!(f, "link frame is not a known message"),
         }
     }
 }

@@ -14,6 +14,7 @@
 //! * [`mlp`]: f32 and fixed-point (q8) inference kernels.
 //! * [`Model::select`] / [`Model::select_sampled`] give a [`Decision`].
 //! * [`reward`]: the paper's five-term PPO reward and a semi-Markov alternative.
+//! * [`link`]: the host <-> MCU serial protocol (COBS + postcard + CRC frames).
 //! * `encode` (feature `std`): the host-side image writer and q8 calibration.
 #![no_std]
 #![forbid(unsafe_code)]
@@ -25,6 +26,7 @@ extern crate std;
 pub mod decision;
 pub mod error;
 pub mod image;
+pub mod link;
 pub mod math;
 pub mod mlp;
 pub mod model;

@@ -14,7 +14,7 @@ fn host_reward_bits() -> u32 {
 
 #[test]
 fn firmware_reports_the_host_reward_bit_for_bit() {
-    let elf = build("firmware-sim").unwrap_or_else(|e| panic!("{e}"));
+    let elf = build("smoke").unwrap_or_else(|e| panic!("{e}"));
     let run = run_qemu(&elf, &[], Duration::from_secs(60)).unwrap_or_else(|e| panic!("{e}"));
     assert!(!run.timed_out, "QEMU hung: {run:?}");
     assert_eq!(run.code, Some(0), "firmware failed: {run:?}");

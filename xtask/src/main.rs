@@ -147,7 +147,7 @@ fn fuzz(_root: &Path, seconds: f64) -> Result<()> {
 }
 
 fn firmware_smoke() -> Result<String> {
-    let elf = cross_tests::firmware::build("firmware-sim").map_err(anyhow::Error::msg)?;
+    let elf = cross_tests::firmware::build("smoke").map_err(anyhow::Error::msg)?;
     let run = cross_tests::firmware::run_qemu(&elf, &[], Duration::from_secs(60)).map_err(anyhow::Error::msg)?;
     print!("{}", run.stdout);
     if run.code != Some(0) {

@@ -46,14 +46,9 @@ pub fn assets_dir() -> Result<PathBuf> {
     let dir = std::env::var_os(ASSETS_DIR_VAR)
         .map(PathBuf::from)
         .or_else(|| option_env!("ALOHA_ASSETS_DIR").map(PathBuf::from))
-        .with_context(|| {
-            format!("{ASSETS_DIR_VAR} is not set; run `cargo xtask setup` to install the ALOHA assets")
-        })?;
+        .with_context(|| format!("{ASSETS_DIR_VAR} is not set; run `cargo xtask setup` to install the ALOHA assets"))?;
     if !dir.is_dir() {
-        bail!(
-            "the ALOHA assets folder {} does not exist; run `cargo xtask setup` to install it",
-            dir.display()
-        );
+        bail!("the ALOHA assets folder {} does not exist; run `cargo xtask setup` to install it", dir.display());
     }
     Ok(dir)
 }
@@ -68,10 +63,7 @@ pub fn scene_path(file_name: &str) -> Result<PathBuf> {
     let given = Path::new(file_name);
     let path = if given.components().count() > 1 { given.to_path_buf() } else { assets_dir()?.join(given) };
     if !path.is_file() {
-        bail!(
-            "MJCF scene {} not found; run `cargo xtask setup` to install the ALOHA assets",
-            path.display()
-        );
+        bail!("MJCF scene {} not found; run `cargo xtask setup` to install the ALOHA assets", path.display());
     }
     Ok(path)
 }

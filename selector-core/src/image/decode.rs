@@ -50,17 +50,7 @@ pub fn decode(bytes: &[u8], max_input: usize, max_hidden: usize) -> Result<Decod
     if bytes.as_ptr() as usize % 4 != 0 {
         return Err(Error::Misaligned { required: 4 });
     }
-    let (preamble, rest) = postcard::take_from_bytes::<Preamble>(bytes).map_err(|_| Error::BadMagic)?;
-    if preamble.magic != MAGIC {
-        return Err(Error::BadMagic);
-    }
-    if preamble.version != FORMAT_VERSION {
-        return Err(Error::UnsupportedVersion { found: preamble.version, supported: FORMAT_VERSION });
-    }
-    let (body, rest) = postcard::take_from_bytes::<HeaderBody>(rest).map_err(|_| Error::MalformedHeader)?;
-    let header_len = bytes.len() - rest.len();
-    let header = Header::validate(&body, max_input, max_hidden)?;
-    let layout = Layout::new(&header, header_len);
+    let (header, layout, header_len) = read_header(bytes, max_input, max_hidden)?;
     if bytes.len() != layout.image_len() {
         return Err(Error::LengthMismatch { expected: layout.image_len(), found: bytes.len() });
     }
@@ -76,6 +66,33 @@ pub fn decode(bytes: &[u8], max_input: usize, max_hidden: usize) -> Result<Decod
     check_padding(&image, header_len)?;
     check_values(&image)?;
     Ok(image)
+}
+
+/// Parses and validates the header at the start of `bytes`.
+fn read_header(bytes: &[u8], max_input: usize, max_hidden: usize) -> Result<(Header, Layout, usize), Error> {
+    let (preamble, rest) = postcard::take_from_bytes::<Preamble>(bytes).map_err(|_| Error::BadMagic)?;
+    if preamble.magic != MAGIC {
+        return Err(Error::BadMagic);
+    }
+    if preamble.version != FORMAT_VERSION {
+        return Err(Error::UnsupportedVersion { found: preamble.version, supported: FORMAT_VERSION });
+    }
+    let (body, rest) = postcard::take_from_bytes::<HeaderBody>(rest).map_err(|_| Error::MalformedHeader)?;
+    let header_len = bytes.len() - rest.len();
+    let header = Header::validate(&body, max_input, max_hidden)?;
+    let layout = Layout::new(&header, header_len);
+    Ok((header, layout, header_len))
+}
+
+/// The full length of the image that starts at `region`, read from its header,
+/// for firmware whose image slot is larger than the image. The result is not
+/// validated beyond the header: pass `&region[..len]` to [`decode`].
+pub fn image_len(region: &[u8], max_input: usize, max_hidden: usize) -> Result<usize, Error> {
+    let (_, layout, _) = read_header(region, max_input, max_hidden)?;
+    if layout.image_len() > region.len() {
+        return Err(Error::Truncated { needed: layout.image_len(), available: region.len() });
+    }
+    Ok(layout.image_len())
 }
 
 /// Every array span of the layout, in payload order.

@@ -15,7 +15,7 @@
 mod decode;
 pub mod layout;
 
-pub use decode::{decode, DecodedImage};
+pub use decode::{decode, image_len, DecodedImage};
 pub use layout::{Layout, Span};
 
 use serde::{Deserialize, Serialize};

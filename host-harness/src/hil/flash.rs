@@ -1,0 +1,43 @@
+//! The single binary one would flash: firmware at 0, selector image at its slot.
+
+use std::path::Path;
+use std::process::Command;
+
+use anyhow::{bail, Context, Result};
+
+/// Flash offset of the selector image slot (see firmware-sim/memory.x).
+pub const IMAGE_SLOT_OFFSET: usize = 0x0004_0000;
+/// Size of the slot: the rest of the board's 4 MiB SSRAM1.
+pub const IMAGE_SLOT_BYTES: usize = 0x0040_0000 - IMAGE_SLOT_OFFSET;
+
+/// Converts the firmware ELF to a raw binary and appends `image` (a `.ksel`,
+/// or nothing for an empty slot) at [`IMAGE_SLOT_OFFSET`].
+pub fn build_flash_image(firmware_elf: &Path, image: Option<&[u8]>) -> Result<Vec<u8>> {
+    let tmp = std::env::temp_dir().join(format!("fw-{}-{}.bin", std::process::id(), rand_suffix()));
+    let status = Command::new("arm-none-eabi-objcopy")
+        .args(["-O", "binary"])
+        .arg(firmware_elf)
+        .arg(&tmp)
+        .status()
+        .context("running arm-none-eabi-objcopy (run `cargo xtask setup`)")?;
+    if !status.success() {
+        bail!("arm-none-eabi-objcopy failed on {}", firmware_elf.display());
+    }
+    let mut bytes = std::fs::read(&tmp)?;
+    let _ = std::fs::remove_file(&tmp);
+    if bytes.len() > IMAGE_SLOT_OFFSET {
+        bail!("firmware is {} bytes, more than the {IMAGE_SLOT_OFFSET}-byte code region", bytes.len());
+    }
+    bytes.resize(IMAGE_SLOT_OFFSET, 0);
+    if let Some(image) = image {
+        if image.len() > IMAGE_SLOT_BYTES {
+            bail!("selector image is {} bytes; the slot holds {IMAGE_SLOT_BYTES}", image.len());
+        }
+        bytes.extend_from_slice(image);
+    }
+    Ok(bytes)
+}
+
+fn rand_suffix() -> u64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.subsec_nanos() as u64).unwrap_or(0)
+}

@@ -1,0 +1,379 @@
+//! Hardware in the loop: the chunk-executor firmware on an emulated Cortex-M4F
+//! (QEMU mps2-an386), driven over its UART link.
+//!
+//! [`flash::build_flash_image`] lays out the binary one would flash (firmware
+//! at 0, the `.ksel` image at its slot); [`Mcu`] boots it and speaks the
+//! [`selector_core::link`] protocol, retransmitting on timeouts so that lost
+//! or corrupted frames (see [`FaultInjection`]) only cost time.
+
+pub mod flash;
+
+use std::io::{Read, Write};
+use std::path::{Path, PathBuf};
+use std::process::{Child, ChildStdin, Command, Stdio};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::mpsc::{self, Receiver, RecvTimeoutError};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use anyhow::{anyhow, bail, Context, Result};
+use selector_core::link::{
+    decode_frame, encode_frame, BootInfo, Counters, FrameReceiver, HostMessage, McuMessage, Received, ACTION_DIM,
+};
+use selector_core::Logits;
+
+/// Random link faults, applied independently in both directions.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct FaultInjection {
+    /// Probability that a frame is dropped whole.
+    pub drop_frame: f64,
+    /// Probability that a frame gets one random byte replaced.
+    pub corrupt_frame: f64,
+    /// Seed of the fault RNG.
+    pub seed: u64,
+}
+
+/// How to start QEMU.
+#[derive(Debug, Clone)]
+pub struct McuOptions {
+    /// Exact instruction counting (`-icount shift=0`): 1 instruction = 1 ns.
+    pub icount: bool,
+    /// Link faults to inject.
+    pub faults: FaultInjection,
+    /// How long to wait for a reply before retransmitting.
+    pub reply_timeout: Duration,
+    /// Retransmissions before giving up.
+    pub max_retries: u32,
+    /// Where the firmware's semihosting console goes.
+    pub console_log: Option<PathBuf>,
+}
+
+impl Default for McuOptions {
+    fn default() -> Self {
+        McuOptions {
+            icount: true,
+            faults: FaultInjection::default(),
+            reply_timeout: Duration::from_millis(500),
+            max_retries: 40,
+            console_log: None,
+        }
+    }
+}
+
+/// Host-side link statistics.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct HostLinkStats {
+    /// Frames received intact.
+    pub frames_ok: u64,
+    /// Frames received but failing COBS, CRC or decoding.
+    pub frames_bad: u64,
+    /// Frames the fault injector dropped or corrupted (both directions).
+    pub injected: u64,
+    /// Requests sent again after a timeout.
+    pub retransmissions: u64,
+}
+
+/// What the MCU answered to a chunk.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ChunkReply {
+    /// Candidate index.
+    pub index: u8,
+    /// k'.
+    pub k: u16,
+    /// Logits (empty in fallback).
+    pub logits: Logits,
+    /// SysTick ticks the selector took.
+    pub ticks: u32,
+    /// The first target.
+    pub target: Target,
+}
+
+/// One joint target the MCU streamed.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Target {
+    /// Chunk it came from.
+    pub seq: u32,
+    /// Index within the chunk.
+    pub index: u16,
+    /// Global step.
+    pub step: u32,
+    /// Joint targets.
+    pub q: [f32; ACTION_DIM],
+}
+
+/// What the MCU answered to a Tick or Late.
+#[derive(Debug, Clone, PartialEq)]
+pub enum StepReply {
+    /// The target for the next step.
+    Target(Target),
+    /// The chunk is used up: send chunk `seq`.
+    NeedChunk(u32),
+    /// No chunk and nothing buffered: the last target, held (Starved).
+    Starved(Target),
+}
+
+struct Fault {
+    cfg: FaultInjection,
+    state: u64,
+    injected: Arc<AtomicU64>,
+}
+
+impl Fault {
+    fn new(cfg: FaultInjection, salt: u64, injected: Arc<AtomicU64>) -> Self {
+        Fault { cfg, state: (cfg.seed ^ salt).wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1, injected }
+    }
+    fn uniform(&mut self) -> f64 {
+        self.state ^= self.state << 13;
+        self.state ^= self.state >> 7;
+        self.state ^= self.state << 17;
+        (self.state >> 11) as f64 / (1u64 << 53) as f64
+    }
+    /// Applies faults to one delimited frame; None means dropped.
+    fn apply(&mut self, mut frame: Vec<u8>) -> Option<Vec<u8>> {
+        if self.cfg.drop_frame > 0.0 && self.uniform() < self.cfg.drop_frame {
+            self.injected.fetch_add(1, Ordering::Relaxed);
+            return None;
+        }
+        if self.cfg.corrupt_frame > 0.0 && self.uniform() < self.cfg.corrupt_frame && frame.len() > 1 {
+            let at = (self.uniform() * (frame.len() - 1) as f64) as usize;
+            frame[at] = frame[at].wrapping_add(1 + (self.uniform() * 254.0) as u8);
+            self.injected.fetch_add(1, Ordering::Relaxed);
+        }
+        Some(frame)
+    }
+}
+
+/// A running firmware instance.
+pub struct Mcu {
+    child: Child,
+    stdin: ChildStdin,
+    replies: Receiver<McuMessage>,
+    stats: Arc<Mutex<HostLinkStats>>,
+    injected: Arc<AtomicU64>,
+    tx_fault: Fault,
+    options: McuOptions,
+    /// What the firmware reported at boot.
+    pub boot: BootInfo,
+    scratch: Vec<u8>,
+    frame: Vec<u8>,
+}
+
+/// Largest frame the host accepts from the MCU.
+const HOST_RX_BYTES: usize = 4096;
+
+impl Mcu {
+    /// Boots `flash_bin` (see [`flash::build_flash_image`]) and waits for its
+    /// Boot report and first NeedChunk.
+    pub fn spawn(flash_bin: &Path, options: McuOptions) -> Result<Self> {
+        if !flash_bin.exists() {
+            bail!("flash image {} not found", flash_bin.display());
+        }
+        let console = options.console_log.clone().unwrap_or_else(|| flash_bin.with_extension("console.log"));
+        let mut cmd = Command::new("qemu-system-arm");
+        cmd.args(["-machine", "mps2-an386", "-cpu", "cortex-m4", "-display", "none", "-monitor", "none"])
+            .args(["-chardev", "stdio,id=link,signal=off", "-serial", "chardev:link"])
+            .arg("-chardev")
+            .arg(format!("file,id=semi,path={}", console.display()))
+            .args(["-semihosting-config", "enable=on,target=native,chardev=semi"]);
+        if options.icount {
+            cmd.args(["-icount", "shift=0"]);
+        }
+        cmd.arg("-kernel").arg(flash_bin).stdin(Stdio::piped()).stdout(Stdio::piped()).stderr(Stdio::inherit());
+        let mut child = cmd.spawn().context("starting qemu-system-arm (run `cargo xtask setup`)")?;
+        let stdin = child.stdin.take().ok_or_else(|| anyhow!("no QEMU stdin"))?;
+        let mut stdout = child.stdout.take().ok_or_else(|| anyhow!("no QEMU stdout"))?;
+
+        let stats = Arc::new(Mutex::new(HostLinkStats::default()));
+        let injected = Arc::new(AtomicU64::new(0));
+        let (tx, replies) = mpsc::channel();
+        let reader_stats = Arc::clone(&stats);
+        let mut rx_fault = Fault::new(options.faults, 0x5eed, Arc::clone(&injected));
+        std::thread::spawn(move || {
+            let mut receiver = Box::new(FrameReceiver::<HOST_RX_BYTES>::new());
+            let mut buf = [0u8; 4096];
+            let mut current = Vec::new();
+            while let Ok(n) = stdout.read(&mut buf) {
+                if n == 0 {
+                    break;
+                }
+                for &byte in &buf[..n] {
+                    current.push(byte);
+                    if byte != 0 {
+                        continue;
+                    }
+                    // A whole frame: pass it through the fault injector, then decode.
+                    let Some(frame) = rx_fault.apply(std::mem::take(&mut current)) else { continue };
+                    for &b in &frame {
+                        match receiver.push(b) {
+                            Received::Pending => {}
+                            Received::Oversized => reader_stats.lock().map(|mut s| s.frames_bad += 1).unwrap_or(()),
+                            Received::Frame(len) => match decode_frame::<McuMessage>(receiver.frame(len)) {
+                                Ok(m) => {
+                                    if let Ok(mut s) = reader_stats.lock() {
+                                        s.frames_ok += 1;
+                                    }
+                                    if tx.send(m).is_err() {
+                                        return;
+                                    }
+                                }
+                                Err(_) => {
+                                    if let Ok(mut s) = reader_stats.lock() {
+                                        s.frames_bad += 1;
+                                    }
+                                }
+                            },
+                        }
+                    }
+                }
+            }
+        });
+
+        let tx_fault = Fault::new(options.faults, 0xfeed, Arc::clone(&injected));
+        let placeholder = BootInfo {
+            mode: selector_core::link::Mode::Fallback,
+            kind: 255,
+            dims: [0; 4],
+            image_error: 0,
+            chunk_len: 0,
+        };
+        let mut mcu = Mcu {
+            child,
+            stdin,
+            replies,
+            stats,
+            injected,
+            tx_fault,
+            options,
+            boot: placeholder,
+            scratch: vec![0; 1 << 16],
+            frame: vec![0; (1 << 16) + 1024],
+        };
+        mcu.boot = mcu.await_boot()?;
+        Ok(mcu)
+    }
+
+    fn await_boot(&mut self) -> Result<BootInfo> {
+        let mut boot = None;
+        let mut need = false;
+        let deadline = Instant::now() + Duration::from_secs(30);
+        while !(boot.is_some() && need) {
+            if Instant::now() > deadline {
+                bail!("the firmware did not report Boot and NeedChunk within 30 s");
+            }
+            match self.replies.recv_timeout(self.options.reply_timeout) {
+                Ok(McuMessage::Boot(info)) => boot = Some(info),
+                Ok(McuMessage::NeedChunk { seq: 0 }) => need = true,
+                Ok(_) => {}
+                Err(RecvTimeoutError::Timeout) => self.send(&HostMessage::Sync)?,
+                Err(RecvTimeoutError::Disconnected) => bail!("QEMU exited during boot"),
+            }
+        }
+        boot.ok_or_else(|| anyhow!("no Boot report"))
+    }
+
+    fn send(&mut self, message: &HostMessage<'_>) -> Result<()> {
+        let frame = encode_frame(message, &mut self.scratch, &mut self.frame)
+            .map_err(|e| anyhow!("encoding {message:?}: {e}"))?;
+        if let Some(frame) = self.tx_fault.apply(frame.to_vec()) {
+            self.stdin.write_all(&frame).context("writing to the MCU link")?;
+            self.stdin.flush()?;
+        }
+        Ok(())
+    }
+
+    /// Sends `request` until `pick` accepts a reply; retransmits on timeouts.
+    fn exchange<T>(&mut self, request: &HostMessage<'_>, mut pick: impl FnMut(McuMessage) -> Option<T>) -> Result<T> {
+        self.send(request)?;
+        let mut retries = 0;
+        loop {
+            match self.replies.recv_timeout(self.options.reply_timeout) {
+                Ok(m) => {
+                    if let Some(v) = pick(m) {
+                        return Ok(v);
+                    }
+                }
+                Err(RecvTimeoutError::Timeout) => {
+                    retries += 1;
+                    if retries > self.options.max_retries {
+                        bail!("no reply from the MCU after {retries} tries");
+                    }
+                    if let Ok(mut s) = self.stats.lock() {
+                        s.retransmissions += 1;
+                    }
+                    self.send(request)?;
+                }
+                Err(RecvTimeoutError::Disconnected) => bail!("QEMU exited"),
+            }
+        }
+    }
+
+    /// Sends chunk `seq` and returns the decision and first target.
+    /// `features` has D values, `actions` K x 14.
+    pub fn chunk(&mut self, seq: u32, features: &[f32], actions: &[[f32; ACTION_DIM]]) -> Result<ChunkReply> {
+        let features: Vec<u8> = features.iter().flat_map(|v| v.to_le_bytes()).collect();
+        let actions: Vec<u8> = actions.iter().flatten().flat_map(|v| v.to_le_bytes()).collect();
+        let request = HostMessage::Chunk { seq, features: &features, actions: &actions };
+        let mut decision: Option<(u8, u16, Logits, u32)> = None;
+        let reply = self.exchange(&request, |m| match m {
+            McuMessage::Decision { seq: s, index, k, logits, ticks } if s == seq => {
+                decision = Some((index, k, logits, ticks));
+                None
+            }
+            McuMessage::Target { seq: s, index, step, q } if s == seq && index == 0 => {
+                decision.clone().map(|(index, k, logits, ticks)| {
+                    Ok(ChunkReply { index, k, logits, ticks, target: Target { seq: s, index: 0, step, q } })
+                })
+            }
+            McuMessage::Rejected { seq: s, error } if s == seq => Some(Err(error)),
+            _ => None,
+        })?;
+        reply.map_err(|code| anyhow!("the MCU rejected chunk {seq}: {}", selector_core::Error::code_name(code)))
+    }
+
+    fn step_reply(&mut self, request: HostMessage<'_>, after: u32) -> Result<StepReply> {
+        let next = after.wrapping_add(1);
+        let is_tick = matches!(request, HostMessage::Tick { .. });
+        self.exchange(&request, |m| match m {
+            McuMessage::Target { seq, index, step, q } if step == next => {
+                Some(StepReply::Target(Target { seq, index, step, q }))
+            }
+            McuMessage::Starved { seq, index, step, q } if step == next => {
+                Some(StepReply::Starved(Target { seq, index, step, q }))
+            }
+            McuMessage::NeedChunk { seq } if is_tick => Some(StepReply::NeedChunk(seq)),
+            _ => None,
+        })
+    }
+
+    /// Reports that target `step` was executed; returns the next target or NeedChunk.
+    pub fn tick(&mut self, step: u32) -> Result<StepReply> {
+        self.step_reply(HostMessage::Tick { step }, step)
+    }
+
+    /// Reports that no chunk will arrive in time for the step after `step`.
+    pub fn late(&mut self, step: u32) -> Result<StepReply> {
+        self.step_reply(HostMessage::Late { step }, step)
+    }
+
+    /// The firmware's counters.
+    pub fn report(&mut self) -> Result<Counters> {
+        self.exchange(&HostMessage::Report, |m| match m {
+            McuMessage::Report(c) => Some(c),
+            _ => None,
+        })
+    }
+
+    /// Host-side link statistics.
+    pub fn link_stats(&self) -> HostLinkStats {
+        let mut s = self.stats.lock().map(|s| *s).unwrap_or_default();
+        s.injected = self.injected.load(Ordering::Relaxed);
+        s
+    }
+}
+
+impl Drop for Mcu {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}

@@ -1,0 +1,277 @@
+//! The host <-> MCU serial protocol of the chunk executor.
+//!
+//! Every frame is `COBS(postcard(message) ++ crc32_le) ++ 0x00`. A frame that
+//! fails COBS, fails its CRC, overflows the receiver, or does not decode as a
+//! message is dropped and counted by the receiver; the protocol recovers by
+//! retransmission (host side) and idempotent replies (MCU side):
+//!
+//! ```text
+//! MCU  -> host  Boot { .. }                      once, after validating the image
+//! MCU  -> host  NeedChunk { seq }                 ask for chunk `seq`
+//! host -> MCU   Chunk { seq, features, actions }  answered by Decision + Target(step 0);
+//!                                                 a repeated seq is answered again
+//! host -> MCU   Tick { step }                     physics advanced past target `step`;
+//!                                                 answered by the next Target, or
+//!                                                 NeedChunk after the k'-th
+//! MCU  -> host  Starved { .. }                    answers Late when no action is left:
+//!                                                 the last target is held
+//! host -> MCU   Late { step }                     the next step's deadline passed with no
+//!                                                 chunk: answered by a buffered Target
+//! host -> MCU   Sync                              answered by the last reply again
+//! host -> MCU   Report                            answered by Report { counters }
+//!
+//! A request equal to the previous one (a retransmission) is answered with the
+//! previous reply and not processed twice.
+//! ```
+//!
+//! Float arrays travel as little-endian bytes, borrowed from the frame, so a
+//! receiver never needs an allocator or a second copy.
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::Error;
+use crate::image::CRC;
+use crate::Logits;
+
+/// Joints of the bimanual ALOHA action (2 x (6 joints + gripper)).
+pub const ACTION_DIM: usize = 14;
+
+/// Byte that ends every frame.
+pub const DELIMITER: u8 = 0;
+
+/// Why the firmware is, or is not, running the selector.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Mode {
+    /// A valid image is loaded: k' comes from the selector.
+    Adaptive,
+    /// No valid image: every chunk runs to its full length, like vanilla ACT.
+    Fallback,
+}
+
+/// What the firmware found in its image slot at boot.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct BootInfo {
+    /// Adaptive or fallback.
+    pub mode: Mode,
+    /// Image kind byte (0 f32, 1 q8), or 255 without a valid image.
+    pub kind: u8,
+    /// D, H, C and K of the image (zeros in fallback).
+    pub dims: [u32; 4],
+    /// In fallback: [`Error::code`] of the decode error; 0 otherwise.
+    pub image_error: u16,
+    /// K used for execution (the image's, or the firmware default in fallback).
+    pub chunk_len: u16,
+}
+
+/// The firmware's counters.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct Counters {
+    /// Frames received intact.
+    pub frames_ok: u32,
+    /// Frames dropped for bad COBS.
+    pub bad_cobs: u32,
+    /// Frames dropped for a bad CRC.
+    pub bad_crc: u32,
+    /// Frames dropped for overflowing the receive buffer.
+    pub oversized: u32,
+    /// Frames that passed CRC but are not a known message (or have bad lengths).
+    pub unknown: u32,
+    /// Ticks answered with a held target because no actions were left.
+    pub starved: u32,
+    /// Decisions made.
+    pub decisions: u32,
+    /// SysTick ticks (25 MHz) spent in the selector, summed over decisions.
+    pub select_ticks: u64,
+    /// Deepest stack use seen, in bytes (painted-stack high-water mark).
+    pub stack_high_water: u32,
+}
+
+/// Host -> MCU.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum HostMessage<'a> {
+    /// A new chunk: `features` is D little-endian f32, `actions` K x 14.
+    Chunk {
+        /// Chunk number, as asked for by NeedChunk.
+        seq: u32,
+        /// Selector features, LE f32 bytes.
+        #[serde(borrow)]
+        features: &'a [u8],
+        /// Action chunk, row-major K x 14 LE f32 bytes.
+        #[serde(borrow)]
+        actions: &'a [u8],
+    },
+    /// The physics advanced past the target with this global step number.
+    Tick {
+        /// Global step of the target that was executed.
+        step: u32,
+    },
+    /// The deadline for the step after `step` passed without a chunk: the MCU
+    /// answers with a buffered action beyond k' or, when none is left, the held
+    /// last target and Starved.
+    Late {
+        /// Global step of the last executed target.
+        step: u32,
+    },
+    /// "Send your last reply again" (the host's recovery at start-up).
+    Sync,
+    /// Asks for the counters.
+    Report,
+}
+
+/// MCU -> host.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum McuMessage {
+    /// Sent once at boot.
+    Boot(BootInfo),
+    /// Asks for chunk `seq`.
+    NeedChunk {
+        /// The chunk wanted.
+        seq: u32,
+    },
+    /// The selector's choice for chunk `seq`.
+    Decision {
+        /// Chunk number.
+        seq: u32,
+        /// Candidate index (0 in fallback).
+        index: u8,
+        /// Actions that will be executed.
+        k: u16,
+        /// Logits (empty in fallback).
+        logits: Logits,
+        /// SysTick ticks the selector took.
+        ticks: u32,
+    },
+    /// The joint target for one control step.
+    Target {
+        /// Chunk the target comes from.
+        seq: u32,
+        /// Index of the action within its chunk.
+        index: u16,
+        /// Global step number, echoed by the Tick that follows.
+        step: u32,
+        /// The target.
+        q: [f32; ACTION_DIM],
+    },
+    /// Answer to Late with no buffered action left: hold the last target.
+    Starved {
+        /// Chunk the held target came from.
+        seq: u32,
+        /// Its index in that chunk.
+        index: u16,
+        /// Global step it is held for.
+        step: u32,
+        /// The held target.
+        q: [f32; ACTION_DIM],
+    },
+    /// The counters.
+    Report(Counters),
+    /// A Chunk whose arrays had the wrong lengths or non-finite values.
+    Rejected {
+        /// Chunk number.
+        seq: u32,
+        /// [`Error::code`].
+        error: u16,
+    },
+}
+
+/// Encodes `message` as a delimited frame into `out`, using `scratch` for the
+/// unframed bytes. Returns the frame.
+pub fn encode_frame<'o, T: Serialize>(message: &T, scratch: &mut [u8], out: &'o mut [u8]) -> Result<&'o [u8], Error> {
+    let used = postcard::to_slice(message, scratch).map_err(|_| Error::FrameTooLarge)?.len();
+    if used + 4 > scratch.len() {
+        return Err(Error::FrameTooLarge);
+    }
+    let crc = CRC.checksum(&scratch[..used]);
+    scratch[used..used + 4].copy_from_slice(&crc.to_le_bytes());
+    let n = cobs::try_encode(&scratch[..used + 4], out).map_err(|_| Error::FrameTooLarge)?;
+    if n >= out.len() {
+        return Err(Error::FrameTooLarge);
+    }
+    out[n] = DELIMITER;
+    Ok(&out[..n + 1])
+}
+
+/// Decodes one frame's bytes (without the delimiter), in place.
+pub fn decode_frame<'b, T: Deserialize<'b>>(frame: &'b mut [u8]) -> Result<T, Error> {
+    let n = cobs::decode_in_place(frame).map_err(|_| Error::FrameCobs)?;
+    if n < 4 {
+        return Err(Error::FrameCobs);
+    }
+    let (body, crc) = frame[..n].split_at(n - 4);
+    let stored = u32::from_le_bytes([crc[0], crc[1], crc[2], crc[3]]);
+    if CRC.checksum(body) != stored {
+        return Err(Error::FrameCrc);
+    }
+    postcard::from_bytes(body).map_err(|_| Error::FrameUnknown)
+}
+
+/// Reads little-endian f32 values from `bytes` into `out`; `bytes` must hold
+/// exactly `out.len()` of them.
+pub fn read_f32s(bytes: &[u8], out: &mut [f32]) -> Result<(), Error> {
+    if bytes.len() != out.len() * 4 {
+        return Err(Error::InputLength { expected: out.len(), found: bytes.len() / 4 });
+    }
+    for (v, b) in out.iter_mut().zip(bytes.chunks_exact(4)) {
+        *v = f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
+    }
+    Ok(())
+}
+
+/// Splits a byte stream into frames: feed bytes, get each complete frame.
+/// Overlong frames are discarded up to the next delimiter and counted.
+pub struct FrameReceiver<const N: usize> {
+    buf: [u8; N],
+    len: usize,
+    overflowed: bool,
+}
+
+/// What one received byte completed.
+#[derive(Debug, PartialEq, Eq)]
+pub enum Received {
+    /// Nothing yet.
+    Pending,
+    /// A frame of this many bytes is in [`FrameReceiver::frame`].
+    Frame(usize),
+    /// A frame overflowed the buffer and was dropped.
+    Oversized,
+}
+
+impl<const N: usize> FrameReceiver<N> {
+    /// An empty receiver.
+    pub const fn new() -> Self {
+        FrameReceiver { buf: [0; N], len: 0, overflowed: false }
+    }
+
+    /// Feeds one byte.
+    pub fn push(&mut self, byte: u8) -> Received {
+        if byte == DELIMITER {
+            let len = core::mem::replace(&mut self.len, 0);
+            if core::mem::replace(&mut self.overflowed, false) {
+                return Received::Oversized;
+            }
+            return if len == 0 { Received::Pending } else { Received::Frame(len) };
+        }
+        if self.overflowed {
+            return Received::Pending;
+        }
+        if self.len == N {
+            self.overflowed = true;
+            self.len = 0;
+            return Received::Pending;
+        }
+        self.buf[self.len] = byte;
+        self.len += 1;
+        Received::Pending
+    }
+
+    /// The last complete frame's bytes (valid until the next push).
+    pub fn frame(&mut self, len: usize) -> &mut [u8] {
+        &mut self.buf[..len.min(N)]
+    }
+}
+
+impl<const N: usize> Default for FrameReceiver<N> {
+    fn default() -> Self {
+        Self::new()
+    }
+}
