@@ -175,7 +175,9 @@ impl Executor {
             _ => false,
         };
         if handled {
-            self.last_request = request;
+            // A rejected chunk may be sent again, corrected, under the same seq.
+            let rejected = matches!(self.reply.first(), Some(McuMessage::Rejected { .. }));
+            self.last_request = if rejected { Request::None } else { request };
             self.resend(link);
         }
     }

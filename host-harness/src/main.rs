@@ -13,6 +13,8 @@ use clap::{Args, Parser, Subcommand};
 use host_harness::sim::{self, image, CameraRenderer, RenderOptions, Scene};
 use host_harness::torch_check;
 
+mod cli;
+
 /// Host harness of the adaptive action-chunk selector (ALOHA MuJoCo + ACT).
 #[derive(Debug, Parser)]
 #[command(version, about)]
@@ -26,8 +28,10 @@ struct Cli {
 enum Command {
     /// Check MuJoCo (load, step, offscreen render) and libtorch (train, safetensors).
     Smoke(SmokeArgs),
-    /// Render one camera of a scene to a PNG file.
+    /// Render one camera of a scene (`--scene`) or of a task's reset state (`--task`, `--seed`) to a PNG file.
     Render(RenderArgs),
+    /// Run scripted (or human-proxy) demonstrations and write their success rates.
+    ScriptedEval(cli::ScriptedEvalArgs),
 }
 
 /// Options of `smoke`.
@@ -83,6 +87,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Smoke(args) => smoke(&args),
         Command::Render(args) => render(&args),
+        Command::ScriptedEval(args) => cli::scripted_eval(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,4 +1,2 @@
-//! Helpers for the cross-crate tests: building the Cortex-M4F firmware with
-//! Debian's toolchain and running it under QEMU.
-
-pub mod firmware;
+//! Cross-crate tests: host vs no_std core, host vs the QEMU firmware. The
+//! drivers they use live in `host_harness::hil`.

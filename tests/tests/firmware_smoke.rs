@@ -3,7 +3,7 @@
 
 use std::time::Duration;
 
-use cross_tests::firmware::{build, run_qemu};
+use host_harness::hil::firmware::{build, run_qemu};
 use selector_core::reward::{paper_reward, ChunkOutcome, RewardConfig};
 
 fn host_reward_bits() -> u32 {

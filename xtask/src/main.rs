@@ -13,7 +13,7 @@ mod setup;
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 
@@ -146,15 +146,19 @@ fn fuzz(_root: &Path, seconds: f64) -> Result<()> {
     Ok(())
 }
 
-fn firmware_smoke() -> Result<String> {
-    let elf = cross_tests::firmware::build("smoke").map_err(anyhow::Error::msg)?;
-    let run = cross_tests::firmware::run_qemu(&elf, &[], Duration::from_secs(60)).map_err(anyhow::Error::msg)?;
-    print!("{}", run.stdout);
-    if run.code != Some(0) {
-        bail!("firmware exited with {:?}:\n{}{}", run.code, run.stdout, run.stderr);
+/// Runs the host-harness `mcu` tool (firmware build, QEMU, reports).
+fn mcu_tool(args: &[&str]) -> Result<()> {
+    let mut cmd = cargo();
+    cmd.args(["run", "--quiet", "--release", "-p", "host-harness", "--bin", "mcu", "--"]).args(args);
+    let status = cmd.status().context("running host-harness mcu")?;
+    if !status.success() {
+        bail!("`mcu {}` failed ({status})", args.join(" "));
     }
-    println!("firmware: {} booted on qemu mps2-an386 and exited cleanly", elf.display());
-    Ok(run.stdout)
+    Ok(())
+}
+
+fn firmware_smoke() -> Result<()> {
+    mcu_tool(&["smoke"])
 }
 
 fn run(root: &Path) -> Result<()> {

@@ -6,7 +6,11 @@
 //! [`selector_core::link`] protocol, retransmitting on timeouts so that lost
 //! or corrupted frames (see [`FaultInjection`]) only cost time.
 
+pub mod checks;
+pub mod firmware;
 pub mod flash;
+pub mod random_images;
+pub mod report;
 
 use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
@@ -67,8 +71,14 @@ pub struct HostLinkStats {
     pub frames_ok: u64,
     /// Frames received but failing COBS, CRC or decoding.
     pub frames_bad: u64,
-    /// Frames the fault injector dropped or corrupted (both directions).
-    pub injected: u64,
+    /// Host -> MCU frames the fault injector dropped.
+    pub tx_dropped: u64,
+    /// Host -> MCU frames the fault injector corrupted.
+    pub tx_corrupted: u64,
+    /// MCU -> host frames the fault injector dropped.
+    pub rx_dropped: u64,
+    /// MCU -> host frames the fault injector corrupted.
+    pub rx_corrupted: u64,
     /// Requests sent again after a timeout.
     pub retransmissions: u64,
 }
@@ -115,12 +125,14 @@ pub enum StepReply {
 struct Fault {
     cfg: FaultInjection,
     state: u64,
-    injected: Arc<AtomicU64>,
+    dropped: Arc<AtomicU64>,
+    corrupted: Arc<AtomicU64>,
 }
 
 impl Fault {
-    fn new(cfg: FaultInjection, salt: u64, injected: Arc<AtomicU64>) -> Self {
-        Fault { cfg, state: (cfg.seed ^ salt).wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1, injected }
+    fn new(cfg: FaultInjection, salt: u64) -> Self {
+        let state = (cfg.seed ^ salt).wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1;
+        Fault { cfg, state, dropped: Arc::default(), corrupted: Arc::default() }
     }
     fn uniform(&mut self) -> f64 {
         self.state ^= self.state << 13;
@@ -131,13 +143,13 @@ impl Fault {
     /// Applies faults to one delimited frame; None means dropped.
     fn apply(&mut self, mut frame: Vec<u8>) -> Option<Vec<u8>> {
         if self.cfg.drop_frame > 0.0 && self.uniform() < self.cfg.drop_frame {
-            self.injected.fetch_add(1, Ordering::Relaxed);
+            self.dropped.fetch_add(1, Ordering::Relaxed);
             return None;
         }
         if self.cfg.corrupt_frame > 0.0 && self.uniform() < self.cfg.corrupt_frame && frame.len() > 1 {
             let at = (self.uniform() * (frame.len() - 1) as f64) as usize;
             frame[at] = frame[at].wrapping_add(1 + (self.uniform() * 254.0) as u8);
-            self.injected.fetch_add(1, Ordering::Relaxed);
+            self.corrupted.fetch_add(1, Ordering::Relaxed);
         }
         Some(frame)
     }
@@ -149,7 +161,7 @@ pub struct Mcu {
     stdin: ChildStdin,
     replies: Receiver<McuMessage>,
     stats: Arc<Mutex<HostLinkStats>>,
-    injected: Arc<AtomicU64>,
+    rx_faults: (Arc<AtomicU64>, Arc<AtomicU64>),
     tx_fault: Fault,
     options: McuOptions,
     /// What the firmware reported at boot.
@@ -184,10 +196,10 @@ impl Mcu {
         let mut stdout = child.stdout.take().ok_or_else(|| anyhow!("no QEMU stdout"))?;
 
         let stats = Arc::new(Mutex::new(HostLinkStats::default()));
-        let injected = Arc::new(AtomicU64::new(0));
         let (tx, replies) = mpsc::channel();
         let reader_stats = Arc::clone(&stats);
-        let mut rx_fault = Fault::new(options.faults, 0x5eed, Arc::clone(&injected));
+        let mut rx_fault = Fault::new(options.faults, 0x5eed);
+        let rx_faults = (Arc::clone(&rx_fault.dropped), Arc::clone(&rx_fault.corrupted));
         std::thread::spawn(move || {
             let mut receiver = Box::new(FrameReceiver::<HOST_RX_BYTES>::new());
             let mut buf = [0u8; 4096];
@@ -228,7 +240,7 @@ impl Mcu {
             }
         });
 
-        let tx_fault = Fault::new(options.faults, 0xfeed, Arc::clone(&injected));
+        let tx_fault = Fault::new(options.faults, 0xfeed);
         let placeholder = BootInfo {
             mode: selector_core::link::Mode::Fallback,
             kind: 255,
@@ -241,7 +253,7 @@ impl Mcu {
             stdin,
             replies,
             stats,
-            injected,
+            rx_faults,
             tx_fault,
             options,
             boot: placeholder,
@@ -366,7 +378,10 @@ impl Mcu {
     /// Host-side link statistics.
     pub fn link_stats(&self) -> HostLinkStats {
         let mut s = self.stats.lock().map(|s| *s).unwrap_or_default();
-        s.injected = self.injected.load(Ordering::Relaxed);
+        s.tx_dropped = self.tx_fault.dropped.load(Ordering::Relaxed);
+        s.tx_corrupted = self.tx_fault.corrupted.load(Ordering::Relaxed);
+        s.rx_dropped = self.rx_faults.0.load(Ordering::Relaxed);
+        s.rx_corrupted = self.rx_faults.1.load(Ordering::Relaxed);
         s
     }
 }

@@ -11,7 +11,11 @@
 //! The full task simulation (action application, observations, rewards) is
 //! built on top of [`Scene`] and [`CameraRenderer`].
 
+pub mod ee;
+pub mod env;
 pub mod image;
+pub mod reward;
+pub mod task;
 
 use std::path::{Path, PathBuf};
 
@@ -104,12 +108,33 @@ impl Scene {
     /// Fails when MuJoCo cannot load or compile the file.
     pub fn from_path(path: &Path) -> Result<Self> {
         let model = MjModel::from_xml(path).with_context(|| format!("MuJoCo could not load {}", path.display()))?;
-        let castshadow_in_file = model.light_castshadow().to_vec();
-        let mut scene = Self { data: MjData::new(Box::new(model)), path: path.to_path_buf(), castshadow_in_file };
+        let mut scene = Self::from_model(model, path);
         if scene.model().ffi().nkey > 0 {
             scene.reset_to_keyframe(0)?;
         }
         Ok(scene)
+    }
+
+    /// Wraps an already compiled `model` (e.g. one whose parameters were
+    /// changed after loading) that came from `path`, in its default state.
+    pub fn from_model(model: MjModel, path: &Path) -> Self {
+        let castshadow_in_file = model.light_castshadow().to_vec();
+        let mut data = MjData::new(Box::new(model));
+        data.forward();
+        Self { data, path: path.to_path_buf(), castshadow_in_file }
+    }
+
+    /// Advances one control step of `substeps` physics steps the way
+    /// dm_control does: each step integrates (`mj_step2`) and then updates
+    /// positions and contacts (`mj_step1`), so contacts and body poses match
+    /// the state reached. Requires the position stage to be current on entry
+    /// (true after [`Scene::from_model`], a reset followed by `forward`, or a
+    /// previous call).
+    pub fn step_control(&mut self, substeps: usize) {
+        for _ in 0..substeps {
+            self.data.step2();
+            self.data.step1();
+        }
     }
 
     /// The file this scene was loaded from.

@@ -1,0 +1,87 @@
+//! `mcu`: the Cortex-M4F firmware tools.
+//!
+//! * `mcu smoke`: build the firmware and boot its smoke image under QEMU.
+//! * `mcu flash-image --weights FILE.ksel --out FILE.bin`: the binary one would
+//!   flash, firmware at 0 and the image at its slot (omit `--weights` for an
+//!   empty slot, which boots in fallback mode).
+//! * `mcu report [--out results/firmware.json]`: bit-exactness, memory and
+//!   instruction counts (see `host_harness::hil::report`).
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::{bail, Context, Result};
+use clap::{Parser, Subcommand};
+use host_harness::hil::{firmware, flash};
+
+#[derive(Parser)]
+#[command(name = "mcu", about = "Cortex-M4F firmware tools (QEMU mps2-an386)")]
+struct Cli {
+    #[command(subcommand)]
+    command: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Build the firmware and boot its smoke image under QEMU.
+    Smoke,
+    /// Write the flashable binary: firmware at 0, selector image at its slot.
+    FlashImage {
+        /// The `.ksel` selector image (omit for an empty slot).
+        #[arg(long)]
+        weights: Option<PathBuf>,
+        /// Output binary.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Measure the firmware and write the report JSON and README table.
+    Report {
+        /// Where the JSON goes.
+        #[arg(long, default_value = "results/firmware.json")]
+        out: PathBuf,
+        /// Feature vectors per bit-exactness check.
+        #[arg(long, default_value_t = 1000)]
+        vectors: usize,
+    },
+}
+
+fn main() {
+    if let Err(e) = run(Cli::parse()) {
+        eprintln!("mcu: error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Cmd::Smoke => {
+            let elf = firmware::build("smoke").map_err(anyhow::Error::msg)?;
+            let run = firmware::run_qemu(&elf, &[], Duration::from_secs(60)).map_err(anyhow::Error::msg)?;
+            print!("{}", run.stdout);
+            if run.code != Some(0) {
+                bail!("firmware exited with {:?}: {}{}", run.code, run.stdout, run.stderr);
+            }
+            println!("mcu: {} booted on qemu mps2-an386 and exited cleanly", elf.display());
+            Ok(())
+        }
+        Cmd::FlashImage { weights, out } => {
+            let image = match &weights {
+                Some(path) => Some(std::fs::read(path).with_context(|| format!("reading {}", path.display()))?),
+                None => None,
+            };
+            if let Some(bytes) = &image {
+                let aligned = selector_core::encode::AlignedImage::from_bytes(bytes);
+                selector_core::image::decode(aligned.as_bytes(), usize::MAX, usize::MAX)
+                    .map_err(|e| anyhow::anyhow!("{} is not a valid selector image: {e}", weights.as_ref().map(|p| p.display().to_string()).unwrap_or_default()))?;
+            }
+            let elf = firmware::build("firmware-sim").map_err(anyhow::Error::msg)?;
+            let bytes = flash::build_flash_image(&elf, image.as_deref())?;
+            let tmp = out.with_extension("bin.tmp");
+            std::fs::write(&tmp, &bytes)?;
+            std::fs::rename(&tmp, &out)?;
+            println!("mcu: wrote {} ({} bytes; image at {:#x})", out.display(), bytes.len(), flash::IMAGE_SLOT_OFFSET);
+            Ok(())
+        }
+        Cmd::Report { out, vectors } => host_harness::hil::report::write(&out, vectors),
+    }
+}

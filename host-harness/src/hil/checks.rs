@@ -1,0 +1,89 @@
+//! Host-vs-firmware checks shared by the tests and `cargo xtask fw-report`.
+
+use std::path::PathBuf;
+
+use anyhow::{bail, Result};
+use super::{firmware, flash::build_flash_image, Mcu, McuOptions, StepReply};
+use selector_core::link::ACTION_DIM;
+use selector_core::{Kind, Model, Scratch};
+
+use super::random_images::{encode, features, random_params, Rng};
+
+/// A flash binary on disk: firmware plus an optional image.
+pub fn write_flash(image: Option<&[u8]>, name: &str) -> Result<PathBuf> {
+    let elf = firmware::build("firmware-sim").map_err(anyhow::Error::msg)?;
+    let bytes = build_flash_image(&elf, image)?;
+    let dir = std::env::temp_dir().join(format!("ksel-hil-{}", std::process::id()));
+    std::fs::create_dir_all(&dir)?;
+    let path = dir.join(format!("{name}.bin"));
+    std::fs::write(&path, bytes)?;
+    Ok(path)
+}
+
+/// Result of a bit-exactness run.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct BitExact {
+    /// Feature vectors compared.
+    pub vectors: usize,
+    /// Vectors whose logits differed in any bit.
+    pub mismatches: usize,
+    /// Vectors whose greedy k' differed.
+    pub decision_mismatches: usize,
+    /// Mean SysTick ticks per decision on the MCU.
+    pub mean_ticks: f64,
+    /// Multiply-accumulates per decision.
+    pub macs: usize,
+    /// Image bytes.
+    pub image_bytes: usize,
+    /// The firmware's stack high-water mark after the run, in bytes.
+    pub stack_high_water: u32,
+}
+
+/// Candidate lengths for bit-exactness runs, with K = 6: each vector then
+/// costs a short chunk and at most 6 ticks on the link. Logits do not depend
+/// on the candidate values or K.
+pub const SHORT_CANDIDATES: [u16; 6] = [1, 2, 3, 4, 5, 6];
+
+/// Sends `n` random feature vectors through the firmware and the host core and
+/// compares every logit bit for bit.
+pub fn bit_exact(kind: Kind, d: usize, h: usize, n: usize, seed: u64) -> Result<BitExact> {
+    let mut rng = Rng(seed | 1);
+    let chunk_len = 6u16;
+    let params = random_params(&mut rng, d, h, &SHORT_CANDIDATES, chunk_len);
+    let calibration = features(&mut rng, &params, 128);
+    let image = encode(&params, kind, &calibration);
+    let host = Model::<1536, 512>::decode(image.as_bytes())?;
+    let mut scratch = Box::new(Scratch::<1536, 512>::new());
+    let flash = write_flash(Some(image.as_bytes()), &format!("bitexact-{kind:?}-{d}x{h}"))?;
+    let mut mcu = Mcu::spawn(&flash, McuOptions::default())?;
+    if mcu.boot.mode != selector_core::link::Mode::Adaptive {
+        bail!("firmware refused the image: {:?}", mcu.boot);
+    }
+    let actions = vec![[0.25f32; ACTION_DIM]; chunk_len as usize];
+    let mut out = BitExact { macs: host.header().macs(), image_bytes: image.as_bytes().len(), ..Default::default() };
+    let mut ticks = 0u64;
+    for (seq, x) in features(&mut rng, &params, n).iter().enumerate() {
+        let want = host.select(x, &mut scratch)?;
+        let got = mcu.chunk(seq as u32, x, &actions)?;
+        out.vectors += 1;
+        ticks += got.ticks as u64;
+        let same = got.logits.len() == want.logits.len() && got.logits.iter().zip(&want.logits).all(|(a, b)| a.to_bits() == b.to_bits());
+        if !same {
+            out.mismatches += 1;
+        }
+        if got.k != want.k {
+            out.decision_mismatches += 1;
+        }
+        let mut step = got.target.step;
+        loop {
+            match mcu.tick(step)? {
+                StepReply::Target(t) => step = t.step,
+                StepReply::NeedChunk(next) if next == seq as u32 + 1 => break,
+                other => bail!("unexpected reply {other:?}"),
+            }
+        }
+    }
+    out.stack_high_water = mcu.report()?.stack_high_water;
+    out.mean_ticks = ticks as f64 / out.vectors.max(1) as f64;
+    Ok(out)
+}

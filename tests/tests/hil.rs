@@ -1,0 +1,168 @@
+//! Host vs firmware: the same selector-core on x86_64 and on an emulated
+//! Cortex-M4F (QEMU mps2-an386) gives bit-identical logits; the executor
+//! survives a faulty link; a corrupted image boots in fallback.
+
+use std::collections::HashMap;
+
+use host_harness::hil::checks::{bit_exact, write_flash};
+use host_harness::hil::random_images::{encode, features, random_params, Rng};
+use host_harness::hil::{FaultInjection, Mcu, McuOptions, StepReply, Target};
+use selector_core::link::{Mode, ACTION_DIM};
+use selector_core::{Error, Kind, PAPER_CANDIDATES};
+
+/// CPU-preset-sized selector: d_model 256 -> D = 768, H = 256.
+const CPU_D: usize = 768;
+const CPU_H: usize = 256;
+
+#[test]
+fn f32_logits_are_bit_exact_on_the_mcu() {
+    let r = bit_exact(Kind::F32, CPU_D, CPU_H, 1000, 0xf32).unwrap();
+    println!("f32 {CPU_D}x{CPU_H}: {r:?}, {:.2} instructions/MAC", r.mean_ticks * 40.0 / r.macs as f64);
+    assert_eq!(r.vectors, 1000);
+    assert_eq!(r.mismatches, 0);
+    assert_eq!(r.decision_mismatches, 0);
+}
+
+#[test]
+fn q8_logits_are_bit_exact_on_the_mcu() {
+    let r = bit_exact(Kind::Q8, CPU_D, CPU_H, 1000, 0x98).unwrap();
+    println!("q8 {CPU_D}x{CPU_H}: {r:?}, {:.2} instructions/MAC", r.mean_ticks * 40.0 / r.macs as f64);
+    assert_eq!(r.vectors, 1000);
+    assert_eq!(r.mismatches, 0);
+    assert_eq!(r.decision_mismatches, 0);
+}
+
+fn random_chunk(rng: &mut Rng, k: usize) -> Vec<[f32; ACTION_DIM]> {
+    (0..k).map(|_| std::array::from_fn(|_| rng.normal())).collect()
+}
+
+fn same_bits(a: &[f32; ACTION_DIM], b: &[f32; ACTION_DIM]) -> bool {
+    a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits())
+}
+
+/// Checks that `t` is action `t.index` of chunk `t.seq` as sent.
+fn assert_from_sent_chunk(t: &Target, sent: &HashMap<u32, Vec<[f32; ACTION_DIM]>>) {
+    let chunk = sent.get(&t.seq).unwrap_or_else(|| panic!("target from chunk {} that was never sent", t.seq));
+    let action = chunk.get(t.index as usize).unwrap_or_else(|| panic!("target index {} beyond chunk", t.index));
+    assert!(same_bits(&t.q, action), "target {t:?} is not action {} of chunk {}", t.index, t.seq);
+}
+
+#[test]
+fn executor_survives_a_faulty_link() {
+    let mut rng = Rng(77);
+    let params = random_params(&mut rng, CPU_D, CPU_H, &PAPER_CANDIDATES, 100);
+    let cal = features(&mut rng, &params, 64);
+    let image = encode(&params, Kind::Q8, &cal);
+    let flash = write_flash(Some(image.as_bytes()), "faults").unwrap();
+    let faults = FaultInjection { drop_frame: 0.01, corrupt_frame: 0.01, seed: 9 };
+    let options = McuOptions { faults, reply_timeout: std::time::Duration::from_millis(150), ..McuOptions::default() };
+    let mut mcu = Mcu::spawn(&flash, options).unwrap();
+    assert_eq!(mcu.boot.mode, Mode::Adaptive);
+
+    let mut sent: HashMap<u32, Vec<[f32; ACTION_DIM]>> = HashMap::new();
+    let (mut seq, mut targets, mut starved, mut late) = (0u32, 0usize, 0usize, 0usize);
+    let chunks = 40;
+    let mut feats = features(&mut rng, &params, chunks).into_iter();
+    while seq < chunks as u32 {
+        let actions = random_chunk(&mut rng, 100);
+        sent.insert(seq, actions.clone());
+        let reply = mcu.chunk(seq, &feats.next().unwrap(), &actions).unwrap();
+        assert_from_sent_chunk(&reply.target, &sent);
+        let mut step = reply.target.step;
+        targets += 1;
+        loop {
+            match mcu.tick(step).unwrap() {
+                StepReply::Target(t) => {
+                    assert_eq!(t.seq, seq);
+                    assert!((t.index as u16) < reply.k, "executed past k'");
+                    assert_from_sent_chunk(&t, &sent);
+                    step = t.step;
+                    targets += 1;
+                }
+                StepReply::NeedChunk(next) => {
+                    assert_eq!(next, seq + 1);
+                    // Every fifth chunk is late: the MCU keeps executing the
+                    // buffered actions past k', and starves once they run out.
+                    if seq % 5 == 4 {
+                        loop {
+                            late += 1;
+                            match mcu.late(step).unwrap() {
+                                StepReply::Target(t) => {
+                                    assert_from_sent_chunk(&t, &sent);
+                                    assert!(t.index >= reply.k, "a buffered action must come after k'");
+                                    step = t.step;
+                                }
+                                StepReply::Starved(t) => {
+                                    assert_from_sent_chunk(&t, &sent);
+                                    assert_eq!(t.index, 99, "the held target is the chunk's last action");
+                                    starved += 1;
+                                    step = t.step;
+                                    break;
+                                }
+                                StepReply::NeedChunk(_) => panic!("Late is never answered with NeedChunk"),
+                            }
+                        }
+                        // The MCU is still waiting for the same chunk.
+                        assert_eq!(mcu.tick(step).unwrap(), StepReply::NeedChunk(seq + 1));
+                    }
+                    break;
+                }
+                StepReply::Starved(_) => panic!("Tick is never answered with Starved"),
+            }
+        }
+        seq += 1;
+    }
+    let counters = mcu.report().unwrap();
+    let link = mcu.link_stats();
+    println!("{targets} targets, {late} late steps, {starved} starved; MCU counters {counters:?}; host link {link:?}");
+    assert!(link.tx_dropped + link.tx_corrupted + link.rx_dropped + link.rx_corrupted > 0, "no faults were injected");
+    let mcu_bad = (counters.bad_cobs + counters.bad_crc + counters.oversized + counters.unknown) as u64;
+    // A corrupted byte that becomes a delimiter splits one frame into two bad ones.
+    assert!(mcu_bad >= link.tx_corrupted && mcu_bad <= 2 * link.tx_corrupted, "MCU counted {mcu_bad} bad frames for {} corrupted", link.tx_corrupted);
+    assert_eq!(counters.starved as usize, starved);
+    assert!(starved > 0);
+}
+
+#[test]
+fn corrupted_image_boots_in_fixed_k_fallback() {
+    let mut rng = Rng(5);
+    let params = random_params(&mut rng, 64, 32, &PAPER_CANDIDATES, 100);
+    let mut image = encode(&params, Kind::F32, &[]);
+    let at = image.as_bytes().len() / 2;
+    image.as_bytes_mut()[at] ^= 0x40;
+    let flash = write_flash(Some(image.as_bytes()), "corrupted").unwrap();
+    let mut mcu = Mcu::spawn(&flash, McuOptions::default()).unwrap();
+    assert_eq!(mcu.boot.mode, Mode::Fallback);
+    assert_eq!(mcu.boot.image_error, Error::CrcMismatch { stored: 0, computed: 0 }.code());
+
+    // Fallback executes all K actions of each chunk, like vanilla ACT.
+    let actions = random_chunk(&mut rng, 100);
+    let sent = HashMap::from([(0u32, actions.clone())]);
+    let reply = mcu.chunk(0, &[0.0; 64], &actions).unwrap();
+    assert_eq!(reply.k, 100);
+    assert!(reply.logits.is_empty());
+    let mut step = reply.target.step;
+    let mut executed = 1;
+    while let StepReply::Target(t) = mcu.tick(step).unwrap() {
+        assert_from_sent_chunk(&t, &sent);
+        step = t.step;
+        executed += 1;
+    }
+    assert_eq!(executed, 100);
+}
+
+#[test]
+fn empty_slot_boots_in_fallback_and_rejects_bad_chunks() {
+    let flash = write_flash(None, "empty").unwrap();
+    let mut mcu = Mcu::spawn(&flash, McuOptions::default()).unwrap();
+    assert_eq!(mcu.boot.mode, Mode::Fallback);
+    assert_eq!(mcu.boot.image_error, Error::BadMagic.code());
+    // A chunk of the wrong length is rejected, and so is a NaN action.
+    let err = mcu.chunk(0, &[], &[[0.0; ACTION_DIM]; 99]).unwrap_err();
+    assert!(err.to_string().contains("rejected"), "{err}");
+    let mut bad = vec![[0.0; ACTION_DIM]; 100];
+    bad[3][2] = f32::NAN;
+    assert!(mcu.chunk(0, &[], &bad).is_err());
+    let counters = mcu.report().unwrap();
+    assert_eq!(counters.unknown, 2);
+}
