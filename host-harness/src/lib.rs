@@ -4,6 +4,7 @@
 //! - [`sim`]: load the ALOHA MuJoCo scenes, step them and render cameras offscreen.
 //! - [`torch_check`]: a small libtorch training and safetensors round-trip check.
 
+pub mod dataset;
 pub mod demos;
 pub mod hil;
 pub mod sim;

@@ -9,7 +9,7 @@ use std::vec;
 use std::vec::Vec;
 
 use crate::error::{Error, Section};
-use crate::image::layout::{blocked_index, Layout, Span};
+use crate::image::layout::{blocked_index, q8_position, q8_row_len, Layout, Span};
 use crate::image::{Header, HeaderBody, Kind, Preamble, CRC, CRC_LEN, FORMAT_VERSION, MAGIC};
 use crate::{quant, MAX_CANDIDATES, NUM_LAYERS};
 
@@ -270,14 +270,18 @@ pub fn calibrate<'f>(
     Ok(Calibration { activation_scales })
 }
 
-/// Symmetric per-row int8 quantisation of one layer: (weights, row scales).
+/// Symmetric per-row int8 quantisation of one layer, in the stored layout
+/// (rows padded to a multiple of 4, groups permuted): (weights, row scales).
 fn quantize_rows(layer: &DenseParams) -> (Vec<i8>, Vec<f32>) {
-    let mut q = Vec::with_capacity(layer.weight.len());
+    let row_len = q8_row_len(layer.in_dim);
+    let mut q = vec![0i8; layer.out_dim * row_len];
     let mut scales = Vec::with_capacity(layer.out_dim);
-    for row in layer.weight.chunks_exact(layer.in_dim) {
+    for (row, stored) in layer.weight.chunks_exact(layer.in_dim).zip(q.chunks_exact_mut(row_len)) {
         let max = row.iter().fold(0.0f32, |m, w| m.max(w.abs()));
         let scale = if max > 0.0 { max / 127.0 } else { 1.0 };
-        q.extend(row.iter().map(|&w| (w / scale).round().clamp(-127.0, 127.0) as i8));
+        for (col, &w) in row.iter().enumerate() {
+            stored[q8_position(col)] = (w / scale).round().clamp(-127.0, 127.0) as i8;
+        }
         scales.push(scale);
     }
     (q, scales)
@@ -301,11 +305,20 @@ fn quantize_bias(bias: &[f32], input_scale: f32, weight_scales: &[f32], layer: u
 
 /// Writes a q8 image with the given calibration.
 pub fn encode_q8(params: &SelectorParams, calibration: &Calibration) -> Result<AlignedImage, Error> {
-    let scales = calibration.activation_scales;
+    let quantized: Vec<(Vec<i8>, Vec<f32>)> = params.layers.iter().map(quantize_rows).collect();
+    // A requantisation multiplier must stay below 2^7: where a layer's outputs
+    // were nearly dead in calibration, coarsen the next scale to fit.
+    let mut scales = calibration.activation_scales;
+    for l in 0..NUM_LAYERS - 1 {
+        let max_ws = quantized[l].1.iter().fold(0.0f32, |m, &s| m.max(s));
+        let floor = (scales[l] as f64 * max_ws as f64 / 64.0) as f32;
+        if scales[l + 1] < floor {
+            scales[l + 1] = floor;
+        }
+    }
     let header = params.header(Kind::Q8, scales)?;
     let mut layers = Vec::with_capacity(NUM_LAYERS);
-    for (l, layer) in params.layers.iter().enumerate() {
-        let (weight, weight_scale) = quantize_rows(layer);
+    for (l, (layer, (weight, weight_scale))) in params.layers.iter().zip(quantized).enumerate() {
         let bias = quantize_bias(&layer.bias, scales[l], &weight_scale, l as u8)?;
         let mut multiplier = Vec::new();
         let mut shift = Vec::new();

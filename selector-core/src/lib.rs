@@ -17,7 +17,8 @@
 //! * [`link`]: the host <-> MCU serial protocol (COBS + postcard + CRC frames).
 //! * `encode` (feature `std`): the host-side image writer and q8 calibration.
 #![no_std]
-#![forbid(unsafe_code)]
+// The only unsafe code is the Cortex-M4 DSP kernel in `mlp::q8` (inline asm).
+#![deny(unsafe_code)]
 #![warn(missing_docs)]
 
 #[cfg(any(feature = "std", test))]

@@ -2,6 +2,7 @@
 
 use crate::decision::{self, Decision, Logits};
 use crate::error::Error;
+use crate::image::layout::q8_row_len;
 use crate::image::{self, DecodedImage, Header, Kind};
 use crate::mlp::{DenseF32, DenseQ8, HeadQ8};
 use crate::{quant, NUM_HIDDEN_LAYERS, NUM_LAYERS};
@@ -12,9 +13,13 @@ use crate::{quant, NUM_HIDDEN_LAYERS, NUM_LAYERS};
 pub struct Scratch<const MAX_INPUT: usize, const MAX_HIDDEN: usize> {
     input: [f32; MAX_INPUT],
     hidden: [[f32; MAX_HIDDEN]; 2],
-    q_input: [i16; MAX_INPUT],
-    q_hidden: [[i16; MAX_HIDDEN]; 2],
+    q_input: Words<[i16; MAX_INPUT]>,
+    q_hidden: [Words<[i16; MAX_HIDDEN]>; 2],
 }
+
+/// Word alignment, so the DSP kernel can load two int16 activations at once.
+#[repr(align(4))]
+struct Words<T>(T);
 
 impl<const MAX_INPUT: usize, const MAX_HIDDEN: usize> Scratch<MAX_INPUT, MAX_HIDDEN> {
     /// Zeroed buffers; `const` so they can live in a `static`.
@@ -22,8 +27,8 @@ impl<const MAX_INPUT: usize, const MAX_HIDDEN: usize> Scratch<MAX_INPUT, MAX_HID
         Scratch {
             input: [0.0; MAX_INPUT],
             hidden: [[0.0; MAX_HIDDEN]; 2],
-            q_input: [0; MAX_INPUT],
-            q_hidden: [[0; MAX_HIDDEN]; 2],
+            q_input: Words([0; MAX_INPUT]),
+            q_hidden: [Words([0; MAX_HIDDEN]), Words([0; MAX_HIDDEN])],
         }
     }
 }
@@ -172,12 +177,14 @@ impl<'a, const MAX_INPUT: usize, const MAX_HIDDEN: usize> Model<'a, MAX_INPUT, M
                 layers[3].forward(a, &mut logits, false);
             }
             Weights::Q8 { hidden, head, input_scale } => {
-                let q = &mut scratch.q_input[..d];
+                // Rows are padded to multiples of 4; padding meets zero weights.
+                let (d4, h4) = (q8_row_len(d), q8_row_len(h));
+                let q = &mut scratch.q_input.0[..d4];
                 for (out, &v) in q.iter_mut().zip(x.iter()) {
                     *out = quant::quantize_input(v, *input_scale);
                 }
-                let [a, b] = &mut scratch.q_hidden;
-                let (a, b) = (&mut a[..h], &mut b[..h]);
+                let [Words(a), Words(b)] = &mut scratch.q_hidden;
+                let (a, b) = (&mut a[..h4], &mut b[..h4]);
                 hidden[0].forward(q, a);
                 hidden[1].forward(a, b);
                 hidden[2].forward(b, a);

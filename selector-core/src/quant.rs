@@ -78,6 +78,11 @@ pub fn quantize_multiplier(real: f64) -> Option<(i32, i32)> {
         q /= 2;
         shift += 1;
     }
+    if shift < *SHIFT_RANGE.start() {
+        // Below 2^-32: every accumulator the format allows maps to 0 or +-1
+        // either way; use the smallest representable multiplier.
+        return Some((MIN_MULTIPLIER, *SHIFT_RANGE.start()));
+    }
     if !valid_shift(shift) {
         return None;
     }
@@ -115,6 +120,7 @@ mod tests {
         assert!(quantize_multiplier(0.0).is_none());
         assert!(quantize_multiplier(f64::NAN).is_none());
         assert!(quantize_multiplier(1e6).is_none());
+        assert_eq!(quantize_multiplier(1e-12), Some((MIN_MULTIPLIER, -31)));
     }
 
     #[test]

@@ -11,11 +11,16 @@
 //!     element (r, j) is at 8*in*(r/8) + j*w + r%8
 //!     bias f32[out]
 //! q8 kind, for hidden layers l = 0..=2:
-//!     weight i8[out][in] row-major, bias i32[out], multiplier i32[out],
+//!     weight i8[out][in4] row-major, bias i32[out], multiplier i32[out],
 //!     shift i32[out], weight_scale f32[out]
 //! q8 head:
-//!     weight i8[C][H] row-major, bias i32[C], output_scale f32[C],
+//!     weight i8[C][H4] row-major, bias i32[C], output_scale f32[C],
 //!     weight_scale f32[C]
+//! where in4 is `in` rounded up to a multiple of 4 (zero weights pad each
+//! row), and each group of four weights (w0 w1 w2 w3) is stored as
+//! (w0 w2 w1 w3): the Cortex-M4's SXTB16 then unpacks bytes 0,2 and 1,3 into
+//! the halfword pairs (w0, w1) and (w2, w3) that SMLAD multiplies with the
+//! int16 activations (x0, x1) and (x2, x3) as they lie in memory.
 //! ```
 
 use super::{align_up, Header, Kind};
@@ -44,7 +49,7 @@ pub struct LayerSpans {
     pub out_dim: usize,
     /// Inputs per row.
     pub in_dim: usize,
-    /// Weights (f32 blocked, or i8 row-major).
+    /// Weights (f32 blocked, or i8 in padded, permuted rows).
     pub weight: Span,
     /// Bias (f32, or i32 in accumulator units: input scale x row weight scale).
     pub bias: Span,
@@ -107,7 +112,7 @@ impl Layout {
                     spans.bias = at.take(out_dim, 4);
                 }
                 Kind::Q8 => {
-                    spans.weight = at.take(out_dim * in_dim, 1);
+                    spans.weight = at.take(out_dim * q8_row_len(in_dim), 1);
                     spans.bias = at.take(out_dim, 4);
                     if l + 1 < NUM_LAYERS {
                         spans.multiplier = at.take(out_dim, 4);
@@ -126,6 +131,18 @@ impl Layout {
     pub fn image_len(&self) -> usize {
         self.payload_end + super::CRC_LEN
     }
+}
+
+/// Stored length of a q8 weight row: `in_dim` rounded up to a multiple of 4.
+pub const fn q8_row_len(in_dim: usize) -> usize {
+    in_dim.div_ceil(4) * 4
+}
+
+/// Position within its row of weight `col` in the q8 layout (groups of four
+/// stored as w0 w2 w1 w3).
+pub const fn q8_position(col: usize) -> usize {
+    const ORDER: [usize; 4] = [0, 2, 1, 3];
+    col - col % 4 + ORDER[col % 4]
 }
 
 /// Rows per block in the f32 weight layout. Eight rows accumulate side by side,

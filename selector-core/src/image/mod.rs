@@ -137,6 +137,11 @@ impl Header {
         let kind = Kind::from_byte(body.kind)?;
         check_dim(Dim::Input, body.input_dim, max_input)?;
         check_dim(Dim::Hidden, body.hidden_dim, max_hidden)?;
+        if body.kind == Kind::Q8.to_byte() {
+            // q8 kernels read activations in groups of four.
+            check_dim(Dim::Input, layout::q8_row_len(body.input_dim as usize) as u32, max_input)?;
+            check_dim(Dim::Hidden, layout::q8_row_len(body.hidden_dim as usize) as u32, max_hidden)?;
+        }
         if body.candidates.is_empty() {
             return Err(Error::NoCandidates);
         }

@@ -4,6 +4,7 @@
 //! about 2.5% of greedy decisions against f32 on calibrated paper-size inputs,
 //! int16 keeps the activation error well below the weight error.
 
+use crate::image::layout::q8_row_len;
 use crate::quant;
 
 /// One q8 hidden layer (Linear -> ReLU), borrowed from the image.
@@ -13,7 +14,7 @@ pub struct DenseQ8<'a> {
     pub out_dim: usize,
     /// Inputs per row.
     pub in_dim: usize,
-    /// `out_dim x in_dim` int8 weights, row-major.
+    /// `out_dim` stored rows of `q8_row_len(in_dim)` int8 weights.
     pub weight: &'a [i8],
     /// Bias in accumulator units (input scale x row weight scale).
     pub bias: &'a [i32],
@@ -24,13 +25,23 @@ pub struct DenseQ8<'a> {
 }
 
 impl DenseQ8<'_> {
-    /// `y = relu(requant(W x + b))`, with `y` in [0, 32767].
+    /// `y = relu(requant(W x + b))`, with `y` in [0, 32767]. `x` holds at
+    /// least `q8_row_len(in_dim)` values (those past `in_dim` meet zero weights).
     pub fn forward(&self, x: &[i16], y: &mut [i16]) {
-        let x = &x[..self.in_dim];
-        let rows = self.weight.chunks_exact(self.in_dim);
-        for (r, (out, w)) in y[..self.out_dim].iter_mut().zip(rows).enumerate() {
-            let acc = dot(w, x) + self.bias[r] as i64;
-            *out = quant::requantize_relu(acc, self.multiplier[r], self.shift[r]);
+        let row_len = q8_row_len(self.in_dim);
+        let x = &x[..row_len];
+        let out = |r: usize, acc: i64| quant::requantize_relu(acc + self.bias[r] as i64, self.multiplier[r], self.shift[r]);
+        let mut pairs = self.weight.chunks_exact(2 * row_len);
+        let mut r = 0;
+        for pair in pairs.by_ref() {
+            let (wa, wb) = pair.split_at(row_len);
+            let (a, b) = dot2(wa, wb, x);
+            y[r] = out(r, a);
+            y[r + 1] = out(r + 1, b);
+            r += 2;
+        }
+        if let Some(row) = pairs.remainder().get(..row_len) {
+            y[r] = out(r, dot(row, x));
         }
     }
 }
@@ -42,7 +53,7 @@ pub struct HeadQ8<'a> {
     pub out_dim: usize,
     /// H.
     pub in_dim: usize,
-    /// `C x H` int8 weights, row-major.
+    /// C stored rows of `q8_row_len(H)` int8 weights.
     pub weight: &'a [i8],
     /// Bias in accumulator units.
     pub bias: &'a [i32],
@@ -53,8 +64,9 @@ pub struct HeadQ8<'a> {
 impl HeadQ8<'_> {
     /// `logit[r] = (W x + b)[r] * output_scale[r]`.
     pub fn forward(&self, x: &[i16], logits: &mut [f32]) {
-        let x = &x[..self.in_dim];
-        let rows = self.weight.chunks_exact(self.in_dim);
+        let row_len = q8_row_len(self.in_dim);
+        let x = &x[..row_len];
+        let rows = self.weight.chunks_exact(row_len);
         for (r, (out, w)) in logits[..self.out_dim].iter_mut().zip(rows).enumerate() {
             let acc = dot(w, x) + self.bias[r] as i64;
             *out = acc as f32 * self.output_scale[r];
@@ -62,21 +74,94 @@ impl HeadQ8<'_> {
     }
 }
 
-/// Inputs per exact i32 partial sum: 256 * 128 * 32767 < 2^31.
-const PARTIAL: usize = 256;
+/// Columns per exact i32 partial sum: 512 * 128 * 32767 = 2147418112 < 2^31.
+const PARTIAL: usize = 512;
 
-/// Exact dot product of int8 weights and int16 activations. Partial sums of
-/// 256 products cannot overflow i32; they are added in i64 (rows are at most
-/// 65535 long, so the total stays below 2^39).
+/// Exact dot product of one stored int8 row (padded, groups permuted as
+/// `image::layout` describes) with int16 activations. Partial sums of 512
+/// products cannot overflow i32; they are added in i64 (rows are at most 65536
+/// long, so the total stays below 2^39). Integer sums are exact in any order,
+/// so every kernel below gives the same result.
 #[inline]
 pub fn dot(w: &[i8], x: &[i16]) -> i64 {
     let mut total = 0i64;
     for (wc, xc) in w.chunks(PARTIAL).zip(x.chunks(PARTIAL)) {
         let mut acc = 0i32;
-        for (&a, &b) in wc.iter().zip(xc) {
-            acc += a as i32 * b as i32;
+        for (wg, xg) in wc.chunks_exact(4).zip(xc.chunks_exact(4)) {
+            // Stored (w0 w2 w1 w3) against (x0 x1 x2 x3).
+            acc += wg[0] as i32 * xg[0] as i32
+                + wg[1] as i32 * xg[2] as i32
+                + wg[2] as i32 * xg[1] as i32
+                + wg[3] as i32 * xg[3] as i32;
         }
         total += acc as i64;
     }
     total
+}
+
+/// Dot products of two rows with the same activations.
+#[inline]
+pub fn dot2(wa: &[i8], wb: &[i8], x: &[i16]) -> (i64, i64) {
+    #[cfg(target_arch = "arm")]
+    if let Some(sums) = dsp::dot2(wa, wb, x) {
+        return sums;
+    }
+    (dot(wa, x), dot(wb, x))
+}
+
+/// Cortex-M4 DSP kernel: SXTB16 unpacks four int8 weights into two halfword
+/// pairs, SMLAD multiplies each pair with two int16 activations and adds both
+/// products. Two rows share each activation load. Measured under QEMU: the
+/// portable loop took 4.7 instructions per MAC; this one is the reason the
+/// crate is not `forbid(unsafe_code)`.
+#[cfg(target_arch = "arm")]
+#[allow(unsafe_code)]
+mod dsp {
+    use core::arch::asm;
+
+    #[inline(always)]
+    fn sxtb16(x: u32) -> u32 {
+        let r;
+        // SAFETY: a register-only instruction; no memory, stack or flags.
+        unsafe { asm!("sxtb16 {r}, {x}", r = lateout(reg) r, x = in(reg) x, options(pure, nomem, nostack, preserves_flags)) };
+        r
+    }
+
+    #[inline(always)]
+    fn sxtb16_ror8(x: u32) -> u32 {
+        let r;
+        // SAFETY: as for `sxtb16`.
+        unsafe { asm!("sxtb16 {r}, {x}, ror #8", r = lateout(reg) r, x = in(reg) x, options(pure, nomem, nostack, preserves_flags)) };
+        r
+    }
+
+    #[inline(always)]
+    fn smlad(a: u32, b: u32, acc: i32) -> i32 {
+        let r;
+        // SAFETY: register-only; SMLAD may set the sticky Q flag, which no
+        // code reads, and the caller bounds the sum so it never overflows.
+        unsafe { asm!("smlad {r}, {a}, {b}, {acc}", r = lateout(reg) r, a = in(reg) a, b = in(reg) b, acc = in(reg) acc, options(pure, nomem, nostack)) };
+        r
+    }
+
+    /// Both rows' dot products, or None when a slice is not word-aligned.
+    /// (Four rows at a time ran out of registers and spilled: slower.)
+    pub fn dot2(wa: &[i8], wb: &[i8], x: &[i16]) -> Option<(i64, i64)> {
+        let wa: &[u32] = bytemuck::try_cast_slice(wa).ok()?;
+        let wb: &[u32] = bytemuck::try_cast_slice(wb).ok()?;
+        let x: &[u32] = bytemuck::try_cast_slice(x).ok()?;
+        let (mut total_a, mut total_b) = (0i64, 0i64);
+        const GROUPS: usize = super::PARTIAL / 4;
+        for ((ga, gb), gx) in wa.chunks(GROUPS).zip(wb.chunks(GROUPS)).zip(x.chunks(2 * GROUPS)) {
+            let (mut acc_a, mut acc_b) = (0i32, 0i32);
+            let (pairs, _) = gx.as_chunks::<2>();
+            for ((&a, &b), &[x01, x23]) in ga.iter().zip(gb).zip(pairs) {
+                acc_a = smlad(sxtb16_ror8(a), x23, smlad(sxtb16(a), x01, acc_a));
+                acc_b = smlad(sxtb16_ror8(b), x23, smlad(sxtb16(b), x01, acc_b));
+            }
+            total_a += acc_a as i64;
+            total_b += acc_b as i64;
+        }
+        Some((total_a, total_b))
+    }
 }

@@ -1,0 +1,90 @@
+//! Scripted and human-proxy demonstrations: success and holding, a failing
+//! variant, early termination, and reproducibility.
+
+use host_harness::demos::scripted::scripted_plan;
+use host_harness::demos::{DemoGenerator, DemoOptions};
+use host_harness::sim::ee::EeEnv;
+use host_harness::sim::env::{AlohaEnv, EarlyTermination, EnvConfig};
+use host_harness::sim::reward::HELD_STEPS;
+use host_harness::sim::task::{DemoSource, Task, TaskId};
+
+fn generator(task: Task, source: DemoSource) -> DemoGenerator {
+    DemoGenerator::new(TaskId { task, source }, DemoOptions::default()).unwrap_or_else(|e| panic!("{e:#}"))
+}
+
+#[test]
+fn scripted_transfer_reaches_4_and_holds() {
+    let mut g = generator(Task::TransferCube, DemoSource::Scripted);
+    let demo = g.generate(0).unwrap();
+    assert_eq!(demo.len(), 400);
+    assert!(demo.success() && demo.held_success(), "rewards {:?}", demo.rewards);
+    // Stages come in order: the right grasp (1-2) before the left's (3-4).
+    let first = |r: u8| demo.rewards.iter().position(|&x| x >= r).unwrap();
+    assert!(first(2) < first(4));
+    assert!(demo.tracker.longest_run_at_max >= HELD_STEPS);
+    // Ends holding the cube with the left gripper.
+    assert_eq!(*demo.rewards.last().unwrap(), 4);
+}
+
+#[test]
+fn scripted_insertion_reaches_4_and_holds() {
+    let mut g = generator(Task::Insertion, DemoSource::Scripted);
+    let demo = g.generate(0).unwrap();
+    assert!(demo.success() && demo.held_success(), "rewards {:?}", demo.rewards);
+    assert!(demo.rewards.iter().any(|&r| r == 2), "both objects are lifted first");
+}
+
+#[test]
+fn opening_the_gripper_early_never_reaches_4() {
+    let mut g = generator(Task::TransferCube, DemoSource::Scripted);
+    let objects = Task::TransferCube.sample_object_poses(0);
+    let mut ee = EeEnv::new(Task::TransferCube, 5.0).unwrap();
+    ee.reset_with_objects(&objects).unwrap();
+    let (l, r) = ee.mocap_poses();
+    let mut plan = scripted_plan(Task::TransferCube, l, r, &objects);
+    // The right gripper opens on its way to the meeting point (t >= 200),
+    // dropping the cube before the left arm can take it.
+    for w in plan.right.waypoints.iter_mut().filter(|w| w.t >= 200.0) {
+        w.gripper = 1.0;
+    }
+    let demo = g.from_plan(0, &objects, &plan, &vec![[[0.0; 3]; 2]; 400]).unwrap();
+    assert!(demo.tracker.max_reward >= 2, "the cube should still be picked up first: {:?}", demo.rewards);
+    assert!(demo.tracker.max_reward < 4, "an early release must not count as success: {:?}", demo.rewards);
+}
+
+#[test]
+fn early_termination_stops_after_the_held_success() {
+    let mut g = generator(Task::TransferCube, DemoSource::Scripted);
+    let demo = g.generate(1).unwrap();
+    assert!(demo.held_success());
+    let config = EnvConfig { early_termination: EarlyTermination::OnHeldSuccess, ..EnvConfig::default() };
+    let mut env = AlohaEnv::new(Task::TransferCube, config).unwrap();
+    env.reset_with_objects(&demo.objects).unwrap();
+    let mut steps = 0;
+    for a in &demo.action {
+        steps += 1;
+        if env.step(a).unwrap().done {
+            break;
+        }
+    }
+    assert!(env.tracker().held_success());
+    assert!(steps < 400, "should stop early, ran {steps} steps");
+    assert_eq!(env.tracker().run_at_max, HELD_STEPS, "stops exactly when the hold reaches {HELD_STEPS}");
+}
+
+#[test]
+fn human_proxy_demos_differ_from_scripted_and_mostly_succeed() {
+    let mut scripted = generator(Task::TransferCube, DemoSource::Scripted);
+    let mut human = generator(Task::TransferCube, DemoSource::HumanProxy);
+    let s = scripted.generate(4).unwrap();
+    let h = human.generate(4).unwrap();
+    assert_eq!(s.objects, h.objects, "same seed, same object poses");
+    let diff: f64 = s.action.iter().zip(&h.action).map(|(a, b)| (a[0] - b[0]).abs()).sum::<f64>() / 400.0;
+    assert!(diff > 1e-3, "human-proxy actions should differ from scripted ones (mean |d waist| {diff})");
+    assert_eq!(h, human.generate(4).unwrap(), "human-proxy episodes are reproducible from the seed");
+    let ok = (0..6).filter(|&seed| human.generate(seed).unwrap().success()).count();
+    assert!(ok >= 3, "only {ok}/6 human-proxy transfers succeeded");
+
+    let mut insertion = generator(Task::Insertion, DemoSource::HumanProxy);
+    assert_eq!(insertion.generate(0).unwrap().len(), 500, "insertion human episodes are 500 steps");
+}

@@ -1,0 +1,135 @@
+//! The joint-space environment: determinism, reset ranges, input errors,
+//! episode ends and on-demand rendering.
+
+use host_harness::sim::env::{AlohaEnv, EnvConfig, RenderSettings};
+use host_harness::sim::image;
+use host_harness::sim::task::{
+    gripper_normalize, Task, CUBE_X_RANGE, OBJECT_Y_RANGE, OBJECT_Z, PEG_X_RANGE, SOCKET_X_RANGE, START_ARM_POSE,
+};
+
+fn env(task: Task) -> AlohaEnv {
+    AlohaEnv::new(task, EnvConfig::default()).unwrap_or_else(|e| panic!("{e:#}"))
+}
+
+/// A smooth action sequence that moves every joint and both grippers.
+fn wiggle(t: usize) -> [f64; 14] {
+    let s = (t as f64 * 0.05).sin();
+    let mut a = [0.0; 14];
+    for arm in 0..2 {
+        let o = arm * 7;
+        a[o] = 0.3 * s;
+        a[o + 1] = -0.96 + 0.2 * s;
+        a[o + 2] = 1.16 - 0.2 * s;
+        a[o + 3] = 0.1 * s;
+        a[o + 4] = -0.3 + 0.3 * s;
+        a[o + 5] = 0.2 * s;
+        a[o + 6] = 0.5 + 0.5 * s;
+    }
+    a
+}
+
+fn trajectory(task: Task, seed: u64, steps: usize) -> Vec<Vec<f64>> {
+    let mut env = env(task);
+    env.reset(seed).unwrap();
+    let mut out = vec![env.full_qpos().to_vec()];
+    for t in 0..steps {
+        env.step(&wiggle(t)).unwrap();
+        out.push(env.full_qpos().to_vec());
+    }
+    out
+}
+
+#[test]
+fn same_seed_gives_bit_identical_qpos() {
+    for task in Task::ALL {
+        let a = trajectory(task, 11, 150);
+        let b = trajectory(task, 11, 150);
+        let bits = |t: &Vec<Vec<f64>>| t.iter().flatten().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&a), bits(&b), "{task}: same seed, different trajectory");
+        let c = trajectory(task, 12, 1);
+        assert_ne!(a[0][16..], c[0][16..], "{task}: different seeds should move the objects");
+        // The arms really moved (the check is not comparing two frozen states).
+        assert!((a[150][0] - a[0][0]).abs() > 0.05, "{task}: waist did not move");
+    }
+}
+
+#[test]
+fn reset_poses_stay_in_range() {
+    let within = |v: f64, (lo, hi): (f64, f64)| (lo..=hi).contains(&v);
+    let mut transfer = env(Task::TransferCube);
+    let mut insertion = env(Task::Insertion);
+    let (mut min_x, mut max_x) = (f64::MAX, f64::MIN);
+    for seed in 0..300 {
+        let obs = transfer.reset(seed).unwrap();
+        let q = transfer.object_poses().to_vec();
+        assert!(within(q[0], CUBE_X_RANGE) && within(q[1], OBJECT_Y_RANGE), "seed {seed}: cube at {q:?}");
+        assert_eq!(&q[2..], &[OBJECT_Z, 1.0, 0.0, 0.0, 0.0]);
+        assert_eq!(&transfer.full_qpos()[..16], &START_ARM_POSE);
+        assert!((obs.qpos[6] - gripper_normalize(0.02239)).abs() < 1e-12);
+        assert!(obs.qvel.iter().all(|&v| v == 0.0));
+        min_x = min_x.min(q[0]);
+        max_x = max_x.max(q[0]);
+
+        insertion.reset(seed).unwrap();
+        let q = insertion.object_poses();
+        assert!(within(q[0], PEG_X_RANGE) && within(q[1], OBJECT_Y_RANGE), "seed {seed}: peg at {q:?}");
+        assert!(within(q[7], SOCKET_X_RANGE) && within(q[8], OBJECT_Y_RANGE), "seed {seed}: socket at {q:?}");
+        assert_eq!(q[9], OBJECT_Z);
+    }
+    // The draws cover the range rather than sitting at one value.
+    assert!(min_x < 0.02 && max_x > 0.18, "cube x spans only [{min_x}, {max_x}]");
+}
+
+#[test]
+fn bad_actions_and_misuse_give_errors() {
+    let mut env = env(Task::TransferCube);
+    let err = env.step(&[0.0; 14]).unwrap_err().to_string();
+    assert!(err.contains("reset"), "step before reset: {err}");
+    env.reset(0).unwrap();
+    let err = env.step(&[0.0; 13]).unwrap_err().to_string();
+    assert!(err.contains("14") && err.contains("13"), "{err}");
+    let mut nan = wiggle(0);
+    nan[4] = f64::NAN;
+    let err = env.step(&nan).unwrap_err().to_string();
+    assert!(err.contains("entry 4") && err.contains("NaN"), "{err}");
+    let mut inf = wiggle(0);
+    inf[13] = f64::INFINITY;
+    assert!(env.step(&inf).is_err());
+    assert!(env.reset_with_objects(&[0.0; 14]).is_err(), "transfer has one object (7 entries)");
+    assert!(env.reset_with_objects(&[f64::NAN, 0.5, 0.05, 1.0, 0.0, 0.0, 0.0]).is_err());
+    // A rejected action leaves the episode untouched.
+    assert_eq!(env.steps(), 0);
+    let bad = EnvConfig { render: RenderSettings::plain(0, 160), ..EnvConfig::default() };
+    assert!(AlohaEnv::new(Task::Insertion, bad).is_err());
+}
+
+#[test]
+fn episode_ends_after_its_length_and_idle_arms_score_zero() {
+    let config = EnvConfig { episode_len: 30, ..EnvConfig::default() };
+    let mut env = AlohaEnv::new(Task::Insertion, config).unwrap();
+    let obs = env.reset(5).unwrap();
+    let hold = obs.qpos;
+    for t in 0..30 {
+        let out = env.step(&hold).unwrap();
+        assert_eq!(out.reward, 0);
+        assert_eq!(out.done, t == 29);
+    }
+    assert!(env.step(&hold).is_err(), "stepping past the end must fail");
+    env.reset(5).unwrap();
+    assert!(env.step(&hold).is_ok(), "reset starts a new episode");
+}
+
+#[test]
+fn rendered_top_frame_shows_the_scene() {
+    let config = EnvConfig { render: RenderSettings::plain(120, 160), ..EnvConfig::default() };
+    let mut env = AlohaEnv::new(Task::TransferCube, config).unwrap();
+    env.reset(1).unwrap();
+    let frame = env.render_top().unwrap_or_else(|e| panic!("{e:#}")).to_vec();
+    assert_eq!(frame.len(), 120 * 160 * 3);
+    assert!(!image::is_uniform(&frame), "blank frame");
+    assert!(image::count_strongly_red(&frame) > 5, "the red cube is not visible");
+    // Moving the cube changes the picture; the same state renders the same.
+    assert_eq!(env.render_top().unwrap(), &frame[..]);
+    env.reset(2).unwrap();
+    assert_ne!(env.render_top().unwrap(), &frame[..]);
+}
