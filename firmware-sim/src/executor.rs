@@ -75,7 +75,9 @@ impl Executor {
     pub const fn new() -> Self {
         Executor {
             model: None,
-            boot: BootInfo { mode: Mode::Fallback, kind: 255, dims: [0; 4], image_error: 0, chunk_len: FALLBACK_CHUNK as u16 },
+            // All zeros, so the 27 KiB executor lives in .bss, not in flash.
+            // `boot` fills in the real values.
+            boot: BootInfo { mode: Mode::Fallback, kind: 0, dims: [0; 4], image_error: 0, chunk_len: 0 },
             scratch: Scratch::new(),
             features: [0.0; MAX_INPUT],
             actions: [[0.0; ACTION_DIM]; MAX_CHUNK],

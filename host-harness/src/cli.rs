@@ -3,11 +3,14 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use anyhow::{Context, Result};
+use anyhow::{ensure, Context, Result};
 use clap::Args;
-use host_harness::demos::{DemoGenerator, DemoOptions};
+use host_harness::dataset::{episode_file_name, read_episode, write_episode, Episode, EpisodeMetadata};
+use host_harness::demos::{DemoGenerator, DemoOptions, Demonstration};
+use host_harness::sim;
 use host_harness::sim::ee::DEFAULT_WELD_TORQUESCALE;
-use host_harness::sim::task::TaskId;
+use host_harness::sim::env::{AlohaEnv, EnvConfig, RenderSettings};
+use host_harness::sim::task::{DemoSource, Task, TaskId};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 
@@ -41,6 +44,8 @@ struct ScriptedEvalReport {
     weld_torquescale: f64,
     success_rate: f64,
     held_success_rate: f64,
+    /// Success of the end-effector rollouts before the joint-space replay.
+    ee_rollout_success_rate: f64,
     max_reward_per_episode: Vec<u8>,
     longest_run_at_4_per_episode: Vec<usize>,
     seconds: f64,
@@ -73,11 +78,12 @@ pub fn scripted_eval(args: &ScriptedEvalArgs) -> Result<()> {
     let mut generator = DemoGenerator::new(args.task, options)?;
     let bar = progress(args.episodes, &args.task.to_string());
     let start = Instant::now();
-    let (mut max_rewards, mut runs) = (Vec::new(), Vec::new());
+    let (mut max_rewards, mut runs, mut ee_ok) = (Vec::new(), Vec::new(), 0usize);
     for seed in args.seed_start..args.seed_start + args.episodes {
         let demo = generator.generate(seed)?;
         max_rewards.push(demo.tracker.max_reward);
         runs.push(demo.tracker.longest_run_at_max);
+        ee_ok += usize::from(demo.ee_max_reward == Some(4));
         bar.inc(1);
     }
     bar.finish_and_clear();
@@ -90,6 +96,7 @@ pub fn scripted_eval(args: &ScriptedEvalArgs) -> Result<()> {
         weld_torquescale: args.torquescale,
         success_rate: max_rewards.iter().filter(|&&r| r == 4).count() as f64 / n,
         held_success_rate: runs.iter().filter(|&&r| r >= host_harness::sim::reward::HELD_STEPS).count() as f64 / n,
+        ee_rollout_success_rate: ee_ok as f64 / n,
         max_reward_per_episode: max_rewards,
         longest_run_at_4_per_episode: runs,
         seconds: start.elapsed().as_secs_f64(),
@@ -97,15 +104,294 @@ pub fn scripted_eval(args: &ScriptedEvalArgs) -> Result<()> {
     let path = args.results.join(&report.task).join("scripted.json");
     write_json(&path, &report)?;
     println!(
-        "{} ({}): success {:.1}%, held 10 steps {:.1}% over {} episodes (torquescale {}), {:.1} s -> {}",
+        "{} ({}): success {:.1}%, held 10 steps {:.1}% (end-effector rollouts {:.1}%) over {} episodes (torquescale {}), {:.1} s -> {}",
         report.task,
         report.demo_source,
         100.0 * report.success_rate,
         100.0 * report.held_success_rate,
+        100.0 * report.ee_rollout_success_rate,
         report.episodes,
         report.weld_torquescale,
         report.seconds,
         path.display()
     );
+    Ok(())
+}
+
+/// Image options shared by `record` and `render`.
+#[derive(Debug, Args, Clone, Copy)]
+pub struct ImageArgs {
+    /// Image height in pixels.
+    #[arg(long, default_value_t = 480)]
+    pub height: usize,
+    /// Image width in pixels.
+    #[arg(long, default_value_t = 640)]
+    pub width: usize,
+    /// Draw shadows.
+    #[arg(long)]
+    pub shadows: bool,
+    /// MSAA samples per pixel (0: off).
+    #[arg(long, default_value_t = 0)]
+    pub msaa: u32,
+}
+
+impl ImageArgs {
+    /// The render settings these options describe.
+    pub fn settings(&self) -> RenderSettings {
+        RenderSettings { height: self.height, width: self.width, shadows: self.shadows, msaa_samples: self.msaa }
+    }
+}
+
+/// Options of `record`.
+#[derive(Debug, Args)]
+pub struct RecordArgs {
+    /// Task id (e.g. sim_transfer_cube_scripted, sim_insertion_human).
+    #[arg(long)]
+    pub task: TaskId,
+    /// Number of successful episodes to write.
+    #[arg(long)]
+    pub episodes: usize,
+    /// Output folder for episode_{i}.hdf5.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// First seed; seeds are tried in order until enough episodes succeed.
+    #[arg(long, default_value_t = 0)]
+    pub seed_start: u64,
+    /// Give up after this many attempts per requested episode.
+    #[arg(long, default_value_t = 3)]
+    pub max_attempts_per_episode: usize,
+    /// Torquescale of the end-effector scene's welds.
+    #[arg(long, default_value_t = DEFAULT_WELD_TORQUESCALE)]
+    pub torquescale: f64,
+    /// Store images gzip-compressed (h5py reads them; ACT's own files are uncompressed).
+    #[arg(long)]
+    pub compress: bool,
+    #[command(flatten)]
+    pub image: ImageArgs,
+}
+
+/// Parses a task id (`sim_insertion_scripted`) or a bare task name (`sim_insertion`).
+pub fn parse_task(s: &str) -> Result<Task> {
+    if let Some(task) = Task::ALL.iter().find(|t| t.name() == s) {
+        return Ok(*task);
+    }
+    Ok(s.parse::<TaskId>()?.task)
+}
+
+/// Runs `record`: keeps episodes whose replay reached reward 4 and held it
+/// for 10 steps.
+pub fn record(args: &RecordArgs) -> Result<()> {
+    ensure!(args.episodes > 0, "--episodes must be positive");
+    std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
+    let physics = DemoOptions { weld_torquescale: args.torquescale, ..DemoOptions::default() };
+    let rendering = DemoOptions { render: Some(args.image.settings()), ..physics };
+    // Physics-only first: rendering is the slow part, so failures are not rendered.
+    let mut checker = DemoGenerator::new(args.task, physics)?;
+    let mut renderer = DemoGenerator::new(args.task, rendering)?;
+    let generator_params = match args.task.source {
+        DemoSource::Scripted => "{}".to_string(),
+        DemoSource::HumanProxy => serde_json::to_string(&physics.human)?,
+    };
+    let bar = progress(args.episodes as u64, &format!("{} -> {}", args.task, args.out.display()));
+    let max_attempts = args.episodes * args.max_attempts_per_episode.max(1);
+    let (mut kept, mut tried) = (0usize, 0usize);
+    let mut seed = args.seed_start;
+    while kept < args.episodes {
+        ensure!(
+            tried < max_attempts,
+            "only {kept} of {} episodes succeeded in {tried} attempts (seeds {}..{seed})",
+            args.episodes,
+            args.seed_start
+        );
+        tried += 1;
+        let probe = checker.generate(seed)?;
+        if probe.held_success() {
+            let demo = renderer.replay(seed, &probe.objects, &probe.action)?;
+            ensure!(demo.rewards == probe.rewards, "seed {seed}: the rendered replay diverged from the physics-only one");
+            let episode = to_episode(&demo, args.torquescale, &generator_params)?;
+            write_episode(&args.out.join(episode_file_name(kept)), &episode, args.compress)?;
+            kept += 1;
+            bar.inc(1);
+        }
+        seed += 1;
+    }
+    bar.finish_and_clear();
+    println!(
+        "wrote {kept} {} episodes ({}) to {} from {tried} attempts (seeds {}..{})",
+        args.task,
+        args.task.source.label(),
+        args.out.display(),
+        args.seed_start,
+        seed
+    );
+    Ok(())
+}
+
+/// Converts a rendered demonstration to a dataset episode with metadata.
+pub fn to_episode(demo: &Demonstration, weld_torquescale: f64, generator_params: &str) -> Result<Episode> {
+    let render = demo.render.context("the demonstration has no images")?;
+    let f32_rows = |rows: &[[f64; 14]]| rows.iter().map(|r| r.map(|v| v as f32)).collect::<Vec<_>>();
+    Ok(Episode {
+        qpos: f32_rows(&demo.qpos),
+        qvel: f32_rows(&demo.qvel),
+        action: f32_rows(&demo.action),
+        height: render.height,
+        width: render.width,
+        images: demo.images.clone(),
+        metadata: Some(EpisodeMetadata {
+            task_id: demo.task_id.to_string(),
+            seed: demo.seed,
+            demo_source: demo.task_id.source.label().to_string(),
+            render,
+            weld_torquescale,
+            generator_params: generator_params.to_string(),
+            max_reward: demo.tracker.max_reward,
+            held_success: demo.held_success(),
+        }),
+    })
+}
+
+/// Renders the reset state of `task` for `seed` to a PNG.
+pub fn render_task(task: Task, seed: u64, image: &ImageArgs, out: &Path) -> Result<()> {
+    let config = EnvConfig { render: image.settings(), ..EnvConfig::default() };
+    let mut env = AlohaEnv::new(task, config)?;
+    env.reset(seed)?;
+    let rgb = env.render_top()?;
+    sim::image::write_png(out, rgb, image.height, image.width)?;
+    println!("wrote {} ({task}, seed {seed}, {}x{} top)", out.display(), image.height, image.width);
+    Ok(())
+}
+
+/// Options of `replay`.
+#[derive(Debug, Args)]
+pub struct ReplayArgs {
+    /// An episode_{i}.hdf5 file.
+    #[arg(long)]
+    pub episode: PathBuf,
+    /// Folder for the PNG frames (frame_0000.png, ...).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Write every k-th frame.
+    #[arg(long, default_value_t = 1)]
+    pub every: usize,
+}
+
+/// Runs `replay`: writes the episode's `top` frames as PNGs.
+pub fn replay(args: &ReplayArgs) -> Result<()> {
+    ensure!(args.every > 0, "--every must be positive");
+    let episode = read_episode(&args.episode, None)?;
+    std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
+    let frames: Vec<usize> = (0..episode.len()).step_by(args.every).collect();
+    let bar = progress(frames.len() as u64, "frames");
+    for &t in &frames {
+        let path = args.out.join(format!("frame_{t:04}.png"));
+        sim::image::write_png(&path, episode.frame(t), episode.height, episode.width)?;
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    let about = episode
+        .metadata
+        .as_ref()
+        .map_or("no project metadata".to_string(), |m| format!("{} seed {} ({})", m.task_id, m.seed, m.demo_source));
+    println!("wrote {} frames of {} ({about}) to {}", frames.len(), args.episode.display(), args.out.display());
+    Ok(())
+}
+
+/// Options of `bench env`.
+#[derive(Debug, Args)]
+pub struct BenchEnvArgs {
+    /// Control steps of the physics-only measurement per task.
+    #[arg(long, default_value_t = 4000)]
+    pub physics_steps: usize,
+    /// Control steps of each rendering measurement per task.
+    #[arg(long, default_value_t = 200)]
+    pub render_steps: usize,
+    /// Output JSON file.
+    #[arg(long, default_value = "results/bench/env.json")]
+    pub out: PathBuf,
+}
+
+/// One task's measurements.
+#[derive(Debug, Serialize)]
+struct TaskBench {
+    task: &'static str,
+    physics_only_control_steps_per_s: f64,
+    render_top_every_step_120x160_control_steps_per_s: f64,
+    render_top_every_step_480x640_control_steps_per_s: f64,
+    render_top_every_step_480x640_shadows_msaa4_control_steps_per_s: f64,
+    /// Issue 7's measured gym-aloha physics-only rate (not measured in this run).
+    reference_gym_aloha_physics_only_control_steps_per_s: f64,
+    physics_only_ratio_to_reference: f64,
+}
+
+/// What `bench env` writes.
+#[derive(Debug, Serialize)]
+struct EnvBench {
+    note: &'static str,
+    substeps_per_control_step: usize,
+    cpus: usize,
+    tasks: Vec<TaskBench>,
+}
+
+/// Control steps per second of `steps` steps of a scripted transfer-like
+/// motion, rendering `top` after every step when `render` is set.
+fn measure(task: Task, render: Option<RenderSettings>, steps: usize) -> Result<f64> {
+    let config = EnvConfig { render: render.unwrap_or_default(), ..EnvConfig::default() };
+    let mut env = AlohaEnv::new(task, config)?;
+    let mut gen = DemoGenerator::new(TaskId { task, source: DemoSource::Scripted }, DemoOptions::default())?;
+    // Real demonstration actions, so contacts are part of the cost.
+    let demo = gen.generate(0)?;
+    env.reset_with_objects(&demo.objects)?;
+    if render.is_some() {
+        env.render_top()?; // the first frame uploads meshes and textures
+    }
+    let start = Instant::now();
+    for t in 0..steps {
+        if env.done() {
+            env.reset_with_objects(&demo.objects)?;
+        }
+        env.step(&demo.action[t % demo.action.len()])?;
+        if render.is_some() {
+            env.render_top()?;
+        }
+    }
+    Ok(steps as f64 / start.elapsed().as_secs_f64())
+}
+
+/// Runs `bench env`.
+pub fn bench_env(args: &BenchEnvArgs) -> Result<()> {
+    let mut tasks = Vec::new();
+    for task in Task::ALL {
+        let reference = match task {
+            Task::TransferCube => 1660.0,
+            Task::Insertion => 1285.0,
+        };
+        let physics = measure(task, None, args.physics_steps)?;
+        let small = measure(task, Some(RenderSettings::plain(120, 160)), args.render_steps)?;
+        let large = measure(task, Some(RenderSettings::plain(480, 640)), args.render_steps)?;
+        let shipped = RenderSettings { shadows: true, msaa_samples: 4, ..RenderSettings::plain(480, 640) };
+        let shipped = measure(task, Some(shipped), (args.render_steps / 4).max(10))?;
+        println!(
+            "{task}: physics {physics:.0} steps/s ({:.2}x gym-aloha's 1660/1285 reference), render every step: 120x160 {small:.1}, 480x640 {large:.1}, 480x640 shadows+MSAA4 {shipped:.1} steps/s",
+            physics / reference
+        );
+        tasks.push(TaskBench {
+            task: task.name(),
+            physics_only_control_steps_per_s: physics,
+            render_top_every_step_120x160_control_steps_per_s: small,
+            render_top_every_step_480x640_control_steps_per_s: large,
+            render_top_every_step_480x640_shadows_msaa4_control_steps_per_s: shipped,
+            reference_gym_aloha_physics_only_control_steps_per_s: reference,
+            physics_only_ratio_to_reference: physics / reference,
+        });
+    }
+    let report = EnvBench {
+        note: "Rust side only; the reference rates are issue 7's gym-aloha measurements, not this run's (the Python peer comparison is not implemented here). Renders use the plain settings (no shadows, no MSAA) unless named.",
+        substeps_per_control_step: host_harness::sim::task::PHYSICS_SUBSTEPS,
+        cpus: std::thread::available_parallelism().map_or(1, |n| n.get()),
+        tasks,
+    };
+    write_json(&args.out, &report)?;
+    println!("wrote {}", args.out.display());
     Ok(())
 }

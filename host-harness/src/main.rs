@@ -2,7 +2,12 @@
 //!
 //! - `smoke`: checks that MuJoCo loads, steps and renders both ALOHA task
 //!   scenes offscreen and that libtorch trains and round-trips safetensors.
-//! - `render`: writes one camera frame of a scene to a PNG for a person to look at.
+//! - `render`: writes one camera frame of a scene, or of a task's seeded
+//!   reset state, to a PNG for a person to look at.
+//! - `scripted-eval`: success rates of scripted / human-proxy demonstrations.
+//! - `record`: successful demonstrations as ACT-layout HDF5 episodes.
+//! - `replay`: an episode's `top` frames as PNG files.
+//! - `bench env`: simulation and rendering speed.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -32,6 +37,20 @@ enum Command {
     Render(RenderArgs),
     /// Run scripted (or human-proxy) demonstrations and write their success rates.
     ScriptedEval(cli::ScriptedEvalArgs),
+    /// Record successful demonstrations as ACT-layout HDF5 episodes.
+    Record(cli::RecordArgs),
+    /// Write the `top` frames of an HDF5 episode as PNG files.
+    Replay(cli::ReplayArgs),
+    /// Benchmarks.
+    #[command(subcommand)]
+    Bench(BenchCommand),
+}
+
+/// The benchmarks.
+#[derive(Debug, Subcommand)]
+enum BenchCommand {
+    /// Physics-only and rendering control steps per second of both tasks.
+    Env(cli::BenchEnvArgs),
 }
 
 /// Options of `smoke`.
@@ -52,8 +71,14 @@ struct SmokeArgs {
 #[derive(Debug, Args)]
 struct RenderArgs {
     /// Scene file name in the assets folder, or a path to an MJCF file.
+    #[arg(long, required_unless_present = "task", conflicts_with = "task")]
+    scene: Option<String>,
+    /// Task (sim_transfer_cube, sim_insertion, or a task id): renders its reset state for `--seed`.
     #[arg(long)]
-    scene: String,
+    task: Option<String>,
+    /// Seed of the object poses, with `--task`.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
     /// Output PNG file.
     #[arg(long)]
     out: PathBuf,
@@ -88,6 +113,9 @@ fn main() -> ExitCode {
         Command::Smoke(args) => smoke(&args),
         Command::Render(args) => render(&args),
         Command::ScriptedEval(args) => cli::scripted_eval(&args),
+        Command::Record(args) => cli::record(&args),
+        Command::Replay(args) => cli::replay(&args),
+        Command::Bench(BenchCommand::Env(args)) => cli::bench_env(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -158,7 +186,12 @@ fn smoke(args: &SmokeArgs) -> Result<()> {
 
 /// Renders one frame to a PNG.
 fn render(args: &RenderArgs) -> Result<()> {
-    let mut scene = Scene::load(&args.scene)?;
+    if let Some(task) = &args.task {
+        let image = cli::ImageArgs { height: args.height, width: args.width, shadows: args.shadows, msaa: args.msaa };
+        return cli::render_task(cli::parse_task(task)?, args.seed, &image, &args.out);
+    }
+    let scene_name = args.scene.as_deref().expect("clap requires --scene without --task");
+    let mut scene = Scene::load(scene_name)?;
     scene.step(args.steps);
     let options = RenderOptions { shadows: args.shadows, msaa_samples: args.msaa };
     let mut renderer = CameraRenderer::new(&mut scene, &args.camera, args.height, args.width, options)?;

@@ -37,7 +37,7 @@ impl DenseParams {
                     acc = acc + w * v;
                 }
                 let v = acc + self.bias[r];
-                if relu && !(v > 0.0) { 0.0 } else { v }
+                if relu && v <= 0.0 { 0.0 } else { v }
             })
             .collect()
     }

@@ -20,6 +20,9 @@
 // The only unsafe code is the Cortex-M4 DSP kernel in `mlp::q8` (inline asm).
 #![deny(unsafe_code)]
 #![warn(missing_docs)]
+// Sums are written `acc = acc + w * x` on purpose: the order of every f32
+// operation is part of the bit-exactness contract, and this spells it out.
+#![allow(clippy::assign_op_pattern)]
 
 #[cfg(any(feature = "std", test))]
 extern crate std;

@@ -42,10 +42,10 @@ pub const DELIMITER: u8 = 0;
 /// Why the firmware is, or is not, running the selector.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum Mode {
-    /// A valid image is loaded: k' comes from the selector.
-    Adaptive,
     /// No valid image: every chunk runs to its full length, like vanilla ACT.
     Fallback,
+    /// A valid image is loaded: k' comes from the selector.
+    Adaptive,
 }
 
 /// What the firmware found in its image slot at boot.

@@ -15,6 +15,7 @@ pub struct Scratch<const MAX_INPUT: usize, const MAX_HIDDEN: usize> {
     hidden: [[f32; MAX_HIDDEN]; 2],
     q_input: Words<[i16; MAX_INPUT]>,
     q_hidden: [Words<[i16; MAX_HIDDEN]>; 2],
+    q_permuted: [i16; MAX_INPUT],
 }
 
 /// Word alignment, so the DSP kernel can load two int16 activations at once.
@@ -29,6 +30,7 @@ impl<const MAX_INPUT: usize, const MAX_HIDDEN: usize> Scratch<MAX_INPUT, MAX_HID
             hidden: [[0.0; MAX_HIDDEN]; 2],
             q_input: Words([0; MAX_INPUT]),
             q_hidden: [Words([0; MAX_HIDDEN]), Words([0; MAX_HIDDEN])],
+            q_permuted: [0; MAX_INPUT],
         }
     }
 }
@@ -185,9 +187,10 @@ impl<'a, const MAX_INPUT: usize, const MAX_HIDDEN: usize> Model<'a, MAX_INPUT, M
                 }
                 let [Words(a), Words(b)] = &mut scratch.q_hidden;
                 let (a, b) = (&mut a[..h4], &mut b[..h4]);
-                hidden[0].forward(q, a);
-                hidden[1].forward(a, b);
-                hidden[2].forward(b, a);
+                let p = &mut scratch.q_permuted;
+                hidden[0].forward(q, a, p);
+                hidden[1].forward(a, b, p);
+                hidden[2].forward(b, a, p);
                 head.forward(a, &mut logits);
             }
         }

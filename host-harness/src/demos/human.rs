@@ -242,7 +242,7 @@ mod tests {
     #[test]
     fn ou_noise_has_the_requested_scale_and_is_smooth() {
         let (p, objects) = plan(Task::TransferCube);
-        let params = HumanProxyParams { ou_tau_steps: 10.0, ..HumanProxyParams::default() };
+        let params = HumanProxyParams::default();
         let mut sq = 0.0;
         let mut step_sq = 0.0;
         let mut n = 0.0;
@@ -256,6 +256,7 @@ mod tests {
         }
         let sd = (sq / n).sqrt();
         assert!((0.007..0.013).contains(&sd), "OU stationary sd {sd} should be about 0.01 m");
+        // White noise would give sqrt(2) sd; OU with tau = 25 gives about 0.28 sd.
         assert!((step_sq / n).sqrt() < 0.4 * sd, "consecutive offsets must be correlated");
     }
 

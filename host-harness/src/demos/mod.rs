@@ -63,6 +63,9 @@ pub struct Demonstration {
     pub images: Vec<u8>,
     /// Success bookkeeping of the replay.
     pub tracker: SuccessTracker,
+    /// Maximum reward of the end-effector rollout the actions came from
+    /// (`None` for a plain replay).
+    pub ee_max_reward: Option<u8>,
 }
 
 impl Demonstration {
@@ -159,6 +162,7 @@ impl DemoGenerator {
         ensure!(offsets.len() >= len, "need {len} offsets, got {}", offsets.len());
         self.ee.reset_with_objects(objects)?;
         let mut actions = Vec::with_capacity(len);
+        let mut ee_max_reward = 0;
         for (t, offset) in offsets.iter().enumerate().take(len) {
             // Joint trajectory entry t: the state reached, with the gripper
             // entries set to the gripper commands in force (ACT's recipe).
@@ -173,8 +177,11 @@ impl DemoGenerator {
                 a.right.pos[k] += offset[1][k];
             }
             self.ee.step(&a);
+            ee_max_reward = ee_max_reward.max(self.ee.reward());
         }
-        self.replay(seed, objects, &actions)
+        let mut demo = self.replay(seed, objects, &actions)?;
+        demo.ee_max_reward = Some(ee_max_reward);
+        Ok(demo)
     }
 
     /// Replays joint-space `actions` from `objects`, recording observations,
@@ -196,6 +203,7 @@ impl DemoGenerator {
             render,
             images: Vec::new(),
             tracker: SuccessTracker::default(),
+            ee_max_reward: None,
         };
         for action in actions {
             demo.qpos.push(obs.qpos);

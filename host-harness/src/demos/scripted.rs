@@ -63,8 +63,8 @@ pub fn scripted_plan(task: Task, left_start: Pose, right_start: Pose, objects: &
             let left = vec![
                 start_l,
                 wp(120.0, add(socket, [0.0, 0.0, 0.08]), left_quat, 1.0),
-                wp(170.0, add(socket, [0.0, 0.0, 0.03]), left_quat, 1.0),
-                wp(220.0, add(socket, [0.0, 0.0, 0.03]), left_quat, 0.0),
+                wp(170.0, add(socket, [0.0, 0.0, -0.03]), left_quat, 1.0),
+                wp(220.0, add(socket, [0.0, 0.0, -0.03]), left_quat, 0.0),
                 wp(285.0, add(meet, [-0.1, 0.0, 0.0]), left_quat, 0.0),
                 wp(340.0, add(meet, [-0.05, 0.0, 0.0]), left_quat, 0.0),
                 wp(400.0, add(meet, [-0.05, 0.0, 0.0]), left_quat, 0.0),
@@ -72,8 +72,8 @@ pub fn scripted_plan(task: Task, left_start: Pose, right_start: Pose, objects: &
             let right = vec![
                 start_r,
                 wp(120.0, add(peg, [0.0, 0.0, 0.08]), right_quat, 1.0),
-                wp(170.0, add(peg, [0.0, 0.0, 0.03]), right_quat, 1.0),
-                wp(220.0, add(peg, [0.0, 0.0, 0.03]), right_quat, 0.0),
+                wp(170.0, add(peg, [0.0, 0.0, -0.03]), right_quat, 1.0),
+                wp(220.0, add(peg, [0.0, 0.0, -0.03]), right_quat, 0.0),
                 wp(285.0, add(meet, [0.1, 0.0, lift]), right_quat, 0.0),
                 wp(340.0, add(meet, [0.05, 0.0, lift]), right_quat, 0.0),
                 wp(400.0, add(meet, [0.05, 0.0, lift]), right_quat, 0.0),

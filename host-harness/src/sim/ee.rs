@@ -16,10 +16,12 @@ use super::Scene;
 pub const WELD_TORQUESCALE_INDEX: usize = 10;
 
 /// Torquescale that the demonstrations use for both welds, chosen by
-/// measurement (see `host-harness scripted-eval --torquescale`). MuJoCo 3's
-/// welds track orientation much more weakly than MuJoCo 2's at the file's
-/// value of 1, and the cube slips out of the pitched gripper.
-pub const DEFAULT_WELD_TORQUESCALE: f64 = 5.0;
+/// measurement (`host-harness scripted-eval --torquescale`, 100 seeds,
+/// success / held 10 steps): transfer 23/0% at the file's 1, 55/46% at 2,
+/// 100/96% at 3, 100/100% at 5..20; insertion 0/0% at 1, 28/26% at 2, 29/11%
+/// at 3, 8/8% at 5, 32/28% at 10. At 1 MuJoCo 3's welds let the pitched
+/// gripper rotate and the cube slips out; 10 is best for both tasks.
+pub const DEFAULT_WELD_TORQUESCALE: f64 = 10.0;
 
 /// ACT's start pose of the left mocap body (tracks the gripper's fingertips).
 pub const LEFT_MOCAP_START: [f64; 3] = [-0.31718881 + 0.1, 0.5, 0.29525084];

@@ -47,7 +47,7 @@ pub fn decode(bytes: &[u8], max_input: usize, max_hidden: usize) -> Result<Decod
     if bytes.len() < MIN_LEN {
         return Err(Error::Truncated { needed: MIN_LEN, available: bytes.len() });
     }
-    if bytes.as_ptr() as usize % 4 != 0 {
+    if !(bytes.as_ptr() as usize).is_multiple_of(4) {
         return Err(Error::Misaligned { required: 4 });
     }
     let (header, layout, header_len) = read_header(bytes, max_input, max_hidden)?;

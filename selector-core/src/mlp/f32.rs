@@ -84,6 +84,7 @@ fn dot_block_pair(wa: &[f32], wb: &[f32], x: &[f32]) -> ([f32; B], [f32; B]) {
 fn finish(acc: &[f32], bias: &[f32], y: &mut [f32], relu: bool) {
     for ((out, &a), &b) in y.iter_mut().zip(acc).zip(bias) {
         let v = a + b;
-        *out = if relu && !(v > 0.0) { 0.0 } else { v };
+        // A NaN passes through, so the caller's finiteness check reports it.
+        *out = if relu && v <= 0.0 { 0.0 } else { v };
     }
 }

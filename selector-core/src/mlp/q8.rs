@@ -26,11 +26,30 @@ pub struct DenseQ8<'a> {
 
 impl DenseQ8<'_> {
     /// `y = relu(requant(W x + b))`, with `y` in [0, 32767]. `x` holds at
-    /// least `q8_row_len(in_dim)` values (those past `in_dim` meet zero weights).
-    pub fn forward(&self, x: &[i16], y: &mut [i16]) {
+    /// least `q8_row_len(in_dim)` values (those past `in_dim` meet zero
+    /// weights); `permuted` is scratch of the same length.
+    pub fn forward(&self, x: &[i16], y: &mut [i16], permuted: &mut [i16]) {
         let row_len = q8_row_len(self.in_dim);
         let x = &x[..row_len];
         let out = |r: usize, acc: i64| quant::requantize_relu(acc + self.bias[r] as i64, self.multiplier[r], self.shift[r]);
+        #[cfg(not(target_arch = "arm"))]
+        {
+            // Host: permute the activations once, then straight dot products.
+            let xp = &mut permuted[..row_len];
+            permute_groups(x, xp);
+            for (r, (w, yr)) in self.weight.chunks_exact(row_len).zip(y[..self.out_dim].iter_mut()).enumerate() {
+                *yr = out(r, dot_permuted(w, xp));
+            }
+        }
+        #[cfg(target_arch = "arm")]
+        let _ = permuted;
+        #[cfg(target_arch = "arm")]
+        self.forward_pairs(x, y, row_len, out);
+    }
+
+    /// Two rows at a time, sharing activation loads (the MCU path).
+    #[cfg(target_arch = "arm")]
+    fn forward_pairs(&self, x: &[i16], y: &mut [i16], row_len: usize, out: impl Fn(usize, i64) -> i16) {
         let mut pairs = self.weight.chunks_exact(2 * row_len);
         let mut r = 0;
         for pair in pairs.by_ref() {
@@ -78,10 +97,10 @@ impl HeadQ8<'_> {
 const PARTIAL: usize = 512;
 
 /// Exact dot product of one stored int8 row (padded, groups permuted as
-/// `image::layout` describes) with int16 activations. Partial sums of 512
-/// products cannot overflow i32; they are added in i64 (rows are at most 65536
-/// long, so the total stays below 2^39). Integer sums are exact in any order,
-/// so every kernel below gives the same result.
+/// `image::layout` describes) with int16 activations in their natural order.
+/// Partial sums of 512 products cannot overflow i32; they are added in i64
+/// (rows are at most 65536 long, so the total stays below 2^39). Integer sums
+/// are exact in any order, so every kernel here gives the same result.
 #[inline]
 pub fn dot(w: &[i8], x: &[i16]) -> i64 {
     let mut total = 0i64;
@@ -97,6 +116,30 @@ pub fn dot(w: &[i8], x: &[i16]) -> i64 {
         total += acc as i64;
     }
     total
+}
+
+/// Dot product of a stored row with activations already permuted the same way
+/// (see [`permute_groups`]): a straight sum the host compiler vectorises.
+/// (An explicit PMADDWD-shaped eight-lane version measured 2x slower.)
+#[inline]
+pub fn dot_permuted(w: &[i8], xp: &[i16]) -> i64 {
+    let mut total = 0i64;
+    for (wc, xc) in w.chunks(PARTIAL).zip(xp.chunks(PARTIAL)) {
+        let mut acc = 0i32;
+        for (&a, &b) in wc.iter().zip(xc) {
+            acc += a as i32 * b as i32;
+        }
+        total += acc as i64;
+    }
+    total
+}
+
+/// Copies `x` into `out` with each group of four reordered (x0 x2 x1 x3),
+/// matching the stored weight order.
+pub fn permute_groups(x: &[i16], out: &mut [i16]) {
+    for (o, g) in out.chunks_exact_mut(4).zip(x.chunks_exact(4)) {
+        o.copy_from_slice(&[g[0], g[2], g[1], g[3]]);
+    }
 }
 
 /// Dot products of two rows with the same activations.
@@ -163,5 +206,40 @@ mod dsp {
             total_b += acc_b as i64;
         }
         Some((total_a, total_b))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every kernel computes the same exact sum, including at the i32
+    /// partial-sum bound (all weights -128, all activations 32767).
+    #[test]
+    fn kernels_agree_exactly() {
+        let mut state = 0x1234_5678_9abc_def1u64;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        for len in [4usize, 8, 512, 516, 1536, 2048] {
+            let wa: std::vec::Vec<i8> = (0..len).map(|_| next() as i8).collect();
+            let wb: std::vec::Vec<i8> = (0..len).map(|_| next() as i8).collect();
+            let x: std::vec::Vec<i16> = (0..len).map(|_| (next() % 65535) as i16).map(|v| v.max(-32767)).collect();
+            let mut xp = std::vec![0i16; len];
+            permute_groups(&x, &mut xp);
+            // Reference: undo the stored permutation explicitly, in i64.
+            let reference = |w: &[i8]| -> i64 {
+                (0..len).map(|c| w[crate::image::layout::q8_position(c)] as i64 * x[c] as i64).sum()
+            };
+            assert_eq!(dot(&wa, &x), reference(&wa));
+            assert_eq!(dot_permuted(&wa, &xp), reference(&wa));
+            assert_eq!(dot2(&wa, &wb, &x), (reference(&wa), reference(&wb)));
+        }
+        let w = std::vec![-128i8; 2048];
+        let x = std::vec![32767i16; 2048];
+        assert_eq!(dot(&w, &x), -128 * 32767 * 2048);
     }
 }

@@ -1,0 +1,80 @@
+//! selector-core `select` (f32 and q8) against a tch forward pass of the same
+//! MLP at batch 1, at the paper size (D = 1536, H = 512, C = 6: 1.31 M MACs)
+//! and the CPU-preset size (D = 768, H = 256). One thread throughout.
+//!
+//! `cargo bench -p host-harness --bench selector`
+
+use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
+use host_harness::hil::random_images::{encode, features, random_params, Rng};
+use selector_core::encode::SelectorParams;
+use selector_core::{Kind, Model, Scratch, PAPER_CANDIDATES};
+use tch::{nn, nn::Module, Device, Kind as TchKind, Tensor};
+
+/// The same MLP in tch: three Linear -> ReLU blocks and the head, with the
+/// normalisation folded in as a first affine step.
+fn tch_mlp(params: &SelectorParams) -> (nn::VarStore, impl Fn(&Tensor) -> Tensor) {
+    let vs = nn::VarStore::new(Device::Cpu);
+    let root = vs.root();
+    let layers: Vec<nn::Linear> = params
+        .layers
+        .iter()
+        .enumerate()
+        .map(|(i, l)| {
+            let mut lin = nn::linear(&root / format!("l{i}"), l.in_dim as i64, l.out_dim as i64, Default::default());
+            tch::no_grad(|| {
+                lin.ws.copy_(&Tensor::from_slice(&l.weight).reshape([l.out_dim as i64, l.in_dim as i64]));
+                if let Some(b) = &mut lin.bs {
+                    b.copy_(&Tensor::from_slice(&l.bias));
+                }
+            });
+            lin
+        })
+        .collect();
+    let norm = params.normalization.as_ref().map(|n| (Tensor::from_slice(&n.mean), Tensor::from_slice(&n.std)));
+    let forward = move |x: &Tensor| {
+        let mut h = match &norm {
+            Some((m, s)) => (x - m) / s,
+            None => x.shallow_clone(),
+        };
+        for (i, l) in layers.iter().enumerate() {
+            h = l.forward(&h);
+            if i + 1 < layers.len() {
+                h = h.relu();
+            }
+        }
+        h
+    };
+    (vs, forward)
+}
+
+fn bench(c: &mut Criterion) {
+    tch::set_num_threads(1);
+    let mut group = c.benchmark_group("select");
+    for (name, d, h) in [("paper", 1536usize, 512usize), ("cpu", 768, 256)] {
+        let mut rng = Rng(42);
+        let params = random_params(&mut rng, d, h, &PAPER_CANDIDATES, 100);
+        let calibration = features(&mut rng, &params, 256);
+        let x = features(&mut rng, &params, 1).remove(0);
+        let mut scratch = Box::new(Scratch::<1536, 512>::new());
+        for kind in [Kind::F32, Kind::Q8] {
+            let image = encode(&params, kind, &calibration);
+            let model = Model::<1536, 512>::decode(image.as_bytes()).expect("valid image");
+            group.bench_with_input(BenchmarkId::new(format!("{kind:?}").to_lowercase(), name), &x, |b, x| {
+                b.iter(|| model.select(std::hint::black_box(x), &mut scratch).expect("select"))
+            });
+        }
+        let (_vs, forward) = tch_mlp(&params);
+        let xt = Tensor::from_slice(&x).reshape([1, d as i64]).to_kind(TchKind::Float);
+        group.bench_with_input(BenchmarkId::new("tch_batch1", name), &xt, |b, xt| {
+            b.iter(|| tch::no_grad(|| forward(xt).argmax(-1, false).int64_value(&[0])))
+        });
+    }
+    group.finish();
+}
+
+criterion_group! {
+    name = benches;
+    config = Criterion::default().sample_size(30).warm_up_time(std::time::Duration::from_secs(1)).measurement_time(std::time::Duration::from_secs(3));
+    targets = bench
+}
+criterion_main!(benches);
