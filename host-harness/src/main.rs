@@ -91,7 +91,7 @@ struct RenderArgs {
     /// Image width in pixels.
     #[arg(long, default_value_t = 640)]
     width: usize,
-    /// Physics steps before rendering.
+    /// Physics steps before rendering (with `--scene`).
     #[arg(long, default_value_t = 100)]
     steps: usize,
     /// Draw shadows.

@@ -91,3 +91,22 @@ fn human_proxy_demos_differ_from_scripted_and_mostly_succeed() {
     let mut insertion = generator(Task::Insertion, DemoSource::HumanProxy);
     assert_eq!(insertion.generate(0).unwrap().len(), 500, "insertion human episodes are 500 steps");
 }
+
+#[test]
+fn weld_torquescale_is_the_lever_on_the_mujoco3_pitfall() {
+    // The file leaves torquescale at MuJoCo's default of 1, at eq_data index 10.
+    let path = host_harness::sim::scene_path(Task::TransferCube.ee_scene()).unwrap();
+    let model = mujoco_rs::prelude::MjModel::from_xml(&path).unwrap();
+    for row in model.eq_data() {
+        assert_eq!(row[host_harness::sim::ee::WELD_TORQUESCALE_INDEX], 1.0, "eq_data row {row:?}");
+    }
+    let ee = EeEnv::new(Task::TransferCube, 7.5).unwrap();
+    assert!(ee.weld_data().iter().all(|r| r[host_harness::sim::ee::WELD_TORQUESCALE_INDEX] == 7.5));
+
+    // Measured: at 1 the cube slips out of the pitched gripper on seed 1;
+    // the chosen default carries it through the hand-over.
+    let id = TaskId { task: Task::TransferCube, source: DemoSource::Scripted };
+    let weak = DemoOptions { weld_torquescale: 1.0, ..DemoOptions::default() };
+    assert!(!DemoGenerator::new(id, weak).unwrap().generate(1).unwrap().success());
+    assert!(DemoGenerator::new(id, DemoOptions::default()).unwrap().generate(1).unwrap().held_success());
+}

@@ -6,7 +6,10 @@
 //!   `N passed, N failed`.
 //! * `run`: setup, then the smoke runs of every stack.
 //! * `fuzz [SECONDS]`: fuzz the `.ksel` decoder for SECONDS (default 60).
-//! * `firmware`: build the firmware and boot it once under QEMU.
+//! * `firmware`: build the firmware and boot its smoke image under QEMU.
+//! * `flash-image --weights FILE.ksel --out FILE.bin`: the binary one would
+//!   flash (firmware at 0, selector image at its slot).
+//! * `fw-report`: measure the firmware; writes `results/firmware.{json,md}`.
 
 mod pins;
 mod setup;
@@ -17,7 +20,7 @@ use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 
-const USAGE: &str = "usage: cargo xtask <setup | test | run | fuzz [SECONDS] | firmware>";
+const USAGE: &str = "usage: cargo xtask <setup | test | run | fuzz [SECONDS] | firmware | flash-image --weights W.ksel --out F.bin | fw-report>";
 
 fn main() {
     if let Err(e) = real_main() {
@@ -37,7 +40,16 @@ fn real_main() -> Result<()> {
             let secs = args.get(1).map(|s| s.parse::<f64>()).transpose().context("SECONDS must be a number")?;
             fuzz(&root, secs.unwrap_or(60.0)).map(|_| ())
         }
-        Some("firmware") => firmware_smoke().map(|_| ()),
+        Some("firmware") => firmware_smoke(),
+        Some("flash-image") => {
+            setup::run(&root)?;
+            let rest: Vec<&str> = args[1..].iter().map(String::as_str).collect();
+            mcu_tool(&[&["flash-image"], rest.as_slice()].concat())
+        }
+        Some("fw-report") => {
+            setup::run(&root)?;
+            mcu_tool(&["report", "--out", "results/firmware.json"])
+        }
         _ => bail!("{USAGE}"),
     }
 }

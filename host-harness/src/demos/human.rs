@@ -167,12 +167,10 @@ fn plan_time(knots: &[(f64, f64)], t: f64) -> f64 {
 pub fn humanize(
     task: Task,
     plan: &BimanualPlan,
-    objects: &[f64],
     len: usize,
     seed: u64,
     p: &HumanProxyParams,
 ) -> (BimanualPlan, Vec<[[f64; 3]; 2]>) {
-    let _ = objects;
     // A separate stream from the object-pose sampler's.
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x4855_4d41_4e50_5258);
     let mut plan = plan.clone();
@@ -241,13 +239,13 @@ mod tests {
 
     #[test]
     fn ou_noise_has_the_requested_scale_and_is_smooth() {
-        let (p, objects) = plan(Task::TransferCube);
+        let (p, _) = plan(Task::TransferCube);
         let params = HumanProxyParams::default();
         let mut sq = 0.0;
         let mut step_sq = 0.0;
         let mut n = 0.0;
         for seed in 0..40 {
-            let (_, offsets) = humanize(Task::TransferCube, &p, &objects, 400, seed, &params);
+            let (_, offsets) = humanize(Task::TransferCube, &p, 400, seed, &params);
             for w in offsets[100..].windows(2) {
                 sq += w[1][0][0] * w[1][0][0];
                 step_sq += (w[1][0][0] - w[0][0][0]).powi(2);
@@ -278,10 +276,10 @@ mod tests {
 
     #[test]
     fn warped_plan_fits_the_episode_and_is_reproducible() {
-        let (p, objects) = plan(Task::Insertion);
+        let (p, _) = plan(Task::Insertion);
         let params = HumanProxyParams { missed_grasp_prob: 1.0, hesitation_prob: 0.5, ..HumanProxyParams::default() };
-        let (a, oa) = humanize(Task::Insertion, &p, &objects, 500, 9, &params);
-        let (b, ob) = humanize(Task::Insertion, &p, &objects, 500, 9, &params);
+        let (a, oa) = humanize(Task::Insertion, &p, 500, 9, &params);
+        let (b, ob) = humanize(Task::Insertion, &p, 500, 9, &params);
         assert_eq!((&a, &oa), (&b, &ob));
         assert_eq!(a.left.waypoints.len(), 501);
         // The final scripted pose is reached before the episode ends.

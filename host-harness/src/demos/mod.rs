@@ -140,7 +140,7 @@ impl DemoGenerator {
         let plan = scripted::scripted_plan(task, left, right, &objects);
         let (plan, offsets) = match self.task_id.source {
             DemoSource::Scripted => (plan, vec![[[0.0; 3]; 2]; len]),
-            DemoSource::HumanProxy => human::humanize(task, &plan, &objects, len, seed, &self.options.human),
+            DemoSource::HumanProxy => human::humanize(task, &plan, len, seed, &self.options.human),
         };
         self.from_plan(seed, &objects, &plan, &offsets)
     }

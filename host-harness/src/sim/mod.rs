@@ -8,8 +8,11 @@
 //! directly (`EGL_EXT_device_enumeration`) instead of going through a window
 //! system.
 //!
-//! The full task simulation (action application, observations, rewards) is
-//! built on top of [`Scene`] and [`CameraRenderer`].
+//! Built on [`Scene`] and [`CameraRenderer`]:
+//! - [`task`]: the two tasks, task ids, ACT's constants, seeded object poses;
+//! - [`env`]: the joint-space environment ([`env::AlohaEnv`]);
+//! - [`ee`]: the end-effector (mocap) scenes used for scripted demonstrations;
+//! - [`reward`]: contact-based stage rewards and success tracking.
 
 pub mod ee;
 pub mod env;
