@@ -395,3 +395,200 @@ pub fn bench_env(args: &BenchEnvArgs) -> Result<()> {
     println!("wrote {}", args.out.display());
     Ok(())
 }
+
+/// Options of `train-act`.
+#[derive(Debug, Args)]
+pub struct TrainActArgs {
+    /// Task id the data was recorded for (checked against the episodes' metadata).
+    #[arg(long)]
+    pub task: TaskId,
+    /// Preset name (smoke, cpu, paper) or path to a preset TOML file.
+    #[arg(long, default_value = "cpu")]
+    pub preset: String,
+    /// Folder of episode_{i}.hdf5 files.
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Output folder (`last/` and `best/` checkpoints).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Continue the run in `--out` from its last checkpoint.
+    #[arg(long)]
+    pub resume: bool,
+    /// Override: training length in steps.
+    #[arg(long)]
+    pub steps: Option<usize>,
+    /// Override: batch size.
+    #[arg(long)]
+    pub batch_size: Option<usize>,
+    /// Override: learning rate (backbone included).
+    #[arg(long)]
+    pub lr: Option<f64>,
+    /// Override: seed.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Store checkpoint weights as f16.
+    #[arg(long)]
+    pub f16: bool,
+    /// Train on CUDA when available.
+    #[arg(long)]
+    pub cuda: bool,
+}
+
+/// Runs `train-act`.
+pub fn train_act(args: &TrainActArgs) -> Result<()> {
+    use host_harness::act::{train, Preset};
+    let mut preset = Preset::load(&args.preset)?;
+    if let Some(steps) = args.steps {
+        preset.train.max_steps = Some(steps);
+    }
+    if let Some(b) = args.batch_size {
+        preset.train.batch_size = b;
+    }
+    if let Some(lr) = args.lr {
+        preset.train.lr = lr;
+        preset.train.lr_backbone = lr;
+    }
+    if let Some(seed) = args.seed {
+        preset.train.seed = seed;
+    }
+    preset.train.f16_weights |= args.f16;
+    preset.train.validate()?;
+    let m = &preset.model;
+    let data = train::DataSet::load(&args.data, m.image_height as usize, m.image_width as usize)?;
+    ensure!(
+        data.task.is_empty() || data.task == args.task.to_string(),
+        "{} holds {} episodes, not {}",
+        args.data.display(),
+        data.task,
+        args.task
+    );
+    let device = if args.cuda { tch::Device::cuda_if_available() } else { tch::Device::Cpu };
+    let options = train::TrainOptions {
+        preset: preset.clone(),
+        out_dir: Some(args.out.clone()),
+        resume: args.resume,
+        device,
+        progress: true,
+    };
+    let report = train::train(&data, &options)?;
+    println!(
+        "{}: {} steps ({:.3} s/step), {} train / {} val episodes, best val loss {} at step {} -> {}",
+        args.task,
+        report.state.step,
+        report.seconds_per_step,
+        report.train_episodes.len(),
+        report.val_episodes.len(),
+        report.state.best_val_loss.map_or("-".into(), |v| format!("{v:.4}")),
+        report.state.best_step.map_or("-".into(), |s| s.to_string()),
+        args.out.join(train::BEST_DIR).display()
+    );
+    Ok(())
+}
+
+/// Options of `bench act`.
+#[derive(Debug, Args)]
+pub struct BenchActArgs {
+    /// Presets to measure (names or TOML paths).
+    #[arg(long, value_delimiter = ',', default_value = "smoke,cpu,paper")]
+    pub presets: Vec<String>,
+    /// Timed repetitions per measurement (after one warm-up).
+    #[arg(long, default_value_t = 5)]
+    pub reps: usize,
+    /// libtorch intra-op threads.
+    #[arg(long, default_value_t = 2)]
+    pub threads: i32,
+    /// Output JSON file.
+    #[arg(long, default_value = "results/bench/act.json")]
+    pub out: PathBuf,
+}
+
+/// One preset's measurements.
+#[derive(Debug, Serialize)]
+struct ActBench {
+    preset: String,
+    image: [i64; 2],
+    image_tokens: i64,
+    parameters: i64,
+    inference_batch1_ms: f64,
+    inference_batch8_ms: f64,
+    train_step_ms: f64,
+    train_batch_size: usize,
+}
+
+/// Runs `bench act`.
+pub fn bench_act(args: &BenchActArgs) -> Result<()> {
+    use host_harness::act::{train, ActPolicy, Normalization, Preset};
+    use tch::{Device, Kind, Tensor};
+    ensure!(args.reps > 0, "--reps must be positive");
+    tch::set_num_threads(args.threads);
+    let mut rows = Vec::new();
+    for name in &args.presets {
+        let preset = Preset::load(name)?;
+        let m = &preset.model;
+        tch::manual_seed(0);
+        let policy = ActPolicy::new(m, Normalization::identity(), Device::Cpu)?;
+        let parameters: i64 = policy.var_store().trainable_variables().iter().map(|t| t.numel() as i64).sum();
+        let time_ms = |reps: usize, f: &mut dyn FnMut() -> Result<()>| -> Result<f64> {
+            f()?;
+            let start = Instant::now();
+            for _ in 0..reps {
+                f()?;
+            }
+            Ok(start.elapsed().as_secs_f64() * 1e3 / reps as f64)
+        };
+        let inputs = |b: i64| {
+            (
+                Tensor::randn([b, 14], (Kind::Float, Device::Cpu)),
+                Tensor::randint(256, [b, m.image_height, m.image_width, 3], (Kind::Uint8, Device::Cpu)),
+            )
+        };
+        let (q1, i1) = inputs(1);
+        let (q8, i8) = inputs(8);
+        let infer1 = time_ms(args.reps, &mut || policy.infer(&q1, &i1).map(|_| ()))?;
+        let infer8 = time_ms(args.reps, &mut || policy.infer(&q8, &i8).map(|_| ()))?;
+        let bsz = preset.train.batch_size as i64;
+        let k = m.chunk_size;
+        let (qb, ib) = inputs(bsz);
+        let batch = train::Batch {
+            qpos: qb,
+            images: ib,
+            actions: Tensor::randn([bsz, k, 14], (Kind::Float, Device::Cpu)),
+            is_pad: Tensor::zeros([bsz, k], (Kind::Bool, Device::Cpu)),
+            noise: Tensor::randn([bsz, m.latent_dim], (Kind::Float, Device::Cpu)),
+            samples: Vec::new(),
+        };
+        let mut opt = train::AdamW::new(&policy, preset.train.lr, preset.train.lr_backbone, preset.train.weight_decay);
+        let reps = if m.d_model >= 512 { args.reps.min(2) } else { args.reps };
+        let step = time_ms(reps, &mut || {
+            let terms = train::batch_loss(&policy, &batch, true)?;
+            opt.backward_step(&terms.total);
+            Ok(())
+        })?;
+        println!(
+            "{name}: {}x{} ({} image tokens), {parameters} parameters: inference {infer1:.1} ms (batch 1), {infer8:.1} ms (batch 8); training step {step:.0} ms (batch {bsz})",
+            m.image_height,
+            m.image_width,
+            m.image_tokens()
+        );
+        rows.push(ActBench {
+            preset: name.clone(),
+            image: [m.image_height, m.image_width],
+            image_tokens: m.image_tokens(),
+            parameters,
+            inference_batch1_ms: infer1,
+            inference_batch8_ms: infer8,
+            train_step_ms: step,
+            train_batch_size: preset.train.batch_size,
+        });
+    }
+    #[derive(Serialize)]
+    struct Report {
+        threads: i32,
+        cpus: usize,
+        presets: Vec<ActBench>,
+    }
+    let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+    write_json(&args.out, &Report { threads: args.threads, cpus, presets: rows })?;
+    println!("wrote {}", args.out.display());
+    Ok(())
+}

@@ -7,7 +7,9 @@
 //! - `scripted-eval`: success rates of scripted / human-proxy demonstrations.
 //! - `record`: successful demonstrations as ACT-layout HDF5 episodes.
 //! - `replay`: an episode's `top` frames as PNG files.
+//! - `train-act`: trains ACT on recorded episodes.
 //! - `bench env`: simulation and rendering speed.
+//! - `bench act`: ACT inference and training-step time per preset.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -41,6 +43,8 @@ enum Command {
     Record(cli::RecordArgs),
     /// Write the `top` frames of an HDF5 episode as PNG files.
     Replay(cli::ReplayArgs),
+    /// Train ACT on recorded episodes (`--preset smoke|cpu|paper`).
+    TrainAct(cli::TrainActArgs),
     /// Benchmarks.
     #[command(subcommand)]
     Bench(BenchCommand),
@@ -51,6 +55,8 @@ enum Command {
 enum BenchCommand {
     /// Physics-only and rendering control steps per second of both tasks.
     Env(cli::BenchEnvArgs),
+    /// ACT inference latency (batch 1 and 8) and training-step time per preset.
+    Act(cli::BenchActArgs),
 }
 
 /// Options of `smoke`.
@@ -115,7 +121,9 @@ fn main() -> ExitCode {
         Command::ScriptedEval(args) => cli::scripted_eval(&args),
         Command::Record(args) => cli::record(&args),
         Command::Replay(args) => cli::replay(&args),
+        Command::TrainAct(args) => cli::train_act(&args),
         Command::Bench(BenchCommand::Env(args)) => cli::bench_env(&args),
+        Command::Bench(BenchCommand::Act(args)) => cli::bench_act(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,0 +1,289 @@
+//! ACT configuration: the architecture ([`ActConfig`]), the optimisation
+//! settings ([`TrainConfig`]) and the TOML presets that hold both
+//! ([`Preset`], files under `host-harness/presets/act/`).
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, ensure, Context, Result};
+use serde::{Deserialize, Serialize};
+
+/// Joint-state (qpos) dimension of ALOHA.
+pub const STATE_DIM: i64 = 14;
+/// Action dimension of ALOHA.
+pub const ACTION_DIM: i64 = 14;
+
+/// The image backbone.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BackboneKind {
+    /// ResNet18 trunk (conv1 .. layer4, stride 32, 512 channels), trained
+    /// from scratch (no pretrained weights can be downloaded here).
+    Resnet18,
+    /// A small CNN for CPU: per entry of [`ActConfig::cnn_channels`] one
+    /// stride-2 3x3 convolution, then one residual 3x3 convolution, each
+    /// with group norm and ReLU. Stride `2^stages`.
+    SmallCnn,
+}
+
+/// The architecture of an ACT model. Everything needed to rebuild the same
+/// variables lives here, so it is stored in every checkpoint.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ActConfig {
+    /// K: actions per predicted chunk (ACT: 100).
+    pub chunk_size: i64,
+    /// Transformer width.
+    pub d_model: i64,
+    /// Attention heads (must divide `d_model`).
+    pub n_heads: i64,
+    /// Hidden width of the feed-forward blocks.
+    pub dim_feedforward: i64,
+    /// Layers of the main transformer encoder.
+    pub n_encoder_layers: i64,
+    /// Layers of the transformer decoder (all of them are used).
+    pub n_decoder_layers: i64,
+    /// Layers of the CVAE encoder (training only).
+    pub n_vae_encoder_layers: i64,
+    /// Dimension of the style latent z (ACT: 32).
+    pub latent_dim: i64,
+    /// Dropout probability inside the transformers (training only).
+    pub dropout: f64,
+    /// Which image backbone.
+    pub backbone: BackboneKind,
+    /// Channels of the small CNN's stages (ignored for ResNet18).
+    #[serde(default)]
+    pub cnn_channels: Vec<i64>,
+    /// Image height the model is trained and queried at.
+    pub image_height: i64,
+    /// Image width the model is trained and queried at.
+    pub image_width: i64,
+    /// Weight of the KL term (ACT: 10).
+    pub kl_weight: f64,
+}
+
+impl ActConfig {
+    /// Checks the values for consistency.
+    ///
+    /// # Errors
+    /// Names the first bad field.
+    pub fn validate(&self) -> Result<()> {
+        ensure!(self.chunk_size > 0, "chunk_size must be positive, got {}", self.chunk_size);
+        ensure!(self.d_model > 0 && self.d_model % 2 == 0, "d_model must be positive and even, got {}", self.d_model);
+        ensure!(self.n_heads > 0 && self.d_model % self.n_heads == 0, "n_heads {} must divide d_model {}", self.n_heads, self.d_model);
+        ensure!(self.dim_feedforward > 0, "dim_feedforward must be positive");
+        ensure!(self.n_encoder_layers > 0, "n_encoder_layers must be positive");
+        ensure!(self.n_decoder_layers > 0, "n_decoder_layers must be positive");
+        ensure!(self.n_vae_encoder_layers > 0, "n_vae_encoder_layers must be positive");
+        ensure!(self.latent_dim > 0, "latent_dim must be positive");
+        ensure!((0.0..1.0).contains(&self.dropout), "dropout must be in [0, 1), got {}", self.dropout);
+        ensure!(self.kl_weight >= 0.0, "kl_weight must be non-negative");
+        if self.backbone == BackboneKind::SmallCnn {
+            ensure!(!self.cnn_channels.is_empty(), "the small_cnn backbone needs cnn_channels");
+            ensure!(self.cnn_channels.iter().all(|&c| c > 0), "cnn_channels must be positive");
+        }
+        let (h, w) = self.feature_map_size();
+        ensure!(
+            h > 0 && w > 0,
+            "images of {}x{} are too small for the backbone (stride {})",
+            self.image_height,
+            self.image_width,
+            self.backbone_stride()
+        );
+        Ok(())
+    }
+
+    /// Total downsampling of the backbone.
+    pub fn backbone_stride(&self) -> i64 {
+        match self.backbone {
+            BackboneKind::Resnet18 => 32,
+            BackboneKind::SmallCnn => 1 << self.cnn_channels.len(),
+        }
+    }
+
+    /// Channels of the backbone's feature map.
+    pub fn backbone_channels(&self) -> i64 {
+        match self.backbone {
+            BackboneKind::Resnet18 => 512,
+            BackboneKind::SmallCnn => *self.cnn_channels.last().unwrap_or(&0),
+        }
+    }
+
+    /// (h, w) of the backbone's feature map for the configured image size.
+    pub fn feature_map_size(&self) -> (i64, i64) {
+        match self.backbone {
+            // conv1 (stride 2, pad 3, k 7), max-pool (stride 2, pad 1, k 3),
+            // then three stride-2 stages with pad 1, k 3.
+            BackboneKind::Resnet18 => {
+                let f = |mut n: i64| {
+                    n = (n + 2 * 3 - 7) / 2 + 1;
+                    for _ in 0..4 {
+                        n = (n + 2 - 3) / 2 + 1;
+                    }
+                    n
+                };
+                (f(self.image_height), f(self.image_width))
+            }
+            BackboneKind::SmallCnn => {
+                let f = |mut n: i64| {
+                    for _ in 0..self.cnn_channels.len() {
+                        n = (n + 2 - 3) / 2 + 1;
+                    }
+                    n
+                };
+                (f(self.image_height), f(self.image_width))
+            }
+        }
+    }
+
+    /// Number of image tokens N = h * w of the feature map.
+    pub fn image_tokens(&self) -> i64 {
+        let (h, w) = self.feature_map_size();
+        h * w
+    }
+
+    /// Width of the selector features: 3 * d_model.
+    pub fn feature_dim(&self) -> i64 {
+        3 * self.d_model
+    }
+}
+
+/// Optimisation settings of `train-act`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Samples per batch.
+    pub batch_size: usize,
+    /// AdamW learning rate of everything but the backbone.
+    pub lr: f64,
+    /// AdamW learning rate of the backbone.
+    pub lr_backbone: f64,
+    /// AdamW decoupled weight decay (ACT: 1e-4).
+    pub weight_decay: f64,
+    /// Training length in epochs; one epoch is `ceil(train episodes / batch_size)`
+    /// steps (each sample draws one random start step of one episode, as ACT).
+    pub epochs: usize,
+    /// When set, the training length in steps (overrides `epochs`).
+    #[serde(default)]
+    pub max_steps: Option<usize>,
+    /// Validate (and maybe keep the best checkpoint) every this many steps.
+    pub validate_every: usize,
+    /// Write the resumable checkpoint every this many steps.
+    pub checkpoint_every: usize,
+    /// Batches of the fixed validation set.
+    pub val_batches: usize,
+    /// Fraction of episodes held out for validation (split by episode).
+    pub val_fraction: f64,
+    /// Seed of the split, the batches, the initialisation and the noise.
+    pub seed: u64,
+    /// Store checkpoint weights as f16 (halves the file size).
+    #[serde(default)]
+    pub f16_weights: bool,
+}
+
+impl TrainConfig {
+    /// Checks the values.
+    ///
+    /// # Errors
+    /// Names the first bad field.
+    pub fn validate(&self) -> Result<()> {
+        ensure!(self.batch_size > 0, "batch_size must be positive");
+        ensure!(self.lr > 0.0 && self.lr_backbone >= 0.0, "learning rates must be positive");
+        ensure!(self.weight_decay >= 0.0, "weight_decay must be non-negative");
+        ensure!(self.validate_every > 0 && self.checkpoint_every > 0, "validate_every and checkpoint_every must be positive");
+        ensure!(self.val_batches > 0, "val_batches must be positive");
+        ensure!((0.0..1.0).contains(&self.val_fraction), "val_fraction must be in [0, 1)");
+        Ok(())
+    }
+
+    /// Training length in steps for `train_episodes` training episodes.
+    pub fn total_steps(&self, train_episodes: usize) -> usize {
+        self.max_steps.unwrap_or_else(|| self.epochs * train_episodes.div_ceil(self.batch_size).max(1))
+    }
+}
+
+/// A preset file: `[model]` ([`ActConfig`]) and `[train]` ([`TrainConfig`]).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Preset {
+    /// What the preset is for and why its values were chosen.
+    #[serde(default)]
+    pub description: String,
+    /// The architecture.
+    pub model: ActConfig,
+    /// The optimisation.
+    pub train: TrainConfig,
+}
+
+/// The folder of the shipped presets (`host-harness/presets/act`).
+pub fn presets_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("presets").join("act")
+}
+
+impl Preset {
+    /// Parses preset TOML text; `origin` names it in errors.
+    ///
+    /// # Errors
+    /// Fails on bad TOML, unknown or missing keys, or invalid values.
+    pub fn from_toml(text: &str, origin: &str) -> Result<Self> {
+        let doc: toml_edit::DocumentMut = text.parse().with_context(|| format!("{origin}: not valid TOML"))?;
+        let json = table_to_json(doc.as_table()).with_context(|| format!("{origin}: unsupported TOML value"))?;
+        let preset: Preset = serde_json::from_value(json).with_context(|| format!("{origin}: bad preset"))?;
+        preset.model.validate().with_context(|| format!("{origin}: [model]"))?;
+        preset.train.validate().with_context(|| format!("{origin}: [train]"))?;
+        Ok(preset)
+    }
+
+    /// Loads a preset by name (`smoke`, `cpu`, `paper`: a file in
+    /// [`presets_dir`]) or by path to a TOML file.
+    ///
+    /// # Errors
+    /// Fails when the file is missing or invalid.
+    pub fn load(name_or_path: &str) -> Result<Self> {
+        let as_path = Path::new(name_or_path);
+        let path = if as_path.extension().is_some_and(|e| e == "toml") || as_path.exists() {
+            as_path.to_path_buf()
+        } else {
+            presets_dir().join(format!("{name_or_path}.toml"))
+        };
+        let text = std::fs::read_to_string(&path)
+            .with_context(|| format!("cannot read preset {name_or_path:?} ({})", path.display()))?;
+        Self::from_toml(&text, &path.display().to_string())
+    }
+}
+
+/// Converts a TOML table to JSON (for serde).
+fn table_to_json(table: &toml_edit::Table) -> Result<serde_json::Value> {
+    let mut map = serde_json::Map::new();
+    for (key, item) in table.iter() {
+        map.insert(key.to_string(), item_to_json(item).with_context(|| format!("key {key}"))?);
+    }
+    Ok(serde_json::Value::Object(map))
+}
+
+fn item_to_json(item: &toml_edit::Item) -> Result<serde_json::Value> {
+    match item {
+        toml_edit::Item::Value(v) => value_to_json(v),
+        toml_edit::Item::Table(t) => table_to_json(t),
+        toml_edit::Item::None => Ok(serde_json::Value::Null),
+        toml_edit::Item::ArrayOfTables(_) => bail!("arrays of tables are not used in presets"),
+    }
+}
+
+fn value_to_json(value: &toml_edit::Value) -> Result<serde_json::Value> {
+    use serde_json::Value as J;
+    Ok(match value {
+        toml_edit::Value::String(s) => J::String(s.value().clone()),
+        toml_edit::Value::Integer(i) => J::from(*i.value()),
+        toml_edit::Value::Float(f) => J::from(*f.value()),
+        toml_edit::Value::Boolean(b) => J::Bool(*b.value()),
+        toml_edit::Value::Array(a) => J::Array(a.iter().map(value_to_json).collect::<Result<_>>()?),
+        toml_edit::Value::InlineTable(t) => {
+            let mut map = serde_json::Map::new();
+            for (k, v) in t.iter() {
+                map.insert(k.to_string(), value_to_json(v)?);
+            }
+            J::Object(map)
+        }
+        toml_edit::Value::Datetime(_) => bail!("dates are not used in presets"),
+    })
+}

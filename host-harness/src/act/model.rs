@@ -1,0 +1,561 @@
+//! The ACT network (Zhao et al. 2023): a CVAE whose decoder is a DETR-style
+//! transformer. Shapes use B = batch, K = chunk size, d = d_model, L = latent
+//! dimension (32), N = image tokens (h * w of the backbone's feature map),
+//! H = attention heads. All tensors are batch-first.
+//!
+//! Token layout of the main encoder: position 0 is the **style token** (a
+//! linear projection of z), position 1 the **joint-state token** (a linear
+//! projection of the normalised qpos), positions 2 .. 2 + N the **image
+//! tokens** (backbone feature map, 1x1 convolution to d, row-major over the
+//! feature map). Sine (images) and learned (style, joint state) position
+//! embeddings are added to queries and keys of every attention layer, as in
+//! DETR/ACT; the transformer layers are post-norm.
+//!
+//! All K decoder queries pass through **every** configured decoder layer and
+//! the final layer norm; the action head reads the last layer's output (the
+//! original ACT code used only the first layer's output).
+
+use anyhow::{ensure, Result};
+use tch::nn;
+use tch::{Kind, Tensor};
+
+use super::config::{ActConfig, BackboneKind, ACTION_DIM, STATE_DIM};
+
+/// Index of the style token in the encoder's token sequence.
+pub const STYLE_TOKEN: i64 = 0;
+/// Index of the joint-state token in the encoder's token sequence.
+pub const STATE_TOKEN: i64 = 1;
+/// Index of the first image token in the encoder's token sequence.
+pub const FIRST_IMAGE_TOKEN: i64 = 2;
+
+/// ImageNet channel means applied to images scaled to [0, 1].
+const IMAGE_MEAN: [f64; 3] = [0.485, 0.456, 0.406];
+/// ImageNet channel standard deviations.
+const IMAGE_STD: [f64; 3] = [0.229, 0.224, 0.225];
+
+/// Multi-head scaled dot-product attention with separate q, k, v and output
+/// projections.
+#[derive(Debug)]
+struct MultiHeadAttention {
+    q: nn::Linear,
+    k: nn::Linear,
+    v: nn::Linear,
+    out: nn::Linear,
+    n_heads: i64,
+    head_dim: i64,
+    dropout: f64,
+}
+
+impl MultiHeadAttention {
+    fn new(p: nn::Path, d: i64, n_heads: i64, dropout: f64) -> Self {
+        let lin = |name: &str| nn::linear(&p / name, d, d, Default::default());
+        Self { q: lin("q"), k: lin("k"), v: lin("v"), out: lin("out"), n_heads, head_dim: d / n_heads, dropout }
+    }
+
+    /// query [B, Lq, d], key and value [B, Lk, d], key_padding [B, Lk] bool
+    /// (true: the key is ignored) -> [B, Lq, d].
+    fn forward(&self, query: &Tensor, key: &Tensor, value: &Tensor, key_padding: Option<&Tensor>, train: bool) -> Tensor {
+        let (b, lq, d) = query.size3().expect("attention query is [B, Lq, d]");
+        let lk = key.size()[1];
+        let heads = |x: Tensor, l: i64| x.view([b, l, self.n_heads, self.head_dim]).transpose(1, 2); // [B, H, l, d/H]
+        let q = heads(query.apply(&self.q), lq);
+        let k = heads(key.apply(&self.k), lk);
+        let v = heads(value.apply(&self.v), lk);
+        let mut scores = q.matmul(&k.transpose(-2, -1)) * (1.0 / (self.head_dim as f64).sqrt()); // [B, H, Lq, Lk]
+        if let Some(mask) = key_padding {
+            scores = scores.masked_fill(&mask.view([b, 1, 1, lk]), f64::NEG_INFINITY);
+        }
+        let weights = scores.softmax(-1, Kind::Float).dropout(self.dropout, train); // [B, H, Lq, Lk]
+        let context = weights.matmul(&v); // [B, H, Lq, d/H]
+        context.transpose(1, 2).contiguous().view([b, lq, d]).apply(&self.out)
+    }
+}
+
+/// Linear -> ReLU -> dropout -> Linear.
+#[derive(Debug)]
+struct FeedForward {
+    fc1: nn::Linear,
+    fc2: nn::Linear,
+    dropout: f64,
+}
+
+impl FeedForward {
+    fn new(p: nn::Path, d: i64, hidden: i64, dropout: f64) -> Self {
+        Self {
+            fc1: nn::linear(&p / "fc1", d, hidden, Default::default()),
+            fc2: nn::linear(&p / "fc2", hidden, d, Default::default()),
+            dropout,
+        }
+    }
+
+    /// x [B, L, d] -> [B, L, d].
+    fn forward(&self, x: &Tensor, train: bool) -> Tensor {
+        x.apply(&self.fc1).relu().dropout(self.dropout, train).apply(&self.fc2)
+    }
+}
+
+/// A post-norm transformer encoder layer.
+#[derive(Debug)]
+struct EncoderLayer {
+    self_attn: MultiHeadAttention,
+    ff: FeedForward,
+    norm1: nn::LayerNorm,
+    norm2: nn::LayerNorm,
+    dropout: f64,
+}
+
+impl EncoderLayer {
+    fn new(p: nn::Path, c: &ActConfig) -> Self {
+        let d = c.d_model;
+        Self {
+            self_attn: MultiHeadAttention::new(&p / "self_attn", d, c.n_heads, c.dropout),
+            ff: FeedForward::new(&p / "ff", d, c.dim_feedforward, c.dropout),
+            norm1: nn::layer_norm(&p / "norm1", vec![d], Default::default()),
+            norm2: nn::layer_norm(&p / "norm2", vec![d], Default::default()),
+            dropout: c.dropout,
+        }
+    }
+
+    /// x [B, L, d], pos [L, d] (added to queries and keys), key_padding
+    /// [B, L] -> [B, L, d].
+    fn forward(&self, x: &Tensor, pos: &Tensor, key_padding: Option<&Tensor>, train: bool) -> Tensor {
+        let qk = x + pos;
+        let attended = self.self_attn.forward(&qk, &qk, x, key_padding, train);
+        let x = (x + attended.dropout(self.dropout, train)).apply(&self.norm1);
+        let ff = self.ff.forward(&x, train);
+        (&x + ff.dropout(self.dropout, train)).apply(&self.norm2)
+    }
+}
+
+/// A post-norm transformer decoder layer: self-attention over the queries,
+/// cross-attention to the encoder memory, feed-forward.
+#[derive(Debug)]
+struct DecoderLayer {
+    self_attn: MultiHeadAttention,
+    cross_attn: MultiHeadAttention,
+    ff: FeedForward,
+    norm1: nn::LayerNorm,
+    norm2: nn::LayerNorm,
+    norm3: nn::LayerNorm,
+    dropout: f64,
+}
+
+impl DecoderLayer {
+    fn new(p: nn::Path, c: &ActConfig) -> Self {
+        let d = c.d_model;
+        let norm = |name: &str| nn::layer_norm(&p / name, vec![d], Default::default());
+        Self {
+            self_attn: MultiHeadAttention::new(&p / "self_attn", d, c.n_heads, c.dropout),
+            cross_attn: MultiHeadAttention::new(&p / "cross_attn", d, c.n_heads, c.dropout),
+            ff: FeedForward::new(&p / "ff", d, c.dim_feedforward, c.dropout),
+            norm1: norm("norm1"),
+            norm2: norm("norm2"),
+            norm3: norm("norm3"),
+            dropout: c.dropout,
+        }
+    }
+
+    /// tgt [B, K, d], query_pos [K, d], memory [B, M, d], memory_pos [M, d]
+    /// -> [B, K, d].
+    fn forward(&self, tgt: &Tensor, query_pos: &Tensor, memory: &Tensor, memory_pos: &Tensor, train: bool) -> Tensor {
+        let q = tgt + query_pos;
+        let attended = self.self_attn.forward(&q, &q, tgt, None, train);
+        let tgt = (tgt + attended.dropout(self.dropout, train)).apply(&self.norm1);
+        let keys = memory + memory_pos;
+        let crossed = self.cross_attn.forward(&(&tgt + query_pos), &keys, memory, None, train);
+        let tgt = (&tgt + crossed.dropout(self.dropout, train)).apply(&self.norm2);
+        let ff = self.ff.forward(&tgt, train);
+        (&tgt + ff.dropout(self.dropout, train)).apply(&self.norm3)
+    }
+}
+
+/// A ResNet basic block (two 3x3 convolutions with batch norm, identity or
+/// 1x1 projection shortcut).
+#[derive(Debug)]
+struct BasicBlock {
+    conv1: nn::Conv2D,
+    bn1: nn::BatchNorm,
+    conv2: nn::Conv2D,
+    bn2: nn::BatchNorm,
+    shortcut: Option<(nn::Conv2D, nn::BatchNorm)>,
+}
+
+fn conv_no_bias(p: nn::Path, c_in: i64, c_out: i64, k: i64, stride: i64, padding: i64) -> nn::Conv2D {
+    nn::conv2d(p, c_in, c_out, k, nn::ConvConfig { stride, padding, bias: false, ..Default::default() })
+}
+
+impl BasicBlock {
+    fn new(p: nn::Path, c_in: i64, c_out: i64, stride: i64) -> Self {
+        let shortcut = (stride != 1 || c_in != c_out).then(|| {
+            (conv_no_bias(&p / "downsample" / "0", c_in, c_out, 1, stride, 0), nn::batch_norm2d(&p / "downsample" / "1", c_out, Default::default()))
+        });
+        Self {
+            conv1: conv_no_bias(&p / "conv1", c_in, c_out, 3, stride, 1),
+            bn1: nn::batch_norm2d(&p / "bn1", c_out, Default::default()),
+            conv2: conv_no_bias(&p / "conv2", c_out, c_out, 3, 1, 1),
+            bn2: nn::batch_norm2d(&p / "bn2", c_out, Default::default()),
+            shortcut,
+        }
+    }
+
+    /// [B, C_in, h, w] -> [B, C_out, h / stride, w / stride].
+    fn forward(&self, x: &Tensor, train: bool) -> Tensor {
+        let y = x.apply(&self.conv1).apply_t(&self.bn1, train).relu().apply(&self.conv2).apply_t(&self.bn2, train);
+        let skip = match &self.shortcut {
+            Some((conv, bn)) => x.apply(conv).apply_t(bn, train),
+            None => x.shallow_clone(),
+        };
+        (skip + y).relu()
+    }
+}
+
+/// The image backbone: [B, 3, H, W] normalised images -> [B, C, h, w].
+#[derive(Debug)]
+enum Backbone {
+    /// ResNet18 up to layer4 (torchvision's variable names).
+    Resnet18 { conv1: nn::Conv2D, bn1: nn::BatchNorm, blocks: Vec<BasicBlock> },
+    /// Per stage: stride-2 conv + group norm + ReLU, then x + ReLU(GN(conv(x))).
+    SmallCnn { stages: Vec<(nn::Conv2D, nn::GroupNorm, nn::Conv2D, nn::GroupNorm)> },
+}
+
+impl Backbone {
+    fn new(p: nn::Path, c: &ActConfig) -> Self {
+        match c.backbone {
+            BackboneKind::Resnet18 => {
+                let mut blocks = Vec::new();
+                let mut c_in = 64;
+                for (layer, c_out) in [64, 128, 256, 512].into_iter().enumerate() {
+                    let stride = if layer == 0 { 1 } else { 2 };
+                    let lp = &p / format!("layer{}", layer + 1);
+                    blocks.push(BasicBlock::new(&lp / "0", c_in, c_out, stride));
+                    blocks.push(BasicBlock::new(&lp / "1", c_out, c_out, 1));
+                    c_in = c_out;
+                }
+                Backbone::Resnet18 {
+                    conv1: conv_no_bias(&p / "conv1", 3, 64, 7, 2, 3),
+                    bn1: nn::batch_norm2d(&p / "bn1", 64, Default::default()),
+                    blocks,
+                }
+            }
+            BackboneKind::SmallCnn => {
+                let mut stages = Vec::new();
+                let mut c_in = 3;
+                for (i, &c_out) in c.cnn_channels.iter().enumerate() {
+                    let sp = &p / format!("stage{i}");
+                    let groups = if c_out % 8 == 0 { 8 } else { 1 };
+                    let conv = |name: &str, ci: i64, stride: i64| {
+                        nn::conv2d(&sp / name, ci, c_out, 3, nn::ConvConfig { stride, padding: 1, ..Default::default() })
+                    };
+                    stages.push((
+                        conv("down", c_in, 2),
+                        nn::group_norm(&sp / "norm_down", groups, c_out, Default::default()),
+                        conv("res", c_out, 1),
+                        nn::group_norm(&sp / "norm_res", groups, c_out, Default::default()),
+                    ));
+                    c_in = c_out;
+                }
+                Backbone::SmallCnn { stages }
+            }
+        }
+    }
+
+    fn forward(&self, x: &Tensor, train: bool) -> Tensor {
+        match self {
+            Backbone::Resnet18 { conv1, bn1, blocks } => {
+                let mut y = x.apply(conv1).apply_t(bn1, train).relu().max_pool2d([3, 3], [2, 2], [1, 1], [1, 1], false);
+                for block in blocks {
+                    y = block.forward(&y, train);
+                }
+                y
+            }
+            Backbone::SmallCnn { stages } => {
+                let mut y = x.shallow_clone();
+                for (down, norm_down, res, norm_res) in stages {
+                    y = y.apply(down).apply(norm_down).relu();
+                    y = &y + y.apply(res).apply(norm_res).relu();
+                }
+                y
+            }
+        }
+    }
+}
+
+/// DETR's normalised 2-D sine position embedding of an h x w feature map:
+/// [h * w, d], row-major; the first d/2 channels encode the row, the last
+/// d/2 the column, alternating sin and cos per frequency.
+pub fn sine_position_embedding_2d(h: i64, w: i64, d: i64) -> Tensor {
+    let half = d / 2;
+    let scale = 2.0 * std::f64::consts::PI;
+    let temperature: f64 = 10000.0;
+    let mut data = vec![0f32; (h * w * d) as usize];
+    for y in 0..h {
+        for x in 0..w {
+            // Positions 1..=n normalised to (0, 2 pi].
+            let ys = (y + 1) as f64 / (h as f64 + 1e-6) * scale;
+            let xs = (x + 1) as f64 / (w as f64 + 1e-6) * scale;
+            let row = ((y * w + x) * d) as usize;
+            for i in 0..half {
+                let freq = temperature.powf((2 * (i / 2)) as f64 / half as f64);
+                let (vy, vx) = (ys / freq, xs / freq);
+                let (ey, ex) = if i % 2 == 0 { (vy.sin(), vx.sin()) } else { (vy.cos(), vx.cos()) };
+                data[row + i as usize] = ey as f32;
+                data[row + (half + i) as usize] = ex as f32;
+            }
+        }
+    }
+    Tensor::from_slice(&data).view([h * w, d])
+}
+
+/// The fixed 1-D sinusoid table of the original transformer: [n, d].
+pub fn sine_position_table_1d(n: i64, d: i64) -> Tensor {
+    let mut data = vec![0f32; (n * d) as usize];
+    for pos in 0..n {
+        for i in 0..d {
+            let angle = pos as f64 / 10000f64.powf((2 * (i / 2)) as f64 / d as f64);
+            data[(pos * d + i) as usize] = if i % 2 == 0 { angle.sin() } else { angle.cos() } as f32;
+        }
+    }
+    Tensor::from_slice(&data).view([n, d])
+}
+
+/// The CVAE encoder (training only): [CLS, qpos, K actions] -> (mu, logvar).
+#[derive(Debug)]
+struct LatentEncoder {
+    cls: Tensor,
+    state_proj: nn::Linear,
+    action_proj: nn::Linear,
+    layers: Vec<EncoderLayer>,
+    out: nn::Linear,
+    pos: Tensor,
+    latent_dim: i64,
+}
+
+/// What [`ActModel::forward_train`] returns.
+#[derive(Debug)]
+pub struct TrainForward {
+    /// Predicted normalised actions [B, K, 14].
+    pub actions: Tensor,
+    /// Posterior mean of z [B, L].
+    pub mu: Tensor,
+    /// Posterior log-variance of z [B, L].
+    pub logvar: Tensor,
+}
+
+/// What [`ActModel::forward_inference`] returns.
+#[derive(Debug)]
+pub struct InferenceForward {
+    /// Predicted normalised actions [B, K, 14].
+    pub actions: Tensor,
+    /// Encoder output [B, 2 + N, d]: style token, joint-state token, N image tokens.
+    pub memory: Tensor,
+}
+
+/// The loss terms of a batch (scalar tensors).
+#[derive(Debug)]
+pub struct LossTerms {
+    /// `l1 + kl_weight * kl`.
+    pub total: Tensor,
+    /// Mean absolute error over the non-padded (step, dimension) entries.
+    pub l1: Tensor,
+    /// KL(q(z | x) || N(0, I)), summed over z's dimensions, mean over the batch.
+    pub kl: Tensor,
+}
+
+/// The ACT network. Variables live under the [`nn::Path`] it was built on;
+/// the backbone's under `backbone.` (its learning rate is separate).
+#[derive(Debug)]
+pub struct ActModel {
+    config: ActConfig,
+    backbone: Backbone,
+    input_proj: nn::Conv2D,
+    latent_proj: nn::Linear,
+    state_proj: nn::Linear,
+    /// Learned position embeddings of the style and joint-state tokens [2, d].
+    token_pos: Tensor,
+    /// Sine position embeddings of the image tokens [N, d] (fixed).
+    image_pos: Tensor,
+    encoder: Vec<EncoderLayer>,
+    /// Learned decoder queries [K, d] (their position embeddings).
+    queries: Tensor,
+    decoder: Vec<DecoderLayer>,
+    decoder_norm: nn::LayerNorm,
+    action_head: nn::Linear,
+    latent_encoder: LatentEncoder,
+}
+
+/// The name prefix of the backbone's variables.
+pub const BACKBONE_PREFIX: &str = "backbone.";
+
+impl ActModel {
+    /// Builds a freshly initialised model under `p` (seed with
+    /// [`tch::manual_seed`] for a reproducible initialisation).
+    ///
+    /// # Errors
+    /// Fails when `config` is invalid.
+    pub fn new(p: &nn::Path, config: &ActConfig) -> Result<Self> {
+        config.validate()?;
+        let c = config;
+        let d = c.d_model;
+        let (fh, fw) = c.feature_map_size();
+        let vp = p / "vae";
+        let latent_encoder = LatentEncoder {
+            cls: vp.randn("cls", &[1, d], 0.0, 0.02),
+            state_proj: nn::linear(&vp / "state_proj", STATE_DIM, d, Default::default()),
+            action_proj: nn::linear(&vp / "action_proj", ACTION_DIM, d, Default::default()),
+            layers: (0..c.n_vae_encoder_layers).map(|i| EncoderLayer::new(&vp / format!("layer{i}"), c)).collect(),
+            out: nn::linear(&vp / "latent_out", d, 2 * c.latent_dim, Default::default()),
+            pos: sine_position_table_1d(c.chunk_size + 2, d).to_device(p.device()),
+            latent_dim: c.latent_dim,
+        };
+        Ok(Self {
+            config: c.clone(),
+            backbone: Backbone::new(p / "backbone", c),
+            input_proj: nn::conv2d(p / "input_proj", c.backbone_channels(), d, 1, Default::default()),
+            latent_proj: nn::linear(p / "latent_proj", c.latent_dim, d, Default::default()),
+            state_proj: nn::linear(p / "state_proj", STATE_DIM, d, Default::default()),
+            token_pos: p.randn("token_pos", &[2, d], 0.0, 0.02),
+            image_pos: sine_position_embedding_2d(fh, fw, d).to_device(p.device()),
+            encoder: (0..c.n_encoder_layers).map(|i| EncoderLayer::new(p / "encoder" / format!("layer{i}"), c)).collect(),
+            queries: p.randn("queries", &[c.chunk_size, d], 0.0, 1.0),
+            decoder: (0..c.n_decoder_layers).map(|i| DecoderLayer::new(p / "decoder" / format!("layer{i}"), c)).collect(),
+            decoder_norm: nn::layer_norm(p / "decoder" / "norm", vec![d], Default::default()),
+            action_head: nn::linear(p / "action_head", d, ACTION_DIM, Default::default()),
+            latent_encoder,
+        })
+    }
+
+    /// The architecture.
+    pub fn config(&self) -> &ActConfig {
+        &self.config
+    }
+
+    /// Checks that qpos is [B, 14] and images are [B, H, W, 3] uint8 at the
+    /// configured size; returns B.
+    fn check_inputs(&self, qpos: &Tensor, images: &Tensor) -> Result<i64> {
+        let qs = qpos.size();
+        ensure!(qs.len() == 2 && qs[1] == STATE_DIM, "qpos must be [B, {STATE_DIM}], got {qs:?}");
+        let is = images.size();
+        let (h, w) = (self.config.image_height, self.config.image_width);
+        ensure!(
+            is.len() == 4 && is[0] == qs[0] && is[1] == h && is[2] == w && is[3] == 3,
+            "images must be [{}, {h}, {w}, 3] (the model's image size), got {is:?}",
+            qs[0]
+        );
+        ensure!(images.kind() == Kind::Uint8, "images must be uint8, got {:?}", images.kind());
+        Ok(qs[0])
+    }
+
+    /// Encoder memory [B, 2 + N, d] from normalised qpos [B, 14], images
+    /// [B, H, W, 3] uint8 and z [B, L].
+    fn encode(&self, qpos: &Tensor, images: &Tensor, z: &Tensor, train: bool) -> Tensor {
+        let device = self.queries.device();
+        let mean = Tensor::from_slice(&IMAGE_MEAN).to_kind(Kind::Float).to_device(device).view([1, 3, 1, 1]);
+        let std = Tensor::from_slice(&IMAGE_STD).to_kind(Kind::Float).to_device(device).view([1, 3, 1, 1]);
+        let x = (images.to_device(device).permute([0, 3, 1, 2]).to_kind(Kind::Float) / 255.0 - mean) / std; // [B, 3, H, W]
+        let features = self.backbone.forward(&x, train).apply(&self.input_proj); // [B, d, h, w]
+        let image_tokens = features.flatten(2, 3).transpose(1, 2); // [B, N, d]
+        let style = z.apply(&self.latent_proj).unsqueeze(1); // [B, 1, d]
+        let state = qpos.to_device(device).to_kind(Kind::Float).apply(&self.state_proj).unsqueeze(1); // [B, 1, d]
+        let mut x = Tensor::cat(&[style, state, image_tokens], 1); // [B, 2 + N, d]
+        let pos = Tensor::cat(&[&self.token_pos, &self.image_pos], 0); // [2 + N, d]
+        for layer in &self.encoder {
+            x = layer.forward(&x, &pos, None, train);
+        }
+        x
+    }
+
+    /// Normalised actions [B, K, 14] from the encoder memory [B, 2 + N, d],
+    /// through every decoder layer.
+    fn decode(&self, memory: &Tensor, train: bool) -> Tensor {
+        let b = memory.size()[0];
+        let pos = Tensor::cat(&[&self.token_pos, &self.image_pos], 0); // [2 + N, d]
+        let mut tgt = Tensor::zeros([b, self.config.chunk_size, self.config.d_model], (Kind::Float, memory.device())); // [B, K, d]
+        for layer in &self.decoder {
+            tgt = layer.forward(&tgt, &self.queries, memory, &pos, train);
+        }
+        tgt.apply(&self.decoder_norm).apply(&self.action_head) // [B, K, 14]
+    }
+
+    /// The CVAE posterior: normalised qpos [B, 14], normalised target actions
+    /// [B, K, 14], padding mask [B, K] (true: past the episode end, ignored)
+    /// -> (mu [B, L], logvar [B, L]).
+    pub fn encode_latent(&self, qpos: &Tensor, actions: &Tensor, is_pad: &Tensor, train: bool) -> (Tensor, Tensor) {
+        let e = &self.latent_encoder;
+        let b = qpos.size()[0];
+        let cls = e.cls.unsqueeze(0).expand([b, 1, self.config.d_model], true); // [B, 1, d]
+        let state = qpos.apply(&e.state_proj).unsqueeze(1); // [B, 1, d]
+        let acts = actions.apply(&e.action_proj); // [B, K, d]
+        let mut x = Tensor::cat(&[cls, state, acts], 1); // [B, K + 2, d]
+        let keep = Tensor::zeros([b, 2], (Kind::Bool, is_pad.device()));
+        let mask = Tensor::cat(&[keep, is_pad.to_kind(Kind::Bool)], 1); // [B, K + 2]
+        for layer in &e.layers {
+            x = layer.forward(&x, &e.pos, Some(&mask), train);
+        }
+        let stats = x.select(1, 0).apply(&e.out); // [B, 2L]
+        (stats.narrow(1, 0, e.latent_dim), stats.narrow(1, e.latent_dim, e.latent_dim))
+    }
+
+    /// Training forward: z = mu + exp(logvar / 2) * noise from the CVAE
+    /// posterior, with the caller's standard-normal `noise` [B, L] (so the
+    /// sample does not depend on torch's global generator). Inputs:
+    /// normalised qpos [B, 14], images [B, H, W, 3] uint8, normalised target
+    /// actions [B, K, 14], padding mask [B, K] bool. Dropout (when `train`)
+    /// draws from torch's global generator.
+    ///
+    /// # Errors
+    /// Fails on wrong shapes.
+    pub fn forward_train(
+        &self,
+        qpos: &Tensor,
+        images: &Tensor,
+        actions: &Tensor,
+        is_pad: &Tensor,
+        noise: &Tensor,
+        train: bool,
+    ) -> Result<TrainForward> {
+        let b = self.check_inputs(qpos, images)?;
+        let k = self.config.chunk_size;
+        ensure!(actions.size() == [b, k, ACTION_DIM], "target actions must be [{b}, {k}, {ACTION_DIM}], got {:?}", actions.size());
+        ensure!(is_pad.size() == [b, k], "the padding mask must be [{b}, {k}], got {:?}", is_pad.size());
+        let l = self.config.latent_dim;
+        ensure!(noise.size() == [b, l], "the latent noise must be [{b}, {l}], got {:?}", noise.size());
+        let (mu, logvar) = self.encode_latent(qpos, actions, is_pad, train);
+        let z = &mu + (&logvar * 0.5).exp() * noise.to_device(mu.device()); // [B, L]
+        let memory = self.encode(qpos, images, &z, train);
+        Ok(TrainForward { actions: self.decode(&memory, train), mu, logvar })
+    }
+
+    /// Inference forward with z = 0 (no dropout): normalised qpos [B, 14],
+    /// images [B, H, W, 3] uint8.
+    ///
+    /// # Errors
+    /// Fails on wrong shapes.
+    pub fn forward_inference(&self, qpos: &Tensor, images: &Tensor) -> Result<InferenceForward> {
+        let b = self.check_inputs(qpos, images)?;
+        let z = Tensor::zeros([b, self.config.latent_dim], (Kind::Float, self.queries.device()));
+        let memory = self.encode(qpos, images, &z, false);
+        Ok(InferenceForward { actions: self.decode(&memory, false), memory })
+    }
+
+    /// The selector features [B, 3d] from an encoder memory [B, 2 + N, d]:
+    /// `[mean over memory[:, 2..2+N] (image tokens), memory[:, 1] (joint
+    /// state token), memory[:, 0] (style token)]`.
+    pub fn selector_features(memory: &Tensor) -> Tensor {
+        let n = memory.size()[1] - FIRST_IMAGE_TOKEN;
+        let images = memory.narrow(1, FIRST_IMAGE_TOKEN, n).mean_dim(1, false, Kind::Float); // [B, d]
+        Tensor::cat(&[images, memory.select(1, STATE_TOKEN), memory.select(1, STYLE_TOKEN)], 1) // [B, 3d]
+    }
+
+    /// ACT's loss: masked L1 on the normalised actions plus
+    /// `kl_weight` times the KL term. `predicted` and `target` are
+    /// [B, K, 14], `is_pad` [B, K] (true entries contribute nothing).
+    pub fn loss(&self, out: &TrainForward, target: &Tensor, is_pad: &Tensor) -> LossTerms {
+        let valid = is_pad.logical_not().to_kind(Kind::Float).unsqueeze(-1); // [B, K, 1]
+        let abs = (&out.actions - target).abs() * &valid; // [B, K, 14]
+        let count = valid.sum(Kind::Float) * ACTION_DIM as f64;
+        let l1 = abs.sum(Kind::Float) / count.clamp_min(1.0);
+        let kl = ((&out.logvar + 1.0 - out.mu.square() - out.logvar.exp()) * -0.5).sum_dim_intlist(1, false, Kind::Float).mean(Kind::Float);
+        let total = &l1 + &kl * self.config.kl_weight;
+        LossTerms { total, l1, kl }
+    }
+}

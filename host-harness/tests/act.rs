@@ -1,0 +1,457 @@
+//! ACT in libtorch: shapes, the selector features, all decoder layers in
+//! use, overfitting two episodes, checkpoints (round trip, f16, clear
+//! errors), padding, deterministic and resumable training, and a smoke
+//! train-and-run on recorded scripted episodes.
+
+use std::path::PathBuf;
+
+use host_harness::act::config::{ActConfig, BackboneKind, Preset, TrainConfig};
+use host_harness::act::policy::{ActPolicy, CheckpointConfig, Normalization, WeightStorage, CONFIG_FILE, WEIGHTS_FILE};
+use host_harness::act::rollout::run_episode;
+use host_harness::act::train::{self, batch_rng, make_batch, sample_batch, DataSet, TrainOptions};
+use host_harness::dataset::{write_episode, Episode, EpisodeMetadata};
+use host_harness::demos::{DemoGenerator, DemoOptions};
+use host_harness::sim::env::{AlohaEnv, EnvConfig, RenderSettings};
+use host_harness::sim::task::TaskId;
+use tch::{Device, Kind, Tensor};
+
+const H: usize = 24;
+const W: usize = 32;
+
+fn temp_dir(tag: &str) -> PathBuf {
+    let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_nanos();
+    let dir = std::env::temp_dir().join(format!("hh-act-{tag}-{}-{nanos}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// A tiny model: 2-stage small CNN at 24x32 (6x8 = 48 image tokens), d 16, K 10.
+fn tiny_config() -> ActConfig {
+    ActConfig {
+        chunk_size: 10,
+        d_model: 16,
+        n_heads: 2,
+        dim_feedforward: 32,
+        n_encoder_layers: 1,
+        n_decoder_layers: 2,
+        n_vae_encoder_layers: 1,
+        latent_dim: 32,
+        dropout: 0.0,
+        backbone: BackboneKind::SmallCnn,
+        cnn_channels: vec![8, 16],
+        image_height: H as i64,
+        image_width: W as i64,
+        kl_weight: 10.0,
+    }
+}
+
+fn tiny_train(steps: usize) -> TrainConfig {
+    TrainConfig {
+        batch_size: 8,
+        lr: 3e-3,
+        lr_backbone: 3e-3,
+        weight_decay: 1e-4,
+        epochs: 1,
+        max_steps: Some(steps),
+        validate_every: 10,
+        checkpoint_every: 10,
+        val_batches: 1,
+        val_fraction: 0.0,
+        seed: 3,
+        f16_weights: false,
+    }
+}
+
+/// Synthetic episode `e` of `t` steps: smooth per-dimension trajectories,
+/// qpos lagging the actions by one step, and a frame whose colour and a
+/// moving bright bar encode the episode and the time.
+fn synthetic_episode(e: usize, t: usize) -> Episode {
+    let action: Vec<[f32; 14]> = (0..t)
+        .map(|k| std::array::from_fn(|i| (0.15 * k as f32 + 0.4 * i as f32 + 1.7 * e as f32).sin() * (1.0 + 0.1 * i as f32)))
+        .collect();
+    let qpos = (0..t).map(|k| action[k.saturating_sub(1)]).collect();
+    let mut images = Vec::with_capacity(t * H * W * 3);
+    for k in 0..t {
+        for y in 0..H {
+            for x in 0..W {
+                let bar = (x * t / W) == k;
+                let base = if e == 0 { [200u8, 40, 40] } else { [40u8, 40, 200] };
+                let px = if bar { [255, 255, 255] } else { base.map(|c| c.saturating_add((y * 3) as u8)) };
+                images.extend_from_slice(&px);
+            }
+        }
+    }
+    Episode { qpos, qvel: vec![[0.0; 14]; t], action, height: H, width: W, images, metadata: None }
+}
+
+fn two_episodes() -> DataSet {
+    DataSet::from_episodes(vec![synthetic_episode(0, 30), synthetic_episode(1, 30)]).unwrap()
+}
+
+fn random_inputs(b: i64) -> (Tensor, Tensor) {
+    (
+        Tensor::randn([b, 14], (Kind::Float, Device::Cpu)),
+        Tensor::randint(256, [b, H as i64, W as i64, 3], (Kind::Uint8, Device::Cpu)),
+    )
+}
+
+#[test]
+fn shapes_and_selector_features() {
+    tch::set_num_threads(2);
+    tch::manual_seed(0);
+    let config = tiny_config();
+    assert_eq!(config.feature_map_size(), (6, 8));
+    let policy = ActPolicy::new(&config, Normalization::identity(), Device::Cpu).unwrap();
+    let (qpos, images) = random_inputs(3);
+    let out = policy.infer(&qpos, &images).unwrap();
+    assert_eq!(out.chunks.size(), [3, 10, 14]);
+    assert_eq!(out.features.size(), [3, 48]);
+    assert_eq!(out.chunk(2).len(), 10);
+    assert_eq!(out.features_of(1).len(), 48);
+
+    // The features are [mean of image tokens, joint-state token, style token].
+    let forward = tch::no_grad(|| policy.model().forward_inference(&qpos, &images).unwrap());
+    assert_eq!(forward.memory.size(), [3, 2 + 48, 16]);
+    let m = &forward.memory;
+    let expected = Tensor::cat(&[m.narrow(1, 2, 48).mean_dim(1, false, Kind::Float), m.select(1, 1), m.select(1, 0)], 1);
+    assert!(out.features.allclose(&expected, 1e-6, 1e-6, false));
+    // Identity normalisation: the chunk is the network's output.
+    assert!(out.chunks.allclose(&forward.actions, 1e-6, 1e-6, false));
+
+    let actions = Tensor::randn([3, 10, 14], (Kind::Float, Device::Cpu));
+    let is_pad = Tensor::zeros([3, 10], (Kind::Bool, Device::Cpu));
+    let noise = Tensor::randn([3, 32], (Kind::Float, Device::Cpu));
+    let train = policy.model().forward_train(&qpos, &images, &actions, &is_pad, &noise, true).unwrap();
+    assert_eq!(train.actions.size(), [3, 10, 14]);
+    assert_eq!(train.mu.size(), [3, 32]);
+    assert_eq!(train.logvar.size(), [3, 32]);
+
+    // Wrong image size and wrong qpos width are clear errors.
+    let small = Tensor::zeros([3, 12, 16, 3], (Kind::Uint8, Device::Cpu));
+    let err = policy.infer(&qpos, &small).unwrap_err().to_string();
+    assert!(err.contains("[3, 24, 32, 3]"), "{err}");
+    let err = policy.infer(&Tensor::zeros([3, 7], (Kind::Float, Device::Cpu)), &images).unwrap_err().to_string();
+    assert!(err.contains("qpos"), "{err}");
+    let frame = vec![0u8; 10];
+    assert!(policy.infer_frames(&[[0.0; 14]], &[&frame]).unwrap_err().to_string().contains("bytes"));
+}
+
+#[test]
+fn resnet18_backbone_gives_stride_32_tokens() {
+    tch::set_num_threads(2);
+    tch::manual_seed(0);
+    let config = ActConfig {
+        backbone: BackboneKind::Resnet18,
+        cnn_channels: vec![],
+        image_height: 64,
+        image_width: 96,
+        ..tiny_config()
+    };
+    assert_eq!(config.feature_map_size(), (2, 3));
+    let policy = ActPolicy::new(&config, Normalization::identity(), Device::Cpu).unwrap();
+    let qpos = Tensor::zeros([2, 14], (Kind::Float, Device::Cpu));
+    let images = Tensor::zeros([2, 64, 96, 3], (Kind::Uint8, Device::Cpu));
+    let out = tch::no_grad(|| policy.model().forward_inference(&qpos, &images).unwrap());
+    assert_eq!(out.memory.size(), [2, 2 + 6, 16]);
+    assert_eq!(out.actions.size(), [2, 10, 14]);
+}
+
+#[test]
+fn every_decoder_layer_affects_the_actions() {
+    tch::set_num_threads(2);
+    tch::manual_seed(1);
+    let policy = ActPolicy::new(&tiny_config(), Normalization::identity(), Device::Cpu).unwrap();
+    let (qpos, images) = random_inputs(2);
+    let before = policy.infer(&qpos, &images).unwrap().chunks;
+    let vars = policy.var_store().variables();
+    for layer in ["decoder.layer0.ff.fc2.weight", "decoder.layer1.ff.fc2.weight"] {
+        let mut w = vars[layer].shallow_clone();
+        tch::no_grad(|| {
+            let bumped = &w + w.randn_like() * 0.5;
+            w.copy_(&bumped);
+        });
+        let after = policy.infer(&qpos, &images).unwrap().chunks;
+        assert!(!after.allclose(&before, 1e-5, 1e-5, false), "changing {layer} did not change the actions");
+    }
+}
+
+#[test]
+fn tiny_model_overfits_two_episodes() {
+    tch::set_num_threads(2);
+    let data = two_episodes();
+    let preset = Preset { description: String::new(), model: tiny_config(), train: tiny_train(300) };
+    let options = TrainOptions { preset, out_dir: None, resume: false, device: Device::Cpu, progress: false };
+    let start = std::time::Instant::now();
+    let report = train::train(&data, &options).unwrap();
+    eprintln!("overfit: {:.1} ms/step", start.elapsed().as_secs_f64() * 1e3 / 300.0);
+    let h = &report.state.train_history;
+    for (s, l) in h.iter().step_by(25) {
+        eprintln!("step {s}: {l:?}");
+    }
+    assert_eq!(h.len(), 300);
+    let mean = |s: &[(usize, train::StepLosses)]| s.iter().map(|(_, l)| l.loss).sum::<f64>() / s.len() as f64;
+    let (first, last) = (mean(&h[..5]), mean(&h[h.len() - 10..]));
+    assert!(last * 10.0 < first, "loss {first:.4} -> {last:.4}: did not fall 10x");
+    // Not only the KL term: the action error itself falls 10x.
+    let mean_l1 = |s: &[(usize, train::StepLosses)]| s.iter().map(|(_, l)| l.l1).sum::<f64>() / s.len() as f64;
+    let (first_l1, last_l1) = (mean_l1(&h[..5]), mean_l1(&h[h.len() - 10..]));
+    assert!(last_l1 * 10.0 < first_l1, "L1 {first_l1:.4} -> {last_l1:.4}: did not fall 10x");
+    // With one validation pass at the end on the training episodes.
+    assert!(report.val_episodes.is_empty());
+    assert!(report.state.best_val_loss.unwrap() < first / 5.0, "{:?}", report.state.val_history);
+}
+
+#[test]
+fn padded_targets_do_not_change_the_loss() {
+    tch::set_num_threads(2);
+    tch::manual_seed(2);
+    let data = two_episodes();
+    let policy = ActPolicy::new(&tiny_config(), data.normalization(&[0, 1]).unwrap(), Device::Cpu).unwrap();
+    // Start steps near the end: 27 and 25 leave 3 and 5 real targets of 10.
+    let noise: Vec<f32> = (0..3 * 32).map(|i| ((i * 37 % 17) as f32 - 8.0) / 8.0).collect();
+    let batch = make_batch(&data, &[(0, 27), (1, 25), (0, 3)], 10, &noise);
+    let pad: Vec<bool> = Vec::try_from(batch.is_pad.view([-1])).unwrap();
+    assert_eq!(pad.iter().filter(|&&p| p).count(), 7 + 5);
+    // The tiny config has no dropout, so the loss is a pure function of the batch.
+    let loss = |b: &train::Batch| {
+        tch::no_grad(|| train::batch_loss(&policy, b, true).unwrap()).total.double_value(&[])
+    };
+    let base = loss(&batch);
+    let mask = batch.is_pad.unsqueeze(-1).expand([3, 10, 14], true);
+    let garbage = Tensor::full([3, 10, 14], 1e3, (Kind::Float, Device::Cpu));
+    let padded_changed = train::Batch { actions: batch.actions.where_self(&mask.logical_not(), &garbage), ..clone_batch(&batch) };
+    let changed = loss(&padded_changed);
+    assert!((base - changed).abs() < 1e-6 * base.abs().max(1.0), "padding changed the loss: {base} vs {changed}");
+    // A change to a real target does change it (the check is not vacuous).
+    let real_changed = train::Batch { actions: batch.actions.where_self(&mask, &garbage), ..clone_batch(&batch) };
+    assert!((loss(&real_changed) - base).abs() > 1.0);
+}
+
+fn clone_batch(b: &train::Batch) -> train::Batch {
+    train::Batch {
+        qpos: b.qpos.copy(),
+        images: b.images.copy(),
+        actions: b.actions.copy(),
+        is_pad: b.is_pad.copy(),
+        noise: b.noise.copy(),
+        samples: b.samples.clone(),
+    }
+}
+
+#[test]
+fn save_then_load_gives_identical_outputs() {
+    tch::set_num_threads(2);
+    tch::manual_seed(4);
+    let data = two_episodes();
+    let policy = ActPolicy::new(&tiny_config(), data.normalization(&[0, 1]).unwrap(), Device::Cpu).unwrap();
+    let dir = temp_dir("roundtrip");
+    let mut info = CheckpointConfig::new(tiny_config(), Normalization::identity());
+    info.data_hash = data.hash.clone();
+    info.val_loss = Some(0.25);
+    policy.save(&dir, &info).unwrap();
+    let (loaded, config) = ActPolicy::load(&dir, Device::Cpu).unwrap();
+    assert_eq!(config.data_hash, data.hash);
+    assert_eq!(config.val_loss, Some(0.25));
+    assert_eq!(loaded.normalization(), policy.normalization());
+    let (qpos, images) = random_inputs(4);
+    let (a, b) = (policy.infer(&qpos, &images).unwrap(), loaded.infer(&qpos, &images).unwrap());
+    assert!(a.chunks.equal(&b.chunks) && a.features.equal(&b.features), "outputs differ after the round trip");
+
+    // f16 storage: half the bytes, outputs close.
+    let dir16 = temp_dir("roundtrip16");
+    policy.save(&dir16, &CheckpointConfig { weights: WeightStorage::F16, ..info.clone() }).unwrap();
+    let size = |d: &PathBuf| std::fs::metadata(d.join(WEIGHTS_FILE)).unwrap().len();
+    assert!(size(&dir16) * 10 < size(&dir) * 6, "{} vs {} bytes", size(&dir16), size(&dir));
+    let (half, _) = ActPolicy::load(&dir16, Device::Cpu).unwrap();
+    let c = half.infer(&qpos, &images).unwrap();
+    assert!(c.chunks.allclose(&a.chunks, 5e-2, 5e-2, false));
+    let _ = std::fs::remove_dir_all(&dir);
+    let _ = std::fs::remove_dir_all(&dir16);
+}
+
+#[test]
+fn corrupt_or_mismatched_checkpoints_give_clear_errors() {
+    tch::set_num_threads(2);
+    tch::manual_seed(5);
+    let policy = ActPolicy::new(&tiny_config(), Normalization::identity(), Device::Cpu).unwrap();
+    let dir = temp_dir("bad");
+    let info = CheckpointConfig::new(tiny_config(), Normalization::identity());
+    policy.save(&dir, &info).unwrap();
+    let err = |d: &PathBuf| format!("{:#}", ActPolicy::load(d, Device::Cpu).expect_err("must be rejected"));
+
+    // A config asking for a third decoder layer: that layer's tensors are missing.
+    let config_path = dir.join(CONFIG_FILE);
+    let original = std::fs::read_to_string(&config_path).unwrap();
+    let mut json: serde_json::Value = serde_json::from_str(&original).unwrap();
+    json["model"]["n_decoder_layers"] = 3.into();
+    std::fs::write(&config_path, json.to_string()).unwrap();
+    let e = err(&dir);
+    assert!(e.contains("decoder.layer2.") && e.contains("missing"), "{e}");
+
+    // Another feed-forward width: a shape mismatch naming the tensor.
+    let mut json: serde_json::Value = serde_json::from_str(&original).unwrap();
+    json["model"]["dim_feedforward"] = 48.into();
+    std::fs::write(&config_path, json.to_string()).unwrap();
+    let e = err(&dir);
+    assert!(e.contains("ff.fc1.") && e.contains("[48"), "{e}");
+
+    // Fewer decoder layers: the file holds a tensor the model lacks.
+    let mut json: serde_json::Value = serde_json::from_str(&original).unwrap();
+    json["model"]["n_decoder_layers"] = 1.into();
+    std::fs::write(&config_path, json.to_string()).unwrap();
+    let e = err(&dir);
+    assert!(e.contains("decoder.layer1.") && e.contains("not in the config"), "{e}");
+
+    // A truncated weights file.
+    std::fs::write(&config_path, &original).unwrap();
+    let weights = dir.join(WEIGHTS_FILE);
+    let bytes = std::fs::read(&weights).unwrap();
+    std::fs::write(&weights, &bytes[..bytes.len() / 2]).unwrap();
+    let e = err(&dir);
+    assert!(e.contains("model.safetensors") && e.contains("safetensors"), "{e}");
+
+    // Garbage config and missing config.
+    std::fs::write(&config_path, "{ not json").unwrap();
+    assert!(err(&dir).contains("not a valid checkpoint config"));
+    std::fs::remove_file(&config_path).unwrap();
+    assert!(err(&dir).contains("config.json"));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn same_seed_same_batches_and_resume_matches_an_uninterrupted_run() {
+    tch::set_num_threads(2);
+    let data = DataSet::from_episodes((0..5).map(|e| synthetic_episode(e % 2, 20 + e)).collect()).unwrap();
+    let a = sample_batch(&data, &[0, 1, 2, 3], 8, 10, 32, &mut batch_rng(7, 3));
+    let b = sample_batch(&data, &[0, 1, 2, 3], 8, 10, 32, &mut batch_rng(7, 3));
+    let c = sample_batch(&data, &[0, 1, 2, 3], 8, 10, 32, &mut batch_rng(7, 4));
+    assert_eq!(a.samples, b.samples);
+    assert!(a.actions.equal(&b.actions) && a.images.equal(&b.images) && a.noise.equal(&b.noise));
+    assert_ne!(a.samples, c.samples);
+
+    let mut cfg = tiny_train(20);
+    cfg.val_fraction = 0.2;
+    let preset = Preset { description: String::new(), model: tiny_config(), train: cfg };
+    let whole_dir = temp_dir("whole");
+    let options = |out: &PathBuf, resume: bool| TrainOptions {
+        preset: preset.clone(),
+        out_dir: Some(out.clone()),
+        resume,
+        device: Device::Cpu,
+        progress: false,
+    };
+    let whole = train::train(&data, &options(&whole_dir, false)).unwrap();
+    assert_eq!(whole.val_episodes.len(), 1);
+    assert_eq!(whole.train_episodes.len(), 4);
+    assert!(whole_dir.join("best").join(WEIGHTS_FILE).exists());
+
+    // First 10 steps (a run killed after its step-10 checkpoint), then resume.
+    let split_dir = temp_dir("split");
+    let mut first_half = preset.clone();
+    first_half.train.max_steps = Some(10);
+    let opts = TrainOptions { preset: first_half, ..options(&split_dir, false) };
+    train::train(&data, &opts).unwrap();
+    // The first half wrote its state with another preset (max_steps 10); a
+    // resume with the full preset must refuse it, so rewrite the recorded preset.
+    let state_path = split_dir.join("last").join(train::STATE_FILE);
+    let mut state: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&state_path).unwrap()).unwrap();
+    let err = format!("{:#}", train::train(&data, &options(&split_dir, true)).unwrap_err());
+    assert!(err.contains("another preset"), "{err}");
+    state["preset"]["train"]["max_steps"] = 20.into();
+    std::fs::write(&state_path, state.to_string()).unwrap();
+    let resumed = train::train(&data, &options(&split_dir, true)).unwrap();
+    assert_eq!(resumed.state.step, 20);
+    // The resumed history before step 10 went through JSON: compare to 1e-12.
+    assert_eq!(resumed.state.train_history.len(), 20);
+    for ((s1, a), (s2, b)) in resumed.state.train_history.iter().zip(&whole.state.train_history) {
+        assert_eq!(s1, s2);
+        for (x, y) in [(a.loss, b.loss), (a.l1, b.l1), (a.kl, b.kl)] {
+            assert!((x - y).abs() <= 1e-12 * y.abs().max(1.0), "step {s1}: resumed {a:?} vs uninterrupted {b:?}");
+        }
+    }
+    let (qpos, images) = random_inputs(2);
+    let (x, y) = (whole.policy.infer(&qpos, &images).unwrap(), resumed.policy.infer(&qpos, &images).unwrap());
+    assert!(x.chunks.equal(&y.chunks), "resumed weights differ");
+    let _ = std::fs::remove_dir_all(&whole_dir);
+    let _ = std::fs::remove_dir_all(&split_dir);
+}
+
+#[test]
+fn presets_parse_and_bad_presets_are_rejected() {
+    for name in ["smoke", "cpu", "paper"] {
+        let p = Preset::load(name).unwrap_or_else(|e| panic!("{name}: {e:#}"));
+        assert_eq!(p.model.chunk_size, 100, "{name}");
+        assert_eq!(p.model.kl_weight, 10.0, "{name}");
+        assert_eq!(p.train.weight_decay, 1e-4, "{name}");
+    }
+    let paper = Preset::load("paper").unwrap();
+    assert_eq!((paper.model.d_model, paper.model.dim_feedforward, paper.model.n_decoder_layers), (512, 3200, 7));
+    assert_eq!(paper.model.backbone, BackboneKind::Resnet18);
+    let text = std::fs::read_to_string(host_harness::act::config::presets_dir().join("smoke.toml")).unwrap();
+    let typo = text.replace("d_model = ", "d_modl = ");
+    let e = format!("{:#}", Preset::from_toml(&typo, "typo.toml").unwrap_err());
+    assert!(e.contains("d_modl"), "{e}");
+    let bad = text.replace("n_heads = 4", "n_heads = 5");
+    let e = format!("{:#}", Preset::from_toml(&bad, "bad.toml").unwrap_err());
+    assert!(e.contains("n_heads"), "{e}");
+    assert!(Preset::load("no_such_preset").is_err());
+}
+
+#[test]
+fn smoke_preset_trains_on_recorded_episodes_and_drives_the_sim() {
+    tch::set_num_threads(2);
+    let task: TaskId = "sim_transfer_cube_scripted".parse().unwrap();
+    let preset = Preset::load("smoke").unwrap();
+    let (h, w) = (preset.model.image_height as usize, preset.model.image_width as usize);
+    let render = RenderSettings::plain(h, w);
+    let mut generator = DemoGenerator::new(task, DemoOptions { render: Some(render), ..DemoOptions::default() }).unwrap();
+    let data_dir = temp_dir("smoke-data");
+    let mut kept = 0;
+    for seed in 0..6 {
+        let demo = generator.generate(seed).unwrap();
+        if !demo.held_success() {
+            continue;
+        }
+        let rows = |r: &[[f64; 14]]| r.iter().map(|x| x.map(|v| v as f32)).collect::<Vec<_>>();
+        let episode = Episode {
+            qpos: rows(&demo.qpos),
+            qvel: rows(&demo.qvel),
+            action: rows(&demo.action),
+            height: h,
+            width: w,
+            images: demo.images.clone(),
+            metadata: Some(EpisodeMetadata {
+                task_id: task.to_string(),
+                seed,
+                demo_source: "scripted".into(),
+                render,
+                weld_torquescale: 0.0,
+                generator_params: "{}".into(),
+                max_reward: demo.tracker.max_reward,
+                held_success: true,
+            }),
+        };
+        write_episode(&data_dir.join(format!("episode_{kept}.hdf5")), &episode, false).unwrap();
+        kept += 1;
+        if kept == 3 {
+            break;
+        }
+    }
+    assert_eq!(kept, 3, "fewer than 3 scripted demonstrations succeeded");
+
+    let out_dir = temp_dir("smoke-out");
+    let options = TrainOptions { preset, out_dir: Some(out_dir.clone()), resume: false, device: Device::Cpu, progress: false };
+    let report = train::train_from_dir(&data_dir, &options).unwrap();
+    assert_eq!(report.state.step, 30);
+    let (policy, config) = ActPolicy::load(&out_dir.join("best"), Device::Cpu).unwrap();
+    assert_eq!(config.task, task.to_string());
+    assert_eq!(config.data_seeds.len(), 3);
+    assert!(config.val_loss.is_some());
+
+    let mut env = AlohaEnv::new(task.task, EnvConfig { episode_len: 120, render, ..EnvConfig::default() }).unwrap();
+    let result = run_episode(&policy, &mut env, 1000, 50).unwrap();
+    assert_eq!(result.steps, 120);
+    assert_eq!(result.queries, 3);
+    let _ = std::fs::remove_dir_all(&data_dir);
+    let _ = std::fs::remove_dir_all(&out_dir);
+}
