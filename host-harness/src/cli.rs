@@ -29,6 +29,10 @@ pub struct ScriptedEvalArgs {
     /// Torquescale of the end-effector scene's welds.
     #[arg(long, default_value_t = DEFAULT_WELD_TORQUESCALE)]
     pub torquescale: f64,
+    /// Iterations of tracking-error compensation of the joint-space replay
+    /// (0: ACT's raw replay).
+    #[arg(long, default_value_t = host_harness::demos::DEFAULT_TRACKING_ITERATIONS)]
+    pub tracking_iterations: usize,
     /// Results folder; the file is `<results>/<task id>/scripted.json`.
     #[arg(long, default_value = "results")]
     pub results: PathBuf,
@@ -42,10 +46,13 @@ struct ScriptedEvalReport {
     episodes: u64,
     seed_start: u64,
     weld_torquescale: f64,
+    tracking_iterations: usize,
     success_rate: f64,
     held_success_rate: f64,
     /// Success of the end-effector rollouts before the joint-space replay.
     ee_rollout_success_rate: f64,
+    /// Mean over episodes of the replay's largest arm-joint tracking error (rad).
+    mean_max_tracking_error_rad: f64,
     max_reward_per_episode: Vec<u8>,
     longest_run_at_4_per_episode: Vec<usize>,
     seconds: f64,
@@ -74,16 +81,21 @@ pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {
 
 /// Runs `scripted-eval`.
 pub fn scripted_eval(args: &ScriptedEvalArgs) -> Result<()> {
-    let options = DemoOptions { weld_torquescale: args.torquescale, ..DemoOptions::default() };
+    let options = DemoOptions {
+        weld_torquescale: args.torquescale,
+        tracking_iterations: args.tracking_iterations,
+        ..DemoOptions::default()
+    };
     let mut generator = DemoGenerator::new(args.task, options)?;
     let bar = progress(args.episodes, &args.task.to_string());
     let start = Instant::now();
-    let (mut max_rewards, mut runs, mut ee_ok) = (Vec::new(), Vec::new(), 0usize);
+    let (mut max_rewards, mut runs, mut ee_ok, mut tracking) = (Vec::new(), Vec::new(), 0usize, 0.0);
     for seed in args.seed_start..args.seed_start + args.episodes {
         let demo = generator.generate(seed)?;
         max_rewards.push(demo.tracker.max_reward);
         runs.push(demo.tracker.longest_run_at_max);
         ee_ok += usize::from(demo.ee_max_reward == Some(4));
+        tracking += demo.tracking_error.unwrap_or(0.0);
         bar.inc(1);
     }
     bar.finish_and_clear();
@@ -94,9 +106,11 @@ pub fn scripted_eval(args: &ScriptedEvalArgs) -> Result<()> {
         episodes: args.episodes,
         seed_start: args.seed_start,
         weld_torquescale: args.torquescale,
+        tracking_iterations: args.tracking_iterations,
         success_rate: max_rewards.iter().filter(|&&r| r == 4).count() as f64 / n,
         held_success_rate: runs.iter().filter(|&&r| r >= host_harness::sim::reward::HELD_STEPS).count() as f64 / n,
         ee_rollout_success_rate: ee_ok as f64 / n,
+        mean_max_tracking_error_rad: tracking / n,
         max_reward_per_episode: max_rewards,
         longest_run_at_4_per_episode: runs,
         seconds: start.elapsed().as_secs_f64(),
@@ -104,7 +118,7 @@ pub fn scripted_eval(args: &ScriptedEvalArgs) -> Result<()> {
     let path = args.results.join(&report.task).join("scripted.json");
     write_json(&path, &report)?;
     println!(
-        "{} ({}): success {:.1}%, held 10 steps {:.1}% (end-effector rollouts {:.1}%) over {} episodes (torquescale {}), {:.1} s -> {}",
+        "{} ({}): success {:.1}%, held 10 steps {:.1}% (end-effector rollouts {:.1}%) over {} episodes (torquescale {}, {} tracking iterations, mean max error {:.4} rad), {:.1} s -> {}",
         report.task,
         report.demo_source,
         100.0 * report.success_rate,
@@ -112,6 +126,8 @@ pub fn scripted_eval(args: &ScriptedEvalArgs) -> Result<()> {
         100.0 * report.ee_rollout_success_rate,
         report.episodes,
         report.weld_torquescale,
+        report.tracking_iterations,
+        report.mean_max_tracking_error_rad,
         report.seconds,
         path.display()
     );

@@ -11,3 +11,4 @@ pub mod demos;
 pub mod hil;
 pub mod sim;
 pub mod torch_check;
+pub mod selector;

@@ -21,6 +21,12 @@ use crate::sim::reward::SuccessTracker;
 use crate::sim::task::{gripper_normalize, DemoSource, TaskId, ACTION_DIM};
 use plan::BimanualPlan;
 
+/// Default of [`DemoOptions::tracking_iterations`].
+pub const DEFAULT_TRACKING_ITERATIONS: usize = 2;
+
+/// Indices of the 12 arm joints in the 14-D layout (not the grippers).
+const ARM_JOINTS: [usize; 12] = [0, 1, 2, 3, 4, 5, 7, 8, 9, 10, 11, 12];
+
 /// Settings of a [`DemoGenerator`].
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct DemoOptions {
@@ -31,11 +37,20 @@ pub struct DemoOptions {
     pub render: Option<RenderSettings>,
     /// Parameters of the human-proxy generator (used for `*_human` ids).
     pub human: human::HumanProxyParams,
+    /// Iterations of tracking-error compensation of the joint-space replay
+    /// (see [`DemoGenerator::from_plan`]); 0 replays ACT's raw joint
+    /// trajectory.
+    pub tracking_iterations: usize,
 }
 
 impl Default for DemoOptions {
     fn default() -> Self {
-        Self { weld_torquescale: DEFAULT_WELD_TORQUESCALE, render: None, human: human::HumanProxyParams::default() }
+        Self {
+            weld_torquescale: DEFAULT_WELD_TORQUESCALE,
+            render: None,
+            human: human::HumanProxyParams::default(),
+            tracking_iterations: DEFAULT_TRACKING_ITERATIONS,
+        }
     }
 }
 
@@ -66,6 +81,11 @@ pub struct Demonstration {
     /// Maximum reward of the end-effector rollout the actions came from
     /// (`None` for a plain replay).
     pub ee_max_reward: Option<u8>,
+    /// Largest arm-joint tracking error (rad) of this replay against the
+    /// end-effector rollout's joint trajectory: `max |ee_qpos[t] -
+    /// replay_qpos[t + 1]|` over steps and the 12 arm joints (`None` for a
+    /// plain replay).
+    pub tracking_error: Option<f64>,
 }
 
 impl Demonstration {
@@ -179,9 +199,58 @@ impl DemoGenerator {
             self.ee.step(&a);
             ee_max_reward = ee_max_reward.max(self.ee.reward());
         }
-        let mut demo = self.replay(seed, objects, &actions)?;
+        let mut demo = self.compensated_replay(seed, objects, &actions)?;
         demo.ee_max_reward = Some(ee_max_reward);
         Ok(demo)
+    }
+
+    /// Replays `reference` (ACT's joint trajectory) with iterative learning
+    /// control of the arm joints' tracking error.
+    ///
+    /// The joint scene's position actuators settle a few milliradians short
+    /// of their targets (the arm joints' frictionloss against the actuator
+    /// gains), which leaves the peg about a millimetre short of the pin. So
+    /// after each replay, the error `reference[t] - qpos[t + 1]` between the
+    /// joint target of step `t` and the state the replay reached after it is
+    /// added to that step's arm targets, and the trajectory is replayed
+    /// again, [`DemoOptions::tracking_iterations`] times. Gripper entries
+    /// keep the commanded gripper values. The last replay, with the actions
+    /// it actually commanded, is the demonstration.
+    fn compensated_replay(
+        &mut self,
+        seed: u64,
+        objects: &[f64],
+        reference: &[[f64; ACTION_DIM]],
+    ) -> Result<Demonstration> {
+        let mut actions = reference.to_vec();
+        let mut iteration = 0;
+        loop {
+            let mut demo = self.replay(seed, objects, &actions)?;
+            let final_qpos = self.joint.observation().qpos;
+            let reached = |t: usize| if t + 1 < demo.qpos.len() { demo.qpos[t + 1] } else { final_qpos };
+            let mut worst = 0.0f64;
+            let errors: Vec<[f64; ACTION_DIM]> = (0..actions.len())
+                .map(|t| {
+                    let q = reached(t);
+                    let mut e = [0.0; ACTION_DIM];
+                    for &j in &ARM_JOINTS {
+                        e[j] = reference[t][j] - q[j];
+                        worst = worst.max(e[j].abs());
+                    }
+                    e
+                })
+                .collect();
+            demo.tracking_error = Some(worst);
+            if iteration == self.options.tracking_iterations {
+                return Ok(demo);
+            }
+            for (a, e) in actions.iter_mut().zip(&errors) {
+                for &j in &ARM_JOINTS {
+                    a[j] += e[j];
+                }
+            }
+            iteration += 1;
+        }
     }
 
     /// Replays joint-space `actions` from `objects`, recording observations,
@@ -204,6 +273,7 @@ impl DemoGenerator {
             images: Vec::new(),
             tracker: SuccessTracker::default(),
             ee_max_reward: None,
+            tracking_error: None,
         };
         for action in actions {
             demo.qpos.push(obs.qpos);

@@ -1,0 +1,11 @@
+//! The adaptive chunk selector on the host: its actor-critic network in tch,
+//! the PPO algorithm that trains it, and export to selector-core flash images.
+//!
+//! * [`network`]: actor (the selector MLP) and critic, shapes matching
+//!   selector-core's so the actor exports one-to-one.
+//! * [`ppo`]: PPO-clip with GAE(lambda), in one place with every equation visible.
+//! * [`export`]: tch actor -> `SelectorParams` -> `.ksel` (f32 or q8).
+
+pub mod export;
+pub mod network;
+pub mod ppo;

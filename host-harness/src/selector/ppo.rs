@@ -1,0 +1,232 @@
+//! PPO-clip with GAE(lambda) for the selector, after CleanRL's `ppo.py`: the
+//! whole algorithm in [`update`], every equation written out, every
+//! hyperparameter in [`PpoConfig`].
+//!
+//! One decision is one transition. Its `discount` is gamma for the paper's
+//! per-decision reward, or gamma^k' for the semi-Markov reward (the chunk ran
+//! k' control steps), so GAE here takes a per-transition discount:
+//!
+//! ```text
+//! delta_t = r_t + d_t * V(s_{t+1}) * (1 - done_t) - V(s_t)
+//! A_t     = delta_t + d_t * lambda * (1 - done_t) * A_{t+1}
+//! R_t     = A_t + V(s_t)
+//! ```
+
+use rand::seq::SliceRandom;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use tch::{nn, Kind, Tensor};
+
+use super::network::SelectorNet;
+
+/// PPO hyperparameters. Defaults follow CleanRL's `ppo.py` and
+/// Stable-Baselines3 where they agree.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct PpoConfig {
+    /// Adam learning rate (CleanRL 2.5e-4).
+    pub learning_rate: f64,
+    /// Linearly anneal the learning rate to 0 over training (CleanRL: on).
+    pub anneal_lr: bool,
+    /// Discount per control step (0.99).
+    pub gamma: f64,
+    /// GAE lambda (0.95).
+    pub gae_lambda: f64,
+    /// Minibatches per epoch (4).
+    pub num_minibatches: usize,
+    /// Epochs over each rollout (4).
+    pub update_epochs: usize,
+    /// Normalise advantages per minibatch (on).
+    pub norm_adv: bool,
+    /// Surrogate clipping epsilon (0.2).
+    pub clip_coef: f64,
+    /// Clip the value loss around the old values (on).
+    pub clip_vloss: bool,
+    /// Entropy bonus weight (0.01).
+    pub ent_coef: f64,
+    /// Value loss weight (0.5).
+    pub vf_coef: f64,
+    /// Global gradient-norm clip (0.5).
+    pub max_grad_norm: f64,
+    /// Stop the epochs early once the approximate KL exceeds this (off).
+    pub target_kl: Option<f64>,
+}
+
+impl Default for PpoConfig {
+    fn default() -> Self {
+        PpoConfig {
+            learning_rate: 2.5e-4,
+            anneal_lr: true,
+            gamma: 0.99,
+            gae_lambda: 0.95,
+            num_minibatches: 4,
+            update_epochs: 4,
+            norm_adv: true,
+            clip_coef: 0.2,
+            clip_vloss: true,
+            ent_coef: 0.01,
+            vf_coef: 0.5,
+            max_grad_norm: 0.5,
+            target_kl: None,
+        }
+    }
+}
+
+/// One decision.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Transition {
+    /// Selector features, D values.
+    pub features: Vec<f32>,
+    /// Chosen candidate index.
+    pub action: i64,
+    /// log pi_old(action | features), from rollout time (dropout off).
+    pub log_prob: f32,
+    /// V_old(features).
+    pub value: f32,
+    /// Reward of the executed chunk.
+    pub reward: f32,
+    /// Discount to the next decision: gamma, or gamma^k' (semi-Markov).
+    pub discount: f32,
+    /// Whether the episode ended with this chunk.
+    pub done: bool,
+}
+
+/// One environment's consecutive decisions, and the value estimate after the
+/// last one (used only if it is not terminal).
+#[derive(Debug, Clone, Default)]
+pub struct Trajectory {
+    /// Decisions in order.
+    pub steps: Vec<Transition>,
+    /// V(s) after the last decision.
+    pub last_value: f32,
+}
+
+/// GAE(lambda) advantages and returns of one trajectory.
+pub fn gae(trajectory: &Trajectory, lambda: f32) -> (Vec<f32>, Vec<f32>) {
+    let n = trajectory.steps.len();
+    let mut advantages = vec![0.0f32; n];
+    let (mut next_value, mut next_advantage) = (trajectory.last_value, 0.0f32);
+    for t in (0..n).rev() {
+        let s = &trajectory.steps[t];
+        let nonterminal = if s.done { 0.0 } else { 1.0 };
+        let delta = s.reward + s.discount * next_value * nonterminal - s.value;
+        advantages[t] = delta + s.discount * lambda * nonterminal * next_advantage;
+        next_value = s.value;
+        next_advantage = advantages[t];
+    }
+    let returns = advantages.iter().zip(&trajectory.steps).map(|(a, s)| a + s.value).collect();
+    (advantages, returns)
+}
+
+/// What one update did.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct UpdateStats {
+    /// Clipped surrogate loss (last minibatch).
+    pub policy_loss: f64,
+    /// Value loss (last minibatch).
+    pub value_loss: f64,
+    /// Mean policy entropy (last minibatch).
+    pub entropy: f64,
+    /// Approximate KL(old || new), the k3 estimator (last minibatch).
+    pub approx_kl: f64,
+    /// Fraction of ratios outside the clip range, over all minibatches.
+    pub clip_fraction: f64,
+    /// Epochs run (fewer than configured after a target-KL stop).
+    pub epochs: usize,
+}
+
+/// One PPO update on a batch of trajectories. `seed` fixes the minibatch order.
+pub fn update(net: &SelectorNet, optimizer: &mut nn::Optimizer, trajectories: &[Trajectory], cfg: &PpoConfig, seed: u64) -> UpdateStats {
+    // Flatten the batch: [N, D] features and [N] everything else.
+    let (mut feats, mut actions, mut old_logp, mut old_values, mut advs, mut rets) = (vec![], vec![], vec![], vec![], vec![], vec![]);
+    for traj in trajectories {
+        let (a, r) = gae(traj, cfg.gae_lambda as f32);
+        for ((s, a), r) in traj.steps.iter().zip(a).zip(r) {
+            feats.extend_from_slice(&s.features);
+            actions.push(s.action);
+            old_logp.push(s.log_prob);
+            old_values.push(s.value);
+            advs.push(a);
+            rets.push(r);
+        }
+    }
+    let n = actions.len();
+    if n == 0 {
+        return UpdateStats::default();
+    }
+    let d = net.config.input_dim as i64;
+    let b_x = Tensor::from_slice(&feats).reshape([n as i64, d]);
+    let b_actions = Tensor::from_slice(&actions);
+    let b_logp = Tensor::from_slice(&old_logp);
+    let b_values = Tensor::from_slice(&old_values);
+    let b_adv = Tensor::from_slice(&advs);
+    let b_ret = Tensor::from_slice(&rets);
+
+    let minibatch = (n / cfg.num_minibatches.max(1)).max(1);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut order: Vec<i64> = (0..n as i64).collect();
+    let mut stats = UpdateStats::default();
+    let (mut clipped, mut counted) = (0.0f64, 0usize);
+    for epoch in 0..cfg.update_epochs {
+        order.shuffle(&mut rng);
+        for mb in order.chunks(minibatch) {
+            let idx = Tensor::from_slice(mb);
+            let x = b_x.index_select(0, &idx);
+            let action = b_actions.index_select(0, &idx).unsqueeze(-1);
+
+            // New log-probabilities and entropy, dropout on.
+            let logits = net.logits(&x, true);
+            let log_probs = logits.log_softmax(-1, Kind::Float);
+            let new_logp = log_probs.gather(-1, &action, false).squeeze_dim(-1);
+            let entropy = -(log_probs.exp() * &log_probs).sum_dim_intlist(-1, false, Kind::Float);
+
+            // ratio = pi_new / pi_old; approx KL = E[(ratio - 1) - log ratio].
+            let log_ratio = &new_logp - b_logp.index_select(0, &idx);
+            let ratio = log_ratio.exp();
+            let approx_kl = tch::no_grad(|| ((&ratio - 1.0) - &log_ratio).mean(Kind::Float).double_value(&[]));
+            clipped += tch::no_grad(|| (&ratio - 1.0).abs().gt(cfg.clip_coef).to_kind(Kind::Float).sum(Kind::Float).double_value(&[]));
+            counted += mb.len();
+
+            // Advantages, normalised per minibatch.
+            let mut adv = b_adv.index_select(0, &idx);
+            if cfg.norm_adv && mb.len() > 1 {
+                adv = (&adv - adv.mean(Kind::Float)) / (adv.std(true) + 1e-8);
+            }
+
+            // Clipped surrogate: max(-A ratio, -A clip(ratio, 1 - eps, 1 + eps)).
+            let pg1 = -&adv * &ratio;
+            let pg2 = -&adv * ratio.clamp(1.0 - cfg.clip_coef, 1.0 + cfg.clip_coef);
+            let policy_loss = pg1.max_other(&pg2).mean(Kind::Float);
+
+            // Value loss, clipped around the old values.
+            let new_value = net.value(&x, true);
+            let ret = b_ret.index_select(0, &idx);
+            let value_loss = if cfg.clip_vloss {
+                let old = b_values.index_select(0, &idx);
+                let unclipped = (&new_value - &ret).square();
+                let clipped_value = &old + (&new_value - &old).clamp(-cfg.clip_coef, cfg.clip_coef);
+                let clipped_sq = (clipped_value - &ret).square();
+                unclipped.max_other(&clipped_sq).mean(Kind::Float) * 0.5
+            } else {
+                (&new_value - &ret).square().mean(Kind::Float) * 0.5
+            };
+
+            let entropy_mean = entropy.mean(Kind::Float);
+            let loss = &policy_loss - cfg.ent_coef * &entropy_mean + cfg.vf_coef * &value_loss;
+            optimizer.zero_grad();
+            loss.backward();
+            optimizer.clip_grad_norm(cfg.max_grad_norm);
+            optimizer.step();
+
+            stats.policy_loss = policy_loss.double_value(&[]);
+            stats.value_loss = value_loss.double_value(&[]);
+            stats.entropy = entropy_mean.double_value(&[]);
+            stats.approx_kl = approx_kl;
+        }
+        stats.epochs = epoch + 1;
+        if cfg.target_kl.is_some_and(|kl| stats.approx_kl > kl) {
+            break;
+        }
+    }
+    stats.clip_fraction = clipped / counted.max(1) as f64;
+    stats
+}
