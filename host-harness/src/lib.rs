@@ -8,6 +8,7 @@
 pub mod act;
 pub mod dataset;
 pub mod demos;
+pub mod eval;
 pub mod hil;
 pub mod sim;
 pub mod torch_check;

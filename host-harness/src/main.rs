@@ -45,6 +45,8 @@ enum Command {
     Replay(cli::ReplayArgs),
     /// Train ACT on recorded episodes (`--preset smoke|cpu|paper`).
     TrainAct(cli::TrainActArgs),
+    /// Evaluate policies on paired seeds into results/<task>/eval.json.
+    Eval(host_harness::eval::cli::EvalArgs),
     /// Benchmarks.
     #[command(subcommand)]
     Bench(BenchCommand),
@@ -122,6 +124,7 @@ fn main() -> ExitCode {
         Command::Record(args) => cli::record(&args),
         Command::Replay(args) => cli::replay(&args),
         Command::TrainAct(args) => cli::train_act(&args),
+        Command::Eval(args) => host_harness::eval::cli::eval(&args),
         Command::Bench(BenchCommand::Env(args)) => cli::bench_env(&args),
         Command::Bench(BenchCommand::Act(args)) => cli::bench_act(&args),
     };

@@ -1,0 +1,112 @@
+//! `host-harness eval`: run policies on paired seeds and merge the results
+//! into `results/<task>/eval.json`.
+
+use std::path::PathBuf;
+
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+use selector_core::encode::AlignedImage;
+
+use super::executor::{run_episode, EpisodeRecord, Executor};
+use super::report::merge_into;
+use crate::act::policy::ActPolicy;
+use crate::hil::{Mcu, McuOptions};
+use crate::sim::env::{AlohaEnv, EarlyTermination, EnvConfig, RenderSettings};
+use crate::sim::task::TaskId;
+
+/// Arguments of `eval`.
+#[derive(Debug, Args)]
+pub struct EvalArgs {
+    /// Task id.
+    #[arg(long)]
+    pub task: TaskId,
+    /// ACT checkpoint folder (holding model.safetensors and config.json).
+    #[arg(long)]
+    pub act: PathBuf,
+    /// Comma-separated policies: fixed_kN, temporal_ensemble, and
+    /// adaptive_f32=IMAGE.ksel / adaptive_q8=IMAGE.ksel (selector-core on the
+    /// host) or adaptive_mcu=FLASH.bin (the firmware under QEMU).
+    #[arg(long, default_value = "fixed_k100,fixed_k30,fixed_k50,fixed_k70,fixed_k90,temporal_ensemble")]
+    pub policies: String,
+    /// Episodes per policy; episode i starts from seed `seed_start + i`.
+    #[arg(long, default_value_t = 200)]
+    pub episodes: usize,
+    /// First seed (disjoint from the demonstration seeds by default).
+    #[arg(long, default_value_t = super::DEFAULT_EVAL_SEED_START)]
+    pub seed_start: u64,
+    /// Temporal-ensembling weight decay m.
+    #[arg(long, default_value_t = 0.01)]
+    pub ensemble_m: f64,
+    /// Output file (default results/<task>/eval.json).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+/// Parses one policy spec into its name and executor.
+pub fn parse_policy(spec: &str, ensemble_m: f64) -> Result<(String, Executor)> {
+    let (name, arg) = spec.split_once('=').map_or((spec, None), |(n, a)| (n, Some(a)));
+    let executor = match (name, arg) {
+        ("temporal_ensemble", None) => Executor::TemporalEnsemble { m: ensemble_m },
+        (n, None) if n.starts_with("fixed_k") => {
+            let k = n["fixed_k".len()..].parse().with_context(|| format!("bad policy {n}: expected fixed_k<N>"))?;
+            Executor::Fixed { k }
+        }
+        ("adaptive_f32" | "adaptive_q8", Some(path)) => {
+            let image = AlignedImage::read(path.as_ref()).with_context(|| format!("reading selector image {path}"))?;
+            Executor::Adaptive { image }
+        }
+        ("adaptive_mcu", Some(path)) => {
+            let mcu = Mcu::spawn(path.as_ref(), McuOptions::default())?;
+            if mcu.boot.mode != selector_core::link::Mode::Adaptive {
+                bail!("the firmware rejected the image in {path} (error {}); it would run in fallback", selector_core::Error::code_name(mcu.boot.image_error));
+            }
+            Executor::Mcu { mcu: Box::new(mcu), next_seq: 0 }
+        }
+        _ => bail!("unknown policy {spec:?}: use fixed_kN, temporal_ensemble, adaptive_f32=FILE, adaptive_q8=FILE or adaptive_mcu=FILE"),
+    };
+    Ok((name.to_string(), executor))
+}
+
+/// Runs `eval`.
+pub fn eval(args: &EvalArgs) -> Result<()> {
+    let (policy, info) = ActPolicy::load(&args.act, tch::Device::Cpu)?;
+    let config = policy.config();
+    let render = RenderSettings::plain(config.image_height as usize, config.image_width as usize);
+    let env_config = EnvConfig { episode_len: args.task.episode_len(), early_termination: EarlyTermination::Never, render };
+    let mut env = AlohaEnv::new(args.task.task, env_config)?;
+    let _ = info;
+    let task = args.task.to_string();
+    let out = args.out.clone().unwrap_or_else(|| PathBuf::from("results").join(&task).join("eval.json"));
+    let mut results: Vec<(String, Vec<EpisodeRecord>)> = Vec::new();
+    for spec in args.policies.split(',').map(str::trim).filter(|s| !s.is_empty()) {
+        let (name, mut executor) = parse_policy(spec, args.ensemble_m)?;
+        let bar = ProgressBar::new(args.episodes as u64);
+        bar.set_style(ProgressStyle::with_template("{prefix:>18} [{bar:30}] {pos}/{len} {msg} ({eta})").unwrap_or_else(|_| ProgressStyle::default_bar()));
+        bar.set_prefix(name.clone());
+        let mut episodes = Vec::with_capacity(args.episodes);
+        for i in 0..args.episodes {
+            let record = run_episode(&policy, &mut env, args.seed_start + i as u64, &mut executor)?;
+            episodes.push(record);
+            let s = episodes.iter().filter(|e| e.success).count();
+            bar.set_message(format!("success {s}/{}", episodes.len()));
+            bar.inc(1);
+        }
+        bar.finish();
+        results.push((name, episodes));
+    }
+    let doc = merge_into(&out, &task, args.seed_start, &results)?;
+    for (name, _) in &results {
+        let p = &doc["policies"][name];
+        println!(
+            "{name:>18}: {}/{} success ({:.1}%, Wilson 95% [{:.1}, {:.1}]), {:.1} ACT queries/episode",
+            p["successes"], p["episodes"],
+            100.0 * p["success_rate"].as_f64().unwrap_or(0.0),
+            100.0 * p["wilson95"][0].as_f64().unwrap_or(0.0),
+            100.0 * p["wilson95"][1].as_f64().unwrap_or(0.0),
+            p["mean_act_queries"].as_f64().unwrap_or(0.0)
+        );
+    }
+    println!("wrote {}", out.display());
+    Ok(())
+}

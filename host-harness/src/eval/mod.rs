@@ -1,0 +1,18 @@
+//! The paired-seed evaluation harness: ACT with a chunk-execution strategy
+//! ([`Executor`]), episode after episode from seeds `S + i`, summarised with
+//! Wilson intervals into `results/<task>/eval.json`.
+//!
+//! * [`stats`]: Wilson 95% intervals and the exact McNemar test.
+//! * [`executor`]: fixed k, temporal ensembling, adaptive (selector-core f32 or
+//!   q8 on the host) and adaptive on the MCU (the firmware under QEMU).
+//! * [`report`]: per-policy summaries and the merging `eval.json` writer.
+
+pub mod cli;
+pub mod executor;
+pub mod report;
+pub mod stats;
+
+/// First evaluation seed by default. Demonstrations are recorded from seed 0
+/// upwards (50 per task, a few hundred attempts at most), so evaluation seeds
+/// from here on are disjoint from them.
+pub const DEFAULT_EVAL_SEED_START: u64 = 100_000;

@@ -1,0 +1,71 @@
+//! The evaluation harness end to end on a small untrained ACT: every executor
+//! runs, query counts follow the strategy, the MCU in the loop reproduces the
+//! host selector's episodes bit for bit, and eval.json merges.
+
+use host_harness::act::config::Preset;
+use host_harness::act::policy::{ActPolicy, Normalization};
+use host_harness::eval::executor::{run_episode, Executor};
+use host_harness::eval::report::merge_into;
+use host_harness::hil::checks::write_flash;
+use host_harness::hil::random_images::{encode, features, random_params, Rng};
+use host_harness::hil::{Mcu, McuOptions};
+use host_harness::sim::env::{AlohaEnv, EarlyTermination, EnvConfig, RenderSettings};
+use host_harness::sim::task::Task;
+use selector_core::{Kind, PAPER_CANDIDATES};
+
+const STEPS: usize = 120;
+
+fn setup() -> (ActPolicy, AlohaEnv) {
+    tch::manual_seed(11);
+    let preset = Preset::load("smoke").unwrap();
+    let policy = ActPolicy::new(&preset.model, Normalization::identity(), tch::Device::Cpu).unwrap();
+    let render = RenderSettings::plain(preset.model.image_height as usize, preset.model.image_width as usize);
+    let env = AlohaEnv::new(Task::TransferCube, EnvConfig { episode_len: STEPS, early_termination: EarlyTermination::Never, render }).unwrap();
+    (policy, env)
+}
+
+#[test]
+fn query_counts_follow_the_strategy() {
+    let (policy, mut env) = setup();
+    let fixed100 = run_episode(&policy, &mut env, 7, &mut Executor::Fixed { k: 100 }).unwrap();
+    assert_eq!((fixed100.steps, fixed100.queries), (STEPS, 2));
+    let fixed30 = run_episode(&policy, &mut env, 7, &mut Executor::Fixed { k: 30 }).unwrap();
+    assert_eq!(fixed30.queries, 4);
+    let ensemble = run_episode(&policy, &mut env, 7, &mut Executor::TemporalEnsemble { m: 0.01 }).unwrap();
+    assert_eq!(ensemble.queries, STEPS);
+    // The same seed and strategy give the same episode.
+    let again = run_episode(&policy, &mut env, 7, &mut Executor::Fixed { k: 30 }).unwrap();
+    assert_eq!(again, fixed30);
+    assert!(run_episode(&policy, &mut env, 7, &mut Executor::Fixed { k: 101 }).is_err());
+}
+
+#[test]
+fn mcu_in_the_loop_matches_the_host_selector() {
+    let (policy, mut env) = setup();
+    let d = policy.config().feature_dim() as usize;
+    let mut rng = Rng(5);
+    let params = random_params(&mut rng, d, 32, &PAPER_CANDIDATES, 100);
+    let image = encode(&params, Kind::F32, &features(&mut rng, &params, 8));
+    let flash = write_flash(Some(image.as_bytes()), "eval-mcu").unwrap();
+    let mut host = Executor::Adaptive { image };
+    let mut mcu = Executor::Mcu { mcu: Box::new(Mcu::spawn(&flash, McuOptions::default()).unwrap()), next_seq: 0 };
+    let mut host_eps = Vec::new();
+    for seed in [3u64, 4] {
+        let a = run_episode(&policy, &mut env, seed, &mut host).unwrap();
+        let b = run_episode(&policy, &mut env, seed, &mut mcu).unwrap();
+        assert!(!a.ks.is_empty() && a.ks.iter().all(|k| PAPER_CANDIDATES.contains(k)));
+        assert_eq!(a, b, "the MCU episode differs from the host's");
+        host_eps.push(a);
+    }
+
+    let dir = std::env::temp_dir().join(format!("eval-merge-{}", std::process::id()));
+    let path = dir.join("eval.json");
+    let _ = std::fs::remove_file(&path);
+    let vanilla: Vec<_> = [3u64, 4].iter().map(|&s| run_episode(&policy, &mut env, s, &mut Executor::Fixed { k: 100 }).unwrap()).collect();
+    merge_into(&path, "sim_transfer_cube_scripted", 3, &[("fixed_k100".into(), vanilla)]).unwrap();
+    let doc = merge_into(&path, "sim_transfer_cube_scripted", 3, &[("adaptive_f32".into(), host_eps)]).unwrap();
+    assert_eq!(doc["policies"]["fixed_k100"]["episodes"], 2, "merging must keep earlier policies");
+    assert_eq!(doc["policies"]["adaptive_f32"]["episodes"], 2);
+    assert!(doc["mcnemar_p"]["adaptive_f32_vs_vanilla"].as_f64().is_some());
+    assert!(merge_into(&path, "sim_insertion_scripted", 3, &[]).is_err(), "a file of another task must not be overwritten");
+}
