@@ -45,6 +45,10 @@ enum Command {
     Replay(cli::ReplayArgs),
     /// Train ACT on recorded episodes (`--preset smoke|cpu|paper`).
     TrainAct(cli::TrainActArgs),
+    /// Train the adaptive chunk selector with PPO on a frozen ACT.
+    TrainSelector(host_harness::selector::cli::TrainSelectorArgs),
+    /// Export a trained selector as a `.ksel` flash image (f32 or q8).
+    Export(host_harness::selector::cli::ExportArgs),
     /// Evaluate policies on paired seeds into results/<task>/eval.json.
     Eval(host_harness::eval::cli::EvalArgs),
     /// Benchmarks.
@@ -125,6 +129,8 @@ fn main() -> ExitCode {
         Command::Replay(args) => cli::replay(&args),
         Command::TrainAct(args) => cli::train_act(&args),
         Command::Eval(args) => host_harness::eval::cli::eval(&args),
+        Command::TrainSelector(args) => host_harness::selector::cli::train_selector(&args),
+        Command::Export(args) => host_harness::selector::cli::export(&args),
         Command::Bench(BenchCommand::Env(args)) => cli::bench_env(&args),
         Command::Bench(BenchCommand::Act(args)) => cli::bench_act(&args),
     };

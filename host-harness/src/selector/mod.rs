@@ -5,7 +5,10 @@
 //!   selector-core's so the actor exports one-to-one.
 //! * [`ppo`]: PPO-clip with GAE(lambda), in one place with every equation visible.
 //! * [`export`]: tch actor -> `SelectorParams` -> `.ksel` (f32 or q8).
+//! * [`train`]: `train-selector`, PPO rollouts on the frozen ACT in MuJoCo.
 
+pub mod cli;
 pub mod export;
 pub mod network;
 pub mod ppo;
+pub mod train;

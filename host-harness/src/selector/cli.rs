@@ -1,0 +1,125 @@
+//! `train-selector` and `export`.
+
+use std::path::PathBuf;
+
+use anyhow::{bail, Result};
+use clap::{Args, ValueEnum};
+
+use super::export::{export_f32, export_q8};
+use super::train::{load, train, RewardKind, SelectorTrainConfig};
+use crate::act::policy::ActPolicy;
+use crate::sim::task::TaskId;
+
+/// Arguments of `train-selector`.
+#[derive(Debug, Args)]
+pub struct TrainSelectorArgs {
+    /// Task id.
+    #[arg(long)]
+    pub task: TaskId,
+    /// The frozen ACT checkpoint folder.
+    #[arg(long)]
+    pub act: PathBuf,
+    /// Output folder (checkpoint after every iteration).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// PPO iterations (the paper: 200).
+    #[arg(long, default_value_t = 200)]
+    pub iterations: usize,
+    /// Episodes per iteration (the paper: 50).
+    #[arg(long, default_value_t = 50)]
+    pub episodes_per_iteration: usize,
+    /// Environments run side by side.
+    #[arg(long, default_value_t = 4)]
+    pub num_envs: usize,
+    /// Hidden width H (the paper: 512).
+    #[arg(long, default_value_t = 512)]
+    pub hidden: usize,
+    /// Reward: the paper's, or the semi-Markov task reward.
+    #[arg(long, value_enum, default_value_t = RewardKind::Paper)]
+    pub reward: RewardKind,
+    /// Training seed.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Continue the run in --out.
+    #[arg(long)]
+    pub resume: bool,
+}
+
+/// Runs `train-selector`.
+pub fn train_selector(args: &TrainSelectorArgs) -> Result<()> {
+    let (act, _) = ActPolicy::load(&args.act, tch::Device::Cpu)?;
+    let mut cfg = SelectorTrainConfig::new(act.config().feature_dim() as usize, args.iterations, args.episodes_per_iteration);
+    cfg.selector.hidden_dim = args.hidden;
+    cfg.selector.chunk_len = act.config().chunk_size as u16;
+    cfg.num_envs = args.num_envs;
+    cfg.reward = args.reward;
+    cfg.seed = args.seed;
+    drop(act);
+    let state = train(args.task, &args.act, &args.out, cfg, args.resume, true)?;
+    if let Some(last) = state.log.last() {
+        println!("train-selector: {} iterations; last: return {:.2}, success {:.0}%, mean k' {:.1}", state.iteration, last.mean_return, 100.0 * last.success_rate, last.mean_k);
+    }
+    Ok(())
+}
+
+/// Image number format.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum ImageFormat {
+    /// IEEE f32 weights.
+    F32,
+    /// int8 weights, int16 activations.
+    Q8,
+}
+
+/// Arguments of `export`.
+#[derive(Debug, Args)]
+pub struct ExportArgs {
+    /// Selector checkpoint folder (from train-selector).
+    #[arg(long)]
+    pub selector: PathBuf,
+    /// Image format.
+    #[arg(long, value_enum)]
+    pub format: ImageFormat,
+    /// Output `.ksel` file.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+/// Runs `export`: writes the image and reports the greedy agreement between
+/// the tch actor, the f32 image and (for q8) the q8 image on the recorded
+/// rollout features.
+pub fn export(args: &ExportArgs) -> Result<()> {
+    let (_vs, net, _state, features) = load(&args.selector)?;
+    if features.is_empty() {
+        bail!("{} has no recorded rollout features (features.safetensors)", args.selector.display());
+    }
+    let f32_image = export_f32(&net)?;
+    let image = match args.format {
+        ImageFormat::F32 => f32_image.clone(),
+        ImageFormat::Q8 => export_q8(&net, &features)?,
+    };
+    let f32_model = selector_core::PaperModel::decode(f32_image.as_bytes())?;
+    let model = selector_core::PaperModel::decode(image.as_bytes())?;
+    let mut scratch = Box::new(selector_core::PaperScratch::new());
+    let d = net.config.input_dim as i64;
+    let x = tch::Tensor::from_slice(&features.concat()).reshape([features.len() as i64, d]);
+    let tch_choice = Vec::<i64>::try_from(net.logits(&x, false).argmax(-1, false))?;
+    let (mut same_tch, mut same_f32) = (0usize, 0usize);
+    for (f, &t) in features.iter().zip(&tch_choice) {
+        let f32_index = f32_model.select(f, &mut scratch)?.index;
+        let index = model.select(f, &mut scratch)?.index;
+        same_tch += (f32_index as i64 == t) as usize;
+        same_f32 += (index == f32_index) as usize;
+    }
+    let n = features.len() as f64;
+    println!("export: tch vs selector-core f32 pick the same k' on {:.2}% of {} recorded decisions", 100.0 * same_tch as f64 / n, features.len());
+    if args.format == ImageFormat::Q8 {
+        println!("export: q8 vs f32 agree on {:.2}%", 100.0 * same_f32 as f64 / n);
+    }
+    if let Some(dir) = args.out.parent() {
+        std::fs::create_dir_all(dir)?;
+    }
+    image.write(&args.out)?;
+    println!("export: wrote {} ({} bytes)", args.out.display(), image.as_bytes().len());
+    Ok(())
+}

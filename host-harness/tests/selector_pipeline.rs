@@ -1,0 +1,59 @@
+//! The selector pipeline on a small untrained ACT: PPO iterations in MuJoCo
+//! with checkpoints and resume, export to f32 and q8 images, and evaluation
+//! with the exported image.
+
+use host_harness::act::config::Preset;
+use host_harness::act::policy::{ActPolicy, CheckpointConfig, Normalization};
+use host_harness::eval::executor::{run_episode, Executor};
+use host_harness::selector::export::{export_f32, export_q8};
+use host_harness::selector::train::{load, train, SelectorTrainConfig};
+use host_harness::sim::env::{AlohaEnv, EarlyTermination, EnvConfig, RenderSettings};
+use host_harness::sim::task::TaskId;
+use selector_core::PaperModel;
+
+#[test]
+fn train_resume_export_and_evaluate() {
+    tch::manual_seed(2);
+    let root = std::env::temp_dir().join(format!("selector-pipeline-{}", std::process::id()));
+    let act_dir = root.join("act");
+    let out = root.join("selector");
+    let _ = std::fs::remove_dir_all(&root);
+    let preset = Preset::load("smoke").unwrap();
+    let act = ActPolicy::new(&preset.model, Normalization::identity(), tch::Device::Cpu).unwrap();
+    act.save(&act_dir, &CheckpointConfig::new(preset.model.clone(), Normalization::identity())).unwrap();
+    let task: TaskId = "sim_transfer_cube_scripted".parse().unwrap();
+
+    let mut cfg = SelectorTrainConfig::new(act.config().feature_dim() as usize, 1, 2);
+    cfg.selector.hidden_dim = 16;
+    cfg.num_envs = 2;
+    cfg.warmup_episodes = 1;
+    cfg.ppo.num_minibatches = 1;
+    let first = train(task, &act_dir, &out, cfg.clone(), false, false).unwrap();
+    assert_eq!(first.iteration, 1);
+    // Resume and extend to 2 iterations: only the missing one runs.
+    cfg.iterations = 2;
+    let second = train(task, &act_dir, &out, cfg.clone(), true, false).unwrap();
+    assert_eq!(second.iteration, 2);
+    assert_eq!(second.log.len(), 2);
+    assert_eq!(second.log[0].iteration, first.log[0].iteration);
+    let share: f64 = second.log[1].k_share.iter().sum();
+    assert!((share - 1.0).abs() < 1e-9);
+    // Another configuration is refused.
+    let mut other = cfg.clone();
+    other.ppo.clip_coef = 0.3;
+    assert!(train(task, &act_dir, &out, other, true, false).is_err());
+
+    let (_vs, net, _state, features) = load(&out).unwrap();
+    assert!(!features.is_empty());
+    let f32_image = export_f32(&net).unwrap();
+    let q8_image = export_q8(&net, &features).unwrap();
+    for image in [&f32_image, &q8_image] {
+        PaperModel::decode(image.as_bytes()).unwrap();
+    }
+    let render = RenderSettings::plain(preset.model.image_height as usize, preset.model.image_width as usize);
+    let mut env = AlohaEnv::new(task.task, EnvConfig { episode_len: 100, early_termination: EarlyTermination::Never, render }).unwrap();
+    let record = run_episode(&act, &mut env, 42, &mut Executor::Adaptive { image: f32_image }).unwrap();
+    assert_eq!(record.steps, 100);
+    assert!(record.ks.iter().all(|k| cfg.selector.candidates.contains(k)));
+    let _ = std::fs::remove_dir_all(&root);
+}
