@@ -2,7 +2,7 @@
 //! variant, early termination, and reproducibility.
 
 use host_harness::demos::scripted::scripted_plan;
-use host_harness::demos::{DemoGenerator, DemoOptions};
+use host_harness::demos::{DemoGenerator, DemoOptions, Demonstration, DEFAULT_TRACKING_ITERATIONS};
 use host_harness::sim::ee::{EeEnv, DEFAULT_WELD_TORQUESCALE};
 use host_harness::sim::env::{AlohaEnv, EarlyTermination, EnvConfig};
 use host_harness::sim::reward::HELD_STEPS;
@@ -29,8 +29,8 @@ fn scripted_transfer_reaches_4_and_holds() {
 #[test]
 fn scripted_insertion_reaches_4_and_holds() {
     let mut g = generator(Task::Insertion, DemoSource::Scripted);
-    // Seed 2 holds 15 steps; many insertion seeds miss the pin by about a
-    // millimetre in the joint-space replay (see DEFAULT_WELD_TORQUESCALE).
+    // Seed 2 holds even without tracking compensation (see
+    // tracking_compensation_lets_the_replay_reach_the_pin for seeds that do not).
     let demo = g.generate(2).unwrap();
     assert!(demo.ee_max_reward >= Some(3), "the end-effector rollout brings peg and socket together");
     assert!(demo.success() && demo.held_success(), "rewards {:?}", demo.rewards);
@@ -109,4 +109,50 @@ fn weld_torquescale_is_the_lever_on_the_mujoco3_pitfall() {
     let weak = DemoOptions { weld_torquescale: 1.0, ..DemoOptions::default() };
     assert!(!DemoGenerator::new(id, weak).unwrap().generate(1).unwrap().success());
     assert!(DemoGenerator::new(id, DemoOptions::default()).unwrap().generate(1).unwrap().held_success());
+}
+
+/// Root-mean-square arm-joint error over the episode between the joint
+/// targets `reference[t]` and the state the replay reached after step `t`.
+fn rms_tracking_error(reference: &[[f64; 14]], demo: &Demonstration) -> f64 {
+    let n = demo.len();
+    let sq: Vec<f64> = (0..n - 1)
+        .flat_map(|t| [0, 1, 2, 3, 4, 5, 7, 8, 9, 10, 11, 12].map(|j| (reference[t][j] - demo.qpos[t + 1][j]).powi(2)))
+        .collect();
+    (sq.iter().sum::<f64>() / sq.len() as f64).sqrt()
+}
+
+#[test]
+fn tracking_compensation_lets_the_replay_reach_the_pin() {
+    assert!(DEFAULT_TRACKING_ITERATIONS >= 1, "compensation is on by default");
+    let id = TaskId { task: Task::Insertion, source: DemoSource::Scripted };
+    let mut raw = DemoGenerator::new(id, DemoOptions { tracking_iterations: 0, ..DemoOptions::default() }).unwrap();
+    let mut compensated = generator(Task::Insertion, DemoSource::Scripted);
+    // Measured: without compensation these seeds stop at reward 2, the peg
+    // held a millimetre or so short of the pin.
+    for seed in [1, 3] {
+        let before = raw.generate(seed).unwrap();
+        let after = compensated.generate(seed).unwrap();
+        assert_eq!(before.ee_max_reward, Some(4), "seed {seed}: the end-effector rollout inserts");
+        assert!(!before.success(), "seed {seed}: ACT's raw replay should miss the pin: {:?}", before.rewards);
+        assert!(after.success() && after.held_success(), "seed {seed}: {:?}", after.rewards);
+        assert_eq!(*after.rewards.last().unwrap(), 4, "seed {seed}: the peg stays on the pin");
+
+        // The raw replay's actions are ACT's joint trajectory (the reference);
+        // compensation removes most of the tracking error against it.
+        let reference = &before.action;
+        let (e_before, e_after) =
+            (rms_tracking_error(reference, &before), rms_tracking_error(reference, &after));
+        eprintln!("seed {seed}: RMS tracking error raw {e_before:.5}, compensated {e_after:.5} rad");
+        assert!(e_before > 2e-3, "seed {seed}: raw RMS tracking error {e_before}");
+        assert!(e_after < 0.5 * e_before, "seed {seed}: compensated {e_after} vs raw {e_before}");
+        assert!(after.tracking_error < before.tracking_error);
+
+        // Only the arm targets change; the grippers keep the commanded values.
+        for (a, r) in after.action.iter().zip(reference) {
+            assert_eq!((a[6], a[13]), (r[6], r[13]));
+        }
+        // The demonstration is the replay of the actions it records.
+        let again = compensated.replay(seed, &after.objects, &after.action).unwrap();
+        assert_eq!((&again.qpos, &again.rewards), (&after.qpos, &after.rewards));
+    }
 }

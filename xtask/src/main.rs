@@ -4,7 +4,10 @@
 //! * `test`: setup, then the whole suite: host workspace tests (which include
 //!   the QEMU firmware tests) and a short decoder fuzz run. Ends with
 //!   `N passed, N failed`.
-//! * `run`: setup, then the smoke runs of every stack.
+//! * `run`: setup, then the smoke runs of every stack;
+//!   `run --from-scratch --preset smoke|cpu [--task T]`: the whole pipeline
+//!   (record, train ACT, train the selector, export, evaluate on the host and
+//!   with the MCU in the loop) into target/pipeline/.
 //! * `fuzz [SECONDS]`: fuzz the `.ksel` decoder for SECONDS (default 60).
 //! * `firmware`: build the firmware and boot its smoke image under QEMU.
 //! * `flash-image --weights FILE.ksel --out FILE.bin`: the binary one would
@@ -20,7 +23,7 @@ use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 
-const USAGE: &str = "usage: cargo xtask <setup | test | run | fuzz [SECONDS] | firmware | flash-image --weights W.ksel --out F.bin | fw-report>";
+const USAGE: &str = "usage: cargo xtask <setup | test | run [--from-scratch --preset smoke|cpu] | fuzz [SECONDS] | firmware | flash-image --weights W.ksel --out F.bin | fw-report>";
 
 fn main() {
     if let Err(e) = real_main() {
@@ -35,7 +38,7 @@ fn real_main() -> Result<()> {
     match args.first().map(String::as_str) {
         Some("setup") => setup::run(&root),
         Some("test") => test(&root),
-        Some("run") => run(&root),
+        Some("run") => run(&root, &args[1..]),
         Some("fuzz") => {
             let secs = args.get(1).map(|s| s.parse::<f64>()).transpose().context("SECONDS must be a number")?;
             fuzz(&root, secs.unwrap_or(60.0)).map(|_| ())
@@ -173,17 +176,79 @@ fn firmware_smoke() -> Result<()> {
     mcu_tool(&["smoke"])
 }
 
-fn run(root: &Path) -> Result<()> {
-    setup::run(root)?;
-    println!("xtask run: host-harness smoke (MuJoCo ALOHA scenes, offscreen render, tch)");
+/// Runs `host-harness <args>` (release build).
+fn harness(args: &[String]) -> Result<()> {
     let mut cmd = cargo();
-    cmd.args(["run", "--quiet", "--release", "-p", "host-harness", "--", "smoke"]);
-    let status = cmd.status().context("running host-harness smoke")?;
+    cmd.args(["run", "--quiet", "--release", "-p", "host-harness", "--"]).args(args);
+    println!("xtask run: host-harness {}", args.join(" "));
+    let status = cmd.status().context("running host-harness")?;
     if !status.success() {
-        bail!("host-harness smoke failed ({status})");
+        bail!("`host-harness {}` failed ({status})", args.join(" "));
     }
+    Ok(())
+}
+
+/// Options of `cargo xtask run`.
+struct RunOptions {
+    from_scratch: bool,
+    preset: String,
+    task: String,
+}
+
+fn parse_run(args: &[String]) -> Result<RunOptions> {
+    let mut o = RunOptions { from_scratch: false, preset: "smoke".into(), task: "sim_transfer_cube_scripted".into() };
+    let mut it = args.iter();
+    while let Some(a) = it.next() {
+        match a.as_str() {
+            "--from-scratch" => o.from_scratch = true,
+            "--preset" => o.preset = it.next().context("--preset needs smoke or cpu")?.clone(),
+            "--task" => o.task = it.next().context("--task needs a task id")?.clone(),
+            other => bail!("unknown option {other}; usage: cargo xtask run [--from-scratch --preset smoke|cpu] [--task T]"),
+        }
+    }
+    if !["smoke", "cpu"].contains(&o.preset.as_str()) {
+        bail!("--preset must be smoke or cpu");
+    }
+    Ok(o)
+}
+
+/// The whole pipeline for one task: record demonstrations, train ACT, train
+/// the selector, export f32 and q8 images and a flash image, evaluate vanilla
+/// ACT against the adaptive selector on the host and with the MCU in the loop.
+fn pipeline(root: &Path, o: &RunOptions) -> Result<()> {
+    let s = |x: &str| x.to_string();
+    let work = root.join("target").join("pipeline").join(&o.preset).join(&o.task);
+    let p = |name: &str| work.join(name).display().to_string();
+    let smoke = o.preset == "smoke";
+    // Smoke: a few tiny episodes; cpu: 50 demonstrations and the cpu presets.
+    let (demos, height, width) = if smoke { ("4", "48", "64") } else { ("50", "120", "160") };
+    let (iterations, per_iter, hidden) = if smoke { ("2", "4", "32") } else { ("60", "16", "512") };
+    let (eval_eps, mcu_eps) = if smoke { ("4", "2") } else { ("200", "50") };
+    harness(&[s("record"), s("--task"), o.task.clone(), s("--episodes"), s(demos), s("--out"), p("data"), s("--height"), s(height), s("--width"), s(width)])?;
+    harness(&[s("train-act"), s("--task"), o.task.clone(), s("--preset"), o.preset.clone(), s("--data"), p("data"), s("--out"), p("act")])?;
+    let act = p("act/best");
+    harness(&[s("train-selector"), s("--task"), o.task.clone(), s("--act"), act.clone(), s("--out"), p("selector"), s("--iterations"), s(iterations), s("--episodes-per-iteration"), s(per_iter), s("--hidden"), s(hidden)])?;
+    harness(&[s("export"), s("--selector"), p("selector"), s("--format"), s("f32"), s("--out"), p("selector.f32.ksel")])?;
+    harness(&[s("export"), s("--selector"), p("selector"), s("--format"), s("q8"), s("--out"), p("selector.q8.ksel")])?;
+    mcu_tool(&["flash-image", "--weights", &p("selector.f32.ksel"), "--out", &p("flash.f32.bin")])?;
+    let out = p("eval.json");
+    let policies = format!("fixed_k100,temporal_ensemble,adaptive_f32={},adaptive_q8={}", p("selector.f32.ksel"), p("selector.q8.ksel"));
+    harness(&[s("eval"), s("--task"), o.task.clone(), s("--act"), act.clone(), s("--policies"), policies, s("--episodes"), s(eval_eps), s("--out"), out.clone()])?;
+    harness(&[s("eval"), s("--task"), o.task.clone(), s("--act"), act, s("--policies"), format!("adaptive_mcu={}", p("flash.f32.bin")), s("--episodes"), s(mcu_eps), s("--out"), out.clone()])?;
+    println!("xtask run: pipeline done; results in {out}");
+    Ok(())
+}
+
+fn run(root: &Path, args: &[String]) -> Result<()> {
+    let options = parse_run(args)?;
+    setup::run(root)?;
+    if options.from_scratch {
+        return pipeline(root, &options);
+    }
+    println!("xtask run: host-harness smoke (MuJoCo ALOHA scenes, offscreen render, tch)");
+    harness(&["smoke".to_string()])?;
     println!("xtask run: firmware smoke (selector-core on an emulated Cortex-M4F)");
     firmware_smoke()?;
-    println!("xtask run: done. The training and evaluation pipeline lands with issues 5-7.");
+    println!("xtask run: no trained weights are shipped yet (weights/); `cargo xtask run --from-scratch --preset smoke` runs the whole pipeline on a tiny configuration.");
     Ok(())
 }
