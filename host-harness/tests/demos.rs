@@ -144,7 +144,7 @@ fn tracking_compensation_lets_the_replay_reach_the_pin() {
             (rms_tracking_error(reference, &before), rms_tracking_error(reference, &after));
         eprintln!("seed {seed}: RMS tracking error raw {e_before:.5}, compensated {e_after:.5} rad");
         assert!(e_before > 2e-3, "seed {seed}: raw RMS tracking error {e_before}");
-        assert!(e_after < 0.5 * e_before, "seed {seed}: compensated {e_after} vs raw {e_before}");
+        assert!(e_after < 0.2 * e_before, "seed {seed}: compensated {e_after} vs raw {e_before}");
         assert!(after.tracking_error < before.tracking_error);
 
         // Only the arm targets change; the grippers keep the commanded values.

@@ -4,6 +4,14 @@
 //! (observations, actions, rewards, optional `top` images) is the
 //! demonstration; only successful ones become training data.
 //!
+//! One step beyond ACT: the joint scene's arm joints settle a few
+//! milliradians short of their position targets, enough to leave the peg
+//! short of the pin, so the replay is repeated with the measured tracking
+//! error added to the arm targets (iterative learning control, see
+//! [`DemoOptions::tracking_iterations`]). Measured over seeds 0..100:
+//! scripted insertion 32/28% (success / held 10 steps) with the raw replay,
+//! 97/97% with 2 iterations; transfer stays at 100/100%.
+//!
 //! - [`scripted`]: ACT's waypoint policies.
 //! - [`human`]: the human-proxy generator (timing jitter, smooth end-effector
 //!   perturbations, hesitations, missed grasps with a re-grasp). It is not
@@ -21,7 +29,9 @@ use crate::sim::reward::SuccessTracker;
 use crate::sim::task::{gripper_normalize, DemoSource, TaskId, ACTION_DIM};
 use plan::BimanualPlan;
 
-/// Default of [`DemoOptions::tracking_iterations`].
+/// Default of [`DemoOptions::tracking_iterations`]. Measured on scripted
+/// insertion (30 seeds, success / held): 30/27% with 0, 93/93% with 1,
+/// 97/97% with 2.
 pub const DEFAULT_TRACKING_ITERATIONS: usize = 2;
 
 /// Indices of the 12 arm joints in the 14-D layout (not the grippers).

@@ -20,7 +20,10 @@ pub const WELD_TORQUESCALE_INDEX: usize = 10;
 /// success / held 10 steps): transfer 23/0% at the file's 1, 55/46% at 2,
 /// 100/96% at 3, 100/100% at 5..20; insertion 0/0% at 1, 28/26% at 2, 29/11%
 /// at 3, 8/8% at 5, 32/28% at 10. At 1 MuJoCo 3's welds let the pitched
-/// gripper rotate and the cube slips out; 10 is best for both tasks.
+/// gripper rotate and the cube slips out; 10 is best for both tasks. (The
+/// insertion rates were measured on ACT's raw joint replay; with the
+/// replay's tracking compensation, `crate::demos::DemoOptions`, insertion
+/// at 10 reaches 97/97%, its end-effector rollouts 93%.)
 pub const DEFAULT_WELD_TORQUESCALE: f64 = 10.0;
 
 /// ACT's start pose of the left mocap body (tracks the gripper's fingertips).
