@@ -105,7 +105,7 @@ fn exported_images_reproduce_the_actor() {
     tch::no_grad(|| {
         for (w, _) in net.actor_layers() {
             let mut w = w;
-            let _ = w.copy_(&(Tensor::randn(w.size(), (tch::Kind::Float, Device::Cpu)) * 0.5));
+            w.copy_(&(Tensor::randn(w.size(), (tch::Kind::Float, Device::Cpu)) * 0.5));
         }
     });
     let xs: Vec<Vec<f32>> = (0..300).map(|_| (0..d).map(|i| mean[i] + std[i] * rng.gen_range(-2.0f32..2.0)).collect()).collect();

@@ -123,6 +123,16 @@ struct Slot {
     episode_return: f64,
 }
 
+/// What [`collect`] gathers.
+struct Rollouts {
+    /// One trajectory per finished episode.
+    trajectories: Vec<Trajectory>,
+    /// (undiscounted return, success) per episode.
+    outcomes: Vec<(f64, bool)>,
+    /// Every decision's features (for q8 calibration).
+    features: Vec<Vec<f32>>,
+}
+
 /// Collects `episodes` episodes. `choose(features [N, D]) -> (index, log_prob, value)` per env.
 fn collect(
     act: &ActPolicy,
@@ -131,7 +141,7 @@ fn collect(
     first_seed: u64,
     episodes: usize,
     mut choose: impl FnMut(&Tensor) -> (Vec<i64>, Vec<f32>, Vec<f32>),
-) -> Result<(Vec<Trajectory>, Vec<(f64, bool)>, Vec<Vec<f32>>)> {
+) -> Result<Rollouts> {
     let candidates = &cfg.selector.candidates;
     let (k_min, k_max) = (candidates[0], candidates[candidates.len() - 1]);
     let paper = RewardConfig { chunk_len: cfg.selector.chunk_len, ..RewardConfig::default() };
@@ -210,7 +220,7 @@ fn collect(
         }
     }
     envs.extend(idle);
-    Ok((trajectories, outcomes, all_features))
+    Ok(Rollouts { trajectories, outcomes, features: all_features })
 }
 
 /// Trains a selector on `task` over the frozen ACT in `act_dir`, writing
@@ -246,10 +256,11 @@ pub fn train(task: TaskId, act_dir: &Path, out: &Path, cfg: SelectorTrainConfig,
         // Warm-up: uniformly random k', to measure the feature normalisation.
         let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
         let c = cfg.selector.candidates.len();
-        let (_, _, feats) = collect(&act, &mut envs, &cfg, cfg.seed * 1_000_000 + 900_000, cfg.warmup_episodes.max(1), |x| {
+        let feats = collect(&act, &mut envs, &cfg, cfg.seed * 1_000_000 + 900_000, cfg.warmup_episodes.max(1), |x| {
             let n = x.size()[0] as usize;
             ((0..n).map(|_| rng.gen_range(0..c) as i64).collect(), vec![0.0; n], vec![0.0; n])
-        })?;
+        })?
+        .features;
         let d = cfg.selector.input_dim;
         let mut mean = vec![0f64; d];
         let mut sq = vec![0f64; d];
@@ -276,7 +287,7 @@ pub fn train(task: TaskId, act_dir: &Path, out: &Path, cfg: SelectorTrainConfig,
             opt.set_lr(cfg.ppo.learning_rate * (1.0 - it as f64 / cfg.iterations as f64));
         }
         let first_seed = cfg.seed * 1_000_000 + (it * cfg.episodes_per_iteration) as u64;
-        let (trajectories, outcomes, features) = collect(&act, &mut envs, &cfg, first_seed, cfg.episodes_per_iteration, |x| {
+        let Rollouts { trajectories, outcomes, features } = collect(&act, &mut envs, &cfg, first_seed, cfg.episodes_per_iteration, |x| {
             let (i, lp, v) = net.act(x);
             (Vec::try_from(i).unwrap_or_default(), Vec::try_from(lp).unwrap_or_default(), Vec::try_from(v).unwrap_or_default())
         })?;
