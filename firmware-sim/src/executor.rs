@@ -205,7 +205,13 @@ impl Executor {
     }
 
     /// Validates a chunk completely, then commits it and decides k'.
-    fn accept_chunk(&mut self, seq: u32, features: &[u8], actions: &[u8], timer: &impl Timer) -> Result<McuMessage, Error> {
+    fn accept_chunk(
+        &mut self,
+        seq: u32,
+        features: &[u8],
+        actions: &[u8],
+        timer: &impl Timer,
+    ) -> Result<McuMessage, Error> {
         const ROW: usize = ACTION_DIM * 4;
         let k = actions.len() / ROW;
         let expected_k = self.boot.chunk_len as usize;

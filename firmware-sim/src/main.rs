@@ -9,7 +9,7 @@ use firmware_sim::board::{self, Clock};
 use firmware_sim::executor::{Executor, Link};
 use firmware_sim::semihosting;
 use firmware_sim::uart::Uart;
-use selector_core::link::{decode_frame, encode_frame, HostMessage, McuMessage, Mode, Received, FrameReceiver};
+use selector_core::link::{decode_frame, encode_frame, FrameReceiver, HostMessage, McuMessage, Mode, Received};
 use selector_core::Error;
 
 /// Receive buffer: a paper-size Chunk (1536 features + 100 x 14 actions) is
@@ -48,12 +48,15 @@ fn main() -> ! {
     let clock = Clock::start(peripherals.SYST);
     // SAFETY: `main` runs once, single-threaded, with no interrupt handlers;
     // these are the only references ever made to the two statics.
-    let (executor, receiver) = unsafe { (&mut *core::ptr::addr_of_mut!(EXECUTOR), &mut *core::ptr::addr_of_mut!(RECEIVER)) };
+    let (executor, receiver) =
+        unsafe { (&mut *core::ptr::addr_of_mut!(EXECUTOR), &mut *core::ptr::addr_of_mut!(RECEIVER)) };
     let mut link = UartLink { uart: Uart::init(), scratch: [0; TX_BYTES], frame: [0; TX_BYTES + TX_BYTES / 128 + 4] };
 
     let boot = executor.boot(board::image_slot());
     match boot.mode {
-        Mode::Adaptive => semihosting::println(format_args!("boot: selector image valid, dims {:?}, kind {}", boot.dims, boot.kind)),
+        Mode::Adaptive => {
+            semihosting::println(format_args!("boot: selector image valid, dims {:?}, kind {}", boot.dims, boot.kind))
+        }
         Mode::Fallback => semihosting::println(format_args!(
             "boot: no valid selector image ({}): fixed-k fallback, K = {}",
             Error::code_name(boot.image_error),

@@ -27,4 +27,3 @@ fn panic(info: &core::panic::PanicInfo<'_>) -> ! {
     println(format_args!("firmware panicked: {info}"));
     exit(false)
 }
-

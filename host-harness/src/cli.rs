@@ -223,7 +223,10 @@ pub fn record(args: &RecordArgs) -> Result<()> {
         let probe = checker.generate(seed)?;
         if probe.held_success() {
             let demo = renderer.replay(seed, &probe.objects, &probe.action)?;
-            ensure!(demo.rewards == probe.rewards, "seed {seed}: the rendered replay diverged from the physics-only one");
+            ensure!(
+                demo.rewards == probe.rewards,
+                "seed {seed}: the rendered replay diverged from the physics-only one"
+            );
             let episode = to_episode(&demo, args.torquescale, &generator_params)?;
             write_episode(&args.out.join(episode_file_name(kept)), &episode, args.compress)?;
             kept += 1;

@@ -14,8 +14,8 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, ensure, Context, Result};
-use hdf5_metno as hdf5;
 use hdf5::types::VarLenUnicode;
+use hdf5_metno as hdf5;
 use serde::{Deserialize, Serialize};
 
 use crate::sim::env::RenderSettings;
@@ -237,8 +237,9 @@ fn read_metadata(file: &hdf5::File, path: &Path) -> Result<Option<EpisodeMetadat
 /// truncated, a dataset is missing, has the wrong shape or type, or the
 /// datasets disagree in length.
 pub fn read_episode(path: &Path, image_size: Option<(usize, usize)>) -> Result<Episode> {
-    let file = hdf5::File::open(path)
-        .map_err(|e| anyhow::anyhow!("{}: cannot open as HDF5 (missing, truncated or not HDF5): {e}", path.display()))?;
+    let file = hdf5::File::open(path).map_err(|e| {
+        anyhow::anyhow!("{}: cannot open as HDF5 (missing, truncated or not HDF5): {e}", path.display())
+    })?;
     let qpos = read_rows(&file, path, QPOS)?;
     let qvel = read_rows(&file, path, QVEL)?;
     let action = read_rows(&file, path, ACTION)?;

@@ -10,6 +10,6 @@ pub mod dataset;
 pub mod demos;
 pub mod eval;
 pub mod hil;
+pub mod selector;
 pub mod sim;
 pub mod torch_check;
-pub mod selector;

@@ -7,10 +7,10 @@ use std::path::PathBuf;
 
 use host_harness::act::config::{ActConfig, BackboneKind, Preset, TrainConfig};
 use host_harness::act::policy::{ActPolicy, CheckpointConfig, Normalization, WeightStorage, CONFIG_FILE, WEIGHTS_FILE};
-use host_harness::act::rollout::run_episode;
 use host_harness::act::train::{self, batch_rng, make_batch, sample_batch, DataSet, TrainOptions};
 use host_harness::dataset::{write_episode, Episode, EpisodeMetadata};
 use host_harness::demos::{DemoGenerator, DemoOptions};
+use host_harness::eval::executor::{run_episode, Executor};
 use host_harness::sim::env::{AlohaEnv, EnvConfig, RenderSettings};
 use host_harness::sim::task::TaskId;
 use tch::{Device, Kind, Tensor};
@@ -67,7 +67,9 @@ fn tiny_train(steps: usize) -> TrainConfig {
 /// moving bright bar encode the episode and the time.
 fn synthetic_episode(e: usize, t: usize) -> Episode {
     let action: Vec<[f32; 14]> = (0..t)
-        .map(|k| std::array::from_fn(|i| (0.15 * k as f32 + 0.4 * i as f32 + 1.7 * e as f32).sin() * (1.0 + 0.1 * i as f32)))
+        .map(|k| {
+            std::array::from_fn(|i| (0.15 * k as f32 + 0.4 * i as f32 + 1.7 * e as f32).sin() * (1.0 + 0.1 * i as f32))
+        })
         .collect();
     let qpos = (0..t).map(|k| action[k.saturating_sub(1)]).collect();
     let mut images = Vec::with_capacity(t * H * W * 3);
@@ -113,7 +115,8 @@ fn shapes_and_selector_features() {
     let forward = tch::no_grad(|| policy.model().forward_inference(&qpos, &images).unwrap());
     assert_eq!(forward.memory.size(), [3, 2 + 48, 16]);
     let m = &forward.memory;
-    let expected = Tensor::cat(&[m.narrow(1, 2, 48).mean_dim(1, false, Kind::Float), m.select(1, 1), m.select(1, 0)], 1);
+    let expected =
+        Tensor::cat(&[m.narrow(1, 2, 48).mean_dim(1, false, Kind::Float), m.select(1, 1), m.select(1, 0)], 1);
     assert!(out.features.allclose(&expected, 1e-6, 1e-6, false));
     // Identity normalisation: the chunk is the network's output.
     assert!(out.chunks.allclose(&forward.actions, 1e-6, 1e-6, false));
@@ -213,13 +216,12 @@ fn padded_targets_do_not_change_the_loss() {
     let pad: Vec<bool> = Vec::try_from(batch.is_pad.view([-1])).unwrap();
     assert_eq!(pad.iter().filter(|&&p| p).count(), 7 + 5);
     // The tiny config has no dropout, so the loss is a pure function of the batch.
-    let loss = |b: &train::Batch| {
-        tch::no_grad(|| train::batch_loss(&policy, b, true).unwrap()).total.double_value(&[])
-    };
+    let loss = |b: &train::Batch| tch::no_grad(|| train::batch_loss(&policy, b, true).unwrap()).total.double_value(&[]);
     let base = loss(&batch);
     let mask = batch.is_pad.unsqueeze(-1).expand([3, 10, 14], true);
     let garbage = Tensor::full([3, 10, 14], 1e3, (Kind::Float, Device::Cpu));
-    let padded_changed = train::Batch { actions: batch.actions.where_self(&mask.logical_not(), &garbage), ..clone_batch(&batch) };
+    let padded_changed =
+        train::Batch { actions: batch.actions.where_self(&mask.logical_not(), &garbage), ..clone_batch(&batch) };
     let changed = loss(&padded_changed);
     assert!((base - changed).abs() < 1e-6 * base.abs().max(1.0), "padding changed the loss: {base} vs {changed}");
     // A change to a real target does change it (the check is not vacuous).
@@ -404,7 +406,8 @@ fn smoke_preset_trains_on_recorded_episodes_and_drives_the_sim() {
     let preset = Preset::load("smoke").unwrap();
     let (h, w) = (preset.model.image_height as usize, preset.model.image_width as usize);
     let render = RenderSettings::plain(h, w);
-    let mut generator = DemoGenerator::new(task, DemoOptions { render: Some(render), ..DemoOptions::default() }).unwrap();
+    let mut generator =
+        DemoGenerator::new(task, DemoOptions { render: Some(render), ..DemoOptions::default() }).unwrap();
     let data_dir = temp_dir("smoke-data");
     let mut kept = 0;
     for seed in 0..6 {
@@ -440,7 +443,8 @@ fn smoke_preset_trains_on_recorded_episodes_and_drives_the_sim() {
     assert_eq!(kept, 3, "fewer than 3 scripted demonstrations succeeded");
 
     let out_dir = temp_dir("smoke-out");
-    let options = TrainOptions { preset, out_dir: Some(out_dir.clone()), resume: false, device: Device::Cpu, progress: false };
+    let options =
+        TrainOptions { preset, out_dir: Some(out_dir.clone()), resume: false, device: Device::Cpu, progress: false };
     let report = train::train_from_dir(&data_dir, &options).unwrap();
     assert_eq!(report.state.step, 30);
     let (policy, config) = ActPolicy::load(&out_dir.join("best"), Device::Cpu).unwrap();
@@ -449,7 +453,7 @@ fn smoke_preset_trains_on_recorded_episodes_and_drives_the_sim() {
     assert!(config.val_loss.is_some());
 
     let mut env = AlohaEnv::new(task.task, EnvConfig { episode_len: 120, render, ..EnvConfig::default() }).unwrap();
-    let result = run_episode(&policy, &mut env, 1000, 50).unwrap();
+    let result = run_episode(&policy, &mut env, 1000, &mut Executor::Fixed { k: 50 }).unwrap();
     assert_eq!(result.steps, 120);
     assert_eq!(result.queries, 3);
     let _ = std::fs::remove_dir_all(&data_dir);

@@ -140,8 +140,7 @@ fn tracking_compensation_lets_the_replay_reach_the_pin() {
         // The raw replay's actions are ACT's joint trajectory (the reference);
         // compensation removes most of the tracking error against it.
         let reference = &before.action;
-        let (e_before, e_after) =
-            (rms_tracking_error(reference, &before), rms_tracking_error(reference, &after));
+        let (e_before, e_after) = (rms_tracking_error(reference, &before), rms_tracking_error(reference, &after));
         eprintln!("seed {seed}: RMS tracking error raw {e_before:.5}, compensated {e_after:.5} rad");
         assert!(e_before > 2e-3, "seed {seed}: raw RMS tracking error {e_before}");
         assert!(e_after < 0.2 * e_before, "seed {seed}: compensated {e_after} vs raw {e_before}");

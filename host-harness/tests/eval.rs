@@ -20,7 +20,11 @@ fn setup() -> (ActPolicy, AlohaEnv) {
     let preset = Preset::load("smoke").unwrap();
     let policy = ActPolicy::new(&preset.model, Normalization::identity(), tch::Device::Cpu).unwrap();
     let render = RenderSettings::plain(preset.model.image_height as usize, preset.model.image_width as usize);
-    let env = AlohaEnv::new(Task::TransferCube, EnvConfig { episode_len: STEPS, early_termination: EarlyTermination::Never, render }).unwrap();
+    let env = AlohaEnv::new(
+        Task::TransferCube,
+        EnvConfig { episode_len: STEPS, early_termination: EarlyTermination::Never, render },
+    )
+    .unwrap();
     (policy, env)
 }
 
@@ -61,11 +65,17 @@ fn mcu_in_the_loop_matches_the_host_selector() {
     let dir = std::env::temp_dir().join(format!("eval-merge-{}", std::process::id()));
     let path = dir.join("eval.json");
     let _ = std::fs::remove_file(&path);
-    let vanilla: Vec<_> = [3u64, 4].iter().map(|&s| run_episode(&policy, &mut env, s, &mut Executor::Fixed { k: 100 }).unwrap()).collect();
+    let vanilla: Vec<_> = [3u64, 4]
+        .iter()
+        .map(|&s| run_episode(&policy, &mut env, s, &mut Executor::Fixed { k: 100 }).unwrap())
+        .collect();
     merge_into(&path, "sim_transfer_cube_scripted", 3, &[("fixed_k100".into(), vanilla)]).unwrap();
     let doc = merge_into(&path, "sim_transfer_cube_scripted", 3, &[("adaptive_f32".into(), host_eps)]).unwrap();
     assert_eq!(doc["policies"]["fixed_k100"]["episodes"], 2, "merging must keep earlier policies");
     assert_eq!(doc["policies"]["adaptive_f32"]["episodes"], 2);
     assert!(doc["mcnemar_p"]["adaptive_f32_vs_vanilla"].as_f64().is_some());
-    assert!(merge_into(&path, "sim_insertion_scripted", 3, &[]).is_err(), "a file of another task must not be overwritten");
+    assert!(
+        merge_into(&path, "sim_insertion_scripted", 3, &[]).is_err(),
+        "a file of another task must not be overwritten"
+    );
 }

@@ -20,7 +20,10 @@ fn gae_matches_hand_computed_values() {
     // delta_2 = 1 + 0.9*2 - 0.5 = 2.3;           A_2 = 2.3
     // delta_1 = 0 + 0.9*0.5 - 1.0 = -0.55;       A_1 = -0.55 + 0.45*2.3 = 0.485
     // delta_0 = 2 + 0.9*1.0 - 1.5 = 1.4;         A_0 = 1.4 + 0.45*0.485 = 1.61825
-    let traj = Trajectory { steps: vec![step(2.0, 1.5, 0.9, false), step(0.0, 1.0, 0.9, false), step(1.0, 0.5, 0.9, false)], last_value: 2.0 };
+    let traj = Trajectory {
+        steps: vec![step(2.0, 1.5, 0.9, false), step(0.0, 1.0, 0.9, false), step(1.0, 0.5, 0.9, false)],
+        last_value: 2.0,
+    };
     let (adv, ret) = gae(&traj, 0.5);
     let want = [1.61825f32, 0.485, 2.3];
     for (a, w) in adv.iter().zip(want) {
@@ -72,14 +75,25 @@ fn ppo_learns_an_input_dependent_choice() {
         let xs: Vec<Vec<f32>> = (0..256).map(|_| sample(&mut rng)).collect();
         let x = Tensor::from_slice(&xs.concat()).reshape([256, d as i64]);
         let (actions, log_probs, values) = net.act(&x);
-        let (actions, log_probs, values) =
-            (Vec::<i64>::try_from(actions).unwrap(), Vec::<f32>::try_from(log_probs).unwrap(), Vec::<f32>::try_from(values).unwrap());
+        let (actions, log_probs, values) = (
+            Vec::<i64>::try_from(actions).unwrap(),
+            Vec::<f32>::try_from(log_probs).unwrap(),
+            Vec::<f32>::try_from(values).unwrap(),
+        );
         let trajectories: Vec<Trajectory> = xs
             .into_iter()
             .enumerate()
             .map(|(i, features)| {
                 let reward = if actions[i] == best(&features) { 1.0 } else { 0.0 };
-                let steps = vec![Transition { features, action: actions[i], log_prob: log_probs[i], value: values[i], reward, discount: 0.99, done: true }];
+                let steps = vec![Transition {
+                    features,
+                    action: actions[i],
+                    log_prob: log_probs[i],
+                    value: values[i],
+                    reward,
+                    discount: 0.99,
+                    done: true,
+                }];
                 Trajectory { steps, last_value: 0.0 }
             })
             .collect();
@@ -108,7 +122,8 @@ fn exported_images_reproduce_the_actor() {
             w.copy_(&(Tensor::randn(w.size(), (tch::Kind::Float, Device::Cpu)) * 0.5));
         }
     });
-    let xs: Vec<Vec<f32>> = (0..300).map(|_| (0..d).map(|i| mean[i] + std[i] * rng.gen_range(-2.0f32..2.0)).collect()).collect();
+    let xs: Vec<Vec<f32>> =
+        (0..300).map(|_| (0..d).map(|i| mean[i] + std[i] * rng.gen_range(-2.0f32..2.0)).collect()).collect();
     let x = Tensor::from_slice(&xs.concat()).reshape([300, d as i64]);
     let want = Vec::<f32>::try_from(net.logits(&x, false).flatten(0, -1)).unwrap();
 
@@ -134,7 +149,10 @@ fn exported_images_reproduce_the_actor() {
     // q8, calibrated on the same features, agrees on the greedy choice.
     let q8 = export_q8(&net, &xs).unwrap();
     let qmodel = Model::<64, 64>::decode(q8.as_bytes()).unwrap();
-    let agree = xs.iter().filter(|xi| qmodel.select(xi, &mut scratch).unwrap().index == model.select(xi, &mut scratch).unwrap().index).count();
+    let agree = xs
+        .iter()
+        .filter(|xi| qmodel.select(xi, &mut scratch).unwrap().index == model.select(xi, &mut scratch).unwrap().index)
+        .count();
     println!("export q8: agrees with f32 on {agree}/300");
     assert!(agree >= 297);
     assert_eq!(selector_params(&net).unwrap().layers[0].in_dim, d);

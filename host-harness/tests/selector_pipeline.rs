@@ -51,7 +51,9 @@ fn train_resume_export_and_evaluate() {
         PaperModel::decode(image.as_bytes()).unwrap();
     }
     let render = RenderSettings::plain(preset.model.image_height as usize, preset.model.image_width as usize);
-    let mut env = AlohaEnv::new(task.task, EnvConfig { episode_len: 100, early_termination: EarlyTermination::Never, render }).unwrap();
+    let mut env =
+        AlohaEnv::new(task.task, EnvConfig { episode_len: 100, early_termination: EarlyTermination::Never, render })
+            .unwrap();
     let record = run_episode(&act, &mut env, 42, &mut Executor::Adaptive { image: f32_image }).unwrap();
     assert_eq!(record.steps, 100);
     assert!(record.ks.iter().all(|k| cfg.selector.candidates.contains(k)));

@@ -7,7 +7,9 @@
 
 use std::time::{Duration, Instant};
 
-use selector_core::encode::{calibrate, encode_f32, encode_q8, AlignedImage, DenseParams, NormalizationParams, SelectorParams};
+use selector_core::encode::{
+    calibrate, encode_f32, encode_q8, AlignedImage, DenseParams, NormalizationParams, SelectorParams,
+};
 use selector_core::image::CRC;
 use selector_core::Model;
 

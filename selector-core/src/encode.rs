@@ -37,7 +37,11 @@ impl DenseParams {
                     acc = acc + w * v;
                 }
                 let v = acc + self.bias[r];
-                if relu && v <= 0.0 { 0.0 } else { v }
+                if relu && v <= 0.0 {
+                    0.0
+                } else {
+                    v
+                }
             })
             .collect()
     }
@@ -136,7 +140,11 @@ impl SelectorParams {
 }
 
 fn expect_len(section: Section, expected: usize, found: usize) -> Result<(), Error> {
-    if expected == found { Ok(()) } else { Err(Error::ShapeMismatch { section, expected, found }) }
+    if expected == found {
+        Ok(())
+    } else {
+        Err(Error::ShapeMismatch { section, expected, found })
+    }
 }
 
 /// An image in a 4-byte-aligned buffer, ready to be decoded in place.
@@ -338,7 +346,8 @@ pub fn encode_q8(params: &SelectorParams, calibration: &Calibration) -> Result<A
     }
     Ok(seal(&header, |layout, bytes| {
         put_norm(bytes, layout, params);
-        for ((weight, bias, multiplier, shift, output_scale, weight_scale), spans) in layers.iter().zip(&layout.layers) {
+        for ((weight, bias, multiplier, shift, output_scale, weight_scale), spans) in layers.iter().zip(&layout.layers)
+        {
             put(bytes, spans.weight, weight);
             put(bytes, spans.bias, bias);
             put(bytes, spans.multiplier, multiplier);

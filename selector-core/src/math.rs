@@ -104,7 +104,6 @@ pub fn abs(x: f32) -> f32 {
 mod tests {
     use super::*;
 
-
     fn rel(a: f32, b: f64) -> f64 {
         ((a as f64) - b).abs() / b.abs().max(1e-300)
     }

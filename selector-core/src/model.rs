@@ -87,10 +87,10 @@ impl<'a, const MAX_INPUT: usize, const MAX_HIDDEN: usize> Model<'a, MAX_INPUT, M
 
     fn from_image(image: &DecodedImage<'a>) -> Self {
         let layout = &image.layout;
-        let normalization = image.header.normalization.then(|| Normalization {
-            mean: image.f32s(layout.norm_mean),
-            std: image.f32s(layout.norm_std),
-        });
+        let normalization = image
+            .header
+            .normalization
+            .then(|| Normalization { mean: image.f32s(layout.norm_mean), std: image.f32s(layout.norm_std) });
         let weights = match image.header.kind {
             Kind::F32 => Weights::F32 {
                 layers: core::array::from_fn(|l| {
@@ -232,4 +232,3 @@ fn check_finite(values: &[f32], layer: u8) -> Result<(), Error> {
         Err(Error::NonFiniteActivation { layer })
     }
 }
-

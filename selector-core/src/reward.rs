@@ -136,11 +136,8 @@ pub fn paper_reward(cfg: &RewardConfig, outcome: &ChunkOutcome<'_>) -> Result<Re
     let raw = stage_rewards.iter().map(|&r| r as u32).sum::<u32>() as f32;
     let p = raw / (cfg.max_stage_reward as f32 * big_k);
 
-    let success = if first_success(stage_rewards, cfg.max_stage_reward, succeeded_before) {
-        cfg.success_bonus
-    } else {
-        0.0
-    };
+    let success =
+        if first_success(stage_rewards, cfg.max_stage_reward, succeeded_before) { cfg.success_bonus } else { 0.0 };
     let progress = cfg.progress_weight * p.min(cfg.progress_cap);
     let efficiency = kf / big_k;
     let distance = math::abs((kf - 1.0) / big_k - cfg.exploration_center);
@@ -173,16 +170,9 @@ impl Default for SemiMarkovConfig {
 
 /// `success_bonus * 1[first success in chunk] - query_cost`. The trainer
 /// discounts it by `gamma^k'`.
-pub fn semi_markov_reward(
-    cfg: &SemiMarkovConfig,
-    stage_rewards: &[u8],
-    succeeded_before: bool,
-) -> Result<f32, Error> {
+pub fn semi_markov_reward(cfg: &SemiMarkovConfig, stage_rewards: &[u8], succeeded_before: bool) -> Result<f32, Error> {
     check_stages(stage_rewards, cfg.max_stage_reward)?;
-    let bonus = if first_success(stage_rewards, cfg.max_stage_reward, succeeded_before) {
-        cfg.success_bonus
-    } else {
-        0.0
-    };
+    let bonus =
+        if first_success(stage_rewards, cfg.max_stage_reward, succeeded_before) { cfg.success_bonus } else { 0.0 };
     Ok(bonus - cfg.query_cost)
 }

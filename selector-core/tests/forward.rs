@@ -20,7 +20,11 @@ fn reference_f64(p: &SelectorParams, x: &[f32]) -> Vec<f64> {
             .map(|r| {
                 let row = &layer.weight[r * layer.in_dim..(r + 1) * layer.in_dim];
                 let v = row.iter().zip(&a).map(|(&w, &x)| w as f64 * x).sum::<f64>() + layer.bias[r] as f64;
-                if l < 3 { v.max(0.0) } else { v }
+                if l < 3 {
+                    v.max(0.0)
+                } else {
+                    v
+                }
             })
             .collect();
     }

@@ -31,13 +31,18 @@ fn q8_agrees_with_f32_on_calibrated_features() {
         if argmax(&a) == argmax(&b) {
             agree += 1;
         }
-        let range = a.iter().cloned().fold(f32::NEG_INFINITY, f32::max) - a.iter().cloned().fold(f32::INFINITY, f32::min);
+        let range =
+            a.iter().cloned().fold(f32::NEG_INFINITY, f32::max) - a.iter().cloned().fold(f32::INFINITY, f32::min);
         let err = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max);
         max_err = max_err.max(err);
         max_rel = max_rel.max(err / range.max(1e-6));
     }
     let rate = agree as f64 / test_set.len() as f64;
-    println!("q8 vs f32: argmax agreement {agree}/{} = {:.2}%, max logit error {max_err:.4} ({:.2}% of the logit range)",
-        test_set.len(), 100.0 * rate, 100.0 * max_rel);
+    println!(
+        "q8 vs f32: argmax agreement {agree}/{} = {:.2}%, max logit error {max_err:.4} ({:.2}% of the logit range)",
+        test_set.len(),
+        100.0 * rate,
+        100.0 * max_rel
+    );
     assert!(rate >= 0.99, "agreement {rate}");
 }

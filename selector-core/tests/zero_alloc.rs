@@ -58,7 +58,8 @@ fn decode_select_and_reward_do_not_allocate() {
         let greedy = model.select(x, &mut scratch).unwrap();
         let sampled = model.select_sampled(x, 0.37, &mut scratch).unwrap();
         sink += greedy.log_prob() + greedy.entropy() + sampled.k as f32;
-        let outcome = ChunkOutcome { stage_rewards: &stages, k: greedy.k.max(70), k_min: 1, k_max: 100, succeeded_before: false };
+        let outcome =
+            ChunkOutcome { stage_rewards: &stages, k: greedy.k.max(70), k_min: 1, k_max: 100, succeeded_before: false };
         sink += paper_reward(&RewardConfig::default(), &outcome).unwrap().total;
         sink += semi_markov_reward(&SemiMarkovConfig::default(), &stages, false).unwrap();
         let _ = model.select(&x[..10], &mut scratch).unwrap_err();

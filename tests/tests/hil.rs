@@ -118,7 +118,11 @@ fn executor_survives_a_faulty_link() {
     assert!(link.tx_dropped + link.tx_corrupted + link.rx_dropped + link.rx_corrupted > 0, "no faults were injected");
     let mcu_bad = (counters.bad_cobs + counters.bad_crc + counters.oversized + counters.unknown) as u64;
     // A corrupted byte that becomes a delimiter splits one frame into two bad ones.
-    assert!(mcu_bad >= link.tx_corrupted && mcu_bad <= 2 * link.tx_corrupted, "MCU counted {mcu_bad} bad frames for {} corrupted", link.tx_corrupted);
+    assert!(
+        mcu_bad >= link.tx_corrupted && mcu_bad <= 2 * link.tx_corrupted,
+        "MCU counted {mcu_bad} bad frames for {} corrupted",
+        link.tx_corrupted
+    );
     assert_eq!(counters.starved as usize, starved);
     assert!(starved > 0);
 }

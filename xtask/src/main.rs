@@ -152,8 +152,19 @@ fn test(root: &Path) -> Result<()> {
 
 fn fuzz(_root: &Path, seconds: f64) -> Result<()> {
     let mut cmd = cargo();
-    cmd.args(["run", "--quiet", "--release", "-p", "selector-core", "--features", "std", "--example", "fuzz_decode", "--"])
-        .arg(format!("{seconds}"));
+    cmd.args([
+        "run",
+        "--quiet",
+        "--release",
+        "-p",
+        "selector-core",
+        "--features",
+        "std",
+        "--example",
+        "fuzz_decode",
+        "--",
+    ])
+    .arg(format!("{seconds}"));
     let status = cmd.status().context("running the fuzzer")?;
     if !status.success() {
         bail!("the decoder fuzzer failed ({status})");
@@ -203,7 +214,9 @@ fn parse_run(args: &[String]) -> Result<RunOptions> {
             "--from-scratch" => o.from_scratch = true,
             "--preset" => o.preset = it.next().context("--preset needs smoke or cpu")?.clone(),
             "--task" => o.task = it.next().context("--task needs a task id")?.clone(),
-            other => bail!("unknown option {other}; usage: cargo xtask run [--from-scratch --preset smoke|cpu] [--task T]"),
+            other => {
+                bail!("unknown option {other}; usage: cargo xtask run [--from-scratch --preset smoke|cpu] [--task T]")
+            }
         }
     }
     if !["smoke", "cpu"].contains(&o.preset.as_str()) {
@@ -224,17 +237,89 @@ fn pipeline(root: &Path, o: &RunOptions) -> Result<()> {
     let (demos, height, width) = if smoke { ("4", "48", "64") } else { ("50", "120", "160") };
     let (iterations, per_iter, hidden) = if smoke { ("2", "4", "32") } else { ("60", "16", "512") };
     let (eval_eps, mcu_eps) = if smoke { ("4", "2") } else { ("200", "50") };
-    harness(&[s("record"), s("--task"), o.task.clone(), s("--episodes"), s(demos), s("--out"), p("data"), s("--height"), s(height), s("--width"), s(width)])?;
-    harness(&[s("train-act"), s("--task"), o.task.clone(), s("--preset"), o.preset.clone(), s("--data"), p("data"), s("--out"), p("act")])?;
+    harness(&[
+        s("record"),
+        s("--task"),
+        o.task.clone(),
+        s("--episodes"),
+        s(demos),
+        s("--out"),
+        p("data"),
+        s("--height"),
+        s(height),
+        s("--width"),
+        s(width),
+    ])?;
+    harness(&[
+        s("train-act"),
+        s("--task"),
+        o.task.clone(),
+        s("--preset"),
+        o.preset.clone(),
+        s("--data"),
+        p("data"),
+        s("--out"),
+        p("act"),
+    ])?;
     let act = p("act/best");
-    harness(&[s("train-selector"), s("--task"), o.task.clone(), s("--act"), act.clone(), s("--out"), p("selector"), s("--iterations"), s(iterations), s("--episodes-per-iteration"), s(per_iter), s("--hidden"), s(hidden)])?;
-    harness(&[s("export"), s("--selector"), p("selector"), s("--format"), s("f32"), s("--out"), p("selector.f32.ksel")])?;
+    harness(&[
+        s("train-selector"),
+        s("--task"),
+        o.task.clone(),
+        s("--act"),
+        act.clone(),
+        s("--out"),
+        p("selector"),
+        s("--iterations"),
+        s(iterations),
+        s("--episodes-per-iteration"),
+        s(per_iter),
+        s("--hidden"),
+        s(hidden),
+    ])?;
+    harness(&[
+        s("export"),
+        s("--selector"),
+        p("selector"),
+        s("--format"),
+        s("f32"),
+        s("--out"),
+        p("selector.f32.ksel"),
+    ])?;
     harness(&[s("export"), s("--selector"), p("selector"), s("--format"), s("q8"), s("--out"), p("selector.q8.ksel")])?;
     mcu_tool(&["flash-image", "--weights", &p("selector.f32.ksel"), "--out", &p("flash.f32.bin")])?;
     let out = p("eval.json");
-    let policies = format!("fixed_k100,temporal_ensemble,adaptive_f32={},adaptive_q8={}", p("selector.f32.ksel"), p("selector.q8.ksel"));
-    harness(&[s("eval"), s("--task"), o.task.clone(), s("--act"), act.clone(), s("--policies"), policies, s("--episodes"), s(eval_eps), s("--out"), out.clone()])?;
-    harness(&[s("eval"), s("--task"), o.task.clone(), s("--act"), act, s("--policies"), format!("adaptive_mcu={}", p("flash.f32.bin")), s("--episodes"), s(mcu_eps), s("--out"), out.clone()])?;
+    let policies = format!(
+        "fixed_k100,temporal_ensemble,adaptive_f32={},adaptive_q8={}",
+        p("selector.f32.ksel"),
+        p("selector.q8.ksel")
+    );
+    harness(&[
+        s("eval"),
+        s("--task"),
+        o.task.clone(),
+        s("--act"),
+        act.clone(),
+        s("--policies"),
+        policies,
+        s("--episodes"),
+        s(eval_eps),
+        s("--out"),
+        out.clone(),
+    ])?;
+    harness(&[
+        s("eval"),
+        s("--task"),
+        o.task.clone(),
+        s("--act"),
+        act,
+        s("--policies"),
+        format!("adaptive_mcu={}", p("flash.f32.bin")),
+        s("--episodes"),
+        s(mcu_eps),
+        s("--out"),
+        out.clone(),
+    ])?;
     println!("xtask run: pipeline done; results in {out}");
     Ok(())
 }

@@ -86,7 +86,10 @@ fn apt_packages() -> Result<()> {
 /// Packages of [`pins::APT_PACKAGES`] that dpkg does not report as installed.
 fn missing_packages() -> Result<Vec<String>> {
     if which("dpkg-query").is_none() {
-        bail!("dpkg-query not found: setup expects Debian 12 (bookworm); install by hand: {}", pins::APT_PACKAGES.join(" "));
+        bail!(
+            "dpkg-query not found: setup expects Debian 12 (bookworm); install by hand: {}",
+            pins::APT_PACKAGES.join(" ")
+        );
     }
     let out = Command::new("dpkg-query")
         .args(["-W", "-f=${Package} ${Status}\n"])
@@ -151,7 +154,11 @@ fn component(deps: &Path, name: &str, wheels: &[&Wheel], install: fn(&Path, &Pat
     for file in &files {
         let _ = fs::remove_file(file); // pip keeps its own cache; save the disk.
     }
-    println!("setup: installed .deps/{name} in {:.1} s ({})", started.elapsed().as_secs_f64(), human_size(dir_size(&dir)));
+    println!(
+        "setup: installed .deps/{name} in {:.1} s ({})",
+        started.elapsed().as_secs_f64(),
+        human_size(dir_size(&dir))
+    );
     Ok(())
 }
 
@@ -175,7 +182,11 @@ fn download(cache: &Path, wheel: &Wheel) -> Result<PathBuf> {
             bail!("`pip download {}` failed ({status})", wheel.requirement);
         }
         if !file.exists() {
-            bail!("pip did not produce {} for {}; the pin in xtask/src/pins.rs no longer matches PyPI", wheel.file, wheel.requirement);
+            bail!(
+                "pip did not produce {} for {}; the pin in xtask/src/pins.rs no longer matches PyPI",
+                wheel.file,
+                wheel.requirement
+            );
         }
         let got = sha256(&file)?;
         if got != wheel.sha256 {

@@ -69,7 +69,12 @@ impl ActConfig {
     pub fn validate(&self) -> Result<()> {
         ensure!(self.chunk_size > 0, "chunk_size must be positive, got {}", self.chunk_size);
         ensure!(self.d_model > 0 && self.d_model % 2 == 0, "d_model must be positive and even, got {}", self.d_model);
-        ensure!(self.n_heads > 0 && self.d_model % self.n_heads == 0, "n_heads {} must divide d_model {}", self.n_heads, self.d_model);
+        ensure!(
+            self.n_heads > 0 && self.d_model % self.n_heads == 0,
+            "n_heads {} must divide d_model {}",
+            self.n_heads,
+            self.d_model
+        );
         ensure!(self.dim_feedforward > 0, "dim_feedforward must be positive");
         ensure!(self.n_encoder_layers > 0, "n_encoder_layers must be positive");
         ensure!(self.n_decoder_layers > 0, "n_decoder_layers must be positive");
@@ -189,7 +194,10 @@ impl TrainConfig {
         ensure!(self.batch_size > 0, "batch_size must be positive");
         ensure!(self.lr > 0.0 && self.lr_backbone >= 0.0, "learning rates must be positive");
         ensure!(self.weight_decay >= 0.0, "weight_decay must be non-negative");
-        ensure!(self.validate_every > 0 && self.checkpoint_every > 0, "validate_every and checkpoint_every must be positive");
+        ensure!(
+            self.validate_every > 0 && self.checkpoint_every > 0,
+            "validate_every and checkpoint_every must be positive"
+        );
         ensure!(self.val_batches > 0, "val_batches must be positive");
         ensure!((0.0..1.0).contains(&self.val_fraction), "val_fraction must be in [0, 1)");
         Ok(())

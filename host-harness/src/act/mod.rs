@@ -6,7 +6,6 @@
 //!   encoder, loss), with the tensor shapes of each step.
 //! - [`policy`]: normalisation, the batched inference call the selector
 //!   uses ([`policy::ActPolicy::infer`]), and checkpoints.
-//! - [`rollout`]: one simulated episode driven by a policy.
 //! - [`train`]: `train-act` (sampling, AdamW, validation, resumable checkpoints).
 //!
 //! Backbones train from scratch: no pretrained weights can be downloaded here.
@@ -14,7 +13,6 @@
 pub mod config;
 pub mod model;
 pub mod policy;
-pub mod rollout;
 pub mod train;
 
 pub use config::{ActConfig, BackboneKind, Preset, TrainConfig};

@@ -54,7 +54,14 @@ impl MultiHeadAttention {
 
     /// query [B, Lq, d], key and value [B, Lk, d], key_padding [B, Lk] bool
     /// (true: the key is ignored) -> [B, Lq, d].
-    fn forward(&self, query: &Tensor, key: &Tensor, value: &Tensor, key_padding: Option<&Tensor>, train: bool) -> Tensor {
+    fn forward(
+        &self,
+        query: &Tensor,
+        key: &Tensor,
+        value: &Tensor,
+        key_padding: Option<&Tensor>,
+        train: bool,
+    ) -> Tensor {
         let (b, lq, d) = query.size3().expect("attention query is [B, Lq, d]");
         let lk = key.size()[1];
         let heads = |x: Tensor, l: i64| x.view([b, l, self.n_heads, self.head_dim]).transpose(1, 2); // [B, H, l, d/H]
@@ -187,7 +194,10 @@ fn conv_no_bias(p: nn::Path, c_in: i64, c_out: i64, k: i64, stride: i64, padding
 impl BasicBlock {
     fn new(p: nn::Path, c_in: i64, c_out: i64, stride: i64) -> Self {
         let shortcut = (stride != 1 || c_in != c_out).then(|| {
-            (conv_no_bias(&p / "downsample" / "0", c_in, c_out, 1, stride, 0), nn::batch_norm2d(&p / "downsample" / "1", c_out, Default::default()))
+            (
+                conv_no_bias(&p / "downsample" / "0", c_in, c_out, 1, stride, 0),
+                nn::batch_norm2d(&p / "downsample" / "1", c_out, Default::default()),
+            )
         });
         Self {
             conv1: conv_no_bias(&p / "conv1", c_in, c_out, 3, stride, 1),
@@ -244,7 +254,13 @@ impl Backbone {
                     let sp = &p / format!("stage{i}");
                     let groups = if c_out % 8 == 0 { 8 } else { 1 };
                     let conv = |name: &str, ci: i64, stride: i64| {
-                        nn::conv2d(&sp / name, ci, c_out, 3, nn::ConvConfig { stride, padding: 1, ..Default::default() })
+                        nn::conv2d(
+                            &sp / name,
+                            ci,
+                            c_out,
+                            3,
+                            nn::ConvConfig { stride, padding: 1, ..Default::default() },
+                        )
                     };
                     stages.push((
                         conv("down", c_in, 2),
@@ -415,9 +431,13 @@ impl ActModel {
             state_proj: nn::linear(p / "state_proj", STATE_DIM, d, Default::default()),
             token_pos: p.randn("token_pos", &[2, d], 0.0, 0.02),
             image_pos: sine_position_embedding_2d(fh, fw, d).to_device(p.device()),
-            encoder: (0..c.n_encoder_layers).map(|i| EncoderLayer::new(p / "encoder" / format!("layer{i}"), c)).collect(),
+            encoder: (0..c.n_encoder_layers)
+                .map(|i| EncoderLayer::new(p / "encoder" / format!("layer{i}"), c))
+                .collect(),
             queries: p.randn("queries", &[c.chunk_size, d], 0.0, 1.0),
-            decoder: (0..c.n_decoder_layers).map(|i| DecoderLayer::new(p / "decoder" / format!("layer{i}"), c)).collect(),
+            decoder: (0..c.n_decoder_layers)
+                .map(|i| DecoderLayer::new(p / "decoder" / format!("layer{i}"), c))
+                .collect(),
             decoder_norm: nn::layer_norm(p / "decoder" / "norm", vec![d], Default::default()),
             action_head: nn::linear(p / "action_head", d, ACTION_DIM, Default::default()),
             latent_encoder,
@@ -515,7 +535,11 @@ impl ActModel {
     ) -> Result<TrainForward> {
         let b = self.check_inputs(qpos, images)?;
         let k = self.config.chunk_size;
-        ensure!(actions.size() == [b, k, ACTION_DIM], "target actions must be [{b}, {k}, {ACTION_DIM}], got {:?}", actions.size());
+        ensure!(
+            actions.size() == [b, k, ACTION_DIM],
+            "target actions must be [{b}, {k}, {ACTION_DIM}], got {:?}",
+            actions.size()
+        );
         ensure!(is_pad.size() == [b, k], "the padding mask must be [{b}, {k}], got {:?}", is_pad.size());
         let l = self.config.latent_dim;
         ensure!(noise.size() == [b, l], "the latent noise must be [{b}, {l}], got {:?}", noise.size());
@@ -543,7 +567,8 @@ impl ActModel {
     pub fn selector_features(memory: &Tensor) -> Tensor {
         let n = memory.size()[1] - FIRST_IMAGE_TOKEN;
         let images = memory.narrow(1, FIRST_IMAGE_TOKEN, n).mean_dim(1, false, Kind::Float); // [B, d]
-        Tensor::cat(&[images, memory.select(1, STATE_TOKEN), memory.select(1, STYLE_TOKEN)], 1) // [B, 3d]
+        Tensor::cat(&[images, memory.select(1, STATE_TOKEN), memory.select(1, STYLE_TOKEN)], 1)
+        // [B, 3d]
     }
 
     /// ACT's loss: masked L1 on the normalised actions plus
@@ -554,7 +579,9 @@ impl ActModel {
         let abs = (&out.actions - target).abs() * &valid; // [B, K, 14]
         let count = valid.sum(Kind::Float) * ACTION_DIM as f64;
         let l1 = abs.sum(Kind::Float) / count.clamp_min(1.0);
-        let kl = ((&out.logvar + 1.0 - out.mu.square() - out.logvar.exp()) * -0.5).sum_dim_intlist(1, false, Kind::Float).mean(Kind::Float);
+        let kl = ((&out.logvar + 1.0 - out.mu.square() - out.logvar.exp()) * -0.5)
+            .sum_dim_intlist(1, false, Kind::Float)
+            .mean(Kind::Float);
         let total = &l1 + &kl * self.config.kl_weight;
         LossTerms { total, l1, kl }
     }

@@ -188,7 +188,8 @@ impl ActInference {
 
     /// Env `b`'s selector features (3 d_model values).
     pub fn features_of(&self, b: usize) -> Vec<f32> {
-        Vec::try_from(self.features.get(b as i64).to_kind(Kind::Float).to_device(Device::Cpu).contiguous()).expect("f32 features")
+        Vec::try_from(self.features.get(b as i64).to_kind(Kind::Float).to_device(Device::Cpu).contiguous())
+            .expect("f32 features")
     }
 }
 
@@ -303,10 +304,13 @@ impl ActPolicy {
             WeightStorage::F16 => Kind::Half,
         };
         let named: BTreeMap<String, Tensor> = self.vs.variables().into_iter().collect();
-        let tensors: Vec<(String, Tensor)> =
-            named.into_iter().map(|(name, t)| (name, t.detach().to_device(Device::Cpu).to_kind(kind).contiguous())).collect();
+        let tensors: Vec<(String, Tensor)> = named
+            .into_iter()
+            .map(|(name, t)| (name, t.detach().to_device(Device::Cpu).to_kind(kind).contiguous()))
+            .collect();
         let weights_tmp = dir.join(format!(".{WEIGHTS_FILE}.partial"));
-        Tensor::write_safetensors(&tensors, &weights_tmp).with_context(|| format!("cannot write {}", weights_tmp.display()))?;
+        Tensor::write_safetensors(&tensors, &weights_tmp)
+            .with_context(|| format!("cannot write {}", weights_tmp.display()))?;
         let config_tmp = dir.join(format!(".{CONFIG_FILE}.partial"));
         std::fs::write(&config_tmp, serde_json::to_string_pretty(&config)? + "\n")
             .with_context(|| format!("cannot write {}", config_tmp.display()))?;
@@ -324,9 +328,10 @@ impl ActPolicy {
     /// does not have.
     pub fn load(dir: &Path, device: Device) -> Result<(Self, CheckpointConfig)> {
         let config_path = dir.join(CONFIG_FILE);
-        let text = std::fs::read_to_string(&config_path).with_context(|| format!("cannot read checkpoint config {}", config_path.display()))?;
-        let config: CheckpointConfig =
-            serde_json::from_str(&text).with_context(|| format!("{}: not a valid checkpoint config", config_path.display()))?;
+        let text = std::fs::read_to_string(&config_path)
+            .with_context(|| format!("cannot read checkpoint config {}", config_path.display()))?;
+        let config: CheckpointConfig = serde_json::from_str(&text)
+            .with_context(|| format!("{}: not a valid checkpoint config", config_path.display()))?;
         let policy = Self::new(&config.model, config.normalization.clone(), device)
             .with_context(|| format!("{}: invalid checkpoint config", config_path.display()))?;
         let weights_path = dir.join(WEIGHTS_FILE);

@@ -119,7 +119,8 @@ impl DataSet {
 pub fn split_episodes(n: usize, val_fraction: f64, seed: u64) -> (Vec<usize>, Vec<usize>) {
     let mut order: Vec<usize> = (0..n).collect();
     order.shuffle(&mut ChaCha8Rng::seed_from_u64(seed));
-    let n_val = if n < 2 || val_fraction <= 0.0 { 0 } else { ((n as f64 * val_fraction).round() as usize).clamp(1, n - 1) };
+    let n_val =
+        if n < 2 || val_fraction <= 0.0 { 0 } else { ((n as f64 * val_fraction).round() as usize).clamp(1, n - 1) };
     let (mut val, mut train) = (order[..n_val].to_vec(), order[n_val..].to_vec());
     val.sort_unstable();
     train.sort_unstable();
@@ -165,7 +166,14 @@ pub fn batch_rng(seed: u64, stream: u64) -> ChaCha8Rng {
 /// uniform episode, then a uniform start step, targets padded to `k` steps;
 /// then `latent_dim` standard-normal values per sample (the CVAE's noise),
 /// all from `rng`.
-pub fn sample_batch(data: &DataSet, episodes: &[usize], batch_size: usize, k: usize, latent_dim: usize, rng: &mut ChaCha8Rng) -> Batch {
+pub fn sample_batch(
+    data: &DataSet,
+    episodes: &[usize],
+    batch_size: usize,
+    k: usize,
+    latent_dim: usize,
+    rng: &mut ChaCha8Rng,
+) -> Batch {
     let samples: Vec<(usize, usize)> = (0..batch_size)
         .map(|_| {
             let e = episodes[rng.gen_range(0..episodes.len())];
@@ -332,12 +340,21 @@ impl AdamW {
         for (i, (name, p)) in self.params.iter().enumerate() {
             for (prefix, slot) in [("m", &mut self.m[i]), ("v", &mut self.v[i])] {
                 let key = format!("{prefix}.{name}");
-                let t = map.remove(&key).with_context(|| format!("{}: optimiser tensor {key} is missing", path.display()))?;
-                ensure!(t.size() == p.size(), "{}: optimiser tensor {key} has shape {:?}, expected {:?}", path.display(), t.size(), p.size());
+                let t = map
+                    .remove(&key)
+                    .with_context(|| format!("{}: optimiser tensor {key} is missing", path.display()))?;
+                ensure!(
+                    t.size() == p.size(),
+                    "{}: optimiser tensor {key} has shape {:?}, expected {:?}",
+                    path.display(),
+                    t.size(),
+                    p.size()
+                );
                 *slot = t.to_device(p.device());
             }
         }
-        let steps = map.remove("steps").with_context(|| format!("{}: optimiser tensor steps is missing", path.display()))?;
+        let steps =
+            map.remove("steps").with_context(|| format!("{}: optimiser tensor steps is missing", path.display()))?;
         self.steps = steps.int64_value(&[0]);
         Ok(())
     }
@@ -406,7 +423,8 @@ fn validation_loss(policy: &ActPolicy, data: &DataSet, episodes: &[usize], cfg: 
     let mut sum = 0.0;
     for i in 0..cfg.val_batches {
         let latent = policy.config().latent_dim as usize;
-        let batch = sample_batch(data, episodes, cfg.batch_size, k, latent, &mut batch_rng(cfg.seed ^ 0x5641_4c49, i as u64));
+        let batch =
+            sample_batch(data, episodes, cfg.batch_size, k, latent, &mut batch_rng(cfg.seed ^ 0x5641_4c49, i as u64));
         tch::manual_seed((cfg.seed ^ 0x5641_4c49).wrapping_add(i as u64) as i64);
         let terms = tch::no_grad(|| batch_loss(policy, &batch, false))?;
         sum += terms.total.double_value(&[]);
@@ -414,7 +432,13 @@ fn validation_loss(policy: &ActPolicy, data: &DataSet, episodes: &[usize], cfg: 
     Ok(sum / cfg.val_batches as f64)
 }
 
-fn checkpoint_info(policy: &ActPolicy, data: &DataSet, cfg: &TrainConfig, step: usize, val_loss: Option<f64>) -> CheckpointConfig {
+fn checkpoint_info(
+    policy: &ActPolicy,
+    data: &DataSet,
+    cfg: &TrainConfig,
+    step: usize,
+    val_loss: Option<f64>,
+) -> CheckpointConfig {
     let mut info = CheckpointConfig::new(policy.config().clone(), policy.normalization().clone());
     info.weights = if cfg.f16_weights { WeightStorage::F16 } else { WeightStorage::F32 };
     info.task = data.task.clone();
@@ -489,7 +513,12 @@ pub fn train(data: &DataSet, options: &TrainOptions) -> Result<TrainReport> {
         let saved: TrainState = serde_json::from_str(&std::fs::read_to_string(&state_path)?)
             .with_context(|| format!("{}: bad training state", state_path.display()))?;
         ensure!(saved.preset == *preset, "cannot resume: the run in {} used another preset", last.display());
-        ensure!(saved.data_hash == data.hash, "cannot resume: the run in {} used other data (hash {})", last.display(), saved.data_hash);
+        ensure!(
+            saved.data_hash == data.hash,
+            "cannot resume: the run in {} used other data (hash {})",
+            last.display(),
+            saved.data_hash
+        );
         let (loaded, _) = ActPolicy::load(last, options.device)?;
         ensure!(loaded.normalization() == policy.normalization(), "cannot resume: the normalisation differs");
         load_weights(policy.var_store(), &last.join(super::policy::WEIGHTS_FILE))?;
@@ -508,11 +537,22 @@ pub fn train(data: &DataSet, options: &TrainOptions) -> Result<TrainReport> {
     let first_step = state.step;
     let mut last_val = state.val_history.last().map(|v| v.1);
     while state.step < total {
-        let batch = sample_batch(data, &train_eps, tc.batch_size, k, mc.latent_dim as usize, &mut batch_rng(tc.seed, state.step as u64));
+        let batch = sample_batch(
+            data,
+            &train_eps,
+            tc.batch_size,
+            k,
+            mc.latent_dim as usize,
+            &mut batch_rng(tc.seed, state.step as u64),
+        );
         tch::manual_seed(tc.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15).wrapping_add(state.step as u64) as i64);
         let terms = batch_loss(&policy, &batch, true)?;
         opt.backward_step(&terms.total);
-        let losses = StepLosses { loss: terms.total.double_value(&[]), l1: terms.l1.double_value(&[]), kl: terms.kl.double_value(&[]) };
+        let losses = StepLosses {
+            loss: terms.total.double_value(&[]),
+            l1: terms.l1.double_value(&[]),
+            kl: terms.kl.double_value(&[]),
+        };
         ensure!(losses.loss.is_finite(), "step {}: the loss is not finite ({})", state.step, losses.loss);
         state.step += 1;
         state.train_history.push((state.step, losses));

@@ -66,14 +66,15 @@ fn run(cli: Cli) -> Result<()> {
         }
         Cmd::FlashImage { weights, out } => {
             let image = match &weights {
-                Some(path) => Some(std::fs::read(path).with_context(|| format!("reading {}", path.display()))?),
+                Some(path) => {
+                    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+                    let aligned = selector_core::encode::AlignedImage::from_bytes(&bytes);
+                    selector_core::image::decode(aligned.as_bytes(), usize::MAX, usize::MAX)
+                        .map_err(|e| anyhow::anyhow!("{} is not a valid selector image: {e}", path.display()))?;
+                    Some(bytes)
+                }
                 None => None,
             };
-            if let Some(bytes) = &image {
-                let aligned = selector_core::encode::AlignedImage::from_bytes(bytes);
-                selector_core::image::decode(aligned.as_bytes(), usize::MAX, usize::MAX)
-                    .map_err(|e| anyhow::anyhow!("{} is not a valid selector image: {e}", weights.as_ref().map(|p| p.display().to_string()).unwrap_or_default()))?;
-            }
             let elf = firmware::build("firmware-sim").map_err(anyhow::Error::msg)?;
             let bytes = flash::build_flash_image(&elf, image.as_deref())?;
             let tmp = out.with_extension("bin.tmp");

@@ -65,7 +65,11 @@ impl HumanProxyParams {
     /// Fails on a probability outside [0, 1], a jitter outside [0, 1), a
     /// negative or non-finite size, or an empty pause range.
     pub fn validate(&self) -> Result<()> {
-        ensure!((0.0..1.0).contains(&self.timing_jitter), "timing_jitter must be in [0, 1), got {}", self.timing_jitter);
+        ensure!(
+            (0.0..1.0).contains(&self.timing_jitter),
+            "timing_jitter must be in [0, 1), got {}",
+            self.timing_jitter
+        );
         ensure!(self.ou_sigma_m.is_finite() && self.ou_sigma_m >= 0.0, "ou_sigma_m must be >= 0");
         ensure!(self.ou_tau_steps.is_finite() && self.ou_tau_steps >= 1.0, "ou_tau_steps must be >= 1");
         for (name, p) in [("hesitation_prob", self.hesitation_prob), ("missed_grasp_prob", self.missed_grasp_prob)] {
@@ -137,7 +141,8 @@ fn warp_knots(knot_times: &[f64], rng: &mut ChaCha8Rng, p: &HumanProxyParams, bu
             now += rng.gen_range(p.hesitation_steps.0..=p.hesitation_steps.1) as f64;
             knots.push((now, a));
         }
-        let scale = if p.timing_jitter > 0.0 { rng.gen_range(1.0 - p.timing_jitter..=1.0 + p.timing_jitter) } else { 1.0 };
+        let scale =
+            if p.timing_jitter > 0.0 { rng.gen_range(1.0 - p.timing_jitter..=1.0 + p.timing_jitter) } else { 1.0 };
         now += (b - a) * scale;
         knots.push((now, b));
     }

@@ -299,4 +299,3 @@ impl DemoGenerator {
         Ok(demo)
     }
 }
-

@@ -70,19 +70,22 @@ pub fn parse_policy(spec: &str, ensemble_m: f64) -> Result<(String, Executor)> {
 
 /// Runs `eval`.
 pub fn eval(args: &EvalArgs) -> Result<()> {
-    let (policy, info) = ActPolicy::load(&args.act, tch::Device::Cpu)?;
+    let (policy, _) = ActPolicy::load(&args.act, tch::Device::Cpu)?;
     let config = policy.config();
     let render = RenderSettings::plain(config.image_height as usize, config.image_width as usize);
-    let env_config = EnvConfig { episode_len: args.task.episode_len(), early_termination: EarlyTermination::Never, render };
+    let env_config =
+        EnvConfig { episode_len: args.task.episode_len(), early_termination: EarlyTermination::Never, render };
     let mut env = AlohaEnv::new(args.task.task, env_config)?;
-    let _ = info;
     let task = args.task.to_string();
     let out = args.out.clone().unwrap_or_else(|| PathBuf::from("results").join(&task).join("eval.json"));
     let mut results: Vec<(String, Vec<EpisodeRecord>)> = Vec::new();
     for spec in args.policies.split(',').map(str::trim).filter(|s| !s.is_empty()) {
         let (name, mut executor) = parse_policy(spec, args.ensemble_m)?;
         let bar = ProgressBar::new(args.episodes as u64);
-        bar.set_style(ProgressStyle::with_template("{prefix:>18} [{bar:30}] {pos}/{len} {msg} ({eta})").unwrap_or_else(|_| ProgressStyle::default_bar()));
+        bar.set_style(
+            ProgressStyle::with_template("{prefix:>18} [{bar:30}] {pos}/{len} {msg} ({eta})")
+                .unwrap_or_else(|_| ProgressStyle::default_bar()),
+        );
         bar.set_prefix(name.clone());
         let mut episodes = Vec::with_capacity(args.episodes);
         for i in 0..args.episodes {
@@ -100,7 +103,8 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
         let p = &doc["policies"][name];
         println!(
             "{name:>18}: {}/{} success ({:.1}%, Wilson 95% [{:.1}, {:.1}]), {:.1} ACT queries/episode",
-            p["successes"], p["episodes"],
+            p["successes"],
+            p["episodes"],
             100.0 * p["success_rate"].as_f64().unwrap_or(0.0),
             100.0 * p["wilson95"][0].as_f64().unwrap_or(0.0),
             100.0 * p["wilson95"][1].as_f64().unwrap_or(0.0),

@@ -119,33 +119,35 @@ fn to_f32(chunk: &[[f64; ACTION_DIM]]) -> Vec<[f32; ACTION_DIM]> {
 }
 
 /// Runs one episode from `seed` with `executor`.
-pub fn run_episode(policy: &ActPolicy, env: &mut AlohaEnv, seed: u64, executor: &mut Executor) -> Result<EpisodeRecord> {
+pub fn run_episode(
+    policy: &ActPolicy,
+    env: &mut AlohaEnv,
+    seed: u64,
+    executor: &mut Executor,
+) -> Result<EpisodeRecord> {
     let k_max = policy.config().chunk_size as usize;
-    let mut obs = env.reset(seed)?;
+    let config = policy.config();
+    let render = env.config().render;
+    ensure!(
+        (render.height as i64, render.width as i64) == (config.image_height, config.image_width),
+        "the environment renders {}x{} but the policy takes {}x{}",
+        render.height,
+        render.width,
+        config.image_height,
+        config.image_width
+    );
+    env.reset(seed)?;
     let mut ep = Episode::new(seed);
     match executor {
         Executor::Fixed { k } => {
-            ensure!(*k >= 1 && *k <= k_max, "fixed k = {k} must be in 1..={k_max}");
-            loop {
-                let (chunk, _) = query(policy, env, &obs.qpos, &mut ep)?;
-                ep.record.ks.push(*k as u16);
-                let mut done = false;
-                for q in chunk.iter().take(*k) {
-                    done = ep.step(env, q)?;
-                    if done {
-                        break;
-                    }
-                }
-                if done {
-                    break;
-                }
-                obs = env.observation();
-            }
+            let k = *k;
+            ensure!(k >= 1 && k <= k_max, "fixed k = {k} must be in 1..={k_max}");
+            run_chunks(policy, env, &mut ep, |_| Ok(k))?;
         }
         Executor::TemporalEnsemble { m } => {
             let mut chunks: Vec<(usize, Vec<[f32; ACTION_DIM]>)> = Vec::new();
             loop {
-                let (chunk, _) = query(policy, env, &obs.qpos, &mut ep)?;
+                let (chunk, _) = query(policy, env, &mut ep)?;
                 let t = ep.record.steps;
                 chunks.push((t, chunk));
                 chunks.retain(|(start, c)| t < start + c.len());
@@ -164,34 +166,22 @@ pub fn run_episode(policy: &ActPolicy, env: &mut AlohaEnv, seed: u64, executor: 
                 if ep.step(env, &q)? {
                     break;
                 }
-                obs = env.observation();
             }
         }
         Executor::Adaptive { image } => {
             let model = HostModel::decode(image.as_bytes()).context("the selector image does not decode")?;
-            ensure!(model.header().input_dim == policy.config().feature_dim() as usize, "the selector takes D = {} features, ACT gives {}", model.header().input_dim, policy.config().feature_dim());
+            ensure!(
+                model.header().input_dim == policy.config().feature_dim() as usize,
+                "the selector takes D = {} features, ACT gives {}",
+                model.header().input_dim,
+                policy.config().feature_dim()
+            );
             let mut scratch = Box::new(Scratch::<1536, 512>::new());
-            loop {
-                let (chunk, features) = query(policy, env, &obs.qpos, &mut ep)?;
-                let decision = model.select(&features, &mut scratch)?;
-                let k = (decision.k as usize).min(chunk.len());
-                ep.record.ks.push(k as u16);
-                let mut done = false;
-                for q in chunk.iter().take(k) {
-                    done = ep.step(env, q)?;
-                    if done {
-                        break;
-                    }
-                }
-                if done {
-                    break;
-                }
-                obs = env.observation();
-            }
+            run_chunks(policy, env, &mut ep, |features| Ok(model.select(features, &mut scratch)?.k as usize))?;
         }
         Executor::Mcu { mcu, next_seq } => {
             loop {
-                let (chunk, features) = query(policy, env, &obs.qpos, &mut ep)?;
+                let (chunk, features) = query(policy, env, &mut ep)?;
                 let seq = *next_seq;
                 let reply = mcu.chunk(seq, &features, &chunk)?;
                 *next_seq += 1;
@@ -220,18 +210,39 @@ pub fn run_episode(policy: &ActPolicy, env: &mut AlohaEnv, seed: u64, executor: 
                 if done {
                     break;
                 }
-                obs = env.observation();
             }
         }
     }
     Ok(ep.finish(env))
 }
 
-/// One ACT query: renders `top`, returns the chunk (f32) and the features.
-fn query(policy: &ActPolicy, env: &mut AlohaEnv, qpos: &[f64; ACTION_DIM], ep: &mut Episode) -> Result<(Vec<[f32; ACTION_DIM]>, Vec<f32>)> {
+/// Decision after decision: query ACT, let `decide(features)` pick k', run the
+/// first k' actions of the chunk; until the episode ends.
+fn run_chunks(
+    policy: &ActPolicy,
+    env: &mut AlohaEnv,
+    ep: &mut Episode,
+    mut decide: impl FnMut(&[f32]) -> Result<usize>,
+) -> Result<()> {
+    loop {
+        let (chunk, features) = query(policy, env, ep)?;
+        let k = decide(&features)?.min(chunk.len());
+        ep.record.ks.push(k as u16);
+        for q in chunk.iter().take(k) {
+            if ep.step(env, q)? {
+                return Ok(());
+            }
+        }
+    }
+}
+
+/// One ACT query on the current state: renders `top`, returns the chunk (f32)
+/// and the features.
+fn query(policy: &ActPolicy, env: &mut AlohaEnv, ep: &mut Episode) -> Result<(Vec<[f32; ACTION_DIM]>, Vec<f32>)> {
+    let qpos = env.observation().qpos;
     ep.record.decision_stages.push(env.reward());
     let frame = env.render_top()?.to_vec();
-    let inference = tch::no_grad(|| policy.infer_frames(&[*qpos], &[&frame]))?;
+    let inference = tch::no_grad(|| policy.infer_frames(&[qpos], &[&frame]))?;
     ep.record.queries += 1;
     Ok((to_f32(&inference.chunk(0)), inference.features_of(0)))
 }

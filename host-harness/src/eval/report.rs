@@ -61,15 +61,25 @@ pub fn summarize(episodes: &[EpisodeRecord]) -> Value {
 /// Merges `policies` into the eval file at `path` (creating it), keeping
 /// other policies, and recomputes the McNemar tests of every adaptive policy
 /// against `fixed_k100` on the seeds both ran.
-pub fn merge_into(path: &Path, task: &str, seed_start: u64, policies: &[(String, Vec<EpisodeRecord>)]) -> Result<Value> {
+pub fn merge_into(
+    path: &Path,
+    task: &str,
+    seed_start: u64,
+    policies: &[(String, Vec<EpisodeRecord>)],
+) -> Result<Value> {
     let mut doc = if path.exists() {
         let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-        let v: Value = serde_json::from_str(&text).with_context(|| format!("{} is not valid JSON; move it aside", path.display()))?;
+        let v: Value = serde_json::from_str(&text)
+            .with_context(|| format!("{} is not valid JSON; move it aside", path.display()))?;
         if v.get("task").and_then(Value::as_str) != Some(task) {
             bail!("{} holds task {:?}, not {task}", path.display(), v.get("task"));
         }
         if v.get("seed_start").and_then(Value::as_u64) != Some(seed_start) {
-            bail!("{} was evaluated from seed {:?}; pass --seed-start to match or use another file", path.display(), v.get("seed_start"));
+            bail!(
+                "{} was evaluated from seed {:?}; pass --seed-start to match or use another file",
+                path.display(),
+                v.get("seed_start")
+            );
         }
         v
     } else {

@@ -2,8 +2,8 @@
 
 use std::path::PathBuf;
 
-use anyhow::{bail, Result};
 use super::{firmware, flash::build_flash_image, Mcu, McuOptions, StepReply};
+use anyhow::{bail, Result};
 use selector_core::link::ACTION_DIM;
 use selector_core::{Kind, Model, Scratch};
 
@@ -67,7 +67,8 @@ pub fn bit_exact(kind: Kind, d: usize, h: usize, n: usize, seed: u64) -> Result<
         let got = mcu.chunk(seq as u32, x, &actions)?;
         out.vectors += 1;
         ticks += got.ticks as u64;
-        let same = got.logits.len() == want.logits.len() && got.logits.iter().zip(&want.logits).all(|(a, b)| a.to_bits() == b.to_bits());
+        let same = got.logits.len() == want.logits.len()
+            && got.logits.iter().zip(&want.logits).all(|(a, b)| a.to_bits() == b.to_bits());
         if !same {
             out.mismatches += 1;
         }

@@ -18,7 +18,7 @@ pub const TARGET: &str = "thumbv7em-none-eabihf";
 
 /// The repository root.
 pub fn repo_root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).parent().map(Path::to_path_buf).unwrap_or_default()
+    Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("host-harness/ has a parent").to_path_buf()
 }
 
 /// The firmware crate's directory.
@@ -30,18 +30,32 @@ pub fn firmware_dir() -> PathBuf {
 pub fn build(bin: &str) -> Result<PathBuf, String> {
     for tool in [DEBIAN_CARGO, DEBIAN_RUSTC] {
         if !Path::new(tool).exists() {
-            return Err(format!("{tool} not found: run `cargo xtask setup` (installs rustc-web, cargo-web, rust-web-src)"));
+            return Err(format!(
+                "{tool} not found: run `cargo xtask setup` (installs rustc-web, cargo-web, rust-web-src)"
+            ));
         }
     }
     let dir = firmware_dir();
     let mut cmd = Command::new(DEBIAN_CARGO);
     cmd.current_dir(&dir).args(["build", "--release", "--quiet", "--bins"]);
-    for var in ["RUSTUP_TOOLCHAIN", "RUSTUP_HOME", "CARGO", "RUSTC", "RUSTDOC", "RUSTC_WRAPPER", "CARGO_TARGET_DIR", "RUSTFLAGS", "CARGO_ENCODED_RUSTFLAGS", "CARGO_BUILD_TARGET"] {
+    for var in [
+        "RUSTUP_TOOLCHAIN",
+        "RUSTUP_HOME",
+        "CARGO",
+        "RUSTC",
+        "RUSTDOC",
+        "RUSTC_WRAPPER",
+        "CARGO_TARGET_DIR",
+        "RUSTFLAGS",
+        "CARGO_ENCODED_RUSTFLAGS",
+        "CARGO_BUILD_TARGET",
+    ] {
         cmd.env_remove(var);
     }
     // Drop rustup's toolchain directory from PATH so nothing picks its rustc.
     if let Some(path) = std::env::var_os("PATH") {
-        let kept: Vec<PathBuf> = std::env::split_paths(&path).filter(|p| !p.to_string_lossy().contains("/.rustup/toolchains/")).collect();
+        let kept: Vec<PathBuf> =
+            std::env::split_paths(&path).filter(|p| !p.to_string_lossy().contains("/.rustup/toolchains/")).collect();
         cmd.env("PATH", std::env::join_paths(kept).unwrap_or(path));
     }
     cmd.env("RUSTC", DEBIAN_RUSTC).env("RUSTC_BOOTSTRAP", "1");
@@ -73,11 +87,26 @@ pub struct QemuRun {
 pub fn run_qemu(elf: &Path, extra_args: &[&str], timeout: Duration) -> Result<QemuRun, String> {
     let secs = format!("{}", timeout.as_secs().max(1));
     let mut cmd = Command::new("timeout");
-    cmd.args(["--signal=KILL", &secs, "qemu-system-arm", "-machine", "mps2-an386", "-cpu", "cortex-m4", "-nographic", "-monitor", "none", "-serial", "none", "-semihosting-config", "enable=on,target=native"])
-        .args(extra_args)
-        .arg("-kernel")
-        .arg(elf)
-        .stdin(Stdio::null());
+    cmd.args([
+        "--signal=KILL",
+        &secs,
+        "qemu-system-arm",
+        "-machine",
+        "mps2-an386",
+        "-cpu",
+        "cortex-m4",
+        "-nographic",
+        "-monitor",
+        "none",
+        "-serial",
+        "none",
+        "-semihosting-config",
+        "enable=on,target=native",
+    ])
+    .args(extra_args)
+    .arg("-kernel")
+    .arg(elf)
+    .stdin(Stdio::null());
     let Output { status, stdout, stderr } = cmd.output().map_err(|e| format!("running qemu-system-arm: {e}"))?;
     let code = status.code();
     Ok(QemuRun {

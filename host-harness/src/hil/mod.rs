@@ -377,7 +377,8 @@ impl Mcu {
 
     /// Host-side link statistics.
     pub fn link_stats(&self) -> HostLinkStats {
-        let mut s = self.stats.lock().map(|s| *s).unwrap_or_default();
+        // A poisoned lock only means the reader thread died; its counts still stand.
+        let mut s = *self.stats.lock().unwrap_or_else(|p| p.into_inner());
         s.tx_dropped = self.tx_fault.dropped.load(Ordering::Relaxed);
         s.tx_corrupted = self.tx_fault.corrupted.load(Ordering::Relaxed);
         s.rx_dropped = self.rx_faults.0.load(Ordering::Relaxed);

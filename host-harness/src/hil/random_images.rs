@@ -1,6 +1,8 @@
 //! Random selector images for the cross tests, shaped like trained ones.
 
-use selector_core::encode::{calibrate, encode_f32, encode_q8, AlignedImage, DenseParams, NormalizationParams, SelectorParams};
+use selector_core::encode::{
+    calibrate, encode_f32, encode_q8, AlignedImage, DenseParams, NormalizationParams, SelectorParams,
+};
 use selector_core::Kind;
 
 /// xorshift64* RNG, so every run is reproducible.

@@ -63,7 +63,8 @@ fn section_sizes(elf: &Path) -> Result<Vec<(String, u64)>> {
 pub fn write(out: &Path, vectors: usize) -> Result<()> {
     let elf = firmware::build("firmware-sim").map_err(anyhow::Error::msg)?;
     let sections = section_sizes(&elf)?;
-    let size_of = |names: &[&str]| -> u64 { sections.iter().filter(|(n, _)| names.contains(&n.as_str())).map(|(_, s)| s).sum() };
+    let size_of =
+        |names: &[&str]| -> u64 { sections.iter().filter(|(n, _)| names.contains(&n.as_str())).map(|(_, s)| s).sum() };
     let code = size_of(&[".vector_table", ".text", ".rodata"]);
     let data = size_of(&[".data"]);
     let bss = size_of(&[".bss", ".uninit"]);
@@ -88,7 +89,10 @@ pub fn write(out: &Path, vectors: usize) -> Result<()> {
     let ram_excluding_buffers = (ram_static + stack).saturating_sub(RX_BUFFER_BYTES + TX_BUFFER_BYTES);
 
     let sum_kind = |kind: Kind| -> (usize, usize) {
-        measured.iter().filter(|m| m.kind == kind).fold((0, 0), |(v, mm), m| (v + m.result.vectors, mm + m.result.mismatches))
+        measured
+            .iter()
+            .filter(|m| m.kind == kind)
+            .fold((0, 0), |(v, mm), m| (v + m.result.vectors, mm + m.result.mismatches))
     };
     let (f32_vectors, f32_mismatches) = sum_kind(Kind::F32);
     let (q8_vectors, q8_mismatches) = sum_kind(Kind::Q8);
@@ -143,8 +147,16 @@ pub fn write(out: &Path, vectors: usize) -> Result<()> {
     for m in &measured {
         md += &format!(
             "| {} | {:?} | {} x {} | {} | {:.0} | {:.2} | {} | {}/{} |\n",
-            m.name, m.kind, m.d, m.h, m.result.macs, m.instructions(), m.per_mac(), m.result.image_bytes,
-            m.result.vectors - m.result.mismatches, m.result.vectors
+            m.name,
+            m.kind,
+            m.d,
+            m.h,
+            m.result.macs,
+            m.instructions(),
+            m.per_mac(),
+            m.result.image_bytes,
+            m.result.vectors - m.result.mismatches,
+            m.result.vectors
         );
     }
     md += &format!(

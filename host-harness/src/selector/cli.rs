@@ -48,7 +48,8 @@ pub struct TrainSelectorArgs {
 /// Runs `train-selector`.
 pub fn train_selector(args: &TrainSelectorArgs) -> Result<()> {
     let (act, _) = ActPolicy::load(&args.act, tch::Device::Cpu)?;
-    let mut cfg = SelectorTrainConfig::new(act.config().feature_dim() as usize, args.iterations, args.episodes_per_iteration);
+    let mut cfg =
+        SelectorTrainConfig::new(act.config().feature_dim() as usize, args.iterations, args.episodes_per_iteration);
     cfg.selector.hidden_dim = args.hidden;
     cfg.selector.chunk_len = act.config().chunk_size as u16;
     cfg.num_envs = args.num_envs;
@@ -57,7 +58,13 @@ pub fn train_selector(args: &TrainSelectorArgs) -> Result<()> {
     drop(act);
     let state = train(args.task, &args.act, &args.out, cfg, args.resume, true)?;
     if let Some(last) = state.log.last() {
-        println!("train-selector: {} iterations; last: return {:.2}, success {:.0}%, mean k' {:.1}", state.iteration, last.mean_return, 100.0 * last.success_rate, last.mean_k);
+        println!(
+            "train-selector: {} iterations; last: return {:.2}, success {:.0}%, mean k' {:.1}",
+            state.iteration,
+            last.mean_return,
+            100.0 * last.success_rate,
+            last.mean_k
+        );
     }
     Ok(())
 }
@@ -112,7 +119,11 @@ pub fn export(args: &ExportArgs) -> Result<()> {
         same_f32 += (index == f32_index) as usize;
     }
     let n = features.len() as f64;
-    println!("export: tch vs selector-core f32 pick the same k' on {:.2}% of {} recorded decisions", 100.0 * same_tch as f64 / n, features.len());
+    println!(
+        "export: tch vs selector-core f32 pick the same k' on {:.2}% of {} recorded decisions",
+        100.0 * same_tch as f64 / n,
+        features.len()
+    );
     if args.format == ImageFormat::Q8 {
         println!("export: q8 vs f32 agree on {:.2}%", 100.0 * same_f32 as f64 / n);
     }

@@ -1,13 +1,16 @@
 //! tch actor -> selector-core parameters -> `.ksel` images.
 
 use anyhow::{anyhow, Result};
-use selector_core::encode::{calibrate, encode_f32, encode_q8, AlignedImage, DenseParams, NormalizationParams, SelectorParams};
+use selector_core::encode::{
+    calibrate, encode_f32, encode_q8, AlignedImage, DenseParams, NormalizationParams, SelectorParams,
+};
 use tch::Tensor;
 
 use super::network::SelectorNet;
 
 fn to_vec(t: &Tensor) -> Result<Vec<f32>> {
-    Vec::<f32>::try_from(t.detach().to_kind(tch::Kind::Float).flatten(0, -1)).map_err(|e| anyhow!("reading a tensor: {e}"))
+    Vec::<f32>::try_from(t.detach().to_kind(tch::Kind::Float).flatten(0, -1))
+        .map_err(|e| anyhow!("reading a tensor: {e}"))
 }
 
 /// The actor's weights in selector-core's form (row-major [out][in], as torch).
@@ -17,7 +20,12 @@ pub fn selector_params(net: &SelectorNet) -> Result<SelectorParams> {
         .iter()
         .map(|(w, b)| {
             let size = w.size();
-            Ok(DenseParams { out_dim: size[0] as usize, in_dim: size[1] as usize, weight: to_vec(w)?, bias: to_vec(b)? })
+            Ok(DenseParams {
+                out_dim: size[0] as usize,
+                in_dim: size[1] as usize,
+                weight: to_vec(w)?,
+                bias: to_vec(b)?,
+            })
         })
         .collect::<Result<_>>()?;
     let layers: [DenseParams; 4] = layers.try_into().map_err(|_| anyhow!("the actor must have 4 linear layers"))?;

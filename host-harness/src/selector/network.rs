@@ -55,7 +55,8 @@ impl Tower {
     fn new(path: &nn::Path, config: &SelectorConfig, out_dim: usize, head_gain: f64) -> Self {
         let (d, h) = (config.input_dim, config.hidden_dim);
         let gain = 2f64.sqrt();
-        let hidden = vec![linear(path / "l0", d, h, gain), linear(path / "l1", h, h, gain), linear(path / "l2", h, h, gain)];
+        let hidden =
+            vec![linear(path / "l0", d, h, gain), linear(path / "l1", h, h, gain), linear(path / "l2", h, h, gain)];
         Tower { hidden, head: linear(path / "head", h, out_dim, head_gain) }
     }
 
@@ -143,7 +144,14 @@ impl SelectorNet {
             .hidden
             .iter()
             .chain(std::iter::once(&self.actor.head))
-            .map(|l| (l.ws.shallow_clone(), l.bs.as_ref().map(Tensor::shallow_clone).unwrap_or_else(|| l.ws.zeros_like().sum_dim_intlist(1, false, Kind::Float))))
+            .map(|l| {
+                (
+                    l.ws.shallow_clone(),
+                    l.bs.as_ref()
+                        .map(Tensor::shallow_clone)
+                        .unwrap_or_else(|| l.ws.zeros_like().sum_dim_intlist(1, false, Kind::Float)),
+                )
+            })
             .collect()
     }
 }

@@ -135,9 +135,16 @@ pub struct UpdateStats {
 }
 
 /// One PPO update on a batch of trajectories. `seed` fixes the minibatch order.
-pub fn update(net: &SelectorNet, optimizer: &mut nn::Optimizer, trajectories: &[Trajectory], cfg: &PpoConfig, seed: u64) -> UpdateStats {
+pub fn update(
+    net: &SelectorNet,
+    optimizer: &mut nn::Optimizer,
+    trajectories: &[Trajectory],
+    cfg: &PpoConfig,
+    seed: u64,
+) -> UpdateStats {
     // Flatten the batch: [N, D] features and [N] everything else.
-    let (mut feats, mut actions, mut old_logp, mut old_values, mut advs, mut rets) = (vec![], vec![], vec![], vec![], vec![], vec![]);
+    let (mut feats, mut actions, mut old_logp, mut old_values, mut advs, mut rets) =
+        (vec![], vec![], vec![], vec![], vec![], vec![]);
     for traj in trajectories {
         let (a, r) = gae(traj, cfg.gae_lambda as f32);
         for ((s, a), r) in traj.steps.iter().zip(a).zip(r) {
@@ -183,7 +190,9 @@ pub fn update(net: &SelectorNet, optimizer: &mut nn::Optimizer, trajectories: &[
             let log_ratio = &new_logp - b_logp.index_select(0, &idx);
             let ratio = log_ratio.exp();
             let approx_kl = tch::no_grad(|| ((&ratio - 1.0) - &log_ratio).mean(Kind::Float).double_value(&[]));
-            clipped += tch::no_grad(|| (&ratio - 1.0).abs().gt(cfg.clip_coef).to_kind(Kind::Float).sum(Kind::Float).double_value(&[]));
+            clipped += tch::no_grad(|| {
+                (&ratio - 1.0).abs().gt(cfg.clip_coef).to_kind(Kind::Float).sum(Kind::Float).double_value(&[])
+            });
             counted += mb.len();
 
             // Advantages, normalised per minibatch.

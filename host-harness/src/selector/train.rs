@@ -140,7 +140,7 @@ fn collect(
     cfg: &SelectorTrainConfig,
     first_seed: u64,
     episodes: usize,
-    mut choose: impl FnMut(&Tensor) -> (Vec<i64>, Vec<f32>, Vec<f32>),
+    mut choose: impl FnMut(&Tensor) -> Result<(Vec<i64>, Vec<f32>, Vec<f32>)>,
 ) -> Result<Rollouts> {
     let candidates = &cfg.selector.candidates;
     let (k_min, k_max) = (candidates[0], candidates[candidates.len() - 1]);
@@ -177,7 +177,7 @@ fn collect(
         let inference = act.infer_frames(&qpos, &frame_refs)?;
         let feats: Vec<Vec<f32>> = (0..active.len()).map(|b| inference.features_of(b)).collect();
         let x = Tensor::from_slice(&feats.concat()).reshape([active.len() as i64, cfg.selector.input_dim as i64]);
-        let (indices, log_probs, values) = choose(&x);
+        let (indices, log_probs, values) = choose(&x)?;
         for (b, &i) in active.iter().enumerate() {
             let slot = slots[i].as_mut().context("slot")?;
             let k = candidates[indices[b] as usize];
@@ -194,7 +194,8 @@ fn collect(
             }
             let (reward, discount) = match cfg.reward {
                 RewardKind::Paper => {
-                    let outcome = ChunkOutcome { stage_rewards: &stages, k, k_min, k_max, succeeded_before: slot.succeeded };
+                    let outcome =
+                        ChunkOutcome { stage_rewards: &stages, k, k_min, k_max, succeeded_before: slot.succeeded };
                     (paper_reward(&paper, &outcome)?.total, gamma)
                 }
                 RewardKind::SemiMarkov => (semi_markov_reward(&semi, &stages, slot.succeeded)?, gamma.powi(k as i32)),
@@ -202,7 +203,15 @@ fn collect(
             slot.succeeded |= stages.iter().any(|&r| r >= paper.max_stage_reward);
             slot.episode_return += reward as f64;
             all_features.push(feats[b].clone());
-            slot.steps.push(Transition { features: feats[b].clone(), action: indices[b], log_prob: log_probs[b], value: values[b], reward, discount, done });
+            slot.steps.push(Transition {
+                features: feats[b].clone(),
+                action: indices[b],
+                log_prob: log_probs[b],
+                value: values[b],
+                reward,
+                discount,
+                done,
+            });
             if done {
                 let finished = slots[i].take().context("slot")?;
                 outcomes.push((finished.episode_return, finished.succeeded));
@@ -225,7 +234,14 @@ fn collect(
 
 /// Trains a selector on `task` over the frozen ACT in `act_dir`, writing
 /// checkpoints to `out` after every iteration (resumable).
-pub fn train(task: TaskId, act_dir: &Path, out: &Path, cfg: SelectorTrainConfig, resume: bool, progress: bool) -> Result<SelectorCheckpoint> {
+pub fn train(
+    task: TaskId,
+    act_dir: &Path,
+    out: &Path,
+    cfg: SelectorTrainConfig,
+    resume: bool,
+    progress: bool,
+) -> Result<SelectorCheckpoint> {
     let (act, _) = ActPolicy::load(act_dir, Device::Cpu)?;
     ensure!(
         act.config().feature_dim() as usize == cfg.selector.input_dim,
@@ -233,20 +249,33 @@ pub fn train(task: TaskId, act_dir: &Path, out: &Path, cfg: SelectorTrainConfig,
         act.config().feature_dim(),
         cfg.selector.input_dim
     );
-    ensure!(act.config().chunk_size as u16 == cfg.selector.chunk_len, "ACT's chunk size {} is not the selector's K {}", act.config().chunk_size, cfg.selector.chunk_len);
+    ensure!(
+        act.config().chunk_size as u16 == cfg.selector.chunk_len,
+        "ACT's chunk size {} is not the selector's K {}",
+        act.config().chunk_size,
+        cfg.selector.chunk_len
+    );
     let render = RenderSettings::plain(act.config().image_height as usize, act.config().image_width as usize);
     let env_config = EnvConfig { episode_len: task.episode_len(), early_termination: EarlyTermination::Never, render };
-    let mut envs: Vec<AlohaEnv> = (0..cfg.num_envs.max(1)).map(|_| AlohaEnv::new(task.task, env_config)).collect::<Result<_>>()?;
+    let mut envs: Vec<AlohaEnv> =
+        (0..cfg.num_envs.max(1)).map(|_| AlohaEnv::new(task.task, env_config)).collect::<Result<_>>()?;
 
     tch::manual_seed(cfg.seed as i64);
     let mut vs = nn::VarStore::new(Device::Cpu);
     let mut net = SelectorNet::new(&vs.root(), cfg.selector.clone())?;
-    let mut state = SelectorCheckpoint { config: cfg.clone(), task: task.to_string(), act: act_dir.to_path_buf(), iteration: 0, log: Vec::new() };
+    let mut state = SelectorCheckpoint {
+        config: cfg.clone(),
+        task: task.to_string(),
+        act: act_dir.to_path_buf(),
+        iteration: 0,
+        log: Vec::new(),
+    };
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
 
     if resume && out.join(STATE).exists() {
         let text = std::fs::read_to_string(out.join(STATE))?;
-        state = serde_json::from_str(&text).with_context(|| format!("{} is not a selector checkpoint", out.join(STATE).display()))?;
+        state = serde_json::from_str(&text)
+            .with_context(|| format!("{} is not a selector checkpoint", out.join(STATE).display()))?;
         // A resumed run may be extended (more iterations), nothing else.
         let same = SelectorTrainConfig { iterations: cfg.iterations, ..state.config.clone() } == cfg;
         ensure!(same, "the run in {} has another configuration; start a new --out", out.display());
@@ -258,7 +287,7 @@ pub fn train(task: TaskId, act_dir: &Path, out: &Path, cfg: SelectorTrainConfig,
         let c = cfg.selector.candidates.len();
         let feats = collect(&act, &mut envs, &cfg, cfg.seed * 1_000_000 + 900_000, cfg.warmup_episodes.max(1), |x| {
             let n = x.size()[0] as usize;
-            ((0..n).map(|_| rng.gen_range(0..c) as i64).collect(), vec![0.0; n], vec![0.0; n])
+            Ok(((0..n).map(|_| rng.gen_range(0..c) as i64).collect(), vec![0.0; n], vec![0.0; n]))
         })?
         .features;
         let d = cfg.selector.input_dim;
@@ -272,13 +301,17 @@ pub fn train(task: TaskId, act_dir: &Path, out: &Path, cfg: SelectorTrainConfig,
         }
         let n = feats.len().max(1) as f64;
         let mean32: Vec<f32> = mean.iter().map(|m| (m / n) as f32).collect();
-        let std32: Vec<f32> = mean.iter().zip(&sq).map(|(m, s)| ((s / n - (m / n).powi(2)).max(0.0)).sqrt() as f32).collect();
+        let std32: Vec<f32> =
+            mean.iter().zip(&sq).map(|(m, s)| ((s / n - (m / n).powi(2)).max(0.0)).sqrt() as f32).collect();
         net.set_normalization(&mean32, &std32)?;
     }
 
     let mut opt = nn::Adam::default().build(&vs, cfg.ppo.learning_rate)?;
     let bar = if progress { ProgressBar::new(cfg.iterations as u64) } else { ProgressBar::hidden() };
-    bar.set_style(ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} {msg}").unwrap_or_else(|_| ProgressStyle::default_bar()));
+    bar.set_style(
+        ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
     bar.set_prefix("train-selector");
     bar.set_position(state.iteration as u64);
     while state.iteration < cfg.iterations {
@@ -287,10 +320,11 @@ pub fn train(task: TaskId, act_dir: &Path, out: &Path, cfg: SelectorTrainConfig,
             opt.set_lr(cfg.ppo.learning_rate * (1.0 - it as f64 / cfg.iterations as f64));
         }
         let first_seed = cfg.seed * 1_000_000 + (it * cfg.episodes_per_iteration) as u64;
-        let Rollouts { trajectories, outcomes, features } = collect(&act, &mut envs, &cfg, first_seed, cfg.episodes_per_iteration, |x| {
-            let (i, lp, v) = net.act(x);
-            (Vec::try_from(i).unwrap_or_default(), Vec::try_from(lp).unwrap_or_default(), Vec::try_from(v).unwrap_or_default())
-        })?;
+        let Rollouts { trajectories, outcomes, features } =
+            collect(&act, &mut envs, &cfg, first_seed, cfg.episodes_per_iteration, |x| {
+                let (i, lp, v) = net.act(x);
+                Ok((Vec::try_from(i)?, Vec::try_from(lp)?, Vec::try_from(v)?))
+            })?;
         let stats = update(&net, &mut opt, &trajectories, &cfg.ppo, cfg.seed ^ it as u64);
 
         let c = cfg.selector.candidates.len();
@@ -299,7 +333,8 @@ pub fn train(task: TaskId, act_dir: &Path, out: &Path, cfg: SelectorTrainConfig,
             counts[t.action as usize] += 1;
         }
         let decisions = counts.iter().sum::<usize>().max(1) as f64;
-        let mean_k = counts.iter().zip(&cfg.selector.candidates).map(|(&n, &k)| n as f64 * k as f64).sum::<f64>() / decisions;
+        let mean_k =
+            counts.iter().zip(&cfg.selector.candidates).map(|(&n, &k)| n as f64 * k as f64).sum::<f64>() / decisions;
         let log = IterationLog {
             iteration: it + 1,
             mean_return: outcomes.iter().map(|o| o.0).sum::<f64>() / outcomes.len().max(1) as f64,
@@ -311,8 +346,12 @@ pub fn train(task: TaskId, act_dir: &Path, out: &Path, cfg: SelectorTrainConfig,
         };
         bar.set_message(format!(
             "return {:.2} success {:.0}% k' {:.0} {:?} H {:.2} KL {:.4}",
-            log.mean_return, 100.0 * log.success_rate, log.mean_k,
-            log.k_share.iter().map(|s| (s * 100.0).round() as u32).collect::<Vec<_>>(), log.entropy, log.approx_kl
+            log.mean_return,
+            100.0 * log.success_rate,
+            log.mean_k,
+            log.k_share.iter().map(|s| (s * 100.0).round() as u32).collect::<Vec<_>>(),
+            log.entropy,
+            log.approx_kl
         ));
         bar.inc(1);
         state.iteration += 1;
@@ -320,7 +359,8 @@ pub fn train(task: TaskId, act_dir: &Path, out: &Path, cfg: SelectorTrainConfig,
 
         // Checkpoint: weights, state, and the last rollout's features (q8 calibration).
         vs.save(out.join(WEIGHTS))?;
-        let feats = Tensor::from_slice(&features.concat()).reshape([features.len() as i64, cfg.selector.input_dim as i64]);
+        let feats =
+            Tensor::from_slice(&features.concat()).reshape([features.len() as i64, cfg.selector.input_dim as i64]);
         Tensor::write_safetensors(&[("features", feats)], out.join(FEATURES))?;
         let tmp = out.join("selector.json.tmp");
         std::fs::write(&tmp, serde_json::to_string_pretty(&state)?)?;
@@ -332,19 +372,27 @@ pub fn train(task: TaskId, act_dir: &Path, out: &Path, cfg: SelectorTrainConfig,
 
 /// Loads a trained selector checkpoint: the network and its recorded features.
 pub fn load(dir: &Path) -> Result<(nn::VarStore, SelectorNet, SelectorCheckpoint, Vec<Vec<f32>>)> {
-    let text = std::fs::read_to_string(dir.join(STATE)).with_context(|| format!("reading {}", dir.join(STATE).display()))?;
-    let state: SelectorCheckpoint = serde_json::from_str(&text).with_context(|| format!("{} is not a selector checkpoint", dir.join(STATE).display()))?;
+    let text =
+        std::fs::read_to_string(dir.join(STATE)).with_context(|| format!("reading {}", dir.join(STATE).display()))?;
+    let state: SelectorCheckpoint = serde_json::from_str(&text)
+        .with_context(|| format!("{} is not a selector checkpoint", dir.join(STATE).display()))?;
     let mut vs = nn::VarStore::new(Device::Cpu);
     let net = SelectorNet::new(&vs.root(), state.config.selector.clone())?;
     vs.load(dir.join(WEIGHTS)).with_context(|| format!("loading {}", dir.join(WEIGHTS).display()))?;
     let d = state.config.selector.input_dim;
-    let features = match Tensor::read_safetensors(dir.join(FEATURES)) {
-        Ok(list) => list
+    // No features file (a run killed before its first iteration) means no
+    // features; an unreadable one is an error.
+    let path = dir.join(FEATURES);
+    let mut features = Vec::new();
+    if path.exists() {
+        let tensors = Tensor::read_safetensors(&path).with_context(|| format!("reading {}", path.display()))?;
+        let (_, t) = tensors
             .into_iter()
             .find(|(n, _)| n == "features")
-            .map(|(_, t)| Vec::<f32>::try_from(t.flatten(0, -1)).unwrap_or_default().chunks_exact(d).map(<[f32]>::to_vec).collect())
-            .unwrap_or_default(),
-        Err(_) => Vec::new(),
-    };
+            .with_context(|| format!("{} has no `features` tensor", path.display()))?;
+        let flat = Vec::<f32>::try_from(t.flatten(0, -1))
+            .with_context(|| format!("{}: features are not f32", path.display()))?;
+        features = flat.chunks_exact(d).map(<[f32]>::to_vec).collect();
+    }
     Ok((vs, net, state, features))
 }

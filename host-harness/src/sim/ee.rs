@@ -84,7 +84,8 @@ impl EeEnv {
             "weld torquescale must be positive, got {weld_torquescale}"
         );
         let path = super::scene_path(task.ee_scene())?;
-        let mut model = MjModel::from_xml(&path).with_context(|| format!("MuJoCo could not load {}", path.display()))?;
+        let mut model =
+            MjModel::from_xml(&path).with_context(|| format!("MuJoCo could not load {}", path.display()))?;
         ensure!(model.ffi().neq == 2, "{}: expected 2 weld constraints, found {}", path.display(), model.ffi().neq);
         // SAFETY: only numbers in the existing eq_data rows change.
         for row in unsafe { model.eq_data_mut() } {
@@ -174,10 +175,15 @@ impl EeEnv {
 
     /// The welds' `eq_data` rows, to check the torquescale in use.
     pub fn weld_data(&self) -> Vec<[f64; 12]> {
-        self.scene.model().eq_data().iter().map(|r| {
-            let mut out = [0.0; 12];
-            out.copy_from_slice(&r[..12]);
-            out
-        }).collect()
+        self.scene
+            .model()
+            .eq_data()
+            .iter()
+            .map(|r| {
+                let mut out = [0.0; 12];
+                out.copy_from_slice(&r[..12]);
+                out
+            })
+            .collect()
     }
 }

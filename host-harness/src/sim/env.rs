@@ -172,7 +172,12 @@ impl AlohaEnv {
             .with_context(|| format!("MuJoCo could not load {}", path.display()))?;
         let probe = ContactProbe::new(task, &model)?;
         let nq = model.ffi().nq as usize;
-        ensure!(nq == 16 + task.object_qpos_len(), "{}: expected {} qpos entries, found {nq}", path.display(), 16 + task.object_qpos_len());
+        ensure!(
+            nq == 16 + task.object_qpos_len(),
+            "{}: expected {} qpos entries, found {nq}",
+            path.display(),
+            16 + task.object_qpos_len()
+        );
         let scene = Scene::from_model(model, &path);
         Ok(Self {
             task,

@@ -97,9 +97,9 @@ pub fn image_len(region: &[u8], max_input: usize, max_hidden: usize) -> Result<u
 
 /// Every array span of the layout, in payload order.
 fn spans_in_order(layout: &Layout) -> impl Iterator<Item = Span> + '_ {
-    [layout.norm_mean, layout.norm_std].into_iter().chain(layout.layers.iter().flat_map(|l| {
-        [l.weight, l.bias, l.multiplier, l.shift, l.output_scale, l.weight_scale]
-    }))
+    [layout.norm_mean, layout.norm_std].into_iter().chain(
+        layout.layers.iter().flat_map(|l| [l.weight, l.bias, l.multiplier, l.shift, l.output_scale, l.weight_scale]),
+    )
 }
 
 /// Bytes between the header and the arrays, and between arrays, must be zero,

@@ -146,10 +146,7 @@ impl Header {
             return Err(Error::NoCandidates);
         }
         if body.num_candidates as usize != body.candidates.len() {
-            return Err(Error::CandidateCountMismatch {
-                header: body.num_candidates,
-                list: body.candidates.len(),
-            });
+            return Err(Error::CandidateCountMismatch { header: body.num_candidates, list: body.candidates.len() });
         }
         if body.chunk_len == 0 {
             return Err(Error::DimensionOutOfRange { dim: Dim::ChunkLen, value: 0, max: u16::MAX as u32 });

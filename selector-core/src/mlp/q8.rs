@@ -31,7 +31,8 @@ impl DenseQ8<'_> {
     pub fn forward(&self, x: &[i16], y: &mut [i16], permuted: &mut [i16]) {
         let row_len = q8_row_len(self.in_dim);
         let x = &x[..row_len];
-        let out = |r: usize, acc: i64| quant::requantize_relu(acc + self.bias[r] as i64, self.multiplier[r], self.shift[r]);
+        let out =
+            |r: usize, acc: i64| quant::requantize_relu(acc + self.bias[r] as i64, self.multiplier[r], self.shift[r]);
         #[cfg(not(target_arch = "arm"))]
         {
             // Host: permute the activations once, then straight dot products.
@@ -234,7 +235,9 @@ mod dsp {
     fn sxtb16(x: u32) -> u32 {
         let r;
         // SAFETY: a register-only instruction; no memory, stack or flags.
-        unsafe { asm!("sxtb16 {r}, {x}", r = lateout(reg) r, x = in(reg) x, options(pure, nomem, nostack, preserves_flags)) };
+        unsafe {
+            asm!("sxtb16 {r}, {x}", r = lateout(reg) r, x = in(reg) x, options(pure, nomem, nostack, preserves_flags))
+        };
         r
     }
 
@@ -242,7 +245,9 @@ mod dsp {
     fn sxtb16_ror8(x: u32) -> u32 {
         let r;
         // SAFETY: as for `sxtb16`.
-        unsafe { asm!("sxtb16 {r}, {x}, ror #8", r = lateout(reg) r, x = in(reg) x, options(pure, nomem, nostack, preserves_flags)) };
+        unsafe {
+            asm!("sxtb16 {r}, {x}, ror #8", r = lateout(reg) r, x = in(reg) x, options(pure, nomem, nostack, preserves_flags))
+        };
         r
     }
 
@@ -251,7 +256,9 @@ mod dsp {
         let r;
         // SAFETY: register-only; SMLAD may set the sticky Q flag, which no
         // code reads, and the caller bounds the sum so it never overflows.
-        unsafe { asm!("smlad {r}, {a}, {b}, {acc}", r = lateout(reg) r, a = in(reg) a, b = in(reg) b, acc = in(reg) acc, options(pure, nomem, nostack)) };
+        unsafe {
+            asm!("smlad {r}, {a}, {b}, {acc}", r = lateout(reg) r, a = in(reg) a, b = in(reg) b, acc = in(reg) acc, options(pure, nomem, nostack))
+        };
         r
     }
 
