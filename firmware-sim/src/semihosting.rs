@@ -27,3 +27,12 @@ fn panic(info: &core::panic::PanicInfo<'_>) -> ! {
     println(format_args!("firmware panicked: {info}"));
     exit(false)
 }
+
+/// A fault (bad memory access, undefined instruction) reports its stacked
+/// program counter and exits with failure, like a panic, instead of
+/// cortex-m-rt's default endless loop that a test would see as a hang.
+#[cortex_m_rt::exception]
+unsafe fn HardFault(frame: &cortex_m_rt::ExceptionFrame) -> ! {
+    println(format_args!("firmware hard fault at pc {:#010x} (lr {:#010x})", frame.pc(), frame.lr()));
+    exit(false)
+}

@@ -1,6 +1,7 @@
 //! selector-core `select` (f32 and q8) against a tch forward pass of the same
 //! MLP at batch 1, at the paper size (D = 1536, H = 512, C = 6: 1.31 M MACs)
-//! and the CPU-preset size (D = 768, H = 256). One thread throughout.
+//! and the CPU-preset size (D = 768, H = 256), and the memory bandwidth that
+//! bounds the f32 kernel. One thread throughout.
 //!
 //! `cargo bench -p host-harness --bench selector`
 
@@ -69,6 +70,27 @@ fn bench(c: &mut Criterion) {
             b.iter(|| tch::no_grad(|| forward(xt).argmax(-1, false).int64_value(&[0])))
         });
     }
+    group.finish();
+
+    // The bound on f32: reading as many bytes as the paper-size f32 weights
+    // (5.25 MB, past L2) once, summed 8 lanes at a time: the best any
+    // kernel that reads its f32 weights straight from the image can do.
+    let bytes = 1536 * 512 + 2 * 512 * 512 + 512 * 6;
+    let words: Vec<u32> = (0..bytes as u32).collect();
+    let mut group = c.benchmark_group("bandwidth");
+    group.throughput(criterion::Throughput::Bytes((bytes * 4) as u64));
+    group.bench_function("read_paper_f32_weights", |b| {
+        b.iter(|| {
+            let (blocks, _) = std::hint::black_box(&words[..]).as_chunks::<8>();
+            let mut acc = [0u32; 8];
+            for blk in blocks {
+                for (a, &w) in acc.iter_mut().zip(blk) {
+                    *a ^= w;
+                }
+            }
+            acc
+        })
+    });
     group.finish();
 }
 

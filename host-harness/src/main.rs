@@ -51,6 +51,8 @@ enum Command {
     Export(host_harness::selector::cli::ExportArgs),
     /// Evaluate policies on paired seeds into results/<task>/eval.json.
     Eval(host_harness::eval::cli::EvalArgs),
+    /// Draw the comparison figures (PNG) from results/<task>/eval.json files.
+    Plot(host_harness::eval::cli::PlotArgs),
     /// Benchmarks.
     #[command(subcommand)]
     Bench(BenchCommand),
@@ -129,6 +131,7 @@ fn main() -> ExitCode {
         Command::Replay(args) => cli::replay(&args),
         Command::TrainAct(args) => cli::train_act(&args),
         Command::Eval(args) => host_harness::eval::cli::eval(&args),
+        Command::Plot(args) => host_harness::eval::cli::plot(&args),
         Command::TrainSelector(args) => host_harness::selector::cli::train_selector(&args),
         Command::Export(args) => host_harness::selector::cli::export(&args),
         Command::Bench(BenchCommand::Env(args)) => cli::bench_env(&args),

@@ -9,7 +9,7 @@ use std::vec;
 use std::vec::Vec;
 
 use crate::error::{Error, Section};
-use crate::image::layout::{blocked_index, q8_position, q8_row_len, Layout, Span};
+use crate::image::layout::{blocked_index, q8_index, q8_stored_byte, q8_weight_len, Layout, Span};
 use crate::image::{Header, HeaderBody, Kind, Preamble, CRC, CRC_LEN, FORMAT_VERSION, MAGIC};
 use crate::{quant, MAX_CANDIDATES, NUM_LAYERS};
 
@@ -278,21 +278,25 @@ pub fn calibrate<'f>(
     Ok(Calibration { activation_scales })
 }
 
-/// Symmetric per-row int8 quantisation of one layer, in the stored layout
-/// (rows padded to a multiple of 4, groups permuted): (weights, row scales).
+/// Symmetric per-row int8 quantisation of one layer, in the stored row-quad
+/// layout (see `image::layout`): (weights, row scales).
 fn quantize_rows(layer: &DenseParams) -> (Vec<i8>, Vec<f32>) {
-    let row_len = q8_row_len(layer.in_dim);
-    let mut q = vec![0i8; layer.out_dim * row_len];
+    let mut stored = vec![0u8; q8_weight_len(layer.out_dim, layer.in_dim)];
+    // Padding (columns past `in`, rows past `out`) holds zero weights.
+    for (i, byte) in stored.iter_mut().enumerate() {
+        *byte = q8_stored_byte(i % 2, 0);
+    }
     let mut scales = Vec::with_capacity(layer.out_dim);
-    for (row, stored) in layer.weight.chunks_exact(layer.in_dim).zip(q.chunks_exact_mut(row_len)) {
+    for (r, row) in layer.weight.chunks_exact(layer.in_dim).enumerate() {
         let max = row.iter().fold(0.0f32, |m, w| m.max(w.abs()));
         let scale = if max > 0.0 { max / 127.0 } else { 1.0 };
         for (col, &w) in row.iter().enumerate() {
-            stored[q8_position(col)] = (w / scale).round().clamp(-127.0, 127.0) as i8;
+            let q = (w / scale).round().clamp(-127.0, 127.0) as i8;
+            stored[q8_index(r, col, layer.in_dim)] = q8_stored_byte(r, q);
         }
         scales.push(scale);
     }
-    (q, scales)
+    (stored.into_iter().map(|b| b as i8).collect(), scales)
 }
 
 /// Bias in accumulator units; an error if one does not fit i32.

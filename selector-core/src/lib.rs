@@ -17,7 +17,8 @@
 //! * [`link`]: the host <-> MCU serial protocol (COBS + postcard + CRC frames).
 //! * `encode` (feature `std`): the host-side image writer and q8 calibration.
 #![no_std]
-// The only unsafe code is the Cortex-M4 DSP kernel in `mlp::q8` (inline asm).
+// Unsafe code is confined to the SIMD kernels: the Cortex-M4 DSP assembly and
+// the x86_64 SSE2/AVX2 intrinsics in `mlp`, and the CPUID check in `mlp::cpu`.
 #![deny(unsafe_code)]
 #![warn(missing_docs)]
 // Sums are written `acc = acc + w * x` on purpose: the order of every f32

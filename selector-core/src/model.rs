@@ -15,10 +15,9 @@ pub struct Scratch<const MAX_INPUT: usize, const MAX_HIDDEN: usize> {
     hidden: [[f32; MAX_HIDDEN]; 2],
     q_input: Words<[i16; MAX_INPUT]>,
     q_hidden: [Words<[i16; MAX_HIDDEN]>; 2],
-    q_permuted: [i16; MAX_INPUT],
 }
 
-/// Word alignment, so the DSP kernel can load two int16 activations at once.
+/// Word alignment, so the DSP kernel can load int16 activations two words at a time (LDRD).
 #[repr(align(4))]
 struct Words<T>(T);
 
@@ -30,7 +29,6 @@ impl<const MAX_INPUT: usize, const MAX_HIDDEN: usize> Scratch<MAX_INPUT, MAX_HID
             hidden: [[0.0; MAX_HIDDEN]; 2],
             q_input: Words([0; MAX_INPUT]),
             q_hidden: [Words([0; MAX_HIDDEN]), Words([0; MAX_HIDDEN])],
-            q_permuted: [0; MAX_INPUT],
         }
     }
 }
@@ -150,24 +148,23 @@ impl<'a, const MAX_INPUT: usize, const MAX_HIDDEN: usize> Model<'a, MAX_INPUT, M
         if let Some(index) = features.iter().position(|v| !v.is_finite()) {
             return Err(Error::NonFiniteInput { index });
         }
-        let x = &mut scratch.input[..d];
-        match &self.normalization {
-            Some(norm) => {
-                for (((out, &v), &m), &s) in x.iter_mut().zip(features).zip(norm.mean).zip(norm.std) {
-                    *out = (v - m) / s;
-                }
-                if !x.iter().all(|v| v.is_finite()) {
-                    return Err(Error::NonFiniteActivation { layer: 255 });
-                }
-            }
-            None => x.copy_from_slice(features),
-        }
-
         let mut logits = Logits::new();
         // C <= MAX_CANDIDATES was checked when the header was decoded.
         let _ = logits.resize(c, 0.0);
         match &self.weights {
             Weights::F32 { layers } => {
+                let x = &mut scratch.input[..d];
+                match &self.normalization {
+                    Some(norm) => {
+                        for (((out, &v), &m), &s) in x.iter_mut().zip(features).zip(norm.mean).zip(norm.std) {
+                            *out = (v - m) / s;
+                        }
+                        if !x.iter().all(|v| v.is_finite()) {
+                            return Err(Error::NonFiniteActivation { layer: 255 });
+                        }
+                    }
+                    None => x.copy_from_slice(features),
+                }
                 let [a, b] = &mut scratch.hidden;
                 let (a, b) = (&mut a[..h], &mut b[..h]);
                 layers[0].forward(x, a, true);
@@ -182,16 +179,34 @@ impl<'a, const MAX_INPUT: usize, const MAX_HIDDEN: usize> Model<'a, MAX_INPUT, M
                 // Rows are padded to multiples of 4; padding meets zero weights.
                 let (d4, h4) = (q8_row_len(d), q8_row_len(h));
                 let q = &mut scratch.q_input.0[..d4];
-                for (out, &v) in q.iter_mut().zip(x.iter()) {
-                    *out = quant::quantize_input(v, *input_scale);
+                // Normalise and quantise in one pass (the same arithmetic as
+                // the f32 path's normalisation, then `quantize_input`).
+                let (q, padding) = q.split_at_mut(d);
+                padding.fill(0);
+                match &self.normalization {
+                    Some(norm) => {
+                        for (((out, &v), &m), &s) in q.iter_mut().zip(features).zip(norm.mean).zip(norm.std) {
+                            let z = (v - m) / s;
+                            if !z.is_finite() {
+                                return Err(Error::NonFiniteActivation { layer: 255 });
+                            }
+                            *out = quant::quantize_input(z, *input_scale);
+                        }
+                    }
+                    None => {
+                        for (out, &v) in q.iter_mut().zip(features) {
+                            *out = quant::quantize_input(v, *input_scale);
+                        }
+                    }
                 }
+                let q = &scratch.q_input.0[..d4];
+                let sum_q = crate::mlp::q8::sum_activations(q);
                 let [Words(a), Words(b)] = &mut scratch.q_hidden;
                 let (a, b) = (&mut a[..h4], &mut b[..h4]);
-                let p = &mut scratch.q_permuted;
-                hidden[0].forward(q, a, p);
-                hidden[1].forward(a, b, p);
-                hidden[2].forward(b, a, p);
-                head.forward(a, &mut logits);
+                let sum_a = hidden[0].forward(q, sum_q, a);
+                let sum_b = hidden[1].forward(a, sum_a, b);
+                let sum_a = hidden[2].forward(b, sum_b, a);
+                head.forward(a, sum_a, &mut logits);
             }
         }
         check_finite(&logits, 3)?;

@@ -13,7 +13,8 @@ pub const MIN_MULTIPLIER: i32 = 1 << 30;
 /// Range of valid shifts.
 pub const SHIFT_RANGE: core::ops::RangeInclusive<i32> = -31..=7;
 
-/// Largest int16 activation magnitude (symmetric range, so -32768 is unused).
+/// Largest int16 activation (hidden activations are in [0, 32767]; quantised
+/// inputs in [-32768, 32767]).
 pub const ACTIVATION_MAX: i32 = 32_767;
 
 /// Whether `m` is a normalised Q31 mantissa.
@@ -40,21 +41,35 @@ pub fn multiply_by_quantized_multiplier(acc: i64, multiplier: i32, shift: i32) -
 /// Requantises an accumulator to a ReLU'd int16 activation in [0, 32767].
 #[inline]
 pub fn requantize_relu(acc: i64, multiplier: i32, shift: i32) -> i16 {
-    multiply_by_quantized_multiplier(acc, multiplier, shift).clamp(0, ACTIVATION_MAX as i64) as i16
+    // The multiplier is positive and rounding adds less than one unit, so an
+    // accumulator <= 0 always gives 0: skip the 64-bit multiply (the ReLU'd
+    // half of the rows on the MCU). The result is the same either way.
+    if acc <= 0 {
+        return 0;
+    }
+    // The same formula as `multiply_by_quantized_multiplier`, in u64: every
+    // term is positive here, which saves the MCU the signed 64-bit steps.
+    // multiplier < 2^31, so the rounding add fits u32.
+    let reduced = ((multiplier as u32 + (1 << 15)) >> 16).min(0x7fff) as u64;
+    let total_shift = (15 - shift) as u32; // 8..=46
+    let y = (acc as u64 * reduced + (1u64 << (total_shift - 1))) >> total_shift;
+    y.min(ACTIVATION_MAX as u64) as i16
 }
 
-/// Quantises a real value with `scale` to int16 in [-32767, 32767].
+/// 1.5 * 2^23: adding and subtracting it rounds an f32 of magnitude below
+/// 2^22 to the nearest integer (ties to even), exactly, in two instructions.
+const ROUNDING_MAGIC: f32 = 12_582_912.0;
+
+/// Quantises a real value with `scale` to int16 in [-32768, 32767]: round to
+/// nearest (ties to even), saturate; NaN gives 0. Larger magnitudes stay
+/// beyond the int16 range through the rounding, so they saturate with their
+/// sign. (Branch-free: on the MCU this is VDIV, VADD, VSUB, VCVT, SSAT.)
 #[inline]
 pub fn quantize_input(x: f32, scale: f32) -> i16 {
     let q = x / scale;
-    let max = ACTIVATION_MAX as f32;
-    if q >= max {
-        ACTIVATION_MAX as i16
-    } else if q <= -max {
-        -ACTIVATION_MAX as i16
-    } else {
-        crate::math::round_to_i32(q) as i16
-    }
+    let rounded = (q + ROUNDING_MAGIC) - ROUNDING_MAGIC;
+    // `as` saturates and maps NaN to 0.
+    (rounded as i32).clamp(i16::MIN as i32, i16::MAX as i32) as i16
 }
 
 /// Splits a positive real multiplier into (Q31 mantissa, shift). Host side.
@@ -104,6 +119,19 @@ mod tests {
         assert_eq!(requantize_relu(1 << 40, half, 0), 32_767);
     }
 
+    /// The early exit for accumulators <= 0 gives what the full formula gives.
+    #[test]
+    fn relu_shortcut_matches_the_formula() {
+        for shift in SHIFT_RANGE {
+            for m in [MIN_MULTIPLIER, MIN_MULTIPLIER + 12_345, i32::MAX] {
+                for acc in [0i64, -1, -2, -255, -65_536, -(1 << 40), 1, 2, 77, 1 << 20, 12_345_678_901, (1 << 46) + 3] {
+                    let full = multiply_by_quantized_multiplier(acc, m, shift).clamp(0, ACTIVATION_MAX as i64) as i16;
+                    assert_eq!(requantize_relu(acc, m, shift), full, "acc {acc} m {m} shift {shift}");
+                }
+            }
+        }
+    }
+
     #[cfg(feature = "std")]
     #[test]
     fn quantized_multiplier_reproduces_real_scaling() {
@@ -128,6 +156,15 @@ mod tests {
         assert_eq!(quantize_input(0.26, 0.1), 3);
         assert_eq!(quantize_input(-0.26, 0.1), -3);
         assert_eq!(quantize_input(1e9, 0.1), 32_767);
-        assert_eq!(quantize_input(-1e9, 0.1), -32_767);
+        assert_eq!(quantize_input(-1e9, 0.1), -32_768);
+        assert_eq!(quantize_input(2.5, 1.0), 2); // ties to even
+        assert_eq!(quantize_input(3.5, 1.0), 4);
+        assert_eq!(quantize_input(-2.5, 1.0), -2);
+        assert_eq!(quantize_input(32_767.4, 1.0), 32_767);
+        assert_eq!(quantize_input(4_194_305.0, 1.0), 32_767);
+        assert_eq!(quantize_input(-4_194_305.0, 1.0), -32_768);
+        assert_eq!(quantize_input(-3.0e38, 1.0), -32_768);
+        assert_eq!(quantize_input(f32::INFINITY, 1.0), 32_767);
+        assert_eq!(quantize_input(f32::NAN, 1.0), 0);
     }
 }

@@ -6,7 +6,7 @@ use common::{features, params, Rng, PAPER};
 use proptest::prelude::*;
 use selector_core::encode::{calibrate, encode_f32, encode_q8, AlignedImage, SelectorParams};
 use selector_core::error::{Dim, Section};
-use selector_core::image::layout::{blocked_index, q8_position, q8_row_len};
+use selector_core::image::layout::{blocked_index, q8_index, q8_row_len, q8_weight_len, q8_weight_of};
 use selector_core::image::{CRC, FORMAT_VERSION};
 use selector_core::model::Weights;
 use selector_core::{Error, Kind, Model};
@@ -64,19 +64,26 @@ proptest! {
                 }
                 Weights::Q8 { hidden, head, .. } => {
                     prop_assert_eq!(hd.kind, Kind::Q8);
-                    prop_assert_eq!(head.weight.len(), cands.len() * q8_row_len(h));
+                    prop_assert_eq!(head.weight.len(), q8_weight_len(cands.len(), h));
                     for (layer, want) in hidden.iter().zip(&p.layers) {
-                        let row_len = q8_row_len(want.in_dim);
+                        let (row_len, rows) = (q8_row_len(want.in_dim), want.out_dim.div_ceil(4) * 4);
+                        let weight = |r: usize, c: usize| {
+                            let byte = layer.weight[q8_index(r, c, want.in_dim)] as u8;
+                            q8_weight_of(r, byte)
+                        };
                         for r in 0..want.out_dim {
-                            let row = &layer.weight[r * row_len..(r + 1) * row_len];
                             // Each row's largest weight maps to +-127 and keeps its sign...
                             let (at, _) = want.weight[r * want.in_dim..(r + 1) * want.in_dim]
                                 .iter().enumerate().fold((0, 0f32), |(bi, bv), (i, &v)| if v.abs() > bv { (i, v.abs()) } else { (bi, bv) });
-                            let stored = row[q8_position(at)];
+                            let stored = weight(r, at);
                             prop_assert_eq!(stored.unsigned_abs(), 127);
                             prop_assert_eq!(stored > 0, want.weight[r * want.in_dim + at] > 0.0);
-                            // ...and the padding is zero.
-                            prop_assert!((want.in_dim..row_len).all(|c| row[q8_position(c)] == 0));
+                            // ...and the padding columns hold zero weights.
+                            prop_assert!((want.in_dim..row_len).all(|c| weight(r, c) == 0));
+                        }
+                        // So do the padding rows of the last quad.
+                        for r in want.out_dim..rows {
+                            prop_assert!((0..row_len).all(|c| weight(r, c) == 0));
                         }
                     }
                 }

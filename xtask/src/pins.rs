@@ -46,7 +46,7 @@ pub const GYM_ALOHA: Wheel = Wheel {
 };
 
 /// Debian packages: the firmware toolchain, QEMU, Mesa EGL for offscreen
-/// rendering, and HDF5 for the datasets.
+/// rendering, HDF5 for the datasets, and a font for the plots.
 pub const APT_PACKAGES: &[&str] = &[
     "rustc-web",
     "cargo-web",
@@ -59,4 +59,5 @@ pub const APT_PACKAGES: &[&str] = &[
     "libgl1-mesa-dri",
     "libhdf5-dev",
     "pkg-config",
+    "fonts-dejavu-core",
 ];

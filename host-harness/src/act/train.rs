@@ -512,7 +512,18 @@ pub fn train(data: &DataSet, options: &TrainOptions) -> Result<TrainReport> {
         }
         let saved: TrainState = serde_json::from_str(&std::fs::read_to_string(&state_path)?)
             .with_context(|| format!("{}: bad training state", state_path.display()))?;
-        ensure!(saved.preset == *preset, "cannot resume: the run in {} used another preset", last.display());
+        // Only the training length may change: extending a finished run is a
+        // continuation, anything else would be a different run.
+        let same_length = |p: &Preset| {
+            let mut p = p.clone();
+            (p.train.epochs, p.train.max_steps) = (preset.train.epochs, preset.train.max_steps);
+            p
+        };
+        ensure!(
+            same_length(&saved.preset) == *preset,
+            "cannot resume: the run in {} used another preset (only --steps may change)",
+            last.display()
+        );
         ensure!(
             saved.data_hash == data.hash,
             "cannot resume: the run in {} used other data (hash {})",
@@ -524,6 +535,7 @@ pub fn train(data: &DataSet, options: &TrainOptions) -> Result<TrainReport> {
         load_weights(policy.var_store(), &last.join(super::policy::WEIGHTS_FILE))?;
         opt.load(&last.join(OPTIMIZER_FILE))?;
         state = saved;
+        state.preset = preset.clone();
     }
 
     let bar = if options.progress { ProgressBar::new(total as u64) } else { ProgressBar::hidden() };
@@ -582,7 +594,14 @@ pub fn train(data: &DataSet, options: &TrainOptions) -> Result<TrainReport> {
             }
         }
         let val_text = last_val.map_or("-".to_string(), |v| format!("{v:.4}"));
-        bar.set_message(format!("loss {:.4} l1 {:.4} kl {:.4} val {val_text}", losses.loss, losses.l1, losses.kl));
+        let summary = format!("loss {:.4} l1 {:.4} kl {:.4} val {val_text}", losses.loss, losses.l1, losses.kl);
+        // Without a terminal (a background run's log) the bar is hidden: log
+        // one line per checkpoint instead.
+        if options.progress && bar.is_hidden() && state.step % tc.checkpoint_every == 0 {
+            let rate = started.elapsed().as_secs_f64() / (state.step - first_step) as f64;
+            eprintln!("train-act step {}/{total} {summary} ({rate:.3} s/step)", state.step);
+        }
+        bar.set_message(summary);
         bar.inc(1);
     }
     bar.finish();

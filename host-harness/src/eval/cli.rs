@@ -78,7 +78,6 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
     let mut env = AlohaEnv::new(args.task.task, env_config)?;
     let task = args.task.to_string();
     let out = args.out.clone().unwrap_or_else(|| PathBuf::from("results").join(&task).join("eval.json"));
-    let mut results: Vec<(String, Vec<EpisodeRecord>)> = Vec::new();
     for spec in args.policies.split(',').map(str::trim).filter(|s| !s.is_empty()) {
         let (name, mut executor) = parse_policy(spec, args.ensemble_m)?;
         let bar = ProgressBar::new(args.episodes as u64);
@@ -87,30 +86,84 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
                 .unwrap_or_else(|_| ProgressStyle::default_bar()),
         );
         bar.set_prefix(name.clone());
-        let mut episodes = Vec::with_capacity(args.episodes);
+        let mut episodes: Vec<EpisodeRecord> = Vec::with_capacity(args.episodes);
         for i in 0..args.episodes {
             let record = run_episode(&policy, &mut env, args.seed_start + i as u64, &mut executor)?;
             episodes.push(record);
             let s = episodes.iter().filter(|e| e.success).count();
             bar.set_message(format!("success {s}/{}", episodes.len()));
             bar.inc(1);
+            // No terminal (a background run): a log line every 25 episodes.
+            if bar.is_hidden() && (i + 1) % 25 == 0 {
+                eprintln!("eval {name}: {}/{} episodes, success {s}", i + 1, args.episodes);
+            }
         }
         bar.finish();
-        results.push((name, episodes));
-    }
-    let doc = merge_into(&out, &task, args.seed_start, &results)?;
-    for (name, _) in &results {
-        let p = &doc["policies"][name];
-        println!(
-            "{name:>18}: {}/{} success ({:.1}%, Wilson 95% [{:.1}, {:.1}]), {:.1} ACT queries/episode",
-            p["successes"],
-            p["episodes"],
-            100.0 * p["success_rate"].as_f64().unwrap_or(0.0),
-            100.0 * p["wilson95"][0].as_f64().unwrap_or(0.0),
-            100.0 * p["wilson95"][1].as_f64().unwrap_or(0.0),
-            p["mean_act_queries"].as_f64().unwrap_or(0.0)
-        );
+        // Merge each policy as soon as it is done: a killed run keeps the
+        // finished policies. The lock lets two eval processes share a file.
+        let results = [(name, episodes)];
+        let doc = merge_locked(&out, &task, args.seed_start, &results)?;
+        for (name, _) in &results {
+            let p = &doc["policies"][name];
+            println!(
+                "{name:>18}: {}/{} success ({:.1}%, Wilson 95% [{:.1}, {:.1}]), {:.1} ACT queries/episode",
+                p["successes"],
+                p["episodes"],
+                100.0 * p["success_rate"].as_f64().unwrap_or(0.0),
+                100.0 * p["wilson95"][0].as_f64().unwrap_or(0.0),
+                100.0 * p["wilson95"][1].as_f64().unwrap_or(0.0),
+                p["mean_act_queries"].as_f64().unwrap_or(0.0)
+            );
+        }
     }
     println!("wrote {}", out.display());
+    Ok(())
+}
+
+/// [`merge_into`] under an exclusive lock on `<out>.lock`.
+fn merge_locked(
+    out: &std::path::Path,
+    task: &str,
+    seed_start: u64,
+    results: &[(String, Vec<EpisodeRecord>)],
+) -> Result<serde_json::Value> {
+    if let Some(dir) = out.parent() {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    }
+    let lock_path = out.with_extension("json.lock");
+    let lock = std::fs::File::create(&lock_path).with_context(|| format!("cannot create {}", lock_path.display()))?;
+    lock.lock().with_context(|| format!("cannot lock {}", lock_path.display()))?;
+    let doc = merge_into(out, task, seed_start, results);
+    drop(lock);
+    doc
+}
+
+/// Arguments of `plot`.
+#[derive(Debug, Args)]
+pub struct PlotArgs {
+    /// Results folder: every `<results>/<task>/eval.json` is plotted.
+    #[arg(long, default_value = "results")]
+    pub results: PathBuf,
+    /// Output folder (default `<results>/plots`).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+/// Runs `plot`.
+pub fn plot(args: &PlotArgs) -> Result<()> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&args.results)
+        .with_context(|| format!("cannot read {}", args.results.display()))?
+        .filter_map(|e| e.ok())
+        .map(|e| e.path().join("eval.json"))
+        .filter(|p| p.is_file())
+        .collect();
+    files.sort();
+    if files.is_empty() {
+        bail!("no {}/<task>/eval.json files: run `host-harness eval` first", args.results.display());
+    }
+    let out = args.out.clone().unwrap_or_else(|| args.results.join("plots"));
+    for path in super::plots::write_all(&files, &out)? {
+        println!("wrote {}", path.display());
+    }
     Ok(())
 }

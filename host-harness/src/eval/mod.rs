@@ -6,9 +6,11 @@
 //! * [`executor`]: fixed k, temporal ensembling, adaptive (selector-core f32 or
 //!   q8 on the host) and adaptive on the MCU (the firmware under QEMU).
 //! * [`report`]: per-policy summaries and the merging `eval.json` writer.
+//! * [`plots`]: the comparison figures (PNG) from the eval files.
 
 pub mod cli;
 pub mod executor;
+pub mod plots;
 pub mod report;
 pub mod stats;
 

@@ -4,6 +4,7 @@ use std::path::PathBuf;
 
 use super::{firmware, flash::build_flash_image, Mcu, McuOptions, StepReply};
 use anyhow::{bail, Result};
+use selector_core::encode::AlignedImage;
 use selector_core::link::ACTION_DIM;
 use selector_core::{Kind, Model, Scratch};
 
@@ -52,17 +53,25 @@ pub fn bit_exact(kind: Kind, d: usize, h: usize, n: usize, seed: u64) -> Result<
     let params = random_params(&mut rng, d, h, &SHORT_CANDIDATES, chunk_len);
     let calibration = features(&mut rng, &params, 128);
     let image = encode(&params, kind, &calibration);
+    let vectors = features(&mut rng, &params, n);
+    bit_exact_on(&image, &vectors, &format!("bitexact-{kind:?}-{d}x{h}"))
+}
+
+/// Sends the given feature vectors (for instance ones recorded from ACT
+/// rollouts) through the firmware booted with `image` and through the host
+/// core, and compares every logit bit for bit.
+pub fn bit_exact_on(image: &AlignedImage, vectors: &[Vec<f32>], name: &str) -> Result<BitExact> {
     let host = Model::<1536, 512>::decode(image.as_bytes())?;
     let mut scratch = Box::new(Scratch::<1536, 512>::new());
-    let flash = write_flash(Some(image.as_bytes()), &format!("bitexact-{kind:?}-{d}x{h}"))?;
+    let flash = write_flash(Some(image.as_bytes()), name)?;
     let mut mcu = Mcu::spawn(&flash, McuOptions::default())?;
     if mcu.boot.mode != selector_core::link::Mode::Adaptive {
         bail!("firmware refused the image: {:?}", mcu.boot);
     }
-    let actions = vec![[0.25f32; ACTION_DIM]; chunk_len as usize];
+    let actions = vec![[0.25f32; ACTION_DIM]; host.header().chunk_len as usize];
     let mut out = BitExact { macs: host.header().macs(), image_bytes: image.as_bytes().len(), ..Default::default() };
     let mut ticks = 0u64;
-    for (seq, x) in features(&mut rng, &params, n).iter().enumerate() {
+    for (seq, x) in vectors.iter().enumerate() {
         let want = host.select(x, &mut scratch)?;
         let got = mcu.chunk(seq as u32, x, &actions)?;
         out.vectors += 1;

@@ -344,7 +344,7 @@ pub fn train(
             entropy: stats.entropy,
             approx_kl: stats.approx_kl,
         };
-        bar.set_message(format!(
+        let summary = format!(
             "return {:.2} success {:.0}% k' {:.0} {:?} H {:.2} KL {:.4}",
             log.mean_return,
             100.0 * log.success_rate,
@@ -352,7 +352,12 @@ pub fn train(
             log.k_share.iter().map(|s| (s * 100.0).round() as u32).collect::<Vec<_>>(),
             log.entropy,
             log.approx_kl
-        ));
+        );
+        // A hidden bar (no terminal: a background run) logs a line instead.
+        if progress && bar.is_hidden() {
+            eprintln!("train-selector iteration {}/{} {summary}", it + 1, cfg.iterations);
+        }
+        bar.set_message(summary);
         bar.inc(1);
         state.iteration += 1;
         state.log.push(log);

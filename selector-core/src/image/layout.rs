@@ -11,16 +11,23 @@
 //!     element (r, j) is at 8*in*(r/8) + j*w + r%8
 //!     bias f32[out]
 //! q8 kind, for hidden layers l = 0..=2:
-//!     weight i8[out][in4] row-major, bias i32[out], multiplier i32[out],
-//!     shift i32[out], weight_scale f32[out]
+//!     weight i8[out4 * in4] in row quads (below), bias i32[out],
+//!     multiplier i32[out], shift i32[out], weight_scale f32[out]
 //! q8 head:
-//!     weight i8[C][H4] row-major, bias i32[C], output_scale f32[C],
+//!     weight i8[C4 * H4] in row quads, bias i32[C], output_scale f32[C],
 //!     weight_scale f32[C]
-//! where in4 is `in` rounded up to a multiple of 4 (zero weights pad each
-//! row), and each group of four weights (w0 w1 w2 w3) is stored as
-//! (w0 w2 w1 w3): the Cortex-M4's SXTB16 then unpacks bytes 0,2 and 1,3 into
-//! the halfword pairs (w0, w1) and (w2, w3) that SMLAD multiplies with the
-//! int16 activations (x0, x1) and (x2, x3) as they lie in memory.
+//! where in4 and out4 are `in` and `out` rounded up to multiples of 4; zero
+//! weights pad each row and whole zero rows pad the last quad.
+//!
+//! Row quads: rows 4q..4q+3 are stored together, one 16-byte block per four
+//! columns c..c+3. A block holds two words for the row pair (4q, 4q+1), then
+//! two for (4q+2, 4q+3); the word of a pair (A, B) for columns (j, j+1) is the
+//! bytes [A_j + 128, B_j, A_j+1 + 128, B_j+1]. Read as two int16 halfwords,
+//! that word is (256 B_j + u_j, 256 B_j+1 + u_j+1) with u = A + 128 in
+//! [1, 255], so one Cortex-M4 SMLALD with the activation word (x_j, x_j+1)
+//! adds 256 (B . x) + (u . x) for four weights, and UXTB16 + SMLAD add u . x
+//! alone: both rows from three instructions, without unpacking B.
+//! A . x = u . x - 128 * sum(x) and B . x = (all - u . x) / 256, exactly.
 //! ```
 
 use super::{align_up, Header, Kind};
@@ -112,7 +119,7 @@ impl Layout {
                     spans.bias = at.take(out_dim, 4);
                 }
                 Kind::Q8 => {
-                    spans.weight = at.take(out_dim * q8_row_len(in_dim), 1);
+                    spans.weight = at.take(q8_weight_len(out_dim, in_dim), 1);
                     spans.bias = at.take(out_dim, 4);
                     if l + 1 < NUM_LAYERS {
                         spans.multiplier = at.take(out_dim, 4);
@@ -138,11 +145,42 @@ pub const fn q8_row_len(in_dim: usize) -> usize {
     in_dim.div_ceil(4) * 4
 }
 
-/// Position within its row of weight `col` in the q8 layout (groups of four
-/// stored as w0 w2 w1 w3).
-pub const fn q8_position(col: usize) -> usize {
-    const ORDER: [usize; 4] = [0, 2, 1, 3];
-    col - col % 4 + ORDER[col % 4]
+/// Rows stored together in the q8 layout.
+pub const Q8_QUAD: usize = 4;
+
+/// Bytes of a q8 layer's weights: `out` rounded up to whole quads, times the
+/// padded row length.
+pub const fn q8_weight_len(out_dim: usize, in_dim: usize) -> usize {
+    out_dim.div_ceil(Q8_QUAD) * Q8_QUAD * q8_row_len(in_dim)
+}
+
+/// Byte offset of weight (row, col) in a q8 layer's weight array (see the
+/// module docs for the row-quad layout).
+pub const fn q8_index(row: usize, col: usize, in_dim: usize) -> usize {
+    let quad_start = (row / Q8_QUAD) * Q8_QUAD * q8_row_len(in_dim);
+    let block = (col / 4) * 16;
+    let pair = ((row % Q8_QUAD) / 2) * 8;
+    let word = ((col % 4) / 2) * 4;
+    let byte = (col % 2) * 2 + row % 2;
+    quad_start + block + pair + word + byte
+}
+
+/// Stored byte of int8 weight `w` in `row`: even rows are offset by 128.
+pub const fn q8_stored_byte(row: usize, w: i8) -> u8 {
+    if row % 2 == 0 {
+        (w as i16 + 128) as u8
+    } else {
+        w as u8
+    }
+}
+
+/// The weight a stored byte of `row` holds (the inverse of [`q8_stored_byte`]).
+pub const fn q8_weight_of(row: usize, byte: u8) -> i8 {
+    if row % 2 == 0 {
+        (byte as i16 - 128) as i8
+    } else {
+        byte as i8
+    }
 }
 
 /// Rows per block in the f32 weight layout. Eight rows accumulate side by side,

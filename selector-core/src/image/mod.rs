@@ -27,7 +27,7 @@ use crate::MAX_CANDIDATES;
 pub const MAGIC: [u8; 4] = *b"KSEL";
 
 /// The format version this build writes and reads.
-pub const FORMAT_VERSION: u16 = 1;
+pub const FORMAT_VERSION: u16 = 2;
 
 /// Alignment of the payload and of every array in it.
 pub const ALIGN: usize = 16;

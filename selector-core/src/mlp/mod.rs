@@ -7,6 +7,8 @@
 //! order, so x86_64 and the Cortex-M4F give identical bits. Integer (q8) sums
 //! are exact in any order.
 
+#[cfg(target_arch = "x86_64")]
+pub mod cpu;
 pub mod f32;
 pub mod q8;
 

@@ -1,0 +1,318 @@
+//! `host-harness plot`: the comparison figures, as PNG, from the
+//! `results/<task>/eval.json` files.
+//!
+//! - `success.png`: success rate per task and policy with Wilson 95% bars
+//!   (the paper's Figure 3).
+//! - `k_heatmap_<task>.png`: k' by episode (rows) and decision (columns) for
+//!   an adaptive policy (the paper's Figures 4 and 5).
+//! - `k_by_stage_<task>.png`: the share of each k' among the decisions taken
+//!   at each stage reward 0..4: do short chunks go to the contact phases?
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use plotters::prelude::*;
+use serde_json::Value;
+
+/// Where the font comes from: Debian's fonts-dejavu-core (`cargo xtask setup`
+/// installs it). plotters' ab_glyph text needs the bytes of one font.
+const FONT_FILE: &str = "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf";
+
+/// Policies in plotting order, when present.
+const POLICY_ORDER: [&str; 11] = [
+    "fixed_k100",
+    "fixed_k90",
+    "fixed_k70",
+    "fixed_k50",
+    "fixed_k30",
+    "fixed_k1",
+    "temporal_ensemble",
+    "adaptive_f32",
+    "adaptive_q8",
+    "adaptive_mcu",
+    "adaptive",
+];
+
+fn register_font() -> Result<()> {
+    static DONE: std::sync::OnceLock<std::result::Result<(), String>> = std::sync::OnceLock::new();
+    DONE.get_or_init(|| {
+        let bytes = std::fs::read(FONT_FILE)
+            .map_err(|e| format!("cannot read the plot font {FONT_FILE} ({e}); install fonts-dejavu-core"))?;
+        let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
+        plotters::style::register_font("sans-serif", FontStyle::Normal, bytes)
+            .map_err(|_| format!("{FONT_FILE} is not a usable font"))
+    })
+    .clone()
+    .map_err(anyhow::Error::msg)
+}
+
+/// One task's evaluation file.
+struct TaskResults {
+    task: String,
+    doc: Value,
+}
+
+fn load(path: &Path) -> Result<TaskResults> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let doc: Value = serde_json::from_str(&text).with_context(|| format!("{} is not JSON", path.display()))?;
+    let task = doc["task"].as_str().with_context(|| format!("{}: no \"task\"", path.display()))?.to_string();
+    Ok(TaskResults { task, doc })
+}
+
+fn policies(doc: &Value) -> Vec<String> {
+    let Some(map) = doc["policies"].as_object() else { return Vec::new() };
+    let mut names: Vec<String> = POLICY_ORDER.iter().filter(|p| map.contains_key(**p)).map(|p| p.to_string()).collect();
+    names.extend(map.keys().filter(|k| !POLICY_ORDER.contains(&k.as_str())).cloned());
+    names
+}
+
+/// Writes every figure for the eval files given; returns the PNG paths.
+///
+/// # Errors
+/// Fails on an unreadable eval file, a missing font or a drawing error.
+pub fn write_all(eval_files: &[PathBuf], out_dir: &Path) -> Result<Vec<PathBuf>> {
+    if eval_files.is_empty() {
+        bail!("no eval.json files to plot");
+    }
+    register_font()?;
+    std::fs::create_dir_all(out_dir).with_context(|| format!("cannot create {}", out_dir.display()))?;
+    let tasks: Vec<TaskResults> = eval_files.iter().map(|p| load(p)).collect::<Result<_>>()?;
+    let mut written = vec![success_bars(&tasks, &out_dir.join("success.png"))?];
+    for t in &tasks {
+        let Some(adaptive) = ["adaptive_f32", "adaptive_q8", "adaptive_mcu"]
+            .into_iter()
+            .find(|p| t.doc["policies"][*p]["per_episode"].is_array())
+        else {
+            continue;
+        };
+        let episodes = t.doc["policies"][adaptive]["per_episode"].as_array().cloned().unwrap_or_default();
+        written.push(k_heatmap(&t.task, adaptive, &episodes, &out_dir.join(format!("k_heatmap_{}.png", t.task)))?);
+        written.push(k_by_stage(&t.task, adaptive, &episodes, &out_dir.join(format!("k_by_stage_{}.png", t.task)))?);
+    }
+    Ok(written)
+}
+
+fn draw_err(e: impl std::fmt::Display) -> anyhow::Error {
+    anyhow::anyhow!("drawing failed: {e}")
+}
+
+/// Grouped bars: one group per task, one bar per policy, Wilson 95% whiskers.
+fn success_bars(tasks: &[TaskResults], path: &Path) -> Result<PathBuf> {
+    let names: Vec<String> = {
+        let mut all: Vec<String> = Vec::new();
+        for t in tasks {
+            for p in policies(&t.doc) {
+                if !all.contains(&p) {
+                    all.push(p);
+                }
+            }
+        }
+        all
+    };
+    let n = names.len().max(1);
+    let width = (260 * tasks.len()).max(640) as u32;
+    let root = BitMapBackend::new(path, (width, 480)).into_drawing_area();
+    root.fill(&WHITE).map_err(draw_err)?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption("Success rate (Wilson 95% interval)", ("sans-serif", 22))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(50)
+        .build_cartesian_2d(0f64..tasks.len() as f64, 0f64..100f64)
+        .map_err(draw_err)?;
+    chart
+        .configure_mesh()
+        .disable_x_mesh()
+        .y_desc("success %")
+        .x_labels(tasks.len() * 2 + 1)
+        .x_label_formatter(&|x| {
+            let i = x.floor() as usize;
+            let centred = (x - x.floor() - 0.5).abs() < 1e-9;
+            if centred && i < tasks.len() {
+                tasks[i].task.trim_start_matches("sim_").to_string()
+            } else {
+                String::new()
+            }
+        })
+        .draw()
+        .map_err(draw_err)?;
+    let bar = 0.8 / n as f64;
+    for (j, name) in names.iter().enumerate() {
+        let color = Palette99::pick(j).to_rgba();
+        let mut first = true;
+        for (i, t) in tasks.iter().enumerate() {
+            let p = &t.doc["policies"][name];
+            let Some(rate) = p["success_rate"].as_f64() else { continue };
+            let (lo, hi) = (p["wilson95"][0].as_f64().unwrap_or(rate), p["wilson95"][1].as_f64().unwrap_or(rate));
+            let x0 = i as f64 + 0.1 + j as f64 * bar;
+            let series = chart
+                .draw_series(std::iter::once(Rectangle::new(
+                    [(x0, 0.0), (x0 + bar * 0.9, 100.0 * rate)],
+                    color.filled(),
+                )))
+                .map_err(draw_err)?;
+            if first {
+                series
+                    .label(name.clone())
+                    .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 10, y + 5)], color.filled()));
+                first = false;
+            }
+            let xm = x0 + bar * 0.45;
+            chart
+                .draw_series(std::iter::once(PathElement::new(vec![(xm, 100.0 * lo), (xm, 100.0 * hi)], BLACK)))
+                .map_err(draw_err)?;
+        }
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::UpperRight)
+        .draw()
+        .map_err(draw_err)?;
+    root.present().map_err(draw_err)?;
+    Ok(path.to_path_buf())
+}
+
+fn decisions(episode: &Value) -> (Vec<u64>, Vec<u64>) {
+    let ints = |v: &Value| v.as_array().map(|a| a.iter().filter_map(Value::as_u64).collect()).unwrap_or_default();
+    (ints(&episode["ks"]), ints(&episode["decision_stages"]))
+}
+
+/// Colour of a chunk length: short chunks dark, full chunks light.
+fn k_color(k: u64) -> RGBColor {
+    let t = (k.min(100) as f64) / 100.0;
+    ViridisRGB::get_color(t)
+}
+
+/// Rows: episodes (at most 60); columns: decisions (at most 80).
+fn k_heatmap(task: &str, policy: &str, episodes: &[Value], path: &Path) -> Result<PathBuf> {
+    let rows: Vec<Vec<u64>> = episodes.iter().take(60).map(|e| decisions(e).0).collect();
+    let cols = rows.iter().map(Vec::len).max().unwrap_or(1).clamp(1, 80);
+    let root = BitMapBackend::new(path, (900, 560)).into_drawing_area();
+    root.fill(&WHITE).map_err(draw_err)?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(format!("{task}: k' per decision ({policy}; dark = short chunk)"), ("sans-serif", 20))
+        .margin(12)
+        .x_label_area_size(36)
+        .y_label_area_size(44)
+        .build_cartesian_2d(0..cols, 0..rows.len().max(1))
+        .map_err(draw_err)?;
+    chart.configure_mesh().disable_mesh().x_desc("decision").y_desc("episode").draw().map_err(draw_err)?;
+    chart
+        .draw_series(rows.iter().enumerate().flat_map(|(r, ks)| {
+            ks.iter()
+                .take(cols)
+                .enumerate()
+                .map(move |(c, &k)| Rectangle::new([(c, r), (c + 1, r + 1)], k_color(k).filled()))
+        }))
+        .map_err(draw_err)?;
+    root.present().map_err(draw_err)?;
+    Ok(path.to_path_buf())
+}
+
+/// Stacked shares of each k' among the decisions taken at each stage reward.
+fn k_by_stage(task: &str, policy: &str, episodes: &[Value], path: &Path) -> Result<PathBuf> {
+    let mut ks: Vec<u64> = Vec::new();
+    let mut counts = [[0usize; 101]; 5];
+    for e in episodes {
+        let (k, stage) = decisions(e);
+        for (&k, &s) in k.iter().zip(&stage) {
+            counts[s.min(4) as usize][k.min(100) as usize] += 1;
+            if !ks.contains(&k) {
+                ks.push(k);
+            }
+        }
+    }
+    ks.sort_unstable();
+    let root = BitMapBackend::new(path, (760, 480)).into_drawing_area();
+    root.fill(&WHITE).map_err(draw_err)?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(format!("{task}: k' by stage reward ({policy})"), ("sans-serif", 20))
+        .margin(12)
+        .x_label_area_size(36)
+        .y_label_area_size(50)
+        .build_cartesian_2d(0f64..5f64, 0f64..100f64)
+        .map_err(draw_err)?;
+    chart
+        .configure_mesh()
+        .disable_x_mesh()
+        .x_desc("stage reward at the decision (n decisions)")
+        .y_desc("share of decisions %")
+        .x_labels(11)
+        .x_label_formatter(&|x| {
+            let s = x.floor() as usize;
+            if (x - x.floor() - 0.5).abs() < 1e-9 && s < 5 {
+                format!("{s} (n={})", counts[s].iter().sum::<usize>())
+            } else {
+                String::new()
+            }
+        })
+        .draw()
+        .map_err(draw_err)?;
+    for &k in &ks {
+        let color = k_color(k);
+        let mut first = true;
+        for (s, row) in counts.iter().enumerate() {
+            let total = row.iter().sum::<usize>();
+            if total == 0 {
+                continue;
+            }
+            let below: usize = ks.iter().take_while(|&&other| other < k).map(|&o| row[o as usize]).sum();
+            let (y0, y1) =
+                (100.0 * below as f64 / total as f64, 100.0 * (below + row[k as usize]) as f64 / total as f64);
+            let series = chart
+                .draw_series(std::iter::once(Rectangle::new(
+                    [(s as f64 + 0.15, y0), (s as f64 + 0.85, y1)],
+                    color.filled(),
+                )))
+                .map_err(draw_err)?;
+            if first {
+                series
+                    .label(format!("k' = {k}"))
+                    .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 10, y + 5)], color.filled()));
+                first = false;
+            }
+        }
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::UpperRight)
+        .draw()
+        .map_err(draw_err)?;
+    root.present().map_err(draw_err)?;
+    Ok(path.to_path_buf())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde_json::json;
+
+    /// A small eval file gives the three figures as non-trivial PNGs.
+    #[test]
+    fn plots_are_written() {
+        let dir = std::env::temp_dir().join(format!("hh-plots-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let episode = |k: Vec<u64>, s: Vec<u64>| json!({"seed": 1, "ks": k, "decision_stages": s, "success": true});
+        let doc = json!({
+            "task": "sim_transfer_cube_scripted",
+            "policies": {
+                "fixed_k100": {"success_rate": 0.5, "wilson95": [0.3, 0.7]},
+                "adaptive_f32": {"success_rate": 0.6, "wilson95": [0.4, 0.8],
+                    "per_episode": [episode(vec![100, 30, 1, 1, 50], vec![0, 1, 2, 3, 3]), episode(vec![70, 90], vec![0, 4])]}
+            }
+        });
+        let file = dir.join("eval.json");
+        std::fs::write(&file, doc.to_string()).unwrap();
+        let written = write_all(&[file], &dir).unwrap();
+        assert_eq!(written.len(), 3);
+        for p in written {
+            let len = std::fs::metadata(&p).unwrap().len();
+            assert!(len > 2000, "{} is only {len} bytes", p.display());
+        }
+        assert!(write_all(&[], &dir).is_err());
+    }
+}
