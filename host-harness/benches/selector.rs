@@ -63,6 +63,14 @@ fn bench(c: &mut Criterion) {
             group.bench_with_input(BenchmarkId::new(format!("{kind:?}").to_lowercase(), name), &x, |b, x| {
                 b.iter(|| model.select(std::hint::black_box(x), &mut scratch).expect("select"))
             });
+            if kind == Kind::Q8 {
+                // The x86-64 baseline q8 kernel (SSE2), for comparison.
+                selector_core::mlp::cpu::set_avx2(false);
+                group.bench_with_input(BenchmarkId::new("q8_sse2", name), &x, |b, x| {
+                    b.iter(|| model.select(std::hint::black_box(x), &mut scratch).expect("select"))
+                });
+                selector_core::mlp::cpu::set_avx2(true);
+            }
         }
         let (_vs, forward) = tch_mlp(&params);
         let xt = Tensor::from_slice(&x).reshape([1, d as i64]).to_kind(TchKind::Float);

@@ -37,5 +37,23 @@ fn main() -> Result<()> {
         &obs.qpos[..3],
         &ep.qpos[0][..3]
     );
+    // Closed loop on the training seed, k = 100, against the demonstration.
+    let mut q = obs.qpos;
+    let mut max_reward = 0;
+    for t in (0..400usize).step_by(100) {
+        let frame = env.render_top()?.to_vec();
+        let out = policy.infer_frames(&[q], &[&frame])?;
+        for (i, a) in out.chunk(0).iter().enumerate() {
+            if (t + i) % 25 == 0 {
+                let rec = &ep.qpos[(t + i).min(ep.len() - 1)];
+                let dev: f64 = (0..14).map(|j| (q[j] - rec[j] as f64).abs()).sum::<f64>() / 14.0;
+                println!("t={:3} mean |qpos - demo qpos| {dev:.3}; reward so far {max_reward}", t + i);
+            }
+            let o = env.step(a)?;
+            q = o.observation.qpos;
+            max_reward = max_reward.max(o.reward);
+        }
+    }
+    println!("closed-loop max reward on the training seed: {max_reward}");
     Ok(())
 }

@@ -611,3 +611,47 @@ pub fn bench_act(args: &BenchActArgs) -> Result<()> {
     println!("wrote {}", args.out.display());
     Ok(())
 }
+
+/// Options of `ship-act`.
+#[derive(Debug, Args)]
+pub struct ShipActArgs {
+    /// Trained checkpoint folder (e.g. `<run>/best`).
+    #[arg(long)]
+    pub act: PathBuf,
+    /// Where the shipped copy goes (e.g. `weights/act/<task>`).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Largest allowed weights file, in MB (10^6 bytes).
+    #[arg(long, default_value_t = 12.0)]
+    pub max_mb: f64,
+}
+
+/// Runs `ship-act`: saves the checkpoint with f16 weights (config, data
+/// seeds and validation loss kept), then checks the file size and that the
+/// reloaded f16 policy's chunk stays within 1e-2 rad of the f32 one on a
+/// random observation.
+pub fn ship_act(args: &ShipActArgs) -> Result<()> {
+    use host_harness::act::policy::{ActPolicy, WeightStorage};
+    let (policy, mut info) = ActPolicy::load(&args.act, tch::Device::Cpu)?;
+    info.weights = WeightStorage::F16;
+    policy.save(&args.out, &info)?;
+    let weights = args.out.join(host_harness::act::policy::WEIGHTS_FILE);
+    let mb = std::fs::metadata(&weights)?.len() as f64 / 1e6;
+    ensure!(mb <= args.max_mb, "{} is {mb:.1} MB, over the {} MB limit", weights.display(), args.max_mb);
+    let (shipped, _) = ActPolicy::load(&args.out, tch::Device::Cpu)?;
+    let c = policy.config();
+    let (h, w) = (c.image_height as usize, c.image_width as usize);
+    let frame: Vec<u8> = (0..h * w * 3).map(|i| (i * 31 % 251) as u8).collect();
+    let qpos = [[0.1f64; 14]];
+    let a = policy.infer_frames(&qpos, &[&frame])?.chunk(0);
+    let b = shipped.infer_frames(&qpos, &[&frame])?.chunk(0);
+    let worst = a.iter().flatten().zip(b.iter().flatten()).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
+    ensure!(worst < 1e-2, "the f16 copy moves an action by {worst:.4} rad");
+    println!(
+        "ship-act: {} ({mb:.2} MB f16, step {}, val loss {:?}); largest action change from f16 {worst:.2e} rad",
+        args.out.display(),
+        info.step,
+        info.val_loss
+    );
+    Ok(())
+}

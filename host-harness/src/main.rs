@@ -45,6 +45,8 @@ enum Command {
     Replay(cli::ReplayArgs),
     /// Train ACT on recorded episodes (`--preset smoke|cpu|paper`).
     TrainAct(cli::TrainActArgs),
+    /// Copy an ACT checkpoint for shipping: f16 weights, size and output checks.
+    ShipAct(cli::ShipActArgs),
     /// Train the adaptive chunk selector with PPO on a frozen ACT.
     TrainSelector(host_harness::selector::cli::TrainSelectorArgs),
     /// Export a trained selector as a `.ksel` flash image (f32 or q8).
@@ -130,6 +132,7 @@ fn main() -> ExitCode {
         Command::Record(args) => cli::record(&args),
         Command::Replay(args) => cli::replay(&args),
         Command::TrainAct(args) => cli::train_act(&args),
+        Command::ShipAct(args) => cli::ship_act(&args),
         Command::Eval(args) => host_harness::eval::cli::eval(&args),
         Command::Plot(args) => host_harness::eval::cli::plot(&args),
         Command::TrainSelector(args) => host_harness::selector::cli::train_selector(&args),

@@ -4,9 +4,10 @@
 
 use std::collections::HashMap;
 
-use host_harness::hil::checks::{bit_exact, write_flash};
+use host_harness::hil::checks::{bit_exact, bit_exact_on, read_features, write_flash};
 use host_harness::hil::random_images::{encode, features, random_params, Rng};
 use host_harness::hil::{FaultInjection, Mcu, McuOptions, StepReply, Target};
+use selector_core::encode::AlignedImage;
 use selector_core::link::{Mode, ACTION_DIM};
 use selector_core::{Error, Kind, PAPER_CANDIDATES};
 
@@ -30,6 +31,23 @@ fn q8_logits_are_bit_exact_on_the_mcu() {
     assert_eq!(r.vectors, 1000);
     assert_eq!(r.mismatches, 0);
     assert_eq!(r.decision_mismatches, 0);
+}
+
+/// Features recorded from ACT rollouts (tests/data/recorded, with its
+/// provenance) through both image kinds: real inputs, not just random ones.
+#[test]
+fn recorded_features_are_bit_exact_on_the_mcu() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("data/recorded");
+    let vectors = read_features(&dir.join("features.safetensors")).unwrap();
+    assert!(vectors.len() >= 300, "only {} recorded vectors", vectors.len());
+    for kind in ["f32", "q8"] {
+        let image = AlignedImage::read(&dir.join(format!("selector.{kind}.ksel"))).unwrap();
+        let r = bit_exact_on(&image, &vectors, &format!("recorded-{kind}")).unwrap();
+        println!("recorded {kind}: {r:?}");
+        assert_eq!(r.vectors, vectors.len());
+        assert_eq!(r.mismatches, 0, "{kind}");
+        assert_eq!(r.decision_mismatches, 0, "{kind}");
+    }
 }
 
 fn random_chunk(rng: &mut Rng, k: usize) -> Vec<[f32; ACTION_DIM]> {

@@ -13,6 +13,7 @@
 //! * `flash-image --weights FILE.ksel --out FILE.bin`: the binary one would
 //!   flash (firmware at 0, selector image at its slot).
 //! * `fw-report`: measure the firmware; writes `results/firmware.{json,md}`.
+//! * `manifest`: hash every file under `weights/` into `weights/manifest.json`.
 
 mod pins;
 mod setup;
@@ -23,7 +24,7 @@ use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 
-const USAGE: &str = "usage: cargo xtask <setup | test | run [--from-scratch --preset smoke|cpu] | fuzz [SECONDS] | firmware | flash-image --weights W.ksel --out F.bin | fw-report>";
+const USAGE: &str = "usage: cargo xtask <setup | test | run [--from-scratch --preset smoke|cpu] | fuzz [SECONDS] | firmware | flash-image --weights W.ksel --out F.bin | fw-report | manifest>";
 
 fn main() {
     if let Err(e) = real_main() {
@@ -49,6 +50,7 @@ fn real_main() -> Result<()> {
             let rest: Vec<&str> = args[1..].iter().map(String::as_str).collect();
             mcu_tool(&[&["flash-image"], rest.as_slice()].concat())
         }
+        Some("manifest") => manifest(&root),
         Some("fw-report") => {
             setup::run(&root)?;
             mcu_tool(&["report", "--out", "results/firmware.json"])
@@ -335,5 +337,50 @@ fn run(root: &Path, args: &[String]) -> Result<()> {
     println!("xtask run: firmware smoke (selector-core on an emulated Cortex-M4F)");
     firmware_smoke()?;
     println!("xtask run: no trained weights are shipped yet (weights/); `cargo xtask run --from-scratch --preset smoke` runs the whole pipeline on a tiny configuration.");
+    Ok(())
+}
+
+/// Writes `weights/manifest.json`: every shipped file (path, bytes, sha256),
+/// sorted, keeping the hand-written `notes` object of the existing manifest
+/// (what each file pairs with, how it was made, how it scored).
+fn manifest(root: &Path) -> Result<()> {
+    use sha2::{Digest, Sha256};
+    let weights = root.join("weights");
+    let path = weights.join("manifest.json");
+    let notes = match std::fs::read_to_string(&path) {
+        Ok(text) => {
+            let old: serde_json::Value =
+                serde_json::from_str(&text).with_context(|| format!("{} is not JSON", path.display()))?;
+            old.get("notes").cloned().unwrap_or_else(|| serde_json::json!({}))
+        }
+        Err(_) => serde_json::json!({}),
+    };
+    let mut files = Vec::new();
+    let mut stack = vec![weights.clone()];
+    while let Some(dir) = stack.pop() {
+        for entry in std::fs::read_dir(&dir).with_context(|| format!("reading {}", dir.display()))? {
+            let p = entry?.path();
+            if p.is_dir() {
+                stack.push(p);
+            } else if p != path && p.file_name().is_some_and(|n| n != "README.md") {
+                files.push(p);
+            }
+        }
+    }
+    files.sort();
+    let rows: Vec<serde_json::Value> = files
+        .iter()
+        .map(|p| -> Result<serde_json::Value> {
+            let bytes = std::fs::read(p).with_context(|| format!("reading {}", p.display()))?;
+            let digest = Sha256::digest(&bytes);
+            let hex: String = digest.iter().map(|b| format!("{b:02x}")).collect();
+            let rel = p.strip_prefix(&weights).unwrap_or(p).to_string_lossy().replace('\\', "/");
+            Ok(serde_json::json!({ "path": rel, "bytes": bytes.len(), "sha256": hex }))
+        })
+        .collect::<Result<_>>()?;
+    let doc = serde_json::json!({ "files": rows, "notes": notes });
+    std::fs::write(&path, serde_json::to_string_pretty(&doc)? + "\n")
+        .with_context(|| format!("writing {}", path.display()))?;
+    println!("manifest: {} files -> {}", files.len(), path.display());
     Ok(())
 }

@@ -97,3 +97,23 @@ pub fn bit_exact_on(image: &AlignedImage, vectors: &[Vec<f32>], name: &str) -> R
     out.mean_ticks = ticks as f64 / out.vectors.max(1) as f64;
     Ok(out)
 }
+
+/// Reads recorded selector inputs: the `features` tensor [N, D] f32 of a
+/// safetensors file (as `train-selector` writes it).
+///
+/// # Errors
+/// Fails, naming the file, when it is unreadable or has no 2-D f32 `features`.
+pub fn read_features(path: &std::path::Path) -> Result<Vec<Vec<f32>>> {
+    use anyhow::Context;
+    let tensors = tch::Tensor::read_safetensors(path).with_context(|| format!("reading {}", path.display()))?;
+    let (_, t) = tensors
+        .into_iter()
+        .find(|(n, _)| n == "features")
+        .with_context(|| format!("{} has no `features` tensor", path.display()))?;
+    let size = t.size();
+    if size.len() != 2 || t.kind() != tch::Kind::Float {
+        bail!("{}: `features` must be [N, D] f32, found {size:?} {:?}", path.display(), t.kind());
+    }
+    let flat = Vec::<f32>::try_from(t.flatten(0, -1))?;
+    Ok(flat.chunks_exact(size[1] as usize).map(<[f32]>::to_vec).collect())
+}

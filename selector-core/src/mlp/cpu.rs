@@ -8,8 +8,17 @@ use core::sync::atomic::{AtomicU8, Ordering};
 /// 0: not yet checked, 1: no AVX2, 2: AVX2.
 static AVX2: AtomicU8 = AtomicU8::new(0);
 
-/// Whether the CPU and the OS support AVX2 (CPUID and XCR0, as std's
-/// `is_x86_feature_detected!` checks them; that macro needs std).
+/// Turns the AVX2 kernels off (or back on, where the CPU has AVX2): for
+/// benchmarks and for tests that compare them with the SSE2 ones. Results are
+/// the same either way.
+pub fn set_avx2(enabled: bool) {
+    let available = detect_avx2();
+    AVX2.store(if enabled && available { 2 } else { 1 }, Ordering::Relaxed);
+}
+
+/// Whether the AVX2 kernels run: the CPU and the OS support AVX2 (CPUID and
+/// XCR0, as std's `is_x86_feature_detected!` checks them; that macro needs
+/// std) and [`set_avx2`] did not turn them off.
 pub fn has_avx2() -> bool {
     match AVX2.load(Ordering::Relaxed) {
         0 => {

@@ -21,29 +21,8 @@ impl DenseF32<'_> {
     /// `y = W x + b`, optionally followed by ReLU.
     /// `x` has `in_dim` values and `y` has `out_dim`; the model guarantees both.
     pub fn forward(&self, x: &[f32], y: &mut [f32], relu: bool) {
-        #[cfg(target_arch = "x86_64")]
-        if crate::mlp::cpu::has_avx2() {
-            // SAFETY: the CPU has AVX2 (just checked). The body is the same
-            // code, compiled with 8-lane vectors; AVX2 does not enable FMA, so
-            // each multiply and add stays separate and the bits are the same.
-            #[allow(unsafe_code)]
-            unsafe {
-                self.forward_avx2(x, y, relu)
-            };
-            return;
-        }
-        self.forward_portable(x, y, relu);
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    #[allow(unsafe_code)]
-    unsafe fn forward_avx2(&self, x: &[f32], y: &mut [f32], relu: bool) {
-        self.forward_portable(x, y, relu);
-    }
-
-    #[inline(always)]
-    fn forward_portable(&self, x: &[f32], y: &mut [f32], relu: bool) {
+        // An AVX2 build of this loop was measured no faster (the paper-size
+        // pass is bound by reading its 5.25 MB of weights), so there is none.
         let n = self.in_dim;
         let x = &x[..n];
         let full_blocks = self.out_dim / B;
