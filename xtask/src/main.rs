@@ -340,10 +340,10 @@ fn run(root: &Path, args: &[String]) -> Result<()> {
     Ok(())
 }
 
-/// Writes `weights/manifest.json`: every shipped file (path, bytes, sha256),
-/// sorted, keeping the hand-written `notes` object of the existing manifest
+/// The manifest of `weights/`: every shipped file (path, bytes, sha256),
+/// sorted, and the hand-written `notes` object of the existing manifest
 /// (what each file pairs with, how it was made, how it scored).
-fn manifest(root: &Path) -> Result<()> {
+fn manifest_doc(root: &Path) -> Result<serde_json::Value> {
     use sha2::{Digest, Sha256};
     let weights = root.join("weights");
     let path = weights.join("manifest.json");
@@ -378,9 +378,30 @@ fn manifest(root: &Path) -> Result<()> {
             Ok(serde_json::json!({ "path": rel, "bytes": bytes.len(), "sha256": hex }))
         })
         .collect::<Result<_>>()?;
-    let doc = serde_json::json!({ "files": rows, "notes": notes });
+    Ok(serde_json::json!({ "files": rows, "notes": notes }))
+}
+
+/// Writes `weights/manifest.json` (see [`manifest_doc`]).
+fn manifest(root: &Path) -> Result<()> {
+    let path = root.join("weights").join("manifest.json");
+    let doc = manifest_doc(root)?;
     std::fs::write(&path, serde_json::to_string_pretty(&doc)? + "\n")
         .with_context(|| format!("writing {}", path.display()))?;
-    println!("manifest: {} files -> {}", files.len(), path.display());
+    println!("manifest: {} files -> {}", doc["files"].as_array().map_or(0, Vec::len), path.display());
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    /// The committed manifest lists exactly the shipped files, with their
+    /// current hashes: a changed or added weight file without `cargo xtask
+    /// manifest` fails here.
+    #[test]
+    fn manifest_matches_the_shipped_files() {
+        let root = super::repo_root();
+        let text = std::fs::read_to_string(root.join("weights/manifest.json")).unwrap();
+        let committed: serde_json::Value = serde_json::from_str(&text).unwrap();
+        let now = super::manifest_doc(&root).unwrap();
+        assert_eq!(committed["files"], now["files"], "weights/manifest.json is stale: run `cargo xtask manifest`");
+    }
 }
