@@ -26,7 +26,7 @@ pub struct EvalArgs {
     pub act: PathBuf,
     /// Comma-separated policies: fixed_kN, temporal_ensemble, and
     /// adaptive_f32=IMAGE.ksel / adaptive_q8=IMAGE.ksel (selector-core on the
-    /// host) or adaptive_mcu=FLASH.bin (the firmware under QEMU).
+    /// host; with `--executor mcu` on the firmware) or adaptive_mcu=FLASH.bin (a flash binary under QEMU).
     #[arg(long, default_value = "fixed_k100,fixed_k30,fixed_k50,fixed_k70,fixed_k90,temporal_ensemble")]
     pub policies: String,
     /// Episodes per policy; episode i starts from seed `seed_start + i`.
@@ -41,11 +41,52 @@ pub struct EvalArgs {
     /// Output file (default results/<task>/eval.json).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Where the adaptive policies' selector runs: selector-core on the host,
+    /// or the firmware under QEMU (each `.ksel` is flashed at its slot; the
+    /// results are named `adaptive_mcu`, and `adaptive_mcu_q8` for q8).
+    #[arg(long, value_enum, default_value_t = SelectorSite::Host)]
+    pub executor: SelectorSite,
 }
 
-/// Parses one policy spec into its name and executor.
-pub fn parse_policy(spec: &str, ensemble_m: f64) -> Result<(String, Executor)> {
+/// Where an adaptive policy's selector runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum SelectorSite {
+    /// selector-core on the host.
+    Host,
+    /// The Cortex-M4F firmware under QEMU, in the loop.
+    Mcu,
+}
+
+/// Boots the firmware with the selector image `path` (or a flash binary).
+fn spawn_mcu(path: &str, image: Option<&AlignedImage>) -> Result<Executor> {
+    let flash = match image {
+        Some(image) => {
+            let stem = std::path::Path::new(path).file_stem().map_or("selector".into(), |s| s.to_string_lossy());
+            crate::hil::checks::write_flash(Some(image.as_bytes()), &format!("eval-{stem}"))?
+        }
+        None => PathBuf::from(path),
+    };
+    let mcu = Mcu::spawn(&flash, McuOptions::default())?;
+    if mcu.boot.mode != selector_core::link::Mode::Adaptive {
+        bail!(
+            "the firmware rejected the image in {path} (error {}); it would run in fallback",
+            selector_core::Error::code_name(mcu.boot.image_error)
+        );
+    }
+    Ok(Executor::Mcu { mcu: Box::new(mcu), next_seq: 0 })
+}
+
+/// Parses one policy spec into its name and executor; with `site` = MCU the
+/// adaptive images run on the firmware.
+pub fn parse_policy(spec: &str, ensemble_m: f64, site: SelectorSite) -> Result<(String, Executor)> {
     let (name, arg) = spec.split_once('=').map_or((spec, None), |(n, a)| (n, Some(a)));
+    if site == SelectorSite::Mcu {
+        if let (Some(path), "adaptive_f32" | "adaptive_q8") = (arg, name) {
+            let image = AlignedImage::read(path.as_ref()).with_context(|| format!("reading selector image {path}"))?;
+            let result = if name == "adaptive_q8" { "adaptive_mcu_q8" } else { "adaptive_mcu" };
+            return Ok((result.to_string(), spawn_mcu(path, Some(&image))?));
+        }
+    }
     let executor = match (name, arg) {
         ("temporal_ensemble", None) => Executor::TemporalEnsemble { m: ensemble_m },
         (n, None) if n.starts_with("fixed_k") => {
@@ -56,13 +97,7 @@ pub fn parse_policy(spec: &str, ensemble_m: f64) -> Result<(String, Executor)> {
             let image = AlignedImage::read(path.as_ref()).with_context(|| format!("reading selector image {path}"))?;
             Executor::Adaptive { image }
         }
-        ("adaptive_mcu", Some(path)) => {
-            let mcu = Mcu::spawn(path.as_ref(), McuOptions::default())?;
-            if mcu.boot.mode != selector_core::link::Mode::Adaptive {
-                bail!("the firmware rejected the image in {path} (error {}); it would run in fallback", selector_core::Error::code_name(mcu.boot.image_error));
-            }
-            Executor::Mcu { mcu: Box::new(mcu), next_seq: 0 }
-        }
+        ("adaptive_mcu", Some(path)) => spawn_mcu(path, None)?,
         _ => bail!("unknown policy {spec:?}: use fixed_kN, temporal_ensemble, adaptive_f32=FILE, adaptive_q8=FILE or adaptive_mcu=FILE"),
     };
     Ok((name.to_string(), executor))
@@ -79,7 +114,7 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
     let task = args.task.to_string();
     let out = args.out.clone().unwrap_or_else(|| PathBuf::from("results").join(&task).join("eval.json"));
     for spec in args.policies.split(',').map(str::trim).filter(|s| !s.is_empty()) {
-        let (name, mut executor) = parse_policy(spec, args.ensemble_m)?;
+        let (name, mut executor) = parse_policy(spec, args.ensemble_m, args.executor)?;
         let bar = ProgressBar::new(args.episodes as u64);
         bar.set_style(
             ProgressStyle::with_template("{prefix:>18} [{bar:30}] {pos}/{len} {msg} ({eta})")
