@@ -353,14 +353,13 @@ fn same_seed_same_batches_and_resume_matches_an_uninterrupted_run() {
     first_half.train.max_steps = Some(10);
     let opts = TrainOptions { preset: first_half, ..options(&split_dir, false) };
     train::train(&data, &opts).unwrap();
-    // The first half wrote its state with another preset (max_steps 10); a
-    // resume with the full preset must refuse it, so rewrite the recorded preset.
-    let state_path = split_dir.join("last").join(train::STATE_FILE);
-    let mut state: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&state_path).unwrap()).unwrap();
-    let err = format!("{:#}", train::train(&data, &options(&split_dir, true)).unwrap_err());
+    // The first half ran with max_steps 10: resuming with another training
+    // length continues the run, but any other change to the preset is refused.
+    let mut other = preset.clone();
+    other.train.lr *= 2.0;
+    let err =
+        format!("{:#}", train::train(&data, &TrainOptions { preset: other, ..options(&split_dir, true) }).unwrap_err());
     assert!(err.contains("another preset"), "{err}");
-    state["preset"]["train"]["max_steps"] = 20.into();
-    std::fs::write(&state_path, state.to_string()).unwrap();
     let resumed = train::train(&data, &options(&split_dir, true)).unwrap();
     assert_eq!(resumed.state.step, 20);
     // The resumed history before step 10 went through JSON: compare to 1e-12.

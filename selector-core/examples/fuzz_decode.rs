@@ -57,13 +57,21 @@ fn random_params(rng: &mut Rng) -> SelectorParams {
 }
 
 fn valid_image(rng: &mut Rng) -> AlignedImage {
-    let params = random_params(rng);
     if rng.below(2) == 0 {
-        encode_f32(&params).expect("encode f32")
-    } else {
+        return encode_f32(&random_params(rng)).expect("encode f32");
+    }
+    loop {
+        let params = random_params(rng);
         let feats: Vec<Vec<f32>> = (0..8).map(|_| (0..params.input_dim()).map(|_| rng.f32()).collect()).collect();
         let cal = calibrate(&params, feats.iter().map(Vec::as_slice)).expect("calibrate");
-        encode_q8(&params, &cal).expect("encode q8")
+        // The encoder rightly refuses parameters whose bias does not fit
+        // int32 accumulator units (a row of tiny weights next to a large
+        // bias); draw again.
+        match encode_q8(&params, &cal) {
+            Ok(image) => return image,
+            Err(selector_core::Error::InvalidRequantization { .. }) => continue,
+            Err(e) => panic!("encode q8: {e:?}"),
+        }
     }
 }
 
