@@ -79,15 +79,12 @@ pub fn write_all(eval_files: &[PathBuf], out_dir: &Path) -> Result<Vec<PathBuf>>
     let tasks: Vec<TaskResults> = eval_files.iter().map(|p| load(p)).collect::<Result<_>>()?;
     let mut written = vec![success_bars(&tasks, &out_dir.join("success.png"))?];
     for t in &tasks {
-        let Some(adaptive) = ["adaptive_f32", "adaptive_q8", "adaptive_mcu"]
+        let found = ["adaptive_f32", "adaptive_q8", "adaptive_mcu"]
             .into_iter()
-            .find(|p| t.doc["policies"][*p]["per_episode"].is_array())
-        else {
-            continue;
-        };
-        let episodes = t.doc["policies"][adaptive]["per_episode"].as_array().cloned().unwrap_or_default();
-        written.push(k_heatmap(&t.task, adaptive, &episodes, &out_dir.join(format!("k_heatmap_{}.png", t.task)))?);
-        written.push(k_by_stage(&t.task, adaptive, &episodes, &out_dir.join(format!("k_by_stage_{}.png", t.task)))?);
+            .find_map(|p| t.doc["policies"][p]["per_episode"].as_array().map(|e| (p, e)));
+        let Some((adaptive, episodes)) = found else { continue };
+        written.push(k_heatmap(&t.task, adaptive, episodes, &out_dir.join(format!("k_heatmap_{}.png", t.task)))?);
+        written.push(k_by_stage(&t.task, adaptive, episodes, &out_dir.join(format!("k_by_stage_{}.png", t.task)))?);
     }
     Ok(written)
 }
@@ -163,20 +160,36 @@ fn success_bars(tasks: &[TaskResults], path: &Path) -> Result<PathBuf> {
                 .map_err(draw_err)?;
         }
     }
+    draw_legend(&mut chart)?;
+    root.present().map_err(draw_err)?;
+    Ok(path.to_path_buf())
+}
+
+/// An episode's k' per decision and stage reward per decision; an error
+/// when the record lacks them (not written by `host-harness eval`).
+fn decisions(episode: &Value) -> Result<(Vec<u64>, Vec<u64>)> {
+    let ints = |key: &str| -> Result<Vec<u64>> {
+        let values = episode[key].as_array().with_context(|| format!("an episode record has no `{key}` list"))?;
+        values.iter().map(|v| v.as_u64().with_context(|| format!("`{key}` holds {v}, not a count"))).collect()
+    };
+    Ok((ints("ks")?, ints("decision_stages")?))
+}
+
+/// The legend box both per-series charts use.
+fn draw_legend<'a, DB: DrawingBackend + 'a>(
+    chart: &mut ChartContext<
+        'a,
+        DB,
+        Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+    >,
+) -> Result<()> {
     chart
         .configure_series_labels()
         .background_style(WHITE.mix(0.85))
         .border_style(BLACK)
         .position(SeriesLabelPosition::UpperRight)
         .draw()
-        .map_err(draw_err)?;
-    root.present().map_err(draw_err)?;
-    Ok(path.to_path_buf())
-}
-
-fn decisions(episode: &Value) -> (Vec<u64>, Vec<u64>) {
-    let ints = |v: &Value| v.as_array().map(|a| a.iter().filter_map(Value::as_u64).collect()).unwrap_or_default();
-    (ints(&episode["ks"]), ints(&episode["decision_stages"]))
+        .map_err(draw_err)
 }
 
 /// Colour of a chunk length: short chunks dark, full chunks light.
@@ -187,7 +200,7 @@ fn k_color(k: u64) -> RGBColor {
 
 /// Rows: episodes (at most 60); columns: decisions (at most 80).
 fn k_heatmap(task: &str, policy: &str, episodes: &[Value], path: &Path) -> Result<PathBuf> {
-    let rows: Vec<Vec<u64>> = episodes.iter().take(60).map(|e| decisions(e).0).collect();
+    let rows: Vec<Vec<u64>> = episodes.iter().take(60).map(|e| Ok(decisions(e)?.0)).collect::<Result<_>>()?;
     let cols = rows.iter().map(Vec::len).max().unwrap_or(1).clamp(1, 80);
     let root = BitMapBackend::new(path, (900, 560)).into_drawing_area();
     root.fill(&WHITE).map_err(draw_err)?;
@@ -216,7 +229,7 @@ fn k_by_stage(task: &str, policy: &str, episodes: &[Value], path: &Path) -> Resu
     let mut ks: Vec<u64> = Vec::new();
     let mut counts = [[0usize; 101]; 5];
     for e in episodes {
-        let (k, stage) = decisions(e);
+        let (k, stage) = decisions(e)?;
         for (&k, &s) in k.iter().zip(&stage) {
             counts[s.min(4) as usize][k.min(100) as usize] += 1;
             if !ks.contains(&k) {
@@ -275,13 +288,7 @@ fn k_by_stage(task: &str, policy: &str, episodes: &[Value], path: &Path) -> Resu
             }
         }
     }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .position(SeriesLabelPosition::UpperRight)
-        .draw()
-        .map_err(draw_err)?;
+    draw_legend(&mut chart)?;
     root.present().map_err(draw_err)?;
     Ok(path.to_path_buf())
 }
