@@ -179,6 +179,10 @@ pub struct RecordArgs {
     /// Torquescale of the end-effector scene's welds.
     #[arg(long, default_value_t = DEFAULT_WELD_TORQUESCALE)]
     pub torquescale: f64,
+    /// Iterations of tracking-error compensation of the joint-space replay
+    /// (0: ACT's raw replay); kept in each episode's metadata.
+    #[arg(long, default_value_t = host_harness::demos::DEFAULT_TRACKING_ITERATIONS)]
+    pub tracking_iterations: usize,
     /// Store images gzip-compressed (h5py reads them; ACT's own files are uncompressed).
     #[arg(long)]
     pub compress: bool,
@@ -199,7 +203,11 @@ pub fn parse_task(s: &str) -> Result<Task> {
 pub fn record(args: &RecordArgs) -> Result<()> {
     ensure!(args.episodes > 0, "--episodes must be positive");
     std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
-    let physics = DemoOptions { weld_torquescale: args.torquescale, ..DemoOptions::default() };
+    let physics = DemoOptions {
+        weld_torquescale: args.torquescale,
+        tracking_iterations: args.tracking_iterations,
+        ..DemoOptions::default()
+    };
     let rendering = DemoOptions { render: Some(args.image.settings()), ..physics };
     // Physics-only first: rendering is the slow part, so failures are not rendered.
     let mut checker = DemoGenerator::new(args.task, physics)?;
@@ -227,7 +235,7 @@ pub fn record(args: &RecordArgs) -> Result<()> {
                 demo.rewards == probe.rewards,
                 "seed {seed}: the rendered replay diverged from the physics-only one"
             );
-            let episode = to_episode(&demo, args.torquescale, &generator_params)?;
+            let episode = to_episode(&demo, &physics, &generator_params)?;
             write_episode(&args.out.join(episode_file_name(kept)), &episode, args.compress)?;
             kept += 1;
             bar.inc(1);
@@ -247,7 +255,9 @@ pub fn record(args: &RecordArgs) -> Result<()> {
 }
 
 /// Converts a rendered demonstration to a dataset episode with metadata.
-pub fn to_episode(demo: &Demonstration, weld_torquescale: f64, generator_params: &str) -> Result<Episode> {
+/// `options` are the generator's (their torquescale and tracking iterations
+/// go into the metadata).
+pub fn to_episode(demo: &Demonstration, options: &DemoOptions, generator_params: &str) -> Result<Episode> {
     let render = demo.render.context("the demonstration has no images")?;
     let f32_rows = |rows: &[[f64; 14]]| rows.iter().map(|r| r.map(|v| v as f32)).collect::<Vec<_>>();
     Ok(Episode {
@@ -262,10 +272,11 @@ pub fn to_episode(demo: &Demonstration, weld_torquescale: f64, generator_params:
             seed: demo.seed,
             demo_source: demo.task_id.source.label().to_string(),
             render,
-            weld_torquescale,
+            weld_torquescale: options.weld_torquescale,
             generator_params: generator_params.to_string(),
             max_reward: demo.tracker.max_reward,
             held_success: demo.held_success(),
+            tracking_iterations: Some(options.tracking_iterations as u64),
         }),
     })
 }
@@ -287,7 +298,8 @@ pub struct ReplayArgs {
     /// An episode_{i}.hdf5 file.
     #[arg(long)]
     pub episode: PathBuf,
-    /// Folder for the PNG frames (frame_0000.png, ...).
+    /// A `.gif` file (an animation that plays in real time), or a folder for
+    /// PNG frames (frame_0000.png, ...).
     #[arg(long)]
     pub out: PathBuf,
     /// Write every k-th frame.
@@ -295,19 +307,26 @@ pub struct ReplayArgs {
     pub every: usize,
 }
 
-/// Runs `replay`: writes the episode's `top` frames as PNGs.
+/// Runs `replay`: writes the episode's `top` frames as PNGs or as a GIF.
 pub fn replay(args: &ReplayArgs) -> Result<()> {
     ensure!(args.every > 0, "--every must be positive");
     let episode = read_episode(&args.episode, None)?;
-    std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
     let frames: Vec<usize> = (0..episode.len()).step_by(args.every).collect();
-    let bar = progress(frames.len() as u64, "frames");
-    for &t in &frames {
-        let path = args.out.join(format!("frame_{t:04}.png"));
-        sim::image::write_png(&path, episode.frame(t), episode.height, episode.width)?;
-        bar.inc(1);
+    if args.out.extension().is_some_and(|e| e.eq_ignore_ascii_case("gif")) {
+        let images: Vec<&[u8]> = frames.iter().map(|&t| episode.frame(t)).collect();
+        // 50 Hz control: each shown frame stands for `every` steps of 20 ms.
+        let delay_ms = (sim::task::CONTROL_DT * 1000.0 * args.every as f64).round() as u32;
+        sim::image::write_gif(&args.out, &images, episode.height, episode.width, delay_ms)?;
+    } else {
+        std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
+        let bar = progress(frames.len() as u64, "frames");
+        for &t in &frames {
+            let path = args.out.join(format!("frame_{t:04}.png"));
+            sim::image::write_png(&path, episode.frame(t), episode.height, episode.width)?;
+            bar.inc(1);
+        }
+        bar.finish_and_clear();
     }
-    bar.finish_and_clear();
     let about = episode
         .metadata
         .as_ref()
@@ -328,6 +347,10 @@ pub struct BenchEnvArgs {
     /// Output JSON file.
     #[arg(long, default_value = "results/bench/env.json")]
     pub out: PathBuf,
+    /// Also write the replayed object poses and actions per task here (JSON),
+    /// so that a peer simulator can replay the same episode.
+    #[arg(long)]
+    pub actions_out: Option<PathBuf>,
 }
 
 /// One task's measurements.
@@ -338,9 +361,26 @@ struct TaskBench {
     render_top_every_step_120x160_control_steps_per_s: f64,
     render_top_every_step_480x640_control_steps_per_s: f64,
     render_top_every_step_480x640_shadows_msaa4_control_steps_per_s: f64,
-    /// Issue 7's measured gym-aloha physics-only rate (not measured in this run).
+    /// Issue 7's measured gym-aloha physics-only rate (not measured in this
+    /// run; `cargo xtask bench-peers` measures it beside this one).
     reference_gym_aloha_physics_only_control_steps_per_s: f64,
     physics_only_ratio_to_reference: f64,
+}
+
+/// The episode a measurement replays: object qpos at reset (7 per object)
+/// and the demonstration's 14-D actions.
+#[derive(Debug, Serialize)]
+struct BenchEpisode {
+    objects: Vec<f64>,
+    actions: Vec<[f64; 14]>,
+}
+
+/// The replayed episode of `task`: seed 0's scripted demonstration (real
+/// actions, so contacts are part of the cost).
+fn bench_episode(task: Task) -> Result<BenchEpisode> {
+    let mut gen = DemoGenerator::new(TaskId { task, source: DemoSource::Scripted }, DemoOptions::default())?;
+    let demo = gen.generate(0)?;
+    Ok(BenchEpisode { objects: demo.objects, actions: demo.action })
 }
 
 /// What `bench env` writes.
@@ -354,12 +394,9 @@ struct EnvBench {
 
 /// Control steps per second of `steps` steps of a scripted transfer-like
 /// motion, rendering `top` after every step when `render` is set.
-fn measure(task: Task, render: Option<RenderSettings>, steps: usize) -> Result<f64> {
+fn measure(task: Task, demo: &BenchEpisode, render: Option<RenderSettings>, steps: usize) -> Result<f64> {
     let config = EnvConfig { render: render.unwrap_or_default(), ..EnvConfig::default() };
     let mut env = AlohaEnv::new(task, config)?;
-    let mut gen = DemoGenerator::new(TaskId { task, source: DemoSource::Scripted }, DemoOptions::default())?;
-    // Real demonstration actions, so contacts are part of the cost.
-    let demo = gen.generate(0)?;
     env.reset_with_objects(&demo.objects)?;
     if render.is_some() {
         env.render_top()?; // the first frame uploads meshes and textures
@@ -369,7 +406,7 @@ fn measure(task: Task, render: Option<RenderSettings>, steps: usize) -> Result<f
         if env.done() {
             env.reset_with_objects(&demo.objects)?;
         }
-        env.step(&demo.action[t % demo.action.len()])?;
+        env.step(&demo.actions[t % demo.actions.len()])?;
         if render.is_some() {
             env.render_top()?;
         }
@@ -380,16 +417,19 @@ fn measure(task: Task, render: Option<RenderSettings>, steps: usize) -> Result<f
 /// Runs `bench env`.
 pub fn bench_env(args: &BenchEnvArgs) -> Result<()> {
     let mut tasks = Vec::new();
+    let mut episodes = serde_json::Map::new();
     for task in Task::ALL {
         let reference = match task {
             Task::TransferCube => 1660.0,
             Task::Insertion => 1285.0,
         };
-        let physics = measure(task, None, args.physics_steps)?;
-        let small = measure(task, Some(RenderSettings::plain(120, 160)), args.render_steps)?;
-        let large = measure(task, Some(RenderSettings::plain(480, 640)), args.render_steps)?;
+        let demo = bench_episode(task)?;
+        let physics = measure(task, &demo, None, args.physics_steps)?;
+        let small = measure(task, &demo, Some(RenderSettings::plain(120, 160)), args.render_steps)?;
+        let large = measure(task, &demo, Some(RenderSettings::plain(480, 640)), args.render_steps)?;
         let shipped = RenderSettings { shadows: true, msaa_samples: 4, ..RenderSettings::plain(480, 640) };
-        let shipped = measure(task, Some(shipped), (args.render_steps / 4).max(10))?;
+        let shipped = measure(task, &demo, Some(shipped), (args.render_steps / 4).max(10))?;
+        episodes.insert(task.name().to_string(), serde_json::to_value(&demo)?);
         println!(
             "{task}: physics {physics:.0} steps/s ({:.2}x gym-aloha's 1660/1285 reference), render every step: 120x160 {small:.1}, 480x640 {large:.1}, 480x640 shadows+MSAA4 {shipped:.1} steps/s",
             physics / reference
@@ -404,8 +444,11 @@ pub fn bench_env(args: &BenchEnvArgs) -> Result<()> {
             physics_only_ratio_to_reference: physics / reference,
         });
     }
+    if let Some(path) = &args.actions_out {
+        write_json(path, &episodes)?;
+    }
     let report = EnvBench {
-        note: "Rust side only; the reference rates are issue 7's gym-aloha measurements, not this run's (the Python peer comparison is not implemented here). Renders use the plain settings (no shadows, no MSAA) unless named.",
+        note: "Rust side; the reference rates are issue 7's gym-aloha measurements, not this run's (`cargo xtask bench-peers` measures gym-aloha beside this run: results/bench/peers.json). Renders use the plain settings (no shadows, no MSAA) unless named.",
         substeps_per_control_step: host_harness::sim::task::PHYSICS_SUBSTEPS,
         cpus: std::thread::available_parallelism().map_or(1, |n| n.get()),
         tasks,
@@ -433,6 +476,10 @@ pub struct TrainActArgs {
     /// Continue the run in `--out` from its last checkpoint.
     #[arg(long)]
     pub resume: bool,
+    /// Start from this checkpoint's weights (same architecture) instead of
+    /// a fresh initialisation; recorded in the checkpoint's config.
+    #[arg(long, conflicts_with = "resume")]
+    pub init: Option<PathBuf>,
     /// Override: training length in steps.
     #[arg(long)]
     pub steps: Option<usize>,
@@ -488,6 +535,7 @@ pub fn train_act(args: &TrainActArgs) -> Result<()> {
         resume: args.resume,
         device,
         progress: true,
+        init_from: args.init.clone(),
     };
     let report = train::train(&data, &options)?;
     println!(
@@ -532,6 +580,10 @@ struct ActBench {
     inference_batch8_ms: f64,
     train_step_ms: f64,
     train_batch_size: usize,
+    /// The architecture (`cargo xtask bench-peers` builds it in PyTorch).
+    model: host_harness::act::ActConfig,
+    lr: f64,
+    weight_decay: f64,
 }
 
 /// Runs `bench act`.
@@ -598,16 +650,20 @@ pub fn bench_act(args: &BenchActArgs) -> Result<()> {
             inference_batch8_ms: infer8,
             train_step_ms: step,
             train_batch_size: preset.train.batch_size,
+            model: m.clone(),
+            lr: preset.train.lr,
+            weight_decay: preset.train.weight_decay,
         });
     }
     #[derive(Serialize)]
     struct Report {
         threads: i32,
         cpus: usize,
+        reps: usize,
         presets: Vec<ActBench>,
     }
     let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
-    write_json(&args.out, &Report { threads: args.threads, cpus, presets: rows })?;
+    write_json(&args.out, &Report { threads: args.threads, cpus, reps: args.reps, presets: rows })?;
     println!("wrote {}", args.out.display());
     Ok(())
 }

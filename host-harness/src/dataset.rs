@@ -49,6 +49,9 @@ pub struct EpisodeMetadata {
     pub max_reward: u8,
     /// Whether reward 4 held for 10 consecutive steps.
     pub held_success: bool,
+    /// Iterations of tracking-error compensation of the joint-space replay
+    /// (0: ACT's raw replay); `None` in files written before it was kept.
+    pub tracking_iterations: Option<u64>,
 }
 
 /// One episode in memory. Row `t` of `qpos`, `qvel` and frame `t` of
@@ -171,6 +174,9 @@ fn write_to(path: &Path, ep: &Episode, compress_images: bool) -> Result<()> {
         file.new_attr::<f64>().create("weld_torquescale")?.write_scalar(&m.weld_torquescale)?;
         file.new_attr::<u8>().create("max_reward")?.write_scalar(&m.max_reward)?;
         file.new_attr::<bool>().create("held_success")?.write_scalar(&m.held_success)?;
+        if let Some(n) = m.tracking_iterations {
+            file.new_attr::<u64>().create("tracking_iterations")?.write_scalar(&n)?;
+        }
         file.new_attr::<u64>().create("render_height")?.write_scalar(&(m.render.height as u64))?;
         file.new_attr::<u64>().create("render_width")?.write_scalar(&(m.render.width as u64))?;
     }
@@ -223,6 +229,10 @@ fn read_metadata(file: &hdf5::File, path: &Path) -> Result<Option<EpisodeMetadat
             generator_params: read_text_attr(file, "generator_params")?,
             max_reward: file.attr("max_reward")?.read_scalar()?,
             held_success: file.attr("held_success")?.read_scalar()?,
+            tracking_iterations: match file.attr("tracking_iterations") {
+                Ok(attr) => Some(attr.read_scalar()?),
+                Err(_) => None,
+            },
         })
     };
     read().map(Some).with_context(|| format!("{}: bad metadata attributes", path.display()))

@@ -59,6 +59,8 @@ fn tiny_train(steps: usize) -> TrainConfig {
         val_fraction: 0.0,
         seed: 3,
         f16_weights: false,
+        warmup_steps: 0,
+        final_lr_fraction: None,
     }
 }
 
@@ -183,7 +185,7 @@ fn tiny_model_overfits_two_episodes() {
     tch::set_num_threads(2);
     let data = two_episodes();
     let preset = Preset { description: String::new(), model: tiny_config(), train: tiny_train(300) };
-    let options = TrainOptions { preset, out_dir: None, resume: false, device: Device::Cpu, progress: false };
+    let options = TrainOptions { preset, out_dir: None, resume: false, device: Device::Cpu, progress: false, init_from: None };
     let start = std::time::Instant::now();
     let report = train::train(&data, &options).unwrap();
     eprintln!("overfit: {:.1} ms/step", start.elapsed().as_secs_f64() * 1e3 / 300.0);
@@ -341,6 +343,7 @@ fn same_seed_same_batches_and_resume_matches_an_uninterrupted_run() {
         resume,
         device: Device::Cpu,
         progress: false,
+        init_from: None,
     };
     let whole = train::train(&data, &options(&whole_dir, false)).unwrap();
     assert_eq!(whole.val_episodes.len(), 1);
@@ -431,6 +434,7 @@ fn smoke_preset_trains_on_recorded_episodes_and_drives_the_sim() {
                 generator_params: "{}".into(),
                 max_reward: demo.tracker.max_reward,
                 held_success: true,
+                tracking_iterations: Some(0),
             }),
         };
         write_episode(&data_dir.join(format!("episode_{kept}.hdf5")), &episode, false).unwrap();
@@ -443,7 +447,7 @@ fn smoke_preset_trains_on_recorded_episodes_and_drives_the_sim() {
 
     let out_dir = temp_dir("smoke-out");
     let options =
-        TrainOptions { preset, out_dir: Some(out_dir.clone()), resume: false, device: Device::Cpu, progress: false };
+        TrainOptions { preset, out_dir: Some(out_dir.clone()), resume: false, device: Device::Cpu, progress: false, init_from: None };
     let report = train::train_from_dir(&data_dir, &options).unwrap();
     assert_eq!(report.state.step, 30);
     let (policy, config) = ActPolicy::load(&out_dir.join("best"), Device::Cpu).unwrap();
@@ -457,4 +461,73 @@ fn smoke_preset_trains_on_recorded_episodes_and_drives_the_sim() {
     assert_eq!(result.queries, 3);
     let _ = std::fs::remove_dir_all(&data_dir);
     let _ = std::fs::remove_dir_all(&out_dir);
+}
+
+#[test]
+fn learning_rate_schedule_warms_up_then_decays_by_cosine() {
+    let mut cfg = tiny_train(100);
+    assert_eq!(cfg.lr_scale(0, 100), 1.0, "no warm-up, no decay: constant");
+    assert_eq!(cfg.lr_scale(99, 100), 1.0);
+    cfg.warmup_steps = 10;
+    cfg.final_lr_fraction = Some(0.1);
+    assert!((cfg.lr_scale(0, 100) - 0.1).abs() < 1e-12, "warm-up starts at 1/warmup");
+    assert!((cfg.lr_scale(9, 100) - 1.0).abs() < 1e-12, "warm-up reaches the peak");
+    assert!((cfg.lr_scale(10, 100) - 1.0).abs() < 1e-12, "the cosine starts at the peak");
+    assert!((cfg.lr_scale(55, 100) - 0.55).abs() < 1e-12, "half-way down the cosine is the mean");
+    assert!((cfg.lr_scale(100, 100) - 0.1).abs() < 1e-12, "it ends at the final fraction");
+    let scales: Vec<f64> = (10..=100).map(|s| cfg.lr_scale(s, 100)).collect();
+    assert!(scales.windows(2).all(|w| w[1] <= w[0]), "the decay never rises");
+    cfg.final_lr_fraction = Some(1.5);
+    assert!(cfg.validate().is_err(), "a final fraction above 1 is refused");
+}
+
+#[test]
+fn init_starts_from_a_checkpoints_weights_and_refuses_another_architecture() {
+    tch::set_num_threads(2);
+    let data = two_episodes();
+    let source_dir = temp_dir("init-source");
+    let preset = Preset { description: String::new(), model: tiny_config(), train: tiny_train(10) };
+    let options = TrainOptions {
+        preset: preset.clone(),
+        out_dir: Some(source_dir.clone()),
+        resume: false,
+        device: Device::Cpu,
+        progress: false,
+        init_from: None,
+    };
+    train::train(&data, &options).unwrap();
+    let last = source_dir.join("last");
+    let (source, _) = ActPolicy::load(&last, Device::Cpu).unwrap();
+
+    // One step at a vanishing learning rate (a long warm-up) and another
+    // seed: the weights are the source's, not a fresh initialisation.
+    let mut gentle = preset.clone();
+    gentle.train.max_steps = Some(1);
+    gentle.train.seed = 99;
+    gentle.train.warmup_steps = 1_000_000_000;
+    let init_dir = temp_dir("init-run");
+    let run = |p: Preset, from: Option<PathBuf>| {
+        train::train(
+            &data,
+            &TrainOptions { preset: p, out_dir: Some(init_dir.clone()), init_from: from, ..options.clone() },
+        )
+    };
+    let report = run(gentle.clone(), Some(last.clone())).unwrap();
+    let (qpos, images) = random_inputs(2);
+    let a = source.infer(&qpos, &images).unwrap().chunks;
+    let b = report.policy.infer(&qpos, &images).unwrap().chunks;
+    let diff = (a - b).abs().max().double_value(&[]);
+    assert!(diff < 1e-3, "--init did not start from the source weights (max difference {diff})");
+    let fresh = run(gentle.clone(), None).unwrap();
+    let c = fresh.policy.infer(&qpos, &images).unwrap().chunks;
+    let d = source.infer(&qpos, &images).unwrap().chunks;
+    assert!((c - d).abs().max().double_value(&[]) > 1e-2, "a fresh run must differ from the source");
+    let saved: CheckpointConfig =
+        serde_json::from_str(&std::fs::read_to_string(init_dir.join("last").join(CONFIG_FILE)).unwrap()).unwrap();
+    assert!(saved.init_from.as_deref().is_some_and(|s| s.contains("step 10")), "the lineage is recorded: {saved:?}");
+
+    let mut other = gentle;
+    other.model.d_model *= 2;
+    let err = format!("{:#}", run(other, Some(last)).unwrap_err());
+    assert!(err.contains("another architecture"), "{err}");
 }

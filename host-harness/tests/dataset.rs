@@ -32,6 +32,7 @@ fn episode(t: usize, h: usize, w: usize, metadata: bool) -> Episode {
             generator_params: r#"{"timing_jitter":0.2}"#.into(),
             max_reward: 4,
             held_success: true,
+            tracking_iterations: Some(2),
         }),
     }
 }
@@ -179,4 +180,34 @@ fn truncated_file_is_reported() {
     assert!(err.contains("truncated"), "{err}");
     let missing = err_of(&dir.join("episode_9.hdf5"));
     assert!(missing.contains("episode_9.hdf5"), "{missing}");
+}
+
+#[test]
+fn replay_gif_holds_every_frame_at_real_time() {
+    let dir = temp_dir("gif");
+    let path = dir.join("replay.gif");
+    let (h, w) = (12, 16);
+    // Three solid frames: red, green, blue.
+    let frames: Vec<Vec<u8>> = [[255u8, 0, 0], [0, 255, 0], [0, 0, 255]]
+        .iter()
+        .map(|c| c.iter().copied().cycle().take(h * w * 3).collect())
+        .collect();
+    let refs: Vec<&[u8]> = frames.iter().map(Vec::as_slice).collect();
+    host_harness::sim::image::write_gif(&path, &refs, h, w, 40).unwrap();
+
+    let mut options = gif::DecodeOptions::new();
+    options.set_color_output(gif::ColorOutput::RGBA);
+    let mut decoder = options.read_info(std::fs::File::open(&path).unwrap()).unwrap();
+    assert_eq!((decoder.width() as usize, decoder.height() as usize), (w, h));
+    let mut seen = Vec::new();
+    while let Some(frame) = decoder.read_next_frame().unwrap() {
+        assert_eq!(frame.delay, 4, "40 ms is 4 hundredths");
+        seen.push([frame.buffer[0], frame.buffer[1], frame.buffer[2]]);
+    }
+    assert_eq!(seen.len(), 3);
+    for (got, want) in seen.iter().zip([[255u8, 0, 0], [0, 255, 0], [0, 0, 255]]) {
+        assert!(got.iter().zip(want).all(|(g, w)| g.abs_diff(w) <= 8), "colour {got:?} is not {want:?}");
+    }
+    let bad = host_harness::sim::image::write_gif(&dir.join("bad.gif"), &[&[0u8; 5]], h, w, 20);
+    assert!(format!("{:#}", bad.unwrap_err()).contains("frame 0"));
 }

@@ -157,3 +157,28 @@ fn exported_images_reproduce_the_actor() {
     assert!(agree >= 297);
     assert_eq!(selector_params(&net).unwrap().layers[0].in_dim, d);
 }
+
+#[test]
+fn selector_presets_parse_and_bad_ones_are_rejected() {
+    use host_harness::selector::preset::SelectorPreset;
+    let smoke = SelectorPreset::load("smoke").unwrap();
+    let cpu = SelectorPreset::load("cpu").unwrap();
+    let paper = SelectorPreset::load("paper").unwrap();
+    assert_eq!((paper.iterations, paper.episodes_per_iteration, paper.hidden_dim), (200, 50, 512), "the paper's schedule");
+    assert!(smoke.iterations * smoke.episodes_per_iteration < cpu.iterations * cpu.episodes_per_iteration);
+    let dir = std::env::temp_dir().join(format!("selector-preset-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let write = |name: &str, text: &str| {
+        let path = dir.join(name);
+        std::fs::write(&path, text).unwrap();
+        path.display().to_string()
+    };
+    let base = "iterations = 2\nepisodes_per_iteration = 4\nnum_envs = 2\nhidden_dim = 32\nwarmup_episodes = 2\n";
+    assert!(SelectorPreset::load(&write("ok.toml", base)).is_ok());
+    let unknown = format!("{:#}", SelectorPreset::load(&write("unknown.toml", &format!("{base}lr = 3\n"))).unwrap_err());
+    assert!(unknown.contains("lr"), "{unknown}");
+    let zero = format!("{:#}", SelectorPreset::load(&write("zero.toml", &base.replace("num_envs = 2", "num_envs = 0"))).unwrap_err());
+    assert!(zero.contains("num_envs must be positive"), "{zero}");
+    let missing = format!("{:#}", SelectorPreset::load("no-such-preset").unwrap_err());
+    assert!(missing.contains("no-such-preset"), "{missing}");
+}

@@ -14,7 +14,10 @@
 //!   flash (firmware at 0, selector image at its slot).
 //! * `fw-report`: measure the firmware; writes `results/firmware.{json,md}`.
 //! * `manifest`: hash every file under `weights/` into `weights/manifest.json`.
+//! * `bench-peers`: the simulation and ACT against gym-aloha and PyTorch
+//!   eager on this machine (see `peers.rs`).
 
+mod peers;
 mod pins;
 mod setup;
 
@@ -24,7 +27,7 @@ use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 
-const USAGE: &str = "usage: cargo xtask <setup | test | run [--from-scratch --preset smoke|cpu] | fuzz [SECONDS] | firmware | flash-image --weights W.ksel --out F.bin | fw-report | manifest>";
+const USAGE: &str = "usage: cargo xtask <setup | test | run [--from-scratch --preset smoke|cpu] | fuzz [SECONDS] | firmware | flash-image --weights W.ksel --out F.bin | fw-report | manifest | bench-peers>";
 
 fn main() {
     if let Err(e) = real_main() {
@@ -51,6 +54,10 @@ fn real_main() -> Result<()> {
             mcu_tool(&[&["flash-image"], rest.as_slice()].concat())
         }
         Some("manifest") => manifest(&root),
+        Some("bench-peers") => {
+            setup::run(&root)?;
+            peers::bench_peers(&root, harness)
+        }
         Some("fw-report") => {
             setup::run(&root)?;
             mcu_tool(&["report", "--out", "results/firmware.json"])
@@ -235,9 +242,9 @@ fn pipeline(root: &Path, o: &RunOptions) -> Result<()> {
     let work = root.join("target").join("pipeline").join(&o.preset).join(&o.task);
     let p = |name: &str| work.join(name).display().to_string();
     let smoke = o.preset == "smoke";
-    // Smoke: a few tiny episodes; cpu: 50 demonstrations and the cpu presets.
-    let (demos, height, width) = if smoke { ("4", "48", "64") } else { ("50", "120", "160") };
-    let (iterations, per_iter, hidden) = if smoke { ("2", "4", "32") } else { ("60", "16", "512") };
+    // Smoke: a few tiny episodes; cpu: 200 demonstrations (the CPU preset's
+    // backbone trains from scratch; see presets/act/cpu.toml) and the cpu presets.
+    let (demos, height, width) = if smoke { ("4", "48", "64") } else { ("200", "120", "160") };
     let (eval_eps, mcu_eps) = if smoke { ("4", "2") } else { ("200", "50") };
     harness(&[
         s("record"),
@@ -272,12 +279,8 @@ fn pipeline(root: &Path, o: &RunOptions) -> Result<()> {
         act.clone(),
         s("--out"),
         p("selector"),
-        s("--iterations"),
-        s(iterations),
-        s("--episodes-per-iteration"),
-        s(per_iter),
-        s("--hidden"),
-        s(hidden),
+        s("--preset"),
+        o.preset.clone(),
     ])?;
     harness(&[
         s("export"),

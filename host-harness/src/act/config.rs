@@ -183,6 +183,14 @@ pub struct TrainConfig {
     /// Store checkpoint weights as f16 (halves the file size).
     #[serde(default)]
     pub f16_weights: bool,
+    /// Steps of linear learning-rate warm-up from 0 (0: none).
+    #[serde(default)]
+    pub warmup_steps: usize,
+    /// When set, the learning rate follows a cosine from its peak down to
+    /// this fraction of it at the last step; when unset it stays constant
+    /// (ACT's schedule).
+    #[serde(default)]
+    pub final_lr_fraction: Option<f64>,
 }
 
 impl TrainConfig {
@@ -200,7 +208,26 @@ impl TrainConfig {
         );
         ensure!(self.val_batches > 0, "val_batches must be positive");
         ensure!((0.0..1.0).contains(&self.val_fraction), "val_fraction must be in [0, 1)");
+        if let Some(f) = self.final_lr_fraction {
+            ensure!((0.0..=1.0).contains(&f), "final_lr_fraction must be in [0, 1], got {f}");
+        }
         Ok(())
+    }
+
+    /// The learning-rate multiplier of the step after `step` steps of a
+    /// `total`-step run: linear warm-up, then constant or cosine decay.
+    pub fn lr_scale(&self, step: usize, total: usize) -> f64 {
+        if step < self.warmup_steps {
+            return (step + 1) as f64 / self.warmup_steps as f64;
+        }
+        match self.final_lr_fraction {
+            None => 1.0,
+            Some(last) => {
+                let span = total.saturating_sub(self.warmup_steps).max(1) as f64;
+                let progress = ((step - self.warmup_steps) as f64 / span).min(1.0);
+                last + (1.0 - last) * 0.5 * (1.0 + (std::f64::consts::PI * progress).cos())
+            }
+        }
     }
 
     /// Training length in steps for `train_episodes` training episodes.
@@ -233,8 +260,7 @@ impl Preset {
     /// # Errors
     /// Fails on bad TOML, unknown or missing keys, or invalid values.
     pub fn from_toml(text: &str, origin: &str) -> Result<Self> {
-        let doc: toml_edit::DocumentMut = text.parse().with_context(|| format!("{origin}: not valid TOML"))?;
-        let json = table_to_json(doc.as_table()).with_context(|| format!("{origin}: unsupported TOML value"))?;
+        let json = toml_to_json(text, origin)?;
         let preset: Preset = serde_json::from_value(json).with_context(|| format!("{origin}: bad preset"))?;
         preset.model.validate().with_context(|| format!("{origin}: [model]"))?;
         preset.train.validate().with_context(|| format!("{origin}: [train]"))?;
@@ -257,6 +283,16 @@ impl Preset {
             .with_context(|| format!("cannot read preset {name_or_path:?} ({})", path.display()))?;
         Self::from_toml(&text, &path.display().to_string())
     }
+}
+
+/// Parses TOML text into JSON (so serde can read it); `origin` names the
+/// text in errors.
+///
+/// # Errors
+/// Fails on bad TOML or on dates and arrays of tables (presets use neither).
+pub fn toml_to_json(text: &str, origin: &str) -> Result<serde_json::Value> {
+    let doc: toml_edit::DocumentMut = text.parse().with_context(|| format!("{origin}: not valid TOML"))?;
+    table_to_json(doc.as_table()).with_context(|| format!("{origin}: unsupported TOML value"))
 }
 
 /// Converts a TOML table to JSON (for serde).

@@ -146,6 +146,10 @@ pub struct CheckpointConfig {
     /// Validation loss of these weights (`None` when not validated).
     #[serde(default)]
     pub val_loss: Option<f64>,
+    /// The checkpoint training started from (`train-act --init`), when the
+    /// run did not start from scratch.
+    #[serde(default)]
+    pub init_from: Option<String>,
 }
 
 impl CheckpointConfig {
@@ -161,6 +165,7 @@ impl CheckpointConfig {
             seed: 0,
             step: 0,
             val_loss: None,
+            init_from: None,
         }
     }
 }

@@ -377,6 +377,9 @@ pub struct TrainState {
     pub train_history: Vec<(usize, StepLosses)>,
     /// (step, validation loss) at each validation.
     pub val_history: Vec<(usize, f64)>,
+    /// The checkpoint the run started from (`--init`), when not from scratch.
+    #[serde(default)]
+    pub init_from: Option<String>,
 }
 
 /// Options of [`train`].
@@ -392,6 +395,10 @@ pub struct TrainOptions {
     pub device: Device,
     /// Show a progress bar.
     pub progress: bool,
+    /// Start from the weights of this checkpoint folder (same architecture)
+    /// instead of a fresh initialisation; the normalisation still comes from
+    /// `data`. Ignored on `resume`.
+    pub init_from: Option<PathBuf>,
 }
 
 /// What [`train`] returns.
@@ -436,9 +443,10 @@ fn checkpoint_info(
     policy: &ActPolicy,
     data: &DataSet,
     cfg: &TrainConfig,
-    step: usize,
+    state: &TrainState,
     val_loss: Option<f64>,
 ) -> CheckpointConfig {
+    let step = state.step;
     let mut info = CheckpointConfig::new(policy.config().clone(), policy.normalization().clone());
     info.weights = if cfg.f16_weights { WeightStorage::F16 } else { WeightStorage::F32 };
     info.task = data.task.clone();
@@ -447,6 +455,7 @@ fn checkpoint_info(
     info.seed = cfg.seed;
     info.step = step;
     info.val_loss = val_loss;
+    info.init_from = state.init_from.clone();
     info
 }
 
@@ -491,7 +500,22 @@ pub fn train(data: &DataSet, options: &TrainOptions) -> Result<TrainReport> {
     let total = tc.total_steps(train_eps.len());
 
     tch::manual_seed(tc.seed as i64);
-    let policy = ActPolicy::new(mc, data.normalization(&train_eps)?, options.device)?;
+    let mut policy = ActPolicy::new(mc, data.normalization(&train_eps)?, options.device)?;
+    let mut init_note = None;
+    if let (Some(init), false) = (&options.init_from, options.resume) {
+        let (source, info) = ActPolicy::load(init, options.device)
+            .with_context(|| format!("--init: cannot load the checkpoint {}", init.display()))?;
+        // Dropout changes no shape: a run may start from weights trained with another rate.
+        let shapes = |c: &super::ActConfig| super::ActConfig { dropout: 0.0, ..c.clone() };
+        ensure!(
+            shapes(source.config()) == shapes(mc),
+            "--init: {} has another architecture than the preset's [model]",
+            init.display()
+        );
+        tch::no_grad(|| policy.var_store_mut().copy(source.var_store()))
+            .with_context(|| format!("--init: cannot copy the weights of {}", init.display()))?;
+        init_note = Some(format!("{} (step {}, data {})", init.display(), info.step, info.data_hash));
+    }
     let mut opt = AdamW::new(&policy, tc.lr, tc.lr_backbone, tc.weight_decay);
     let mut state = TrainState {
         step: 0,
@@ -501,6 +525,7 @@ pub fn train(data: &DataSet, options: &TrainOptions) -> Result<TrainReport> {
         data_hash: data.hash.clone(),
         train_history: Vec::new(),
         val_history: Vec::new(),
+        init_from: init_note,
     };
     let last_dir = options.out_dir.as_ref().map(|d| d.join(LAST_DIR));
     let best_dir = options.out_dir.as_ref().map(|d| d.join(BEST_DIR));
@@ -559,6 +584,8 @@ pub fn train(data: &DataSet, options: &TrainOptions) -> Result<TrainReport> {
         );
         tch::manual_seed(tc.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15).wrapping_add(state.step as u64) as i64);
         let terms = batch_loss(&policy, &batch, true)?;
+        let scale = tc.lr_scale(state.step, total);
+        (opt.lr, opt.lr_backbone) = (tc.lr * scale, tc.lr_backbone * scale);
         opt.backward_step(&terms.total);
         let losses = StepLosses {
             loss: terms.total.double_value(&[]),
@@ -577,14 +604,14 @@ pub fn train(data: &DataSet, options: &TrainOptions) -> Result<TrainReport> {
                 state.best_val_loss = Some(val);
                 state.best_step = Some(state.step);
                 if let Some(dir) = &best_dir {
-                    let info = checkpoint_info(&policy, data, tc, state.step, Some(val));
+                    let info = checkpoint_info(&policy, data, tc, &state, Some(val));
                     write_dir_atomically(dir, |tmp| policy.save(tmp, &info))?;
                 }
             }
         }
         if state.step % tc.checkpoint_every == 0 || state.step == total {
             if let Some(dir) = &last_dir {
-                let info = checkpoint_info(&policy, data, tc, state.step, last_val);
+                let info = checkpoint_info(&policy, data, tc, &state, last_val);
                 write_dir_atomically(dir, |tmp| {
                     policy.save(tmp, &info)?;
                     opt.save(&tmp.join(OPTIMIZER_FILE))?;
@@ -594,7 +621,10 @@ pub fn train(data: &DataSet, options: &TrainOptions) -> Result<TrainReport> {
             }
         }
         let val_text = last_val.map_or("-".to_string(), |v| format!("{v:.4}"));
-        let summary = format!("loss {:.4} l1 {:.4} kl {:.4} val {val_text}", losses.loss, losses.l1, losses.kl);
+        let summary = format!(
+            "loss {:.4} l1 {:.4} kl {:.4} val {val_text} lr {:.1e}",
+            losses.loss, losses.l1, losses.kl, opt.lr
+        );
         // Without a terminal (a background run's log) the bar is hidden: log
         // one line per checkpoint instead.
         if options.progress && bar.is_hidden() && state.step % tc.checkpoint_every == 0 {

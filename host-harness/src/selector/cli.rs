@@ -6,6 +6,7 @@ use anyhow::{bail, Result};
 use clap::{Args, ValueEnum};
 
 use super::export::{export_f32, export_q8};
+use super::preset::SelectorPreset;
 use super::train::{load, train, RewardKind, SelectorTrainConfig};
 use crate::act::policy::ActPolicy;
 use crate::sim::task::TaskId;
@@ -22,18 +23,22 @@ pub struct TrainSelectorArgs {
     /// Output folder (checkpoint after every iteration).
     #[arg(long)]
     pub out: PathBuf,
-    /// PPO iterations (the paper: 200).
-    #[arg(long, default_value_t = 200)]
-    pub iterations: usize,
-    /// Episodes per iteration (the paper: 50).
-    #[arg(long, default_value_t = 50)]
-    pub episodes_per_iteration: usize,
-    /// Environments run side by side.
-    #[arg(long, default_value_t = 4)]
-    pub num_envs: usize,
-    /// Hidden width H (the paper: 512).
-    #[arg(long, default_value_t = 512)]
-    pub hidden: usize,
+    /// Preset: smoke, cpu or paper (host-harness/presets/selector), or a
+    /// TOML file; the flags below override it.
+    #[arg(long, default_value = "cpu")]
+    pub preset: String,
+    /// Override: PPO iterations (the paper: 200).
+    #[arg(long)]
+    pub iterations: Option<usize>,
+    /// Override: episodes per iteration (the paper: 50).
+    #[arg(long)]
+    pub episodes_per_iteration: Option<usize>,
+    /// Override: environments run side by side.
+    #[arg(long)]
+    pub num_envs: Option<usize>,
+    /// Override: hidden width H (the paper: 512).
+    #[arg(long)]
+    pub hidden: Option<usize>,
     /// Reward: the paper's, or the semi-Markov task reward.
     #[arg(long, value_enum, default_value_t = RewardKind::Paper)]
     pub reward: RewardKind,
@@ -47,12 +52,19 @@ pub struct TrainSelectorArgs {
 
 /// Runs `train-selector`.
 pub fn train_selector(args: &TrainSelectorArgs) -> Result<()> {
+    let mut preset = SelectorPreset::load(&args.preset)?;
+    preset.iterations = args.iterations.unwrap_or(preset.iterations);
+    preset.episodes_per_iteration = args.episodes_per_iteration.unwrap_or(preset.episodes_per_iteration);
+    preset.num_envs = args.num_envs.unwrap_or(preset.num_envs);
+    preset.hidden_dim = args.hidden.unwrap_or(preset.hidden_dim);
+    preset.validate()?;
     let (act, _) = ActPolicy::load(&args.act, tch::Device::Cpu)?;
     let mut cfg =
-        SelectorTrainConfig::new(act.config().feature_dim() as usize, args.iterations, args.episodes_per_iteration);
-    cfg.selector.hidden_dim = args.hidden;
+        SelectorTrainConfig::new(act.config().feature_dim() as usize, preset.iterations, preset.episodes_per_iteration);
+    cfg.selector.hidden_dim = preset.hidden_dim;
     cfg.selector.chunk_len = act.config().chunk_size as u16;
-    cfg.num_envs = args.num_envs;
+    cfg.num_envs = preset.num_envs;
+    cfg.warmup_episodes = preset.warmup_episodes;
     cfg.reward = args.reward;
     cfg.seed = args.seed;
     drop(act);

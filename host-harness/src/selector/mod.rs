@@ -11,4 +11,5 @@ pub mod cli;
 pub mod export;
 pub mod network;
 pub mod ppo;
+pub mod preset;
 pub mod train;

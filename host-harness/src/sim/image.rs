@@ -70,3 +70,34 @@ mod tests {
         assert!(!is_uniform(&[0, 0, 0, 0, 0, 1]));
     }
 }
+
+/// Writes packed RGB frames of `height` x `width` pixels as an animated GIF
+/// that loops forever, showing each frame for `delay_ms` (GIF stores
+/// hundredths of a second, so the delay is rounded to 10 ms, at least 10).
+/// Each frame gets its own 256-colour palette.
+///
+/// # Errors
+/// Fails when a frame's size does not match, there are no frames, the image
+/// is too large for GIF (65535 pixels a side) or the file cannot be written.
+pub fn write_gif(path: &Path, frames: &[&[u8]], height: usize, width: usize, delay_ms: u32) -> Result<()> {
+    ensure!(!frames.is_empty(), "a GIF needs at least one frame");
+    let (w, h) = (u16::try_from(width), u16::try_from(height));
+    let (Ok(w), Ok(h)) = (w, h) else { anyhow::bail!("{height}x{width} is too large for a GIF") };
+    let file = File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
+    let mut encoder = gif::Encoder::new(BufWriter::new(file), w, h, &[]).context("GIF header")?;
+    encoder.set_repeat(gif::Repeat::Infinite).context("GIF loop extension")?;
+    let delay = u16::try_from((delay_ms / 10).max(1)).unwrap_or(u16::MAX);
+    for (i, rgb) in frames.iter().enumerate() {
+        ensure!(
+            rgb.len() == height * width * 3,
+            "frame {i}: an RGB frame of {height}x{width} needs {} bytes, got {}",
+            height * width * 3,
+            rgb.len()
+        );
+        // Speed 10: NeuQuant's usual quality/speed trade-off.
+        let mut frame = gif::Frame::from_rgb_speed(w, h, rgb, 10);
+        frame.delay = delay;
+        encoder.write_frame(&frame).with_context(|| format!("GIF frame {i}"))?;
+    }
+    Ok(())
+}
