@@ -518,13 +518,13 @@ fn init_starts_from_a_checkpoints_weights_and_refuses_another_architecture() {
     let b = report.policy.infer(&qpos, &images).unwrap().chunks;
     let diff = (a - b).abs().max().double_value(&[]);
     assert!(diff < 1e-3, "--init did not start from the source weights (max difference {diff})");
+    let saved: CheckpointConfig =
+        serde_json::from_str(&std::fs::read_to_string(init_dir.join("last").join(CONFIG_FILE)).unwrap()).unwrap();
+    assert!(saved.init_from.as_deref().is_some_and(|s| s.contains("step 10")), "the lineage is recorded: {saved:?}");
     let fresh = run(gentle.clone(), None).unwrap();
     let c = fresh.policy.infer(&qpos, &images).unwrap().chunks;
     let d = source.infer(&qpos, &images).unwrap().chunks;
     assert!((c - d).abs().max().double_value(&[]) > 1e-2, "a fresh run must differ from the source");
-    let saved: CheckpointConfig =
-        serde_json::from_str(&std::fs::read_to_string(init_dir.join("last").join(CONFIG_FILE)).unwrap()).unwrap();
-    assert!(saved.init_from.as_deref().is_some_and(|s| s.contains("step 10")), "the lineage is recorded: {saved:?}");
 
     let mut other = gentle;
     other.model.d_model *= 2;
