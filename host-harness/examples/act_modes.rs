@@ -18,7 +18,8 @@ fn main() -> Result<()> {
     let (mut train_mode, mut eval_mode, mut infer_l1, mut hidden_l1) = (0.0, 0.0, 0.0, 0.0);
     let batches = 10;
     for i in 0..batches {
-        let batch = sample_batch(&data, &episodes, 8, c.chunk_size as usize, c.latent_dim as usize, &mut batch_rng(7, i));
+        let batch =
+            sample_batch(&data, &episodes, 8, c.chunk_size as usize, c.latent_dim as usize, &mut batch_rng(7, i));
         tch::manual_seed(i as i64);
         let t = tch::no_grad(|| batch_loss(&policy, &batch, true))?;
         let e = tch::no_grad(|| batch_loss(&policy, &batch, false))?;

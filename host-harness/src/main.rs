@@ -55,6 +55,8 @@ enum Command {
     Eval(host_harness::eval::cli::EvalArgs),
     /// Draw the comparison figures (PNG) from results/<task>/eval.json files.
     Plot(host_harness::eval::cli::PlotArgs),
+    /// Print the Markdown table of every task and policy (results/<task>/eval.json).
+    Table(host_harness::eval::cli::TableArgs),
     /// Benchmarks.
     #[command(subcommand)]
     Bench(BenchCommand),
@@ -135,6 +137,7 @@ fn main() -> ExitCode {
         Command::ShipAct(args) => cli::ship_act(&args),
         Command::Eval(args) => host_harness::eval::cli::eval(&args),
         Command::Plot(args) => host_harness::eval::cli::plot(&args),
+        Command::Table(args) => host_harness::eval::cli::table(&args),
         Command::TrainSelector(args) => host_harness::selector::cli::train_selector(&args),
         Command::Export(args) => host_harness::selector::cli::export(&args),
         Command::Bench(BenchCommand::Env(args)) => cli::bench_env(&args),

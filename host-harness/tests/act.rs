@@ -42,6 +42,7 @@ fn tiny_config() -> ActConfig {
         image_height: H as i64,
         image_width: W as i64,
         kl_weight: 10.0,
+        coord_channels: false,
     }
 }
 
@@ -61,6 +62,8 @@ fn tiny_train(steps: usize) -> TrainConfig {
         f16_weights: false,
         warmup_steps: 0,
         final_lr_fraction: None,
+        early_start_fraction: 0.0,
+        early_start_steps: 0,
     }
 }
 
@@ -185,7 +188,8 @@ fn tiny_model_overfits_two_episodes() {
     tch::set_num_threads(2);
     let data = two_episodes();
     let preset = Preset { description: String::new(), model: tiny_config(), train: tiny_train(300) };
-    let options = TrainOptions { preset, out_dir: None, resume: false, device: Device::Cpu, progress: false, init_from: None };
+    let options =
+        TrainOptions { preset, out_dir: None, resume: false, device: Device::Cpu, progress: false, init_from: None };
     let start = std::time::Instant::now();
     let report = train::train(&data, &options).unwrap();
     eprintln!("overfit: {:.1} ms/step", start.elapsed().as_secs_f64() * 1e3 / 300.0);
@@ -446,8 +450,14 @@ fn smoke_preset_trains_on_recorded_episodes_and_drives_the_sim() {
     assert_eq!(kept, 3, "fewer than 3 scripted demonstrations succeeded");
 
     let out_dir = temp_dir("smoke-out");
-    let options =
-        TrainOptions { preset, out_dir: Some(out_dir.clone()), resume: false, device: Device::Cpu, progress: false, init_from: None };
+    let options = TrainOptions {
+        preset,
+        out_dir: Some(out_dir.clone()),
+        resume: false,
+        device: Device::Cpu,
+        progress: false,
+        init_from: None,
+    };
     let report = train::train_from_dir(&data_dir, &options).unwrap();
     assert_eq!(report.state.step, 30);
     let (policy, config) = ActPolicy::load(&out_dir.join("best"), Device::Cpu).unwrap();
@@ -530,4 +540,44 @@ fn init_starts_from_a_checkpoints_weights_and_refuses_another_architecture() {
     other.model.d_model *= 2;
     let err = format!("{:#}", run(other, Some(last)).unwrap_err());
     assert!(err.contains("another architecture"), "{err}");
+}
+
+#[test]
+fn early_starts_draw_from_the_first_steps_and_zero_changes_nothing() {
+    use host_harness::act::train::{sample_batch_from, EarlyStarts};
+    let data = DataSet::from_episodes((0..4).map(|e| synthetic_episode(e, 60)).collect()).unwrap();
+    let eps = [0, 1, 2, 3];
+    let all_early = EarlyStarts { fraction: 1.0, steps: 5 };
+    let batch = sample_batch_from(&data, &eps, 64, 10, 32, all_early, &mut batch_rng(1, 0));
+    assert!(batch.samples.iter().all(|&(_, t)| t < 5), "{:?}", batch.samples);
+    let none = sample_batch_from(&data, &eps, 64, 10, 32, EarlyStarts::default(), &mut batch_rng(1, 0));
+    let plain = sample_batch(&data, &eps, 64, 10, 32, &mut batch_rng(1, 0));
+    assert_eq!(none.samples, plain.samples, "no early starts: the same draws as ACT's sampler");
+    let half =
+        sample_batch_from(&data, &eps, 400, 10, 32, EarlyStarts { fraction: 0.5, steps: 5 }, &mut batch_rng(1, 0));
+    let early = half.samples.iter().filter(|&&(_, t)| t < 5).count();
+    // Half early plus the uniform half's 5/60: about 58% of 400.
+    assert!((180..290).contains(&early), "{early} of 400 samples started early");
+}
+
+#[test]
+fn coordinate_channels_widen_the_first_convolution_and_init_keeps_the_function() {
+    tch::set_num_threads(2);
+    tch::manual_seed(5);
+    let plain = ActPolicy::new(&tiny_config(), Normalization::identity(), Device::Cpu).unwrap();
+    let coord = ActConfig { coord_channels: true, ..tiny_config() };
+    let widened = ActPolicy::new(&coord, Normalization::identity(), Device::Cpu).unwrap();
+    let first_conv = |p: &ActPolicy| p.var_store().variables()["backbone.stage0.down.weight"].size();
+    assert_eq!(first_conv(&plain)[1], 3);
+    assert_eq!(first_conv(&widened)[1], 5, "RGB plus x and y");
+    let (qpos, images) = random_inputs(2);
+    let before = widened.infer(&qpos, &images).unwrap().chunks;
+    train::copy_weights(widened.var_store(), plain.var_store()).unwrap();
+    let a = plain.infer(&qpos, &images).unwrap().chunks;
+    let b = widened.infer(&qpos, &images).unwrap().chunks;
+    assert!((&a - &b).abs().max().double_value(&[]) < 1e-5, "zero coordinate filters: the source's function");
+    assert!((&before - &b).abs().max().double_value(&[]) > 1e-3, "the copy changed the weights");
+    // The other direction cannot work: a narrower model has nowhere to put x and y.
+    let err = format!("{:#}", train::copy_weights(plain.var_store(), widened.var_store()).unwrap_err());
+    assert!(err.contains("backbone.stage0.down.weight"), "{err}");
 }

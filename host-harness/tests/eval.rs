@@ -79,3 +79,46 @@ fn mcu_in_the_loop_matches_the_host_selector() {
         "a file of another task must not be overwritten"
     );
 }
+
+#[test]
+fn table_has_a_row_per_task_and_policy_and_keeps_the_text_around_its_markers() {
+    let dir = std::env::temp_dir().join(format!("eval-table-{}", std::process::id()));
+    let doc = |task: &str, rate: f64| {
+        serde_json::json!({
+            "task": task, "seed_start": 100000,
+            "policies": {
+                "fixed_k100": {"episodes": 200, "successes": (rate * 200.0) as u64, "success_rate": rate,
+                    "wilson95": [rate - 0.05, rate + 0.05], "held_successes": 10, "mean_act_queries": 4.0,
+                    "mean_steps_to_success": 250.0},
+                "adaptive_f32": {"episodes": 200, "successes": 150, "success_rate": 0.75, "wilson95": [0.69, 0.8],
+                    "held_successes": 150, "mean_act_queries": 9.5, "mean_steps_to_success": null,
+                    "k_entropy": 1.234, "top_k_share": 0.4}
+            },
+            "mcnemar_p": {"adaptive_f32_vs_vanilla": 0.0123}
+        })
+    };
+    for (task, rate) in [("sim_insertion_scripted", 0.4), ("sim_transfer_cube_scripted", 0.8)] {
+        std::fs::create_dir_all(dir.join(task)).unwrap();
+        std::fs::write(dir.join(task).join("eval.json"), doc(task, rate).to_string()).unwrap();
+    }
+    let files = vec![dir.join("sim_insertion_scripted/eval.json"), dir.join("sim_transfer_cube_scripted/eval.json")];
+    let table = host_harness::eval::table::markdown(&files).unwrap();
+    let rows: Vec<&str> = table.lines().skip(2).collect();
+    assert_eq!(rows.len(), 4, "{table}");
+    assert!(
+        rows[0].starts_with("| sim_insertion_scripted | fixed_k100 | 200 | 40.0 | [35.0, 45.0] | 5.0 | 4.0 | 250 |"),
+        "{}",
+        rows[0]
+    );
+    assert!(rows[1].contains("| 0.012 | 1.23 / 40 |"), "McNemar p and the k' mix: {}", rows[1]);
+    assert!(rows[1].contains("| 9.5 | - |"), "no steps to success is a dash: {}", rows[1]);
+
+    let readme = dir.join("README.md");
+    std::fs::write(&readme, "# Results\nintro\n<!-- table -->\nold rows\n<!-- /table -->\nafter\n").unwrap();
+    let args = host_harness::eval::cli::TableArgs { results: dir.clone(), out: Some(readme.clone()) };
+    host_harness::eval::cli::table(&args).unwrap();
+    let text = std::fs::read_to_string(&readme).unwrap();
+    assert!(text.starts_with("# Results\nintro\n<!-- table -->\n| task |"), "{text}");
+    assert!(text.ends_with("<!-- /table -->\nafter\n") && !text.contains("old rows"), "{text}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

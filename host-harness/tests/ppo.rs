@@ -164,7 +164,11 @@ fn selector_presets_parse_and_bad_ones_are_rejected() {
     let smoke = SelectorPreset::load("smoke").unwrap();
     let cpu = SelectorPreset::load("cpu").unwrap();
     let paper = SelectorPreset::load("paper").unwrap();
-    assert_eq!((paper.iterations, paper.episodes_per_iteration, paper.hidden_dim), (200, 50, 512), "the paper's schedule");
+    assert_eq!(
+        (paper.iterations, paper.episodes_per_iteration, paper.hidden_dim),
+        (200, 50, 512),
+        "the paper's schedule"
+    );
     assert!(smoke.iterations * smoke.episodes_per_iteration < cpu.iterations * cpu.episodes_per_iteration);
     let dir = std::env::temp_dir().join(format!("selector-preset-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
@@ -175,9 +179,13 @@ fn selector_presets_parse_and_bad_ones_are_rejected() {
     };
     let base = "iterations = 2\nepisodes_per_iteration = 4\nnum_envs = 2\nhidden_dim = 32\nwarmup_episodes = 2\n";
     assert!(SelectorPreset::load(&write("ok.toml", base)).is_ok());
-    let unknown = format!("{:#}", SelectorPreset::load(&write("unknown.toml", &format!("{base}lr = 3\n"))).unwrap_err());
+    let unknown =
+        format!("{:#}", SelectorPreset::load(&write("unknown.toml", &format!("{base}lr = 3\n"))).unwrap_err());
     assert!(unknown.contains("lr"), "{unknown}");
-    let zero = format!("{:#}", SelectorPreset::load(&write("zero.toml", &base.replace("num_envs = 2", "num_envs = 0"))).unwrap_err());
+    let zero = format!(
+        "{:#}",
+        SelectorPreset::load(&write("zero.toml", &base.replace("num_envs = 2", "num_envs = 0"))).unwrap_err()
+    );
     assert!(zero.contains("num_envs must be positive"), "{zero}");
     let missing = format!("{:#}", SelectorPreset::load("no-such-preset").unwrap_err());
     assert!(missing.contains("no-such-preset"), "{missing}");

@@ -105,9 +105,9 @@ class BasicBlock(nn.Module):
 class Resnet18(nn.Module):
     channels = 512
 
-    def __init__(self):
+    def __init__(self, c_in):
         super().__init__()
-        self.stem = nn.Sequential(nn.Conv2d(3, 64, 7, 2, 3, bias=False), nn.BatchNorm2d(64), nn.ReLU(),
+        self.stem = nn.Sequential(nn.Conv2d(c_in, 64, 7, 2, 3, bias=False), nn.BatchNorm2d(64), nn.ReLU(),
                                   nn.MaxPool2d(3, 2, 1))
         blocks, c_in = [], 64
         for i, c_out in enumerate([64, 128, 256, 512]):
@@ -122,11 +122,10 @@ class Resnet18(nn.Module):
 class SmallCnn(nn.Module):
     """Per stage: stride-2 conv + GroupNorm + ReLU, then x + ReLU(GN(conv(x)))."""
 
-    def __init__(self, channels):
+    def __init__(self, channels, c_in):
         super().__init__()
         self.channels = channels[-1]
         self.stages = nn.ModuleList()
-        c_in = 3
         for c in channels:
             groups = 8 if c % 8 == 0 else 1
             self.stages.append(nn.ModuleList([nn.Conv2d(c_in, c, 3, 2, 1), nn.GroupNorm(groups, c),
@@ -166,7 +165,8 @@ class Act(nn.Module):
         super().__init__()
         d, k, l = c["d_model"], c["chunk_size"], c["latent_dim"]
         self.c = c
-        self.backbone = Resnet18() if c["backbone"] == "resnet18" else SmallCnn(c["cnn_channels"])
+        c_in = 5 if c.get("coord_channels") else 3  # RGB, plus x and y (CoordConv)
+        self.backbone = Resnet18(c_in) if c["backbone"] == "resnet18" else SmallCnn(c["cnn_channels"], c_in)
         self.input_proj = nn.Conv2d(self.backbone.channels, d, 1)
         self.latent_proj = nn.Linear(l, d)
         self.state_proj = nn.Linear(STATE_DIM, d)
@@ -189,6 +189,11 @@ class Act(nn.Module):
 
     def encode(self, qpos, images, z):
         x = (images.permute(0, 3, 1, 2).float() / 255.0 - self.mean) / self.std  # [B, 3, H, W]
+        if self.c.get("coord_channels"):
+            b, _, h, w = x.shape
+            ys = torch.linspace(-1, 1, h).view(1, 1, h, 1).expand(b, 1, h, w)
+            xs = torch.linspace(-1, 1, w).view(1, 1, 1, w).expand(b, 1, h, w)
+            x = torch.cat([x, xs, ys], 1)  # [B, 5, H, W]
         f = self.input_proj(self.backbone(x))  # [B, d, h, w]
         if self.image_pos is None:
             self.image_pos = sine_2d(f.shape[2], f.shape[3], self.c["d_model"])

@@ -4,7 +4,9 @@
 //! * `test`: setup, then the whole suite: host workspace tests (which include
 //!   the QEMU firmware tests) and a short decoder fuzz run. Ends with
 //!   `N passed, N failed`.
-//! * `run`: setup, then the smoke runs of every stack;
+//! * `run [--task T|all] [--episodes N]`: setup, then the main job on the
+//!   shipped weights (vanilla ACT against the adaptive selector, a short
+//!   MCU-in-the-loop set, the table and plots, into target/run/);
 //!   `run --from-scratch --preset smoke|cpu [--task T]`: the whole pipeline
 //!   (record, train ACT, train the selector, export, evaluate on the host and
 //!   with the MCU in the loop) into target/pipeline/.
@@ -27,7 +29,7 @@ use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 
-const USAGE: &str = "usage: cargo xtask <setup | test | run [--from-scratch --preset smoke|cpu] | fuzz [SECONDS] | firmware | flash-image --weights W.ksel --out F.bin | fw-report | manifest | bench-peers>";
+const USAGE: &str = "usage: cargo xtask <setup | test | run [--task T|all] [--episodes N] [--from-scratch --preset smoke|cpu] | fuzz [SECONDS] | firmware | flash-image --weights W.ksel --out F.bin | fw-report | manifest | bench-peers>";
 
 fn main() {
     if let Err(e) = real_main() {
@@ -213,18 +215,33 @@ struct RunOptions {
     from_scratch: bool,
     preset: String,
     task: String,
+    /// Episodes per policy of the main job (the MCU set is a tenth of it).
+    episodes: usize,
 }
 
+/// The four task ids, for `--task all`.
+const TASKS: [&str; 4] =
+    ["sim_transfer_cube_scripted", "sim_transfer_cube_human", "sim_insertion_scripted", "sim_insertion_human"];
+
 fn parse_run(args: &[String]) -> Result<RunOptions> {
-    let mut o = RunOptions { from_scratch: false, preset: "smoke".into(), task: "sim_transfer_cube_scripted".into() };
+    let mut o = RunOptions {
+        from_scratch: false,
+        preset: "smoke".into(),
+        task: "sim_transfer_cube_scripted".into(),
+        episodes: 50,
+    };
     let mut it = args.iter();
     while let Some(a) = it.next() {
         match a.as_str() {
             "--from-scratch" => o.from_scratch = true,
             "--preset" => o.preset = it.next().context("--preset needs smoke or cpu")?.clone(),
-            "--task" => o.task = it.next().context("--task needs a task id")?.clone(),
+            "--task" => o.task = it.next().context("--task needs a task id or all")?.clone(),
+            "--episodes" => {
+                o.episodes =
+                    it.next().context("--episodes needs a number")?.parse().context("--episodes needs a number")?
+            }
             other => {
-                bail!("unknown option {other}; usage: cargo xtask run [--from-scratch --preset smoke|cpu] [--task T]")
+                bail!("unknown option {other}; usage: cargo xtask run [--from-scratch --preset smoke|cpu] [--task T|all] [--episodes N]")
             }
         }
     }
@@ -335,11 +352,72 @@ fn run(root: &Path, args: &[String]) -> Result<()> {
     if options.from_scratch {
         return pipeline(root, &options);
     }
-    println!("xtask run: host-harness smoke (MuJoCo ALOHA scenes, offscreen render, tch)");
-    harness(&["smoke".to_string()])?;
-    println!("xtask run: firmware smoke (selector-core on an emulated Cortex-M4F)");
-    firmware_smoke()?;
-    println!("xtask run: no trained weights are shipped yet (weights/); `cargo xtask run --from-scratch --preset smoke` runs the whole pipeline on a tiny configuration.");
+    main_job(root, &options)
+}
+
+/// The main job on the shipped weights: per task, vanilla ACT against the
+/// adaptive selector (f32 and q8 on the host), a short MCU-in-the-loop set,
+/// then the table and the plots, all under target/run/.
+fn main_job(root: &Path, o: &RunOptions) -> Result<()> {
+    let s = |x: &str| x.to_string();
+    let tasks: Vec<&str> = if o.task == "all" { TASKS.to_vec() } else { vec![o.task.as_str()] };
+    let out_root = root.join("target").join("run");
+    let mut ran = Vec::new();
+    for task in tasks {
+        let act = root.join("weights").join("act").join(task);
+        let f32_image = root.join("weights").join("selector").join(format!("{task}.f32.ksel"));
+        let q8_image = root.join("weights").join("selector").join(format!("{task}.q8.ksel"));
+        let missing: Vec<String> = [act.join("model.safetensors"), f32_image.clone(), q8_image.clone()]
+            .iter()
+            .filter(|p| !p.exists())
+            .map(|p| p.strip_prefix(root).unwrap_or(p).display().to_string())
+            .collect();
+        if !missing.is_empty() {
+            println!("xtask run: {task}: skipped, not shipped: {}", missing.join(", "));
+            continue;
+        }
+        let dir = out_root.join(task);
+        std::fs::create_dir_all(&dir)?;
+        let eval = dir.join("eval.json");
+        let _ = std::fs::remove_file(&eval); // a fresh comparison, not a merge into an old one
+        let d = |p: &Path| p.display().to_string();
+        harness(&[
+            s("eval"),
+            s("--task"),
+            s(task),
+            s("--act"),
+            d(&act),
+            s("--policies"),
+            format!("fixed_k100,adaptive_f32={},adaptive_q8={}", d(&f32_image), d(&q8_image)),
+            s("--episodes"),
+            o.episodes.to_string(),
+            s("--out"),
+            d(&eval),
+        ])?;
+        let flash = dir.join("flash.f32.bin");
+        mcu_tool(&["flash-image", "--weights", &d(&f32_image), "--out", &d(&flash)])?;
+        harness(&[
+            s("eval"),
+            s("--task"),
+            s(task),
+            s("--act"),
+            d(&act),
+            s("--policies"),
+            format!("adaptive_mcu={}", d(&flash)),
+            s("--episodes"),
+            (o.episodes / 10).max(1).to_string(),
+            s("--out"),
+            d(&eval),
+        ])?;
+        ran.push(task);
+    }
+    if ran.is_empty() {
+        bail!("no task has shipped ACT and selector weights (weights/act/<task>, weights/selector/<task>.{{f32,q8}}.ksel); `cargo xtask run --from-scratch --preset smoke` runs the whole pipeline on a tiny configuration");
+    }
+    let results = out_root.display().to_string();
+    harness(&[s("table"), s("--results"), results.clone()])?;
+    harness(&[s("plot"), s("--results"), results.clone(), s("--out"), format!("{results}/plots")])?;
+    println!("xtask run: done ({}); results and plots in {results}", ran.join(", "));
     Ok(())
 }
 

@@ -83,7 +83,14 @@ pub fn bench_peers(root: &Path, harness: impl Fn(&[String]) -> Result<()>) -> Re
     let episodes = root.join("target").join("peers").join("episodes.json");
     let s = |p: &Path| p.display().to_string();
 
-    harness(&["bench".into(), "env".into(), "--out".into(), s(&bench.join("env.json")), "--actions-out".into(), s(&episodes)])?;
+    harness(&[
+        "bench".into(),
+        "env".into(),
+        "--out".into(),
+        s(&bench.join("env.json")),
+        "--actions-out".into(),
+        s(&episodes),
+    ])?;
     run(
         Command::new(&python)
             .arg(root.join("xtask/peers/env_bench.py"))
@@ -94,7 +101,10 @@ pub fn bench_peers(root: &Path, harness: impl Fn(&[String]) -> Result<()>) -> Re
     )?;
     harness(&["bench".into(), "act".into(), "--out".into(), s(&bench.join("act.json"))])?;
     run(
-        Command::new(&python).arg(root.join("xtask/peers/act_bench.py")).arg(bench.join("act.json")).arg(bench.join("act_peers.json")),
+        Command::new(&python)
+            .arg(root.join("xtask/peers/act_bench.py"))
+            .arg(bench.join("act.json"))
+            .arg(bench.join("act_peers.json")),
         "act_bench.py",
     )?;
 
@@ -105,8 +115,22 @@ pub fn bench_peers(root: &Path, harness: impl Fn(&[String]) -> Result<()>) -> Re
         "render_top_every_step_480x640_shadows_msaa4_control_steps_per_s",
     ];
     let act_keys = ["inference_batch1_ms", "inference_batch8_ms", "train_step_ms"];
-    let env = ratios(&read_json(&bench.join("env.json"))?, &read_json(&bench.join("env_peers.json"))?, "tasks", "task", &env_keys, true);
-    let act = ratios(&read_json(&bench.join("act.json"))?, &read_json(&bench.join("act_peers.json"))?, "presets", "preset", &act_keys, true);
+    let env = ratios(
+        &read_json(&bench.join("env.json"))?,
+        &read_json(&bench.join("env_peers.json"))?,
+        "tasks",
+        "task",
+        &env_keys,
+        true,
+    );
+    let act = ratios(
+        &read_json(&bench.join("act.json"))?,
+        &read_json(&bench.join("act_peers.json"))?,
+        "presets",
+        "preset",
+        &act_keys,
+        true,
+    );
     let report = json!({
         "note": "Same machine, same run. env ratios are Rust rate / gym-aloha rate (higher is better for Rust; goal physics >= 2, rendering >= 1). act ratios are tch time / PyTorch-eager time (lower is better for Rust; goal <= 1).",
         "env": env,
@@ -117,13 +141,23 @@ pub fn bench_peers(root: &Path, harness: impl Fn(&[String]) -> Result<()>) -> Re
     for row in report["env"].as_array().into_iter().flatten() {
         println!("bench-peers: {}", row["task"]);
         for key in env_keys {
-            println!("  {key}: rust {:.1}, gym-aloha {:.1}, ratio {:.2}", row[format!("{key}_rust")].as_f64().unwrap_or(f64::NAN), row[format!("{key}_peer")].as_f64().unwrap_or(f64::NAN), row[format!("{key}_ratio")].as_f64().unwrap_or(f64::NAN));
+            println!(
+                "  {key}: rust {:.1}, gym-aloha {:.1}, ratio {:.2}",
+                row[format!("{key}_rust")].as_f64().unwrap_or(f64::NAN),
+                row[format!("{key}_peer")].as_f64().unwrap_or(f64::NAN),
+                row[format!("{key}_ratio")].as_f64().unwrap_or(f64::NAN)
+            );
         }
     }
     for row in report["act"].as_array().into_iter().flatten() {
         println!("bench-peers: ACT preset {}", row["preset"]);
         for key in act_keys {
-            println!("  {key}: tch {:.1}, PyTorch {:.1}, ratio {:.2}", row[format!("{key}_rust")].as_f64().unwrap_or(f64::NAN), row[format!("{key}_peer")].as_f64().unwrap_or(f64::NAN), row[format!("{key}_ratio")].as_f64().unwrap_or(f64::NAN));
+            println!(
+                "  {key}: tch {:.1}, PyTorch {:.1}, ratio {:.2}",
+                row[format!("{key}_rust")].as_f64().unwrap_or(f64::NAN),
+                row[format!("{key}_peer")].as_f64().unwrap_or(f64::NAN),
+                row[format!("{key}_ratio")].as_f64().unwrap_or(f64::NAN)
+            );
         }
     }
     println!("bench-peers: wrote {}", path.display());

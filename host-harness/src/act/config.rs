@@ -59,6 +59,11 @@ pub struct ActConfig {
     pub image_width: i64,
     /// Weight of the KL term (ACT: 10).
     pub kl_weight: f64,
+    /// Append the normalised pixel coordinates (x and y in [-1, 1]) to the
+    /// image as two more backbone input channels (CoordConv), so that image
+    /// features carry where they are, not only what they see.
+    #[serde(default)]
+    pub coord_channels: bool,
 }
 
 impl ActConfig {
@@ -102,6 +107,16 @@ impl ActConfig {
         match self.backbone {
             BackboneKind::Resnet18 => 32,
             BackboneKind::SmallCnn => 1 << self.cnn_channels.len(),
+        }
+    }
+
+    /// Channels of the backbone's input: RGB, plus x and y with
+    /// [`ActConfig::coord_channels`].
+    pub fn input_channels(&self) -> i64 {
+        if self.coord_channels {
+            5
+        } else {
+            3
         }
     }
 
@@ -191,6 +206,16 @@ pub struct TrainConfig {
     /// (ACT's schedule).
     #[serde(default)]
     pub final_lr_fraction: Option<f64>,
+    /// Share of training samples whose start step is drawn from the first
+    /// [`TrainConfig::early_start_steps`] steps of the episode instead of
+    /// all of it (0: ACT's uniform sampling). Only the image tells where the
+    /// cube is before the arm moves, and the first chunk of every episode is
+    /// queried there.
+    #[serde(default)]
+    pub early_start_fraction: f64,
+    /// How many first steps count as early (see `early_start_fraction`).
+    #[serde(default)]
+    pub early_start_steps: usize,
 }
 
 impl TrainConfig {
@@ -208,6 +233,15 @@ impl TrainConfig {
         );
         ensure!(self.val_batches > 0, "val_batches must be positive");
         ensure!((0.0..1.0).contains(&self.val_fraction), "val_fraction must be in [0, 1)");
+        ensure!(
+            (0.0..=1.0).contains(&self.early_start_fraction),
+            "early_start_fraction must be in [0, 1], got {}",
+            self.early_start_fraction
+        );
+        ensure!(
+            self.early_start_fraction == 0.0 || self.early_start_steps > 0,
+            "early_start_fraction needs early_start_steps > 0"
+        );
         if let Some(f) = self.final_lr_fraction {
             ensure!((0.0..=1.0).contains(&f), "final_lr_fraction must be in [0, 1], got {f}");
         }

@@ -242,14 +242,14 @@ impl Backbone {
                     c_in = c_out;
                 }
                 Backbone::Resnet18 {
-                    conv1: conv_no_bias(&p / "conv1", 3, 64, 7, 2, 3),
+                    conv1: conv_no_bias(&p / "conv1", c.input_channels(), 64, 7, 2, 3),
                     bn1: nn::batch_norm2d(&p / "bn1", 64, Default::default()),
                     blocks,
                 }
             }
             BackboneKind::SmallCnn => {
                 let mut stages = Vec::new();
-                let mut c_in = 3;
+                let mut c_in = c.input_channels();
                 for (i, &c_out) in c.cnn_channels.iter().enumerate() {
                     let sp = &p / format!("stage{i}");
                     let groups = if c_out % 8 == 0 { 8 } else { 1 };
@@ -471,7 +471,15 @@ impl ActModel {
         let device = self.queries.device();
         let mean = Tensor::from_slice(&IMAGE_MEAN).to_kind(Kind::Float).to_device(device).view([1, 3, 1, 1]);
         let std = Tensor::from_slice(&IMAGE_STD).to_kind(Kind::Float).to_device(device).view([1, 3, 1, 1]);
-        let x = (images.to_device(device).permute([0, 3, 1, 2]).to_kind(Kind::Float) / 255.0 - mean) / std; // [B, 3, H, W]
+        let mut x = (images.to_device(device).permute([0, 3, 1, 2]).to_kind(Kind::Float) / 255.0 - mean) / std; // [B, 3, H, W]
+        if self.config.coord_channels {
+            let (b, h, w) = (x.size()[0], self.config.image_height, self.config.image_width);
+            let ys =
+                Tensor::linspace(-1.0, 1.0, h, (Kind::Float, device)).view([1, 1, h, 1]).expand([b, 1, h, w], true);
+            let xs =
+                Tensor::linspace(-1.0, 1.0, w, (Kind::Float, device)).view([1, 1, 1, w]).expand([b, 1, h, w], true);
+            x = Tensor::cat(&[x, xs, ys], 1); // [B, 5, H, W]
+        }
         let features = self.backbone.forward(&x, train).apply(&self.input_proj); // [B, d, h, w]
         let image_tokens = features.flatten(2, 3).transpose(1, 2); // [B, N, d]
         let style = z.apply(&self.latent_proj).unsqueeze(1); // [B, 1, d]

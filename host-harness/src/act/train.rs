@@ -28,7 +28,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
-use tch::{Device, Tensor};
+use tch::{nn, Device, Tensor};
 
 use super::config::{Preset, TrainConfig, ACTION_DIM};
 use super::model::BACKBONE_PREFIX;
@@ -174,10 +174,37 @@ pub fn sample_batch(
     latent_dim: usize,
     rng: &mut ChaCha8Rng,
 ) -> Batch {
+    sample_batch_from(data, episodes, batch_size, k, latent_dim, EarlyStarts::default(), rng)
+}
+
+/// How often a sample starts near its episode's beginning (see
+/// [`TrainConfig::early_start_fraction`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct EarlyStarts {
+    /// Share of samples whose start step is drawn from the first `steps`.
+    pub fraction: f64,
+    /// How many first steps count as early.
+    pub steps: usize,
+}
+
+/// [`sample_batch`] with a share of early start steps. With
+/// `early.fraction == 0` it draws exactly what [`sample_batch`] draws.
+pub fn sample_batch_from(
+    data: &DataSet,
+    episodes: &[usize],
+    batch_size: usize,
+    k: usize,
+    latent_dim: usize,
+    early: EarlyStarts,
+    rng: &mut ChaCha8Rng,
+) -> Batch {
     let samples: Vec<(usize, usize)> = (0..batch_size)
         .map(|_| {
             let e = episodes[rng.gen_range(0..episodes.len())];
-            (e, rng.gen_range(0..data.episodes[e].len()))
+            let len = data.episodes[e].len();
+            let early_start = early.fraction > 0.0 && early.steps > 0 && rng.gen_bool(early.fraction.min(1.0));
+            let end = if early_start { early.steps.min(len) } else { len };
+            (e, rng.gen_range(0..end))
         })
         .collect();
     let noise = standard_normal(rng, batch_size * latent_dim);
@@ -459,6 +486,38 @@ fn checkpoint_info(
     info
 }
 
+/// Copies every variable of `src` into `dst` by name. A convolution that
+/// `dst` has widened along its input channels (a backbone's first layer with
+/// coordinate channels: [C, 5, k, k] from [C, 3, k, k]) keeps the source's
+/// filters on the first channels and starts the new ones at zero, so the
+/// widened network computes exactly what the source did.
+///
+/// # Errors
+/// Names a tensor `src` lacks or whose shape cannot be carried over.
+pub fn copy_weights(dst: &nn::VarStore, src: &nn::VarStore) -> Result<()> {
+    let source = src.variables();
+    tch::no_grad(|| {
+        for (name, mut target) in dst.variables() {
+            let from = source.get(&name).with_context(|| format!("the checkpoint has no tensor {name}"))?;
+            let (want, have) = (target.size(), from.size());
+            if want == have {
+                target.copy_(from);
+            } else if want.len() == 4
+                && have.len() == 4
+                && want[0] == have[0]
+                && want[2..] == have[2..]
+                && want[1] > have[1]
+            {
+                let _ = target.zero_();
+                target.narrow(1, 0, have[1]).copy_(from);
+            } else {
+                bail!("tensor {name} is {have:?} in the checkpoint but {want:?} in the model");
+            }
+        }
+        Ok(())
+    })
+}
+
 /// Writes `dir` via a temporary sibling folder renamed into place.
 fn write_dir_atomically(dir: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
     let name = dir.file_name().context("checkpoint folder has no name")?.to_string_lossy().to_string();
@@ -500,20 +559,21 @@ pub fn train(data: &DataSet, options: &TrainOptions) -> Result<TrainReport> {
     let total = tc.total_steps(train_eps.len());
 
     tch::manual_seed(tc.seed as i64);
-    let mut policy = ActPolicy::new(mc, data.normalization(&train_eps)?, options.device)?;
+    let policy = ActPolicy::new(mc, data.normalization(&train_eps)?, options.device)?;
     let mut init_note = None;
     if let (Some(init), false) = (&options.init_from, options.resume) {
         let (source, info) = ActPolicy::load(init, options.device)
             .with_context(|| format!("--init: cannot load the checkpoint {}", init.display()))?;
-        // Dropout changes no shape: a run may start from weights trained with another rate.
-        let shapes = |c: &super::ActConfig| super::ActConfig { dropout: 0.0, ..c.clone() };
+        // Dropout changes no shape, and coordinate channels only widen the
+        // first convolution (see `copy_weights`).
+        let shapes = |c: &super::ActConfig| super::ActConfig { dropout: 0.0, coord_channels: false, ..c.clone() };
         ensure!(
             shapes(source.config()) == shapes(mc),
             "--init: {} has another architecture than the preset's [model]",
             init.display()
         );
-        tch::no_grad(|| policy.var_store_mut().copy(source.var_store()))
-            .with_context(|| format!("--init: cannot copy the weights of {}", init.display()))?;
+        copy_weights(policy.var_store(), source.var_store())
+            .with_context(|| format!("--init: cannot start from {}", init.display()))?;
         init_note = Some(format!("{} (step {}, data {})", init.display(), info.step, info.data_hash));
     }
     let mut opt = AdamW::new(&policy, tc.lr, tc.lr_backbone, tc.weight_decay);
@@ -574,12 +634,13 @@ pub fn train(data: &DataSet, options: &TrainOptions) -> Result<TrainReport> {
     let first_step = state.step;
     let mut last_val = state.val_history.last().map(|v| v.1);
     while state.step < total {
-        let batch = sample_batch(
+        let batch = sample_batch_from(
             data,
             &train_eps,
             tc.batch_size,
             k,
             mc.latent_dim as usize,
+            EarlyStarts { fraction: tc.early_start_fraction, steps: tc.early_start_steps },
             &mut batch_rng(tc.seed, state.step as u64),
         );
         tch::manual_seed(tc.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15).wrapping_add(state.step as u64) as i64);
@@ -621,10 +682,8 @@ pub fn train(data: &DataSet, options: &TrainOptions) -> Result<TrainReport> {
             }
         }
         let val_text = last_val.map_or("-".to_string(), |v| format!("{v:.4}"));
-        let summary = format!(
-            "loss {:.4} l1 {:.4} kl {:.4} val {val_text} lr {:.1e}",
-            losses.loss, losses.l1, losses.kl, opt.lr
-        );
+        let summary =
+            format!("loss {:.4} l1 {:.4} kl {:.4} val {val_text} lr {:.1e}", losses.loss, losses.l1, losses.kl, opt.lr);
         // Without a terminal (a background run's log) the bar is hidden: log
         // one line per checkpoint instead.
         if options.progress && bar.is_hidden() && state.step % tc.checkpoint_every == 0 {

@@ -1,7 +1,7 @@
 //! `host-harness eval`: run policies on paired seeds and merge the results
 //! into `results/<task>/eval.json`.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
@@ -184,18 +184,53 @@ pub struct PlotArgs {
     pub out: Option<PathBuf>,
 }
 
-/// Runs `plot`.
-pub fn plot(args: &PlotArgs) -> Result<()> {
-    let mut files: Vec<PathBuf> = std::fs::read_dir(&args.results)
-        .with_context(|| format!("cannot read {}", args.results.display()))?
+/// Every `<results>/<task>/eval.json`, sorted.
+fn eval_files(results: &Path) -> Result<Vec<PathBuf>> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(results)
+        .with_context(|| format!("cannot read {}", results.display()))?
         .filter_map(|e| e.ok())
         .map(|e| e.path().join("eval.json"))
         .filter(|p| p.is_file())
         .collect();
     files.sort();
     if files.is_empty() {
-        bail!("no {}/<task>/eval.json files: run `host-harness eval` first", args.results.display());
+        bail!("no {}/<task>/eval.json files: run `host-harness eval` first", results.display());
     }
+    Ok(files)
+}
+
+/// Options of `table`.
+#[derive(Debug, Args)]
+pub struct TableArgs {
+    /// Results folder: every `<results>/<task>/eval.json` goes into the table.
+    #[arg(long, default_value = "results")]
+    pub results: PathBuf,
+    /// Also write the table to this Markdown file (between the
+    /// `<!-- table -->` markers when the file has them, else the whole file).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+/// Runs `table`: prints the comparison table and optionally writes it.
+pub fn table(args: &TableArgs) -> Result<()> {
+    let table = super::table::markdown(&eval_files(&args.results)?)?;
+    print!("{table}");
+    if let Some(path) = &args.out {
+        let (start, end) = ("<!-- table -->", "<!-- /table -->");
+        let old = std::fs::read_to_string(path).unwrap_or_default();
+        let text = match (old.find(start), old.find(end)) {
+            (Some(a), Some(b)) if a < b => format!("{}{start}\n{table}{}", &old[..a], &old[b..]),
+            _ => format!("{start}\n{table}{end}\n"),
+        };
+        std::fs::write(path, text).with_context(|| format!("cannot write {}", path.display()))?;
+        println!("wrote {}", path.display());
+    }
+    Ok(())
+}
+
+/// Runs `plot`.
+pub fn plot(args: &PlotArgs) -> Result<()> {
+    let files = eval_files(&args.results)?;
     let out = args.out.clone().unwrap_or_else(|| args.results.join("plots"));
     for path in super::plots::write_all(&files, &out)? {
         println!("wrote {}", path.display());

@@ -13,6 +13,7 @@ pub mod executor;
 pub mod plots;
 pub mod report;
 pub mod stats;
+pub mod table;
 
 /// First evaluation seed by default. Demonstrations are recorded from seed 0
 /// upwards (50 per task, a few hundred attempts at most), so evaluation seeds

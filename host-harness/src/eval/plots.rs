@@ -59,6 +59,12 @@ fn load(path: &Path) -> Result<TaskResults> {
     Ok(TaskResults { task, doc })
 }
 
+/// The policies of an eval document: the known ones in plotting order,
+/// then the others.
+pub fn ordered_policies(doc: &Value) -> Vec<String> {
+    policies(doc)
+}
+
 fn policies(doc: &Value) -> Vec<String> {
     let Some(map) = doc["policies"].as_object() else { return Vec::new() };
     let mut names: Vec<String> = POLICY_ORDER.iter().filter(|p| map.contains_key(**p)).map(|p| p.to_string()).collect();
