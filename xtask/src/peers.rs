@@ -74,6 +74,25 @@ fn ratios(rust: &Value, peer: &Value, rows: &str, id: &str, keys: &[&str], rust_
     out
 }
 
+/// Prints each row of `rows` (from [`ratios`]): its `id`, then per key the
+/// two sides' values (named by `sides`) and their ratio.
+fn print_rows(rows: &Value, id: &str, keys: &[&str], sides: (&str, &str)) {
+    let value = |row: &Value, key: String| row[key].as_f64().unwrap_or(f64::NAN);
+    for row in rows.as_array().into_iter().flatten() {
+        println!("bench-peers: {id} {}", row[id]);
+        for key in keys {
+            println!(
+                "  {key}: {} {:.1}, {} {:.1}, ratio {:.2}",
+                sides.0,
+                value(row, format!("{key}_rust")),
+                sides.1,
+                value(row, format!("{key}_peer")),
+                value(row, format!("{key}_ratio"))
+            );
+        }
+    }
+}
+
 /// Runs the comparison (see the module docs).
 pub fn bench_peers(root: &Path, harness: impl Fn(&[String]) -> Result<()>) -> Result<()> {
     let venv = root.join("target").join("peers-venv");
@@ -138,28 +157,8 @@ pub fn bench_peers(root: &Path, harness: impl Fn(&[String]) -> Result<()>) -> Re
     });
     let path = bench.join("peers.json");
     std::fs::write(&path, serde_json::to_string_pretty(&report)? + "\n")?;
-    for row in report["env"].as_array().into_iter().flatten() {
-        println!("bench-peers: {}", row["task"]);
-        for key in env_keys {
-            println!(
-                "  {key}: rust {:.1}, gym-aloha {:.1}, ratio {:.2}",
-                row[format!("{key}_rust")].as_f64().unwrap_or(f64::NAN),
-                row[format!("{key}_peer")].as_f64().unwrap_or(f64::NAN),
-                row[format!("{key}_ratio")].as_f64().unwrap_or(f64::NAN)
-            );
-        }
-    }
-    for row in report["act"].as_array().into_iter().flatten() {
-        println!("bench-peers: ACT preset {}", row["preset"]);
-        for key in act_keys {
-            println!(
-                "  {key}: tch {:.1}, PyTorch {:.1}, ratio {:.2}",
-                row[format!("{key}_rust")].as_f64().unwrap_or(f64::NAN),
-                row[format!("{key}_peer")].as_f64().unwrap_or(f64::NAN),
-                row[format!("{key}_ratio")].as_f64().unwrap_or(f64::NAN)
-            );
-        }
-    }
+    print_rows(&report["env"], "task", &env_keys, ("rust", "gym-aloha"));
+    print_rows(&report["act"], "preset", &act_keys, ("tch", "PyTorch"));
     println!("bench-peers: wrote {}", path.display());
     Ok(())
 }

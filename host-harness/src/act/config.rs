@@ -307,15 +307,21 @@ impl Preset {
     /// # Errors
     /// Fails when the file is missing or invalid.
     pub fn load(name_or_path: &str) -> Result<Self> {
-        let as_path = Path::new(name_or_path);
-        let path = if as_path.extension().is_some_and(|e| e == "toml") || as_path.exists() {
-            as_path.to_path_buf()
-        } else {
-            presets_dir().join(format!("{name_or_path}.toml"))
-        };
+        let path = preset_path(name_or_path, &presets_dir());
         let text = std::fs::read_to_string(&path)
             .with_context(|| format!("cannot read preset {name_or_path:?} ({})", path.display()))?;
         Self::from_toml(&text, &path.display().to_string())
+    }
+}
+
+/// Where a preset named on the command line lives: `name_or_path` itself
+/// when it is a `.toml` path or an existing file, else `<dir>/<name>.toml`.
+pub fn preset_path(name_or_path: &str, dir: &Path) -> PathBuf {
+    let as_path = Path::new(name_or_path);
+    if as_path.extension().is_some_and(|e| e == "toml") || as_path.exists() {
+        as_path.to_path_buf()
+    } else {
+        dir.join(format!("{name_or_path}.toml"))
     }
 }
 

@@ -217,7 +217,11 @@ pub fn table(args: &TableArgs) -> Result<()> {
     print!("{table}");
     if let Some(path) = &args.out {
         let (start, end) = ("<!-- table -->", "<!-- /table -->");
-        let old = std::fs::read_to_string(path).unwrap_or_default();
+        let old = match std::fs::read_to_string(path) {
+            Ok(text) => text,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => String::new(),
+            Err(e) => return Err(e).with_context(|| format!("cannot read {}", path.display())),
+        };
         let text = match (old.find(start), old.find(end)) {
             (Some(a), Some(b)) if a < b => format!("{}{start}\n{table}{}", &old[..a], &old[b..]),
             _ => format!("{start}\n{table}{end}\n"),

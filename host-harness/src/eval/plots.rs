@@ -62,10 +62,6 @@ fn load(path: &Path) -> Result<TaskResults> {
 /// The policies of an eval document: the known ones in plotting order,
 /// then the others.
 pub fn ordered_policies(doc: &Value) -> Vec<String> {
-    policies(doc)
-}
-
-fn policies(doc: &Value) -> Vec<String> {
     let Some(map) = doc["policies"].as_object() else { return Vec::new() };
     let mut names: Vec<String> = POLICY_ORDER.iter().filter(|p| map.contains_key(**p)).map(|p| p.to_string()).collect();
     names.extend(map.keys().filter(|k| !POLICY_ORDER.contains(&k.as_str())).cloned());
@@ -104,7 +100,7 @@ fn success_bars(tasks: &[TaskResults], path: &Path) -> Result<PathBuf> {
     let names: Vec<String> = {
         let mut all: Vec<String> = Vec::new();
         for t in tasks {
-            for p in policies(&t.doc) {
+            for p in ordered_policies(&t.doc) {
                 if !all.contains(&p) {
                     all.push(p);
                 }

@@ -37,12 +37,7 @@ impl SelectorPreset {
     /// Fails when the file is missing, is not valid TOML, has unknown or
     /// missing keys, or holds a zero count.
     pub fn load(name_or_path: &str) -> Result<Self> {
-        let as_path = Path::new(name_or_path);
-        let path = if as_path.extension().is_some_and(|e| e == "toml") || as_path.exists() {
-            as_path.to_path_buf()
-        } else {
-            presets_dir().join(format!("{name_or_path}.toml"))
-        };
+        let path = crate::act::config::preset_path(name_or_path, &presets_dir());
         let text = std::fs::read_to_string(&path)
             .with_context(|| format!("cannot read selector preset {name_or_path:?} ({})", path.display()))?;
         let origin = path.display().to_string();
