@@ -30,6 +30,7 @@ fn train_resume_export_and_evaluate() {
     cfg.ppo.num_minibatches = 1;
     let first = train(task, &act_dir, &out, cfg.clone(), false, false).unwrap();
     assert_eq!(first.iteration, 1);
+    let after_first = load(&out).unwrap().3.len();
     // Resume and extend to 2 iterations: only the missing one runs.
     cfg.iterations = 2;
     let second = train(task, &act_dir, &out, cfg.clone(), true, false).unwrap();
@@ -44,7 +45,9 @@ fn train_resume_export_and_evaluate() {
     assert!(train(task, &act_dir, &out, other, true, false).is_err());
 
     let (_vs, net, _state, features) = load(&out).unwrap();
-    assert!(!features.is_empty());
+    // The checkpoint keeps the features of every iteration's decisions (up to
+    // FEATURE_MEMORY), not only the last one's.
+    assert!(features.len() > after_first && after_first > 0, "{} then {}", after_first, features.len());
     let f32_image = export_f32(&net).unwrap();
     let q8_image = export_q8(&net, &features).unwrap();
     for image in [&f32_image, &q8_image] {

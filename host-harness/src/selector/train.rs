@@ -9,6 +9,7 @@
 //! random k', before the first update, so rollout log-probs always match the
 //! network that is trained and exported.
 
+use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
 
 use anyhow::{ensure, Context, Result};
@@ -111,6 +112,9 @@ pub struct IterationLog {
 const WEIGHTS: &str = "selector.safetensors";
 const STATE: &str = "selector.json";
 const FEATURES: &str = "features.safetensors";
+/// Decisions whose features a checkpoint keeps (the newest; about 6 KB each
+/// at D = 1536): enough that export's agreement checks resolve 0.1%.
+pub const FEATURE_MEMORY: usize = 2048;
 
 /// One environment's episode in progress.
 struct Slot {
@@ -306,6 +310,14 @@ pub fn train(
         net.set_normalization(&mean32, &std32)?;
     }
 
+    // Features of the newest decisions, across iterations (q8 calibration and
+    // export's agreement checks); a resumed run starts from its saved ones.
+    let mut memory: VecDeque<Vec<f32>> = if resume && out.join(FEATURES).exists() {
+        read_features(&out.join(FEATURES), cfg.selector.input_dim)?.into()
+    } else {
+        VecDeque::new()
+    };
+
     let mut opt = nn::Adam::default().build(&vs, cfg.ppo.learning_rate)?;
     let bar = if progress { ProgressBar::new(cfg.iterations as u64) } else { ProgressBar::hidden() };
     bar.set_style(
@@ -362,11 +374,16 @@ pub fn train(
         state.iteration += 1;
         state.log.push(log);
 
-        // Checkpoint: weights, state, and the last rollout's features (q8 calibration).
+        // Checkpoint: weights, state, and the newest FEATURE_MEMORY decisions' features.
         vs.save(out.join(WEIGHTS))?;
-        let feats =
-            Tensor::from_slice(&features.concat()).reshape([features.len() as i64, cfg.selector.input_dim as i64]);
-        Tensor::write_safetensors(&[("features", feats)], out.join(FEATURES))?;
+        memory.extend(features);
+        let excess = memory.len().saturating_sub(FEATURE_MEMORY);
+        memory.drain(..excess);
+        let flat: Vec<f32> = memory.iter().flatten().copied().collect();
+        let feats = Tensor::from_slice(&flat).reshape([memory.len() as i64, cfg.selector.input_dim as i64]);
+        let tmp = out.join("features.safetensors.tmp");
+        Tensor::write_safetensors(&[("features", feats)], &tmp)?;
+        std::fs::rename(&tmp, out.join(FEATURES))?;
         let tmp = out.join("selector.json.tmp");
         std::fs::write(&tmp, serde_json::to_string_pretty(&state)?)?;
         std::fs::rename(&tmp, out.join(STATE))?;
@@ -388,16 +405,24 @@ pub fn load(dir: &Path) -> Result<(nn::VarStore, SelectorNet, SelectorCheckpoint
     // No features file (a run killed before its first iteration) means no
     // features; an unreadable one is an error.
     let path = dir.join(FEATURES);
-    let mut features = Vec::new();
-    if path.exists() {
-        let tensors = Tensor::read_safetensors(&path).with_context(|| format!("reading {}", path.display()))?;
-        let (_, t) = tensors
-            .into_iter()
-            .find(|(n, _)| n == "features")
-            .with_context(|| format!("{} has no `features` tensor", path.display()))?;
-        let flat = Vec::<f32>::try_from(t.flatten(0, -1))
-            .with_context(|| format!("{}: features are not f32", path.display()))?;
-        features = flat.chunks_exact(d).map(<[f32]>::to_vec).collect();
-    }
+    let features = if path.exists() { read_features(&path, d)? } else { Vec::new() };
     Ok((vs, net, state, features))
+}
+
+/// Reads a checkpoint's recorded features: an `[N, d]` f32 tensor.
+fn read_features(path: &Path, d: usize) -> Result<Vec<Vec<f32>>> {
+    let tensors = Tensor::read_safetensors(path).with_context(|| format!("reading {}", path.display()))?;
+    let (_, t) = tensors
+        .into_iter()
+        .find(|(n, _)| n == "features")
+        .with_context(|| format!("{} has no `features` tensor", path.display()))?;
+    ensure!(
+        t.dim() == 2 && t.size()[1] == d as i64,
+        "{}: features have shape {:?}, expected [N, {d}]",
+        path.display(),
+        t.size()
+    );
+    let flat =
+        Vec::<f32>::try_from(t.flatten(0, -1)).with_context(|| format!("{}: features are not f32", path.display()))?;
+    Ok(flat.chunks_exact(d).map(<[f32]>::to_vec).collect())
 }
