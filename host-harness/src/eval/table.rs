@@ -41,10 +41,20 @@ fn task_rows(path: &Path, out: &mut String) -> Result<()> {
             num(held, 1),
             num(p["mean_act_queries"].as_f64(), 1),
             num(p["mean_steps_to_success"].as_f64(), 0),
-            mcnemar.map_or("-".to_string(), |v| format!("{v:.3}")),
+            mcnemar.map_or("-".to_string(), p_value),
         )?;
     }
     Ok(())
+}
+
+/// A p-value with three decimals, or in scientific notation below 0.001
+/// (where three decimals would print a misleading 0.000).
+fn p_value(p: f64) -> String {
+    if p < 1e-3 {
+        format!("{p:.1e}")
+    } else {
+        format!("{p:.3}")
+    }
 }
 
 /// The Markdown table of the given eval files, in their order.
@@ -62,4 +72,14 @@ pub fn markdown(eval_files: &[PathBuf]) -> Result<String> {
         task_rows(path, &mut out)?;
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn small_p_values_keep_their_size() {
+        assert_eq!(super::p_value(0.0123), "0.012");
+        assert_eq!(super::p_value(3.3888e-6), "3.4e-6");
+        assert_eq!(super::p_value(0.25), "0.250");
+    }
 }
