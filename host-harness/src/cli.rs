@@ -79,6 +79,13 @@ pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {
     std::fs::write(path, text + "\n").with_context(|| format!("cannot write {}", path.display()))
 }
 
+/// The 1-minute load average (Linux `/proc/loadavg`), kept in benchmark
+/// reports: other work on the machine slows every number in them.
+fn load_average_1min() -> Option<f64> {
+    let text = std::fs::read_to_string("/proc/loadavg").ok()?;
+    text.split_whitespace().next()?.parse().ok()
+}
+
 /// Runs `scripted-eval`.
 pub fn scripted_eval(args: &ScriptedEvalArgs) -> Result<()> {
     let options = DemoOptions {
@@ -389,6 +396,8 @@ struct EnvBench {
     note: &'static str,
     substeps_per_control_step: usize,
     cpus: usize,
+    /// Load average when the run started (`null` off Linux).
+    load_average_1min_at_start: Option<f64>,
     tasks: Vec<TaskBench>,
 }
 
@@ -416,6 +425,7 @@ fn measure(task: Task, demo: &BenchEpisode, render: Option<RenderSettings>, step
 
 /// Runs `bench env`.
 pub fn bench_env(args: &BenchEnvArgs) -> Result<()> {
+    let load_at_start = load_average_1min();
     let mut tasks = Vec::new();
     let mut episodes = serde_json::Map::new();
     for task in Task::ALL {
@@ -451,6 +461,7 @@ pub fn bench_env(args: &BenchEnvArgs) -> Result<()> {
         note: "Rust side; the reference rates are issue 7's gym-aloha measurements, not this run's (`cargo xtask bench-peers` measures gym-aloha beside this run: results/bench/peers.json). Renders use the plain settings (no shadows, no MSAA) unless named.",
         substeps_per_control_step: host_harness::sim::task::PHYSICS_SUBSTEPS,
         cpus: std::thread::available_parallelism().map_or(1, |n| n.get()),
+        load_average_1min_at_start: load_at_start,
         tasks,
     };
     write_json(&args.out, &report)?;
@@ -591,6 +602,7 @@ pub fn bench_act(args: &BenchActArgs) -> Result<()> {
     use host_harness::act::{train, ActPolicy, Normalization, Preset};
     use tch::{Device, Kind, Tensor};
     ensure!(args.reps > 0, "--reps must be positive");
+    let load_at_start = load_average_1min();
     tch::set_num_threads(args.threads);
     let mut rows = Vec::new();
     for name in &args.presets {
@@ -659,11 +671,19 @@ pub fn bench_act(args: &BenchActArgs) -> Result<()> {
     struct Report {
         threads: i32,
         cpus: usize,
+        /// Load average when the run started (`null` off Linux).
+        load_average_1min_at_start: Option<f64>,
         reps: usize,
         presets: Vec<ActBench>,
     }
     let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
-    write_json(&args.out, &Report { threads: args.threads, cpus, reps: args.reps, presets: rows })?;
+    write_json(&args.out, &Report {
+            threads: args.threads,
+            cpus,
+            load_average_1min_at_start: load_at_start,
+            reps: args.reps,
+            presets: rows,
+        })?;
     println!("wrote {}", args.out.display());
     Ok(())
 }
