@@ -180,9 +180,11 @@ pub struct RecordArgs {
     /// First seed; seeds are tried in order until enough episodes succeed.
     #[arg(long, default_value_t = 0)]
     pub seed_start: u64,
-    /// Give up after this many attempts per requested episode.
-    #[arg(long, default_value_t = 3)]
-    pub max_attempts_per_episode: usize,
+    /// Give up after this many attempts per requested episode (default: 40
+    /// for sim_insertion_human, whose demonstrations hold success in about 5 %
+    /// of attempts; 3 for the others).
+    #[arg(long)]
+    pub max_attempts_per_episode: Option<usize>,
     /// Torquescale of the end-effector scene's welds.
     #[arg(long, default_value_t = DEFAULT_WELD_TORQUESCALE)]
     pub torquescale: f64,
@@ -205,6 +207,17 @@ pub fn parse_task(s: &str) -> Result<Task> {
     Ok(s.parse::<TaskId>()?.task)
 }
 
+/// Attempts per requested episode before `record` gives up: about twice the
+/// attempts a held success needs (1 / `held_success_rate` of
+/// `results/<task>/scripted.json`; 19 per demonstration were measured on
+/// sim_insertion_human).
+fn default_attempts_per_episode(task: TaskId) -> usize {
+    match (task.task, task.source) {
+        (Task::Insertion, DemoSource::HumanProxy) => 40,
+        _ => 3,
+    }
+}
+
 /// Runs `record`: keeps episodes whose replay reached reward 4 and held it
 /// for 10 steps.
 pub fn record(args: &RecordArgs) -> Result<()> {
@@ -224,13 +237,16 @@ pub fn record(args: &RecordArgs) -> Result<()> {
         DemoSource::HumanProxy => serde_json::to_string(&physics.human)?,
     };
     let bar = progress(args.episodes as u64, &format!("{} -> {}", args.task, args.out.display()));
-    let max_attempts = args.episodes * args.max_attempts_per_episode.max(1);
+    let per_episode = args.max_attempts_per_episode.unwrap_or(default_attempts_per_episode(args.task));
+    let max_attempts = args.episodes * per_episode.max(1);
     let (mut kept, mut tried) = (0usize, 0usize);
     let mut seed = args.seed_start;
     while kept < args.episodes {
         ensure!(
             tried < max_attempts,
-            "only {kept} of {} episodes succeeded in {tried} attempts (seeds {}..{seed})",
+            "only {kept} of {} episodes succeeded in {tried} attempts (seeds {}..{seed}); the {kept} written are \
+             kept. Record the rest into another folder with --seed-start {seed}, or raise \
+             --max-attempts-per-episode (now {per_episode})",
             args.episodes,
             args.seed_start
         );
@@ -677,13 +693,16 @@ pub fn bench_act(args: &BenchActArgs) -> Result<()> {
         presets: Vec<ActBench>,
     }
     let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
-    write_json(&args.out, &Report {
+    write_json(
+        &args.out,
+        &Report {
             threads: args.threads,
             cpus,
             load_average_1min_at_start: load_at_start,
             reps: args.reps,
             presets: rows,
-        })?;
+        },
+    )?;
     println!("wrote {}", args.out.display());
     Ok(())
 }
@@ -730,4 +749,27 @@ pub fn ship_act(args: &ShipActArgs) -> Result<()> {
         info.val_loss
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `record`'s default budget covers the measured demonstration rates:
+    /// at least the expected attempts per held success, for every task.
+    #[test]
+    fn default_attempt_budget_covers_measured_held_rates() {
+        for task in Task::ALL {
+            for source in [DemoSource::Scripted, DemoSource::HumanProxy] {
+                let id = TaskId { task, source };
+                let path = Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("../results/{id}/scripted.json"));
+                let text = std::fs::read_to_string(&path).unwrap();
+                let json: serde_json::Value = serde_json::from_str(&text).unwrap();
+                let held = json["held_success_rate"].as_f64().unwrap();
+                let needed = 1.0 / held;
+                let budget = default_attempts_per_episode(id) as f64;
+                assert!(budget >= needed, "{id}: budget {budget} < {needed:.1} attempts per held success");
+            }
+        }
+    }
 }
