@@ -585,8 +585,9 @@ pub struct BenchActArgs {
     /// Presets to measure (names or TOML paths).
     #[arg(long, value_delimiter = ',', default_value = "smoke,cpu,paper")]
     pub presets: Vec<String>,
-    /// Timed repetitions per measurement (after one warm-up).
-    #[arg(long, default_value_t = 5)]
+    /// Timed repetitions per measurement (after one warm-up). At 5, the
+    /// cpu preset's batch-1 latency varied by a third between runs.
+    #[arg(long, default_value_t = 20)]
     pub reps: usize,
     /// libtorch intra-op threads.
     #[arg(long, default_value_t = 2)]
