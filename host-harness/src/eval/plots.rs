@@ -109,7 +109,7 @@ fn success_bars(tasks: &[TaskResults], path: &Path) -> Result<PathBuf> {
         all
     };
     let n = names.len().max(1);
-    let width = (260.0 * (tasks.len() as f64 + LEGEND_BAND)).max(640.0) as u32;
+    let width = (260 * (tasks.len() + LEGEND_BAND)).max(640) as u32;
     let root = BitMapBackend::new(path, (width, 480)).into_drawing_area();
     root.fill(&WHITE).map_err(draw_err)?;
     let mut chart = ChartBuilder::on(&root)
@@ -118,13 +118,13 @@ fn success_bars(tasks: &[TaskResults], path: &Path) -> Result<PathBuf> {
         .x_label_area_size(40)
         .y_label_area_size(50)
         // The empty band right of the last task holds the legend, off the bars.
-        .build_cartesian_2d(0f64..tasks.len() as f64 + LEGEND_BAND, 0f64..100f64)
+        .build_cartesian_2d(0f64..(tasks.len() + LEGEND_BAND) as f64, 0f64..100f64)
         .map_err(draw_err)?;
     chart
         .configure_mesh()
         .disable_x_mesh()
         .y_desc("success %")
-        .x_labels((tasks.len() + LEGEND_BAND as usize) * 2 + 1)
+        .x_labels((tasks.len() + LEGEND_BAND) * 2 + 1)
         .x_label_formatter(&|x| {
             let i = x.floor() as usize;
             let centred = (x - x.floor() - 0.5).abs() < 1e-9;
@@ -168,8 +168,9 @@ fn success_bars(tasks: &[TaskResults], path: &Path) -> Result<PathBuf> {
     Ok(path.to_path_buf())
 }
 
-/// Width, in tasks, of the success chart's band for the legend.
-const LEGEND_BAND: f64 = 1.0;
+/// Width, in tasks, of the success chart's band for the legend (whole, so
+/// the ticks stay at the task centres).
+const LEGEND_BAND: usize = 1;
 
 /// An episode's k' per decision and stage reward per decision; an error
 /// when the record lacks them (not written by `host-harness eval`).
