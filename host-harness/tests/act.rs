@@ -581,3 +581,28 @@ fn coordinate_channels_widen_the_first_convolution_and_init_keeps_the_function()
     let err = format!("{:#}", train::copy_weights(plain.var_store(), widened.var_store()).unwrap_err());
     assert!(err.contains("backbone.stage0.down.weight"), "{err}");
 }
+
+#[test]
+fn in_place_adamw_equals_the_written_out_formula_bit_for_bit() {
+    use host_harness::act::train::{adamw_update, BETA1, BETA2, EPS};
+    tch::manual_seed(3);
+    let opts = (tch::Kind::Float, tch::Device::Cpu);
+    // Large enough for libtorch to split the kernels across threads.
+    let shape = [257, 333];
+    let mut p = tch::Tensor::randn(shape, opts);
+    let (mut m, mut v) = (p.zeros_like(), p.zeros_like());
+    let (mut p_ref, mut m_ref, mut v_ref) = (p.copy(), m.copy(), v.copy());
+    let (lr, wd) = (1e-3, 1e-4);
+    for t in 1..=3 {
+        let g = tch::Tensor::randn(shape, opts);
+        let (c1, c2) = (1.0 - BETA1.powi(t), 1.0 - BETA2.powi(t));
+        adamw_update(&mut p, &mut m, &mut v, &g, lr, wd, c1, c2);
+        m_ref = &m_ref * BETA1 + &g * (1.0 - BETA1);
+        v_ref = &v_ref * BETA2 + g.square() * (1.0 - BETA2);
+        let update = (&m_ref / c1) / ((&v_ref / c2).sqrt() + EPS);
+        p_ref = &p_ref * (1.0 - lr * wd) - update * lr;
+    }
+    assert!(m.equal(&m_ref) && v.equal(&v_ref), "the moments differ from the formula");
+    assert!(p.equal(&p_ref), "the parameters differ from the formula");
+    assert!(f64::try_from((&p - tch::Tensor::zeros(shape, opts)).abs().sum(tch::Kind::Double)).unwrap() > 0.0);
+}

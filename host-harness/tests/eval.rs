@@ -122,3 +122,63 @@ fn table_has_a_row_per_task_and_policy_and_keeps_the_text_around_its_markers() {
     assert!(text.ends_with("<!-- /table -->\nafter\n") && !text.contains("old rows"), "{text}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn resumed_and_sharded_runs_fill_in_the_missing_seeds_only() {
+    use host_harness::act::policy::CheckpointConfig;
+    use host_harness::eval::cli::{eval, EvalArgs, SelectorSite};
+    let (policy, _) = setup();
+    let dir = std::env::temp_dir().join(format!("eval-resume-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let act = dir.join("act");
+    policy.save(&act, &CheckpointConfig::new(policy.config().clone(), Normalization::identity())).unwrap();
+    let out = dir.join("eval.json");
+    let args = |episodes: usize, resume: bool, shard: Option<&str>| {
+        let mut argv = vec![
+            "eval".to_string(),
+            "--task=sim_transfer_cube_scripted".into(),
+            format!("--act={}", act.display()),
+            "--policies=fixed_k100".into(),
+            format!("--episodes={episodes}"),
+            "--seed-start=40".into(),
+            format!("--out={}", out.display()),
+        ];
+        if resume {
+            argv.push("--resume".into());
+        }
+        if let Some(s) = shard {
+            argv.push(format!("--shard={s}"));
+        }
+        #[derive(clap::Parser)]
+        struct Cli {
+            #[command(flatten)]
+            eval: EvalArgs,
+        }
+        let cli: Cli = clap::Parser::try_parse_from(argv).unwrap();
+        assert_eq!(cli.eval.executor, SelectorSite::Host);
+        cli.eval
+    };
+    let seeds = |doc: &serde_json::Value| -> Vec<u64> {
+        doc["policies"]["fixed_k100"]["per_episode"].as_array().unwrap().iter().map(|e| e["seed"].as_u64().unwrap()).collect()
+    };
+    let read = || -> serde_json::Value { serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap() };
+
+    assert!(eval(&args(3, false, Some("0/2"))).is_err(), "--shard without --resume must be refused");
+    eval(&args(3, true, Some("1/2"))).unwrap();
+    assert_eq!(seeds(&read()), vec![41]);
+    eval(&args(3, true, Some("0/2"))).unwrap();
+    let sharded = read();
+    assert_eq!(seeds(&sharded), vec![40, 41, 42], "the shards' episodes are merged by seed");
+    eval(&args(4, true, None)).unwrap();
+    let extended = read();
+    assert_eq!(seeds(&extended), vec![40, 41, 42, 43]);
+    let first3 = |doc: &serde_json::Value| doc["policies"]["fixed_k100"]["per_episode"].as_array().unwrap()[..3].to_vec();
+    assert_eq!(first3(&extended), first3(&sharded), "resuming must keep the recorded episodes");
+    // A fresh run replaces the policy's episodes, and equals the pieced-together one.
+    eval(&args(4, false, None)).unwrap();
+    let fresh = read();
+    assert_eq!(fresh["policies"]["fixed_k100"], extended["policies"]["fixed_k100"]);
+    eval(&args(2, false, None)).unwrap();
+    assert_eq!(seeds(&read()), vec![40, 41], "without --resume the new episodes replace the old");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -288,12 +288,43 @@ pub struct AdamW {
     pub weight_decay: f64,
 }
 
+/// One AdamW update of `p` with gradient `g`, in place (as PyTorch's
+/// single-tensor AdamW): `lr` the learning rate, `wd` the decoupled weight
+/// decay, `c1` and `c2` the bias corrections `1 - beta^t`. Each line below
+/// is the same kernel, in the same order, as the out-of-place formula
+///
+/// ```text
+/// m = beta1 m + (1 - beta1) g
+/// v = beta2 v + (1 - beta2) g^2
+/// p = p (1 - lr wd) - lr (m / c1) / (sqrt(v / c2) + eps)
+/// ```
+///
+/// so the result is the same bit for bit. In place, a variable's update
+/// makes 4 temporaries instead of 15 (each a fresh, zero-filled block).
+#[allow(clippy::too_many_arguments)]
+pub fn adamw_update(p: &mut Tensor, m: &mut Tensor, v: &mut Tensor, g: &Tensor, lr: f64, wd: f64, c1: f64, c2: f64) {
+    *m *= BETA1;
+    *m += g * (1.0 - BETA1);
+    let mut g2 = g.square();
+    g2 *= 1.0 - BETA2;
+    *v *= BETA2;
+    *v += g2;
+    let mut denom = &*v / c2;
+    let _ = denom.sqrt_();
+    denom += EPS;
+    let mut update = &*m / c1;
+    update /= denom;
+    update *= lr;
+    *p *= 1.0 - lr * wd;
+    *p -= update;
+}
+
 /// AdamW's first-moment decay.
-const BETA1: f64 = 0.9;
+pub const BETA1: f64 = 0.9;
 /// AdamW's second-moment decay.
-const BETA2: f64 = 0.999;
+pub const BETA2: f64 = 0.999;
 /// AdamW's denominator epsilon.
-const EPS: f64 = 1e-8;
+pub const EPS: f64 = 1e-8;
 
 impl AdamW {
     /// An optimiser over the trainable variables of `policy`.
@@ -332,11 +363,7 @@ impl AdamW {
                     continue;
                 }
                 let lr = if name.starts_with(BACKBONE_PREFIX) { self.lr_backbone } else { self.lr };
-                self.m[i] = &self.m[i] * BETA1 + &g * (1.0 - BETA1);
-                self.v[i] = &self.v[i] * BETA2 + g.square() * (1.0 - BETA2);
-                let update = (&self.m[i] / c1) / ((&self.v[i] / c2).sqrt() + EPS);
-                let new = &*p * (1.0 - lr * self.weight_decay) - update * lr;
-                p.copy_(&new);
+                adamw_update(p, &mut self.m[i], &mut self.v[i], &g, lr, self.weight_decay, c1, c2);
             }
         });
     }

@@ -3,13 +3,13 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{bail, Context, Result};
+use anyhow::{bail, ensure, Context, Result};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use selector_core::encode::AlignedImage;
 
 use super::executor::{run_episode, EpisodeRecord, Executor};
-use super::report::merge_into;
+use super::report::{merge_into, recorded_episodes, union_by_seed};
 use crate::act::policy::ActPolicy;
 use crate::hil::{Mcu, McuOptions};
 use crate::sim::env::{AlohaEnv, EarlyTermination, EnvConfig, RenderSettings};
@@ -46,7 +46,41 @@ pub struct EvalArgs {
     /// results are named `adaptive_mcu`, and `adaptive_mcu_q8` for q8).
     #[arg(long, value_enum, default_value_t = SelectorSite::Host)]
     pub executor: SelectorSite,
+    /// Keep the episodes a policy already has in the output file and run
+    /// only its missing seeds of `seed_start..seed_start + episodes` (to
+    /// continue a killed run, or to extend 50 episodes to 200). Without it,
+    /// a policy's new episodes replace its old ones.
+    #[arg(long)]
+    pub resume: bool,
+    /// `I/N`: run only the episodes i with i % N == I, so that N processes
+    /// share one evaluation (needs `--resume`; they merge into one file).
+    #[arg(long, value_parser = parse_shard)]
+    pub shard: Option<Shard>,
 }
+
+/// One of N processes sharing an evaluation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Shard {
+    /// This process's index, below `count`.
+    pub index: usize,
+    /// Number of processes.
+    pub count: usize,
+}
+
+/// Parses `I/N` with I < N.
+fn parse_shard(text: &str) -> Result<Shard, String> {
+    let (i, n) = text.split_once('/').ok_or_else(|| format!("expected I/N, got {text:?}"))?;
+    let index: usize = i.trim().parse().map_err(|_| format!("bad shard index {i:?}"))?;
+    let count: usize = n.trim().parse().map_err(|_| format!("bad shard count {n:?}"))?;
+    if index >= count {
+        return Err(format!("shard {index}/{count}: the index must be below the count"));
+    }
+    Ok(Shard { index, count })
+}
+
+/// Episodes written to the eval file at least this often, so that a killed
+/// run loses at most this many.
+const MERGE_EVERY: usize = 10;
 
 /// Where an adaptive policy's selector runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -113,54 +147,78 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
     let mut env = AlohaEnv::new(args.task.task, env_config)?;
     let task = args.task.to_string();
     let out = args.out.clone().unwrap_or_else(|| PathBuf::from("results").join(&task).join("eval.json"));
+    ensure!(args.shard.is_none() || args.resume, "--shard needs --resume: the shards merge into one file");
     for spec in args.policies.split(',').map(str::trim).filter(|s| !s.is_empty()) {
         let (name, mut executor) = parse_policy(spec, args.ensemble_m, args.executor)?;
-        let bar = ProgressBar::new(args.episodes as u64);
+        let wanted: Vec<u64> = (0..args.episodes)
+            .filter(|i| args.shard.is_none_or(|s| i % s.count == s.index))
+            .map(|i| args.seed_start + i as u64)
+            .collect();
+        let done: std::collections::BTreeSet<u64> = if args.resume {
+            recorded_episodes(&out, &name)?.iter().map(|e| e.seed).collect()
+        } else {
+            Default::default()
+        };
+        let seeds: Vec<u64> = wanted.into_iter().filter(|s| !done.contains(s)).collect();
+        if args.resume {
+            println!("{name}: {} episodes recorded, {} to run", done.len(), seeds.len());
+        }
+        let bar = ProgressBar::new(seeds.len() as u64);
         bar.set_style(
             ProgressStyle::with_template("{prefix:>18} [{bar:30}] {pos}/{len} {msg} ({eta})")
                 .unwrap_or_else(|_| ProgressStyle::default_bar()),
         );
         bar.set_prefix(name.clone());
-        let mut episodes: Vec<EpisodeRecord> = Vec::with_capacity(args.episodes);
-        for i in 0..args.episodes {
-            let record = run_episode(&policy, &mut env, args.seed_start + i as u64, &mut executor)?;
+        let mut episodes: Vec<EpisodeRecord> = Vec::with_capacity(seeds.len());
+        let mut doc = None;
+        for (i, &seed) in seeds.iter().enumerate() {
+            let record = run_episode(&policy, &mut env, seed, &mut executor)?;
             episodes.push(record);
             let s = episodes.iter().filter(|e| e.success).count();
             bar.set_message(format!("success {s}/{}", episodes.len()));
             bar.inc(1);
             // No terminal (a background run): a log line every 25 episodes.
             if bar.is_hidden() && (i + 1) % 25 == 0 {
-                eprintln!("eval {name}: {}/{} episodes, success {s}", i + 1, args.episodes);
+                eprintln!("eval {name}: {}/{} episodes, success {s}", i + 1, seeds.len());
+            }
+            // Merge as we go: a killed run keeps what it finished, and
+            // `--resume` picks up from there.
+            if (i + 1) % MERGE_EVERY == 0 || i + 1 == seeds.len() {
+                doc = Some(merge_policy(&out, &task, args.seed_start, &name, &episodes, args.resume)?);
             }
         }
         bar.finish();
-        // Merge each policy as soon as it is done: a killed run keeps the
-        // finished policies. The lock lets two eval processes share a file.
-        let results = [(name, episodes)];
-        let doc = merge_locked(&out, &task, args.seed_start, &results)?;
-        for (name, _) in &results {
-            let p = &doc["policies"][name];
-            println!(
-                "{name:>18}: {}/{} success ({:.1}%, Wilson 95% [{:.1}, {:.1}]), {:.1} ACT queries/episode",
-                p["successes"],
-                p["episodes"],
-                100.0 * p["success_rate"].as_f64().unwrap_or(0.0),
-                100.0 * p["wilson95"][0].as_f64().unwrap_or(0.0),
-                100.0 * p["wilson95"][1].as_f64().unwrap_or(0.0),
-                p["mean_act_queries"].as_f64().unwrap_or(0.0)
-            );
-        }
+        let doc = match doc {
+            Some(doc) => doc,
+            None => merge_policy(&out, &task, args.seed_start, &name, &episodes, args.resume)?,
+        };
+        let p = &doc["policies"][&name];
+        println!(
+            "{name:>18}: {}/{} success ({:.1}%, Wilson 95% [{:.1}, {:.1}]), {:.1} ACT queries/episode",
+            p["successes"],
+            p["episodes"],
+            100.0 * p["success_rate"].as_f64().unwrap_or(0.0),
+            100.0 * p["wilson95"][0].as_f64().unwrap_or(0.0),
+            100.0 * p["wilson95"][1].as_f64().unwrap_or(0.0),
+            p["mean_act_queries"].as_f64().unwrap_or(0.0)
+        );
     }
     println!("wrote {}", out.display());
     Ok(())
 }
 
-/// [`merge_into`] under an exclusive lock on `<out>.lock`.
-fn merge_locked(
-    out: &std::path::Path,
+/// Writes policy `name`'s `episodes` into the eval file at `out` under an
+/// exclusive lock on `<out>.lock` (so that several eval processes can share
+/// the file). With `keep_recorded`, the episodes already in the file for
+/// other seeds stay (read under the lock, so other shards' are kept too);
+/// else `episodes` replace them.
+fn merge_policy(
+    out: &Path,
     task: &str,
     seed_start: u64,
-    results: &[(String, Vec<EpisodeRecord>)],
+    name: &str,
+    episodes: &[EpisodeRecord],
+    keep_recorded: bool,
 ) -> Result<serde_json::Value> {
     if let Some(dir) = out.parent() {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
@@ -168,7 +226,8 @@ fn merge_locked(
     let lock_path = out.with_extension("json.lock");
     let lock = std::fs::File::create(&lock_path).with_context(|| format!("cannot create {}", lock_path.display()))?;
     lock.lock().with_context(|| format!("cannot lock {}", lock_path.display()))?;
-    let doc = merge_into(out, task, seed_start, results);
+    let all = if keep_recorded { union_by_seed(recorded_episodes(out, name)?, episodes) } else { episodes.to_vec() };
+    let doc = merge_into(out, task, seed_start, &[(name.to_string(), all)]);
     drop(lock);
     doc
 }

@@ -58,6 +58,32 @@ pub fn summarize(episodes: &[EpisodeRecord]) -> Value {
     })
 }
 
+/// The episodes recorded for policy `name` in the eval file at `path`; none
+/// when the file or the policy is absent.
+///
+/// # Errors
+/// Fails when the file exists but cannot be read or parsed.
+pub fn recorded_episodes(path: &Path, name: &str) -> Result<Vec<EpisodeRecord>> {
+    if !path.exists() {
+        return Ok(Vec::new());
+    }
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let doc: Value =
+        serde_json::from_str(&text).with_context(|| format!("{} is not valid JSON; move it aside", path.display()))?;
+    match doc["policies"].get(name).and_then(|p| p.get("per_episode")) {
+        None => Ok(Vec::new()),
+        Some(eps) => serde_json::from_value(eps.clone())
+            .with_context(|| format!("{}: the episodes of {name} do not parse", path.display())),
+    }
+}
+
+/// `old` and `new` by seed, sorted; where both hold a seed, `new`'s episode wins.
+pub fn union_by_seed(old: Vec<EpisodeRecord>, new: &[EpisodeRecord]) -> Vec<EpisodeRecord> {
+    let mut by_seed: BTreeMap<u64, EpisodeRecord> = old.into_iter().map(|e| (e.seed, e)).collect();
+    by_seed.extend(new.iter().map(|e| (e.seed, e.clone())));
+    by_seed.into_values().collect()
+}
+
 /// Merges `policies` into the eval file at `path` (creating it), keeping
 /// other policies, and recomputes the McNemar tests of every adaptive policy
 /// against `fixed_k100` on the seeds both ran.
