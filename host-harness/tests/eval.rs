@@ -159,7 +159,12 @@ fn resumed_and_sharded_runs_fill_in_the_missing_seeds_only() {
         cli.eval
     };
     let seeds = |doc: &serde_json::Value| -> Vec<u64> {
-        doc["policies"]["fixed_k100"]["per_episode"].as_array().unwrap().iter().map(|e| e["seed"].as_u64().unwrap()).collect()
+        doc["policies"]["fixed_k100"]["per_episode"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|e| e["seed"].as_u64().unwrap())
+            .collect()
     };
     let read = || -> serde_json::Value { serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap() };
 
@@ -172,7 +177,8 @@ fn resumed_and_sharded_runs_fill_in_the_missing_seeds_only() {
     eval(&args(4, true, None)).unwrap();
     let extended = read();
     assert_eq!(seeds(&extended), vec![40, 41, 42, 43]);
-    let first3 = |doc: &serde_json::Value| doc["policies"]["fixed_k100"]["per_episode"].as_array().unwrap()[..3].to_vec();
+    let first3 =
+        |doc: &serde_json::Value| doc["policies"]["fixed_k100"]["per_episode"].as_array().unwrap()[..3].to_vec();
     assert_eq!(first3(&extended), first3(&sharded), "resuming must keep the recorded episodes");
     // A fresh run replaces the policy's episodes, and equals the pieced-together one.
     eval(&args(4, false, None)).unwrap();

@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use anyhow::{bail, Result};
+use anyhow::{bail, ensure, Result};
 use clap::{Args, ValueEnum};
 
 use super::export::{export_f32, export_q8};
@@ -42,12 +42,32 @@ pub struct TrainSelectorArgs {
     /// Reward: the paper's, or the semi-Markov task reward.
     #[arg(long, value_enum, default_value_t = RewardKind::Paper)]
     pub reward: RewardKind,
+    /// Candidate chunk lengths k', ascending and comma-separated (default:
+    /// the paper's 1,30,50,70,90,100).
+    #[arg(long, value_delimiter = ',')]
+    pub candidates: Option<Vec<u16>>,
     /// Training seed.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// Continue the run in --out.
     #[arg(long)]
     pub resume: bool,
+}
+
+/// Checks a candidate set: 1 to [`selector_core::MAX_CANDIDATES`] values,
+/// strictly ascending, each in `1..=chunk_len`.
+///
+/// # Errors
+/// Says which rule the set breaks.
+pub fn check_candidates(candidates: &[u16], chunk_len: u16) -> Result<()> {
+    let max = selector_core::MAX_CANDIDATES;
+    ensure!((1..=max).contains(&candidates.len()), "--candidates needs 1 to {max} values, got {}", candidates.len());
+    ensure!(candidates.windows(2).all(|w| w[0] < w[1]), "--candidates must be strictly ascending: {candidates:?}");
+    ensure!(
+        candidates.iter().all(|&k| (1..=chunk_len).contains(&k)),
+        "--candidates must lie in 1..={chunk_len} (ACT's chunk length): {candidates:?}"
+    );
+    Ok(())
 }
 
 /// Runs `train-selector`.
@@ -67,6 +87,10 @@ pub fn train_selector(args: &TrainSelectorArgs) -> Result<()> {
     cfg.warmup_episodes = preset.warmup_episodes;
     cfg.reward = args.reward;
     cfg.seed = args.seed;
+    if let Some(candidates) = &args.candidates {
+        check_candidates(candidates, cfg.selector.chunk_len)?;
+        cfg.selector.candidates = candidates.clone();
+    }
     drop(act);
     let state = train(args.task, &args.act, &args.out, cfg, args.resume, true)?;
     if let Some(last) = state.log.last() {
@@ -145,4 +169,26 @@ pub fn export(args: &ExportArgs) -> Result<()> {
     image.write(&args.out)?;
     println!("export: wrote {} ({} bytes)", args.out.display(), image.as_bytes().len());
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::check_candidates;
+
+    #[test]
+    fn candidate_sets_must_be_ascending_and_within_the_chunk() {
+        assert!(check_candidates(&[30, 50, 70, 90, 100], 100).is_ok());
+        assert!(check_candidates(&[1], 100).is_ok());
+        for (bad, why) in [
+            (&[][..], "values"),
+            (&[50, 30][..], "ascending"),
+            (&[30, 30][..], "ascending"),
+            (&[0, 30][..], "1..=100"),
+            (&[30, 101][..], "1..=100"),
+        ] {
+            let err = check_candidates(bad, 100).unwrap_err().to_string();
+            assert!(err.contains(why), "{bad:?}: {err}");
+        }
+        assert!(check_candidates(&(1..=17).collect::<Vec<u16>>(), 100).is_err(), "more than MAX_CANDIDATES");
+    }
 }
