@@ -47,6 +47,10 @@ fn main() -> Result<()> {
         }
     });
     let ms = |t: f64| t * 1e3 / reps as f64;
-    println!("AdamW step: out of place {:.2} ms, in place {:.2} ms ({reps} repetitions)", ms(out_of_place), ms(in_place));
+    println!(
+        "AdamW step: out of place {:.2} ms, in place {:.2} ms ({reps} repetitions)",
+        ms(out_of_place),
+        ms(in_place)
+    );
     Ok(())
 }

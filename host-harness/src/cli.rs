@@ -614,6 +614,10 @@ struct ActBench {
     weight_decay: f64,
 }
 
+/// Timed training steps at d_model >= 512 (about 6 s each here); the
+/// PyTorch peer (`xtask/peers/act_bench.py`) uses the same count.
+const PAPER_TRAIN_REPS: usize = 5;
+
 /// Runs `bench act`.
 pub fn bench_act(args: &BenchActArgs) -> Result<()> {
     use host_harness::act::{train, ActPolicy, Normalization, Preset};
@@ -658,7 +662,7 @@ pub fn bench_act(args: &BenchActArgs) -> Result<()> {
             samples: Vec::new(),
         };
         let mut opt = train::AdamW::new(&policy, preset.train.lr, preset.train.lr_backbone, preset.train.weight_decay);
-        let reps = if m.d_model >= 512 { args.reps.min(2) } else { args.reps };
+        let reps = if m.d_model >= 512 { args.reps.min(PAPER_TRAIN_REPS) } else { args.reps };
         let step = time_ms(reps, &mut || {
             let terms = train::batch_loss(&policy, &batch, true)?;
             opt.backward_step(&terms.total);

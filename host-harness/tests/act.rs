@@ -606,3 +606,52 @@ fn in_place_adamw_equals_the_written_out_formula_bit_for_bit() {
     assert!(p.equal(&p_ref), "the parameters differ from the formula");
     assert!(f64::try_from((&p - tch::Tensor::zeros(shape, opts)).abs().sum(tch::Kind::Double)).unwrap() > 0.0);
 }
+
+#[test]
+fn training_steps_equal_the_accumulated_grad_path_bit_for_bit() {
+    use host_harness::act::train::{adamw_update, batch_loss, AdamW, Batch, BETA1, BETA2};
+    let preset = Preset::load("smoke").unwrap();
+    let m = &preset.model;
+    let make = || ActPolicy::new(m, Normalization::identity(), Device::Cpu).unwrap();
+    let (fast, mut reference) = (make(), make());
+    // Start from the same weights (tests share torch's global generator).
+    reference.var_store_mut().copy(fast.var_store()).unwrap();
+    let (b, k) = (4, m.chunk_size);
+    let batch = Batch {
+        qpos: Tensor::randn([b, 14], (Kind::Float, Device::Cpu)),
+        images: Tensor::randint(256, [b, m.image_height, m.image_width, 3], (Kind::Uint8, Device::Cpu)),
+        actions: Tensor::randn([b, k, 14], (Kind::Float, Device::Cpu)),
+        is_pad: Tensor::zeros([b, k], (Kind::Bool, Device::Cpu)),
+        noise: Tensor::randn([b, m.latent_dim], (Kind::Float, Device::Cpu)),
+        samples: Vec::new(),
+    };
+    let (lr, wd) = (1e-3, 1e-4);
+    // The trainer's path: gradients returned by the autograd engine.
+    let mut opt = AdamW::new(&fast, lr, lr, wd);
+    // The textbook path: zero each .grad, backward() sums into it, update.
+    let mut vars: Vec<(String, Tensor)> =
+        reference.var_store().variables().into_iter().filter(|(_, t)| t.requires_grad()).collect();
+    vars.sort_by(|a, b| a.0.cmp(&b.0));
+    let mut moments: Vec<(Tensor, Tensor)> = vars.iter().map(|(_, p)| (p.zeros_like(), p.zeros_like())).collect();
+    for t in 1..=3 {
+        opt.backward_step(&batch_loss(&fast, &batch, false).unwrap().total);
+        for (_, p) in &mut vars {
+            p.zero_grad();
+        }
+        batch_loss(&reference, &batch, false).unwrap().total.backward();
+        let (c1, c2) = (1.0 - BETA1.powi(t), 1.0 - BETA2.powi(t));
+        tch::no_grad(|| {
+            for ((_, p), (mom, var)) in vars.iter_mut().zip(&mut moments) {
+                let g = p.grad();
+                if g.defined() {
+                    adamw_update(p, mom, var, &g, lr, wd, c1, c2);
+                }
+            }
+        });
+    }
+    let fast_vars = fast.var_store().variables();
+    for (name, p) in &vars {
+        assert!(fast_vars[name].equal(p), "{name} differs after 3 steps");
+    }
+    assert_eq!(opt.steps(), 3);
+}

@@ -276,7 +276,7 @@ def main():
             loss.backward()
             opt.step()
 
-        train_reps = min(reps, 2) if c["d_model"] >= 512 else reps
+        train_reps = min(reps, 5) if c["d_model"] >= 512 else reps
         train = time_ms(train_reps, step)
         print(f"{r['preset']}: PyTorch eager inference {infer1:.1f} ms (batch 1), {infer8:.1f} ms (batch 8); "
               f"training step {train:.0f} ms (batch {bsz})", flush=True)

@@ -342,28 +342,24 @@ impl AdamW {
         self.steps
     }
 
-    /// Clears the gradients.
-    pub fn zero_grad(&mut self) {
-        for (_, p) in &mut self.params {
-            p.zero_grad();
-        }
-    }
-
-    /// Backpropagates `loss` and applies one update.
+    /// Backpropagates `loss` and applies one update. The gradients come
+    /// straight from the autograd engine rather than being summed into each
+    /// variable's zeroed `.grad` (like PyTorch's `zero_grad(set_to_none=True)`):
+    /// no clearing pass and no extra add, and the same values, since the
+    /// engine sums a variable's contributions before either path sees them.
     pub fn backward_step(&mut self, loss: &Tensor) {
-        self.zero_grad();
-        loss.backward();
+        let vars: Vec<&Tensor> = self.params.iter().map(|(_, p)| p).collect();
+        let grads = Tensor::run_backward(&[loss], &vars, false, false);
         self.steps += 1;
         let t = self.steps as i32;
         let (c1, c2) = (1.0 - BETA1.powi(t), 1.0 - BETA2.powi(t));
         tch::no_grad(|| {
-            for (i, (name, p)) in self.params.iter_mut().enumerate() {
-                let g = p.grad();
+            for (i, ((name, p), g)) in self.params.iter_mut().zip(&grads).enumerate() {
                 if !g.defined() {
-                    continue;
+                    continue; // not used by this loss
                 }
                 let lr = if name.starts_with(BACKBONE_PREFIX) { self.lr_backbone } else { self.lr };
-                adamw_update(p, &mut self.m[i], &mut self.v[i], &g, lr, self.weight_decay, c1, c2);
+                adamw_update(p, &mut self.m[i], &mut self.v[i], g, lr, self.weight_decay, c1, c2);
             }
         });
     }
