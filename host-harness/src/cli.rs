@@ -608,14 +608,15 @@ struct ActBench {
     inference_batch8_ms: f64,
     train_step_ms: f64,
     train_batch_size: usize,
+    /// Timed training steps (the PyTorch peer times as many).
+    train_reps: usize,
     /// The architecture (`cargo xtask bench-peers` builds it in PyTorch).
     model: host_harness::act::ActConfig,
     lr: f64,
     weight_decay: f64,
 }
 
-/// Timed training steps at d_model >= 512 (about 6 s each here); the
-/// PyTorch peer (`xtask/peers/act_bench.py`) uses the same count.
+/// Timed training steps at d_model >= 512 (about 6 s each here).
 const PAPER_TRAIN_REPS: usize = 5;
 
 /// Runs `bench act`.
@@ -683,6 +684,7 @@ pub fn bench_act(args: &BenchActArgs) -> Result<()> {
             inference_batch8_ms: infer8,
             train_step_ms: step,
             train_batch_size: preset.train.batch_size,
+            train_reps: reps,
             model: m.clone(),
             lr: preset.train.lr,
             weight_decay: preset.train.weight_decay,

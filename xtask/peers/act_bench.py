@@ -5,7 +5,7 @@ Reads the presets' architectures from host-harness's `results/bench/act.json`
 (written by `host-harness bench act`), builds the same network (the script
 fails when its parameter count differs from the Rust model's), and times
 inference at batch 1 and 8 and one AdamW training step, like the Rust bench:
-one warm-up, then the mean of `reps` repetitions.
+one warm-up, then the mean of `reps` repetitions (`train_reps` for training).
 
 Usage: python act_bench.py RUST_JSON OUT_JSON
 """
@@ -276,8 +276,7 @@ def main():
             loss.backward()
             opt.step()
 
-        train_reps = min(reps, 5) if c["d_model"] >= 512 else reps
-        train = time_ms(train_reps, step)
+        train = time_ms(r["train_reps"], step)
         print(f"{r['preset']}: PyTorch eager inference {infer1:.1f} ms (batch 1), {infer8:.1f} ms (batch 8); "
               f"training step {train:.0f} ms (batch {bsz})", flush=True)
         rows.append({"preset": r["preset"], "parameters": parameters, "inference_batch1_ms": infer1,

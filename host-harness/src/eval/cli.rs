@@ -9,7 +9,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use selector_core::encode::AlignedImage;
 
 use super::executor::{run_episode, EpisodeRecord, Executor};
-use super::report::{merge_into, recorded_episodes, union_by_seed};
+use super::report::{extend_into, merge_into, recorded_episodes};
 use crate::act::policy::ActPolicy;
 use crate::hil::{Mcu, McuOptions};
 use crate::sim::env::{AlohaEnv, EarlyTermination, EnvConfig, RenderSettings};
@@ -155,7 +155,7 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
             .map(|i| args.seed_start + i as u64)
             .collect();
         let done: std::collections::BTreeSet<u64> = if args.resume {
-            recorded_episodes(&out, &name)?.iter().map(|e| e.seed).collect()
+            recorded_episodes(&out, &task, args.seed_start, &name)?.iter().map(|e| e.seed).collect()
         } else {
             Default::default()
         };
@@ -226,8 +226,11 @@ fn merge_policy(
     let lock_path = out.with_extension("json.lock");
     let lock = std::fs::File::create(&lock_path).with_context(|| format!("cannot create {}", lock_path.display()))?;
     lock.lock().with_context(|| format!("cannot lock {}", lock_path.display()))?;
-    let all = if keep_recorded { union_by_seed(recorded_episodes(out, name)?, episodes) } else { episodes.to_vec() };
-    let doc = merge_into(out, task, seed_start, &[(name.to_string(), all)]);
+    let doc = if keep_recorded {
+        extend_into(out, task, seed_start, name, episodes)
+    } else {
+        merge_into(out, task, seed_start, &[(name.to_string(), episodes.to_vec())])
+    };
     drop(lock);
     doc
 }

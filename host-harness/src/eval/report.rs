@@ -58,18 +58,34 @@ pub fn summarize(episodes: &[EpisodeRecord]) -> Value {
     })
 }
 
-/// The episodes recorded for policy `name` in the eval file at `path`; none
-/// when the file or the policy is absent.
+/// The eval document at `path`, or a new empty one when the file is absent.
 ///
 /// # Errors
-/// Fails when the file exists but cannot be read or parsed.
-pub fn recorded_episodes(path: &Path, name: &str) -> Result<Vec<EpisodeRecord>> {
+/// Fails when the file cannot be read, is not JSON, or holds another task or
+/// another first seed (so that nothing is merged into the wrong file).
+fn read_doc(path: &Path, task: &str, seed_start: u64) -> Result<Value> {
     if !path.exists() {
-        return Ok(Vec::new());
+        return Ok(json!({ "task": task, "seed_start": seed_start, "policies": {} }));
     }
     let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     let doc: Value =
         serde_json::from_str(&text).with_context(|| format!("{} is not valid JSON; move it aside", path.display()))?;
+    if doc.get("task").and_then(Value::as_str) != Some(task) {
+        bail!("{} holds task {:?}, not {task}", path.display(), doc.get("task"));
+    }
+    if doc.get("seed_start").and_then(Value::as_u64) != Some(seed_start) {
+        bail!(
+            "{} was evaluated from seed {:?}; pass --seed-start to match or use another file",
+            path.display(),
+            doc.get("seed_start")
+        );
+    }
+    Ok(doc)
+}
+
+/// The episodes of policy `name` in `doc` (read from `path`); none when the
+/// policy is absent.
+fn episodes_in(doc: &Value, name: &str, path: &Path) -> Result<Vec<EpisodeRecord>> {
     match doc["policies"].get(name).and_then(|p| p.get("per_episode")) {
         None => Ok(Vec::new()),
         Some(eps) => serde_json::from_value(eps.clone())
@@ -77,11 +93,27 @@ pub fn recorded_episodes(path: &Path, name: &str) -> Result<Vec<EpisodeRecord>> 
     }
 }
 
-/// `old` and `new` by seed, sorted; where both hold a seed, `new`'s episode wins.
-pub fn union_by_seed(old: Vec<EpisodeRecord>, new: &[EpisodeRecord]) -> Vec<EpisodeRecord> {
-    let mut by_seed: BTreeMap<u64, EpisodeRecord> = old.into_iter().map(|e| (e.seed, e)).collect();
-    by_seed.extend(new.iter().map(|e| (e.seed, e.clone())));
-    by_seed.into_values().collect()
+/// The episodes recorded for policy `name` in the eval file at `path`; none
+/// when the file or the policy is absent.
+///
+/// # Errors
+/// As [`merge_into`]: an unreadable file, or one of another task or first seed.
+pub fn recorded_episodes(path: &Path, task: &str, seed_start: u64, name: &str) -> Result<Vec<EpisodeRecord>> {
+    episodes_in(&read_doc(path, task, seed_start)?, name, path)
+}
+
+/// Adds `episodes` to policy `name`'s recorded episodes in the eval file at
+/// `path`, by seed (where both hold a seed, the new episode wins), then
+/// writes the file as [`merge_into`] does. The file is read once.
+///
+/// # Errors
+/// As [`merge_into`].
+pub fn extend_into(path: &Path, task: &str, seed_start: u64, name: &str, episodes: &[EpisodeRecord]) -> Result<Value> {
+    let doc = read_doc(path, task, seed_start)?;
+    let mut by_seed: BTreeMap<u64, EpisodeRecord> =
+        episodes_in(&doc, name, path)?.into_iter().map(|e| (e.seed, e)).collect();
+    by_seed.extend(episodes.iter().map(|e| (e.seed, e.clone())));
+    write_merged(path, doc, &[(name.to_string(), by_seed.into_values().collect())])
 }
 
 /// Merges `policies` into the eval file at `path` (creating it), keeping
@@ -93,24 +125,12 @@ pub fn merge_into(
     seed_start: u64,
     policies: &[(String, Vec<EpisodeRecord>)],
 ) -> Result<Value> {
-    let mut doc = if path.exists() {
-        let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-        let v: Value = serde_json::from_str(&text)
-            .with_context(|| format!("{} is not valid JSON; move it aside", path.display()))?;
-        if v.get("task").and_then(Value::as_str) != Some(task) {
-            bail!("{} holds task {:?}, not {task}", path.display(), v.get("task"));
-        }
-        if v.get("seed_start").and_then(Value::as_u64) != Some(seed_start) {
-            bail!(
-                "{} was evaluated from seed {:?}; pass --seed-start to match or use another file",
-                path.display(),
-                v.get("seed_start")
-            );
-        }
-        v
-    } else {
-        json!({ "task": task, "seed_start": seed_start, "policies": {} })
-    };
+    write_merged(path, read_doc(path, task, seed_start)?, policies)
+}
+
+/// Puts `policies` into `doc`, recomputes the McNemar tests and writes `doc`
+/// to `path` (through a temporary file, so a killed write keeps the old one).
+fn write_merged(path: &Path, mut doc: Value, policies: &[(String, Vec<EpisodeRecord>)]) -> Result<Value> {
     for (name, episodes) in policies {
         doc["policies"][name] = summarize(episodes);
     }
