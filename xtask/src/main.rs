@@ -29,7 +29,7 @@ use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 
-const USAGE: &str = "usage: cargo xtask <setup | test | run [--task T|all] [--episodes N] [--from-scratch --preset smoke|cpu] | fuzz [SECONDS] | firmware | flash-image --weights W.ksel --out F.bin | fw-report | manifest | bench-peers>";
+const USAGE: &str = "usage: cargo xtask <setup | test | run [--task T|all] [--episodes N] [--from-scratch --preset smoke|cpu] | fuzz [SECONDS] | firmware | flash-image --weights W.ksel --out F.bin | fw-report | manifest | bench-peers [--rounds N] [--reps N]>";
 
 fn main() {
     if let Err(e) = real_main() {
@@ -57,8 +57,9 @@ fn real_main() -> Result<()> {
         }
         Some("manifest") => manifest(&root),
         Some("bench-peers") => {
+            let options = peers::PeersOptions::parse(&args[1..])?;
             setup::run(&root)?;
-            peers::bench_peers(&root, harness)
+            peers::bench_peers(&root, options, harness)
         }
         Some("fw-report") => {
             setup::run(&root)?;

@@ -9,13 +9,20 @@
 //!   PyTorch eager on the same libtorch 2.13 (`xtask/peers/act_bench.py`;
 //!   it refuses to run when its parameter count differs).
 //!
+//! This machine's speed drifts by tens of percent within minutes, so one
+//! run of each side, one after the other, says little. The sides run in
+//! interleaved rounds instead (Rust first in even rounds, the peer first in
+//! odd ones), and each measure is reported as its median over the rounds,
+//! with every round's own ratio beside it.
+//!
 //! The Python side lives in a throwaway venv, `target/peers-venv`. Writes
+//! the rounds to `target/peers/` and the medians to
 //! `results/bench/{env,env_peers,act,act_peers,peers}.json`.
 
 use std::path::Path;
 use std::process::Command;
 
-use anyhow::{bail, Context, Result};
+use anyhow::{bail, ensure, Context, Result};
 use serde_json::{json, Value};
 
 /// What the venv holds; pip installs the first group with dependencies.
@@ -74,58 +81,187 @@ fn ratios(rust: &Value, peer: &Value, rows: &str, id: &str, keys: &[&str], rust_
     out
 }
 
-/// Prints each row of `rows` (from [`ratios`]): its `id`, then per key the
-/// two sides' values (named by `sides`) and their ratio.
+/// How `bench-peers` runs: `--rounds N` (default 5) A/B rounds, each with
+/// `--reps N` (default 10) timed repetitions per ACT measurement.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PeersOptions {
+    /// Rounds; each runs both sides once.
+    pub rounds: usize,
+    /// `host-harness bench act --reps` (the PyTorch side reads it from act.json).
+    pub reps: usize,
+}
+
+impl PeersOptions {
+    /// Parses `[--rounds N] [--reps N]`.
+    pub fn parse(args: &[String]) -> Result<Self> {
+        let mut o = PeersOptions { rounds: 5, reps: 10 };
+        let mut it = args.iter();
+        while let Some(arg) = it.next() {
+            let mut number = |name: &str| -> Result<usize> {
+                let v = it.next().with_context(|| format!("{name} needs a number"))?;
+                let n: usize = v.parse().with_context(|| format!("{name} {v}: not a whole number"))?;
+                ensure!(n >= 1, "{name} must be at least 1");
+                Ok(n)
+            };
+            match arg.as_str() {
+                "--rounds" => o.rounds = number("--rounds")?,
+                "--reps" => o.reps = number("--reps")?,
+                other => bail!("unknown option {other}; usage: cargo xtask bench-peers [--rounds N] [--reps N]"),
+            }
+        }
+        Ok(o)
+    }
+}
+
+/// The middle value (mean of the two middle ones for an even count).
+fn median(values: &[f64]) -> f64 {
+    let mut v = values.to_vec();
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    match n {
+        0 => f64::NAN,
+        _ if n % 2 == 1 => v[n / 2],
+        _ => (v[n / 2 - 1] + v[n / 2]) / 2.0,
+    }
+}
+
+/// One document from several rounds of the same bench: the first round's,
+/// with each measurement in `keys` replaced by its median over the rounds
+/// and every round's value kept beside it as `{key}_rounds`.
+fn median_of_rounds(docs: &[Value], rows: &str, id: &str, keys: &[&str]) -> Value {
+    let mut merged = docs.first().cloned().unwrap_or(Value::Null);
+    let Some(out_rows) = merged[rows].as_array_mut() else { return merged };
+    for row in out_rows {
+        for key in keys {
+            let values: Vec<f64> = docs
+                .iter()
+                .filter_map(|d| d[rows].as_array()?.iter().find(|r| r[id] == row[id])?[*key].as_f64())
+                .collect();
+            if values.len() == docs.len() {
+                row[*key] = json!(median(&values));
+                row[format!("{key}_rounds")] = json!(values);
+            }
+        }
+    }
+    merged["rounds"] = json!(docs.len());
+    merged
+}
+
+/// [`ratios`] of the medians, with each round's own ratio (the two sides of
+/// one round ran back to back) as `{key}_ratio_rounds`.
+fn paired_ratios(rust: &[Value], peer: &[Value], rows: &str, id: &str, keys: &[&str]) -> Vec<Value> {
+    let mut out =
+        ratios(&median_of_rounds(rust, rows, id, keys), &median_of_rounds(peer, rows, id, keys), rows, id, keys, true);
+    let per_round: Vec<Vec<Value>> = rust.iter().zip(peer).map(|(r, p)| ratios(r, p, rows, id, keys, true)).collect();
+    for row in &mut out {
+        for key in keys {
+            let name = format!("{key}_ratio");
+            let values: Vec<f64> =
+                per_round.iter().filter_map(|round| round.iter().find(|r| r[id] == row[id])?[&name].as_f64()).collect();
+            row[format!("{name}_rounds")] = json!(values);
+        }
+    }
+    out
+}
+
+/// Prints each row of `rows` (from [`paired_ratios`]): its `id`, then per
+/// key the two sides' medians (named by `sides`), their ratio, and the
+/// ratios of the single rounds.
 fn print_rows(rows: &Value, id: &str, keys: &[&str], sides: (&str, &str)) {
     let value = |row: &Value, key: String| row[key].as_f64().unwrap_or(f64::NAN);
     for row in rows.as_array().into_iter().flatten() {
         println!("bench-peers: {id} {}", row[id]);
         for key in keys {
+            let rounds: Vec<String> = row[format!("{key}_ratio_rounds")]
+                .as_array()
+                .into_iter()
+                .flatten()
+                .filter_map(Value::as_f64)
+                .map(|r| format!("{r:.2}"))
+                .collect();
             println!(
-                "  {key}: {} {:.1}, {} {:.1}, ratio {:.2}",
+                "  {key}: {} {:.1}, {} {:.1} (medians), ratio {:.2}; rounds {}",
                 sides.0,
                 value(row, format!("{key}_rust")),
                 sides.1,
                 value(row, format!("{key}_peer")),
-                value(row, format!("{key}_ratio"))
+                value(row, format!("{key}_ratio")),
+                rounds.join(" ")
             );
         }
     }
 }
 
 /// Runs the comparison (see the module docs).
-pub fn bench_peers(root: &Path, harness: impl Fn(&[String]) -> Result<()>) -> Result<()> {
+pub fn bench_peers(root: &Path, options: PeersOptions, harness: impl Fn(&[String]) -> Result<()>) -> Result<()> {
     let venv = root.join("target").join("peers-venv");
     ensure_venv(&venv)?;
     let python = venv.join("bin").join("python");
     let bench = root.join("results").join("bench");
-    let episodes = root.join("target").join("peers").join("episodes.json");
+    let scratch = root.join("target").join("peers");
+    let episodes = scratch.join("episodes.json");
     let s = |p: &Path| p.display().to_string();
+    let file = |side: &str, round: usize| scratch.join(format!("{side}.round{round}.json"));
 
-    harness(&[
-        "bench".into(),
-        "env".into(),
-        "--out".into(),
-        s(&bench.join("env.json")),
-        "--actions-out".into(),
-        s(&episodes),
-    ])?;
-    run(
-        Command::new(&python)
-            .arg(root.join("xtask/peers/env_bench.py"))
-            .arg(&episodes)
-            .arg(bench.join("env_peers.json"))
-            .env("MUJOCO_GL", "egl"),
-        "env_bench.py",
-    )?;
-    harness(&["bench".into(), "act".into(), "--out".into(), s(&bench.join("act.json"))])?;
-    run(
-        Command::new(&python)
-            .arg(root.join("xtask/peers/act_bench.py"))
-            .arg(bench.join("act.json"))
-            .arg(bench.join("act_peers.json")),
-        "act_bench.py",
-    )?;
+    let rust_env = |round: usize| {
+        harness(&[
+            "bench".into(),
+            "env".into(),
+            "--out".into(),
+            s(&file("env", round)),
+            "--actions-out".into(),
+            s(&episodes),
+        ])
+    };
+    let peer_env = |round: usize| {
+        run(
+            Command::new(&python)
+                .arg(root.join("xtask/peers/env_bench.py"))
+                .arg(&episodes)
+                .arg(file("env_peers", round))
+                .env("MUJOCO_GL", "egl"),
+            "env_bench.py",
+        )
+    };
+    let rust_act = |round: usize| {
+        harness(&[
+            "bench".into(),
+            "act".into(),
+            "--reps".into(),
+            options.reps.to_string(),
+            "--out".into(),
+            s(&file("act", round)),
+        ])
+    };
+    // The PyTorch side reads the shapes and repetitions from a Rust act.json.
+    let peer_act = |round: usize, rust_json: &Path| {
+        run(
+            Command::new(&python)
+                .arg(root.join("xtask/peers/act_bench.py"))
+                .arg(rust_json)
+                .arg(file("act_peers", round)),
+            "act_bench.py",
+        )
+    };
+
+    // Round 0 also writes the replayed episodes and the shapes both sides
+    // need, so the Rust side goes first there; later rounds alternate
+    // (B A, A B, ...) so that a drift in the machine's speed hits both sides.
+    for round in 0..options.rounds {
+        println!("bench-peers: round {} of {}", round + 1, options.rounds);
+        let shapes = file("act", 0);
+        if round % 2 == 0 {
+            rust_env(round)?;
+            peer_env(round)?;
+            rust_act(round)?;
+            peer_act(round, &shapes)?;
+        } else {
+            peer_env(round)?;
+            rust_env(round)?;
+            peer_act(round, &shapes)?;
+            rust_act(round)?;
+        }
+    }
 
     let env_keys = [
         "physics_only_control_steps_per_s",
@@ -134,26 +270,25 @@ pub fn bench_peers(root: &Path, harness: impl Fn(&[String]) -> Result<()>) -> Re
         "render_top_every_step_480x640_shadows_msaa4_control_steps_per_s",
     ];
     let act_keys = ["inference_batch1_ms", "inference_batch8_ms", "train_step_ms"];
-    let env = ratios(
-        &read_json(&bench.join("env.json"))?,
-        &read_json(&bench.join("env_peers.json"))?,
-        "tasks",
-        "task",
-        &env_keys,
-        true,
-    );
-    let act = ratios(
-        &read_json(&bench.join("act.json"))?,
-        &read_json(&bench.join("act_peers.json"))?,
-        "presets",
-        "preset",
-        &act_keys,
-        true,
-    );
+    let read_rounds =
+        |side: &str| -> Result<Vec<Value>> { (0..options.rounds).map(|r| read_json(&file(side, r))).collect() };
+    let (env_rust, env_peer) = (read_rounds("env")?, read_rounds("env_peers")?);
+    let (act_rust, act_peer) = (read_rounds("act")?, read_rounds("act_peers")?);
+    for (name, docs, rows, id, keys) in [
+        ("env.json", &env_rust, "tasks", "task", &env_keys[..]),
+        ("env_peers.json", &env_peer, "tasks", "task", &env_keys[..]),
+        ("act.json", &act_rust, "presets", "preset", &act_keys[..]),
+        ("act_peers.json", &act_peer, "presets", "preset", &act_keys[..]),
+    ] {
+        let merged = median_of_rounds(docs, rows, id, keys);
+        std::fs::write(bench.join(name), serde_json::to_string_pretty(&merged)? + "\n")?;
+    }
     let report = json!({
-        "note": "Same machine, same run. env ratios are Rust rate / gym-aloha rate (higher is better for Rust; goal physics >= 2, rendering >= 1). act ratios are tch time / PyTorch-eager time (lower is better for Rust; goal <= 1).",
-        "env": env,
-        "act": act,
+        "note": "Same machine, one run of interleaved rounds (Rust first in even rounds, the peer first in odd ones); each value is the median over the rounds, and *_ratio_rounds are the single rounds' ratios. env ratios are Rust rate / gym-aloha rate (higher is better for Rust; goal physics >= 2, rendering >= 1). act ratios are tch time / PyTorch-eager time (lower is better for Rust; goal <= 1).",
+        "rounds": options.rounds,
+        "act_reps": options.reps,
+        "env": paired_ratios(&env_rust, &env_peer, "tasks", "task", &env_keys),
+        "act": paired_ratios(&act_rust, &act_peer, "presets", "preset", &act_keys),
     });
     let path = bench.join("peers.json");
     std::fs::write(&path, serde_json::to_string_pretty(&report)? + "\n")?;
@@ -161,4 +296,54 @@ pub fn bench_peers(root: &Path, harness: impl Fn(&[String]) -> Result<()>) -> Re
     print_rows(&report["act"], "preset", &act_keys, ("tch", "PyTorch"));
     println!("bench-peers: wrote {}", path.display());
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn doc(values: &[(&str, f64)]) -> Value {
+        json!({"threads": 2, "presets": values.iter().map(|(p, v)| json!({"preset": p, "t_ms": v, "other": 1})).collect::<Vec<_>>()})
+    }
+
+    #[test]
+    fn median_handles_odd_and_even_counts() {
+        assert_eq!(median(&[3.0, 1.0, 2.0]), 2.0);
+        assert_eq!(median(&[4.0, 1.0, 3.0, 2.0]), 2.5);
+        assert!(median(&[]).is_nan());
+    }
+
+    #[test]
+    fn rounds_merge_to_medians_and_keep_every_value() {
+        let docs = [doc(&[("a", 10.0), ("b", 1.0)]), doc(&[("a", 30.0), ("b", 2.0)]), doc(&[("a", 20.0), ("b", 9.0)])];
+        let merged = median_of_rounds(&docs, "presets", "preset", &["t_ms"]);
+        assert_eq!(merged["rounds"], 3);
+        assert_eq!(merged["threads"], 2);
+        assert_eq!(merged["presets"][0]["t_ms"], 20.0);
+        assert_eq!(merged["presets"][0]["t_ms_rounds"], json!([10.0, 30.0, 20.0]));
+        assert_eq!(merged["presets"][1]["t_ms"], 2.0);
+        assert_eq!(merged["presets"][1]["other"], 1);
+    }
+
+    #[test]
+    fn paired_ratios_are_per_round_and_of_medians() {
+        let rust = [doc(&[("a", 10.0)]), doc(&[("a", 40.0)]), doc(&[("a", 12.0)])];
+        let peer = [doc(&[("a", 20.0)]), doc(&[("a", 40.0)]), doc(&[("a", 10.0)])];
+        let rows = paired_ratios(&rust, &peer, "presets", "preset", &["t_ms"]);
+        assert_eq!(rows.len(), 1);
+        assert_eq!(rows[0]["t_ms_rust"], 12.0);
+        assert_eq!(rows[0]["t_ms_peer"], 20.0);
+        assert_eq!(rows[0]["t_ms_ratio"], 0.6);
+        assert_eq!(rows[0]["t_ms_ratio_rounds"], json!([0.5, 1.0, 1.2]));
+    }
+
+    #[test]
+    fn options_parse_and_reject_bad_input() {
+        let args = |a: &[&str]| a.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+        assert_eq!(PeersOptions::parse(&[]).unwrap(), PeersOptions { rounds: 5, reps: 10 });
+        assert_eq!(PeersOptions::parse(&args(&["--rounds", "3"])).unwrap().rounds, 3);
+        assert!(PeersOptions::parse(&args(&["--rounds", "0"])).is_err());
+        assert!(PeersOptions::parse(&args(&["--reps"])).is_err());
+        assert!(PeersOptions::parse(&args(&["--speed", "1"])).is_err());
+    }
 }
