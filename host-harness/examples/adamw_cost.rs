@@ -20,6 +20,7 @@ fn main() -> Result<()> {
     let grads: Vec<Tensor> = params.iter().map(|p| p.randn_like()).collect();
     let mut m: Vec<Tensor> = params.iter().map(Tensor::zeros_like).collect();
     let mut v: Vec<Tensor> = params.iter().map(Tensor::zeros_like).collect();
+    let mut scratch: Vec<Tensor> = params.iter().map(Tensor::zeros_like).collect();
     let (lr, wd, c1, c2) = (1e-4, 1e-4, 1.0 - BETA1, 1.0 - BETA2);
     let count: i64 = params.iter().map(|p| p.numel() as i64).sum();
     println!("{} variables, {count} parameters, {} libtorch threads", params.len(), tch::get_num_threads());
@@ -38,7 +39,7 @@ fn main() -> Result<()> {
             let a = start.elapsed().as_secs_f64();
             let start = Instant::now();
             for i in 0..params.len() {
-                train::adamw_update(&mut params[i], &mut m[i], &mut v[i], &grads[i], lr, wd, c1, c2);
+                train::adamw_update(&mut params[i], &mut m[i], &mut v[i], &mut scratch[i], &grads[i], lr, wd, c1, c2);
             }
             let b = start.elapsed().as_secs_f64();
             if rep > 0 {

@@ -585,7 +585,8 @@ pub struct BenchActArgs {
     /// Presets to measure (names or TOML paths).
     #[arg(long, value_delimiter = ',', default_value = "smoke,cpu,paper")]
     pub presets: Vec<String>,
-    /// Timed repetitions per measurement (after one warm-up). At 5, the
+    /// Timed repetitions per measurement (after one warm-up; the median
+    /// is reported). At 5 (and with the mean), the
     /// cpu preset's batch-1 latency varied by a third between runs.
     #[arg(long, default_value_t = 20)]
     pub reps: usize,
@@ -633,13 +634,18 @@ pub fn bench_act(args: &BenchActArgs) -> Result<()> {
         tch::manual_seed(0);
         let policy = ActPolicy::new(m, Normalization::identity(), Device::Cpu)?;
         let parameters: i64 = policy.var_store().trainable_variables().iter().map(|t| t.numel() as i64).sum();
+        // The median repetition: a hiccup of this machine moves a mean, not it.
         let time_ms = |reps: usize, f: &mut dyn FnMut() -> Result<()>| -> Result<f64> {
             f()?;
-            let start = Instant::now();
+            let mut times = Vec::with_capacity(reps);
             for _ in 0..reps {
+                let start = Instant::now();
                 f()?;
+                times.push(start.elapsed().as_secs_f64() * 1e3);
             }
-            Ok(start.elapsed().as_secs_f64() * 1e3 / reps as f64)
+            times.sort_by(f64::total_cmp);
+            let n = times.len();
+            Ok(if n % 2 == 1 { times[n / 2] } else { (times[n / 2 - 1] + times[n / 2]) / 2.0 })
         };
         let inputs = |b: i64| {
             (

@@ -583,28 +583,46 @@ fn coordinate_channels_widen_the_first_convolution_and_init_keeps_the_function()
 }
 
 #[test]
-fn in_place_adamw_equals_the_written_out_formula_bit_for_bit() {
+fn in_place_adamw_follows_the_formula() {
     use host_harness::act::train::{adamw_update, BETA1, BETA2, EPS};
     tch::manual_seed(3);
     let opts = (tch::Kind::Float, tch::Device::Cpu);
     // Large enough for libtorch to split the kernels across threads.
     let shape = [257, 333];
-    let mut p = tch::Tensor::randn(shape, opts);
-    let (mut m, mut v) = (p.zeros_like(), p.zeros_like());
-    let (mut p_ref, mut m_ref, mut v_ref) = (p.copy(), m.copy(), v.copy());
-    let (lr, wd) = (1e-3, 1e-4);
-    for t in 1..=3 {
+    let start = tch::Tensor::randn(shape, opts);
+    let mut p = start.copy();
+    let (mut m, mut v, mut scratch) = (p.zeros_like(), p.zeros_like(), p.zeros_like());
+    // The formula, written out in f64 on the same gradients.
+    let double = |t: &tch::Tensor| t.to_kind(tch::Kind::Double);
+    let (mut p_ref, mut m_ref, mut v_ref) = (double(&p), double(&m), double(&v));
+    let (lr, wd) = (1e-3, 1e-2); // a large decay, so that a wrong one shows
+    for t in 1..=5 {
         let g = tch::Tensor::randn(shape, opts);
+        let g_before = g.copy();
         let (c1, c2) = (1.0 - BETA1.powi(t), 1.0 - BETA2.powi(t));
-        adamw_update(&mut p, &mut m, &mut v, &g, lr, wd, c1, c2);
+        adamw_update(&mut p, &mut m, &mut v, &mut scratch, &g, lr, wd, c1, c2);
+        assert!(g.equal(&g_before), "the gradient was modified");
+        let g = double(&g);
         m_ref = &m_ref * BETA1 + &g * (1.0 - BETA1);
         v_ref = &v_ref * BETA2 + g.square() * (1.0 - BETA2);
         let update = (&m_ref / c1) / ((&v_ref / c2).sqrt() + EPS);
         p_ref = &p_ref * (1.0 - lr * wd) - update * lr;
     }
-    assert!(m.equal(&m_ref) && v.equal(&v_ref), "the moments differ from the formula");
-    assert!(p.equal(&p_ref), "the parameters differ from the formula");
-    assert!(f64::try_from((&p - tch::Tensor::zeros(shape, opts)).abs().sum(tch::Kind::Double)).unwrap() > 0.0);
+    let max_diff = |a: &tch::Tensor, b: &tch::Tensor| f64::try_from((double(a) - b).abs().max()).unwrap();
+    // f32 rounding of values up to ~5 is ~3e-7; a wrong term moves p by ~lr.
+    assert!(max_diff(&m, &m_ref) < 1e-6, "m: {}", max_diff(&m, &m_ref));
+    assert!(max_diff(&v, &v_ref) < 1e-6, "v: {}", max_diff(&v, &v_ref));
+    assert!(max_diff(&p, &p_ref) < 2e-6, "p: {}", max_diff(&p, &p_ref));
+    assert!(max_diff(&start, &p_ref) > 2e-3, "the updates moved nothing");
+
+    // A learning rate of 0 (the end of a decayed schedule) updates the
+    // moments and leaves the parameters as they are.
+    let before = p.copy();
+    let m_before = m.copy();
+    let g = tch::Tensor::randn(shape, opts);
+    adamw_update(&mut p, &mut m, &mut v, &mut scratch, &g, 0.0, wd, 0.5, 0.5);
+    assert!(p.equal(&before), "lr = 0 changed the parameters");
+    assert!(!m.equal(&m_before), "lr = 0 must still update the moments");
 }
 
 #[test]
@@ -632,7 +650,8 @@ fn training_steps_equal_the_accumulated_grad_path_bit_for_bit() {
     let mut vars: Vec<(String, Tensor)> =
         reference.var_store().variables().into_iter().filter(|(_, t)| t.requires_grad()).collect();
     vars.sort_by(|a, b| a.0.cmp(&b.0));
-    let mut moments: Vec<(Tensor, Tensor)> = vars.iter().map(|(_, p)| (p.zeros_like(), p.zeros_like())).collect();
+    let mut moments: Vec<(Tensor, Tensor, Tensor)> =
+        vars.iter().map(|(_, p)| (p.zeros_like(), p.zeros_like(), p.zeros_like())).collect();
     for t in 1..=3 {
         opt.backward_step(&batch_loss(&fast, &batch, false).unwrap().total);
         for (_, p) in &mut vars {
@@ -641,10 +660,10 @@ fn training_steps_equal_the_accumulated_grad_path_bit_for_bit() {
         batch_loss(&reference, &batch, false).unwrap().total.backward();
         let (c1, c2) = (1.0 - BETA1.powi(t), 1.0 - BETA2.powi(t));
         tch::no_grad(|| {
-            for ((_, p), (mom, var)) in vars.iter_mut().zip(&mut moments) {
+            for ((_, p), (mom, var, scratch)) in vars.iter_mut().zip(&mut moments) {
                 let g = p.grad();
                 if g.defined() {
-                    adamw_update(p, mom, var, &g, lr, wd, c1, c2);
+                    adamw_update(p, mom, var, scratch, &g, lr, wd, c1, c2);
                 }
             }
         });

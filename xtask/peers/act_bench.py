@@ -5,7 +5,7 @@ Reads the presets' architectures from host-harness's `results/bench/act.json`
 (written by `host-harness bench act`), builds the same network (the script
 fails when its parameter count differs from the Rust model's), and times
 inference at batch 1 and 8 and one AdamW training step, like the Rust bench:
-one warm-up, then the mean of `reps` repetitions (`train_reps` for training).
+one warm-up, then the median of `reps` repetitions (`train_reps` for training).
 
 Usage: python act_bench.py RUST_JSON OUT_JSON
 """
@@ -230,11 +230,16 @@ class Act(nn.Module):
 
 
 def time_ms(reps, f):
+    """The median of `reps` timed calls after one warm-up, as the Rust bench."""
     f()
-    start = time.perf_counter()
+    times = []
     for _ in range(reps):
+        start = time.perf_counter()
         f()
-    return (time.perf_counter() - start) * 1e3 / reps
+        times.append((time.perf_counter() - start) * 1e3)
+    times.sort()
+    n = len(times)
+    return times[n // 2] if n % 2 == 1 else (times[n // 2 - 1] + times[n // 2]) / 2
 
 
 def main():

@@ -279,6 +279,9 @@ pub struct AdamW {
     params: Vec<(String, Tensor)>,
     m: Vec<Tensor>,
     v: Vec<Tensor>,
+    /// One block per variable for [`adamw_update`]'s intermediate values
+    /// (not part of the optimiser's state).
+    scratch: Vec<Tensor>,
     steps: i64,
     /// Learning rate of the non-backbone variables.
     pub lr: f64,
@@ -288,10 +291,10 @@ pub struct AdamW {
     pub weight_decay: f64,
 }
 
-/// One AdamW update of `p` with gradient `g`, in place (as PyTorch's
-/// single-tensor AdamW): `lr` the learning rate, `wd` the decoupled weight
-/// decay, `c1` and `c2` the bias corrections `1 - beta^t`. Each line below
-/// is the same kernel, in the same order, as the out-of-place formula
+/// One AdamW update of `p` with gradient `g`, in place: `lr` the learning
+/// rate, `wd` the decoupled weight decay, `c1` and `c2` the bias corrections
+/// `1 - beta^t`, `scratch` a block of `p`'s shape that nothing else reads
+/// (the optimiser keeps one per variable). The formula
 ///
 /// ```text
 /// m = beta1 m + (1 - beta1) g
@@ -299,24 +302,35 @@ pub struct AdamW {
 /// p = p (1 - lr wd) - lr (m / c1) / (sqrt(v / c2) + eps)
 /// ```
 ///
-/// so the result is the same bit for bit. In place, a variable's update
-/// makes 4 temporaries instead of 15 (each a fresh, zero-filled block).
+/// is evaluated as `p (1 - lr wd) + m / s` with
+/// `s = -(c1 / lr) (sqrt(v) / sqrt(c2) + eps)`, so that each line below is
+/// one pass over the variable and nothing is allocated: 8 passes, against
+/// 15 passes and 4 fresh blocks written out one operation at a time (and
+/// PyTorch's single-tensor AdamW: 8 passes, 2 fresh blocks). The values
+/// equal the formula's up to rounding (tested against it in f64).
 #[allow(clippy::too_many_arguments)]
-pub fn adamw_update(p: &mut Tensor, m: &mut Tensor, v: &mut Tensor, g: &Tensor, lr: f64, wd: f64, c1: f64, c2: f64) {
-    *m *= BETA1;
-    *m += g * (1.0 - BETA1);
-    let mut g2 = g.square();
-    g2 *= 1.0 - BETA2;
-    *v *= BETA2;
-    *v += g2;
-    let mut denom = &*v / c2;
-    let _ = denom.sqrt_();
-    denom += EPS;
-    let mut update = &*m / c1;
-    update /= denom;
-    update *= lr;
+pub fn adamw_update(
+    p: &mut Tensor,
+    m: &mut Tensor,
+    v: &mut Tensor,
+    scratch: &mut Tensor,
+    g: &Tensor,
+    lr: f64,
+    wd: f64,
+    c1: f64,
+    c2: f64,
+) {
+    let _ = m.lerp_(g, 1.0 - BETA1); // m + (1 - beta1) (g - m)
+    let _ = g.mul_out(scratch, g); // g^2
+    let _ = v.lerp_(scratch, 1.0 - BETA2);
+    if lr == 0.0 {
+        return; // p (1 - 0) - 0: unchanged (and s would divide by zero)
+    }
+    let _ = v.sqrt_out(scratch);
+    *scratch *= -c1 / (lr * c2.sqrt());
+    *scratch += -EPS * c1 / lr; // s
     *p *= 1.0 - lr * wd;
-    *p -= update;
+    let _ = p.addcdiv_(m, scratch);
 }
 
 /// AdamW's first-moment decay.
@@ -334,7 +348,8 @@ impl AdamW {
         params.sort_by(|a, b| a.0.cmp(&b.0));
         let m = params.iter().map(|(_, p)| p.zeros_like()).collect();
         let v = params.iter().map(|(_, p)| p.zeros_like()).collect();
-        Self { params, m, v, steps: 0, lr, lr_backbone, weight_decay }
+        let scratch = params.iter().map(|(_, p)| p.zeros_like()).collect();
+        Self { params, m, v, scratch, steps: 0, lr, lr_backbone, weight_decay }
     }
 
     /// Optimiser steps taken.
@@ -359,7 +374,7 @@ impl AdamW {
                     continue; // not used by this loss
                 }
                 let lr = if name.starts_with(BACKBONE_PREFIX) { self.lr_backbone } else { self.lr };
-                adamw_update(p, &mut self.m[i], &mut self.v[i], g, lr, self.weight_decay, c1, c2);
+                adamw_update(p, &mut self.m[i], &mut self.v[i], &mut self.scratch[i], g, lr, self.weight_decay, c1, c2);
             }
         });
     }
