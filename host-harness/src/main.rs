@@ -20,6 +20,7 @@ use clap::{Args, Parser, Subcommand};
 use host_harness::sim::{self, image, CameraRenderer, RenderOptions, Scene};
 use host_harness::torch_check;
 
+mod bench_act;
 mod cli;
 
 /// Host harness of the adaptive action-chunk selector (ALOHA MuJoCo + ACT).
@@ -68,7 +69,7 @@ enum BenchCommand {
     /// Physics-only and rendering control steps per second of both tasks.
     Env(cli::BenchEnvArgs),
     /// ACT inference latency (batch 1 and 8) and training-step time per preset.
-    Act(cli::BenchActArgs),
+    Act(bench_act::BenchActArgs),
 }
 
 /// Options of `smoke`.
@@ -141,7 +142,7 @@ fn main() -> ExitCode {
         Command::TrainSelector(args) => host_harness::selector::cli::train_selector(&args),
         Command::Export(args) => host_harness::selector::cli::export(&args),
         Command::Bench(BenchCommand::Env(args)) => cli::bench_env(&args),
-        Command::Bench(BenchCommand::Act(args)) => cli::bench_act(&args),
+        Command::Bench(BenchCommand::Act(args)) => bench_act::bench_act(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -8,6 +8,9 @@ inference at batch 1 and 8 and one AdamW training step, like the Rust bench:
 one warm-up, then the median of `reps` repetitions (`train_reps` for training).
 
 Usage: python act_bench.py RUST_JSON OUT_JSON
+   or: python act_bench.py --serve RUST_SHAPES_JSON   (one repetition per
+       `PRESET infer1|infer8|train` line on stdin, as `host-harness bench
+       act --serve`; `cargo xtask bench-peers` alternates the two)
 """
 import json
 import math
@@ -229,46 +232,24 @@ class Act(nn.Module):
         return self.decode(memory, pos), memory
 
 
-def time_ms(reps, f):
-    """The median of `reps` timed calls after one warm-up, as the Rust bench."""
-    f()
-    times = []
-    for _ in range(reps):
-        start = time.perf_counter()
-        f()
-        times.append((time.perf_counter() - start) * 1e3)
-    times.sort()
-    n = len(times)
-    return times[n // 2] if n % 2 == 1 else (times[n // 2 - 1] + times[n // 2]) / 2
+class Case:
+    """One preset's network, inputs and optimiser, ready to time."""
 
-
-def main():
-    rust_path, out_path = sys.argv[1], sys.argv[2]
-    rust = json.load(open(rust_path))
-    torch.set_num_threads(rust["threads"])
-    rows = []
-    for r in rust["presets"]:
+    def __init__(self, r):
         c = r["model"]
         torch.manual_seed(0)
-        model = Act(c)
-        parameters = sum(p.numel() for p in model.parameters())
-        if parameters != r["parameters"]:
-            sys.exit(f"{r['preset']}: the PyTorch model has {parameters} parameters, the Rust one "
+        self.model = model = Act(c)
+        self.parameters = sum(p.numel() for p in model.parameters())
+        if self.parameters != r["parameters"]:
+            sys.exit(f"{r['preset']}: the PyTorch model has {self.parameters} parameters, the Rust one "
                      f"{r['parameters']}: the shapes differ")
         h, w = c["image_height"], c["image_width"]
         inputs = lambda b: (torch.randn(b, STATE_DIM), torch.randint(0, 256, (b, h, w, 3), dtype=torch.uint8))
-        model.eval()
-        q1, i1 = inputs(1)
-        q8, i8 = inputs(8)
-        reps = rust["reps"]
-        with torch.no_grad():
-            infer1 = time_ms(reps, lambda: model.infer(q1, i1))
-            infer8 = time_ms(reps, lambda: model.infer(q8, i8))
-        model.train()
-        bsz, k = r["train_batch_size"], c["chunk_size"]
-        qb, ib = inputs(bsz)
-        actions, is_pad = torch.randn(bsz, k, ACTION_DIM), torch.zeros(bsz, k, dtype=torch.bool)
-        noise = torch.randn(bsz, c["latent_dim"])
+        self.single, self.eight = inputs(1), inputs(8)
+        self.bsz, k = r["train_batch_size"], c["chunk_size"]
+        qb, ib = inputs(self.bsz)
+        actions, is_pad = torch.randn(self.bsz, k, ACTION_DIM), torch.zeros(self.bsz, k, dtype=torch.bool)
+        noise = torch.randn(self.bsz, c["latent_dim"])
         opt = torch.optim.AdamW(model.parameters(), lr=r["lr"], weight_decay=r["weight_decay"])
 
         def step():
@@ -281,11 +262,67 @@ def main():
             loss.backward()
             opt.step()
 
-        train = time_ms(r["train_reps"], step)
+        self.step = step
+
+    def run(self, measure):
+        """One repetition of infer1, infer8 or train."""
+        if measure == "train":
+            self.model.train()
+            self.step()
+            return
+        qpos, images = {"infer1": self.single, "infer8": self.eight}[measure]
+        self.model.eval()
+        with torch.no_grad():
+            self.model.infer(qpos, images)
+
+    def time_ms(self, measure):
+        start = time.perf_counter()
+        self.run(measure)
+        return (time.perf_counter() - start) * 1e3
+
+    def median_ms(self, measure, reps):
+        """The median of `reps` timed repetitions after one warm-up, as the Rust bench."""
+        self.run(measure)
+        times = sorted(self.time_ms(measure) for _ in range(reps))
+        n = len(times)
+        return times[n // 2] if n % 2 == 1 else (times[n // 2 - 1] + times[n // 2]) / 2
+
+
+def serve(rust):
+    """Answers `PRESET MEASURE` lines on stdin with one repetition's
+    milliseconds (after printing `ready TORCH_VERSION THREADS`), until `quit`."""
+    cases = {r["preset"]: Case(r) for r in rust["presets"]}
+    print(f"ready {torch.__version__} {torch.get_num_threads()}", flush=True)
+    for line in sys.stdin:
+        words = line.split()
+        if not words:
+            continue
+        if words == ["quit"]:
+            break
+        if len(words) != 2 or words[0] not in cases or words[1] not in ("infer1", "infer8", "train"):
+            sys.exit(f"cannot read command {line!r}: use PRESET infer1|infer8|train, or quit")
+        print(f"{cases[words[0]].time_ms(words[1]):.6f}", flush=True)
+
+
+def main():
+    if sys.argv[1] == "--serve":
+        rust = json.load(open(sys.argv[2]))
+        torch.set_num_threads(rust["threads"])
+        serve(rust)
+        return
+    rust_path, out_path = sys.argv[1], sys.argv[2]
+    rust = json.load(open(rust_path))
+    torch.set_num_threads(rust["threads"])
+    rows = []
+    for r in rust["presets"]:
+        case = Case(r)
+        infer1 = case.median_ms("infer1", rust["reps"])
+        infer8 = case.median_ms("infer8", rust["reps"])
+        train = case.median_ms("train", r["train_reps"])
         print(f"{r['preset']}: PyTorch eager inference {infer1:.1f} ms (batch 1), {infer8:.1f} ms (batch 8); "
-              f"training step {train:.0f} ms (batch {bsz})", flush=True)
-        rows.append({"preset": r["preset"], "parameters": parameters, "inference_batch1_ms": infer1,
-                     "inference_batch8_ms": infer8, "train_step_ms": train, "train_batch_size": bsz})
+              f"training step {train:.0f} ms (batch {case.bsz})", flush=True)
+        rows.append({"preset": r["preset"], "parameters": case.parameters, "inference_batch1_ms": infer1,
+                     "inference_batch8_ms": infer8, "train_step_ms": train, "train_batch_size": case.bsz})
     json.dump({"torch": torch.__version__, "threads": torch.get_num_threads(), "presets": rows},
               open(out_path, "w"), indent=2)
 

@@ -29,7 +29,7 @@ use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 
-const USAGE: &str = "usage: cargo xtask <setup | test | run [--task T|all] [--episodes N] [--from-scratch --preset smoke|cpu] | fuzz [SECONDS] | firmware | flash-image --weights W.ksel --out F.bin | fw-report | manifest | bench-peers [--rounds N] [--reps N]>";
+const USAGE: &str = "usage: cargo xtask <setup | test | run [--task T|all] [--episodes N] [--from-scratch --preset smoke|cpu] | fuzz [SECONDS] | firmware | flash-image --weights W.ksel --out F.bin | fw-report | manifest | bench-peers [--rounds N] [--reps N] [--pause-ms N]>";
 
 fn main() {
     if let Err(e) = real_main() {
@@ -59,7 +59,11 @@ fn real_main() -> Result<()> {
         Some("bench-peers") => {
             let options = peers::PeersOptions::parse(&args[1..])?;
             setup::run(&root)?;
-            peers::bench_peers(&root, options, harness)
+            peers::bench_peers(&root, options, harness, |args| {
+                let mut cmd = cargo();
+                cmd.args(["run", "--quiet", "--release", "-p", "host-harness", "--"]).args(args);
+                cmd
+            })
         }
         Some("fw-report") => {
             setup::run(&root)?;

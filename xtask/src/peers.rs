@@ -19,8 +19,9 @@
 //! the rounds to `target/peers/` and the medians to
 //! `results/bench/{env,env_peers,act,act_peers,peers}.json`.
 
+use std::io::{BufRead, BufReader, Write};
 use std::path::Path;
-use std::process::Command;
+use std::process::{Child, ChildStdin, ChildStdout, Command, Stdio};
 
 use anyhow::{bail, ensure, Context, Result};
 use serde_json::{json, Value};
@@ -82,19 +83,23 @@ fn ratios(rust: &Value, peer: &Value, rows: &str, id: &str, keys: &[&str], rust_
 }
 
 /// How `bench-peers` runs: `--rounds N` (default 5) A/B rounds, each with
-/// `--reps N` (default 10) timed repetitions per ACT measurement.
+/// `--reps N` (default 10) timed repetitions per ACT measurement, with
+/// `--pause-ms N` (default 300) between two repetitions.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PeersOptions {
     /// Rounds; each runs both sides once.
     pub rounds: usize,
     /// `host-harness bench act --reps` (the PyTorch side reads it from act.json).
     pub reps: usize,
+    /// Idle time between two ACT repetitions, so that the OpenMP threads of
+    /// the side that just ran stop spinning before the other side starts.
+    pub pause_ms: u64,
 }
 
 impl PeersOptions {
-    /// Parses `[--rounds N] [--reps N]`.
+    /// Parses `[--rounds N] [--reps N] [--pause-ms N]`.
     pub fn parse(args: &[String]) -> Result<Self> {
-        let mut o = PeersOptions { rounds: 5, reps: 10 };
+        let mut o = PeersOptions { rounds: 5, reps: 10, pause_ms: 300 };
         let mut it = args.iter();
         while let Some(arg) = it.next() {
             let mut number = |name: &str| -> Result<usize> {
@@ -106,7 +111,10 @@ impl PeersOptions {
             match arg.as_str() {
                 "--rounds" => o.rounds = number("--rounds")?,
                 "--reps" => o.reps = number("--reps")?,
-                other => bail!("unknown option {other}; usage: cargo xtask bench-peers [--rounds N] [--reps N]"),
+                "--pause-ms" => o.pause_ms = number("--pause-ms")? as u64,
+                other => bail!(
+                    "unknown option {other}; usage: cargo xtask bench-peers [--rounds N] [--reps N] [--pause-ms N]"
+                ),
             }
         }
         Ok(o)
@@ -192,8 +200,143 @@ fn print_rows(rows: &Value, id: &str, keys: &[&str], sides: (&str, &str)) {
     }
 }
 
+/// The row of `doc["presets"]` whose `preset` is `id` (`null` if none).
+fn find_row<'a>(doc: &'a Value, id: &Value) -> &'a Value {
+    doc["presets"].as_array().and_then(|rows| rows.iter().find(|r| r["preset"] == *id)).unwrap_or(&Value::Null)
+}
+
+/// A bench process that times one repetition per command line
+/// (`host-harness bench act --serve` or `act_bench.py --serve`).
+struct Server {
+    name: String,
+    child: Child,
+    stdin: ChildStdin,
+    stdout: BufReader<ChildStdout>,
+}
+
+impl Server {
+    fn spawn(name: &str, mut cmd: Command) -> Result<Self> {
+        let mut child =
+            cmd.stdin(Stdio::piped()).stdout(Stdio::piped()).spawn().with_context(|| format!("cannot start {name}"))?;
+        let stdin = child.stdin.take().context("piped stdin")?;
+        let stdout = BufReader::new(child.stdout.take().context("piped stdout")?);
+        Ok(Server { name: name.to_string(), child, stdin, stdout })
+    }
+
+    fn read_line(&mut self) -> Result<String> {
+        let mut line = String::new();
+        if self.stdout.read_line(&mut line)? == 0 {
+            bail!("{} exited before answering (its error is above)", self.name);
+        }
+        Ok(line.trim().to_string())
+    }
+
+    /// Milliseconds of one repetition of `measure` on `preset`.
+    fn time_ms(&mut self, preset: &str, measure: &str) -> Result<f64> {
+        writeln!(self.stdin, "{preset} {measure}")
+            .and_then(|()| self.stdin.flush())
+            .with_context(|| format!("{} stopped listening", self.name))?;
+        let answer = self.read_line()?;
+        answer.parse().with_context(|| format!("{} answered {answer:?}, not milliseconds", self.name))
+    }
+
+    fn quit(mut self) -> Result<()> {
+        writeln!(self.stdin, "quit")?;
+        drop(self.stdin);
+        let status = self.child.wait()?;
+        ensure!(status.success(), "{} failed ({status})", self.name);
+        Ok(())
+    }
+}
+
+/// `reps` repetitions of each side, alternating A B, B A, A B, ... after one
+/// warm-up of each; `pause` runs between any two repetitions.
+fn interleaved(
+    reps: usize,
+    mut a: impl FnMut() -> Result<f64>,
+    mut b: impl FnMut() -> Result<f64>,
+    mut pause: impl FnMut(),
+) -> Result<(Vec<f64>, Vec<f64>)> {
+    a()?;
+    pause();
+    b()?;
+    let (mut times_a, mut times_b) = (Vec::with_capacity(reps), Vec::with_capacity(reps));
+    for rep in 0..reps {
+        pause();
+        if rep % 2 == 0 {
+            times_a.push(a()?);
+            pause();
+            times_b.push(b()?);
+        } else {
+            times_b.push(b()?);
+            pause();
+            times_a.push(a()?);
+        }
+    }
+    Ok((times_a, times_b))
+}
+
+/// ACT in tch against PyTorch eager, repetition by repetition: returns the
+/// act.json and act_peers.json documents (medians, with every repetition as
+/// `{key}_reps`).
+fn act_interleaved(
+    scratch: &Path,
+    python: &Path,
+    root: &Path,
+    options: PeersOptions,
+    serve_cmd: impl Fn(&[String]) -> Command,
+) -> Result<(Value, Value)> {
+    let reps = options.reps;
+    let args: Vec<String> = vec!["bench".into(), "act".into(), "--serve".into(), "--reps".into(), reps.to_string()];
+    println!("bench-peers: ACT, building every preset on both sides (host-harness {})", args.join(" "));
+    let mut rust = Server::spawn("host-harness bench act --serve", serve_cmd(&args))?;
+    let mut rust_doc: Value =
+        serde_json::from_str(&rust.read_line()?).context("the shapes line of bench act --serve")?;
+    std::fs::create_dir_all(scratch)?;
+    let shapes = scratch.join("act_shapes.json");
+    std::fs::write(&shapes, serde_json::to_string_pretty(&rust_doc)?)?;
+    let mut cmd = Command::new(python);
+    cmd.arg(root.join("xtask/peers/act_bench.py")).arg("--serve").arg(&shapes);
+    let mut peer = Server::spawn("act_bench.py --serve", cmd)?;
+    let ready = peer.read_line()?;
+    let words: Vec<String> = ready.split_whitespace().map(str::to_string).collect();
+    ensure!(words.len() == 3 && words[0] == "ready", "act_bench.py --serve said {ready:?}, not ready");
+    // The side that just finished keeps its OpenMP threads spinning for a
+    // while; let them go to sleep before the other side starts.
+    let pause = || std::thread::sleep(std::time::Duration::from_millis(options.pause_ms));
+    let mut peer_rows = Vec::new();
+    for row in rust_doc["presets"].as_array_mut().context("no presets in the shapes line")? {
+        let preset = row["preset"].as_str().context("a preset without a name")?.to_string();
+        let mut peer_row =
+            json!({"preset": preset, "parameters": row["parameters"], "train_batch_size": row["train_batch_size"]});
+        for (measure, key) in
+            [("infer1", "inference_batch1_ms"), ("infer8", "inference_batch8_ms"), ("train", "train_step_ms")]
+        {
+            let n = if measure == "train" { row["train_reps"].as_u64().map_or(reps, |n| n as usize) } else { reps };
+            let (a, b) = interleaved(n, || rust.time_ms(&preset, measure), || peer.time_ms(&preset, measure), pause)?;
+            println!("bench-peers: {preset} {key}: tch {:.1}, PyTorch {:.1} (medians of {n})", median(&a), median(&b));
+            row[key] = json!(median(&a));
+            row[format!("{key}_reps")] = json!(a);
+            peer_row[key] = json!(median(&b));
+            peer_row[format!("{key}_reps")] = json!(b);
+        }
+        peer_rows.push(peer_row);
+    }
+    rust.quit()?;
+    peer.quit()?;
+    rust_doc["pairing"] =
+        json!("repetitions alternate with the PyTorch peer's (A B, B A, ...); each value is the median repetition");
+    let peer_doc = json!({"torch": words[1], "threads": words[2].parse::<i64>().ok(), "presets": peer_rows});
+    Ok((rust_doc, peer_doc))
+}
+
 /// Runs the comparison (see the module docs).
-pub fn bench_peers(root: &Path, options: PeersOptions, harness: impl Fn(&[String]) -> Result<()>) -> Result<()> {
+pub fn bench_peers(
+    root: &Path,
+    options: PeersOptions,
+    harness: impl Fn(&[String]) -> Result<()>,
+    serve_cmd: impl Fn(&[String]) -> Command,
+) -> Result<()> {
     let venv = root.join("target").join("peers-venv");
     ensure_venv(&venv)?;
     let python = venv.join("bin").join("python");
@@ -223,45 +366,20 @@ pub fn bench_peers(root: &Path, options: PeersOptions, harness: impl Fn(&[String
             "env_bench.py",
         )
     };
-    let rust_act = |round: usize| {
-        harness(&[
-            "bench".into(),
-            "act".into(),
-            "--reps".into(),
-            options.reps.to_string(),
-            "--out".into(),
-            s(&file("act", round)),
-        ])
-    };
-    // The PyTorch side reads the shapes and repetitions from a Rust act.json.
-    let peer_act = |round: usize, rust_json: &Path| {
-        run(
-            Command::new(&python)
-                .arg(root.join("xtask/peers/act_bench.py"))
-                .arg(rust_json)
-                .arg(file("act_peers", round)),
-            "act_bench.py",
-        )
-    };
-
-    // Round 0 also writes the replayed episodes and the shapes both sides
-    // need, so the Rust side goes first there; later rounds alternate
-    // (B A, A B, ...) so that a drift in the machine's speed hits both sides.
+    // Round 0 also writes the replayed episodes, so the Rust side goes
+    // first there; later rounds alternate (B A, A B, ...) so that a drift in
+    // the machine's speed hits both sides.
     for round in 0..options.rounds {
-        println!("bench-peers: round {} of {}", round + 1, options.rounds);
-        let shapes = file("act", 0);
+        println!("bench-peers: simulation, round {} of {}", round + 1, options.rounds);
         if round % 2 == 0 {
             rust_env(round)?;
             peer_env(round)?;
-            rust_act(round)?;
-            peer_act(round, &shapes)?;
         } else {
             peer_env(round)?;
             rust_env(round)?;
-            peer_act(round, &shapes)?;
-            rust_act(round)?;
         }
     }
+    let (act_rust, act_peer) = act_interleaved(&scratch, &python, root, options, serve_cmd)?;
 
     let env_keys = [
         "physics_only_control_steps_per_s",
@@ -273,22 +391,31 @@ pub fn bench_peers(root: &Path, options: PeersOptions, harness: impl Fn(&[String
     let read_rounds =
         |side: &str| -> Result<Vec<Value>> { (0..options.rounds).map(|r| read_json(&file(side, r))).collect() };
     let (env_rust, env_peer) = (read_rounds("env")?, read_rounds("env_peers")?);
-    let (act_rust, act_peer) = (read_rounds("act")?, read_rounds("act_peers")?);
-    for (name, docs, rows, id, keys) in [
-        ("env.json", &env_rust, "tasks", "task", &env_keys[..]),
-        ("env_peers.json", &env_peer, "tasks", "task", &env_keys[..]),
-        ("act.json", &act_rust, "presets", "preset", &act_keys[..]),
-        ("act_peers.json", &act_peer, "presets", "preset", &act_keys[..]),
-    ] {
-        let merged = median_of_rounds(docs, rows, id, keys);
+    for (name, docs) in [("env.json", &env_rust), ("env_peers.json", &env_peer)] {
+        let merged = median_of_rounds(docs, "tasks", "task", &env_keys);
         std::fs::write(bench.join(name), serde_json::to_string_pretty(&merged)? + "\n")?;
     }
+    for (name, doc) in [("act.json", &act_rust), ("act_peers.json", &act_peer)] {
+        std::fs::write(bench.join(name), serde_json::to_string_pretty(doc)? + "\n")?;
+    }
+    let mut act = ratios(&act_rust, &act_peer, "presets", "preset", &act_keys, true);
+    for row in &mut act {
+        let (r, p) = (find_row(&act_rust, &row["preset"]), find_row(&act_peer, &row["preset"]));
+        for key in act_keys {
+            let reps = |doc: &Value| -> Vec<f64> {
+                doc[format!("{key}_reps")].as_array().into_iter().flatten().filter_map(Value::as_f64).collect()
+            };
+            let pairs: Vec<f64> = reps(r).iter().zip(reps(p)).map(|(a, b)| a / b).collect();
+            row[format!("{key}_ratio_rounds")] = json!(pairs);
+        }
+    }
     let report = json!({
-        "note": "Same machine, one run of interleaved rounds (Rust first in even rounds, the peer first in odd ones); each value is the median over the rounds, and *_ratio_rounds are the single rounds' ratios. env ratios are Rust rate / gym-aloha rate (higher is better for Rust; goal physics >= 2, rendering >= 1). act ratios are tch time / PyTorch-eager time (lower is better for Rust; goal <= 1).",
+        "note": "Same machine, one run. env: interleaved rounds of the two simulators (Rust first in even rounds, the peer first in odd ones); each value is the median over the rounds, *_ratio_rounds the single rounds' ratios; ratios are Rust rate / gym-aloha rate (higher is better for Rust; goal physics >= 2, rendering >= 1). act: both sides serve single repetitions and alternate repetition by repetition (A B, B A, ...); each value is the median repetition, *_ratio_rounds the ratios of the pairs of repetitions; ratios are tch time / PyTorch-eager time (lower is better for Rust; goal <= 1).",
         "rounds": options.rounds,
         "act_reps": options.reps,
+        "act_pause_ms": options.pause_ms,
         "env": paired_ratios(&env_rust, &env_peer, "tasks", "task", &env_keys),
-        "act": paired_ratios(&act_rust, &act_peer, "presets", "preset", &act_keys),
+        "act": act,
     });
     let path = bench.join("peers.json");
     std::fs::write(&path, serde_json::to_string_pretty(&report)? + "\n")?;
@@ -338,9 +465,41 @@ mod tests {
     }
 
     #[test]
+    fn repetitions_alternate_after_a_warm_up_of_each() {
+        use std::cell::RefCell;
+        let order = RefCell::new(String::new());
+        let record = |c: char, t: f64| {
+            order.borrow_mut().push(c);
+            Ok(t)
+        };
+        let (a, b) = interleaved(4, || record('a', 1.0), || record('b', 2.0), || order.borrow_mut().push('.')).unwrap();
+        assert_eq!(order.into_inner(), "a.b.a.b.b.a.a.b.b.a");
+        assert_eq!((a, b), (vec![1.0; 4], vec![2.0; 4]));
+    }
+
+    #[test]
+    fn a_server_answers_and_a_dead_one_is_an_error() {
+        let fake = |script: &str| {
+            let mut cmd = Command::new("bash");
+            cmd.args(["-c", script]);
+            Server::spawn("fake", cmd).unwrap()
+        };
+        let mut server = fake("echo ready; while read p m; do [ \"$p\" = quit ] && exit 0; echo 2.5; done");
+        assert_eq!(server.read_line().unwrap(), "ready");
+        assert_eq!(server.time_ms("smoke", "infer1").unwrap(), 2.5);
+        server.quit().unwrap();
+        let mut server = fake("read p m; echo not-a-number");
+        let err = format!("{:#}", server.time_ms("smoke", "infer1").unwrap_err());
+        assert!(err.contains("not milliseconds"), "{err}");
+        let err = format!("{:#}", server.time_ms("smoke", "infer1").unwrap_err());
+        assert!(err.contains("exited before answering") || err.contains("stopped listening"), "{err}");
+    }
+
+    #[test]
     fn options_parse_and_reject_bad_input() {
         let args = |a: &[&str]| a.iter().map(|s| s.to_string()).collect::<Vec<_>>();
-        assert_eq!(PeersOptions::parse(&[]).unwrap(), PeersOptions { rounds: 5, reps: 10 });
+        assert_eq!(PeersOptions::parse(&[]).unwrap(), PeersOptions { rounds: 5, reps: 10, pause_ms: 300 });
+        assert_eq!(PeersOptions::parse(&args(&["--pause-ms", "50"])).unwrap().pause_ms, 50);
         assert_eq!(PeersOptions::parse(&args(&["--rounds", "3"])).unwrap().rounds, 3);
         assert!(PeersOptions::parse(&args(&["--rounds", "0"])).is_err());
         assert!(PeersOptions::parse(&args(&["--reps"])).is_err());
