@@ -10,10 +10,13 @@
 //!   it refuses to run when its parameter count differs).
 //!
 //! This machine's speed drifts by tens of percent within minutes, so one
-//! run of each side, one after the other, says little. The sides run in
-//! interleaved rounds instead (Rust first in even rounds, the peer first in
-//! odd ones), and each measure is reported as its median over the rounds,
-//! with every round's own ratio beside it.
+//! run of each side, one after the other, says little. The simulators run
+//! in interleaved rounds instead (Rust first in even rounds, the peer first
+//! in odd ones), each measure reported as its median over the rounds. The
+//! two ACTs serve single repetitions (`bench act --serve`,
+//! `act_bench.py --serve`) and alternate repetition by repetition (A B,
+//! B A, ...), each measure reported as its median repetition. Every round's
+//! or pair's own ratio is kept beside the medians.
 //!
 //! The Python side lives in a throwaway venv, `target/peers-venv`. Writes
 //! the rounds to `target/peers/` and the medians to
@@ -60,10 +63,15 @@ fn read_json(path: &Path) -> Result<Value> {
     serde_json::from_str(&text).with_context(|| format!("{} is not JSON", path.display()))
 }
 
-/// `a[key] / b[key]` for the rows of `a` and `b` with the same `id` field.
-fn ratios(rust: &Value, peer: &Value, rows: &str, id: &str, keys: &[&str], rust_over_peer: bool) -> Vec<Value> {
+/// `rust[key] / peer[key]` for the rows of `rust` and `peer` with the same
+/// `id` field. Where both rows also hold every repetition (`{key}_reps`,
+/// taken in pairs), the pairs' ratios go in `{key}_ratio_rounds`.
+fn ratios(rust: &Value, peer: &Value, rows: &str, id: &str, keys: &[&str]) -> Vec<Value> {
     let empty = Vec::new();
     let peer_rows = peer[rows].as_array().unwrap_or(&empty);
+    let reps = |row: &Value, key: &str| -> Option<Vec<f64>> {
+        row[format!("{key}_reps")].as_array().map(|a| a.iter().filter_map(Value::as_f64).collect())
+    };
     let mut out = Vec::new();
     for r in rust[rows].as_array().unwrap_or(&empty) {
         let Some(p) = peer_rows.iter().find(|p| p[id] == r[id]) else { continue };
@@ -71,10 +79,13 @@ fn ratios(rust: &Value, peer: &Value, rows: &str, id: &str, keys: &[&str], rust_
         row.insert(id.into(), r[id].clone());
         for key in keys {
             if let (Some(a), Some(b)) = (r[*key].as_f64(), p[*key].as_f64()) {
-                let ratio = if rust_over_peer { a / b } else { b / a };
                 row.insert(format!("{key}_rust"), json!(a));
                 row.insert(format!("{key}_peer"), json!(b));
-                row.insert(format!("{key}_ratio"), json!(ratio));
+                row.insert(format!("{key}_ratio"), json!(a / b));
+            }
+            if let (Some(a), Some(b)) = (reps(r, key), reps(p, key)) {
+                let pairs: Vec<f64> = a.iter().zip(&b).map(|(a, b)| a / b).collect();
+                row.insert(format!("{key}_ratio_rounds"), json!(pairs));
             }
         }
         out.push(Value::Object(row));
@@ -82,14 +93,15 @@ fn ratios(rust: &Value, peer: &Value, rows: &str, id: &str, keys: &[&str], rust_
     out
 }
 
-/// How `bench-peers` runs: `--rounds N` (default 5) A/B rounds, each with
-/// `--reps N` (default 10) timed repetitions per ACT measurement, with
-/// `--pause-ms N` (default 300) between two repetitions.
+/// How `bench-peers` runs: `--rounds N` (default 5) rounds of the
+/// simulators, `--reps N` (default 10) pairs of ACT repetitions per measure,
+/// and `--pause-ms N` (default 300) between two ACT repetitions.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PeersOptions {
-    /// Rounds; each runs both sides once.
+    /// Simulation rounds; each runs both simulators once.
     pub rounds: usize,
-    /// `host-harness bench act --reps` (the PyTorch side reads it from act.json).
+    /// Pairs of ACT repetitions per measure (`bench act --serve --reps`
+    /// caps the paper-size training step's at 5).
     pub reps: usize,
     /// Idle time between two ACT repetitions, so that the OpenMP threads of
     /// the side that just ran stop spinning before the other side starts.
@@ -159,8 +171,8 @@ fn median_of_rounds(docs: &[Value], rows: &str, id: &str, keys: &[&str]) -> Valu
 /// one round ran back to back) as `{key}_ratio_rounds`.
 fn paired_ratios(rust: &[Value], peer: &[Value], rows: &str, id: &str, keys: &[&str]) -> Vec<Value> {
     let mut out =
-        ratios(&median_of_rounds(rust, rows, id, keys), &median_of_rounds(peer, rows, id, keys), rows, id, keys, true);
-    let per_round: Vec<Vec<Value>> = rust.iter().zip(peer).map(|(r, p)| ratios(r, p, rows, id, keys, true)).collect();
+        ratios(&median_of_rounds(rust, rows, id, keys), &median_of_rounds(peer, rows, id, keys), rows, id, keys);
+    let per_round: Vec<Vec<Value>> = rust.iter().zip(peer).map(|(r, p)| ratios(r, p, rows, id, keys)).collect();
     for row in &mut out {
         for key in keys {
             let name = format!("{key}_ratio");
@@ -198,11 +210,6 @@ fn print_rows(rows: &Value, id: &str, keys: &[&str], sides: (&str, &str)) {
             );
         }
     }
-}
-
-/// The row of `doc["presets"]` whose `preset` is `id` (`null` if none).
-fn find_row<'a>(doc: &'a Value, id: &Value) -> &'a Value {
-    doc["presets"].as_array().and_then(|rows| rows.iter().find(|r| r["preset"] == *id)).unwrap_or(&Value::Null)
 }
 
 /// A bench process that times one repetition per command line
@@ -398,17 +405,7 @@ pub fn bench_peers(
     for (name, doc) in [("act.json", &act_rust), ("act_peers.json", &act_peer)] {
         std::fs::write(bench.join(name), serde_json::to_string_pretty(doc)? + "\n")?;
     }
-    let mut act = ratios(&act_rust, &act_peer, "presets", "preset", &act_keys, true);
-    for row in &mut act {
-        let (r, p) = (find_row(&act_rust, &row["preset"]), find_row(&act_peer, &row["preset"]));
-        for key in act_keys {
-            let reps = |doc: &Value| -> Vec<f64> {
-                doc[format!("{key}_reps")].as_array().into_iter().flatten().filter_map(Value::as_f64).collect()
-            };
-            let pairs: Vec<f64> = reps(r).iter().zip(reps(p)).map(|(a, b)| a / b).collect();
-            row[format!("{key}_ratio_rounds")] = json!(pairs);
-        }
-    }
+    let act = ratios(&act_rust, &act_peer, "presets", "preset", &act_keys);
     let report = json!({
         "note": "Same machine, one run. env: interleaved rounds of the two simulators (Rust first in even rounds, the peer first in odd ones); each value is the median over the rounds, *_ratio_rounds the single rounds' ratios; ratios are Rust rate / gym-aloha rate (higher is better for Rust; goal physics >= 2, rendering >= 1). act: both sides serve single repetitions and alternate repetition by repetition (A B, B A, ...); each value is the median repetition, *_ratio_rounds the ratios of the pairs of repetitions; ratios are tch time / PyTorch-eager time (lower is better for Rust; goal <= 1).",
         "rounds": options.rounds,
@@ -462,6 +459,17 @@ mod tests {
         assert_eq!(rows[0]["t_ms_peer"], 20.0);
         assert_eq!(rows[0]["t_ms_ratio"], 0.6);
         assert_eq!(rows[0]["t_ms_ratio_rounds"], json!([0.5, 1.0, 1.2]));
+    }
+
+    #[test]
+    fn ratios_pair_the_repetitions_where_both_sides_hold_them() {
+        let rust = json!({"presets": [{"preset": "a", "t_ms": 3.0, "t_ms_reps": [2.0, 3.0, 9.0]}]});
+        let peer = json!({"presets": [{"preset": "a", "t_ms": 4.0, "t_ms_reps": [4.0, 3.0, 4.5]}]});
+        let rows = ratios(&rust, &peer, "presets", "preset", &["t_ms"]);
+        assert_eq!(rows[0]["t_ms_ratio"], 0.75);
+        assert_eq!(rows[0]["t_ms_ratio_rounds"], json!([0.5, 1.0, 2.0]));
+        let rows = ratios(&doc(&[("a", 1.0)]), &doc(&[("a", 2.0)]), "presets", "preset", &["t_ms"]);
+        assert!(rows[0].get("t_ms_ratio_rounds").is_none());
     }
 
     #[test]
