@@ -76,6 +76,9 @@ struct Report {
     cpus: usize,
     /// Load average when the run started (`null` off Linux).
     load_average_1min_at_start: Option<f64>,
+    /// glibc's malloc policy (`retained` unless `HOST_HARNESS_MALLOC=system`;
+    /// see `host_harness::malloc`).
+    malloc: host_harness::malloc::MallocPolicy,
     reps: usize,
     presets: Vec<ActBench>,
 }
@@ -213,6 +216,7 @@ pub fn bench_act(args: &BenchActArgs) -> Result<()> {
         threads: args.threads,
         cpus: std::thread::available_parallelism().map_or(1, |n| n.get()),
         load_average_1min_at_start: load_at_start,
+        malloc: host_harness::malloc::in_force(),
         reps: args.reps,
         presets,
     };

@@ -127,6 +127,7 @@ const SMOKE_HEIGHT: usize = 120;
 const SMOKE_WIDTH: usize = 160;
 
 fn main() -> ExitCode {
+    host_harness::malloc::retain_freed_memory();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Smoke(args) => smoke(&args),

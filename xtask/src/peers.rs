@@ -93,9 +93,16 @@ fn ratios(rust: &Value, peer: &Value, rows: &str, id: &str, keys: &[&str]) -> Ve
     out
 }
 
+/// glibc settings that make the PyTorch peer keep freed memory, as
+/// host-harness does for itself (`host-harness/src/malloc.rs`).
+const RETAINED_MALLOC_TUNABLES: &str =
+    "glibc.malloc.mmap_max=0:glibc.malloc.trim_threshold=1099511627776:glibc.malloc.arena_max=1";
+
 /// How `bench-peers` runs: `--rounds N` (default 5) rounds of the
 /// simulators, `--reps N` (default 10) pairs of ACT repetitions per measure,
-/// and `--pause-ms N` (default 300) between two ACT repetitions.
+/// `--pause-ms N` (default 300) between two ACT repetitions, and
+/// `--peer-malloc system|retained` (default system: PyTorch as a user runs
+/// it; retained gives it host-harness's malloc settings).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PeersOptions {
     /// Simulation rounds; each runs both simulators once.
@@ -106,12 +113,15 @@ pub struct PeersOptions {
     /// Idle time between two ACT repetitions, so that the OpenMP threads of
     /// the side that just ran stop spinning before the other side starts.
     pub pause_ms: u64,
+    /// Whether the PyTorch peer runs with host-harness's malloc settings
+    /// (through `GLIBC_TUNABLES`).
+    pub peer_retains_memory: bool,
 }
 
 impl PeersOptions {
-    /// Parses `[--rounds N] [--reps N] [--pause-ms N]`.
+    /// Parses `[--rounds N] [--reps N] [--pause-ms N] [--peer-malloc system|retained]`.
     pub fn parse(args: &[String]) -> Result<Self> {
-        let mut o = PeersOptions { rounds: 5, reps: 10, pause_ms: 300 };
+        let mut o = PeersOptions { rounds: 5, reps: 10, pause_ms: 300, peer_retains_memory: false };
         let mut it = args.iter();
         while let Some(arg) = it.next() {
             let mut number = |name: &str| -> Result<usize> {
@@ -124,8 +134,16 @@ impl PeersOptions {
                 "--rounds" => o.rounds = number("--rounds")?,
                 "--reps" => o.reps = number("--reps")?,
                 "--pause-ms" => o.pause_ms = number("--pause-ms")? as u64,
+                "--peer-malloc" => {
+                    o.peer_retains_memory = match it.next().map(String::as_str) {
+                        Some("system") => false,
+                        Some("retained") => true,
+                        other => bail!("--peer-malloc takes system or retained, got {other:?}"),
+                    }
+                }
                 other => bail!(
-                    "unknown option {other}; usage: cargo xtask bench-peers [--rounds N] [--reps N] [--pause-ms N]"
+                    "unknown option {other}; usage: cargo xtask bench-peers [--rounds N] [--reps N] [--pause-ms N] \
+                     [--peer-malloc system|retained]"
                 ),
             }
         }
@@ -304,6 +322,9 @@ fn act_interleaved(
     std::fs::write(&shapes, serde_json::to_string_pretty(&rust_doc)?)?;
     let mut cmd = Command::new(python);
     cmd.arg(root.join("xtask/peers/act_bench.py")).arg("--serve").arg(&shapes);
+    if options.peer_retains_memory {
+        cmd.env("GLIBC_TUNABLES", RETAINED_MALLOC_TUNABLES);
+    }
     let mut peer = Server::spawn("act_bench.py --serve", cmd)?;
     let ready = peer.read_line()?;
     let words: Vec<String> = ready.split_whitespace().map(str::to_string).collect();
@@ -411,6 +432,10 @@ pub fn bench_peers(
         "rounds": options.rounds,
         "act_reps": options.reps,
         "act_pause_ms": options.pause_ms,
+        "act_malloc": {
+            "tch": act_rust["malloc"],
+            "pytorch": if options.peer_retains_memory { RETAINED_MALLOC_TUNABLES } else { "system" },
+        },
         "env": paired_ratios(&env_rust, &env_peer, "tasks", "task", &env_keys),
         "act": act,
     });
@@ -506,7 +531,13 @@ mod tests {
     #[test]
     fn options_parse_and_reject_bad_input() {
         let args = |a: &[&str]| a.iter().map(|s| s.to_string()).collect::<Vec<_>>();
-        assert_eq!(PeersOptions::parse(&[]).unwrap(), PeersOptions { rounds: 5, reps: 10, pause_ms: 300 });
+        assert_eq!(
+            PeersOptions::parse(&[]).unwrap(),
+            PeersOptions { rounds: 5, reps: 10, pause_ms: 300, peer_retains_memory: false }
+        );
+        assert!(PeersOptions::parse(&args(&["--peer-malloc", "retained"])).unwrap().peer_retains_memory);
+        assert!(!PeersOptions::parse(&args(&["--peer-malloc", "system"])).unwrap().peer_retains_memory);
+        assert!(PeersOptions::parse(&args(&["--peer-malloc", "mimalloc"])).is_err());
         assert_eq!(PeersOptions::parse(&args(&["--pause-ms", "50"])).unwrap().pause_ms, 50);
         assert_eq!(PeersOptions::parse(&args(&["--rounds", "3"])).unwrap().rounds, 3);
         assert!(PeersOptions::parse(&args(&["--rounds", "0"])).is_err());
