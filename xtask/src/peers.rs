@@ -15,8 +15,13 @@
 //! in odd ones), each measure reported as its median over the rounds. The
 //! two ACTs serve single repetitions (`bench act --serve`,
 //! `act_bench.py --serve`) and alternate repetition by repetition (A B,
-//! B A, ...), each measure reported as its median repetition. Every round's
-//! or pair's own ratio is kept beside the medians.
+//! B A, ...; four times the pairs for measures under 100 ms), each measure
+//! reported as its median repetition. Every round's or pair's own ratio is
+//! kept beside the medians.
+//!
+//! host-harness keeps freed memory for reuse (`host-harness/src/malloc.rs`);
+//! the PyTorch peer runs with glibc's defaults, as a user runs it, unless
+//! `--peer-malloc retained` gives it the same settings.
 //!
 //! The Python side lives in a throwaway venv, `target/peers-venv`. Writes
 //! the rounds to `target/peers/` and the medians to
@@ -99,7 +104,8 @@ const RETAINED_MALLOC_TUNABLES: &str =
     "glibc.malloc.mmap_max=0:glibc.malloc.trim_threshold=1099511627776:glibc.malloc.arena_max=1";
 
 /// How `bench-peers` runs: `--rounds N` (default 5) rounds of the
-/// simulators, `--reps N` (default 10) pairs of ACT repetitions per measure,
+/// simulators, `--reps N` (default 10) pairs of ACT repetitions per measure
+/// (4x for measures under 100 ms),
 /// `--pause-ms N` (default 300) between two ACT repetitions, and
 /// `--peer-malloc system|retained` (default system: PyTorch as a user runs
 /// it; retained gives it host-harness's malloc settings).
@@ -274,17 +280,35 @@ impl Server {
     }
 }
 
-/// `reps` repetitions of each side, alternating A B, B A, A B, ... after one
-/// warm-up of each; `pause` runs between any two repetitions.
+/// Warm-ups under this many milliseconds on both sides mark a cheap measure.
+const CHEAP_MS: f64 = 100.0;
+/// Cheap measures get this many times the pairs: their single pairs spread
+/// the most (0.07 to 4.9 at the smoke size), and more of them cost little.
+const CHEAP_FACTOR: usize = 4;
+
+/// Pairs for a measure of `reps` pairs whose warm-ups took `warm_a` and
+/// `warm_b` milliseconds.
+fn pair_count(reps: usize, warm_a: f64, warm_b: f64) -> usize {
+    if warm_a < CHEAP_MS && warm_b < CHEAP_MS {
+        reps * CHEAP_FACTOR
+    } else {
+        reps
+    }
+}
+
+/// Repetitions of each side, alternating A B, B A, A B, ... after one
+/// warm-up of each; `reps` gets the two warm-ups' milliseconds and says how
+/// many pairs; `pause` runs between any two repetitions.
 fn interleaved(
-    reps: usize,
+    reps: impl FnOnce(f64, f64) -> usize,
     mut a: impl FnMut() -> Result<f64>,
     mut b: impl FnMut() -> Result<f64>,
     mut pause: impl FnMut(),
 ) -> Result<(Vec<f64>, Vec<f64>)> {
-    a()?;
+    let warm_a = a()?;
     pause();
-    b()?;
+    let warm_b = b()?;
+    let reps = reps(warm_a, warm_b);
     let (mut times_a, mut times_b) = (Vec::with_capacity(reps), Vec::with_capacity(reps));
     for rep in 0..reps {
         pause();
@@ -341,8 +365,15 @@ fn act_interleaved(
             [("infer1", "inference_batch1_ms"), ("infer8", "inference_batch8_ms"), ("train", "train_step_ms")]
         {
             let n = if measure == "train" { row["train_reps"].as_u64().map_or(reps, |n| n as usize) } else { reps };
-            let (a, b) = interleaved(n, || rust.time_ms(&preset, measure), || peer.time_ms(&preset, measure), pause)?;
-            println!("bench-peers: {preset} {key}: tch {:.1}, PyTorch {:.1} (medians of {n})", median(&a), median(&b));
+            let count = |wa, wb| pair_count(n, wa, wb);
+            let (a, b) =
+                interleaved(count, || rust.time_ms(&preset, measure), || peer.time_ms(&preset, measure), pause)?;
+            println!(
+                "bench-peers: {preset} {key}: tch {:.1}, PyTorch {:.1} (medians of {})",
+                median(&a),
+                median(&b),
+                a.len()
+            );
             row[key] = json!(median(&a));
             row[format!("{key}_reps")] = json!(a);
             peer_row[key] = json!(median(&b));
@@ -428,7 +459,7 @@ pub fn bench_peers(
     }
     let act = ratios(&act_rust, &act_peer, "presets", "preset", &act_keys);
     let report = json!({
-        "note": "Same machine, one run. env: interleaved rounds of the two simulators (Rust first in even rounds, the peer first in odd ones); each value is the median over the rounds, *_ratio_rounds the single rounds' ratios; ratios are Rust rate / gym-aloha rate (higher is better for Rust; goal physics >= 2, rendering >= 1). act: both sides serve single repetitions and alternate repetition by repetition (A B, B A, ...); each value is the median repetition, *_ratio_rounds the ratios of the pairs of repetitions; ratios are tch time / PyTorch-eager time (lower is better for Rust; goal <= 1).",
+        "note": "Same machine, one run. env: interleaved rounds of the two simulators (Rust first in even rounds, the peer first in odd ones); each value is the median over the rounds, *_ratio_rounds the single rounds' ratios; ratios are Rust rate / gym-aloha rate (higher is better for Rust; goal physics >= 2, rendering >= 1). act: both sides serve single repetitions and alternate repetition by repetition (A B, B A, ...; 4x the pairs for measures whose warm-ups took under 100 ms on both sides); each value is the median repetition, *_ratio_rounds the ratios of the pairs of repetitions; ratios are tch time / PyTorch-eager time (lower is better for Rust; goal <= 1).",
         "rounds": options.rounds,
         "act_reps": options.reps,
         "act_pause_ms": options.pause_ms,
@@ -505,9 +536,21 @@ mod tests {
             order.borrow_mut().push(c);
             Ok(t)
         };
-        let (a, b) = interleaved(4, || record('a', 1.0), || record('b', 2.0), || order.borrow_mut().push('.')).unwrap();
+        let count = |wa, wb| {
+            assert_eq!((wa, wb), (1.0, 2.0), "the warm-ups' times");
+            4
+        };
+        let (a, b) =
+            interleaved(count, || record('a', 1.0), || record('b', 2.0), || order.borrow_mut().push('.')).unwrap();
         assert_eq!(order.into_inner(), "a.b.a.b.b.a.a.b.b.a");
         assert_eq!((a, b), (vec![1.0; 4], vec![2.0; 4]));
+    }
+
+    #[test]
+    fn cheap_measures_get_more_pairs() {
+        assert_eq!(pair_count(10, 17.0, 26.0), 40);
+        assert_eq!(pair_count(10, 17.0, 150.0), 10, "cheap on one side only");
+        assert_eq!(pair_count(5, 8000.0, 9000.0), 5);
     }
 
     #[test]

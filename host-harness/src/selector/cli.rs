@@ -46,6 +46,10 @@ pub struct TrainSelectorArgs {
     /// the paper's 1,30,50,70,90,100).
     #[arg(long, value_delimiter = ',')]
     pub candidates: Option<Vec<u16>>,
+    /// Override: PPO's entropy-bonus weight (default 0.01, CleanRL's);
+    /// larger keeps the policy exploring longer.
+    #[arg(long)]
+    pub ent_coef: Option<f64>,
     /// Training seed.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -87,6 +91,10 @@ pub fn train_selector(args: &TrainSelectorArgs) -> Result<()> {
     cfg.warmup_episodes = preset.warmup_episodes;
     cfg.reward = args.reward;
     cfg.seed = args.seed;
+    if let Some(ent_coef) = args.ent_coef {
+        ensure!(ent_coef.is_finite() && ent_coef >= 0.0, "--ent-coef must be a finite number >= 0, got {ent_coef}");
+        cfg.ppo.ent_coef = ent_coef;
+    }
     if let Some(candidates) = &args.candidates {
         check_candidates(candidates, cfg.selector.chunk_len)?;
         cfg.selector.candidates = candidates.clone();
