@@ -6,14 +6,13 @@
 //! the kernel once enough of it is free. Every such tensor then faults its
 //! pages in again, each zeroed by the kernel: at the paper preset (480x640,
 //! batch 8) the first ResNet stage alone makes 157 MB tensors, and one
-//! batch-8 inference took about 300 000 page faults here.
+//! PyTorch batch-8 inference took about 300 000 page faults here.
 //!
 //! [`retain_freed_memory`] turns both off (`M_MMAP_MAX = 0`,
 //! `M_TRIM_THRESHOLD = -1`) and puts every thread on the one main heap
 //! (`M_ARENA_MAX = 1`; other threads' heaps would still map blocks above
 //! 64 MiB afresh): freed blocks stay in the heap and the next tensor of that
-//! size reuses them. The process keeps its peak heap until
-//! it exits. Arithmetic is unchanged: evaluations give the same per-episode
+//! size reuses them. The process keeps its peak heap until it exits. Arithmetic is unchanged: evaluations give the same per-episode
 //! target hashes with and without it.
 //!
 //! `HOST_HARNESS_MALLOC=system` keeps glibc's defaults (to measure the
