@@ -59,11 +59,7 @@ fn real_main() -> Result<()> {
         Some("bench-peers") => {
             let options = peers::PeersOptions::parse(&args[1..])?;
             setup::run(&root)?;
-            peers::bench_peers(&root, options, harness, |args| {
-                let mut cmd = cargo();
-                cmd.args(["run", "--quiet", "--release", "-p", "host-harness", "--"]).args(args);
-                cmd
-            })
+            peers::bench_peers(&root, options, harness, harness_cmd)
         }
         Some("fw-report") => {
             setup::run(&root)?;
@@ -203,10 +199,16 @@ fn firmware_smoke() -> Result<()> {
     mcu_tool(&["smoke"])
 }
 
-/// Runs `host-harness <args>` (release build).
-fn harness(args: &[String]) -> Result<()> {
+/// The command that runs `host-harness <args>` (release build).
+fn harness_cmd(args: &[String]) -> Command {
     let mut cmd = cargo();
     cmd.args(["run", "--quiet", "--release", "-p", "host-harness", "--"]).args(args);
+    cmd
+}
+
+/// Runs `host-harness <args>` (release build).
+fn harness(args: &[String]) -> Result<()> {
+    let mut cmd = harness_cmd(args);
     println!("xtask run: host-harness {}", args.join(" "));
     let status = cmd.status().context("running host-harness")?;
     if !status.success() {
