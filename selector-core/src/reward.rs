@@ -22,7 +22,14 @@
 //!
 //! Also a task-level reward for a semi-Markov formulation:
 //! `success_bonus * 1[first success in chunk] - query_cost`, which the trainer
-//! discounts by `gamma^k'`.
+//! discounts by `gamma^k'`, and an optional potential-based shaping term for
+//! it on the best stage reached, which densifies the signal without changing
+//! which selector is optimal (Ng, Harada and Russell, 1999):
+//!
+//! ```text
+//! Phi(s) = best stage reward so far / max_reward     (0 once the episode has ended)
+//! F      = weight * (gamma^k' * Phi(after) - Phi(before))
+//! ```
 
 use crate::error::Error;
 use crate::math;
@@ -175,4 +182,41 @@ pub fn semi_markov_reward(cfg: &SemiMarkovConfig, stage_rewards: &[u8], succeede
     let bonus =
         if first_success(stage_rewards, cfg.max_stage_reward, succeeded_before) { cfg.success_bonus } else { 0.0 };
     Ok(bonus - cfg.query_cost)
+}
+
+/// The potential-based shaping term for the semi-Markov reward:
+/// `weight * (discount * Phi(after) - Phi(before))`, with `Phi` the best stage
+/// reward reached so far over `max_stage_reward`, and `Phi(after) = 0` when the
+/// episode ended in this chunk (so the terms of an episode telescope to
+/// `-Phi(start)` whatever the selector did).
+///
+/// `best_before` is the best stage reward before the chunk, `discount` the
+/// chunk's `gamma^k'`.
+///
+/// # Errors
+/// [`Error::StageRewardOutOfRange`] for a stage above `max_stage_reward`;
+/// [`Error::InvalidRewardArgument`] when `best_before` exceeds it, when
+/// `max_stage_reward` is 0, when `discount` is outside `0..=1`, or when
+/// `weight` is not finite.
+pub fn stage_shaping(
+    max_stage_reward: u8,
+    weight: f32,
+    best_before: u8,
+    stage_rewards: &[u8],
+    discount: f32,
+    episode_ended: bool,
+) -> Result<f32, Error> {
+    if max_stage_reward == 0
+        || best_before > max_stage_reward
+        || !(0.0..=1.0).contains(&discount)
+        || !weight.is_finite()
+    {
+        return Err(Error::InvalidRewardArgument);
+    }
+    check_stages(stage_rewards, max_stage_reward)?;
+    let best_after = stage_rewards.iter().copied().fold(best_before, u8::max);
+    let max = max_stage_reward as f32;
+    let before = best_before as f32 / max;
+    let after = if episode_ended { 0.0 } else { best_after as f32 / max };
+    Ok(weight * (discount * after - before))
 }

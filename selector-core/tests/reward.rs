@@ -114,3 +114,47 @@ fn semi_markov_pays_success_minus_query_cost() {
     assert!((semi_markov_reward(&cfg, &[4, 4], true).unwrap() + 0.005).abs() < EPS);
     assert!(semi_markov_reward(&cfg, &[9], false).is_err());
 }
+
+#[test]
+fn stage_shaping_at_hand_computed_points() {
+    use selector_core::reward::stage_shaping;
+    // Best stage 1 -> 3 in a chunk with discount 0.5, weight 2: 2 * (0.5 * 0.75 - 0.25) = 0.25.
+    let f = stage_shaping(4, 2.0, 1, &[1, 2, 3, 2], 0.5, false).unwrap();
+    assert!((f - 0.25).abs() < EPS);
+    // The best stage, not the last one: stage 3 was reached before, the chunk stays at 2.
+    let f = stage_shaping(4, 1.0, 3, &[2, 2], 1.0, false).unwrap();
+    assert!(f.abs() < EPS);
+    // The episode ends: Phi(after) = 0, whatever was reached.
+    let f = stage_shaping(4, 1.0, 2, &[4], 0.9, true).unwrap();
+    assert!((f + 0.5).abs() < EPS);
+    // Weight 0 turns it off.
+    assert_eq!(stage_shaping(4, 0.0, 2, &[3], 0.9, false).unwrap(), 0.0);
+}
+
+#[test]
+fn stage_shaping_telescopes_over_an_episode() {
+    use selector_core::reward::stage_shaping;
+    // Chunks of lengths 30, 50, 20 with gamma = 0.99 per step; the discounted
+    // sum of the shaping terms is -Phi(start) = 0 for any stage sequence.
+    let gamma: f32 = 0.99;
+    let chunks: [&[u8]; 3] = [&[0, 1, 1], &[2, 3, 2], &[3, 4]];
+    let lengths = [30, 50, 20];
+    let (mut best, mut total, mut scale) = (0u8, 0.0f32, 1.0f32);
+    for (i, (stages, k)) in chunks.iter().zip(lengths).enumerate() {
+        let discount = gamma.powi(k);
+        total += scale * stage_shaping(4, 1.0, best, stages, discount, i == 2).unwrap();
+        scale *= discount;
+        best = stages.iter().copied().fold(best, u8::max);
+    }
+    assert!(total.abs() < 1e-5, "{total}");
+}
+
+#[test]
+fn stage_shaping_rejects_bad_arguments() {
+    use selector_core::reward::stage_shaping;
+    assert_eq!(stage_shaping(4, 1.0, 5, &[], 0.9, false), Err(Error::InvalidRewardArgument));
+    assert_eq!(stage_shaping(4, 1.0, 0, &[], 1.5, false), Err(Error::InvalidRewardArgument));
+    assert_eq!(stage_shaping(4, f32::NAN, 0, &[], 0.9, false), Err(Error::InvalidRewardArgument));
+    assert_eq!(stage_shaping(0, 1.0, 0, &[], 0.9, false), Err(Error::InvalidRewardArgument));
+    assert_eq!(stage_shaping(4, 1.0, 0, &[1, 7], 0.9, false), Err(Error::StageRewardOutOfRange { step: 1, value: 7 }));
+}

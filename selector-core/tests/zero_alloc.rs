@@ -8,7 +8,9 @@ use std::cell::Cell;
 
 use common::{features, params, Rng, PAPER};
 use selector_core::encode::{calibrate, encode_f32, encode_q8};
-use selector_core::reward::{paper_reward, semi_markov_reward, ChunkOutcome, RewardConfig, SemiMarkovConfig};
+use selector_core::reward::{
+    paper_reward, semi_markov_reward, stage_shaping, ChunkOutcome, RewardConfig, SemiMarkovConfig,
+};
 use selector_core::{Model, Scratch};
 
 struct Counting;
@@ -62,6 +64,7 @@ fn decode_select_and_reward_do_not_allocate() {
             ChunkOutcome { stage_rewards: &stages, k: greedy.k.max(70), k_min: 1, k_max: 100, succeeded_before: false };
         sink += paper_reward(&RewardConfig::default(), &outcome).unwrap().total;
         sink += semi_markov_reward(&SemiMarkovConfig::default(), &stages, false).unwrap();
+        sink += stage_shaping(4, 1.0, 0, &stages, 0.5, false).unwrap();
         let _ = model.select(&x[..10], &mut scratch).unwrap_err();
     }
     let after = allocations();

@@ -50,6 +50,14 @@ pub struct TrainSelectorArgs {
     /// larger keeps the policy exploring longer.
     #[arg(long)]
     pub ent_coef: Option<f64>,
+    /// Weight of the potential-based stage shaping added to the semi-Markov
+    /// reward (default 0: off): `w * (gamma^k' * Phi' - Phi)`, Phi the best
+    /// stage reached over 4. Denser signal, same optimal selector.
+    #[arg(long)]
+    pub stage_shaping: Option<f32>,
+    /// Override: weight of the paper reward's exploration term (the paper: 0.5).
+    #[arg(long)]
+    pub exploration_weight: Option<f32>,
     /// Training seed.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -74,8 +82,33 @@ pub fn check_candidates(candidates: &[u16], chunk_len: u16) -> Result<()> {
     Ok(())
 }
 
+/// The reward weights a run uses: `(stage shaping, exploration weight)`,
+/// from the flags or their defaults (0, and the paper's 0.5).
+///
+/// # Errors
+/// A weight that is negative or not finite, or one given for the reward
+/// that does not use it.
+pub fn reward_weights(reward: RewardKind, stage_shaping: Option<f32>, exploration: Option<f32>) -> Result<(f32, f32)> {
+    for (flag, weight) in [("--stage-shaping", stage_shaping), ("--exploration-weight", exploration)] {
+        if let Some(w) = weight {
+            ensure!(w.is_finite() && w >= 0.0, "{flag} must be a finite number >= 0, got {w}");
+        }
+    }
+    ensure!(
+        stage_shaping.is_none() || reward == RewardKind::SemiMarkov,
+        "--stage-shaping shapes the semi-Markov reward: add --reward semi-markov"
+    );
+    ensure!(
+        exploration.is_none() || reward == RewardKind::Paper,
+        "--exploration-weight weighs a term of the paper's reward: use --reward paper"
+    );
+    let paper = selector_core::reward::RewardConfig::default();
+    Ok((stage_shaping.unwrap_or(0.0), exploration.unwrap_or(paper.exploration_weight)))
+}
+
 /// Runs `train-selector`.
 pub fn train_selector(args: &TrainSelectorArgs) -> Result<()> {
+    let (stage_shaping, exploration_weight) = reward_weights(args.reward, args.stage_shaping, args.exploration_weight)?;
     let mut preset = SelectorPreset::load(&args.preset)?;
     preset.iterations = args.iterations.unwrap_or(preset.iterations);
     preset.episodes_per_iteration = args.episodes_per_iteration.unwrap_or(preset.episodes_per_iteration);
@@ -95,6 +128,7 @@ pub fn train_selector(args: &TrainSelectorArgs) -> Result<()> {
         ensure!(ent_coef.is_finite() && ent_coef >= 0.0, "--ent-coef must be a finite number >= 0, got {ent_coef}");
         cfg.ppo.ent_coef = ent_coef;
     }
+    (cfg.stage_shaping, cfg.exploration_weight) = (stage_shaping, exploration_weight);
     if let Some(candidates) = &args.candidates {
         check_candidates(candidates, cfg.selector.chunk_len)?;
         cfg.selector.candidates = candidates.clone();
@@ -181,7 +215,25 @@ pub fn export(args: &ExportArgs) -> Result<()> {
 
 #[cfg(test)]
 mod tests {
-    use super::check_candidates;
+    use super::{check_candidates, reward_weights};
+    use crate::selector::train::RewardKind;
+
+    #[test]
+    fn reward_weights_belong_to_their_reward() {
+        assert_eq!(reward_weights(RewardKind::Paper, None, None).unwrap(), (0.0, 0.5));
+        assert_eq!(reward_weights(RewardKind::SemiMarkov, Some(1.0), None).unwrap(), (1.0, 0.5));
+        assert_eq!(reward_weights(RewardKind::Paper, None, Some(2.0)).unwrap(), (0.0, 2.0));
+        for (reward, shaping, exploration, why) in [
+            (RewardKind::Paper, Some(1.0), None, "add --reward semi-markov"),
+            (RewardKind::SemiMarkov, None, Some(2.0), "use --reward paper"),
+            (RewardKind::SemiMarkov, Some(-1.0), None, ">= 0"),
+            (RewardKind::SemiMarkov, Some(f32::NAN), None, ">= 0"),
+            (RewardKind::Paper, None, Some(f32::INFINITY), ">= 0"),
+        ] {
+            let err = reward_weights(reward, shaping, exploration).unwrap_err().to_string();
+            assert!(err.contains(why), "{reward:?} {shaping:?} {exploration:?}: {err}");
+        }
+    }
 
     #[test]
     fn candidate_sets_must_be_ascending_and_within_the_chunk() {

@@ -16,7 +16,9 @@ use anyhow::{ensure, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use selector_core::reward::{paper_reward, semi_markov_reward, ChunkOutcome, RewardConfig, SemiMarkovConfig};
+use selector_core::reward::{
+    paper_reward, semi_markov_reward, stage_shaping, ChunkOutcome, RewardConfig, SemiMarkovConfig,
+};
 use serde::{Deserialize, Serialize};
 use tch::{nn, nn::OptimizerConfig, Device, Tensor};
 
@@ -44,6 +46,14 @@ pub struct SelectorTrainConfig {
     pub ppo: PpoConfig,
     /// Reward.
     pub reward: RewardKind,
+    /// Weight of the semi-Markov reward's potential-based stage shaping
+    /// (selector-core's `stage_shaping`); 0 turns it off. Not used by the
+    /// paper's reward, which has its own progress term.
+    #[serde(default)]
+    pub stage_shaping: f32,
+    /// Weight of the paper reward's R_exploration (the paper: 0.5).
+    #[serde(default = "paper_exploration_weight")]
+    pub exploration_weight: f32,
     /// PPO iterations (the paper's "epochs": 200).
     pub iterations: usize,
     /// Episodes collected per iteration (the paper: 50).
@@ -58,6 +68,10 @@ pub struct SelectorTrainConfig {
     pub seed: u64,
 }
 
+fn paper_exploration_weight() -> f32 {
+    RewardConfig::default().exploration_weight
+}
+
 impl SelectorTrainConfig {
     /// A configuration for ACT features of dimension `input_dim`.
     pub fn new(input_dim: usize, iterations: usize, episodes_per_iteration: usize) -> Self {
@@ -65,6 +79,8 @@ impl SelectorTrainConfig {
             selector: SelectorConfig { input_dim, ..SelectorConfig::paper(input_dim / 3) },
             ppo: PpoConfig::default(),
             reward: RewardKind::Paper,
+            stage_shaping: 0.0,
+            exploration_weight: paper_exploration_weight(),
             iterations,
             episodes_per_iteration,
             num_envs: 4,
@@ -124,7 +140,15 @@ struct Slot {
     seed: u64,
     steps: Vec<Transition>,
     succeeded: bool,
+    /// Best stage reward reached so far (the shaping potential).
+    best_stage: u8,
     episode_return: f64,
+}
+
+impl Slot {
+    fn new(env: AlohaEnv, seed: u64) -> Self {
+        Slot { env, seed, steps: Vec::new(), succeeded: false, best_stage: 0, episode_return: 0.0 }
+    }
 }
 
 /// What [`collect`] gathers.
@@ -148,7 +172,11 @@ fn collect(
 ) -> Result<Rollouts> {
     let candidates = &cfg.selector.candidates;
     let (k_min, k_max) = (candidates[0], candidates[candidates.len() - 1]);
-    let paper = RewardConfig { chunk_len: cfg.selector.chunk_len, ..RewardConfig::default() };
+    let paper = RewardConfig {
+        chunk_len: cfg.selector.chunk_len,
+        exploration_weight: cfg.exploration_weight,
+        ..RewardConfig::default()
+    };
     let semi = SemiMarkovConfig::default();
     let gamma = cfg.ppo.gamma as f32;
     let (mut trajectories, mut outcomes, mut all_features) = (Vec::new(), Vec::new(), Vec::new());
@@ -161,7 +189,7 @@ fn collect(
         if next_episode < episodes {
             let seed = first_seed + next_episode as u64;
             env.reset(seed)?;
-            slots.push(Some(Slot { env, seed, steps: Vec::new(), succeeded: false, episode_return: 0.0 }));
+            slots.push(Some(Slot::new(env, seed)));
             next_episode += 1;
         } else {
             idle.push(env);
@@ -202,9 +230,22 @@ fn collect(
                         ChunkOutcome { stage_rewards: &stages, k, k_min, k_max, succeeded_before: slot.succeeded };
                     (paper_reward(&paper, &outcome)?.total, gamma)
                 }
-                RewardKind::SemiMarkov => (semi_markov_reward(&semi, &stages, slot.succeeded)?, gamma.powi(k as i32)),
+                RewardKind::SemiMarkov => {
+                    let discount = gamma.powi(k as i32);
+                    let task = semi_markov_reward(&semi, &stages, slot.succeeded)?;
+                    let shaping = stage_shaping(
+                        semi.max_stage_reward,
+                        cfg.stage_shaping,
+                        slot.best_stage,
+                        &stages,
+                        discount,
+                        done,
+                    )?;
+                    (task + shaping, discount)
+                }
             };
             slot.succeeded |= stages.iter().any(|&r| r >= paper.max_stage_reward);
+            slot.best_stage = stages.iter().copied().fold(slot.best_stage, u8::max);
             slot.episode_return += reward as f64;
             all_features.push(feats[b].clone());
             slot.steps.push(Transition {
@@ -224,7 +265,7 @@ fn collect(
                 if next_episode < episodes {
                     let seed = first_seed + next_episode as u64;
                     env.reset(seed)?;
-                    slots[i] = Some(Slot { env, seed, steps: Vec::new(), succeeded: false, episode_return: 0.0 });
+                    slots[i] = Some(Slot::new(env, seed));
                     next_episode += 1;
                 } else {
                     idle.push(env);
