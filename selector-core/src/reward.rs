@@ -184,6 +184,12 @@ pub fn semi_markov_reward(cfg: &SemiMarkovConfig, stage_rewards: &[u8], succeede
     Ok(bonus - cfg.query_cost)
 }
 
+/// The best stage reward after a chunk: the larger of `best_before` and the
+/// chunk's stage rewards.
+pub fn best_stage(best_before: u8, stage_rewards: &[u8]) -> u8 {
+    stage_rewards.iter().copied().fold(best_before, u8::max)
+}
+
 /// The potential-based shaping term for the semi-Markov reward:
 /// `weight * (discount * Phi(after) - Phi(before))`, with `Phi` the best stage
 /// reward reached so far over `max_stage_reward`, and `Phi(after) = 0` when the
@@ -214,7 +220,7 @@ pub fn stage_shaping(
         return Err(Error::InvalidRewardArgument);
     }
     check_stages(stage_rewards, max_stage_reward)?;
-    let best_after = stage_rewards.iter().copied().fold(best_before, u8::max);
+    let best_after = best_stage(best_before, stage_rewards);
     let max = max_stage_reward as f32;
     let before = best_before as f32 / max;
     let after = if episode_ended { 0.0 } else { best_after as f32 / max };

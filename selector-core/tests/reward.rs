@@ -133,7 +133,7 @@ fn stage_shaping_at_hand_computed_points() {
 
 #[test]
 fn stage_shaping_telescopes_over_an_episode() {
-    use selector_core::reward::stage_shaping;
+    use selector_core::reward::{best_stage, stage_shaping};
     // Chunks of lengths 30, 50, 20 with gamma = 0.99 per step; the discounted
     // sum of the shaping terms is -Phi(start) = 0 for any stage sequence.
     let gamma: f32 = 0.99;
@@ -144,7 +144,7 @@ fn stage_shaping_telescopes_over_an_episode() {
         let discount = gamma.powi(k);
         total += scale * stage_shaping(4, 1.0, best, stages, discount, i == 2).unwrap();
         scale *= discount;
-        best = stages.iter().copied().fold(best, u8::max);
+        best = best_stage(best, stages);
     }
     assert!(total.abs() < 1e-5, "{total}");
 }

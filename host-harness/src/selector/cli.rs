@@ -82,6 +82,12 @@ pub fn check_candidates(candidates: &[u16], chunk_len: u16) -> Result<()> {
     Ok(())
 }
 
+/// Checks that a weight flag's value is finite and not negative.
+fn check_weight(flag: &str, value: f64) -> Result<()> {
+    ensure!(value.is_finite() && value >= 0.0, "{flag} must be a finite number >= 0, got {value}");
+    Ok(())
+}
+
 /// The reward weights a run uses: `(stage shaping, exploration weight)`,
 /// from the flags or their defaults (0, and the paper's 0.5).
 ///
@@ -91,7 +97,7 @@ pub fn check_candidates(candidates: &[u16], chunk_len: u16) -> Result<()> {
 pub fn reward_weights(reward: RewardKind, stage_shaping: Option<f32>, exploration: Option<f32>) -> Result<(f32, f32)> {
     for (flag, weight) in [("--stage-shaping", stage_shaping), ("--exploration-weight", exploration)] {
         if let Some(w) = weight {
-            ensure!(w.is_finite() && w >= 0.0, "{flag} must be a finite number >= 0, got {w}");
+            check_weight(flag, w.into())?;
         }
     }
     ensure!(
@@ -125,7 +131,7 @@ pub fn train_selector(args: &TrainSelectorArgs) -> Result<()> {
     cfg.reward = args.reward;
     cfg.seed = args.seed;
     if let Some(ent_coef) = args.ent_coef {
-        ensure!(ent_coef.is_finite() && ent_coef >= 0.0, "--ent-coef must be a finite number >= 0, got {ent_coef}");
+        check_weight("--ent-coef", ent_coef)?;
         cfg.ppo.ent_coef = ent_coef;
     }
     (cfg.stage_shaping, cfg.exploration_weight) = (stage_shaping, exploration_weight);

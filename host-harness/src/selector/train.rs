@@ -17,7 +17,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use selector_core::reward::{
-    paper_reward, semi_markov_reward, stage_shaping, ChunkOutcome, RewardConfig, SemiMarkovConfig,
+    best_stage, paper_reward, semi_markov_reward, stage_shaping, ChunkOutcome, RewardConfig, SemiMarkovConfig,
 };
 use serde::{Deserialize, Serialize};
 use tch::{nn, nn::OptimizerConfig, Device, Tensor};
@@ -139,15 +139,19 @@ struct Slot {
     #[allow(dead_code)]
     seed: u64,
     steps: Vec<Transition>,
-    succeeded: bool,
-    /// Best stage reward reached so far (the shaping potential).
+    /// Best stage reward reached so far (success, and the shaping potential).
     best_stage: u8,
     episode_return: f64,
 }
 
 impl Slot {
     fn new(env: AlohaEnv, seed: u64) -> Self {
-        Slot { env, seed, steps: Vec::new(), succeeded: false, best_stage: 0, episode_return: 0.0 }
+        Slot { env, seed, steps: Vec::new(), best_stage: 0, episode_return: 0.0 }
+    }
+
+    /// Whether the episode has reached the final stage.
+    fn succeeded(&self, max_stage_reward: u8) -> bool {
+        self.best_stage >= max_stage_reward
     }
 }
 
@@ -224,15 +228,15 @@ fn collect(
                     break;
                 }
             }
+            let succeeded_before = slot.succeeded(paper.max_stage_reward);
             let (reward, discount) = match cfg.reward {
                 RewardKind::Paper => {
-                    let outcome =
-                        ChunkOutcome { stage_rewards: &stages, k, k_min, k_max, succeeded_before: slot.succeeded };
+                    let outcome = ChunkOutcome { stage_rewards: &stages, k, k_min, k_max, succeeded_before };
                     (paper_reward(&paper, &outcome)?.total, gamma)
                 }
                 RewardKind::SemiMarkov => {
                     let discount = gamma.powi(k as i32);
-                    let task = semi_markov_reward(&semi, &stages, slot.succeeded)?;
+                    let task = semi_markov_reward(&semi, &stages, succeeded_before)?;
                     let shaping = stage_shaping(
                         semi.max_stage_reward,
                         cfg.stage_shaping,
@@ -244,8 +248,7 @@ fn collect(
                     (task + shaping, discount)
                 }
             };
-            slot.succeeded |= stages.iter().any(|&r| r >= paper.max_stage_reward);
-            slot.best_stage = stages.iter().copied().fold(slot.best_stage, u8::max);
+            slot.best_stage = best_stage(slot.best_stage, &stages);
             slot.episode_return += reward as f64;
             all_features.push(feats[b].clone());
             slot.steps.push(Transition {
@@ -259,7 +262,7 @@ fn collect(
             });
             if done {
                 let finished = slots[i].take().context("slot")?;
-                outcomes.push((finished.episode_return, finished.succeeded));
+                outcomes.push((finished.episode_return, finished.succeeded(paper.max_stage_reward)));
                 trajectories.push(Trajectory { steps: finished.steps, last_value: 0.0 });
                 let mut env = finished.env;
                 if next_episode < episodes {
