@@ -191,3 +191,20 @@ fn empty_slot_boots_in_fallback_and_rejects_bad_chunks() {
     let copies = 2 + mcu.link_stats().retransmissions;
     assert!((2..=copies).contains(&(counters.unknown as u64)), "{} rejected, {copies} sent", counters.unknown);
 }
+
+/// A request the firmware has no answer for (a Tick before any chunk) gets no
+/// reply; the error must say that the firmware still answers a Sync, so the
+/// two sides are out of step, rather than only that nothing came back.
+#[test]
+fn an_ignored_request_is_reported_as_out_of_step() {
+    let flash = write_flash(None, "ignored").unwrap();
+    let options =
+        McuOptions { reply_timeout: std::time::Duration::from_millis(100), max_retries: 2, ..McuOptions::default() };
+    let mut mcu = Mcu::spawn(&flash, options).unwrap();
+    let err = mcu.tick(12_345).unwrap_err().to_string();
+    println!("{err}");
+    assert!(err.contains("no reply from the MCU to Tick { step: 12345 } after 3 tries"), "{err}");
+    assert!(err.contains("out of step"), "{err}");
+    assert!(err.contains("NeedChunk { seq: 0 }"), "{err}");
+    assert_eq!(mcu.link_stats().retransmissions, 2);
+}

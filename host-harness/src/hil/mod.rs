@@ -44,7 +44,10 @@ pub struct McuOptions {
     pub icount: bool,
     /// Link faults to inject.
     pub faults: FaultInjection,
-    /// How long to wait for a reply before retransmitting.
+    /// How long to wait for a reply before the first retransmission, plus
+    /// [`LINK_TIME_PER_BYTE`] per byte of the request; each further copy waits
+    /// twice as long, up to [`MAX_REPLY_WAIT`], so that a link that has slowed
+    /// down is not flooded with copies that the replies must queue behind.
     pub reply_timeout: Duration,
     /// Retransmissions before giving up.
     pub max_retries: u32,
@@ -63,6 +66,15 @@ impl Default for McuOptions {
         }
     }
 }
+
+/// The longest wait between two retransmissions (unless the first wait, for a
+/// long frame, is longer). With the defaults, a request is given up after
+/// about 2.5 minutes without a usable reply.
+pub const MAX_REPLY_WAIT: Duration = Duration::from_secs(4);
+
+/// Time allowed per frame byte on top of [`McuOptions::reply_timeout`]: a
+/// link at 5 KB/s, under half of what QEMU carries on an idle machine.
+pub const LINK_TIME_PER_BYTE: Duration = Duration::from_micros(200);
 
 /// Host-side link statistics.
 #[derive(Debug, Default, Clone, Copy)]
@@ -164,6 +176,10 @@ pub struct Mcu {
     rx_faults: (Arc<AtomicU64>, Arc<AtomicU64>),
     tx_fault: Fault,
     options: McuOptions,
+    console: PathBuf,
+    /// The last chunk the MCU accepted: only NeedChunk for the one after it
+    /// answers a Tick (an older one is a stale copy).
+    accepted: Option<u32>,
     /// What the firmware reported at boot.
     pub boot: BootInfo,
     scratch: Vec<u8>,
@@ -256,6 +272,8 @@ impl Mcu {
             rx_faults,
             tx_fault,
             options,
+            console,
+            accepted: None,
             boot: placeholder,
             scratch: vec![0; 1 << 16],
             frame: vec![0; (1 << 16) + 1024],
@@ -276,29 +294,37 @@ impl Mcu {
                 Ok(McuMessage::Boot(info)) => boot = Some(info),
                 Ok(McuMessage::NeedChunk { seq: 0 }) => need = true,
                 Ok(_) => {}
-                Err(RecvTimeoutError::Timeout) => self.send(&HostMessage::Sync)?,
+                Err(RecvTimeoutError::Timeout) => {
+                    self.send(&HostMessage::Sync)?;
+                }
                 Err(RecvTimeoutError::Disconnected) => bail!("QEMU exited during boot"),
             }
         }
         boot.ok_or_else(|| anyhow!("no Boot report"))
     }
 
-    fn send(&mut self, message: &HostMessage<'_>) -> Result<()> {
+    /// Sends one frame; returns its length in bytes.
+    fn send(&mut self, message: &HostMessage<'_>) -> Result<usize> {
         let frame = encode_frame(message, &mut self.scratch, &mut self.frame)
             .map_err(|e| anyhow!("encoding {message:?}: {e}"))?;
+        let len = frame.len();
         if let Some(frame) = self.tx_fault.apply(frame.to_vec()) {
             self.stdin.write_all(&frame).context("writing to the MCU link")?;
             self.stdin.flush()?;
         }
-        Ok(())
+        Ok(len)
     }
 
     /// Sends `request` until `pick` accepts a reply; retransmits on timeouts.
     fn exchange<T>(&mut self, request: &HostMessage<'_>, mut pick: impl FnMut(McuMessage) -> Option<T>) -> Result<T> {
-        self.send(request)?;
+        let len = self.send(request)?;
+        let started = Instant::now();
         let mut retries = 0;
+        // QEMU's UART takes the frame one byte at a time (about 12 KB/s on an
+        // idle machine), so a Chunk needs longer than a Tick before a copy is due.
+        let mut wait = self.options.reply_timeout + LINK_TIME_PER_BYTE * len as u32;
         loop {
-            match self.replies.recv_timeout(self.options.reply_timeout) {
+            match self.replies.recv_timeout(wait) {
                 Ok(m) => {
                     if let Some(v) = pick(m) {
                         return Ok(v);
@@ -307,16 +333,50 @@ impl Mcu {
                 Err(RecvTimeoutError::Timeout) => {
                     retries += 1;
                     if retries > self.options.max_retries {
-                        bail!("no reply from the MCU after {retries} tries");
+                        return Err(self.no_reply(request, retries, started.elapsed()));
                     }
                     if let Ok(mut s) = self.stats.lock() {
                         s.retransmissions += 1;
                     }
+                    wait = (wait * 2).min(MAX_REPLY_WAIT.max(wait));
                     self.send(request)?;
                 }
                 Err(RecvTimeoutError::Disconnected) => bail!("QEMU exited"),
             }
         }
+    }
+
+    /// The error for a request that got no usable reply: says whether the
+    /// firmware still answers a Sync (then it is out of step with the host)
+    /// or is silent (QEMU stalled or the firmware hung), with the link counts
+    /// and the end of the firmware console.
+    fn no_reply(&mut self, request: &HostMessage<'_>, tries: u32, waited: Duration) -> anyhow::Error {
+        let asked = match request {
+            HostMessage::Chunk { seq, .. } => format!("Chunk {{ seq: {seq} }}"),
+            other => format!("{other:?}"),
+        };
+        let mut heard = Vec::new();
+        if self.send(&HostMessage::Sync).is_ok() {
+            while let Ok(m) = self.replies.recv_timeout(Duration::from_secs(2)) {
+                heard.push(summary(&m));
+                if heard.len() == 4 {
+                    break;
+                }
+            }
+        }
+        let firmware = match self.child.try_wait() {
+            Ok(Some(status)) => format!("QEMU has exited ({status})"),
+            _ if heard.is_empty() => "the firmware is silent even to a Sync".to_string(),
+            _ => format!("the firmware answers a Sync with {}, so it is out of step with the host", heard.join(", ")),
+        };
+        let console = std::fs::read_to_string(&self.console).unwrap_or_default();
+        let tail: Vec<&str> = console.lines().rev().take(5).collect::<Vec<_>>().into_iter().rev().collect();
+        anyhow!(
+            "no reply from the MCU to {asked} after {tries} tries in {:.1} s; {firmware}; link: {:?}; console: {:?}",
+            waited.as_secs_f64(),
+            self.link_stats(),
+            tail.join(" | ")
+        )
     }
 
     /// Sends chunk `seq` and returns the decision and first target.
@@ -339,12 +399,16 @@ impl Mcu {
             McuMessage::Rejected { seq: s, error } if s == seq => Some(Err(error)),
             _ => None,
         })?;
-        reply.map_err(|code| anyhow!("the MCU rejected chunk {seq}: {}", selector_core::Error::code_name(code)))
+        let reply =
+            reply.map_err(|code| anyhow!("the MCU rejected chunk {seq}: {}", selector_core::Error::code_name(code)))?;
+        self.accepted = Some(seq);
+        Ok(reply)
     }
 
     fn step_reply(&mut self, request: HostMessage<'_>, after: u32) -> Result<StepReply> {
         let next = after.wrapping_add(1);
         let is_tick = matches!(request, HostMessage::Tick { .. });
+        let wanted = self.accepted.map(|seq| seq.wrapping_add(1));
         self.exchange(&request, |m| match m {
             McuMessage::Target { seq, index, step, q } if step == next => {
                 Some(StepReply::Target(Target { seq, index, step, q }))
@@ -352,7 +416,7 @@ impl Mcu {
             McuMessage::Starved { seq, index, step, q } if step == next => {
                 Some(StepReply::Starved(Target { seq, index, step, q }))
             }
-            McuMessage::NeedChunk { seq } if is_tick => Some(StepReply::NeedChunk(seq)),
+            McuMessage::NeedChunk { seq } if is_tick && Some(seq) == wanted => Some(StepReply::NeedChunk(seq)),
             _ => None,
         })
     }
@@ -384,6 +448,18 @@ impl Mcu {
         s.rx_dropped = self.rx_faults.0.load(Ordering::Relaxed);
         s.rx_corrupted = self.rx_faults.1.load(Ordering::Relaxed);
         s
+    }
+}
+
+/// A reply in a few words (a Target without its 14 joint values).
+fn summary(m: &McuMessage) -> String {
+    match m {
+        McuMessage::Target { seq, index, step, .. } => format!("Target {{ seq: {seq}, index: {index}, step: {step} }}"),
+        McuMessage::Starved { seq, index, step, .. } => {
+            format!("Starved {{ seq: {seq}, index: {index}, step: {step} }}")
+        }
+        McuMessage::Decision { seq, index, k, .. } => format!("Decision {{ seq: {seq}, index: {index}, k: {k} }}"),
+        other => format!("{other:?}"),
     }
 }
 
