@@ -176,7 +176,6 @@ pub struct Mcu {
     rx_faults: (Arc<AtomicU64>, Arc<AtomicU64>),
     tx_fault: Fault,
     options: McuOptions,
-    console: PathBuf,
     /// The last chunk the MCU accepted: only NeedChunk for the one after it
     /// answers a Tick (an older one is a stale copy).
     accepted: Option<u32>,
@@ -272,7 +271,6 @@ impl Mcu {
             rx_faults,
             tx_fault,
             options,
-            console,
             accepted: None,
             boot: placeholder,
             scratch: vec![0; 1 << 16],
@@ -348,8 +346,7 @@ impl Mcu {
 
     /// The error for a request that got no usable reply: says whether the
     /// firmware still answers a Sync (then it is out of step with the host)
-    /// or is silent (QEMU stalled or the firmware hung), with the link counts
-    /// and the end of the firmware console.
+    /// or is silent (QEMU stalled or the firmware hung), with the link counts.
     fn no_reply(&mut self, request: &HostMessage<'_>, tries: u32, waited: Duration) -> anyhow::Error {
         let asked = match request {
             HostMessage::Chunk { seq, .. } => format!("Chunk {{ seq: {seq} }}"),
@@ -369,13 +366,10 @@ impl Mcu {
             _ if heard.is_empty() => "the firmware is silent even to a Sync".to_string(),
             _ => format!("the firmware answers a Sync with {}, so it is out of step with the host", heard.join(", ")),
         };
-        let console = std::fs::read_to_string(&self.console).unwrap_or_default();
-        let tail: Vec<&str> = console.lines().rev().take(5).collect::<Vec<_>>().into_iter().rev().collect();
         anyhow!(
-            "no reply from the MCU to {asked} after {tries} tries in {:.1} s; {firmware}; link: {:?}; console: {:?}",
+            "no reply from the MCU to {asked} after {tries} tries in {:.1} s; {firmware}; link: {:?}",
             waited.as_secs_f64(),
             self.link_stats(),
-            tail.join(" | ")
         )
     }
 
