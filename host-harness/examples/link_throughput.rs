@@ -14,13 +14,13 @@ use anyhow::{bail, Context, Result};
 use host_harness::hil::checks::SHORT_CANDIDATES;
 use host_harness::hil::flash::build_flash_image;
 use host_harness::hil::random_images::{encode, features, random_params, Rng};
-use host_harness::hil::{Mcu, McuOptions, StepReply};
+use host_harness::hil::{Mcu, McuOptions};
 use selector_core::link::ACTION_DIM;
 use selector_core::{Kind, PAPER_CANDIDATES};
 
 fn main() -> Result<()> {
     let mut args = std::env::args().skip(1);
-    let elf = args.next().context("usage: link_throughput ELF [N]")?;
+    let elf = args.next().context("usage: link_throughput ELF [N] [K]")?;
     let n: usize = args.next().map(|s| s.parse()).transpose()?.unwrap_or(100);
     let k: u16 = args.next().map(|s| s.parse()).transpose()?.unwrap_or(6);
     let candidates: &[u16] = match k {
@@ -40,15 +40,8 @@ fn main() -> Result<()> {
     let started = Instant::now();
     let mut ticks = 0usize;
     for (seq, x) in vectors.iter().enumerate() {
-        let mut step = mcu.chunk(seq as u32, x, &actions)?.target.step;
-        loop {
-            ticks += 1;
-            match mcu.tick(step)? {
-                StepReply::Target(t) => step = t.step,
-                StepReply::NeedChunk(_) => break,
-                other => bail!("unexpected reply {other:?}"),
-            }
-        }
+        let first = mcu.chunk(seq as u32, x, &actions)?.target.step;
+        ticks += mcu.finish_chunk(first)?;
     }
     let secs = started.elapsed().as_secs_f64();
     let bytes = n * (768 + k as usize * ACTION_DIM) * 4;

@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use super::{firmware, flash::build_flash_image, Mcu, McuOptions, StepReply};
+use super::{firmware, flash::build_flash_image, Mcu, McuOptions};
 use anyhow::{bail, Result};
 use selector_core::encode::AlignedImage;
 use selector_core::link::ACTION_DIM;
@@ -84,14 +84,7 @@ pub fn bit_exact_on(image: &AlignedImage, vectors: &[Vec<f32>], name: &str) -> R
         if got.k != want.k {
             out.decision_mismatches += 1;
         }
-        let mut step = got.target.step;
-        loop {
-            match mcu.tick(step)? {
-                StepReply::Target(t) => step = t.step,
-                StepReply::NeedChunk(next) if next == seq as u32 + 1 => break,
-                other => bail!("unexpected reply {other:?}"),
-            }
-        }
+        mcu.finish_chunk(got.target.step)?;
     }
     out.stack_high_water = mcu.report()?.stack_high_water;
     out.mean_ticks = ticks as f64 / out.vectors.max(1) as f64;

@@ -420,6 +420,20 @@ impl Mcu {
         self.step_reply(HostMessage::Tick { step }, step)
     }
 
+    /// Ticks the current chunk's targets, from `step` on, until the MCU asks
+    /// for the next chunk; returns how many Ticks that took.
+    pub fn finish_chunk(&mut self, mut step: u32) -> Result<usize> {
+        let mut ticks = 0;
+        loop {
+            ticks += 1;
+            match self.tick(step)? {
+                StepReply::Target(t) => step = t.step,
+                StepReply::NeedChunk(_) => return Ok(ticks),
+                other => bail!("unexpected reply {other:?} to a Tick"),
+            }
+        }
+    }
+
     /// Reports that no chunk will arrive in time for the step after `step`.
     pub fn late(&mut self, step: u32) -> Result<StepReply> {
         self.step_reply(HostMessage::Late { step }, step)
