@@ -286,6 +286,64 @@ pub fn read_episode(path: &Path, image_size: Option<(usize, usize)>) -> Result<E
     Ok(Episode { qpos, qvel, action, height, width, images, metadata })
 }
 
+/// Where `replay` writes an episode's frames.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum ReplayTarget {
+    /// One animated GIF that plays in real time.
+    Gif(PathBuf),
+    /// A folder of `frame_0000.png`, ...
+    PngFolder(PathBuf),
+}
+
+impl ReplayTarget {
+    /// The target `out` names: a `.gif` file, or a folder (a path without
+    /// an extension).
+    ///
+    /// # Errors
+    /// Any other extension (`.png` included: one PNG cannot hold the frames).
+    pub fn of(out: &Path) -> Result<Self> {
+        match out.extension().map(|e| e.to_string_lossy().to_ascii_lowercase()) {
+            Some(e) if e == "gif" => Ok(Self::Gif(out.to_path_buf())),
+            None => Ok(Self::PngFolder(out.to_path_buf())),
+            Some(e) => bail!(
+                "--out {}: a .{e} file cannot hold an episode's frames; give a .gif file, or a folder (no \
+                 extension) for PNG frames",
+                out.display()
+            ),
+        }
+    }
+}
+
+/// Writes every `every`-th `top` frame of the episode at `episode_path` to
+/// `target`; returns the episode and the number of frames written.
+///
+/// # Errors
+/// An unreadable episode, `every` = 0, or a failed write.
+pub fn replay(episode_path: &Path, target: &ReplayTarget, every: usize, progress: bool) -> Result<(Episode, usize)> {
+    ensure!(every > 0, "--every must be positive");
+    let episode = read_episode(episode_path, None)?;
+    let frames: Vec<usize> = (0..episode.len()).step_by(every).collect();
+    match target {
+        ReplayTarget::Gif(path) => {
+            let images: Vec<&[u8]> = frames.iter().map(|&t| episode.frame(t)).collect();
+            // 50 Hz control: each shown frame stands for `every` steps of 20 ms.
+            let delay_ms = (crate::sim::task::CONTROL_DT * 1000.0 * every as f64).round() as u32;
+            crate::sim::image::write_gif(path, &images, episode.height, episode.width, delay_ms)?;
+        }
+        ReplayTarget::PngFolder(dir) => {
+            std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+            let bar = if progress { crate::progress::bar(frames.len() as u64, "frames") } else { indicatif::ProgressBar::hidden() };
+            for &t in &frames {
+                let path = dir.join(format!("frame_{t:04}.png"));
+                crate::sim::image::write_png(&path, episode.frame(t), episode.height, episode.width)?;
+                bar.inc(1);
+            }
+            bar.finish_and_clear();
+        }
+    }
+    Ok((episode, frames.len()))
+}
+
 /// Resizes a packed RGB frame from `h` x `w` to `nh` x `nw`: the mean of
 /// each block when both factors are whole numbers, bilinear otherwise.
 pub fn resize_rgb(src: &[u8], h: usize, w: usize, nh: usize, nw: usize) -> Vec<u8> {

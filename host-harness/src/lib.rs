@@ -1,17 +1,29 @@
 //! Host side of the adaptive chunk selector.
 //!
-//! - [`act`]: ACT in libtorch (model, policy, checkpoints, training).
+//! - [`commands`]: the command line, one module per command group.
+//! - [`act`]: ACT in libtorch (model, policy, checkpoints, training, benchmarks).
+//! - [`dataset`]: episodes in ACT's HDF5 layout.
+//! - [`demos`]: scripted and human-proxy demonstrations, and `record`.
+//! - [`eval`]: paired-seed evaluation, its typed result files, tables and plots.
 //! - [`hil`]: the Cortex-M4F firmware under QEMU, in the loop over its UART link.
-//! - [`malloc`]: glibc settings that keep freed tensor memory for reuse.
-//! - [`sim`]: load the ALOHA MuJoCo scenes, step them and render cameras offscreen.
-//! - [`torch_check`]: a small libtorch training and safetensors round-trip check.
+//! - [`selector`]: the selector's actor-critic, PPO, presets and export.
+//! - [`sim`]: the ALOHA MuJoCo scenes, stepped and rendered offscreen.
+//! - [`weights`]: hashes of the weights a result ran, and the shipped manifest.
+//! - [`json_file`]: atomic writes and field-naming reads of JSON files.
+//! - [`malloc`], [`machine`], [`progress`], [`smoke`], [`torch_check`]: support.
 
 pub mod act;
+pub mod commands;
 pub mod dataset;
 pub mod demos;
 pub mod eval;
 pub mod hil;
+pub mod json_file;
+pub mod machine;
 pub mod malloc;
+pub mod progress;
 pub mod selector;
 pub mod sim;
+pub mod smoke;
 pub mod torch_check;
+pub mod weights;

@@ -5,7 +5,7 @@
 use host_harness::act::config::Preset;
 use host_harness::act::policy::{ActPolicy, Normalization};
 use host_harness::eval::executor::{run_episode, Executor};
-use host_harness::eval::report::merge_into;
+use host_harness::eval::schema::{EvalDoc, WeightHashes};
 use host_harness::hil::checks::write_flash;
 use host_harness::hil::random_images::{encode, features, random_params, Rng};
 use host_harness::hil::{Mcu, McuOptions};
@@ -69,37 +69,59 @@ fn mcu_in_the_loop_matches_the_host_selector() {
         .iter()
         .map(|&s| run_episode(&policy, &mut env, s, &mut Executor::Fixed { k: 100 }).unwrap())
         .collect();
-    merge_into(&path, "sim_transfer_cube_scripted", 3, &[("fixed_k100".into(), vanilla)]).unwrap();
-    let doc = merge_into(&path, "sim_transfer_cube_scripted", 3, &[("adaptive_f32".into(), host_eps)]).unwrap();
-    assert_eq!(doc["policies"]["fixed_k100"]["episodes"], 2, "merging must keep earlier policies");
-    assert_eq!(doc["policies"]["adaptive_f32"]["episodes"], 2);
-    assert!(doc["mcnemar_p"]["adaptive_f32_vs_vanilla"].as_f64().is_some());
+    let mut doc = EvalDoc::load_or_new(&path, "sim_transfer_cube_scripted", 3).unwrap();
+    doc.set_policy("fixed_k100", vanilla, WeightHashes::default());
+    doc.save(&path).unwrap();
+    let mut doc = EvalDoc::load_or_new(&path, "sim_transfer_cube_scripted", 3).unwrap();
+    doc.set_policy("adaptive_f32", host_eps, WeightHashes::default());
+    doc.save(&path).unwrap();
+    let doc = EvalDoc::load(&path).unwrap();
+    assert_eq!(doc.policies["fixed_k100"].episodes, 2, "merging must keep earlier policies");
+    assert_eq!(doc.policies["adaptive_f32"].episodes, 2);
+    assert!(doc.mcnemar_p.contains_key("adaptive_f32_vs_vanilla"));
     assert!(
-        merge_into(&path, "sim_insertion_scripted", 3, &[]).is_err(),
-        "a file of another task must not be overwritten"
+        EvalDoc::load_or_new(&path, "sim_insertion_scripted", 3).is_err(),
+        "a file of another task must not be merged into"
     );
 }
 
 #[test]
 fn table_has_a_row_per_task_and_policy_and_keeps_the_text_around_its_markers() {
+    use host_harness::eval::schema::EpisodeRecord;
     let dir = std::env::temp_dir().join(format!("eval-table-{}", std::process::id()));
+    let episodes = |successes: usize, held: usize, queries: usize, steps_to_success: Option<usize>| -> Vec<EpisodeRecord> {
+        (0..200)
+            .map(|i| EpisodeRecord {
+                seed: 100_000 + i as u64,
+                max_reward: 4,
+                success: i < successes,
+                held_success: i < held,
+                queries,
+                steps: 400,
+                steps_to_success: steps_to_success.filter(|_| i < successes),
+                ks: vec![100; queries],
+                decision_stages: vec![0; queries],
+                targets_hash: 0,
+            })
+            .collect()
+    };
     let doc = |task: &str, rate: f64| {
-        serde_json::json!({
-            "task": task, "seed_start": 100000,
-            "policies": {
-                "fixed_k100": {"episodes": 200, "successes": (rate * 200.0) as u64, "success_rate": rate,
-                    "wilson95": [rate - 0.05, rate + 0.05], "held_successes": 10, "mean_act_queries": 4.0,
-                    "mean_steps_to_success": 250.0},
-                "adaptive_f32": {"episodes": 200, "successes": 150, "success_rate": 0.75, "wilson95": [0.69, 0.8],
-                    "held_successes": 150, "mean_act_queries": 9.5, "mean_steps_to_success": null,
-                    "k_entropy": 1.234, "top_k_share": 0.4}
-            },
-            "mcnemar_p": {"adaptive_f32_vs_vanilla": 0.0123}
-        })
+        let mut doc = EvalDoc::new(task, 100000);
+        doc.set_policy("fixed_k100", episodes((rate * 200.0) as usize, 10, 4, Some(250)), WeightHashes::default());
+        let mut adaptive = episodes(150, 150, 9, None);
+        for e in adaptive.iter_mut().take(100) {
+            e.queries = 10; // 9.5 queries per episode on average
+        }
+        doc.set_policy("adaptive_f32", adaptive, WeightHashes::default());
+        let v = doc.policies.get_mut("fixed_k100").unwrap();
+        v.wilson95 = [rate - 0.05, rate + 0.05];
+        let a = doc.policies.get_mut("adaptive_f32").unwrap();
+        (a.k_entropy, a.top_k_share) = (1.234, 0.4);
+        doc.mcnemar_p.insert("adaptive_f32_vs_vanilla".into(), 0.0123);
+        doc
     };
     for (task, rate) in [("sim_insertion_scripted", 0.4), ("sim_transfer_cube_scripted", 0.8)] {
-        std::fs::create_dir_all(dir.join(task)).unwrap();
-        std::fs::write(dir.join(task).join("eval.json"), doc(task, rate).to_string()).unwrap();
+        doc(task, rate).save(&dir.join(task).join("eval.json")).unwrap();
     }
     let files = vec![dir.join("sim_insertion_scripted/eval.json"), dir.join("sim_transfer_cube_scripted/eval.json")];
     let table = host_harness::eval::table::markdown(&files).unwrap();
@@ -115,40 +137,43 @@ fn table_has_a_row_per_task_and_policy_and_keeps_the_text_around_its_markers() {
 
     let readme = dir.join("README.md");
     std::fs::write(&readme, "# Results\nintro\n<!-- table -->\nold rows\n<!-- /table -->\nafter\n").unwrap();
-    let args = host_harness::eval::cli::TableArgs { results: dir.clone(), out: Some(readme.clone()) };
-    host_harness::eval::cli::table(&args).unwrap();
+    let args = host_harness::commands::eval::TableArgs { results: dir.clone(), out: Some(readme.clone()) };
+    host_harness::commands::eval::table(&args).unwrap();
     let text = std::fs::read_to_string(&readme).unwrap();
     assert!(text.starts_with("# Results\nintro\n<!-- table -->\n| task |"), "{text}");
     assert!(text.ends_with("<!-- /table -->\nafter\n") && !text.contains("old rows"), "{text}");
+    // A file without the markers is refused and left as it was.
+    let notes = dir.join("notes.md");
+    std::fs::write(&notes, "my notes\n").unwrap();
+    let args = host_harness::commands::eval::TableArgs { results: dir.clone(), out: Some(notes.clone()) };
+    let err = host_harness::commands::eval::table(&args).unwrap_err().to_string();
+    assert!(err.contains("markers"), "{err}");
+    assert_eq!(std::fs::read_to_string(&notes).unwrap(), "my notes\n");
     let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
 fn resumed_and_sharded_runs_fill_in_the_missing_seeds_only() {
     use host_harness::act::policy::CheckpointConfig;
-    use host_harness::eval::cli::{eval, EvalArgs, SelectorSite};
+    use host_harness::commands::eval::{eval, merge, EvalArgs, MergeArgs};
+    use host_harness::eval::schema::SelectorSite;
     let (policy, _) = setup();
     let dir = std::env::temp_dir().join(format!("eval-resume-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let act = dir.join("act");
     policy.save(&act, &CheckpointConfig::new(policy.config().clone(), Normalization::identity())).unwrap();
     let out = dir.join("eval.json");
-    let args = |episodes: usize, resume: bool, shard: Option<&str>| {
+    let args_for = |act: &std::path::Path, out: &std::path::Path, episodes: usize, extra: &[&str]| {
         let mut argv = vec![
             "eval".to_string(),
             "--task=sim_transfer_cube_scripted".into(),
             format!("--act={}", act.display()),
             "--policies=fixed_k100".into(),
             format!("--episodes={episodes}"),
-            "--seed-start=40".into(),
+            "--seed-start=100040".into(),
             format!("--out={}", out.display()),
         ];
-        if resume {
-            argv.push("--resume".into());
-        }
-        if let Some(s) = shard {
-            argv.push(format!("--shard={s}"));
-        }
+        argv.extend(extra.iter().map(|s| s.to_string()));
         #[derive(clap::Parser)]
         struct Cli {
             #[command(flatten)]
@@ -158,33 +183,55 @@ fn resumed_and_sharded_runs_fill_in_the_missing_seeds_only() {
         assert_eq!(cli.eval.executor, SelectorSite::Host);
         cli.eval
     };
-    let seeds = |doc: &serde_json::Value| -> Vec<u64> {
-        doc["policies"]["fixed_k100"]["per_episode"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|e| e["seed"].as_u64().unwrap())
-            .collect()
-    };
-    let read = || -> serde_json::Value { serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap() };
+    let args = |episodes: usize, extra: &[&str]| args_for(&act, &out, episodes, extra);
+    let seeds = |doc: &EvalDoc| -> Vec<u64> { doc.policies["fixed_k100"].per_episode.iter().map(|e| e.seed).collect() };
+    let read = |path: &std::path::Path| EvalDoc::load(path).unwrap();
 
-    assert!(eval(&args(3, false, Some("0/2"))).is_err(), "--shard without --resume must be refused");
-    eval(&args(3, true, Some("1/2"))).unwrap();
-    assert_eq!(seeds(&read()), vec![41]);
-    eval(&args(3, true, Some("0/2"))).unwrap();
-    let sharded = read();
-    assert_eq!(seeds(&sharded), vec![40, 41, 42], "the shards' episodes are merged by seed");
-    eval(&args(4, true, None)).unwrap();
-    let extended = read();
-    assert_eq!(seeds(&extended), vec![40, 41, 42, 43]);
-    let first3 =
-        |doc: &serde_json::Value| doc["policies"]["fixed_k100"]["per_episode"].as_array().unwrap()[..3].to_vec();
+    // Two shards write their own files; merge combines them.
+    eval(&args(3, &["--shard=1/2"])).unwrap();
+    let shard1 = dir.join("eval.shard-1-of-2.json");
+    assert_eq!(seeds(&read(&shard1)), vec![100041]);
+    let shard0 = dir.join("eval.shard-0-of-2.json");
+    let merge_args = |shards: Vec<std::path::PathBuf>| MergeArgs { shards, out: out.clone(), replace: false };
+    let err = merge(&merge_args(vec![shard1.clone()])).unwrap_err().to_string();
+    assert!(err.contains("missing"), "a merge without every shard is refused: {err}");
+    eval(&args(3, &["--shard=0/2"])).unwrap();
+    let err = merge(&merge_args(vec![shard1.clone(), shard1.clone()])).unwrap_err().to_string();
+    assert!(err.contains("twice"), "{err}");
+    merge(&merge_args(vec![shard0.clone(), shard1.clone()])).unwrap();
+    let sharded = read(&out);
+    assert_eq!(seeds(&sharded), vec![100040, 100041, 100042], "the shards' episodes are merged by seed");
+    assert!(sharded.shard.is_none() && sharded.policies["fixed_k100"].act_sha256.is_some());
+    let err = merge(&merge_args(vec![shard0, shard1])).unwrap_err().to_string();
+    assert!(err.contains("--replace"), "merging over a recorded policy needs --replace: {err}");
+
+    // One process gives the same file.
+    let single = dir.join("single.json");
+    eval(&args_for(&act, &single, 3, &[])).unwrap();
+    assert_eq!(read(&single).to_text().unwrap(), sharded.to_text().unwrap());
+
+    eval(&args(4, &["--resume"])).unwrap();
+    let extended = read(&out);
+    assert_eq!(seeds(&extended), vec![100040, 100041, 100042, 100043]);
+    let first3 = |doc: &EvalDoc| doc.policies["fixed_k100"].per_episode[..3].to_vec();
     assert_eq!(first3(&extended), first3(&sharded), "resuming must keep the recorded episodes");
-    // A fresh run replaces the policy's episodes, and equals the pieced-together one.
-    eval(&args(4, false, None)).unwrap();
-    let fresh = read();
-    assert_eq!(fresh["policies"]["fixed_k100"], extended["policies"]["fixed_k100"]);
-    eval(&args(2, false, None)).unwrap();
-    assert_eq!(seeds(&read()), vec![40, 41], "without --resume the new episodes replace the old");
+    // Without --resume or --replace, recorded episodes are never replaced.
+    let err = eval(&args(2, &[])).unwrap_err().to_string();
+    assert!(err.contains("already holds 4 episodes") && err.contains("--replace"), "{err}");
+    assert_eq!(read(&out), extended, "a refused run leaves the file as it was");
+    // A fresh run with --replace replaces the policy's episodes, and equals the pieced-together one.
+    eval(&args(4, &["--replace"])).unwrap();
+    assert_eq!(read(&out).policies["fixed_k100"], extended.policies["fixed_k100"]);
+    eval(&args(2, &["--replace"])).unwrap();
+    assert_eq!(seeds(&read(&out)), vec![100040, 100041], "with --replace the new episodes replace the old");
+
+    // Resuming with other ACT weights is refused: the recorded hash differs.
+    tch::manual_seed(99);
+    let other = ActPolicy::new(policy.config(), Normalization::identity(), tch::Device::Cpu).unwrap();
+    let other_dir = dir.join("other-act");
+    other.save(&other_dir, &CheckpointConfig::new(other.config().clone(), Normalization::identity())).unwrap();
+    let err = eval(&args_for(&other_dir, &out, 3, &["--resume"])).unwrap_err().to_string();
+    assert!(err.contains("other weights"), "{err}");
+    assert!(!dir.join("eval.json.lock").exists(), "no lock file is left beside the output");
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -28,12 +28,18 @@ fn train_resume_export_and_evaluate() {
     cfg.num_envs = 2;
     cfg.warmup_episodes = 1;
     cfg.ppo.num_minibatches = 1;
-    let first = train(task, &act_dir, &out, cfg.clone(), false, false).unwrap();
+    // Resuming a run that does not exist is an error, not a fresh start.
+    let err = train(task, &act, &act_dir, &out, cfg.clone(), true, false).unwrap_err().to_string();
+    assert!(err.contains("holds no selector run"), "{err}");
+    let first = train(task, &act, &act_dir, &out, cfg.clone(), false, false).unwrap();
+    // A fresh run into a folder that holds one is refused.
+    let err = train(task, &act, &act_dir, &out, cfg.clone(), false, false).unwrap_err().to_string();
+    assert!(err.contains("already holds a selector run"), "{err}");
     assert_eq!(first.iteration, 1);
     let after_first = load(&out).unwrap().3.len();
     // Resume and extend to 2 iterations: only the missing one runs.
     cfg.iterations = 2;
-    let second = train(task, &act_dir, &out, cfg.clone(), true, false).unwrap();
+    let second = train(task, &act, &act_dir, &out, cfg.clone(), true, false).unwrap();
     assert_eq!(second.iteration, 2);
     assert_eq!(second.log.len(), 2);
     assert_eq!(second.log[0].iteration, first.log[0].iteration);
@@ -42,7 +48,7 @@ fn train_resume_export_and_evaluate() {
     // Another configuration is refused.
     let mut other = cfg.clone();
     other.ppo.clip_coef = 0.3;
-    assert!(train(task, &act_dir, &out, other, true, false).is_err());
+    assert!(train(task, &act, &act_dir, &out, other, true, false).is_err());
 
     let (_vs, net, _state, features) = load(&out).unwrap();
     // The checkpoint keeps the features of every iteration's decisions (up to

@@ -10,7 +10,7 @@ use std::vec::Vec;
 
 use crate::error::{Error, Section};
 use crate::image::layout::{blocked_index, q8_index, q8_stored_byte, q8_weight_len, Layout, Span};
-use crate::image::{Header, HeaderBody, Kind, Preamble, CRC, CRC_LEN, FORMAT_VERSION, MAGIC};
+use crate::image::{write_header, Header, HeaderBody, Kind, CRC, CRC_LEN, MAX_HEADER_LEN};
 use crate::{quant, MAX_CANDIDATES, NUM_LAYERS};
 
 /// One linear layer, row-major.
@@ -121,15 +121,16 @@ impl SelectorParams {
         if c > MAX_CANDIDATES {
             return Err(Error::DimensionOutOfRange {
                 dim: crate::error::Dim::Candidates,
-                value: c as u32,
+                value: u32::try_from(c).unwrap_or(u32::MAX),
                 max: MAX_CANDIDATES as u32,
             });
         }
+        let field = |v: usize| u32::try_from(v).map_err(|_| Error::SizeOverflow);
         let body = HeaderBody {
             kind: kind.to_byte(),
-            input_dim: d as u32,
-            hidden_dim: h as u32,
-            num_candidates: c as u32,
+            input_dim: field(d)?,
+            hidden_dim: field(h)?,
+            num_candidates: field(c)?,
             chunk_len: self.chunk_len,
             candidates: self.candidates.iter().copied().collect(),
             normalization: self.normalization.is_some(),
@@ -193,19 +194,20 @@ impl AlignedImage {
 }
 
 /// Serialises the header, lays out the payload with `fill`, and appends the CRC.
-fn seal(header: &Header, fill: impl FnOnce(&Layout, &mut [u8])) -> AlignedImage {
-    let mut head = [0u8; 256];
-    let preamble = Preamble { magic: MAGIC, version: FORMAT_VERSION };
-    let used = postcard::to_slice(&preamble, &mut head).map(|s| s.len()).unwrap_or(0);
-    let body_len = postcard::to_slice(&header.to_body(), &mut head[used..]).map(|s| s.len()).unwrap_or(0);
-    let header_len = used + body_len;
-    let layout = Layout::new(header, header_len);
+///
+/// # Errors
+/// [`Error::SizeOverflow`] when a header field does not fit, the header does
+/// not fit [`MAX_HEADER_LEN`], or the image would not fit this target's memory.
+fn seal(header: &Header, fill: impl FnOnce(&Layout, &mut [u8])) -> Result<AlignedImage, Error> {
+    let mut head = [0u8; MAX_HEADER_LEN];
+    let header_len = write_header(&header.to_body()?, &mut head)?;
+    let layout = Layout::new(header, header_len)?;
     let mut bytes = vec![0u8; layout.image_len()];
     bytes[..header_len].copy_from_slice(&head[..header_len]);
     fill(&layout, &mut bytes);
     let crc = CRC.checksum(&bytes[..layout.payload_end]);
     bytes[layout.payload_end..layout.payload_end + CRC_LEN].copy_from_slice(&crc.to_le_bytes());
-    AlignedImage::from_bytes(&bytes)
+    Ok(AlignedImage::from_bytes(&bytes))
 }
 
 fn put<T: bytemuck::Pod>(bytes: &mut [u8], span: Span, values: &[T]) {
@@ -222,7 +224,7 @@ fn put_norm(bytes: &mut [u8], layout: &Layout, params: &SelectorParams) {
 /// Writes an f32 image.
 pub fn encode_f32(params: &SelectorParams) -> Result<AlignedImage, Error> {
     let header = params.header(Kind::F32, [0.0; NUM_LAYERS])?;
-    Ok(seal(&header, |layout, bytes| {
+    seal(&header, |layout, bytes| {
         put_norm(bytes, layout, params);
         for (layer, spans) in params.layers.iter().zip(&layout.layers) {
             let (out_dim, in_dim) = (layer.out_dim, layer.in_dim);
@@ -235,7 +237,7 @@ pub fn encode_f32(params: &SelectorParams) -> Result<AlignedImage, Error> {
             put(bytes, spans.weight, &blocked);
             put(bytes, spans.bias, &layer.bias);
         }
-    }))
+    })
 }
 
 /// Per-layer int16 activation scales, measured on real features.
@@ -348,7 +350,7 @@ pub fn encode_q8(params: &SelectorParams, calibration: &Calibration) -> Result<A
         }
         layers.push((weight, bias, multiplier, shift, output_scale, weight_scale));
     }
-    Ok(seal(&header, |layout, bytes| {
+    seal(&header, |layout, bytes| {
         put_norm(bytes, layout, params);
         for ((weight, bias, multiplier, shift, output_scale, weight_scale), spans) in layers.iter().zip(&layout.layers)
         {
@@ -359,5 +361,5 @@ pub fn encode_q8(params: &SelectorParams, calibration: &Calibration) -> Result<A
             put(bytes, spans.output_scale, output_scale);
             put(bytes, spans.weight_scale, weight_scale);
         }
-    }))
+    })
 }

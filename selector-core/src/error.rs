@@ -1,4 +1,4 @@
-//! The crate's one error type.
+//! The crate's one error type, with its stable codes (derived from one list).
 
 use core::fmt;
 
@@ -180,81 +180,96 @@ pub enum Error {
     FrameCrc,
     /// A link frame passed its CRC but is not a known message.
     FrameUnknown,
+    /// A reward configuration field is not finite or outside the range its
+    /// equation needs.
+    InvalidRewardConfig {
+        /// The field's name.
+        field: &'static str,
+    },
+    /// A size or a header field does not fit its integer type (on this
+    /// target's `usize`, or the format's field width).
+    SizeOverflow,
+    /// The header decodes but is not in its one canonical encoding (for
+    /// instance a varint with a redundant continuation byte).
+    NonCanonicalHeader,
+    /// A link frame holds bytes after its message.
+    FrameTrailingBytes,
+    /// A link frame was sent by the wrong side (an MCU message where a host
+    /// message is expected, or the reverse).
+    FrameWrongDirection,
 }
 
-impl Error {
-    /// A stable numeric code for reporting over the link (1-based, in
-    /// declaration order).
-    pub fn code(&self) -> u16 {
-        use Error::*;
-        match self {
-            Truncated { .. } => 1,
-            BadMagic => 2,
-            UnsupportedVersion { .. } => 3,
-            UnknownKind(_) => 4,
-            MalformedHeader => 5,
-            DimensionOutOfRange { .. } => 6,
-            CandidateCountMismatch { .. } => 7,
-            NoCandidates => 8,
-            CandidatesNotIncreasing { .. } => 9,
-            CandidateOutOfRange { .. } => 10,
-            NonZeroReserved => 11,
-            LengthMismatch { .. } => 12,
-            Misaligned { .. } => 13,
-            CrcMismatch { .. } => 14,
-            NonFiniteWeight { .. } => 15,
-            NonPositiveScale { .. } => 16,
-            InvalidRequantization { .. } => 17,
-            InputLength { .. } => 18,
-            NonFiniteInput { .. } => 19,
-            NonFiniteActivation { .. } => 20,
-            InvalidUniform => 21,
-            StageRewardOutOfRange { .. } => 22,
-            InvalidRewardArgument => 23,
-            ShapeMismatch { .. } => 24,
-            EmptyCalibration => 25,
-            FrameTooLarge => 26,
-            FrameCobs => 27,
-            FrameCrc => 28,
-            FrameUnknown => 29,
-        }
-    }
+/// Declares each variant's stable code and short name in one list: the code
+/// is the 1-based position in the list, so the two can never disagree, and
+/// `code` matches every variant, so a variant missing from the list does not
+/// compile. New variants go at the end, keeping the codes of the others.
+macro_rules! error_codes {
+    ($($variant:ident => $name:literal,)*) => {
+        /// Short names, indexed by code - 1.
+        const NAMES: &[&str] = &[$($name,)*];
 
-    /// A short name for a [`Error::code`], for host-side reports.
-    pub fn code_name(code: u16) -> &'static str {
-        const NAMES: [&str; 29] = [
-            "truncated",
-            "bad magic",
-            "unsupported version",
-            "unknown kind",
-            "malformed header",
-            "dimension out of range",
-            "candidate count mismatch",
-            "no candidates",
-            "candidates not increasing",
-            "candidate out of range",
-            "non-zero reserved",
-            "length mismatch",
-            "misaligned",
-            "CRC mismatch",
-            "non-finite weight",
-            "non-positive scale",
-            "invalid requantization",
-            "input length",
-            "non-finite input",
-            "non-finite activation",
-            "invalid uniform",
-            "stage reward out of range",
-            "invalid reward argument",
-            "shape mismatch",
-            "empty calibration",
-            "frame too large",
-            "frame COBS",
-            "frame CRC",
-            "frame unknown",
-        ];
-        NAMES.get((code as usize).wrapping_sub(1)).copied().unwrap_or("unknown error")
-    }
+        /// The list's order, as discriminants.
+        #[allow(non_camel_case_types, clippy::upper_case_acronyms, dead_code)]
+        #[derive(Clone, Copy)]
+        enum Order {
+            $($variant,)*
+        }
+
+        impl Error {
+            /// A stable numeric code for reporting over the link (1-based, in
+            /// the order of the crate's code list).
+            pub fn code(&self) -> u16 {
+                match self {
+                    $(Error::$variant { .. } => Order::$variant as u16 + 1,)*
+                }
+            }
+
+            /// A short name for a [`Error::code`], for host-side reports.
+            pub fn code_name(code: u16) -> &'static str {
+                NAMES.get((code as usize).wrapping_sub(1)).copied().unwrap_or("unknown error")
+            }
+
+            /// How many codes there are (the largest valid code).
+            pub const CODES: u16 = NAMES.len() as u16;
+        }
+    };
+}
+
+error_codes! {
+    Truncated => "truncated",
+    BadMagic => "bad magic",
+    UnsupportedVersion => "unsupported version",
+    UnknownKind => "unknown kind",
+    MalformedHeader => "malformed header",
+    DimensionOutOfRange => "dimension out of range",
+    CandidateCountMismatch => "candidate count mismatch",
+    NoCandidates => "no candidates",
+    CandidatesNotIncreasing => "candidates not increasing",
+    CandidateOutOfRange => "candidate out of range",
+    NonZeroReserved => "non-zero reserved",
+    LengthMismatch => "length mismatch",
+    Misaligned => "misaligned",
+    CrcMismatch => "CRC mismatch",
+    NonFiniteWeight => "non-finite weight",
+    NonPositiveScale => "non-positive scale",
+    InvalidRequantization => "invalid requantization",
+    InputLength => "input length",
+    NonFiniteInput => "non-finite input",
+    NonFiniteActivation => "non-finite activation",
+    InvalidUniform => "invalid uniform",
+    StageRewardOutOfRange => "stage reward out of range",
+    InvalidRewardArgument => "invalid reward argument",
+    ShapeMismatch => "shape mismatch",
+    EmptyCalibration => "empty calibration",
+    FrameTooLarge => "frame too large",
+    FrameCobs => "frame COBS",
+    FrameCrc => "frame CRC",
+    FrameUnknown => "frame unknown",
+    InvalidRewardConfig => "invalid reward config",
+    SizeOverflow => "size overflow",
+    NonCanonicalHeader => "non-canonical header",
+    FrameTrailingBytes => "frame trailing bytes",
+    FrameWrongDirection => "frame wrong direction",
 }
 
 impl fmt::Display for Error {
@@ -322,9 +337,40 @@ impl fmt::Display for Error {
             FrameCobs => write!(f, "link frame is not valid COBS"),
             FrameCrc => write!(f, "link frame CRC mismatch"),
             FrameUnknown => write!(f, "link frame is not a known message"),
+            InvalidRewardConfig { field } => {
+                write!(f, "reward config field `{field}` is not finite or outside its range")
+            }
+            SizeOverflow => write!(f, "a size or header field does not fit its integer type"),
+            NonCanonicalHeader => write!(f, "image header is not in its canonical encoding"),
+            FrameTrailingBytes => write!(f, "link frame has bytes after its message"),
+            FrameWrongDirection => write!(f, "link frame comes from the wrong side of the link"),
         }
     }
 }
 
 #[cfg(feature = "std")]
 impl std::error::Error for Error {}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn codes_are_stable_and_names_follow_them() {
+        // Codes already reported by shipped firmware keep their numbers.
+        assert_eq!(Error::Truncated { needed: 0, available: 0 }.code(), 1);
+        assert_eq!(Error::BadMagic.code(), 2);
+        assert_eq!(Error::CrcMismatch { stored: 0, computed: 0 }.code(), 14);
+        assert_eq!(Error::NonFiniteInput { index: 0 }.code(), 19);
+        assert_eq!(Error::FrameUnknown.code(), 29);
+        assert_eq!(Error::FrameWrongDirection.code(), Error::CODES);
+        assert_eq!(Error::code_name(Error::BadMagic.code()), "bad magic");
+        assert_eq!(Error::code_name(Error::SizeOverflow.code()), "size overflow");
+        assert_eq!(Error::code_name(0), "unknown error");
+        assert_eq!(Error::code_name(Error::CODES + 1), "unknown error");
+        let names: std::vec::Vec<&str> = (1..=Error::CODES).map(Error::code_name).collect();
+        for (i, n) in names.iter().enumerate() {
+            assert!(!names[..i].contains(n), "{n} twice");
+        }
+    }
+}

@@ -15,6 +15,7 @@
 //! * [`Model::select`] / [`Model::select_sampled`] give a [`Decision`].
 //! * [`reward`]: the paper's five-term PPO reward and a semi-Markov alternative.
 //! * [`link`]: the host <-> MCU serial protocol (COBS + postcard + CRC frames).
+//! * [`limits`]: every size limit shared with the firmware and the host.
 //! * `encode` (feature `std`): the host-side image writer and q8 calibration.
 #![no_std]
 // Unsafe code is confined to the SIMD kernels: the Cortex-M4 DSP assembly and
@@ -31,6 +32,7 @@ extern crate std;
 pub mod decision;
 pub mod error;
 pub mod image;
+pub mod limits;
 pub mod link;
 pub mod math;
 pub mod mlp;
@@ -46,26 +48,12 @@ pub use error::Error;
 pub use image::{Header, Kind};
 pub use model::{Model, Scratch};
 
-/// Most chunk-length candidates an image may hold (the size of the header's list).
-pub const MAX_CANDIDATES: usize = 16;
-
-/// Linear layers in the selector: three hidden blocks and the categorical head.
-pub const NUM_LAYERS: usize = 4;
-
-/// Hidden (Linear -> ReLU) blocks before the head.
-pub const NUM_HIDDEN_LAYERS: usize = 3;
-
-/// The paper's input size: 3 x d_model with d_model = 512.
-pub const PAPER_INPUT_DIM: usize = 1536;
-
-/// The paper's hidden width.
-pub const PAPER_HIDDEN_DIM: usize = 512;
-
-/// The paper's candidate chunk lengths.
-pub const PAPER_CANDIDATES: [u16; 6] = [1, 30, 50, 70, 90, 100];
-
-/// ACT's chunk length in the paper.
-pub const PAPER_CHUNK_LEN: u16 = 100;
+// The shape limits and paper sizes live in `limits`; re-exported here, where
+// they were first defined.
+pub use limits::{
+    MAX_CANDIDATES, NUM_HIDDEN_LAYERS, NUM_LAYERS, PAPER_CANDIDATES, PAPER_CHUNK_LEN, PAPER_HIDDEN_DIM,
+    PAPER_INPUT_DIM,
+};
 
 /// A model whose limits fit the paper-size selector (D = 1536, H = 512).
 pub type PaperModel<'a> = Model<'a, PAPER_INPUT_DIM, PAPER_HIDDEN_DIM>;

@@ -1,8 +1,13 @@
 //! The host <-> MCU serial protocol of the chunk executor.
 //!
-//! Every frame is `COBS(postcard(message) ++ crc32_le) ++ 0x00`. A frame that
-//! fails COBS, fails its CRC, overflows the receiver, or does not decode as a
-//! message is dropped and counted by the receiver; the protocol recovers by
+//! Every frame is `COBS(direction ++ postcard(message) ++ crc32_le) ++ 0x00`,
+//! the CRC over the direction byte and the message. The direction byte
+//! ([`HOST_TO_MCU`] or [`MCU_TO_HOST`]) gives each side its own tag space, so
+//! a frame from the wrong side (say the MCU's `NeedChunk { seq: 3 }`, whose
+//! postcard bytes are those of the host's `Tick { step: 3 }`) is an error,
+//! never the other message. A frame that fails COBS, fails its CRC, overflows
+//! the receiver, comes from the wrong side, or is not exactly one message (no
+//! trailing bytes) is dropped and counted by the receiver; the protocol recovers by
 //! retransmission (host side) and idempotent replies (MCU side):
 //!
 //! ```text
@@ -39,6 +44,27 @@ pub const ACTION_DIM: usize = 14;
 /// Byte that ends every frame.
 pub const DELIMITER: u8 = 0;
 
+/// First byte of every host -> MCU frame (`'H'`).
+pub const HOST_TO_MCU: u8 = 0x48;
+
+/// First byte of every MCU -> host frame (`'M'`).
+pub const MCU_TO_HOST: u8 = 0x4d;
+
+/// A message type with its direction on the link: [`HostMessage`] travels
+/// host -> MCU, [`McuMessage`] MCU -> host.
+pub trait Direction {
+    /// The frame's first byte, [`HOST_TO_MCU`] or [`MCU_TO_HOST`].
+    const TAG: u8;
+}
+
+impl Direction for HostMessage<'_> {
+    const TAG: u8 = HOST_TO_MCU;
+}
+
+impl Direction for McuMessage {
+    const TAG: u8 = MCU_TO_HOST;
+}
+
 /// Why the firmware is, or is not, running the selector.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum Mode {
@@ -74,8 +100,12 @@ pub struct Counters {
     pub bad_crc: u32,
     /// Frames dropped for overflowing the receive buffer.
     pub oversized: u32,
-    /// Frames that passed CRC but are not a known message (or have bad lengths).
+    /// Frames that passed CRC but are not one known host message (wrong
+    /// direction, unknown tag, trailing bytes).
     pub unknown: u32,
+    /// Chunks rejected (answered with [`McuMessage::Rejected`]), counted once
+    /// per copy received.
+    pub rejected: u32,
     /// Ticks answered with a held target because no actions were left.
     pub starved: u32,
     /// Decisions made.
@@ -169,15 +199,50 @@ pub enum McuMessage {
     Rejected {
         /// Chunk number.
         seq: u32,
-        /// [`Error::code`].
+        /// The cause: [`Error::code`] ([`Error::InputLength`],
+        /// [`Error::NonFiniteInput`], ...).
         error: u16,
+        /// The array at fault.
+        part: ChunkPart,
+        /// For a non-finite value, its index in that array (row-major for the
+        /// actions); for a wrong length, the number of f32 values received.
+        index: u32,
     },
+}
+
+/// Which array of a Chunk a rejection concerns.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum ChunkPart {
+    /// The D selector features.
+    Features,
+    /// The K x 14 actions.
+    Actions,
 }
 
 /// Encodes `message` as a delimited frame into `out`, using `scratch` for the
 /// unframed bytes. Returns the frame.
-pub fn encode_frame<'o, T: Serialize>(message: &T, scratch: &mut [u8], out: &'o mut [u8]) -> Result<&'o [u8], Error> {
-    let used = postcard::to_slice(message, scratch).map_err(|_| Error::FrameTooLarge)?.len();
+///
+/// ```
+/// use selector_core::link::{decode_frame, encode_frame, HostMessage, McuMessage};
+/// use selector_core::Error;
+///
+/// let (mut scratch, mut out) = ([0u8; 64], [0u8; 80]);
+/// let frame = encode_frame(&McuMessage::NeedChunk { seq: 3 }, &mut scratch, &mut out)?;
+/// let mut bytes = frame[..frame.len() - 1].to_vec(); // without the delimiter
+/// // The host reads it back ...
+/// assert_eq!(decode_frame::<McuMessage>(&mut bytes.clone())?, McuMessage::NeedChunk { seq: 3 });
+/// // ... and the same bytes are never a host message (a Tick { step: 3 }).
+/// assert_eq!(decode_frame::<HostMessage<'_>>(&mut bytes), Err(Error::FrameWrongDirection));
+/// # Ok::<(), Error>(())
+/// ```
+pub fn encode_frame<'o, T: Serialize + Direction>(
+    message: &T,
+    scratch: &mut [u8],
+    out: &'o mut [u8],
+) -> Result<&'o [u8], Error> {
+    let Some((tag, body)) = scratch.split_first_mut() else { return Err(Error::FrameTooLarge) };
+    *tag = T::TAG;
+    let used = 1 + postcard::to_slice(message, body).map_err(|_| Error::FrameTooLarge)?.len();
     if used + 4 > scratch.len() {
         return Err(Error::FrameTooLarge);
     }
@@ -192,9 +257,15 @@ pub fn encode_frame<'o, T: Serialize>(message: &T, scratch: &mut [u8], out: &'o 
 }
 
 /// Decodes one frame's bytes (without the delimiter), in place.
-pub fn decode_frame<'b, T: Deserialize<'b>>(frame: &'b mut [u8]) -> Result<T, Error> {
+///
+/// # Errors
+/// [`Error::FrameCobs`] (not COBS, or too short), [`Error::FrameCrc`],
+/// [`Error::FrameWrongDirection`] (a frame of the other side's messages),
+/// [`Error::FrameUnknown`] (no known direction byte, or not a message of `T`),
+/// [`Error::FrameTrailingBytes`] (bytes after the message).
+pub fn decode_frame<'b, T: Deserialize<'b> + Direction>(frame: &'b mut [u8]) -> Result<T, Error> {
     let n = cobs::decode_in_place(frame).map_err(|_| Error::FrameCobs)?;
-    if n < 4 {
+    if n < 5 {
         return Err(Error::FrameCobs);
     }
     let (body, crc) = frame[..n].split_at(n - 4);
@@ -202,7 +273,17 @@ pub fn decode_frame<'b, T: Deserialize<'b>>(frame: &'b mut [u8]) -> Result<T, Er
     if CRC.checksum(body) != stored {
         return Err(Error::FrameCrc);
     }
-    postcard::from_bytes(body).map_err(|_| Error::FrameUnknown)
+    let (&tag, message) = body.split_first().ok_or(Error::FrameCobs)?;
+    match tag {
+        t if t == T::TAG => {}
+        HOST_TO_MCU | MCU_TO_HOST => return Err(Error::FrameWrongDirection),
+        _ => return Err(Error::FrameUnknown),
+    }
+    let (value, rest) = postcard::take_from_bytes(message).map_err(|_| Error::FrameUnknown)?;
+    if !rest.is_empty() {
+        return Err(Error::FrameTrailingBytes);
+    }
+    Ok(value)
 }
 
 /// Reads little-endian f32 values from `bytes` into `out`; `bytes` must hold

@@ -112,6 +112,86 @@ pub struct RewardTerms {
     pub total: f32,
 }
 
+/// Largest magnitude accepted for a reward weight, bonus, cost, cap or slope.
+/// With every field within it (and the ranges in [`RewardConfig::validate`]),
+/// each term is below 1e17 in magnitude whatever the chunk, so every reward
+/// is a finite f32.
+pub const MAX_REWARD_PARAM: f32 = 1.0e6;
+
+fn check_param(field: &'static str, value: f32, low: f32, high: f32) -> Result<(), Error> {
+    // `contains` is false for NaN, so NaN is rejected with the out-of-range values.
+    if value.is_finite() && (low..=high).contains(&value) {
+        Ok(())
+    } else {
+        Err(Error::InvalidRewardConfig { field })
+    }
+}
+
+impl RewardConfig {
+    /// Checks every field against the range its equation needs: K and the
+    /// largest stage reward above 0; the weights and the bonus finite and at
+    /// most [`MAX_REWARD_PARAM`] in magnitude; the progress cap in
+    /// `(0, MAX_REWARD_PARAM]`; the exploration slope in `[0, MAX_REWARD_PARAM]`;
+    /// the exploration centre and floor and the effective threshold, which are
+    /// fractions of K or of the bracket, in `[0, 1]`.
+    ///
+    /// # Errors
+    /// [`Error::InvalidRewardConfig`] naming the first field that is not.
+    pub fn validate(&self) -> Result<(), Error> {
+        const M: f32 = MAX_REWARD_PARAM;
+        if self.max_stage_reward == 0 {
+            return Err(Error::InvalidRewardConfig { field: "max_stage_reward" });
+        }
+        if self.chunk_len == 0 {
+            return Err(Error::InvalidRewardConfig { field: "chunk_len" });
+        }
+        check_param("success_bonus", self.success_bonus, -M, M)?;
+        check_param("progress_weight", self.progress_weight, -M, M)?;
+        check_param("progress_cap", self.progress_cap, f32::MIN_POSITIVE, M)?;
+        check_param("exploration_weight", self.exploration_weight, -M, M)?;
+        check_param("exploration_center", self.exploration_center, 0.0, 1.0)?;
+        check_param("exploration_slope", self.exploration_slope, 0.0, M)?;
+        check_param("exploration_floor", self.exploration_floor, 0.0, 1.0)?;
+        check_param("effective_threshold", self.effective_threshold, 0.0, 1.0)
+    }
+
+    /// This configuration, validated once ([`RewardConfig::validate`]), as a
+    /// [`PaperReward`] that computes rewards without checking it again.
+    pub fn checked(self) -> Result<PaperReward, Error> {
+        PaperReward::new(self)
+    }
+}
+
+/// A [`RewardConfig`] that passed [`RewardConfig::validate`]: the only way to
+/// build one is [`PaperReward::new`], so its rewards are always finite.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PaperReward {
+    cfg: RewardConfig,
+}
+
+impl PaperReward {
+    /// Validates `cfg` (see [`RewardConfig::validate`]).
+    pub fn new(cfg: RewardConfig) -> Result<Self, Error> {
+        cfg.validate()?;
+        Ok(PaperReward { cfg })
+    }
+
+    /// The validated configuration.
+    pub fn config(&self) -> &RewardConfig {
+        &self.cfg
+    }
+
+    /// The paper's reward (4) and its five terms for one chunk.
+    ///
+    /// # Errors
+    /// [`Error::StageRewardOutOfRange`] for a stage above the maximum;
+    /// [`Error::InvalidRewardArgument`] when `k_min <= k <= k_max` does not
+    /// hold or more stage rewards than k' are given.
+    pub fn reward(&self, outcome: &ChunkOutcome<'_>) -> Result<RewardTerms, Error> {
+        terms(&self.cfg, outcome)
+    }
+}
+
 /// Whether the final stage is reached in this chunk for the first time.
 pub fn first_success(stage_rewards: &[u8], max_stage_reward: u8, succeeded_before: bool) -> bool {
     !succeeded_before && stage_rewards.iter().any(|&r| r >= max_stage_reward)
@@ -124,16 +204,38 @@ fn check_stages(stage_rewards: &[u8], max_stage_reward: u8) -> Result<(), Error>
     }
 }
 
-/// The paper's reward (4) and its five terms.
+/// The paper's reward (4) and its five terms: validates `cfg`
+/// ([`RewardConfig::validate`]) and computes [`PaperReward::reward`]. A
+/// trainer that computes many rewards can validate once with
+/// [`RewardConfig::checked`] instead.
+///
+/// ```
+/// use selector_core::reward::{paper_reward, ChunkOutcome, RewardConfig};
+///
+/// // k' = 50 of K = 100, the stage reaching 2 halfway through.
+/// let stages: Vec<u8> = (0..50).map(|i| if i < 25 { 1 } else { 2 }).collect();
+/// let outcome = ChunkOutcome { stage_rewards: &stages, k: 50, k_min: 1, k_max: 100, succeeded_before: false };
+/// let terms = paper_reward(&RewardConfig::default(), &outcome)?;
+/// assert_eq!(terms.raw, 75.0);
+/// assert_eq!(terms.progress_ratio, 75.0 / 400.0);
+/// assert_eq!(terms.success, 0.0);
+/// assert_eq!(terms.efficiency, 0.5);
+/// assert_eq!(terms.total, terms.success + terms.progress + terms.efficiency + terms.exploration + terms.effective);
+///
+/// // A NaN weight is an error, never a NaN reward.
+/// let bad = RewardConfig { effective_threshold: f32::NAN, ..RewardConfig::default() };
+/// assert!(paper_reward(&bad, &outcome).is_err());
+/// # Ok::<(), selector_core::Error>(())
+/// ```
 pub fn paper_reward(cfg: &RewardConfig, outcome: &ChunkOutcome<'_>) -> Result<RewardTerms, Error> {
+    cfg.validate()?;
+    terms(cfg, outcome)
+}
+
+/// The five terms, for a validated `cfg`.
+fn terms(cfg: &RewardConfig, outcome: &ChunkOutcome<'_>) -> Result<RewardTerms, Error> {
     let ChunkOutcome { stage_rewards, k, k_min, k_max, succeeded_before } = *outcome;
-    if cfg.chunk_len == 0
-        || cfg.max_stage_reward == 0
-        || k_min > k_max
-        || k < k_min
-        || k > k_max
-        || stage_rewards.len() > k as usize
-    {
+    if k_min > k_max || k < k_min || k > k_max || stage_rewards.len() > k as usize {
         return Err(Error::InvalidRewardArgument);
     }
     check_stages(stage_rewards, cfg.max_stage_reward)?;
@@ -154,6 +256,11 @@ pub fn paper_reward(cfg: &RewardConfig, outcome: &ChunkOutcome<'_>) -> Result<Re
     let effective = if p > cfg.effective_threshold { fraction } else { 1.0 - fraction };
 
     let total = success + progress + efficiency + exploration + effective;
+    if !total.is_finite() {
+        // Unreachable with a validated config (see MAX_REWARD_PARAM); kept so
+        // that no change to the equations can ever return a non-finite reward.
+        return Err(Error::InvalidRewardArgument);
+    }
     Ok(RewardTerms { raw, progress_ratio: p, success, progress, efficiency, exploration, effective, total })
 }
 
@@ -175,13 +282,70 @@ impl Default for SemiMarkovConfig {
     }
 }
 
+impl SemiMarkovConfig {
+    /// Checks the fields: the largest stage reward above 0, the bonus and the
+    /// query cost finite and at most [`MAX_REWARD_PARAM`] in magnitude.
+    ///
+    /// # Errors
+    /// [`Error::InvalidRewardConfig`] naming the first field that is not.
+    pub fn validate(&self) -> Result<(), Error> {
+        if self.max_stage_reward == 0 {
+            return Err(Error::InvalidRewardConfig { field: "max_stage_reward" });
+        }
+        check_param("success_bonus", self.success_bonus, -MAX_REWARD_PARAM, MAX_REWARD_PARAM)?;
+        check_param("query_cost", self.query_cost, -MAX_REWARD_PARAM, MAX_REWARD_PARAM)
+    }
+
+    /// This configuration, validated once, as a [`SemiMarkovReward`].
+    pub fn checked(self) -> Result<SemiMarkovReward, Error> {
+        SemiMarkovReward::new(self)
+    }
+}
+
+/// A [`SemiMarkovConfig`] that passed [`SemiMarkovConfig::validate`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SemiMarkovReward {
+    cfg: SemiMarkovConfig,
+}
+
+impl SemiMarkovReward {
+    /// Validates `cfg`.
+    pub fn new(cfg: SemiMarkovConfig) -> Result<Self, Error> {
+        cfg.validate()?;
+        Ok(SemiMarkovReward { cfg })
+    }
+
+    /// The validated configuration.
+    pub fn config(&self) -> &SemiMarkovConfig {
+        &self.cfg
+    }
+
+    /// `success_bonus * 1[first success in chunk] - query_cost`.
+    pub fn reward(&self, stage_rewards: &[u8], succeeded_before: bool) -> Result<f32, Error> {
+        let cfg = &self.cfg;
+        check_stages(stage_rewards, cfg.max_stage_reward)?;
+        let bonus =
+            if first_success(stage_rewards, cfg.max_stage_reward, succeeded_before) { cfg.success_bonus } else { 0.0 };
+        Ok(bonus - cfg.query_cost)
+    }
+}
+
 /// `success_bonus * 1[first success in chunk] - query_cost`. The trainer
-/// discounts it by `gamma^k'`.
+/// discounts it by `gamma^k'`. Validates `cfg` ([`SemiMarkovConfig::validate`]),
+/// so a NaN cost or bonus is an error, never a NaN reward.
+///
+/// ```
+/// use selector_core::reward::{semi_markov_reward, SemiMarkovConfig};
+///
+/// let cfg = SemiMarkovConfig::default(); // bonus 1, cost 0.005
+/// assert_eq!(semi_markov_reward(&cfg, &[3, 4], false)?, 1.0 - 0.005);
+/// assert_eq!(semi_markov_reward(&cfg, &[4, 4], true)?, -0.005); // succeeded before: no bonus
+/// let nan = SemiMarkovConfig { query_cost: f32::NAN, ..cfg };
+/// assert!(semi_markov_reward(&nan, &[1], false).is_err());
+/// # Ok::<(), selector_core::Error>(())
+/// ```
 pub fn semi_markov_reward(cfg: &SemiMarkovConfig, stage_rewards: &[u8], succeeded_before: bool) -> Result<f32, Error> {
-    check_stages(stage_rewards, cfg.max_stage_reward)?;
-    let bonus =
-        if first_success(stage_rewards, cfg.max_stage_reward, succeeded_before) { cfg.success_bonus } else { 0.0 };
-    Ok(bonus - cfg.query_cost)
+    SemiMarkovReward::new(*cfg)?.reward(stage_rewards, succeeded_before)
 }
 
 /// The best stage reward after a chunk: the larger of `best_before` and the

@@ -236,3 +236,84 @@ fn q8_specific_checks() {
     reseal(&mut bad);
     assert_eq!(decode(&bad), Err(Error::NonPositiveScale { section: Section::OutputScale, index: 0 }));
 }
+
+/// Postcard reads a varint with a redundant continuation byte (2 written as
+/// `82 00`) as the same value; the decoder must reject such a header so that
+/// an image has one encoding. The canonical image decodes.
+#[test]
+fn non_canonical_varints_are_rejected() {
+    use selector_core::image::Preamble;
+    // postcard alone accepts the long form: the decoder's own check is what rejects it.
+    let long = [b'K', b'S', b'E', b'L', 0x82, 0x00];
+    let preamble: Preamble = postcard::from_bytes(&long).unwrap();
+    assert_eq!(preamble.version, FORMAT_VERSION);
+
+    let mut rng = Rng(21);
+    let p = params(&mut rng, 8, 4, &PAPER, true);
+    let good = encode_f32(&p).unwrap();
+    let decoded = selector_core::image::decode(good.as_bytes(), 128, 64).unwrap();
+    let payload_start = decoded.layout.payload_start;
+    // The header's first byte past the preamble is the kind; D follows as a varint.
+    for (at, what) in [(4usize, "version"), (6, "input_dim")] {
+        let bytes = good.as_bytes();
+        assert!(bytes[at] < 0x80, "{what} is a one-byte varint");
+        // Write the value as two bytes, taking one byte of header padding so
+        // the payload stays where it was; the CRC is recomputed.
+        assert_eq!(bytes[payload_start - 1], 0, "header padding available");
+        let mut long = bytes[..at].to_vec();
+        long.extend_from_slice(&[bytes[at] | 0x80, 0x00]);
+        long.extend_from_slice(&bytes[at + 1..payload_start - 1]);
+        long.extend_from_slice(&bytes[payload_start..]);
+        assert_eq!(long.len(), bytes.len());
+        let mut bad = AlignedImage::from_bytes(&long);
+        reseal(&mut bad);
+        assert_eq!(TestModel::decode(bad.as_bytes()).map(|_| ()), Err(Error::NonCanonicalHeader), "{what}");
+    }
+    assert!(TestModel::decode(good.as_bytes()).is_ok());
+}
+
+/// q8 padding weights (columns past D in a row, rows past H in the last row
+/// quad) are multiplied by zero activations, so a non-zero one would be a
+/// second encoding of the same selector: rejected. Zero padding decodes.
+#[test]
+fn non_zero_q8_padding_weights_are_rejected() {
+    use selector_core::image::layout::q8_stored_byte;
+    let mut rng = Rng(22);
+    // D = 7 pads each layer-0 row by one column; H = 5 pads the last quad by 3 rows.
+    let p = params(&mut rng, 7, 5, &PAPER, true);
+    let good = q8_image(&p, &mut rng);
+    assert!(TestModel::decode(good.as_bytes()).is_ok());
+    let weight0 = offset_of(&good, |l| l.layers[0].weight.start);
+    let head = offset_of(&good, |l| l.layers[3].weight.start);
+    // (layer weight offset, row, col, out_dim, in_dim): layer 0 is 5 x 7, the head 6 x 5.
+    let cases = [(weight0, 0usize, 7usize, 5usize, 7usize), (weight0, 2, 7, 5, 7), (weight0, 6, 3, 5, 7), (head, 7, 0, 6, 5)];
+    for (start, row, col, out_dim, in_dim) in cases {
+        assert!(col >= in_dim || row >= out_dim, "a padding position");
+        assert!(col < q8_row_len(in_dim) && row < out_dim.div_ceil(4) * 4);
+        let mut bad = good.clone();
+        let at = start + q8_index(row, col, in_dim);
+        assert_eq!(bad.as_bytes()[at], q8_stored_byte(row, 0), "padding is stored as zero weights");
+        bad.as_bytes_mut()[at] = q8_stored_byte(row, 1);
+        reseal(&mut bad);
+        assert_eq!(TestModel::decode(bad.as_bytes()).map(|_| ()), Err(Error::NonZeroReserved), "row {row} col {col}");
+    }
+    // A real weight may be anything: changing one still decodes.
+    let mut other = good.clone();
+    let at = weight0 + q8_index(1, 6, 7);
+    other.as_bytes_mut()[at] = q8_stored_byte(1, 5);
+    reseal(&mut other);
+    assert!(TestModel::decode(other.as_bytes()).is_ok());
+}
+
+/// The encoder reports a header field that does not fit instead of writing
+/// a corrupt image.
+#[test]
+fn a_header_field_that_does_not_fit_is_an_error() {
+    let mut rng = Rng(23);
+    let p = params(&mut rng, 8, 4, &PAPER, false);
+    let good = encode_f32(&p).unwrap();
+    let mut header = selector_core::image::decode(good.as_bytes(), 128, 64).unwrap().header;
+    assert!(header.to_body().is_ok());
+    header.input_dim = u32::MAX as usize + 1;
+    assert_eq!(header.to_body().map(|_| ()), Err(Error::SizeOverflow));
+}

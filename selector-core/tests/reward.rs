@@ -158,3 +158,99 @@ fn stage_shaping_rejects_bad_arguments() {
     assert_eq!(stage_shaping(0, 1.0, 0, &[], 0.9, false), Err(Error::InvalidRewardArgument));
     assert_eq!(stage_shaping(4, 1.0, 0, &[1, 7], 0.9, false), Err(Error::StageRewardOutOfRange { step: 1, value: 7 }));
 }
+
+/// Every float field of the config is checked once, when the config is
+/// validated: a NaN, an infinity or a value outside the range its equation
+/// needs is an error naming the field, never a wrong or non-finite reward.
+#[test]
+fn a_bad_reward_config_is_an_error_naming_the_field() {
+    use selector_core::reward::PaperReward;
+    let base = RewardConfig::default();
+    assert!(base.validate().is_ok());
+    type Set = fn(&mut RewardConfig, f32);
+    let fields: [(&str, Set, &[f32]); 8] = [
+        ("success_bonus", |c, v| c.success_bonus = v, &[f32::NAN, f32::INFINITY, 1e7]),
+        ("progress_weight", |c, v| c.progress_weight = v, &[f32::NAN, f32::NEG_INFINITY, -1e7]),
+        ("progress_cap", |c, v| c.progress_cap = v, &[f32::NAN, 0.0, -1.0, f32::INFINITY]),
+        ("exploration_weight", |c, v| c.exploration_weight = v, &[f32::NAN, f32::INFINITY]),
+        ("exploration_center", |c, v| c.exploration_center = v, &[f32::NAN, -0.1, 1.5]),
+        ("exploration_slope", |c, v| c.exploration_slope = v, &[f32::NAN, -1.0, f32::INFINITY]),
+        ("exploration_floor", |c, v| c.exploration_floor = v, &[f32::NAN, -0.5, 2.0]),
+        ("effective_threshold", |c, v| c.effective_threshold = v, &[f32::NAN, -0.1, 1.1]),
+    ];
+    let stages = [2u8; 30];
+    for (field, set, values) in fields {
+        for &v in values {
+            let mut cfg = base;
+            set(&mut cfg, v);
+            let want = Err(Error::InvalidRewardConfig { field });
+            assert_eq!(cfg.validate(), want, "{field} = {v}");
+            assert_eq!(paper_reward(&cfg, &outcome(&stages, 30)).map(|_| ()), want, "{field} = {v}");
+            assert_eq!(PaperReward::new(cfg).map(|_| ()), want, "{field} = {v}");
+        }
+    }
+    for (field, cfg) in [
+        ("chunk_len", RewardConfig { chunk_len: 0, ..base }),
+        ("max_stage_reward", RewardConfig { max_stage_reward: 0, ..base }),
+    ] {
+        assert_eq!(paper_reward(&cfg, &outcome(&[], 1)).map(|_| ()), Err(Error::InvalidRewardConfig { field }));
+    }
+}
+
+/// A checked config gives the same bits as the free function.
+#[test]
+fn a_checked_config_gives_the_same_reward() {
+    let cfg = RewardConfig { exploration_weight: 0.25, ..RewardConfig::default() };
+    let checked = cfg.checked().unwrap();
+    for k in [1u16, 30, 71, 100] {
+        let stages: Vec<u8> = (0..k).map(|i| (i % 5) as u8).collect();
+        let o = outcome(&stages, k);
+        assert_eq!(checked.reward(&o).unwrap().total.to_bits(), paper_reward(&cfg, &o).unwrap().total.to_bits());
+    }
+}
+
+/// With every field at the edge of its range and the most extreme chunk,
+/// every term and the total stay finite.
+#[test]
+fn extreme_valid_configs_give_finite_rewards() {
+    use selector_core::reward::MAX_REWARD_PARAM as M;
+    let stages = vec![255u8; u16::MAX as usize];
+    for sign in [1.0f32, -1.0] {
+        let cfg = RewardConfig {
+            max_stage_reward: 255,
+            chunk_len: 1,
+            success_bonus: sign * M,
+            progress_weight: sign * M,
+            progress_cap: M,
+            exploration_weight: sign * M,
+            exploration_center: 0.0,
+            exploration_slope: M,
+            exploration_floor: 1.0,
+            effective_threshold: 0.0,
+        };
+        for (k, k_min, k_max) in [(u16::MAX, 1, u16::MAX), (1, 1, u16::MAX), (u16::MAX, u16::MAX, u16::MAX)] {
+            let o = ChunkOutcome { stage_rewards: &stages[..k as usize], k, k_min, k_max, succeeded_before: false };
+            let t = paper_reward(&cfg, &o).unwrap();
+            for v in [t.raw, t.progress_ratio, t.success, t.progress, t.efficiency, t.exploration, t.effective, t.total] {
+                assert!(v.is_finite(), "{t:?}");
+            }
+        }
+    }
+}
+
+#[test]
+fn a_bad_semi_markov_config_is_an_error() {
+    let base = SemiMarkovConfig::default();
+    for (field, cfg) in [
+        ("query_cost", SemiMarkovConfig { query_cost: f32::NAN, ..base }),
+        ("query_cost", SemiMarkovConfig { query_cost: f32::INFINITY, ..base }),
+        ("success_bonus", SemiMarkovConfig { success_bonus: f32::NAN, ..base }),
+        ("success_bonus", SemiMarkovConfig { success_bonus: -1e9, ..base }),
+        ("max_stage_reward", SemiMarkovConfig { max_stage_reward: 0, ..base }),
+    ] {
+        assert_eq!(semi_markov_reward(&cfg, &[1, 2], false), Err(Error::InvalidRewardConfig { field }));
+        assert_eq!(cfg.checked().map(|_| ()), Err(Error::InvalidRewardConfig { field }));
+    }
+    let checked = base.checked().unwrap();
+    assert_eq!(checked.reward(&[4], false), semi_markov_reward(&base, &[4], false));
+}

@@ -264,6 +264,10 @@ fn parse_run(args: &[String]) -> Result<RunOptions> {
 fn pipeline(root: &Path, o: &RunOptions) -> Result<()> {
     let s = |x: &str| x.to_string();
     let work = root.join("target").join("pipeline").join(&o.preset).join(&o.task);
+    // A fresh scratch folder each run: the commands refuse to overwrite results.
+    if work.exists() {
+        std::fs::remove_dir_all(&work).with_context(|| format!("cannot clear {}", work.display()))?;
+    }
     let p = |name: &str| work.join(name).display().to_string();
     let smoke = o.preset == "smoke";
     // Smoke: a few tiny episodes; cpu: 200 demonstrations (the CPU preset's
@@ -359,7 +363,41 @@ fn run(root: &Path, args: &[String]) -> Result<()> {
     if options.from_scratch {
         return pipeline(root, &options);
     }
+    verify_manifest(root)?;
     main_job(root, &options)
+}
+
+/// Checks every shipped file under `weights/` against `weights/manifest.json`.
+///
+/// # Errors
+/// Names each file that is missing, unlisted, or whose size or hash differs.
+fn verify_manifest(root: &Path) -> Result<()> {
+    let path = root.join("weights").join("manifest.json");
+    let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
+    let committed: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| format!("{} is not JSON", path.display()))?;
+    let now = manifest_doc(root)?;
+    let rows = |doc: &serde_json::Value| -> std::collections::BTreeMap<String, serde_json::Value> {
+        doc["files"]
+            .as_array()
+            .map(|a| a.iter().filter_map(|r| Some((r["path"].as_str()?.to_string(), r.clone()))).collect())
+            .unwrap_or_default()
+    };
+    let (want, have) = (rows(&committed), rows(&now));
+    let mut problems = Vec::new();
+    for (file, row) in &want {
+        match have.get(file) {
+            None => problems.push(format!("weights/{file} is missing")),
+            Some(r) if r != row => problems.push(format!("weights/{file} differs from its manifest entry")),
+            Some(_) => {}
+        }
+    }
+    problems.extend(have.keys().filter(|f| !want.contains_key(*f)).map(|f| format!("weights/{f} is not in the manifest")));
+    if !problems.is_empty() {
+        bail!("{} does not match the shipped files: {}", path.display(), problems.join("; "));
+    }
+    println!("xtask run: {} shipped files match weights/manifest.json", want.len());
+    Ok(())
 }
 
 /// The main job on the shipped weights: per task, vanilla ACT against the
@@ -491,5 +529,24 @@ mod tests {
         let committed: serde_json::Value = serde_json::from_str(&text).unwrap();
         let now = super::manifest_doc(&root).unwrap();
         assert_eq!(committed["files"], now["files"], "weights/manifest.json is stale: run `cargo xtask manifest`");
+    }
+
+    /// `cargo xtask run` refuses shipped weights that differ from the
+    /// manifest, naming the file.
+    #[test]
+    fn a_changed_weight_file_fails_the_manifest_check() {
+        let root = std::env::temp_dir().join(format!("xtask-manifest-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&root);
+        std::fs::create_dir_all(root.join("weights/act")).unwrap();
+        std::fs::write(root.join("weights/act/model.safetensors"), b"weights").unwrap();
+        super::manifest(&root).unwrap();
+        super::verify_manifest(&root).unwrap();
+        std::fs::write(root.join("weights/act/model.safetensors"), b"weightz").unwrap();
+        let err = super::verify_manifest(&root).unwrap_err().to_string();
+        assert!(err.contains("weights/act/model.safetensors differs"), "{err}");
+        std::fs::write(root.join("weights/extra.ksel"), b"x").unwrap();
+        let err = super::verify_manifest(&root).unwrap_err().to_string();
+        assert!(err.contains("weights/extra.ksel is not in the manifest"), "{err}");
+        std::fs::remove_dir_all(&root).unwrap();
     }
 }

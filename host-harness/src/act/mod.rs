@@ -10,9 +10,11 @@
 //!
 //! Backbones train from scratch: no pretrained weights can be downloaded here.
 
+pub mod bench;
 pub mod config;
 pub mod model;
 pub mod policy;
+pub mod ship;
 pub mod train;
 
 pub use config::{ActConfig, BackboneKind, Preset, TrainConfig};

@@ -17,8 +17,10 @@
 //!   perturbations, hesitations, missed grasps with a re-grasp). It is not
 //!   human teleoperation.
 
+pub mod evaluate;
 pub mod human;
 pub mod plan;
+pub mod record;
 pub mod scripted;
 
 use anyhow::{ensure, Result};

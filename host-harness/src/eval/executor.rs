@@ -40,30 +40,7 @@ pub enum Executor {
     },
 }
 
-/// One evaluated episode.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct EpisodeRecord {
-    /// Seed of the initial state.
-    pub seed: u64,
-    /// Maximum stage reward.
-    pub max_reward: u8,
-    /// Reward 4 reached.
-    pub success: bool,
-    /// Reward 4 held for 10 steps.
-    pub held_success: bool,
-    /// ACT queries.
-    pub queries: usize,
-    /// Control steps run.
-    pub steps: usize,
-    /// Steps until the first success.
-    pub steps_to_success: Option<usize>,
-    /// k' of each decision.
-    pub ks: Vec<u16>,
-    /// Stage reward at each decision (for k' by stage).
-    pub decision_stages: Vec<u8>,
-    /// FNV-1a hash of every executed target's f32 bits, in order.
-    pub targets_hash: u64,
-}
+pub use super::schema::EpisodeRecord;
 
 struct Episode {
     record: EpisodeRecord,

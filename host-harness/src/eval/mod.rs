@@ -5,13 +5,17 @@
 //! * [`stats`]: Wilson 95% intervals and the exact McNemar test.
 //! * [`executor`]: fixed k, temporal ensembling, adaptive (selector-core f32 or
 //!   q8 on the host) and adaptive on the MCU (the firmware under QEMU).
-//! * [`report`]: per-policy summaries and the merging `eval.json` writer.
+//! * [`schema`]: the typed eval file ([`schema::EvalDoc`]) and policy names.
+//! * [`report`]: per-policy summaries and the McNemar tests.
+//! * [`run`]: an evaluation checked before it runs, shards and their merge.
+//! * [`table`]: the Markdown table of every task and policy.
 //! * [`plots`]: the comparison figures (PNG) from the eval files.
 
-pub mod cli;
 pub mod executor;
 pub mod plots;
 pub mod report;
+pub mod run;
+pub mod schema;
 pub mod stats;
 pub mod table;
 

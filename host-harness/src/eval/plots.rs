@@ -12,26 +12,11 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 use plotters::prelude::*;
-use serde_json::Value;
+use super::schema::{EpisodeRecord, EvalDoc};
 
 /// Where the font comes from: Debian's fonts-dejavu-core (`cargo xtask setup`
 /// installs it). plotters' ab_glyph text needs the bytes of one font.
 const FONT_FILE: &str = "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf";
-
-/// Policies in plotting order, when present.
-const POLICY_ORDER: [&str; 11] = [
-    "fixed_k100",
-    "fixed_k90",
-    "fixed_k70",
-    "fixed_k50",
-    "fixed_k30",
-    "fixed_k1",
-    "temporal_ensemble",
-    "adaptive_f32",
-    "adaptive_q8",
-    "adaptive_mcu",
-    "adaptive",
-];
 
 fn register_font() -> Result<()> {
     static DONE: std::sync::OnceLock<std::result::Result<(), String>> = std::sync::OnceLock::new();
@@ -49,23 +34,12 @@ fn register_font() -> Result<()> {
 /// One task's evaluation file.
 struct TaskResults {
     task: String,
-    doc: Value,
+    doc: EvalDoc,
 }
 
 fn load(path: &Path) -> Result<TaskResults> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let doc: Value = serde_json::from_str(&text).with_context(|| format!("{} is not JSON", path.display()))?;
-    let task = doc["task"].as_str().with_context(|| format!("{}: no \"task\"", path.display()))?.to_string();
-    Ok(TaskResults { task, doc })
-}
-
-/// The policies of an eval document: the known ones in plotting order,
-/// then the others.
-pub fn ordered_policies(doc: &Value) -> Vec<String> {
-    let Some(map) = doc["policies"].as_object() else { return Vec::new() };
-    let mut names: Vec<String> = POLICY_ORDER.iter().filter(|p| map.contains_key(**p)).map(|p| p.to_string()).collect();
-    names.extend(map.keys().filter(|k| !POLICY_ORDER.contains(&k.as_str())).cloned());
-    names
+    let doc = EvalDoc::load(path)?;
+    Ok(TaskResults { task: doc.task.clone(), doc })
 }
 
 /// Writes every figure for the eval files given; returns the PNG paths.
@@ -83,7 +57,7 @@ pub fn write_all(eval_files: &[PathBuf], out_dir: &Path) -> Result<Vec<PathBuf>>
     for t in &tasks {
         let found = ["adaptive_f32", "adaptive_q8", "adaptive_mcu"]
             .into_iter()
-            .find_map(|p| t.doc["policies"][p]["per_episode"].as_array().map(|e| (p, e)));
+            .find_map(|p| t.doc.policies.get(p).map(|s| (p, &s.per_episode)));
         let Some((adaptive, episodes)) = found else { continue };
         written.push(k_heatmap(&t.task, adaptive, episodes, &out_dir.join(format!("k_heatmap_{}.png", t.task)))?);
         written.push(k_by_stage(&t.task, adaptive, episodes, &out_dir.join(format!("k_by_stage_{}.png", t.task)))?);
@@ -100,9 +74,9 @@ fn success_bars(tasks: &[TaskResults], path: &Path) -> Result<PathBuf> {
     let names: Vec<String> = {
         let mut all: Vec<String> = Vec::new();
         for t in tasks {
-            for p in ordered_policies(&t.doc) {
-                if !all.contains(&p) {
-                    all.push(p);
+            for p in t.doc.ordered_policies() {
+                if !all.iter().any(|a| a == p) {
+                    all.push(p.to_string());
                 }
             }
         }
@@ -141,9 +115,8 @@ fn success_bars(tasks: &[TaskResults], path: &Path) -> Result<PathBuf> {
         let color = Palette99::pick(j).to_rgba();
         let mut first = true;
         for (i, t) in tasks.iter().enumerate() {
-            let p = &t.doc["policies"][name];
-            let Some(rate) = p["success_rate"].as_f64() else { continue };
-            let (lo, hi) = (p["wilson95"][0].as_f64().unwrap_or(rate), p["wilson95"][1].as_f64().unwrap_or(rate));
+            let Some(p) = t.doc.policies.get(name) else { continue };
+            let (rate, lo, hi) = (p.success_rate, p.wilson95[0], p.wilson95[1]);
             let x0 = i as f64 + 0.1 + j as f64 * bar;
             let series = chart
                 .draw_series(std::iter::once(Rectangle::new(
@@ -172,14 +145,9 @@ fn success_bars(tasks: &[TaskResults], path: &Path) -> Result<PathBuf> {
 /// the ticks stay at the task centres).
 const LEGEND_BAND: usize = 1;
 
-/// An episode's k' per decision and stage reward per decision; an error
-/// when the record lacks them (not written by `host-harness eval`).
-fn decisions(episode: &Value) -> Result<(Vec<u64>, Vec<u64>)> {
-    let ints = |key: &str| -> Result<Vec<u64>> {
-        let values = episode[key].as_array().with_context(|| format!("an episode record has no `{key}` list"))?;
-        values.iter().map(|v| v.as_u64().with_context(|| format!("`{key}` holds {v}, not a count"))).collect()
-    };
-    Ok((ints("ks")?, ints("decision_stages")?))
+/// An episode's k' per decision and stage reward per decision.
+fn decisions(episode: &EpisodeRecord) -> (Vec<u64>, Vec<u64>) {
+    (episode.ks.iter().map(|&k| k.into()).collect(), episode.decision_stages.iter().map(|&s| s.into()).collect())
 }
 
 /// The legend box both per-series charts use.
@@ -206,8 +174,8 @@ fn k_color(k: u64) -> RGBColor {
 }
 
 /// Rows: episodes (at most 60); columns: decisions (at most 80).
-fn k_heatmap(task: &str, policy: &str, episodes: &[Value], path: &Path) -> Result<PathBuf> {
-    let rows: Vec<Vec<u64>> = episodes.iter().take(60).map(|e| Ok(decisions(e)?.0)).collect::<Result<_>>()?;
+fn k_heatmap(task: &str, policy: &str, episodes: &[EpisodeRecord], path: &Path) -> Result<PathBuf> {
+    let rows: Vec<Vec<u64>> = episodes.iter().take(60).map(|e| decisions(e).0).collect();
     let cols = rows.iter().map(Vec::len).max().unwrap_or(1).clamp(1, 80);
     let root = BitMapBackend::new(path, (900, 560)).into_drawing_area();
     root.fill(&WHITE).map_err(draw_err)?;
@@ -232,11 +200,11 @@ fn k_heatmap(task: &str, policy: &str, episodes: &[Value], path: &Path) -> Resul
 }
 
 /// Stacked shares of each k' among the decisions taken at each stage reward.
-fn k_by_stage(task: &str, policy: &str, episodes: &[Value], path: &Path) -> Result<PathBuf> {
+fn k_by_stage(task: &str, policy: &str, episodes: &[EpisodeRecord], path: &Path) -> Result<PathBuf> {
     let mut ks: Vec<u64> = Vec::new();
     let mut counts = [[0usize; 101]; 5];
     for e in episodes {
-        let (k, stage) = decisions(e)?;
+        let (k, stage) = decisions(e);
         for (&k, &s) in k.iter().zip(&stage) {
             counts[s.min(4) as usize][k.min(100) as usize] += 1;
             if !ks.contains(&k) {
@@ -303,24 +271,34 @@ fn k_by_stage(task: &str, policy: &str, episodes: &[Value], path: &Path) -> Resu
 #[cfg(test)]
 mod tests {
     use super::*;
-    use serde_json::json;
 
     /// A small eval file gives the three figures as non-trivial PNGs.
     #[test]
     fn plots_are_written() {
+        use crate::eval::schema::WeightHashes;
         let dir = std::env::temp_dir().join(format!("hh-plots-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
-        let episode = |k: Vec<u64>, s: Vec<u64>| json!({"seed": 1, "ks": k, "decision_stages": s, "success": true});
-        let doc = json!({
-            "task": "sim_transfer_cube_scripted",
-            "policies": {
-                "fixed_k100": {"success_rate": 0.5, "wilson95": [0.3, 0.7]},
-                "adaptive_f32": {"success_rate": 0.6, "wilson95": [0.4, 0.8],
-                    "per_episode": [episode(vec![100, 30, 1, 1, 50], vec![0, 1, 2, 3, 3]), episode(vec![70, 90], vec![0, 4])]}
-            }
-        });
+        let episode = |seed: u64, ks: Vec<u16>, stages: Vec<u8>| EpisodeRecord {
+            seed,
+            max_reward: 4,
+            success: true,
+            held_success: true,
+            queries: ks.len(),
+            steps: 400,
+            steps_to_success: Some(300),
+            ks,
+            decision_stages: stages,
+            targets_hash: 0,
+        };
+        let mut doc = EvalDoc::new("sim_transfer_cube_scripted", 1);
+        doc.set_policy("fixed_k100", vec![episode(1, vec![100], vec![0])], WeightHashes::default());
+        doc.set_policy(
+            "adaptive_f32",
+            vec![episode(1, vec![100, 30, 1, 1, 50], vec![0, 1, 2, 3, 3]), episode(2, vec![70, 90], vec![0, 4])],
+            WeightHashes::default(),
+        );
         let file = dir.join("eval.json");
-        std::fs::write(&file, doc.to_string()).unwrap();
+        doc.save(&file).unwrap();
         let written = write_all(&[file], &dir).unwrap();
         assert_eq!(written.len(), 3);
         for p in written {

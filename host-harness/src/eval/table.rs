@@ -4,10 +4,9 @@
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-use anyhow::{bail, Context, Result};
-use serde_json::Value;
+use anyhow::{bail, Result};
 
-use super::plots::ordered_policies;
+use super::schema::{EvalDoc, PolicyKind};
 
 /// Formats `x` with `digits` decimals, or `-` when absent.
 fn num(x: Option<f64>, digits: usize) -> String {
@@ -16,31 +15,26 @@ fn num(x: Option<f64>, digits: usize) -> String {
 
 /// The table's rows for one eval file.
 fn task_rows(path: &Path, out: &mut String) -> Result<()> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let doc: Value = serde_json::from_str(&text).with_context(|| format!("{} is not JSON", path.display()))?;
-    let task = doc["task"].as_str().with_context(|| format!("{}: no \"task\"", path.display()))?;
-    for name in ordered_policies(&doc) {
-        let p = &doc["policies"][&name];
-        let episodes = p["episodes"].as_u64().with_context(|| format!("{}: {name} has no episodes", path.display()))?;
-        let rate = p["success_rate"].as_f64().map(|r| 100.0 * r);
-        let wilson = match p["wilson95"].as_array().map(|w| (w[0].as_f64(), w[1].as_f64())) {
-            Some((Some(lo), Some(hi))) => format!("[{:.1}, {:.1}]", 100.0 * lo, 100.0 * hi),
-            _ => "-".to_string(),
-        };
-        let held = p["held_successes"].as_u64().map(|h| 100.0 * h as f64 / episodes.max(1) as f64);
-        let mcnemar = doc["mcnemar_p"][format!("{name}_vs_vanilla")].as_f64();
-        let k_mix = if name.starts_with("adaptive") {
-            format!("{} / {}", num(p["k_entropy"].as_f64(), 2), num(p["top_k_share"].as_f64().map(|s| 100.0 * s), 0))
+    let doc = EvalDoc::load(path)?;
+    for name in doc.ordered_policies() {
+        let p = &doc.policies[name];
+        let wilson = format!("[{:.1}, {:.1}]", 100.0 * p.wilson95[0], 100.0 * p.wilson95[1]);
+        let held = 100.0 * p.held_successes as f64 / p.episodes.max(1) as f64;
+        let mcnemar = doc.mcnemar_p.get(&format!("{name}_vs_vanilla")).copied();
+        let k_mix = if PolicyKind::of_name(name)?.is_adaptive() {
+            format!("{} / {}", num(Some(p.k_entropy), 2), num(Some(100.0 * p.top_k_share), 0))
         } else {
             "-".to_string()
         };
         writeln!(
             out,
-            "| {task} | {name} | {episodes} | {} | {wilson} | {} | {} | {} | {} | {k_mix} |",
-            num(rate, 1),
-            num(held, 1),
-            num(p["mean_act_queries"].as_f64(), 1),
-            num(p["mean_steps_to_success"].as_f64(), 0),
+            "| {} | {name} | {} | {} | {wilson} | {} | {} | {} | {} | {k_mix} |",
+            doc.task,
+            p.episodes,
+            num(Some(100.0 * p.success_rate), 1),
+            num(Some(held), 1),
+            num(p.mean_act_queries, 1),
+            num(p.mean_steps_to_success, 0),
             mcnemar.map_or("-".to_string(), p_value),
         )?;
     }
@@ -72,6 +66,31 @@ pub fn markdown(eval_files: &[PathBuf]) -> Result<String> {
         task_rows(path, &mut out)?;
     }
     Ok(out)
+}
+
+/// The markers `write_between_markers` writes between.
+pub const MARKERS: (&str, &str) = ("<!-- table -->", "<!-- /table -->");
+
+/// Writes `table` into the Markdown file `path` between [`MARKERS`],
+/// keeping the text around them; a new file gets the markers.
+///
+/// # Errors
+/// An existing file without both markers (it is never replaced whole), or
+/// an unreadable or unwritable file.
+pub fn write_between_markers(path: &Path, table: &str) -> Result<()> {
+    let (start, end) = MARKERS;
+    let text = match std::fs::read_to_string(path) {
+        Ok(old) => match (old.find(start), old.find(end)) {
+            (Some(a), Some(b)) if a < b => format!("{}{start}\n{table}{}", &old[..a], &old[b..]),
+            _ => bail!(
+                "{} has no `{start}` ... `{end}` markers; add them where the table goes (the file is not replaced)",
+                path.display()
+            ),
+        },
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => format!("{start}\n{table}{end}\n"),
+        Err(e) => return Err(anyhow::Error::new(e).context(format!("cannot read {}", path.display()))),
+    };
+    crate::json_file::write_bytes_atomic(path, text.as_bytes())
 }
 
 #[cfg(test)]

@@ -69,7 +69,7 @@ pub fn bit_exact_on(image: &AlignedImage, vectors: &[Vec<f32>], name: &str) -> R
         bail!("firmware refused the image: {:?}", mcu.boot);
     }
     let actions = vec![[0.25f32; ACTION_DIM]; host.header().chunk_len as usize];
-    let mut out = BitExact { macs: host.header().macs(), image_bytes: image.as_bytes().len(), ..Default::default() };
+    let mut out = BitExact { macs: usize::try_from(host.header().macs()).unwrap_or(usize::MAX), image_bytes: image.as_bytes().len(), ..Default::default() };
     let mut ticks = 0u64;
     for (seq, x) in vectors.iter().enumerate() {
         let want = host.select(x, &mut scratch)?;

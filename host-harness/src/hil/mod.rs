@@ -390,7 +390,7 @@ impl Mcu {
                     Ok(ChunkReply { index, k, logits, ticks, target: Target { seq: s, index: 0, step, q } })
                 })
             }
-            McuMessage::Rejected { seq: s, error } if s == seq => Some(Err(error)),
+            McuMessage::Rejected { seq: s, error, .. } if s == seq => Some(Err(error)),
             _ => None,
         })?;
         let reply =

@@ -50,3 +50,72 @@ pub fn export_q8(net: &SelectorNet, features: &[Vec<f32>]) -> Result<AlignedImag
     let calibration = calibrate(&params, features.iter().map(Vec::as_slice))?;
     Ok(encode_q8(&params, &calibration)?)
 }
+
+/// Number format of an exported image.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ImageFormat {
+    /// IEEE f32 weights.
+    F32,
+    /// int8 weights, int16 activations.
+    Q8,
+}
+
+/// How an exported image agrees with the trained network.
+#[derive(Debug, Clone, Copy)]
+pub struct ExportReport {
+    /// Recorded decisions compared.
+    pub decisions: usize,
+    /// Share where selector-core's f32 image picks the tch actor's k'.
+    pub f32_agrees_with_tch: f64,
+    /// Share where the written image picks the f32 image's k'.
+    pub image_agrees_with_f32: f64,
+    /// Bytes written.
+    pub bytes: usize,
+}
+
+/// Writes the selector checkpoint `selector` as a `format` image to `out`
+/// (atomically) and measures the greedy agreement between the tch actor,
+/// the f32 image and the written image on the checkpoint's recorded
+/// rollout features.
+///
+/// # Errors
+/// A checkpoint without recorded features, an existing `out` unless
+/// `overwrite`, or a failed encode or write.
+pub fn export_to_file(selector: &std::path::Path, format: ImageFormat, out: &std::path::Path, overwrite: bool) -> Result<ExportReport> {
+    use anyhow::{bail, ensure};
+    ensure!(
+        overwrite || !out.exists(),
+        "{} exists; pass --overwrite to replace it, or choose another --out",
+        out.display()
+    );
+    let (_vs, net, _state, features) = super::train::load(selector)?;
+    if features.is_empty() {
+        bail!("{} has no recorded rollout features (features.safetensors)", selector.display());
+    }
+    let f32_image = export_f32(&net)?;
+    let image = match format {
+        ImageFormat::F32 => f32_image.clone(),
+        ImageFormat::Q8 => export_q8(&net, &features)?,
+    };
+    let f32_model = selector_core::PaperModel::decode(f32_image.as_bytes())?;
+    let model = selector_core::PaperModel::decode(image.as_bytes())?;
+    let mut scratch = Box::new(selector_core::PaperScratch::new());
+    let d = net.config.input_dim as i64;
+    let x = Tensor::from_slice(&features.concat()).reshape([features.len() as i64, d]);
+    let tch_choice = Vec::<i64>::try_from(net.logits(&x, false).argmax(-1, false))?;
+    let (mut same_tch, mut same_f32) = (0usize, 0usize);
+    for (f, &t) in features.iter().zip(&tch_choice) {
+        let f32_index = f32_model.select(f, &mut scratch)?.index;
+        let index = model.select(f, &mut scratch)?.index;
+        same_tch += usize::from(f32_index as i64 == t);
+        same_f32 += usize::from(index == f32_index);
+    }
+    let n = features.len() as f64;
+    crate::json_file::write_bytes_atomic(out, image.as_bytes())?;
+    Ok(ExportReport {
+        decisions: features.len(),
+        f32_agrees_with_tch: same_tch as f64 / n,
+        image_agrees_with_f32: same_f32 as f64 / n,
+        bytes: image.as_bytes().len(),
+    })
+}

@@ -5,11 +5,13 @@
 //!   selector-core's so the actor exports one-to-one.
 //! * [`ppo`]: PPO-clip with GAE(lambda), in one place with every equation visible.
 //! * [`export`]: tch actor -> `SelectorParams` -> `.ksel` (f32 or q8).
+//! * [`options`]: checks of the training options (candidates, reward weights).
+//! * [`preset`]: the TOML presets (`presets/selector/*.toml`).
 //! * [`train`]: `train-selector`, PPO rollouts on the frozen ACT in MuJoCo.
 
-pub mod cli;
 pub mod export;
 pub mod network;
+pub mod options;
 pub mod ppo;
 pub mod preset;
 pub mod train;

@@ -280,17 +280,31 @@ fn collect(
     Ok(Rollouts { trajectories, outcomes, features: all_features })
 }
 
-/// Trains a selector on `task` over the frozen ACT in `act_dir`, writing
-/// checkpoints to `out` after every iteration (resumable).
+/// Trains a selector on `task` over the frozen ACT `act` (loaded from
+/// `act_dir`), writing checkpoints to `out` after every iteration. With
+/// `resume` the run continues from the checkpoint in `out`, which must
+/// exist; without it `out` must not hold a run yet.
 pub fn train(
     task: TaskId,
+    act: &ActPolicy,
     act_dir: &Path,
     out: &Path,
     cfg: SelectorTrainConfig,
     resume: bool,
     progress: bool,
 ) -> Result<SelectorCheckpoint> {
-    let (act, _) = ActPolicy::load(act_dir, Device::Cpu)?;
+    let has_state = out.join(STATE).exists();
+    ensure!(
+        !resume || has_state,
+        "--resume: {} holds no selector run ({} is missing); drop --resume to start one",
+        out.display(),
+        out.join(STATE).display()
+    );
+    ensure!(
+        resume || !has_state,
+        "{} already holds a selector run; pass --resume to continue it, or choose another --out",
+        out.display()
+    );
     ensure!(
         act.config().feature_dim() as usize == cfg.selector.input_dim,
         "ACT gives {} features; the selector config says D = {}",
@@ -320,7 +334,7 @@ pub fn train(
     };
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
 
-    if resume && out.join(STATE).exists() {
+    if resume {
         let text = std::fs::read_to_string(out.join(STATE))?;
         state = serde_json::from_str(&text)
             .with_context(|| format!("{} is not a selector checkpoint", out.join(STATE).display()))?;

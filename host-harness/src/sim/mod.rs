@@ -14,10 +14,12 @@
 //! - [`ee`]: the end-effector (mocap) scenes used for scripted demonstrations;
 //! - [`reward`]: contact-based stage rewards and success tracking.
 
+pub mod bench;
 pub mod ee;
 pub mod env;
 pub mod image;
 pub mod reward;
+pub mod snapshot;
 pub mod task;
 
 use std::path::{Path, PathBuf};

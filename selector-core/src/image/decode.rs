@@ -1,8 +1,8 @@
 //! Validating decoder: `&[u8] -> DecodedImage`, checking everything before any
 //! weight is used.
 
-use super::layout::{Layout, Span};
-use super::{Header, HeaderBody, Preamble, CRC, CRC_LEN, FORMAT_VERSION, MAGIC};
+use super::layout::{q8_index, q8_row_len, q8_stored_byte, Layout, Span, Q8_QUAD};
+use super::{Header, HeaderBody, Preamble, CRC, CRC_LEN, FORMAT_VERSION, MAGIC, MAX_HEADER_LEN};
 use crate::error::{Error, Section};
 use crate::quant;
 
@@ -30,6 +30,11 @@ impl<'a> DecodedImage<'a> {
         bytemuck::try_cast_slice(&self.bytes[span.start..span.end()]).unwrap_or(&[])
     }
 
+    /// The raw bytes of a span.
+    fn bytes_of(&self, span: Span) -> &'a [u8] {
+        &self.bytes[span.start..span.end()]
+    }
+
     /// An i8 array, read in place.
     pub fn i8s(&self, span: Span) -> &'a [i8] {
         bytemuck::cast_slice(&self.bytes[span.start..span.end()])
@@ -39,9 +44,43 @@ impl<'a> DecodedImage<'a> {
 /// Decodes and validates an image for a build whose scratch buffers hold at
 /// most `max_input` features and `max_hidden` hidden units.
 ///
-/// Checks, in order: length, alignment, magic, version, header encoding, kind,
-/// dimensions, candidate list, total length, CRC, padding, then every value
-/// (finite weights, positive scales, valid requantisation parameters).
+/// Checks, in order: length, alignment, magic, version, header encoding (it
+/// must be the canonical one: re-encoding the decoded header gives the same
+/// bytes), kind, dimensions, candidate list, sizes (no length overflows this
+/// target's `usize`), total length, CRC, padding, then every value (finite
+/// weights, positive scales, valid requantisation parameters, zero q8 padding
+/// weights). So an image has exactly one valid encoding.
+///
+/// ```
+/// # #[cfg(feature = "std")] {
+/// use selector_core::encode::{encode_f32, DenseParams, SelectorParams};
+/// use selector_core::{image, Error, Kind};
+///
+/// let dense = |out_dim: usize, in_dim: usize| DenseParams {
+///     out_dim,
+///     in_dim,
+///     weight: vec![0.5; out_dim * in_dim],
+///     bias: vec![0.0; out_dim],
+/// };
+/// let params = SelectorParams {
+///     chunk_len: 100,
+///     candidates: vec![1, 50, 100],
+///     normalization: None,
+///     layers: [dense(8, 4), dense(8, 8), dense(8, 8), dense(3, 8)],
+/// };
+/// let mut img = encode_f32(&params).unwrap();
+/// let decoded = image::decode(img.as_bytes(), 64, 32).unwrap();
+/// assert_eq!(decoded.header.kind, Kind::F32);
+/// assert_eq!((decoded.header.input_dim, decoded.header.hidden_dim), (4, 8));
+/// assert_eq!(decoded.layout.image_len(), img.as_bytes().len());
+///
+/// // Too big for these limits, or corrupted: an error, never a panic.
+/// assert!(matches!(image::decode(img.as_bytes(), 2, 32), Err(Error::DimensionOutOfRange { .. })));
+/// let last = img.as_bytes().len() - 1;
+/// img.as_bytes_mut()[last] ^= 1;
+/// assert!(matches!(image::decode(img.as_bytes(), 64, 32), Err(Error::CrcMismatch { .. })));
+/// # }
+/// ```
 pub fn decode(bytes: &[u8], max_input: usize, max_hidden: usize) -> Result<DecodedImage<'_>, Error> {
     const MIN_LEN: usize = 4 + 1 + CRC_LEN;
     if bytes.len() < MIN_LEN {
@@ -79,9 +118,24 @@ fn read_header(bytes: &[u8], max_input: usize, max_hidden: usize) -> Result<(Hea
     }
     let (body, rest) = postcard::take_from_bytes::<HeaderBody>(rest).map_err(|_| Error::MalformedHeader)?;
     let header_len = bytes.len() - rest.len();
+    check_canonical(&bytes[..header_len], &body)?;
     let header = Header::validate(&body, max_input, max_hidden)?;
-    let layout = Layout::new(&header, header_len);
+    let layout = Layout::new(&header, header_len)?;
     Ok((header, layout, header_len))
+}
+
+/// The header bytes must be exactly what the encoder writes for the decoded
+/// values: postcard also reads varints with redundant continuation bytes
+/// (the version 2 written `82 00`), which would give one image two encodings.
+/// The preamble was checked to hold `MAGIC` and `FORMAT_VERSION`, which is
+/// what `write_header` writes.
+fn check_canonical(stored: &[u8], body: &HeaderBody) -> Result<(), Error> {
+    let mut buf = [0u8; MAX_HEADER_LEN];
+    let len = super::write_header(body, &mut buf).map_err(|_| Error::NonCanonicalHeader)?;
+    if buf[..len] != *stored {
+        return Err(Error::NonCanonicalHeader);
+    }
+    Ok(())
 }
 
 /// The full length of the image that starts at `region`, read from its header,
@@ -155,6 +209,25 @@ fn check_values(image: &DecodedImage<'_>) -> Result<(), Error> {
                 if let Some(row) = shifts.iter().position(|&s| !quant::valid_shift(s)) {
                     return Err(Error::InvalidRequantization { section: Section::Shift(n), index: row });
                 }
+                check_q8_padding(image.bytes_of(spans.weight), spans.out_dim, spans.in_dim)?;
+            }
+        }
+    }
+    Ok(())
+}
+
+/// The q8 padding weights (columns past `in_dim` in each row, whole rows past
+/// `out_dim` in the last quad) must be stored zeros: the kernels multiply them
+/// by zero activations, so any other value would be a second encoding of the
+/// same selector.
+fn check_q8_padding(weights: &[u8], out_dim: usize, in_dim: usize) -> Result<(), Error> {
+    let rows = out_dim.div_ceil(Q8_QUAD) * Q8_QUAD;
+    let row_len = q8_row_len(in_dim);
+    for row in 0..rows {
+        let first_pad = if row < out_dim { in_dim } else { 0 };
+        for col in first_pad..row_len {
+            if weights.get(q8_index(row, col, in_dim)) != Some(&q8_stored_byte(row, 0)) {
+                return Err(Error::NonZeroReserved);
             }
         }
     }

@@ -30,7 +30,8 @@
 //! A . x = u . x - 128 * sum(x) and B . x = (all - u . x) / 256, exactly.
 //! ```
 
-use super::{align_up, Header, Kind};
+use super::{Header, Kind};
+use crate::error::Error;
 use crate::NUM_LAYERS;
 
 /// A byte range of the image.
@@ -85,60 +86,138 @@ pub struct Layout {
     pub payload_end: usize,
 }
 
-/// Appends arrays at aligned offsets.
-struct Cursor(usize);
+/// Appends arrays at aligned offsets. Sizes are computed in u64 with checked
+/// operations, so nothing wraps on any target; [`Layout::with_limit`] then
+/// checks the end against the target's address space.
+struct Cursor(u64);
 
 impl Cursor {
-    fn take(&mut self, elements: usize, size: usize) -> Span {
-        let start = align_up(self.0);
-        self.0 = start + elements * size;
-        Span { start, len: elements * size }
+    fn take(&mut self, elements: u64, size: u64) -> Result<(u64, u64), Error> {
+        let start = checked_align_up(self.0).ok_or(Error::SizeOverflow)?;
+        let len = elements.checked_mul(size).ok_or(Error::SizeOverflow)?;
+        self.0 = start.checked_add(len).ok_or(Error::SizeOverflow)?;
+        Ok((start, len))
     }
 }
 
+/// `n` rounded up to a multiple of [`ALIGN`](super::ALIGN), or `None` on overflow.
+const fn checked_align_up(n: u64) -> Option<u64> {
+    let a = super::ALIGN as u64;
+    match n.checked_add(a - 1) {
+        Some(m) => Some(m / a * a),
+        None => None,
+    }
+}
+
+/// A span whose bounds were checked to lie within `limit`.
+fn span(bounds: (u64, u64)) -> Span {
+    // Every caller's bounds are below the layout's checked end, which fits usize.
+    Span { start: bounds.0 as usize, len: bounds.1 as usize }
+}
+
 impl Layout {
-    /// Layout of an image with this header whose postcard header is `header_len` bytes.
-    pub fn new(header: &Header, header_len: usize) -> Self {
-        let (d, h, c) = (header.input_dim, header.hidden_dim, header.num_candidates());
-        let mut at = Cursor(align_up(header_len));
+    /// Layout of an image with this header whose postcard header is
+    /// `header_len` bytes.
+    ///
+    /// # Errors
+    /// [`Error::SizeOverflow`] when the image would be larger than this
+    /// target's address space (`usize::MAX` bytes; 4 GiB on the 32-bit
+    /// firmware), so no length can wrap and pass a length check.
+    pub fn new(header: &Header, header_len: usize) -> Result<Self, Error> {
+        Self::with_limit(header, header_len, usize::MAX as u64)
+    }
+
+    /// [`Layout::new`] for an address space of `limit` bytes: every offset,
+    /// length and the image length with its CRC trailer must be at most
+    /// `limit`. `Layout::new` passes `usize::MAX`; a host test passes
+    /// `u32::MAX` to check the 32-bit target's arithmetic exactly.
+    pub fn with_limit(header: &Header, header_len: usize, limit: u64) -> Result<Self, Error> {
+        let (d, h, c) = (header.input_dim as u64, header.hidden_dim as u64, header.num_candidates() as u64);
+        let mut at = Cursor(checked_align_up(header_len as u64).ok_or(Error::SizeOverflow)?);
         let payload_start = at.0;
         let (norm_mean, norm_std) = if header.normalization {
-            (at.take(d, 4), at.take(d, 4))
+            (at.take(d, 4)?, at.take(d, 4)?)
         } else {
-            (Span { start: payload_start, len: 0 }, Span { start: payload_start, len: 0 })
+            ((payload_start, 0), (payload_start, 0))
         };
         let shapes = [(h, d), (h, h), (h, h), (c, h)];
-        let mut layers = [LayerSpans::default(); NUM_LAYERS];
+        let mut bounds = [[(0u64, 0u64); 6]; NUM_LAYERS];
         for (l, &(out_dim, in_dim)) in shapes.iter().enumerate() {
-            let spans = &mut layers[l];
-            spans.out_dim = out_dim;
-            spans.in_dim = in_dim;
+            let [weight, bias, multiplier, shift, output_scale, weight_scale] = &mut bounds[l];
             match header.kind {
                 Kind::F32 => {
-                    spans.weight = at.take(out_dim * in_dim, 4);
-                    spans.bias = at.take(out_dim, 4);
+                    *weight = at.take(out_dim.checked_mul(in_dim).ok_or(Error::SizeOverflow)?, 4)?;
+                    *bias = at.take(out_dim, 4)?;
                 }
                 Kind::Q8 => {
-                    spans.weight = at.take(q8_weight_len(out_dim, in_dim), 1);
-                    spans.bias = at.take(out_dim, 4);
+                    *weight = at.take(checked_q8_weight_len(out_dim, in_dim).ok_or(Error::SizeOverflow)?, 1)?;
+                    *bias = at.take(out_dim, 4)?;
                     if l + 1 < NUM_LAYERS {
-                        spans.multiplier = at.take(out_dim, 4);
-                        spans.shift = at.take(out_dim, 4);
+                        *multiplier = at.take(out_dim, 4)?;
+                        *shift = at.take(out_dim, 4)?;
                     } else {
-                        spans.output_scale = at.take(out_dim, 4);
+                        *output_scale = at.take(out_dim, 4)?;
                     }
-                    spans.weight_scale = at.take(out_dim, 4);
+                    *weight_scale = at.take(out_dim, 4)?;
                 }
             }
         }
-        Layout { payload_start, norm_mean, norm_std, layers, payload_end: at.0 }
+        let payload_end = at.0;
+        // Every offset and length above is at most `payload_end`, so this one
+        // check covers them all.
+        let image_len = payload_end.checked_add(super::CRC_LEN as u64).ok_or(Error::SizeOverflow)?;
+        if image_len > limit || image_len > usize::MAX as u64 {
+            return Err(Error::SizeOverflow);
+        }
+        let mut layers = [LayerSpans::default(); NUM_LAYERS];
+        for (l, spans) in layers.iter_mut().enumerate() {
+            let (out_dim, in_dim) = shapes[l];
+            let [weight, bias, multiplier, shift, output_scale, weight_scale] = bounds[l];
+            // A q8 span not used by this layer is empty at 0, as before.
+            *spans = LayerSpans {
+                out_dim: out_dim as usize,
+                in_dim: in_dim as usize,
+                weight: span(weight),
+                bias: span(bias),
+                multiplier: span(multiplier),
+                shift: span(shift),
+                output_scale: span(output_scale),
+                weight_scale: span(weight_scale),
+            };
+        }
+        Ok(Layout {
+            payload_start: payload_start as usize,
+            norm_mean: span(norm_mean),
+            norm_std: span(norm_std),
+            layers,
+            payload_end: payload_end as usize,
+        })
     }
 
-    /// Total image length including the CRC trailer.
+    /// Total image length including the CRC trailer (cannot overflow: checked
+    /// when the layout was made).
     pub fn image_len(&self) -> usize {
         self.payload_end + super::CRC_LEN
     }
 }
+
+/// [`q8_weight_len`] in u64 with checked arithmetic.
+pub const fn checked_q8_weight_len(out_dim: u64, in_dim: u64) -> Option<u64> {
+    let q = Q8_QUAD as u64;
+    let rows = match out_dim.checked_add(q - 1) {
+        Some(n) => n / q * q,
+        None => return None,
+    };
+    let row_len = match in_dim.checked_add(3) {
+        Some(n) => n / 4 * 4,
+        None => return None,
+    };
+    rows.checked_mul(row_len)
+}
+
+// The index helpers below are plain `usize` arithmetic: they are used only
+// with the dimensions of a layout that `Layout::new` accepted, whose every
+// byte offset is below the image length and so fits `usize`.
 
 /// Stored length of a q8 weight row: `in_dim` rounded up to a multiple of 4.
 pub const fn q8_row_len(in_dim: usize) -> usize {

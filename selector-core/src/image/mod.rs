@@ -79,7 +79,7 @@ pub struct Preamble {
     pub version: u16,
 }
 
-/// The rest of the header, as stored (version 1).
+/// The rest of the header, as stored (format version 2, [`FORMAT_VERSION`]).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct HeaderBody {
     /// [`Kind::to_byte`].
@@ -126,10 +126,13 @@ impl Header {
         self.candidates.len()
     }
 
-    /// Multiply-accumulates per decision.
-    pub fn macs(&self) -> usize {
-        let (d, h, c) = (self.input_dim, self.hidden_dim, self.num_candidates());
-        d * h + 2 * h * h + h * c
+    /// Multiply-accumulates per decision (in u64: at the format's largest
+    /// dimensions the count exceeds a 32-bit `usize`).
+    pub fn macs(&self) -> u64 {
+        let (d, h, c) = (self.input_dim as u64, self.hidden_dim as u64, self.num_candidates() as u64);
+        // Exact for every header the decoder accepts (dims <= 65535); it
+        // saturates instead of wrapping for a hand-built one.
+        d.saturating_mul(h).saturating_add(h.saturating_mul(h).saturating_mul(2)).saturating_add(h.saturating_mul(c))
     }
 
     /// Checks a stored header against the format rules and the caller's limits.
@@ -188,17 +191,22 @@ impl Header {
     }
 
     /// The stored form of this header.
-    pub fn to_body(&self) -> HeaderBody {
-        HeaderBody {
+    ///
+    /// # Errors
+    /// [`Error::SizeOverflow`] when D or H does not fit the header's u32
+    /// field (a `Header` built by hand; [`Header::validate`] never makes one).
+    pub fn to_body(&self) -> Result<HeaderBody, Error> {
+        let field = |v: usize| u32::try_from(v).map_err(|_| Error::SizeOverflow);
+        Ok(HeaderBody {
             kind: self.kind.to_byte(),
-            input_dim: self.input_dim as u32,
-            hidden_dim: self.hidden_dim as u32,
-            num_candidates: self.candidates.len() as u32,
+            input_dim: field(self.input_dim)?,
+            hidden_dim: field(self.hidden_dim)?,
+            num_candidates: field(self.candidates.len())?,
             chunk_len: self.chunk_len,
             candidates: self.candidates.clone(),
             normalization: self.normalization,
             activation_scales: self.activation_scales,
-        }
+        })
     }
 }
 
@@ -210,7 +218,30 @@ fn check_dim(dim: Dim, value: u32, limit: usize) -> Result<(), Error> {
     Ok(())
 }
 
-/// Rounds `n` up to a multiple of [`ALIGN`].
-pub const fn align_up(n: usize) -> usize {
-    n.div_ceil(ALIGN) * ALIGN
+/// Rounds `n` up to a multiple of [`ALIGN`]; `None` when that overflows.
+pub const fn align_up(n: usize) -> Option<usize> {
+    match n.checked_add(ALIGN - 1) {
+        Some(m) => Some(m / ALIGN * ALIGN),
+        None => None,
+    }
 }
+
+/// Writes the header as the format stores it (the preamble with [`MAGIC`]
+/// and [`FORMAT_VERSION`], then `body`, postcard) into `out`; returns its
+/// length. The encoder writes images with it, and the decoder compares a
+/// stored header with it to reject non-canonical encodings.
+///
+/// # Errors
+/// [`Error::SizeOverflow`] when `out` is too short (a header never needs
+/// more than [`MAX_HEADER_LEN`] bytes).
+pub fn write_header(body: &HeaderBody, out: &mut [u8]) -> Result<usize, Error> {
+    let preamble = Preamble { magic: MAGIC, version: FORMAT_VERSION };
+    let used = postcard::to_slice(&preamble, out).map_err(|_| Error::SizeOverflow)?.len();
+    let rest = out.get_mut(used..).ok_or(Error::SizeOverflow)?;
+    let body_len = postcard::to_slice(body, rest).map_err(|_| Error::SizeOverflow)?.len();
+    Ok(used + body_len)
+}
+
+/// Longest encoded header (preamble and body) the format allows: the
+/// largest varints, 16 candidates and the four scales take 92 bytes.
+pub const MAX_HEADER_LEN: usize = 128;

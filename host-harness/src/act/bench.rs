@@ -16,33 +16,26 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{bail, ensure, Context, Result};
-use clap::Args;
-use host_harness::act::{train, ActConfig, ActPolicy, Normalization, Preset};
+use crate::act::{train, ActConfig, ActPolicy, Normalization, Preset};
 use serde::Serialize;
 use tch::{Device, Kind, Tensor};
 
-use crate::cli::{load_average_1min, write_json};
+use crate::json_file::write_atomic;
+use crate::machine::load_average_1min;
 
-/// Options of `bench act`.
-#[derive(Debug, Args)]
-pub struct BenchActArgs {
+/// What `bench act` measures.
+#[derive(Debug, Clone)]
+pub struct ActBenchOptions {
     /// Presets to measure (names or TOML paths).
-    #[arg(long, value_delimiter = ',', default_value = "smoke,cpu,paper")]
     pub presets: Vec<String>,
-    /// Timed repetitions per measurement (after one warm-up; the median
-    /// is reported). At 5 (and with the mean), the
-    /// cpu preset's batch-1 latency varied by a third between runs.
-    #[arg(long, default_value_t = 20)]
+    /// Timed repetitions per measurement (after one warm-up; the median is reported).
     pub reps: usize,
     /// libtorch intra-op threads.
-    #[arg(long, default_value_t = 2)]
     pub threads: i32,
     /// Output JSON file.
-    #[arg(long, default_value = "results/bench/act.json")]
     pub out: PathBuf,
     /// Time single repetitions on command from stdin (see the module docs)
-    /// instead of writing `--out`.
-    #[arg(long)]
+    /// instead of writing `out`.
     pub serve: bool,
 }
 
@@ -78,7 +71,7 @@ struct Report {
     load_average_1min_at_start: Option<f64>,
     /// glibc's malloc policy (`retained` unless `HOST_HARNESS_MALLOC=system`;
     /// see `host_harness::malloc`).
-    malloc: host_harness::malloc::MallocPolicy,
+    malloc: crate::malloc::MallocPolicy,
     reps: usize,
     presets: Vec<ActBench>,
 }
@@ -208,7 +201,7 @@ impl Case {
 }
 
 /// Runs `bench act`.
-pub fn bench_act(args: &BenchActArgs) -> Result<()> {
+pub fn bench_act(args: &ActBenchOptions) -> Result<()> {
     ensure!(args.reps > 0, "--reps must be positive");
     let load_at_start = load_average_1min();
     tch::set_num_threads(args.threads);
@@ -216,7 +209,7 @@ pub fn bench_act(args: &BenchActArgs) -> Result<()> {
         threads: args.threads,
         cpus: std::thread::available_parallelism().map_or(1, |n| n.get()),
         load_average_1min_at_start: load_at_start,
-        malloc: host_harness::malloc::in_force(),
+        malloc: crate::malloc::in_force(),
         reps: args.reps,
         presets,
     };
@@ -242,7 +235,7 @@ pub fn bench_act(args: &BenchActArgs) -> Result<()> {
         );
         rows.push(case.row(Some([infer1, infer8, step])));
     }
-    write_json(&args.out, &report(rows))?;
+    write_atomic(&args.out, &report(rows))?;
     println!("wrote {}", args.out.display());
     Ok(())
 }

@@ -1,0 +1,74 @@
+//! `bench env`, `bench act`: speed benchmarks writing JSON reports.
+
+use std::path::PathBuf;
+
+use anyhow::Result;
+use clap::Args;
+
+use crate::act::bench::{bench_act, ActBenchOptions};
+
+/// Options of `bench env`.
+#[derive(Debug, Args)]
+pub struct BenchEnvArgs {
+    /// Control steps of the physics-only measurement per task.
+    #[arg(long, default_value_t = 4000, value_parser = super::at_least_one)]
+    pub physics_steps: usize,
+    /// Control steps of each rendering measurement per task.
+    #[arg(long, default_value_t = 200, value_parser = super::at_least_one)]
+    pub render_steps: usize,
+    /// Output JSON file.
+    #[arg(long, default_value = "results/bench/env.json")]
+    pub out: PathBuf,
+    /// gym-aloha's measured rates (`cargo xtask bench-peers` writes them).
+    #[arg(long, default_value = "results/bench/env_peers.json")]
+    pub peers: PathBuf,
+    /// Also write the replayed object poses and actions per task here (JSON),
+    /// so that a peer simulator can replay the same episode.
+    #[arg(long)]
+    pub actions_out: Option<PathBuf>,
+}
+
+/// Runs `bench env`.
+pub fn bench_env(args: &BenchEnvArgs) -> Result<()> {
+    let (report, episodes) = crate::sim::bench::bench_env(args.physics_steps, args.render_steps, &args.peers)?;
+    if let Some(path) = &args.actions_out {
+        crate::json_file::write_atomic(path, &episodes)?;
+    }
+    crate::json_file::write_atomic(&args.out, &report)?;
+    println!("wrote {}", args.out.display());
+    Ok(())
+}
+
+/// Options of `bench act`.
+#[derive(Debug, Args)]
+pub struct BenchActArgs {
+    /// Presets to measure (names or TOML paths).
+    #[arg(long, value_delimiter = ',', default_value = "smoke,cpu,paper")]
+    pub presets: Vec<String>,
+    /// Timed repetitions per measurement (after one warm-up; the median
+    /// is reported). At 5 (and with the mean), the
+    /// cpu preset's batch-1 latency varied by a third between runs.
+    #[arg(long, default_value_t = 20, value_parser = super::at_least_one)]
+    pub reps: usize,
+    /// libtorch intra-op threads.
+    #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(i32).range(1..))]
+    pub threads: i32,
+    /// Output JSON file.
+    #[arg(long, default_value = "results/bench/act.json")]
+    pub out: PathBuf,
+    /// Time single repetitions on command from stdin (see `act::bench`)
+    /// instead of writing `--out`.
+    #[arg(long)]
+    pub serve: bool,
+}
+
+/// Runs `bench act`.
+pub fn act(args: &BenchActArgs) -> Result<()> {
+    bench_act(&ActBenchOptions {
+        presets: args.presets.clone(),
+        reps: args.reps,
+        threads: args.threads,
+        out: args.out.clone(),
+        serve: args.serve,
+    })
+}

@@ -1,0 +1,194 @@
+//! `eval`, `merge`, `table`, `plot`.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use clap::Args;
+
+use crate::eval::run::{merge_shards, EvalPlan, EvalRequest, PolicySpec, SeedRange, Shard};
+use crate::eval::schema::SelectorSite;
+use crate::sim::task::TaskId;
+use crate::weights;
+
+/// Arguments of `eval`.
+#[derive(Debug, Args)]
+pub struct EvalArgs {
+    /// Task id.
+    #[arg(long)]
+    pub task: TaskId,
+    /// ACT checkpoint folder (default: the shipped weights/act/<task>).
+    #[arg(long)]
+    pub act: Option<PathBuf>,
+    /// Run an ACT trained for another task.
+    #[arg(long)]
+    pub allow_task_mismatch: bool,
+    /// Comma-separated policies: fixed_k<N>, temporal_ensemble (one ACT
+    /// query per step: about 2 min per 10 episodes here),
+    /// adaptive_f32=IMAGE.ksel / adaptive_q8=IMAGE.ksel (selector-core on
+    /// the host; with `--executor mcu` on the firmware) or
+    /// adaptive_mcu=FLASH.bin (a flash binary under QEMU, slow). Adaptive
+    /// names may carry a label: adaptive_f32_<label>=FILE. Default:
+    /// fixed_k100, plus adaptive_f32 with the shipped selector when there is one.
+    #[arg(long)]
+    pub policies: Option<String>,
+    /// Episodes per policy; episode i starts from seed `seed_start + i`.
+    #[arg(long, default_value_t = 200)]
+    pub episodes: usize,
+    /// First seed (test seeds 100000+, validation seeds 200000+).
+    #[arg(long, default_value_t = crate::eval::DEFAULT_EVAL_SEED_START)]
+    pub seed_start: u64,
+    /// Allow seeds below 100000, which demonstrations are recorded from.
+    #[arg(long)]
+    pub allow_demo_seeds: bool,
+    /// Temporal-ensembling weight decay m.
+    #[arg(long, default_value_t = 0.01, value_parser = super::non_negative_f64)]
+    pub ensemble_m: f64,
+    /// Output file (default target/eval/<task>/eval.json, outside the
+    /// committed results/).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Where the adaptive policies' selector runs: selector-core on the host,
+    /// or the firmware under QEMU (each `.ksel` is flashed at its slot; the
+    /// results are named `adaptive_mcu`, and `adaptive_mcu_q8` for q8).
+    #[arg(long, value_enum, default_value_t = SelectorSite::Host)]
+    pub executor: SelectorSite,
+    /// Keep the episodes a policy already has in the output file and run
+    /// only its missing seeds of `seed_start..seed_start + episodes` (to
+    /// continue a killed run, or to extend 50 episodes to 200). The recorded
+    /// weight hashes must equal this run's.
+    #[arg(long, conflicts_with = "replace")]
+    pub resume: bool,
+    /// Discard the episodes a policy already has in the output file (without
+    /// it, a policy already there is refused).
+    #[arg(long)]
+    pub replace: bool,
+    /// `I/N`: run only the episodes i with i % N == I, into the shard file
+    /// `<out stem>.shard-I-of-N.json` beside `--out`; `host-harness merge`
+    /// combines the N files.
+    #[arg(long, value_parser = Shard::parse)]
+    pub shard: Option<Shard>,
+}
+
+impl EvalArgs {
+    /// The checked request: defaults filled in, policies and seeds parsed.
+    ///
+    /// # Errors
+    /// A malformed policy list, a bad seed range, or no ACT to run.
+    pub fn request(&self) -> Result<EvalRequest> {
+        let act = weights::act_dir_or_default(self.act.as_deref(), self.task)?;
+        let policies = match &self.policies {
+            Some(text) => text.clone(),
+            None => match weights::default_selector(self.task) {
+                Some(image) => format!("fixed_k100,adaptive_f32={}", image.display()),
+                None => "fixed_k100".to_string(),
+            },
+        };
+        let task = self.task.to_string();
+        Ok(EvalRequest {
+            task: self.task,
+            act,
+            allow_task_mismatch: self.allow_task_mismatch,
+            policies: PolicySpec::parse_list(&policies, self.executor)?,
+            seeds: SeedRange::new(self.seed_start, self.episodes, self.allow_demo_seeds)?,
+            ensemble_m: self.ensemble_m,
+            out: self.out.clone().unwrap_or_else(|| Path::new("target").join("eval").join(&task).join("eval.json")),
+            resume: self.resume,
+            replace: self.replace,
+            shard: self.shard,
+            progress: true,
+        })
+    }
+}
+
+/// Runs `eval`: every input is checked before the first episode.
+pub fn eval(args: &EvalArgs) -> Result<()> {
+    let plan = EvalPlan::prepare(args.request()?)?;
+    let file = plan.file().to_path_buf();
+    plan.run()?;
+    println!("wrote {}", file.display());
+    Ok(())
+}
+
+/// Arguments of `merge`.
+#[derive(Debug, Args)]
+pub struct MergeArgs {
+    /// The shard files (`eval --shard I/N` wrote them), all N of them.
+    #[arg(required = true)]
+    pub shards: Vec<PathBuf>,
+    /// The eval file to merge into (created, or its other policies kept).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Replace policies the eval file already holds.
+    #[arg(long)]
+    pub replace: bool,
+}
+
+/// Runs `merge`.
+pub fn merge(args: &MergeArgs) -> Result<()> {
+    let doc = merge_shards(&args.shards, &args.out, args.replace)?;
+    println!("merged {} shards into {} ({} policies)", args.shards.len(), args.out.display(), doc.policies.len());
+    Ok(())
+}
+
+/// Every `<results>/<task>/eval.json`, sorted.
+///
+/// # Errors
+/// An unreadable folder, or one without eval files.
+pub fn eval_files(results: &Path) -> Result<Vec<PathBuf>> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(results)
+        .with_context(|| format!("cannot read {}", results.display()))?
+        .filter_map(|e| e.ok())
+        .map(|e| e.path().join("eval.json"))
+        .filter(|p| p.is_file())
+        .collect();
+    files.sort();
+    if files.is_empty() {
+        bail!("no {}/<task>/eval.json files: run `host-harness eval` first", results.display());
+    }
+    Ok(files)
+}
+
+/// Options of `table`.
+#[derive(Debug, Args)]
+pub struct TableArgs {
+    /// Results folder: every `<results>/<task>/eval.json` goes into the table.
+    #[arg(long, default_value = "results")]
+    pub results: PathBuf,
+    /// Also write the table into this Markdown file, between its
+    /// `<!-- table -->` and `<!-- /table -->` markers (a new file is created
+    /// with them; an existing file without them is refused).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+/// Runs `table`: prints the comparison table and optionally writes it.
+pub fn table(args: &TableArgs) -> Result<()> {
+    let table = crate::eval::table::markdown(&eval_files(&args.results)?)?;
+    print!("{table}");
+    if let Some(path) = &args.out {
+        crate::eval::table::write_between_markers(path, &table)?;
+        println!("wrote {}", path.display());
+    }
+    Ok(())
+}
+
+/// Arguments of `plot`.
+#[derive(Debug, Args)]
+pub struct PlotArgs {
+    /// Results folder: every `<results>/<task>/eval.json` is plotted.
+    #[arg(long, default_value = "results")]
+    pub results: PathBuf,
+    /// Output folder (default `<results>/plots`).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+/// Runs `plot`.
+pub fn plot(args: &PlotArgs) -> Result<()> {
+    let files = eval_files(&args.results)?;
+    let out = args.out.clone().unwrap_or_else(|| args.results.join("plots"));
+    for path in crate::eval::plots::write_all(&files, &out)? {
+        println!("wrote {}", path.display());
+    }
+    Ok(())
+}

@@ -1,0 +1,636 @@
+//! An evaluation, checked before it runs: [`EvalRequest`] says what to run,
+//! [`EvalPlan::prepare`] loads and validates every input (ACT, task, each
+//! policy's image or flash binary, the seeds, the output file and what it
+//! already holds), and [`EvalPlan::run`] runs the episodes, saving as it goes.
+
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, ensure, Context, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use selector_core::encode::AlignedImage;
+
+use super::executor::{run_episode, Executor};
+use super::schema::{mcu_name, EvalDoc, Numbers, PolicyKind, SelectorSite, ShardInfo, WeightHashes};
+use crate::act::policy::ActPolicy;
+use crate::hil::{Mcu, McuOptions};
+use crate::sim::env::{AlohaEnv, EarlyTermination, EnvConfig, RenderSettings};
+use crate::sim::task::TaskId;
+use crate::weights;
+
+/// Seeds below this are demonstration seeds: `record` starts at 0 and a
+/// task needs a few thousand attempts at most, so evaluation starts here.
+pub const DEMO_SEEDS_END: u64 = 100_000;
+
+/// Most episodes one evaluation may ask for.
+pub const MAX_EPISODES: usize = 1_000_000;
+
+/// Episodes saved to the output file at least this often, so that a killed
+/// run loses at most this many.
+pub const SAVE_EVERY: usize = 10;
+
+/// One of N processes sharing an evaluation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Shard {
+    /// This process's index, below `count`.
+    pub index: usize,
+    /// Number of processes.
+    pub count: usize,
+}
+
+impl Shard {
+    /// Parses `I/N` with I < N.
+    ///
+    /// # Errors
+    /// Says what is wrong with `text`.
+    pub fn parse(text: &str) -> Result<Self, String> {
+        let (i, n) = text.split_once('/').ok_or_else(|| format!("expected I/N, got {text:?}"))?;
+        let index: usize = i.trim().parse().map_err(|_| format!("bad shard index {i:?}"))?;
+        let count: usize = n.trim().parse().map_err(|_| format!("bad shard count {n:?}"))?;
+        if count == 0 || index >= count {
+            return Err(format!("shard {index}/{count}: the index must be below the count"));
+        }
+        Ok(Self { index, count })
+    }
+
+    /// True when episode `i` belongs to this shard.
+    pub fn owns(self, i: usize) -> bool {
+        i % self.count == self.index
+    }
+
+    /// The file this shard writes, beside `out`: `eval.json` gives
+    /// `eval.shard-I-of-N.json`.
+    pub fn file(self, out: &Path) -> PathBuf {
+        let stem = out.file_stem().map_or("eval".into(), |s| s.to_string_lossy().to_string());
+        out.with_file_name(format!("{stem}.shard-{}-of-{}.json", self.index, self.count))
+    }
+}
+
+/// The seeds of an evaluation: `start .. start + episodes`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SeedRange {
+    /// First seed.
+    pub start: u64,
+    /// Number of episodes.
+    pub episodes: usize,
+}
+
+impl SeedRange {
+    /// A checked range: 1 to [`MAX_EPISODES`] episodes, no overflow, and
+    /// clear of the demonstration seeds unless `allow_demo_seeds`.
+    ///
+    /// # Errors
+    /// Says which rule the range breaks.
+    pub fn new(start: u64, episodes: usize, allow_demo_seeds: bool) -> Result<Self> {
+        ensure!(episodes >= 1, "--episodes must be at least 1");
+        ensure!(episodes <= MAX_EPISODES, "--episodes {episodes} is more than the {MAX_EPISODES} one evaluation may run");
+        ensure!(
+            start.checked_add(episodes as u64).is_some(),
+            "--seed-start {start} plus {episodes} episodes runs past the largest seed ({})",
+            u64::MAX
+        );
+        ensure!(
+            allow_demo_seeds || start >= DEMO_SEEDS_END,
+            "--seed-start {start} is a demonstration seed (0..{DEMO_SEEDS_END}); evaluate from {DEMO_SEEDS_END} up \
+             (test seeds 100000+, validation seeds 200000+), or pass --allow-demo-seeds"
+        );
+        Ok(Self { start, episodes })
+    }
+
+    /// Seed of episode `i`.
+    pub fn seed(self, i: usize) -> u64 {
+        self.start + i as u64
+    }
+}
+
+/// A `--policies` entry: a name and, for the adaptive ones, a file.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PolicySpec {
+    /// The result's name (see [`PolicyKind::of_name`]).
+    pub name: String,
+    /// What the name means.
+    pub kind: PolicyKind,
+    /// The selector image (`.ksel`) or flash binary.
+    pub file: Option<PathBuf>,
+}
+
+impl PolicySpec {
+    /// Parses a comma-separated `--policies` list. With `site` = MCU the
+    /// host adaptive policies run on the firmware and are renamed
+    /// `adaptive_mcu[_q8][_label]`.
+    ///
+    /// # Errors
+    /// An empty list, an unknown name, a file missing or superfluous, or a
+    /// name given twice.
+    pub fn parse_list(text: &str, site: SelectorSite) -> Result<Vec<Self>> {
+        let mut specs: Vec<Self> = Vec::new();
+        for entry in text.split(',').map(str::trim) {
+            ensure!(!entry.is_empty(), "--policies {text:?} has an empty entry");
+            let (name, file) = entry.split_once('=').map_or((entry, None), |(n, f)| (n.trim(), Some(f.trim())));
+            let mut kind = PolicyKind::of_name(name)?;
+            let mut name = name.to_string();
+            match (kind, file) {
+                (PolicyKind::Adaptive { .. }, None | Some("")) => {
+                    bail!("policy {name} needs a file: {name}=PATH")
+                }
+                (PolicyKind::Fixed { .. } | PolicyKind::TemporalEnsemble, Some(_)) => {
+                    bail!("policy {name} takes no file: remove `={}`", file.unwrap_or_default())
+                }
+                _ => {}
+            }
+            if let (PolicyKind::Adaptive { numbers, site: SelectorSite::Host }, SelectorSite::Mcu) = (kind, site) {
+                kind = PolicyKind::Adaptive { numbers, site: SelectorSite::Mcu };
+                name = mcu_name(&name);
+            }
+            ensure!(!specs.iter().any(|s| s.name == name), "policy {name} is given twice in --policies");
+            specs.push(Self { name, kind, file: file.map(PathBuf::from) });
+        }
+        Ok(specs)
+    }
+}
+
+/// What to evaluate (the command line, parsed).
+#[derive(Debug, Clone)]
+pub struct EvalRequest {
+    /// Task id.
+    pub task: TaskId,
+    /// ACT checkpoint folder.
+    pub act: PathBuf,
+    /// Run an ACT trained for another task.
+    pub allow_task_mismatch: bool,
+    /// The policies, in order.
+    pub policies: Vec<PolicySpec>,
+    /// The seeds.
+    pub seeds: SeedRange,
+    /// Temporal-ensembling weight decay m.
+    pub ensemble_m: f64,
+    /// The eval file (a shard writes beside it).
+    pub out: PathBuf,
+    /// Keep recorded episodes and run only the missing seeds.
+    pub resume: bool,
+    /// Allow replacing a policy's recorded episodes.
+    pub replace: bool,
+    /// This process's share of the seeds.
+    pub shard: Option<Shard>,
+    /// Show progress bars.
+    pub progress: bool,
+}
+
+/// How a prepared policy executes.
+enum Source {
+    Fixed(usize),
+    TemporalEnsemble(f64),
+    HostImage(AlignedImage),
+    /// A selector image the firmware runs (flashed at run time).
+    McuImage(AlignedImage, PathBuf),
+    /// A flash binary, checked.
+    McuFlash(PathBuf),
+}
+
+/// A policy whose inputs have been checked.
+struct PreparedPolicy {
+    name: String,
+    source: Source,
+    hashes: WeightHashes,
+    /// Seeds already recorded for it (with `--resume`).
+    recorded: usize,
+}
+
+/// An evaluation whose inputs are all checked.
+pub struct EvalPlan {
+    request: EvalRequest,
+    act: ActPolicy,
+    policies: Vec<PreparedPolicy>,
+    /// The file written: `out`, or the shard's file beside it.
+    file: PathBuf,
+    doc: EvalDoc,
+}
+
+/// Decodes the selector image `bytes` (from `path`) and checks it against the
+/// policy's number format and ACT's chunk length and feature size.
+fn check_image(bytes: &[u8], path: &Path, name: &str, numbers: Numbers, act: &ActPolicy) -> Result<()> {
+    let header = selector_core::image::decode(bytes, usize::MAX, usize::MAX)
+        .map(|d| d.header)
+        .map_err(|e| anyhow::anyhow!("{}: not a valid selector image for policy {name}: {e}", path.display()))?;
+    let kind = match header.kind {
+        selector_core::Kind::F32 => Numbers::F32,
+        selector_core::Kind::Q8 => Numbers::Q8,
+    };
+    ensure!(
+        kind == numbers,
+        "{} is a {kind} selector image but policy {name} runs {numbers} images: name it {}",
+        path.display(),
+        renamed_for(name, kind)
+    );
+    let config = act.config();
+    let chunk_len = config.chunk_size as u16;
+    if let Some(&k) = header.candidates.iter().find(|&&k| k > chunk_len) {
+        bail!(
+            "{}: policy {name}'s candidate k' = {k} is longer than ACT's chunk ({chunk_len} actions); the image \
+             was built for chunks of {}",
+            path.display(),
+            header.chunk_len
+        );
+    }
+    ensure!(
+        header.input_dim == config.feature_dim() as usize,
+        "{}: policy {name}'s selector takes {} features, this ACT gives {}",
+        path.display(),
+        header.input_dim,
+        config.feature_dim()
+    );
+    Ok(())
+}
+
+/// `name` with its number format changed to `kind`.
+fn renamed_for(name: &str, kind: Numbers) -> String {
+    match kind {
+        Numbers::Q8 => name.replacen("adaptive_f32", "adaptive_q8", 1).replacen("adaptive_mcu", "adaptive_mcu_q8", 1),
+        Numbers::F32 => name.replacen("adaptive_q8", "adaptive_f32", 1).replacen("adaptive_mcu_q8", "adaptive_mcu", 1),
+    }
+}
+
+/// Checks a flash binary's layout before QEMU boots it: a firmware region of
+/// [`crate::hil::flash::IMAGE_SLOT_OFFSET`] bytes, then a valid selector image.
+fn check_flash(path: &Path, name: &str, numbers: Numbers, act: &ActPolicy) -> Result<()> {
+    use crate::hil::flash::IMAGE_SLOT_OFFSET;
+    let bytes = std::fs::read(path).with_context(|| format!("cannot read policy {name}'s flash binary {}", path.display()))?;
+    ensure!(
+        bytes.len() > IMAGE_SLOT_OFFSET,
+        "{} ({} bytes) is not a flash binary with a selector: the firmware region alone is {IMAGE_SLOT_OFFSET} \
+         bytes. Pass a .ksel image as adaptive_f32=/adaptive_q8= (with --executor mcu to run it on the firmware), \
+         or build a flash binary with `cargo xtask flash-image`",
+        path.display(),
+        bytes.len()
+    );
+    // The vector table: initial stack pointer in SRAM, a Thumb reset handler.
+    let word = |i: usize| u32::from_le_bytes([bytes[i], bytes[i + 1], bytes[i + 2], bytes[i + 3]]);
+    let (sp, reset) = (word(0), word(4));
+    ensure!(
+        (0x2000_0000..0x2100_0000).contains(&sp) && reset & 1 == 1 && (reset as usize) < IMAGE_SLOT_OFFSET,
+        "{} does not start with the firmware's vector table (stack {sp:#x}, reset {reset:#x})",
+        path.display()
+    );
+    let slot = AlignedImage::from_bytes(&bytes[IMAGE_SLOT_OFFSET..]);
+    let len = selector_core::image::image_len(slot.as_bytes(), usize::MAX, usize::MAX).map_err(|e| {
+        anyhow::anyhow!("{}: the selector slot at {IMAGE_SLOT_OFFSET:#x} holds no valid image ({e})", path.display())
+    })?;
+    check_image(&slot.as_bytes()[..len.min(slot.as_bytes().len())], path, name, numbers, act)
+        .with_context(|| format!("the selector slot at {IMAGE_SLOT_OFFSET:#x} of {}", path.display()))
+}
+
+/// Checks that `dir` can take new files, before any work is done.
+fn check_writable(file: &Path) -> Result<()> {
+    let dir = file.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create the output folder {}", dir.display()))?;
+    let probe = dir.join(format!(".write-probe-{}", std::process::id()));
+    std::fs::write(&probe, b"").with_context(|| format!("the output folder {} is not writable", dir.display()))?;
+    let _ = std::fs::remove_file(&probe);
+    if file.exists() {
+        let meta = std::fs::metadata(file).with_context(|| format!("cannot stat {}", file.display()))?;
+        ensure!(!meta.permissions().readonly(), "{} is read-only", file.display());
+    }
+    Ok(())
+}
+
+impl EvalPlan {
+    /// Loads and checks everything the evaluation needs; nothing runs yet.
+    ///
+    /// # Errors
+    /// The first input that is wrong, naming the file and the policy.
+    pub fn prepare(request: EvalRequest) -> Result<Self> {
+        ensure!(request.ensemble_m.is_finite() && request.ensemble_m >= 0.0, "--ensemble-m must be finite and >= 0");
+        ensure!(!request.policies.is_empty(), "--policies names no policy");
+        ensure!(!(request.shard.is_some() && request.replace), "--replace applies to whole runs, not to a shard");
+        let act = weights::load_act(&request.act, request.task, request.allow_task_mismatch)?;
+        let file = match request.shard {
+            Some(shard) => shard.file(&request.out),
+            None => request.out.clone(),
+        };
+        check_writable(&file)?;
+        let task = request.task.to_string();
+        let mut doc = EvalDoc::load_or_new(&file, &task, request.seeds.start)?;
+        if let Some(shard) = request.shard {
+            let info = ShardInfo { index: shard.index, count: shard.count, episodes: request.seeds.episodes };
+            ensure!(
+                doc.shard.is_none_or(|s| s == info) && (doc.shard.is_some() || doc.policies.is_empty()),
+                "{} holds another share of the seeds ({:?}); use another --out",
+                file.display(),
+                doc.shard
+            );
+            doc.shard = Some(info);
+        } else {
+            ensure!(
+                doc.shard.is_none(),
+                "{} is a shard file; merge the shards with `host-harness merge` and evaluate into another --out",
+                file.display()
+            );
+        }
+
+        let mut policies = Vec::new();
+        for spec in &request.policies {
+            let name = spec.name.clone();
+            let mut hashes = WeightHashes { act: Some(act.sha256.clone()), selector: None };
+            let source = match (spec.kind, &spec.file) {
+                (PolicyKind::Fixed { k }, _) => {
+                    let chunk = act.policy.config().chunk_size as usize;
+                    ensure!(k <= chunk, "policy {name}: k = {k} is longer than ACT's chunk ({chunk} actions)");
+                    Source::Fixed(k)
+                }
+                (PolicyKind::TemporalEnsemble, _) => Source::TemporalEnsemble(request.ensemble_m),
+                (PolicyKind::Adaptive { numbers, site }, Some(path)) => {
+                    weights::verify_if_shipped(path)?;
+                    hashes.selector = Some(weights::sha256_file(path)?);
+                    let is_flash = path.extension().is_some_and(|e| e == "bin");
+                    match (site, is_flash) {
+                        (SelectorSite::Mcu, true) => {
+                            check_flash(path, &name, numbers, &act.policy)?;
+                            Source::McuFlash(path.clone())
+                        }
+                        (SelectorSite::Host, true) => bail!(
+                            "policy {name}: {} is a flash binary; run it as adaptive_mcu={}",
+                            path.display(),
+                            path.display()
+                        ),
+                        (_, false) => {
+                            let image = AlignedImage::read(path).with_context(|| {
+                                format!("cannot read policy {name}'s selector image {}", path.display())
+                            })?;
+                            check_image(image.as_bytes(), path, &name, numbers, &act.policy)?;
+                            if site == SelectorSite::Mcu {
+                                Source::McuImage(image, path.clone())
+                            } else {
+                                Source::HostImage(image)
+                            }
+                        }
+                    }
+                }
+                (PolicyKind::Adaptive { .. }, None) => bail!("policy {name} needs a file"),
+            };
+            let recorded = match doc.policies.get(&name) {
+                None => 0,
+                Some(old) if request.resume => {
+                    let old_hashes = WeightHashes::of(old);
+                    ensure!(
+                        old_hashes.act.is_some(),
+                        "{}: policy {name} was recorded without weight hashes, so --resume cannot check that it \
+                         ran the same weights; rerun it with --replace, or use another --out",
+                        file.display()
+                    );
+                    ensure!(
+                        old_hashes == hashes,
+                        "{}: policy {name} was recorded with other weights (ACT {}, selector {}) than this run's \
+                         (ACT {}, selector {}); use another --out, or --replace without --resume",
+                        file.display(),
+                        old_hashes.act.as_deref().unwrap_or("-"),
+                        old_hashes.selector.as_deref().unwrap_or("-"),
+                        hashes.act.as_deref().unwrap_or("-"),
+                        hashes.selector.as_deref().unwrap_or("-")
+                    );
+                    old.episodes
+                }
+                Some(old) => {
+                    ensure!(
+                        request.replace,
+                        "{} already holds {} episodes of policy {name}; pass --resume to keep them and run the \
+                         missing seeds, --replace to discard them, or another --out",
+                        file.display(),
+                        old.episodes
+                    );
+                    0
+                }
+            };
+            policies.push(PreparedPolicy { name, source, hashes, recorded });
+        }
+        Ok(Self { request, act: act.policy, policies, file, doc })
+    }
+
+    /// The file the run writes.
+    pub fn file(&self) -> &Path {
+        &self.file
+    }
+
+    /// Boots the firmware for a policy.
+    fn spawn_mcu(&self, policy: &PreparedPolicy) -> Result<Executor> {
+        let console = self.file.with_file_name(format!("{}.console.log", policy.name));
+        let options = McuOptions { console_log: Some(console), ..McuOptions::default() };
+        let flash = match &policy.source {
+            Source::McuImage(image, path) => {
+                let stem = path.file_stem().map_or("selector".into(), |s| s.to_string_lossy());
+                crate::hil::checks::write_flash(Some(image.as_bytes()), &format!("eval-{stem}"))?
+            }
+            Source::McuFlash(path) => path.clone(),
+            _ => unreachable!("only MCU sources boot the firmware"),
+        };
+        let mcu = Mcu::spawn(&flash, options)?;
+        if mcu.boot.mode != selector_core::link::Mode::Adaptive {
+            bail!(
+                "policy {}: the firmware rejected the selector image in {} (error {}); it would run in fallback",
+                policy.name,
+                flash.display(),
+                selector_core::Error::code_name(mcu.boot.image_error)
+            );
+        }
+        Ok(Executor::Mcu { mcu: Box::new(mcu), next_seq: 0 })
+    }
+
+    /// Runs every policy's missing episodes, saving the file every
+    /// [`SAVE_EVERY`] episodes and after each policy; returns the document.
+    ///
+    /// # Errors
+    /// A failed episode or write; what was saved before it stays.
+    pub fn run(mut self) -> Result<EvalDoc> {
+        let config = self.act.config();
+        let render = RenderSettings::plain(config.image_height as usize, config.image_width as usize);
+        let task = self.request.task;
+        let env_config = EnvConfig { episode_len: task.episode_len(), early_termination: EarlyTermination::Never, render };
+        let mut env = AlohaEnv::new(task.task, env_config)?;
+        let policies = std::mem::take(&mut self.policies);
+        for policy in &policies {
+            let mut executor = match &policy.source {
+                Source::Fixed(k) => Executor::Fixed { k: *k },
+                Source::TemporalEnsemble(m) => Executor::TemporalEnsemble { m: *m },
+                Source::HostImage(image) => Executor::Adaptive { image: image.clone() },
+                Source::McuImage(..) | Source::McuFlash(_) => self.spawn_mcu(policy)?,
+            };
+            let mut episodes = match self.doc.policies.get(&policy.name) {
+                Some(old) if self.request.resume => old.per_episode.clone(),
+                _ => Vec::new(),
+            };
+            let done: BTreeSet<u64> = episodes.iter().map(|e| e.seed).collect();
+            let seeds = self.request.seeds;
+            let shard = self.request.shard;
+            let todo: Vec<u64> = (0..seeds.episodes)
+                .filter(|&i| shard.is_none_or(|s| s.owns(i)))
+                .map(|i| seeds.seed(i))
+                .filter(|s| !done.contains(s))
+                .collect();
+            if self.request.resume {
+                println!("{}: {} episodes recorded, {} to run", policy.name, policy.recorded, todo.len());
+            }
+            let bar = self.progress_bar(&policy.name, todo.len());
+            let mut successes = 0usize;
+            for (i, &seed) in todo.iter().enumerate() {
+                let record = run_episode(&self.act, &mut env, seed, &mut executor)
+                    .with_context(|| format!("policy {}, seed {seed}", policy.name))?;
+                successes += usize::from(record.success);
+                episodes.push(record);
+                bar.set_message(format!("success {successes}/{}", i + 1));
+                bar.inc(1);
+                if bar.is_hidden() && self.request.progress && (i + 1) % 25 == 0 {
+                    eprintln!("eval {}: {}/{} episodes, success {successes}", policy.name, i + 1, todo.len());
+                }
+                if (i + 1) % SAVE_EVERY == 0 {
+                    self.doc.set_policy(&policy.name, episodes.clone(), policy.hashes.clone());
+                    self.doc.save(&self.file)?;
+                }
+            }
+            bar.finish_and_clear();
+            self.doc.set_policy(&policy.name, episodes, policy.hashes.clone());
+            self.doc.save(&self.file)?;
+            let p = &self.doc.policies[&policy.name];
+            println!(
+                "{:>18}: {}/{} success ({:.1}%, Wilson 95% [{:.1}, {:.1}]), {} ACT queries/episode",
+                policy.name,
+                p.successes,
+                p.episodes,
+                100.0 * p.success_rate,
+                100.0 * p.wilson95[0],
+                100.0 * p.wilson95[1],
+                p.mean_act_queries.map_or("-".to_string(), |q| format!("{q:.1}"))
+            );
+        }
+        Ok(self.doc)
+    }
+
+    fn progress_bar(&self, name: &str, len: usize) -> ProgressBar {
+        if !self.request.progress {
+            return ProgressBar::hidden();
+        }
+        let bar = ProgressBar::new(len as u64);
+        bar.set_style(
+            ProgressStyle::with_template("{prefix:>18} [{bar:30}] {pos}/{len} {msg} ({eta})")
+                .unwrap_or_else(|_| ProgressStyle::default_bar()),
+        );
+        bar.set_prefix(name.to_string());
+        bar
+    }
+}
+
+/// Combines shard files into one evaluation and merges it into `out`.
+///
+/// # Errors
+/// Shards of other tasks, first seeds, counts or policies; a shard missing
+/// or given twice; seeds that overlap or are missing; weight hashes that
+/// differ; or `out` already holding one of the policies without `replace`.
+pub fn merge_shards(shard_files: &[PathBuf], out: &Path, replace: bool) -> Result<EvalDoc> {
+    ensure!(!shard_files.is_empty(), "merge needs at least one shard file");
+    let shards: Vec<(PathBuf, EvalDoc)> = shard_files
+        .iter()
+        .map(|p| Ok((p.clone(), EvalDoc::load(p)?)))
+        .collect::<Result<_>>()?;
+    let (first_path, first) = &shards[0];
+    let info = first.shard.with_context(|| format!("{} is not a shard file (no `shard` field)", first_path.display()))?;
+    let names: BTreeSet<&String> = first.policies.keys().collect();
+    let mut indices = BTreeSet::new();
+    for (path, doc) in &shards {
+        let s = doc.shard.with_context(|| format!("{} is not a shard file (no `shard` field)", path.display()))?;
+        ensure!(doc.task == first.task, "{} holds task {}, {} holds {}", path.display(), doc.task, first_path.display(), first.task);
+        ensure!(doc.seed_start == first.seed_start, "{} starts at seed {}, {} at {}", path.display(), doc.seed_start, first_path.display(), first.seed_start);
+        ensure!(
+            (s.count, s.episodes) == (info.count, info.episodes),
+            "{} is shard {}/{} of {} episodes, {} is of {}/{} of {}",
+            path.display(),
+            s.index,
+            s.count,
+            s.episodes,
+            first_path.display(),
+            info.index,
+            info.count,
+            info.episodes
+        );
+        ensure!(indices.insert(s.index), "shard {}/{} is given twice ({})", s.index, s.count, path.display());
+        let these: BTreeSet<&String> = doc.policies.keys().collect();
+        ensure!(these == names, "{} holds policies {these:?}, {} holds {names:?}", path.display(), first_path.display());
+    }
+    let missing: Vec<usize> = (0..info.count).filter(|i| !indices.contains(i)).collect();
+    ensure!(missing.is_empty(), "shards {missing:?} of {} are missing", info.count);
+
+    let mut target = EvalDoc::load_or_new(out, &first.task, first.seed_start)?;
+    ensure!(target.shard.is_none(), "{} is itself a shard file", out.display());
+    for name in names {
+        let hashes = WeightHashes::of(&first.policies[name]);
+        let mut episodes = Vec::new();
+        let mut seeds = BTreeSet::new();
+        for (path, doc) in &shards {
+            let p = &doc.policies[name];
+            ensure!(WeightHashes::of(p) == hashes, "{}: policy {name} ran other weights than in {}", path.display(), first_path.display());
+            for e in &p.per_episode {
+                ensure!(seeds.insert(e.seed), "policy {name}: seed {} is in two shards", e.seed);
+            }
+            episodes.extend(p.per_episode.iter().cloned());
+        }
+        let want: BTreeSet<u64> = (0..info.episodes as u64).map(|i| first.seed_start + i).collect();
+        let absent: Vec<u64> = want.difference(&seeds).copied().take(5).collect();
+        ensure!(absent.is_empty(), "policy {name}: seeds {absent:?}... are in no shard (an unfinished shard?)");
+        let extra: Vec<u64> = seeds.difference(&want).copied().take(5).collect();
+        ensure!(extra.is_empty(), "policy {name}: seeds {extra:?} lie outside the {} episodes", info.episodes);
+        ensure!(
+            replace || !target.policies.contains_key(name),
+            "{} already holds policy {name}; pass --replace to discard it, or merge into another --out",
+            out.display()
+        );
+        target.set_policy(name, episodes, hashes);
+    }
+    target.save(out)?;
+    Ok(target)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn seed_ranges_stay_clear_of_demonstrations_and_overflow() {
+        assert!(SeedRange::new(100_000, 200, false).is_ok());
+        for (start, episodes, why) in [
+            (0, 10, "demonstration seed"),
+            (99_999, 10, "demonstration seed"),
+            (u64::MAX - 3, 10, "past the largest seed"),
+            (100_000, 0, "at least 1"),
+            (100_000, usize::MAX, "more than"),
+        ] {
+            let err = SeedRange::new(start, episodes, false).unwrap_err().to_string();
+            assert!(err.contains(why), "{start} + {episodes}: {err}");
+        }
+        assert!(SeedRange::new(40, 3, true).is_ok());
+    }
+
+    #[test]
+    fn policy_lists_are_checked_whole() {
+        let specs = PolicySpec::parse_list("fixed_k100, adaptive_q8_x=a.ksel", SelectorSite::Host).unwrap();
+        assert_eq!(specs[1].name, "adaptive_q8_x");
+        assert_eq!(specs[1].file.as_deref(), Some(Path::new("a.ksel")));
+        let mcu = PolicySpec::parse_list("adaptive_f32=a.ksel", SelectorSite::Mcu).unwrap();
+        assert_eq!(mcu[0].name, "adaptive_mcu");
+        for (bad, why) in [
+            ("", "empty entry"),
+            ("fixed_k100,,fixed_k30", "empty entry"),
+            ("fixed_k100,fixed_k100", "twice"),
+            ("fixed_k100,fixed_k30,fixd_k50", "unknown policy"),
+            ("adaptive_f32", "needs a file"),
+            ("temporal_ensemble=x", "takes no file"),
+        ] {
+            let err = PolicySpec::parse_list(bad, SelectorSite::Host).unwrap_err().to_string();
+            assert!(err.contains(why), "{bad:?}: {err}");
+        }
+    }
+
+    #[test]
+    fn shards_name_their_own_files() {
+        let s = Shard::parse("1/3").unwrap();
+        assert_eq!(s.file(Path::new("out/eval.json")), Path::new("out/eval.shard-1-of-3.json"));
+        assert!((0..9).filter(|&i| s.owns(i)).eq([1, 4, 7]));
+        assert!(Shard::parse("3/3").is_err() && Shard::parse("0/0").is_err() && Shard::parse("x").is_err());
+    }
+}

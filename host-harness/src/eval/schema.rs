@@ -1,0 +1,464 @@
+//! The eval file, typed: what `eval` writes and `table`, `plot` and `merge`
+//! read.
+//!
+//! ```text
+//! { "task", "seed_start", ["purpose"], ["shard": { index, count, episodes }],
+//!   "policies": { NAME: { ["act_sha256"], episodes, successes, success_rate,
+//!                         wilson95: [lo, hi], held_successes, mean_act_queries,
+//!                         mean_steps_to_success, k_histogram, k_entropy,
+//!                         top_k_share, per_episode: [EpisodeRecord],
+//!                         ["selector_sha256"] } },
+//!   "mcnemar_p": { "NAME_vs_vanilla": p } }
+//! ```
+//!
+//! Files are written with sorted keys (the committed layout), and
+//! [`EvalDoc::load`] checks every field: a missing or malformed one is an
+//! error naming the file and the field, never a default.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::fmt;
+use std::path::Path;
+
+use anyhow::{bail, ensure, Context, Result};
+use serde::{Deserialize, Serialize};
+
+/// One evaluated episode.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EpisodeRecord {
+    /// Seed of the initial state.
+    pub seed: u64,
+    /// Maximum stage reward.
+    pub max_reward: u8,
+    /// Reward 4 reached.
+    pub success: bool,
+    /// Reward 4 held for 10 steps.
+    pub held_success: bool,
+    /// ACT queries.
+    pub queries: usize,
+    /// Control steps run.
+    pub steps: usize,
+    /// Steps until the first success.
+    pub steps_to_success: Option<usize>,
+    /// k' of each decision.
+    pub ks: Vec<u16>,
+    /// Stage reward at each decision (for k' by stage).
+    pub decision_stages: Vec<u8>,
+    /// FNV-1a hash of every executed target's f32 bits, in order.
+    pub targets_hash: u64,
+}
+
+/// The summary of one policy's episodes, with the episodes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PolicySummary {
+    /// SHA-256 of the ACT checkpoint's weights file (absent in files
+    /// written before weights were hashed).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub act_sha256: Option<String>,
+    /// SHA-256 of the selector image or flash binary (adaptive policies).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub selector_sha256: Option<String>,
+    /// Episodes run.
+    pub episodes: usize,
+    /// Episodes that reached reward 4.
+    pub successes: usize,
+    /// `successes / episodes`.
+    pub success_rate: f64,
+    /// Wilson 95% interval of the success rate.
+    pub wilson95: [f64; 2],
+    /// Episodes that held reward 4 for 10 steps.
+    pub held_successes: usize,
+    /// Mean ACT queries per episode (`None` for no episodes).
+    pub mean_act_queries: Option<f64>,
+    /// Mean steps to the first success over successful episodes.
+    pub mean_steps_to_success: Option<f64>,
+    /// Decisions per k' (keys are k' in decimal).
+    pub k_histogram: BTreeMap<String, usize>,
+    /// Entropy of the k' distribution (nats).
+    pub k_entropy: f64,
+    /// Share of the most frequent k'.
+    pub top_k_share: f64,
+    /// The episodes, by seed.
+    pub per_episode: Vec<EpisodeRecord>,
+}
+
+/// Which part of an evaluation a shard file holds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ShardInfo {
+    /// This shard's index, below `count`.
+    pub index: usize,
+    /// Number of shards.
+    pub count: usize,
+    /// Episodes of the whole evaluation (seeds `seed_start..seed_start + episodes`).
+    pub episodes: usize,
+}
+
+/// An eval file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EvalDoc {
+    /// Task id.
+    pub task: String,
+    /// First seed: episode i ran from seed `seed_start + i`.
+    pub seed_start: u64,
+    /// Free text saying what the file is for (validation files have it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub purpose: Option<String>,
+    /// Set in a shard file (`eval --shard`), absent in a whole evaluation.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub shard: Option<ShardInfo>,
+    /// The policies by name.
+    pub policies: BTreeMap<String, PolicySummary>,
+    /// Exact McNemar p of each adaptive policy against `fixed_k100`, on the
+    /// seeds both ran.
+    pub mcnemar_p: BTreeMap<String, f64>,
+}
+
+impl EvalDoc {
+    /// An empty document.
+    pub fn new(task: &str, seed_start: u64) -> Self {
+        Self {
+            task: task.to_string(),
+            seed_start,
+            purpose: None,
+            shard: None,
+            policies: BTreeMap::new(),
+            mcnemar_p: BTreeMap::new(),
+        }
+    }
+
+    /// Reads and validates the eval file `path`.
+    ///
+    /// # Errors
+    /// Names the file, and the field where one is missing, malformed or
+    /// inconsistent with the episodes (see [`EvalDoc::validate`]).
+    pub fn load(path: &Path) -> Result<Self> {
+        let doc: EvalDoc = crate::json_file::read(path)?;
+        doc.validate().with_context(|| format!("{} is not a valid eval file", path.display()))?;
+        Ok(doc)
+    }
+
+    /// The document at `path`, or a new empty one for `task` and
+    /// `seed_start` when the file does not exist.
+    ///
+    /// # Errors
+    /// As [`EvalDoc::load`], and when the file holds another task or first seed.
+    pub fn load_or_new(path: &Path, task: &str, seed_start: u64) -> Result<Self> {
+        if !path.exists() {
+            return Ok(Self::new(task, seed_start));
+        }
+        let doc = Self::load(path)?;
+        ensure!(doc.task == task, "{} holds task {}, not {task}; use another --out", path.display(), doc.task);
+        ensure!(
+            doc.seed_start == seed_start,
+            "{} was evaluated from seed {}, not {seed_start}; pass --seed-start {} or use another --out",
+            path.display(),
+            doc.seed_start,
+            doc.seed_start
+        );
+        Ok(doc)
+    }
+
+    /// Checks that every policy name is known and every summary agrees with
+    /// its episodes.
+    ///
+    /// # Errors
+    /// Names the policy and the field that is wrong.
+    pub fn validate(&self) -> Result<()> {
+        for (name, p) in &self.policies {
+            PolicyKind::of_name(name).with_context(|| format!("policies.{name}"))?;
+            p.validate().with_context(|| format!("policies.{name}"))?;
+            for e in &p.per_episode {
+                ensure!(
+                    e.seed >= self.seed_start,
+                    "policies.{name}.per_episode: seed {} is below seed_start {}",
+                    e.seed,
+                    self.seed_start
+                );
+            }
+        }
+        for (key, p) in &self.mcnemar_p {
+            ensure!((0.0..=1.0).contains(p), "mcnemar_p.{key} = {p} is not a probability");
+        }
+        Ok(())
+    }
+
+    /// Writes the document to `path` atomically, with sorted keys.
+    ///
+    /// # Errors
+    /// Names the file that cannot be written.
+    pub fn save(&self, path: &Path) -> Result<()> {
+        crate::json_file::write_bytes_atomic(path, self.to_text()?.as_bytes())
+    }
+
+    /// The file's text: pretty JSON with sorted keys and a final newline.
+    ///
+    /// # Errors
+    /// When a value does not serialise (never for a validated document).
+    pub fn to_text(&self) -> Result<String> {
+        crate::json_file::to_sorted_text(self)
+    }
+
+    /// Sets policy `name` to `episodes` (sorted by seed) with the weight
+    /// hashes given, then recomputes the McNemar tests.
+    pub fn set_policy(&mut self, name: &str, mut episodes: Vec<EpisodeRecord>, hashes: WeightHashes) {
+        episodes.sort_by_key(|e| e.seed);
+        let mut summary = super::report::summarize(&episodes);
+        summary.act_sha256 = hashes.act;
+        summary.selector_sha256 = hashes.selector;
+        self.policies.insert(name.to_string(), summary);
+        self.mcnemar_p = super::report::mcnemar_against_vanilla(&self.policies);
+    }
+
+    /// The policy names in reading order: vanilla ACT, the other fixed
+    /// lengths (long to short), temporal ensembling, the adaptive policies,
+    /// then any other name alphabetically.
+    pub fn ordered_policies(&self) -> Vec<&str> {
+        let mut names: Vec<&str> = self.policies.keys().map(String::as_str).collect();
+        names.sort_by_key(|n| (PolicyKind::reading_rank(n), *n));
+        names
+    }
+}
+
+impl PolicySummary {
+    /// Checks the counts against the episodes.
+    ///
+    /// # Errors
+    /// Names the field that disagrees.
+    pub fn validate(&self) -> Result<()> {
+        let n = self.per_episode.len();
+        ensure!(self.episodes == n, "episodes is {} but per_episode holds {n}", self.episodes);
+        let successes = self.per_episode.iter().filter(|e| e.success).count();
+        ensure!(self.successes == successes, "successes is {} but {successes} episodes succeeded", self.successes);
+        let held = self.per_episode.iter().filter(|e| e.held_success).count();
+        ensure!(self.held_successes == held, "held_successes is {} but {held} episodes held", self.held_successes);
+        let mut seeds = BTreeSet::new();
+        for e in &self.per_episode {
+            ensure!(seeds.insert(e.seed), "per_episode holds seed {} twice", e.seed);
+        }
+        let decisions: usize = self.per_episode.iter().map(|e| e.ks.len()).sum();
+        let histogram_total: usize = self.k_histogram.values().sum();
+        ensure!(
+            decisions == histogram_total,
+            "k_histogram counts {histogram_total} decisions but the episodes hold {decisions}"
+        );
+        for key in self.k_histogram.keys() {
+            key.parse::<u16>().map_err(|_| anyhow::anyhow!("k_histogram key {key:?} is not a chunk length"))?;
+        }
+        for (field, value) in [
+            ("success_rate", self.success_rate),
+            ("wilson95[0]", self.wilson95[0]),
+            ("wilson95[1]", self.wilson95[1]),
+            ("top_k_share", self.top_k_share),
+        ] {
+            ensure!((0.0..=1.0).contains(&value), "{field} = {value} is not in [0, 1]");
+        }
+        ensure!(self.k_entropy.is_finite() && self.k_entropy > -1e-12, "k_entropy = {} is not >= 0", self.k_entropy);
+        for (field, value) in [("mean_act_queries", self.mean_act_queries), ("mean_steps_to_success", self.mean_steps_to_success)] {
+            if let Some(v) = value {
+                ensure!(v.is_finite() && v >= 0.0, "{field} = {v} is not a finite count");
+            }
+        }
+        for (field, hash) in [("act_sha256", &self.act_sha256), ("selector_sha256", &self.selector_sha256)] {
+            if let Some(h) = hash {
+                ensure!(is_sha256_hex(h), "{field} {h:?} is not a SHA-256 in hex");
+            }
+        }
+        Ok(())
+    }
+
+    /// Successes per seed.
+    pub fn outcomes(&self) -> BTreeMap<u64, bool> {
+        self.per_episode.iter().map(|e| (e.seed, e.success)).collect()
+    }
+}
+
+/// True for 64 lowercase hex digits.
+fn is_sha256_hex(text: &str) -> bool {
+    text.len() == 64 && text.bytes().all(|b| b.is_ascii_digit() || (b'a'..=b'f').contains(&b))
+}
+
+/// The identity of the weights a policy ran with.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct WeightHashes {
+    /// SHA-256 of the ACT weights file.
+    pub act: Option<String>,
+    /// SHA-256 of the selector image or flash binary.
+    pub selector: Option<String>,
+}
+
+impl WeightHashes {
+    /// The hashes recorded in `summary`.
+    pub fn of(summary: &PolicySummary) -> Self {
+        Self { act: summary.act_sha256.clone(), selector: summary.selector_sha256.clone() }
+    }
+}
+
+/// How an adaptive policy's selector computes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Numbers {
+    /// f32 weights and activations.
+    F32,
+    /// int8 weights, int16 activations.
+    Q8,
+}
+
+/// Where an adaptive policy's selector runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum SelectorSite {
+    /// selector-core on the host.
+    Host,
+    /// The Cortex-M4F firmware under QEMU, in the loop.
+    Mcu,
+}
+
+/// What a policy name means. Names are `fixed_k<N>`, `temporal_ensemble`,
+/// and `adaptive_f32`, `adaptive_q8`, `adaptive_mcu`, `adaptive_mcu_q8`,
+/// each of the adaptive ones optionally followed by `_<label>` (for
+/// example `adaptive_f32_with_k1`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PolicyKind {
+    /// Execute the first k actions of every chunk (k = K is vanilla ACT).
+    Fixed {
+        /// Actions per chunk.
+        k: usize,
+    },
+    /// Query every step and average the chunks' predictions (ACT's).
+    TemporalEnsemble,
+    /// The trained selector picks k' per chunk.
+    Adaptive {
+        /// f32 or q8.
+        numbers: Numbers,
+        /// Host or MCU.
+        site: SelectorSite,
+    },
+}
+
+/// The adaptive name stems, longest first so that `adaptive_mcu_q8` is not
+/// read as `adaptive_mcu` with label `q8`.
+const ADAPTIVE_STEMS: [(&str, Numbers, SelectorSite); 4] = [
+    ("adaptive_mcu_q8", Numbers::Q8, SelectorSite::Mcu),
+    ("adaptive_mcu", Numbers::F32, SelectorSite::Mcu),
+    ("adaptive_f32", Numbers::F32, SelectorSite::Host),
+    ("adaptive_q8", Numbers::Q8, SelectorSite::Host),
+];
+
+/// Names in reading order (see [`EvalDoc::ordered_policies`]).
+const READING_ORDER: [&str; 10] = [
+    "fixed_k100",
+    "fixed_k90",
+    "fixed_k70",
+    "fixed_k50",
+    "fixed_k30",
+    "fixed_k1",
+    "temporal_ensemble",
+    "adaptive_f32",
+    "adaptive_q8",
+    "adaptive_mcu",
+];
+
+impl PolicyKind {
+    /// The kind a policy name stands for.
+    ///
+    /// # Errors
+    /// Says which names exist when `name` is none of them.
+    pub fn of_name(name: &str) -> Result<Self> {
+        if name == "temporal_ensemble" {
+            return Ok(Self::TemporalEnsemble);
+        }
+        if let Some(k) = name.strip_prefix("fixed_k") {
+            let k: usize = k.parse().map_err(|_| anyhow::anyhow!("bad policy {name}: expected fixed_k<N>, N a number"))?;
+            ensure!(k >= 1, "bad policy {name}: k must be at least 1");
+            return Ok(Self::Fixed { k });
+        }
+        for (stem, numbers, site) in ADAPTIVE_STEMS {
+            if let Some(rest) = name.strip_prefix(stem) {
+                if rest.is_empty() || (rest.len() > 1 && rest.starts_with('_')) {
+                    return Ok(Self::Adaptive { numbers, site });
+                }
+            }
+        }
+        bail!(
+            "unknown policy {name:?}: use fixed_k<N>, temporal_ensemble, or adaptive_f32, adaptive_q8, adaptive_mcu, \
+             adaptive_mcu_q8 (each optionally followed by _<label>)"
+        )
+    }
+
+    /// True for the selector policies.
+    pub fn is_adaptive(self) -> bool {
+        matches!(self, Self::Adaptive { .. })
+    }
+
+    /// Rank of `name` in reading order: the canonical names first, in order,
+    /// then everything else.
+    fn reading_rank(name: &str) -> usize {
+        READING_ORDER.iter().position(|n| *n == name).unwrap_or(READING_ORDER.len())
+    }
+}
+
+impl fmt::Display for Numbers {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Numbers::F32 => "f32",
+            Numbers::Q8 => "q8",
+        })
+    }
+}
+
+/// The name a host adaptive policy takes when `--executor mcu` runs it on
+/// the firmware: `adaptive_f32[_label]` becomes `adaptive_mcu[_label]`,
+/// `adaptive_q8[_label]` becomes `adaptive_mcu_q8[_label]`.
+pub fn mcu_name(name: &str) -> String {
+    if let Some(rest) = name.strip_prefix("adaptive_f32") {
+        format!("adaptive_mcu{rest}")
+    } else if let Some(rest) = name.strip_prefix("adaptive_q8") {
+        format!("adaptive_mcu_q8{rest}")
+    } else {
+        name.to_string()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_committed_policy_name_has_a_kind() {
+        let host_f32 = PolicyKind::Adaptive { numbers: Numbers::F32, site: SelectorSite::Host };
+        assert_eq!(PolicyKind::of_name("fixed_k100").unwrap(), PolicyKind::Fixed { k: 100 });
+        assert_eq!(PolicyKind::of_name("temporal_ensemble").unwrap(), PolicyKind::TemporalEnsemble);
+        assert_eq!(PolicyKind::of_name("adaptive_f32_ent_coef_0.01").unwrap(), host_f32);
+        assert_eq!(
+            PolicyKind::of_name("adaptive_mcu_q8").unwrap(),
+            PolicyKind::Adaptive { numbers: Numbers::Q8, site: SelectorSite::Mcu }
+        );
+        assert_eq!(
+            PolicyKind::of_name("adaptive_mcu_with_k1").unwrap(),
+            PolicyKind::Adaptive { numbers: Numbers::F32, site: SelectorSite::Mcu }
+        );
+        for bad in ["fixed_k", "fixed_k0", "fixed_kx", "adaptive", "adaptive_f32_", "adaptive_f32x", "vanilla", ""] {
+            assert!(PolicyKind::of_name(bad).is_err(), "{bad:?} must be refused");
+        }
+    }
+
+    #[test]
+    fn mcu_names_keep_their_labels() {
+        assert_eq!(mcu_name("adaptive_f32"), "adaptive_mcu");
+        assert_eq!(mcu_name("adaptive_q8_with_k1"), "adaptive_mcu_q8_with_k1");
+        assert_eq!(mcu_name("fixed_k100"), "fixed_k100");
+    }
+
+    #[test]
+    fn reading_order_puts_canonical_names_first() {
+        let mut doc = EvalDoc::new("sim_transfer_cube_scripted", 100_000);
+        for name in ["adaptive_q8_x", "adaptive_f32", "temporal_ensemble", "fixed_k30", "fixed_k100", "adaptive_mcu"] {
+            doc.set_policy(name, Vec::new(), WeightHashes::default());
+        }
+        assert_eq!(
+            doc.ordered_policies(),
+            ["fixed_k100", "fixed_k30", "temporal_ensemble", "adaptive_f32", "adaptive_mcu", "adaptive_q8_x"]
+        );
+    }
+}

@@ -1,0 +1,92 @@
+//! Checks of the selector-training options, shared by the CLI and callers
+//! that build a run in code.
+
+use anyhow::{ensure, Result};
+
+use super::train::RewardKind;
+
+/// Checks a candidate set: 1 to [`selector_core::MAX_CANDIDATES`] values,
+/// strictly ascending, each in `1..=chunk_len`.
+///
+/// # Errors
+/// Says which rule the set breaks.
+pub fn check_candidates(candidates: &[u16], chunk_len: u16) -> Result<()> {
+    let max = selector_core::MAX_CANDIDATES;
+    ensure!((1..=max).contains(&candidates.len()), "--candidates needs 1 to {max} values, got {}", candidates.len());
+    ensure!(candidates.windows(2).all(|w| w[0] < w[1]), "--candidates must be strictly ascending: {candidates:?}");
+    ensure!(
+        candidates.iter().all(|&k| (1..=chunk_len).contains(&k)),
+        "--candidates must lie in 1..={chunk_len} (ACT's chunk length): {candidates:?}"
+    );
+    Ok(())
+}
+
+/// Checks that a weight flag's value is finite and not negative.
+pub fn check_weight(flag: &str, value: f64) -> Result<()> {
+    ensure!(value.is_finite() && value >= 0.0, "{flag} must be a finite number >= 0, got {value}");
+    Ok(())
+}
+
+/// The reward weights a run uses: `(stage shaping, exploration weight)`,
+/// from the flags or their defaults (0, and the paper's 0.5).
+///
+/// # Errors
+/// A weight that is negative or not finite, or one given for the reward
+/// that does not use it.
+pub fn reward_weights(reward: RewardKind, stage_shaping: Option<f32>, exploration: Option<f32>) -> Result<(f32, f32)> {
+    for (flag, weight) in [("--stage-shaping", stage_shaping), ("--exploration-weight", exploration)] {
+        if let Some(w) = weight {
+            check_weight(flag, w.into())?;
+        }
+    }
+    ensure!(
+        stage_shaping.is_none() || reward == RewardKind::SemiMarkov,
+        "--stage-shaping shapes the semi-Markov reward: add --reward semi-markov"
+    );
+    ensure!(
+        exploration.is_none() || reward == RewardKind::Paper,
+        "--exploration-weight weighs a term of the paper's reward: use --reward paper"
+    );
+    let paper = selector_core::reward::RewardConfig::default();
+    Ok((stage_shaping.unwrap_or(0.0), exploration.unwrap_or(paper.exploration_weight)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{check_candidates, reward_weights};
+    use crate::selector::train::RewardKind;
+
+    #[test]
+    fn reward_weights_belong_to_their_reward() {
+        assert_eq!(reward_weights(RewardKind::Paper, None, None).unwrap(), (0.0, 0.5));
+        assert_eq!(reward_weights(RewardKind::SemiMarkov, Some(1.0), None).unwrap(), (1.0, 0.5));
+        assert_eq!(reward_weights(RewardKind::Paper, None, Some(2.0)).unwrap(), (0.0, 2.0));
+        for (reward, shaping, exploration, why) in [
+            (RewardKind::Paper, Some(1.0), None, "add --reward semi-markov"),
+            (RewardKind::SemiMarkov, None, Some(2.0), "use --reward paper"),
+            (RewardKind::SemiMarkov, Some(-1.0), None, ">= 0"),
+            (RewardKind::SemiMarkov, Some(f32::NAN), None, ">= 0"),
+            (RewardKind::Paper, None, Some(f32::INFINITY), ">= 0"),
+        ] {
+            let err = reward_weights(reward, shaping, exploration).unwrap_err().to_string();
+            assert!(err.contains(why), "{reward:?} {shaping:?} {exploration:?}: {err}");
+        }
+    }
+
+    #[test]
+    fn candidate_sets_must_be_ascending_and_within_the_chunk() {
+        assert!(check_candidates(&[30, 50, 70, 90, 100], 100).is_ok());
+        assert!(check_candidates(&[1], 100).is_ok());
+        for (bad, why) in [
+            (&[][..], "values"),
+            (&[50, 30][..], "ascending"),
+            (&[30, 30][..], "ascending"),
+            (&[0, 30][..], "1..=100"),
+            (&[30, 101][..], "1..=100"),
+        ] {
+            let err = check_candidates(bad, 100).unwrap_err().to_string();
+            assert!(err.contains(why), "{bad:?}: {err}");
+        }
+        assert!(check_candidates(&(1..=17).collect::<Vec<u16>>(), 100).is_err(), "more than MAX_CANDIDATES");
+    }
+}

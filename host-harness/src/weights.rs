@@ -1,0 +1,212 @@
+//! Which weights a command runs, and proof that they are the ones shipped.
+//!
+//! - [`sha256_file`]: the identity recorded with every result.
+//! - [`verify_if_shipped`]: a file under a `weights/` folder that holds a
+//!   `manifest.json` must match its entry there, byte for byte.
+//! - [`load_act`]: an ACT checkpoint, verified, checked against the task,
+//!   and hashed.
+//! - [`default_act`], [`default_selector`]: the shipped files for a task,
+//!   relative to the current folder.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, ensure, Context, Result};
+use serde::Deserialize;
+use sha2::{Digest, Sha256};
+
+use crate::act::policy::{ActPolicy, CheckpointConfig, CONFIG_FILE, WEIGHTS_FILE};
+use crate::sim::task::TaskId;
+
+/// The manifest file inside a `weights/` folder.
+pub const MANIFEST: &str = "manifest.json";
+
+/// The SHA-256 of the file at `path`, in lowercase hex.
+///
+/// # Errors
+/// Names the file when it cannot be read.
+pub fn sha256_file(path: &Path) -> Result<String> {
+    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    Ok(Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect())
+}
+
+/// One row of `weights/manifest.json`.
+#[derive(Debug, Deserialize)]
+struct ManifestEntry {
+    path: String,
+    bytes: u64,
+    sha256: String,
+}
+
+/// `weights/manifest.json` (its `notes` are for people, not checked).
+#[derive(Debug, Deserialize)]
+struct Manifest {
+    files: Vec<ManifestEntry>,
+}
+
+/// The `weights/` folder holding a manifest that `path` lies in, and the
+/// path relative to it; `None` for a file outside such a folder.
+fn shipped_location(path: &Path) -> Result<Option<(PathBuf, String)>> {
+    let full = path.canonicalize().with_context(|| format!("cannot find {}", path.display()))?;
+    for dir in full.ancestors().skip(1) {
+        if dir.file_name().is_some_and(|n| n == "weights") && dir.join(MANIFEST).is_file() {
+            let relative = full.strip_prefix(dir).expect("an ancestor is a prefix");
+            return Ok(Some((dir.to_path_buf(), relative.to_string_lossy().replace('\\', "/"))));
+        }
+    }
+    Ok(None)
+}
+
+/// Checks a file under a shipped `weights/` folder against the folder's
+/// manifest; a file outside such a folder passes unchecked.
+///
+/// # Errors
+/// Names the file when it is not listed, or when its size or SHA-256
+/// differs from the manifest's.
+pub fn verify_if_shipped(path: &Path) -> Result<()> {
+    let Some((weights, relative)) = shipped_location(path)? else { return Ok(()) };
+    let manifest_path = weights.join(MANIFEST);
+    let manifest: Manifest = crate::json_file::read(&manifest_path)?;
+    let entry = manifest.files.iter().find(|e| e.path == relative).with_context(|| {
+        format!(
+            "{} lies in {} but {} does not list it: ship files with `cargo xtask manifest`",
+            path.display(),
+            weights.display(),
+            manifest_path.display()
+        )
+    })?;
+    let bytes = std::fs::metadata(path).with_context(|| format!("cannot stat {}", path.display()))?.len();
+    let sha = sha256_file(path)?;
+    if bytes != entry.bytes || sha != entry.sha256 {
+        bail!(
+            "{} does not match {}: {bytes} bytes with SHA-256 {sha}, the manifest says {} bytes with {}. The \
+             shipped file was changed or corrupted: restore it (`git checkout -- {}`)",
+            path.display(),
+            manifest_path.display(),
+            entry.bytes,
+            entry.sha256,
+            path.display()
+        );
+    }
+    Ok(())
+}
+
+/// An ACT checkpoint loaded for a command.
+pub struct LoadedAct {
+    /// The policy.
+    pub policy: ActPolicy,
+    /// Its `config.json`.
+    pub config: CheckpointConfig,
+    /// SHA-256 of its weights file.
+    pub sha256: String,
+}
+
+/// Loads the ACT checkpoint `dir` on the CPU: verified against the manifest
+/// when shipped, and trained for `task` unless `allow_task_mismatch`.
+///
+/// # Errors
+/// A missing, corrupt or altered checkpoint, or one of another task.
+pub fn load_act(dir: &Path, task: TaskId, allow_task_mismatch: bool) -> Result<LoadedAct> {
+    ensure!(dir.is_dir(), "ACT checkpoint folder {} not found", dir.display());
+    for file in [CONFIG_FILE, WEIGHTS_FILE] {
+        verify_if_shipped(&dir.join(file))?;
+    }
+    let (policy, config) = ActPolicy::load(dir, tch::Device::Cpu)?;
+    check_task(dir, &config.task, task, allow_task_mismatch)?;
+    let sha256 = sha256_file(&dir.join(WEIGHTS_FILE))?;
+    Ok(LoadedAct { policy, config, sha256 })
+}
+
+/// Checks that a checkpoint trained on `trained` (empty when unknown) may
+/// run `task`.
+///
+/// # Errors
+/// When the tasks differ and no override is given.
+pub fn check_task(dir: &Path, trained: &str, task: TaskId, allow_task_mismatch: bool) -> Result<()> {
+    if trained.is_empty() || trained == task.to_string() || allow_task_mismatch {
+        return Ok(());
+    }
+    bail!(
+        "the ACT checkpoint {} was trained for {trained}, not {task}; pass --allow-task-mismatch to run it anyway",
+        dir.display()
+    )
+}
+
+/// `weights/act/<task>` when it exists in the current folder.
+pub fn default_act(task: TaskId) -> Option<PathBuf> {
+    let dir = Path::new("weights").join("act").join(task.to_string());
+    dir.join(WEIGHTS_FILE).is_file().then_some(dir)
+}
+
+/// `weights/selector/<task>.f32.ksel` when it exists in the current folder.
+pub fn default_selector(task: TaskId) -> Option<PathBuf> {
+    let file = Path::new("weights").join("selector").join(format!("{task}.f32.ksel"));
+    file.is_file().then_some(file)
+}
+
+/// The ACT folder a command uses: `given`, or the shipped one for `task`.
+///
+/// # Errors
+/// When neither exists.
+pub fn act_dir_or_default(given: Option<&Path>, task: TaskId) -> Result<PathBuf> {
+    match given {
+        Some(dir) => Ok(dir.to_path_buf()),
+        None => default_act(task).with_context(|| {
+            format!("--act is needed: there is no shipped weights/act/{task} in the current folder")
+        }),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn shipped_folder(name: &str) -> PathBuf {
+        let root = std::env::temp_dir().join(format!("hh-weights-{name}-{}", std::process::id()));
+        let weights = root.join("weights");
+        std::fs::create_dir_all(weights.join("selector")).unwrap();
+        std::fs::write(weights.join("selector/a.ksel"), b"0123456789").unwrap();
+        let sha = sha256_file(&weights.join("selector/a.ksel")).unwrap();
+        let manifest = serde_json::json!({
+            "files": [{"path": "selector/a.ksel", "bytes": 10, "sha256": sha}], "notes": {}
+        });
+        std::fs::write(weights.join(MANIFEST), manifest.to_string()).unwrap();
+        root
+    }
+
+    #[test]
+    fn shipped_files_must_match_the_manifest() {
+        let root = shipped_folder("match");
+        let file = root.join("weights/selector/a.ksel");
+        verify_if_shipped(&file).unwrap();
+        std::fs::write(&file, b"0123456788").unwrap();
+        let err = verify_if_shipped(&file).unwrap_err().to_string();
+        assert!(err.contains("a.ksel") && err.contains("does not match"), "{err}");
+        std::fs::write(root.join("weights/selector/b.ksel"), b"x").unwrap();
+        let err = verify_if_shipped(&root.join("weights/selector/b.ksel")).unwrap_err().to_string();
+        assert!(err.contains("does not list it"), "{err}");
+        std::fs::write(root.join("outside.ksel"), b"x").unwrap();
+        verify_if_shipped(&root.join("outside.ksel")).unwrap();
+        std::fs::remove_dir_all(&root).unwrap();
+    }
+
+    #[test]
+    fn a_checkpoint_runs_only_its_task_unless_overridden() {
+        let id: TaskId = "sim_transfer_cube_scripted".parse().unwrap();
+        let dir = Path::new("ckpt");
+        check_task(dir, "sim_transfer_cube_scripted", id, false).unwrap();
+        check_task(dir, "", id, false).unwrap();
+        let err = check_task(dir, "sim_insertion_scripted", id, false).unwrap_err().to_string();
+        assert!(err.contains("--allow-task-mismatch"), "{err}");
+        check_task(dir, "sim_insertion_scripted", id, true).unwrap();
+    }
+
+    /// The committed manifest verifies the committed weights.
+    #[test]
+    fn the_shipped_weights_verify() {
+        let weights = Path::new(env!("CARGO_MANIFEST_DIR")).join("../weights");
+        let manifest: Manifest = crate::json_file::read(&weights.join(MANIFEST)).unwrap();
+        for entry in &manifest.files {
+            verify_if_shipped(&weights.join(&entry.path)).unwrap();
+        }
+    }
+}

@@ -1,0 +1,197 @@
+//! The command line refuses bad input before any work, and never replaces
+//! or mislabels results (issue 22). Each test gives an input and the
+//! refusal it must meet, and checks that nothing was written.
+
+use std::path::{Path, PathBuf};
+
+use clap::Parser;
+use host_harness::act::config::Preset;
+use host_harness::act::policy::{ActPolicy, CheckpointConfig, Normalization};
+use host_harness::commands::eval::EvalArgs;
+use host_harness::eval::run::EvalPlan;
+use host_harness::hil::random_images::{encode, features, random_params, Rng};
+use selector_core::{Kind, PAPER_CANDIDATES};
+
+#[derive(Parser)]
+struct Cli {
+    #[command(flatten)]
+    eval: EvalArgs,
+}
+
+/// A scratch folder with an untrained smoke-preset ACT for `task_of_act`.
+struct Scratch {
+    dir: PathBuf,
+    act: PathBuf,
+    features: usize,
+}
+
+impl Scratch {
+    fn new(name: &str, task_of_act: &str) -> Self {
+        let dir = std::env::temp_dir().join(format!("cli-safety-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        tch::manual_seed(3);
+        let preset = Preset::load("smoke").unwrap();
+        let policy = ActPolicy::new(&preset.model, Normalization::identity(), tch::Device::Cpu).unwrap();
+        let mut config = CheckpointConfig::new(preset.model.clone(), Normalization::identity());
+        config.task = task_of_act.to_string();
+        let act = dir.join("act");
+        policy.save(&act, &config).unwrap();
+        let features = policy.config().feature_dim() as usize;
+        Self { dir, act, features }
+    }
+
+    /// A selector image of `kind` with `candidates` for chunks of `chunk_len`.
+    fn image(&self, name: &str, kind: Kind, candidates: &[u16], chunk_len: u16) -> PathBuf {
+        let mut rng = Rng(7);
+        let params = random_params(&mut rng, self.features, 16, candidates, chunk_len);
+        let image = encode(&params, kind, &features(&mut rng, &params, 8));
+        let path = self.dir.join(name);
+        image.write(&path).unwrap();
+        path
+    }
+
+    fn args(&self, extra: &[&str]) -> EvalArgs {
+        let mut argv = vec![
+            "eval".to_string(),
+            "--task=sim_transfer_cube_scripted".into(),
+            format!("--act={}", self.act.display()),
+            "--episodes=2".into(),
+            format!("--out={}", self.out().display()),
+        ];
+        argv.extend(extra.iter().map(|s| s.to_string()));
+        Cli::try_parse_from(argv).unwrap().eval
+    }
+
+    fn out(&self) -> PathBuf {
+        self.dir.join("eval.json")
+    }
+
+    /// The error `prepare` gives for `extra`; nothing may have been written.
+    fn refusal(&self, extra: &[&str]) -> String {
+        let err = match self.args(extra).request().and_then(EvalPlan::prepare) {
+            Ok(_) => panic!("{extra:?} was accepted"),
+            Err(e) => format!("{e:#}"),
+        };
+        assert!(!self.out().exists(), "{extra:?}: a refused run wrote {}", self.out().display());
+        err
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
+fn assert_contains(err: &str, want: &str) {
+    assert!(err.contains(want), "expected {want:?} in: {err}");
+}
+
+#[test]
+fn every_policy_is_checked_before_the_first_episode() {
+    let s = Scratch::new("policies", "sim_transfer_cube_scripted");
+    let f32_image = s.image("a.f32.ksel", Kind::F32, &PAPER_CANDIDATES, 100);
+    let good = format!("adaptive_f32={}", f32_image.display());
+    // A typo in the third policy, a missing image in the third.
+    assert_contains(&s.refusal(&[&format!("--policies=fixed_k100,{good},fixd_k50")]), "unknown policy \"fixd_k50\"");
+    let missing = s.dir.join("missing.ksel");
+    let err = s.refusal(&[&format!("--policies=fixed_k100,{good},adaptive_q8={}", missing.display())]);
+    assert_contains(&err, "missing.ksel");
+    assert_contains(&err, "adaptive_q8");
+    assert_contains(&s.refusal(&["--policies=fixed_k100,fixed_k100"]), "given twice");
+    assert_contains(&s.refusal(&["--policies="]), "empty entry");
+    assert_contains(&s.refusal(&["--policies=fixed_k101"]), "longer than ACT's chunk");
+    // The good list is accepted.
+    EvalPlan::prepare(s.args(&[&format!("--policies=fixed_k100,{good}")]).request().unwrap()).unwrap();
+}
+
+#[test]
+fn images_must_match_their_label_and_the_chunk() {
+    let s = Scratch::new("images", "sim_transfer_cube_scripted");
+    let q8 = s.image("a.q8.ksel", Kind::Q8, &PAPER_CANDIDATES, 100);
+    let err = s.refusal(&[&format!("--policies=adaptive_f32={}", q8.display())]);
+    assert_contains(&err, "is a q8 selector image but policy adaptive_f32 runs f32 images: name it adaptive_q8");
+    let long = s.image("k200.ksel", Kind::F32, &[1, 50, 150], 200);
+    let err = s.refusal(&[&format!("--policies=adaptive_f32={}", long.display())]);
+    assert_contains(&err, "k' = 150 is longer than ACT's chunk (100 actions)");
+    let flash = s.image("a.bin", Kind::F32, &PAPER_CANDIDATES, 100);
+    assert_contains(&s.refusal(&[&format!("--policies=adaptive_f32={}", flash.display())]), "is a flash binary");
+}
+
+#[test]
+fn flash_binaries_are_checked_before_qemu_starts() {
+    let s = Scratch::new("flash", "sim_transfer_cube_scripted");
+    // A selector image passed where a flash binary goes.
+    let image = s.image("selector.bin", Kind::F32, &PAPER_CANDIDATES, 100);
+    let err = s.refusal(&[&format!("--policies=adaptive_mcu={}", image.display())]);
+    assert_contains(&err, "is not a flash binary with a selector");
+    // A truncated flash binary: the firmware region, then half an image.
+    let slot = host_harness::hil::flash::IMAGE_SLOT_OFFSET;
+    let mut bytes = vec![0u8; slot];
+    bytes[..8].copy_from_slice(&[0x00, 0x00, 0x01, 0x20, 0x41, 0x01, 0x00, 0x00]);
+    let ksel = std::fs::read(s.image("whole.ksel", Kind::F32, &PAPER_CANDIDATES, 100)).unwrap();
+    bytes.extend_from_slice(&ksel[..ksel.len() / 2]);
+    let truncated = s.dir.join("truncated.bin");
+    std::fs::write(&truncated, &bytes).unwrap();
+    let err = s.refusal(&[&format!("--policies=adaptive_mcu={}", truncated.display())]);
+    assert_contains(&err, "selector slot");
+}
+
+#[test]
+fn an_act_of_another_task_is_refused_unless_asked_for() {
+    let s = Scratch::new("task", "sim_insertion_scripted");
+    let err = s.refusal(&["--policies=fixed_k100"]);
+    assert_contains(&err, "trained for sim_insertion_scripted, not sim_transfer_cube_scripted");
+    assert_contains(&err, "--allow-task-mismatch");
+    EvalPlan::prepare(s.args(&["--policies=fixed_k100", "--allow-task-mismatch"]).request().unwrap()).unwrap();
+}
+
+#[test]
+fn seeds_and_numbers_are_checked_at_parse_time() {
+    let s = Scratch::new("seeds", "sim_transfer_cube_scripted");
+    assert_contains(&s.refusal(&["--seed-start=18446744073709551615"]), "past the largest seed");
+    assert_contains(&s.refusal(&["--seed-start=40"]), "demonstration seed");
+    assert_contains(&s.refusal(&["--episodes=0"]), "at least 1");
+    assert_contains(&s.refusal(&["--episodes=18446744073709551615"]), "more than the 1000000");
+    let nan = Cli::try_parse_from(["eval", "--task=sim_transfer_cube_scripted", "--ensemble-m=nan"]);
+    assert!(nan.err().is_some_and(|e| e.to_string().contains("not a finite number")));
+}
+
+#[test]
+fn an_unwritable_output_is_found_before_any_episode() {
+    let s = Scratch::new("unwritable", "sim_transfer_cube_scripted");
+    let blocker = s.dir.join("a-file");
+    std::fs::write(&blocker, b"").unwrap();
+    let out = blocker.join("eval.json");
+    let args = Cli::try_parse_from([
+        "eval".to_string(),
+        "--task=sim_transfer_cube_scripted".into(),
+        format!("--act={}", s.act.display()),
+        "--policies=fixed_k100".into(),
+        format!("--out={}", out.display()),
+    ])
+    .unwrap()
+    .eval;
+    let err = format!("{:#}", EvalPlan::prepare(args.request().unwrap()).err().expect("refused"));
+    assert_contains(&err, "cannot create the output folder");
+}
+
+#[test]
+fn the_default_output_is_outside_the_committed_results() {
+    let args = Cli::try_parse_from(["eval", "--task=sim_transfer_cube_human", "--act=x"]).unwrap().eval;
+    let request = args.request().unwrap();
+    assert_eq!(request.out, Path::new("target/eval/sim_transfer_cube_human/eval.json"));
+}
+
+#[test]
+fn render_and_replay_refuse_outputs_of_another_kind() {
+    use host_harness::sim::env::RenderSettings;
+    use host_harness::sim::snapshot::{render_task, check_png_path};
+    use host_harness::sim::task::Task;
+    assert_contains(&check_png_path(Path::new("x.json")).unwrap_err().to_string(), "must be a .png file");
+    let err = render_task(Task::TransferCube, 0, "nope", RenderSettings::plain(48, 64), Path::new("x.png"));
+    assert_contains(&err.unwrap_err().to_string(), "--camera \"nope\"");
+    let err = host_harness::dataset::ReplayTarget::of(Path::new("one.png")).unwrap_err().to_string();
+    assert_contains(&err, "cannot hold an episode's frames");
+}

@@ -1,0 +1,50 @@
+//! Every size limit shared by the core, the firmware and the host harness, in
+//! one place: the network's shape limits, the paper's sizes, and the
+//! firmware's buffers and clock. Each is written once; the firmware, `hil`
+//! and the tests import them from here instead of repeating the numbers.
+
+/// Most chunk-length candidates an image may hold (the size of the header's list).
+pub const MAX_CANDIDATES: usize = 16;
+
+/// Linear layers in the selector: three hidden blocks and the categorical head.
+pub const NUM_LAYERS: usize = 4;
+
+/// Hidden (Linear -> ReLU) blocks before the head.
+pub const NUM_HIDDEN_LAYERS: usize = 3;
+
+/// The paper's input size: 3 x d_model with d_model = 512.
+pub const PAPER_INPUT_DIM: usize = 1536;
+
+/// The paper's hidden width.
+pub const PAPER_HIDDEN_DIM: usize = 512;
+
+/// The paper's candidate chunk lengths.
+pub const PAPER_CANDIDATES: [u16; 6] = [1, 30, 50, 70, 90, 100];
+
+/// ACT's chunk length in the paper.
+pub const PAPER_CHUNK_LEN: u16 = 100;
+
+/// Largest D the firmware's scratch holds (the paper's).
+pub const FIRMWARE_MAX_INPUT: usize = PAPER_INPUT_DIM;
+
+/// Largest H the firmware's scratch holds (the paper's).
+pub const FIRMWARE_MAX_HIDDEN: usize = PAPER_HIDDEN_DIM;
+
+/// Largest K the firmware buffers.
+pub const FIRMWARE_MAX_CHUNK: usize = PAPER_CHUNK_LEN as usize;
+
+/// The firmware's link receive buffer: a paper-size Chunk (1536 features +
+/// 100 x 14 actions) is about 11.8 KB framed.
+pub const FIRMWARE_RX_BYTES: usize = 16 * 1024;
+
+/// The firmware's transmit scratch: the largest MCU message is a Decision or
+/// a Report.
+pub const FIRMWARE_TX_BYTES: usize = 512;
+
+/// The firmware's transmit frame buffer: the scratch after COBS (one byte
+/// per 254, rounded up generously) and the delimiter.
+pub const FIRMWARE_TX_FRAME_BYTES: usize = FIRMWARE_TX_BYTES + FIRMWARE_TX_BYTES / 128 + 4;
+
+/// Instructions per SysTick tick: the core clock runs at 25 MHz and QEMU's
+/// `-icount shift=0` makes one instruction take 1 ns.
+pub const INSTRUCTIONS_PER_TICK: u32 = 40;
