@@ -28,7 +28,7 @@ pub struct Clock {
 }
 
 /// Instructions per SysTick tick under `-icount shift=0` at 25 MHz.
-pub const INSTRUCTIONS_PER_TICK: u32 = 40;
+pub use selector_core::limits::INSTRUCTIONS_PER_TICK;
 
 const RELOAD: u32 = 0x00ff_ffff;
 
@@ -89,11 +89,16 @@ pub fn stack_high_water() -> u32 {
     (top - p) as u32
 }
 
-impl crate::executor::Timer for Clock {
+/// The board as the executor sees it: SysTick for timing the selector, and
+/// the painted stack's high-water mark.
+impl crate::executor::Board for Clock {
     fn mark(&self) -> u32 {
         self.now()
     }
     fn since(&self, mark: u32) -> u32 {
         Clock::since(self, mark)
+    }
+    fn stack_high_water(&self) -> u32 {
+        stack_high_water()
     }
 }

@@ -1,21 +1,26 @@
 //! The chunk executor: holds the current action chunk, asks the selector how
 //! much of it to run, streams one joint target per control tick, and asks for
-//! the next chunk. Hardware-free: it talks through [`Link`].
+//! the next chunk. Hardware-free: it talks to the host through a [`Link`] and
+//! to the board through a [`Board`] (a timer and a stack probe), so the same
+//! code runs on the Cortex-M4F and in the host unit tests below.
 //!
 //! Invariants: every emitted target is an action of a chunk that arrived intact
 //! (CRC-checked) and passed validation, or the held repeat of the last such
 //! target. Nothing here panics on input.
 
 use heapless::Vec;
-use selector_core::link::{read_f32s, BootInfo, Counters, HostMessage, McuMessage, Mode, ACTION_DIM};
+use selector_core::limits::{FIRMWARE_MAX_CHUNK, FIRMWARE_MAX_HIDDEN, FIRMWARE_MAX_INPUT};
+use selector_core::link::{
+    decode_frame, read_f32s, BootInfo, ChunkPart, Counters, HostMessage, McuMessage, Mode, ACTION_DIM,
+};
 use selector_core::{Error, Logits, Model, Scratch};
 
 /// Largest D the firmware's scratch holds (the paper's 1536).
-pub const MAX_INPUT: usize = 1536;
+pub const MAX_INPUT: usize = FIRMWARE_MAX_INPUT;
 /// Largest H (the paper's 512).
-pub const MAX_HIDDEN: usize = 512;
+pub const MAX_HIDDEN: usize = FIRMWARE_MAX_HIDDEN;
 /// Largest K.
-pub const MAX_CHUNK: usize = 100;
+pub const MAX_CHUNK: usize = FIRMWARE_MAX_CHUNK;
 /// K executed in fallback mode when no image is valid (vanilla ACT).
 pub const FALLBACK_CHUNK: usize = MAX_CHUNK;
 
@@ -28,12 +33,40 @@ pub trait Link {
     fn send(&mut self, message: &McuMessage);
 }
 
-/// Times the selector (SysTick ticks).
-pub trait Timer {
-    /// An opaque start mark.
+/// What the executor needs from the board.
+pub trait Board {
+    /// An opaque start mark of the selector timer (SysTick on the MCU).
     fn mark(&self) -> u32;
-    /// Ticks since `mark`.
+    /// Timer ticks since `mark`.
     fn since(&self, mark: u32) -> u32;
+    /// Deepest stack use so far, in bytes (reported in the counters).
+    fn stack_high_water(&self) -> u32;
+}
+
+/// Why a chunk was refused: the error, the array at fault, and the index of
+/// the offending value (or the number of values received, for a length).
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Rejection {
+    error: Error,
+    part: ChunkPart,
+    index: u32,
+}
+
+impl Rejection {
+    fn length(part: ChunkPart, expected: usize, bytes: usize) -> Self {
+        let found = bytes / 4;
+        Rejection { error: Error::InputLength { expected, found }, part, index: found as u32 }
+    }
+
+    /// A selector error on the features: a non-finite feature names its index.
+    fn features(error: Error) -> Self {
+        let index = match error {
+            Error::NonFiniteInput { index } => index as u32,
+            Error::InputLength { found, .. } => found as u32,
+            _ => 0,
+        };
+        Rejection { error, part: ChunkPart::Features, index }
+    }
 }
 
 /// A request, remembered to recognise retransmissions.
@@ -96,6 +129,7 @@ impl Executor {
                 bad_crc: 0,
                 oversized: 0,
                 unknown: 0,
+                rejected: 0,
                 starved: 0,
                 decisions: 0,
                 select_ticks: 0,
@@ -155,15 +189,34 @@ impl Executor {
         }
     }
 
+    /// Decodes one received frame (its bytes without the delimiter, decoded
+    /// in place), counts it, and handles the message if it is intact.
+    pub fn receive_frame(&mut self, frame: &mut [u8], link: &mut impl Link, board: &impl Board) {
+        match decode_frame::<HostMessage<'_>>(frame) {
+            Ok(message) => {
+                self.counters.frames_ok += 1;
+                self.handle(message, link, board);
+            }
+            Err(Error::FrameCobs) => self.counters.bad_cobs += 1,
+            Err(Error::FrameCrc) => self.counters.bad_crc += 1,
+            Err(_) => self.counters.unknown += 1,
+        }
+    }
+
+    /// Counts a frame that overflowed the receive buffer.
+    pub fn frame_oversized(&mut self) {
+        self.counters.oversized += 1;
+    }
+
     /// Handles one intact message from the host.
-    pub fn handle(&mut self, message: HostMessage<'_>, link: &mut impl Link, timer: &impl Timer) {
+    pub fn handle(&mut self, message: HostMessage<'_>, link: &mut impl Link, board: &impl Board) {
         let request = match &message {
             HostMessage::Chunk { seq, .. } => Request::Chunk(*seq),
             HostMessage::Tick { step } => Request::Tick(*step),
             HostMessage::Late { step } => Request::Late(*step),
             HostMessage::Sync => return self.resend(link),
             HostMessage::Report => {
-                self.counters.stack_high_water = crate::board::stack_high_water();
+                self.counters.stack_high_water = board.stack_high_water();
                 return link.send(&McuMessage::Report(self.counters));
             }
         };
@@ -171,7 +224,7 @@ impl Executor {
             return self.resend(link); // a retransmission: same answer, no new work
         }
         let handled = match message {
-            HostMessage::Chunk { seq, features, actions } => self.on_chunk(seq, features, actions, timer),
+            HostMessage::Chunk { seq, features, actions } => self.on_chunk(seq, features, actions, board),
             HostMessage::Tick { step } => self.on_tick(step),
             HostMessage::Late { step } => self.on_late(step),
             _ => false,
@@ -184,21 +237,21 @@ impl Executor {
         }
     }
 
-    fn on_chunk(&mut self, seq: u32, features: &[u8], actions: &[u8], timer: &impl Timer) -> bool {
+    fn on_chunk(&mut self, seq: u32, features: &[u8], actions: &[u8], board: &impl Board) -> bool {
         if self.wanted != Some(seq) {
             return false; // stale or unasked-for: ignore
         }
-        match self.accept_chunk(seq, features, actions, timer) {
+        match self.accept_chunk(seq, features, actions, board) {
             Ok(decision) => {
                 self.reply.clear();
                 let _ = self.reply.push(decision);
                 let target = self.emit_next();
                 let _ = self.reply.push(target);
             }
-            Err(e) => {
-                self.counters.unknown += 1;
+            Err(Rejection { error, part, index }) => {
+                self.counters.rejected += 1;
                 self.reply.clear();
-                let _ = self.reply.push(McuMessage::Rejected { seq, error: e.code() });
+                let _ = self.reply.push(McuMessage::Rejected { seq, error: error.code(), part, index });
             }
         }
         true
@@ -210,26 +263,30 @@ impl Executor {
         seq: u32,
         features: &[u8],
         actions: &[u8],
-        timer: &impl Timer,
-    ) -> Result<McuMessage, Error> {
+        board: &impl Board,
+    ) -> Result<McuMessage, Rejection> {
         const ROW: usize = ACTION_DIM * 4;
         let k = actions.len() / ROW;
         let expected_k = self.boot.chunk_len as usize;
-        if actions.len() % ROW != 0 || k != expected_k {
-            return Err(Error::InputLength { expected: expected_k * ACTION_DIM, found: actions.len() / 4 });
+        if !actions.len().is_multiple_of(ROW) || k != expected_k {
+            return Err(Rejection::length(ChunkPart::Actions, expected_k * ACTION_DIM, actions.len()));
         }
-        if actions.chunks_exact(4).any(|b| !f32::from_le_bytes([b[0], b[1], b[2], b[3]]).is_finite()) {
-            return Err(Error::NonFiniteInput { index: 0 });
+        let non_finite = actions.chunks_exact(4).position(|b| !f32::from_le_bytes([b[0], b[1], b[2], b[3]]).is_finite());
+        if let Some(index) = non_finite {
+            return Err(Rejection { error: Error::NonFiniteInput { index }, part: ChunkPart::Actions, index: index as u32 });
         }
         // Decide before touching the action buffer, so a rejected chunk leaves
         // the buffered actions intact.
         let (index, k_prime, logits, ticks) = match &self.model {
             Some(model) => {
                 let d = model.header().input_dim;
-                read_f32s(features, &mut self.features[..d])?;
-                let start = timer.mark();
-                let decision = model.select(&self.features[..d], &mut self.scratch)?;
-                let ticks = timer.since(start);
+                if features.len() != d * 4 {
+                    return Err(Rejection::length(ChunkPart::Features, d, features.len()));
+                }
+                read_f32s(features, &mut self.features[..d]).map_err(Rejection::features)?;
+                let start = board.mark();
+                let decision = model.select(&self.features[..d], &mut self.scratch).map_err(Rejection::features)?;
+                let ticks = board.since(start);
                 self.counters.decisions += 1;
                 self.counters.select_ticks += ticks as u64;
                 (decision.index as u8, (decision.k as usize).min(k), decision.logits, ticks)
@@ -237,7 +294,9 @@ impl Executor {
             None => (0, k, Logits::new(), 0),
         };
         for (row, bytes) in self.actions.iter_mut().zip(actions.chunks_exact(ROW)) {
-            read_f32s(bytes, row)?;
+            // Lengths were checked above, so this cannot fail; were it to,
+            // the chunk is refused rather than half-copied into use.
+            read_f32s(bytes, row).map_err(|error| Rejection { error, part: ChunkPart::Actions, index: 0 })?;
         }
         self.chunk_len = k;
         self.seq = seq;
@@ -297,3 +356,6 @@ impl Default for Executor {
         Self::new()
     }
 }
+
+#[cfg(test)]
+mod tests;

@@ -7,21 +7,21 @@
 use cortex_m_rt::entry;
 use firmware_sim::board::{self, Clock};
 use firmware_sim::executor::{Executor, Link};
+use firmware_sim::limits::{FIRMWARE_RX_BYTES, FIRMWARE_TX_BYTES, FIRMWARE_TX_FRAME_BYTES};
 use firmware_sim::semihosting;
 use firmware_sim::uart::Uart;
-use selector_core::link::{decode_frame, encode_frame, FrameReceiver, HostMessage, McuMessage, Mode, Received};
+use selector_core::link::{encode_frame, FrameReceiver, McuMessage, Mode, Received};
 use selector_core::Error;
 
-/// Receive buffer: a paper-size Chunk (1536 features + 100 x 14 actions) is
-/// about 11.8 KB framed.
-const RX_BYTES: usize = 16 * 1024;
-/// Transmit buffers: the largest MCU message is a Decision or Report.
-const TX_BYTES: usize = 512;
+#[panic_handler]
+fn panic(info: &core::panic::PanicInfo<'_>) -> ! {
+    semihosting::report_panic(info)
+}
 
 struct UartLink {
     uart: Uart,
-    scratch: [u8; TX_BYTES],
-    frame: [u8; TX_BYTES + TX_BYTES / 128 + 4],
+    scratch: [u8; FIRMWARE_TX_BYTES],
+    frame: [u8; FIRMWARE_TX_FRAME_BYTES],
 }
 
 impl Link for UartLink {
@@ -38,7 +38,7 @@ impl Link for UartLink {
 }
 
 static mut EXECUTOR: Executor = Executor::new();
-static mut RECEIVER: FrameReceiver<RX_BYTES> = FrameReceiver::new();
+static mut RECEIVER: FrameReceiver<FIRMWARE_RX_BYTES> = FrameReceiver::new();
 
 #[entry]
 fn main() -> ! {
@@ -50,7 +50,8 @@ fn main() -> ! {
     // these are the only references ever made to the two statics.
     let (executor, receiver) =
         unsafe { (&mut *core::ptr::addr_of_mut!(EXECUTOR), &mut *core::ptr::addr_of_mut!(RECEIVER)) };
-    let mut link = UartLink { uart: Uart::init(), scratch: [0; TX_BYTES], frame: [0; TX_BYTES + TX_BYTES / 128 + 4] };
+    let mut link =
+        UartLink { uart: Uart::init(), scratch: [0; FIRMWARE_TX_BYTES], frame: [0; FIRMWARE_TX_FRAME_BYTES] };
 
     let boot = executor.boot(board::image_slot());
     match boot.mode {
@@ -69,16 +70,8 @@ fn main() -> ! {
         let Some(byte) = link.uart.try_read() else { continue };
         match receiver.push(byte) {
             Received::Pending => {}
-            Received::Oversized => executor.counters.oversized += 1,
-            Received::Frame(len) => match decode_frame::<HostMessage<'_>>(receiver.frame(len)) {
-                Ok(message) => {
-                    executor.counters.frames_ok += 1;
-                    executor.handle(message, &mut link, &clock);
-                }
-                Err(Error::FrameCobs) => executor.counters.bad_cobs += 1,
-                Err(Error::FrameCrc) => executor.counters.bad_crc += 1,
-                Err(_) => executor.counters.unknown += 1,
-            },
+            Received::Oversized => executor.frame_oversized(),
+            Received::Frame(len) => executor.receive_frame(receiver.frame(len), &mut link, &clock),
         }
     }
 }

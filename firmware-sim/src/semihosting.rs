@@ -1,16 +1,57 @@
-//! Semihosting: console output, the command line, exit codes, and the panic
-//! handler (which reports and exits QEMU with failure, so a panic never looks
+//! Semihosting: console output, exit codes, the panic report and the fault
+//! handler (which report and exit QEMU with failure, so a panic never looks
 //! like a hang or a pass).
+//!
+//! The console is written with `SYS_WRITE0`, which QEMU sends to the
+//! semihosting chardev (`-semihosting-config chardev=..`, a file), never to
+//! the UART: opening `:tt` (what `hio::hstdout` does) reaches QEMU's own
+//! stdout, which carries the host link.
 
 use core::fmt::{self, Write};
-use cortex_m_semihosting::{debug, hio};
+use cortex_m_semihosting::{debug, nr};
 
-/// Writes one line to the host's stdout.
-pub fn println(args: fmt::Arguments<'_>) {
-    if let Ok(mut out) = hio::hstdout() {
-        let _ = out.write_fmt(args);
-        let _ = out.write_str("\n");
+/// Collects console text and writes it with `SYS_WRITE0`, a NUL-terminated
+/// chunk at a time.
+struct Console {
+    buf: [u8; 128],
+    len: usize,
+}
+
+impl Console {
+    fn flush(&mut self) {
+        if self.len == 0 {
+            return;
+        }
+        self.buf[self.len] = 0;
+        // SAFETY: SYS_WRITE0 reads the NUL-terminated string at the given
+        // address, which `buf` holds until the call returns.
+        unsafe {
+            cortex_m_semihosting::syscall1(nr::WRITE0, self.buf.as_ptr() as usize);
+        }
+        self.len = 0;
     }
+}
+
+impl Write for Console {
+    fn write_str(&mut self, s: &str) -> fmt::Result {
+        for &b in s.as_bytes() {
+            if self.len == self.buf.len() - 1 {
+                self.flush();
+            }
+            // A NUL would end the string early; show it instead.
+            self.buf[self.len] = if b == 0 { b'?' } else { b };
+            self.len += 1;
+        }
+        Ok(())
+    }
+}
+
+/// Writes one line to the semihosting console.
+pub fn println(args: fmt::Arguments<'_>) {
+    let mut out = Console { buf: [0; 128], len: 0 };
+    let _ = out.write_fmt(args);
+    let _ = out.write_str("\n");
+    out.flush();
 }
 
 /// Exits QEMU with success or failure.
@@ -22,8 +63,9 @@ pub fn exit(success: bool) -> ! {
     }
 }
 
-#[panic_handler]
-fn panic(info: &core::panic::PanicInfo<'_>) -> ! {
+/// What every binary's `#[panic_handler]` calls: the message to the console,
+/// then exit with failure.
+pub fn report_panic(info: &core::panic::PanicInfo<'_>) -> ! {
     println(format_args!("firmware panicked: {info}"));
     exit(false)
 }

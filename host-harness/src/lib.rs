@@ -10,9 +10,12 @@
 //! - [`sim`]: the ALOHA MuJoCo scenes, stepped and rendered offscreen.
 //! - [`weights`]: hashes of the weights a result ran, and the shipped manifest.
 //! - [`json_file`]: atomic writes and field-naming reads of JSON files.
+//! - [`optim`], [`checkpoint`]: the optimiser and the atomic checkpoint folders
+//!   both trainers use.
 //! - [`malloc`], [`machine`], [`progress`], [`smoke`], [`torch_check`]: support.
 
 pub mod act;
+pub mod checkpoint;
 pub mod commands;
 pub mod dataset;
 pub mod demos;
@@ -21,6 +24,7 @@ pub mod hil;
 pub mod json_file;
 pub mod machine;
 pub mod malloc;
+pub mod optim;
 pub mod progress;
 pub mod selector;
 pub mod sim;

@@ -48,16 +48,7 @@ enum Command {
     Plot(eval::PlotArgs),
     /// Benchmarks, written as JSON.
     #[command(subcommand)]
-    Bench(BenchCommand),
-}
-
-/// The benchmarks.
-#[derive(Debug, Subcommand)]
-enum BenchCommand {
-    /// Physics-only and rendering control steps per second of both tasks.
-    Env(bench::BenchEnvArgs),
-    /// ACT inference latency (batch 1 and 8) and training-step time per preset.
-    Act(bench::BenchActArgs),
+    Bench(bench::BenchCommand),
 }
 
 fn main() -> ExitCode {
@@ -76,8 +67,7 @@ fn main() -> ExitCode {
         Command::Merge(args) => eval::merge(&args),
         Command::Table(args) => eval::table(&args),
         Command::Plot(args) => eval::plot(&args),
-        Command::Bench(BenchCommand::Env(args)) => bench::bench_env(&args),
-        Command::Bench(BenchCommand::Act(args)) => bench::act(&args),
+        Command::Bench(which) => bench::run(&which),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -645,7 +645,7 @@ fn training_steps_equal_the_accumulated_grad_path_bit_for_bit() {
     };
     let (lr, wd) = (1e-3, 1e-4);
     // The trainer's path: gradients returned by the autograd engine.
-    let mut opt = AdamW::new(&fast, lr, lr, wd);
+    let mut opt = AdamW::new(fast.var_store(), lr, lr, wd, Some(host_harness::act::model::BACKBONE_PREFIX));
     // The textbook path: zero each .grad, backward() sums into it, update.
     let mut vars: Vec<(String, Tensor)> =
         reference.var_store().variables().into_iter().filter(|(_, t)| t.requires_grad()).collect();

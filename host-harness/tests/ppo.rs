@@ -4,11 +4,11 @@
 
 use host_harness::selector::export::{export_f32, export_q8, selector_params};
 use host_harness::selector::network::{SelectorConfig, SelectorNet};
-use host_harness::selector::ppo::{gae, update, PpoConfig, Trajectory, Transition};
+use host_harness::selector::ppo::{gae, optimizer, update, PpoConfig, Trajectory, Transition};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use selector_core::Model;
-use tch::{nn, nn::OptimizerConfig, Device, Tensor};
+use tch::{nn, Device, Tensor};
 
 fn step(reward: f32, value: f32, discount: f32, done: bool) -> Transition {
     Transition { features: vec![0.0], action: 0, log_prob: 0.0, value, reward, discount, done }
@@ -61,7 +61,7 @@ fn ppo_learns_an_input_dependent_choice() {
     let vs = nn::VarStore::new(Device::Cpu);
     let net = SelectorNet::new(&vs.root(), small_config(d)).unwrap();
     let cfg = PpoConfig { learning_rate: 3e-3, ..Default::default() };
-    let mut opt = nn::Adam::default().build(&vs, cfg.learning_rate).unwrap();
+    let mut opt = optimizer(&vs, &cfg);
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let sample = |rng: &mut ChaCha8Rng| -> Vec<f32> { (0..d).map(|_| rng.gen_range(-1.5f32..1.5)).collect() };
     let accuracy = |net: &SelectorNet, rng: &mut ChaCha8Rng| -> f64 {
@@ -99,10 +99,51 @@ fn ppo_learns_an_input_dependent_choice() {
             .collect();
         let stats = update(&net, &mut opt, &trajectories, &cfg, iteration);
         assert!(stats.approx_kl.is_finite() && stats.entropy.is_finite());
+        assert!(stats.first_ratio_error < 1e-6, "iteration {iteration}: first ratio off by {}", stats.first_ratio_error);
     }
     let after = accuracy(&net, &mut rng);
     println!("bandit accuracy {before:.3} -> {after:.3}");
     assert!(after > 0.9, "PPO reached only {after} (from {before})");
+}
+
+/// With dropout in the network, the update still recomputes exactly the
+/// log-probabilities the rollout sampled: the first ratio is 1.
+#[test]
+fn the_first_ratio_is_one_with_dropout_in_the_network() {
+    tch::manual_seed(5);
+    let d = 6;
+    let vs = nn::VarStore::new(Device::Cpu);
+    let net = SelectorNet::new(&vs.root(), SelectorConfig { dropout: 0.3, ..small_config(d) }).unwrap();
+    let cfg = PpoConfig::default();
+    assert_eq!(cfg.adam_eps, 1e-5, "CleanRL's Adam epsilon");
+    let mut opt = optimizer(&vs, &cfg);
+    let mut rng = ChaCha8Rng::seed_from_u64(2);
+    let xs: Vec<Vec<f32>> = (0..64).map(|_| (0..d).map(|_| rng.gen_range(-1.0f32..1.0)).collect()).collect();
+    let x = Tensor::from_slice(&xs.concat()).reshape([64, d as i64]);
+    let (actions, log_probs, values) = net.act(&x);
+    let (actions, log_probs, values) = (
+        Vec::<i64>::try_from(actions).unwrap(),
+        Vec::<f32>::try_from(log_probs).unwrap(),
+        Vec::<f32>::try_from(values).unwrap(),
+    );
+    let trajectories: Vec<Trajectory> = xs
+        .into_iter()
+        .enumerate()
+        .map(|(i, features)| Trajectory {
+            steps: vec![Transition {
+                features,
+                action: actions[i],
+                log_prob: log_probs[i],
+                value: values[i],
+                reward: (i % 2) as f32,
+                discount: 0.99,
+                done: true,
+            }],
+            last_value: 0.0,
+        })
+        .collect();
+    let stats = update(&net, &mut opt, &trajectories, &cfg, 0);
+    assert!(stats.first_ratio_error < 1e-6, "the first ratio is off by {}", stats.first_ratio_error);
 }
 
 #[test]

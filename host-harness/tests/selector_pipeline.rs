@@ -68,3 +68,36 @@ fn train_resume_export_and_evaluate() {
     assert!(record.ks.iter().all(|k| cfg.selector.candidates.contains(k)));
     let _ = std::fs::remove_dir_all(&root);
 }
+
+/// N iterations, a stop (a kill after the iteration-N checkpoint), then a
+/// resume to 2N equals 2N uninterrupted iterations, bit for bit: weights,
+/// optimiser state and every logged number.
+#[test]
+fn a_resumed_run_equals_an_uninterrupted_one_bit_for_bit() {
+    tch::set_num_threads(1);
+    tch::manual_seed(4);
+    let root = std::env::temp_dir().join(format!("selector-resume-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    let preset = Preset::load("smoke").unwrap();
+    let act = ActPolicy::new(&preset.model, Normalization::identity(), tch::Device::Cpu).unwrap();
+    let act_dir = root.join("act");
+    act.save(&act_dir, &CheckpointConfig::new(preset.model.clone(), Normalization::identity())).unwrap();
+    let task: TaskId = "sim_transfer_cube_scripted".parse().unwrap();
+    let mut cfg = SelectorTrainConfig::new(act.config().feature_dim() as usize, 2, 2);
+    cfg.selector.hidden_dim = 16;
+    cfg.num_envs = 2;
+    cfg.warmup_episodes = 1;
+    cfg.ppo.num_minibatches = 2;
+
+    let whole = root.join("whole");
+    let uninterrupted = train(task, &act, &act_dir, &whole, cfg.clone(), false, false).unwrap();
+    let split = root.join("split");
+    train(task, &act, &act_dir, &split, SelectorTrainConfig { iterations: 1, ..cfg.clone() }, false, false).unwrap();
+    let resumed = train(task, &act, &act_dir, &split, cfg.clone(), true, false).unwrap();
+    assert_eq!(serde_json::to_string(&resumed.log).unwrap(), serde_json::to_string(&uninterrupted.log).unwrap());
+    for file in ["selector.safetensors", "optimizer.safetensors", "features.safetensors"] {
+        let (a, b) = (std::fs::read(whole.join(file)).unwrap(), std::fs::read(split.join(file)).unwrap());
+        assert!(a == b, "{file} differs after the resume");
+    }
+    let _ = std::fs::remove_dir_all(&root);
+}

@@ -214,6 +214,43 @@ impl<'a, const MAX_INPUT: usize, const MAX_HIDDEN: usize> Model<'a, MAX_INPUT, M
     }
 
     /// Greedy decision: the candidate with the largest logit (ties: smaller index).
+    ///
+    /// ```
+    /// # #[cfg(feature = "std")] {
+    /// use selector_core::encode::{encode_f32, DenseParams, SelectorParams};
+    /// use selector_core::{Error, Model, Scratch};
+    ///
+    /// // A selector whose head prefers candidate 2 (k' = 100) by its bias.
+    /// let dense = |out_dim: usize, in_dim: usize| DenseParams {
+    ///     out_dim,
+    ///     in_dim,
+    ///     weight: vec![0.1; out_dim * in_dim],
+    ///     bias: vec![0.0; out_dim],
+    /// };
+    /// let mut head = dense(3, 8);
+    /// head.bias[2] = 5.0;
+    /// let params = SelectorParams {
+    ///     chunk_len: 100,
+    ///     candidates: vec![1, 50, 100],
+    ///     normalization: None,
+    ///     layers: [dense(8, 4), dense(8, 8), dense(8, 8), head],
+    /// };
+    /// let image = encode_f32(&params).unwrap();
+    /// let model = Model::<64, 32>::decode(image.as_bytes()).unwrap();
+    /// let mut scratch = Scratch::<64, 32>::new(); // reusable, no allocation
+    ///
+    /// let decision = model.select(&[0.5, -0.25, 1.0, 0.0], &mut scratch).unwrap();
+    /// assert_eq!((decision.index, decision.k), (2, 100));
+    /// assert_eq!(decision.logits.len(), 3);
+    /// // The same bits as the plain f32 reference, in the same order.
+    /// let reference = params.logits(&[0.5, -0.25, 1.0, 0.0]);
+    /// assert!(decision.logits.iter().zip(&reference).all(|(a, b)| a.to_bits() == b.to_bits()));
+    ///
+    /// // Non-finite input is an error, never a decision.
+    /// let nan = model.select(&[0.5, f32::NAN, 1.0, 0.0], &mut scratch);
+    /// assert_eq!(nan.map(|d| d.k), Err(Error::NonFiniteInput { index: 1 }));
+    /// # }
+    /// ```
     pub fn select(&self, features: &[f32], scratch: &mut Scratch<MAX_INPUT, MAX_HIDDEN>) -> Result<Decision, Error> {
         let logits = self.logits(features, scratch)?;
         let index = decision::argmax(&logits);

@@ -1,5 +1,6 @@
 //! The firmware boots under QEMU, runs selector-core, and reports the same
-//! bits the host computes; a firmware panic exits QEMU with failure.
+//! bits the host computes on its semihosting console; a firmware panic's
+//! message reaches that console and QEMU exits with failure.
 
 use std::time::Duration;
 
@@ -19,7 +20,19 @@ fn firmware_reports_the_host_reward_bit_for_bit() {
     assert!(!run.timed_out, "QEMU hung: {run:?}");
     assert_eq!(run.code, Some(0), "firmware failed: {run:?}");
     let want = format!("smoke reward_total_bits={:#010x}", host_reward_bits());
-    assert!(run.stdout.lines().any(|l| l.trim() == want), "expected `{want}`, firmware printed:\n{}", run.stdout);
+    assert!(run.console.lines().any(|l| l.trim() == want), "expected `{want}`, firmware printed:\n{}", run.console);
+    assert!(run.stdout.is_empty(), "the console must not reach QEMU's stdout (the link): {:?}", run.stdout);
+}
+
+/// On the 32-bit firmware, a header whose payload would not fit the address
+/// space (D = H = 65535, f32) is a size overflow, never a wrapped length.
+#[test]
+fn the_firmware_reports_a_size_overflow_where_usize_is_32_bits() {
+    let elf = build("smoke").unwrap_or_else(|e| panic!("{e}"));
+    let run = run_qemu(&elf, &[], Duration::from_secs(60)).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(run.code, Some(0), "firmware failed: {run:?}");
+    let want = format!("smoke size_check={}", selector_core::Error::code_name(selector_core::Error::SizeOverflow.code()));
+    assert!(run.console.lines().any(|l| l.trim() == want), "expected `{want}`, firmware printed:\n{}", run.console);
 }
 
 #[test]
@@ -28,5 +41,8 @@ fn firmware_panic_exits_qemu_with_failure() {
     let run = run_qemu(&elf, &[], Duration::from_secs(60)).unwrap_or_else(|e| panic!("{e}"));
     assert!(!run.timed_out, "QEMU hung instead of exiting: {run:?}");
     assert_ne!(run.code, Some(0), "a panic must not exit with success: {run:?}");
-    assert!(run.stdout.contains("firmware panicked"), "no panic report: {}", run.stdout);
+    // The message reaches the semihosting console file, not the link.
+    assert!(run.console.contains("firmware panicked"), "no panic report in the console: {run:?}");
+    assert!(run.console.contains("index out of bounds"), "the panic's message: {}", run.console);
+    assert!(run.stdout.is_empty(), "the panic must not reach QEMU's stdout (the link): {:?}", run.stdout);
 }

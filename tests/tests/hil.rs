@@ -6,19 +6,24 @@ use std::collections::HashMap;
 
 use host_harness::hil::checks::{bit_exact, bit_exact_on, read_features, write_flash};
 use host_harness::hil::random_images::{encode, features, random_params, Rng};
-use host_harness::hil::{FaultInjection, Mcu, McuOptions, StepReply, Target};
+use host_harness::hil::{FaultInjection, HilError, Mcu, McuOptions, StepReply, Target};
 use selector_core::encode::AlignedImage;
-use selector_core::link::{Mode, ACTION_DIM};
+use selector_core::limits::INSTRUCTIONS_PER_TICK;
+use selector_core::link::{ChunkPart, Mode, ACTION_DIM};
 use selector_core::{Error, Kind, PAPER_CANDIDATES};
 
 /// CPU-preset-sized selector: d_model 256 -> D = 768, H = 256.
 const CPU_D: usize = 768;
 const CPU_H: usize = 256;
 
+fn instructions_per_mac(r: &host_harness::hil::checks::BitExact) -> f64 {
+    r.mean_ticks * INSTRUCTIONS_PER_TICK as f64 / r.macs as f64
+}
+
 #[test]
 fn f32_logits_are_bit_exact_on_the_mcu() {
     let r = bit_exact(Kind::F32, CPU_D, CPU_H, 1000, 0xf32).unwrap();
-    println!("f32 {CPU_D}x{CPU_H}: {r:?}, {:.2} instructions/MAC", r.mean_ticks * 40.0 / r.macs as f64);
+    println!("f32 {CPU_D}x{CPU_H}: {r:?}, {:.2} instructions/MAC", instructions_per_mac(&r));
     assert_eq!(r.vectors, 1000);
     assert_eq!(r.mismatches, 0);
     assert_eq!(r.decision_mismatches, 0);
@@ -27,7 +32,7 @@ fn f32_logits_are_bit_exact_on_the_mcu() {
 #[test]
 fn q8_logits_are_bit_exact_on_the_mcu() {
     let r = bit_exact(Kind::Q8, CPU_D, CPU_H, 1000, 0x98).unwrap();
-    println!("q8 {CPU_D}x{CPU_H}: {r:?}, {:.2} instructions/MAC", r.mean_ticks * 40.0 / r.macs as f64);
+    println!("q8 {CPU_D}x{CPU_H}: {r:?}, {:.2} instructions/MAC", instructions_per_mac(&r));
     assert_eq!(r.vectors, 1000);
     assert_eq!(r.mismatches, 0);
     assert_eq!(r.decision_mismatches, 0);
@@ -179,17 +184,56 @@ fn empty_slot_boots_in_fallback_and_rejects_bad_chunks() {
     let mut mcu = Mcu::spawn(&flash, McuOptions::default()).unwrap();
     assert_eq!(mcu.boot.mode, Mode::Fallback);
     assert_eq!(mcu.boot.image_error, Error::BadMagic.code());
-    // A chunk of the wrong length is rejected, and so is a NaN action.
+    // A chunk of the wrong length is rejected, with the cause and the
+    // number of values received ...
     let err = mcu.chunk(0, &[], &[[0.0; ACTION_DIM]; 99]).unwrap_err();
     assert!(err.to_string().contains("rejected"), "{err}");
+    let length = Error::InputLength { expected: 0, found: 0 }.code();
+    match err {
+        HilError::Rejected { seq: 0, cause, part: ChunkPart::Actions, index } => {
+            assert_eq!((cause, index), (length, 99 * ACTION_DIM as u32))
+        }
+        other => panic!("{other:?}"),
+    }
+    // ... and so is a NaN action, with its index.
     let mut bad = vec![[0.0; ACTION_DIM]; 100];
     bad[3][2] = f32::NAN;
-    assert!(mcu.chunk(0, &[], &bad).is_err());
+    match mcu.chunk(0, &[], &bad).unwrap_err() {
+        HilError::Rejected { seq: 0, cause, part: ChunkPart::Actions, index } => {
+            assert_eq!(cause, Error::NonFiniteInput { index: 0 }.code());
+            assert_eq!(index, 3 * ACTION_DIM as u32 + 2);
+        }
+        other => panic!("{other:?}"),
+    }
     let counters = mcu.report().unwrap();
     // Each rejected chunk is counted once per copy received: a slow reply on a
     // loaded machine makes the host retransmit, and the copy counts too.
     let copies = 2 + mcu.link_stats().retransmissions;
-    assert!((2..=copies).contains(&(counters.unknown as u64)), "{} rejected, {copies} sent", counters.unknown);
+    assert!((2..=copies).contains(&(counters.rejected as u64)), "{} rejected, {copies} sent", counters.rejected);
+    assert_eq!(counters.unknown, 0, "a rejected chunk is not an unknown frame");
+}
+
+/// The console no longer shares the link: a clean run has no bad frame on
+/// either side, and the firmware's boot line is in the console file.
+#[test]
+fn a_clean_run_has_no_bad_frames_and_the_console_reaches_its_file() {
+    let flash = write_flash(None, "clean").unwrap();
+    let console = flash.with_extension("clean.console.log");
+    let _ = std::fs::remove_file(&console);
+    let options = McuOptions { console_log: Some(console.clone()), ..McuOptions::default() };
+    let mut mcu = Mcu::spawn(&flash, options).unwrap();
+    let actions = vec![[0.5f32; ACTION_DIM]; 100];
+    let reply = mcu.chunk(0, &[], &actions).unwrap();
+    assert_eq!(mcu.finish_chunk(reply.target.step).unwrap(), 100, "99 targets, then NeedChunk");
+    let counters = mcu.report().unwrap();
+    let link = mcu.link_stats();
+    println!("MCU counters {counters:?}; host link {link:?}");
+    assert_eq!(link.frames_bad, 0, "every byte QEMU wrote to the link was a frame");
+    assert_eq!(counters.bad_cobs + counters.bad_crc + counters.oversized + counters.unknown, 0);
+    let text = mcu.console();
+    assert!(text.contains("boot: no valid selector image (bad magic): fixed-k fallback, K = 100"), "console: {text:?}");
+    drop(mcu);
+    assert_eq!(std::fs::read_to_string(&console).unwrap(), text);
 }
 
 /// A request the firmware has no answer for (a Tick before any chunk) gets no

@@ -10,7 +10,8 @@
 //!   `run --from-scratch --preset smoke|cpu [--task T]`: the whole pipeline
 //!   (record, train ACT, train the selector, export, evaluate on the host and
 //!   with the MCU in the loop) into target/pipeline/.
-//! * `fuzz [SECONDS]`: fuzz the `.ksel` decoder for SECONDS (default 60).
+//! * `fuzz [SECONDS]`: fuzz the `.ksel` decoder and the link decoder (both
+//!   directions) for SECONDS (default 60); prints the input counts.
 //! * `firmware`: build the firmware and boot its smoke image under QEMU.
 //! * `flash-image --weights FILE.ksel --out FILE.bin`: the binary one would
 //!   flash (firmware at 0, selector image at its slot).
@@ -132,20 +133,30 @@ fn test(root: &Path) -> Result<()> {
     setup::run(root)?;
     let mut total = Tally::default();
 
-    println!("xtask test: host workspace (with the QEMU firmware tests)");
-    let mut cmd = cargo();
-    cmd.args(["test", "--workspace", "--all-features", "--no-fail-fast"]);
-    let (ok, output) = run_echoing(cmd)?;
-    let t = tally(&output);
-    total.passed += t.passed;
-    total.failed += t.failed;
-    if !ok && t.failed == 0 {
-        // A build error or a crashed test binary: count it, never hide it.
-        total.failed += 1;
-        println!("xtask test: cargo test failed without a failing test (build error?)");
+    let suites: [(&str, &[&str]); 3] = [
+        ("host workspace (with the QEMU firmware tests)", &["test", "--workspace", "--all-features", "--no-fail-fast"]),
+        // As a newcomer runs it: no features (the tests that need `std` are skipped).
+        ("selector-core without features", &["test", "-p", "selector-core", "--no-fail-fast"]),
+        // The firmware's hardware-free executor, built for the host (run from
+        // the root so firmware-sim/.cargo/config.toml's thumbv7em target is not used).
+        ("firmware executor on the host", &["test", "--manifest-path", "firmware-sim/Cargo.toml", "--lib", "--no-fail-fast"]),
+    ];
+    for (what, args) in suites {
+        println!("xtask test: {what}");
+        let mut cmd = cargo();
+        cmd.args(args);
+        let (ok, output) = run_echoing(cmd)?;
+        let t = tally(&output);
+        total.passed += t.passed;
+        total.failed += t.failed;
+        if !ok && t.failed == 0 {
+            // A build error or a crashed test binary: count it, never hide it.
+            total.failed += 1;
+            println!("xtask test: cargo test failed without a failing test (build error?)");
+        }
     }
 
-    println!("xtask test: fuzzing the .ksel decoder for 20 s");
+    println!("xtask test: fuzzing the .ksel and link decoders for 20 s");
     match fuzz(root, 20.0) {
         Ok(()) => total.passed += 1,
         Err(e) => {
@@ -177,6 +188,8 @@ fn fuzz(_root: &Path, seconds: f64) -> Result<()> {
         "--",
     ])
     .arg(format!("{seconds}"));
+    // The fuzzer prints its input counts (image inputs, link frames in both
+    // directions); they pass through to this command's output.
     let status = cmd.status().context("running the fuzzer")?;
     if !status.success() {
         bail!("the decoder fuzzer failed ({status})");

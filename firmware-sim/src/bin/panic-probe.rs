@@ -1,11 +1,15 @@
-//! Panics at once, so tests can check that a firmware panic is reported over
-//! semihosting and exits QEMU with failure instead of hanging.
+//! Panics at once, so tests can check that a firmware panic's message reaches
+//! the semihosting console and QEMU exits with failure instead of hanging.
 #![no_std]
 #![no_main]
 
 use cortex_m_rt::entry;
-// Linking the library brings in the panic handler.
-use firmware_sim as _;
+use firmware_sim::semihosting;
+
+#[panic_handler]
+fn panic(info: &core::panic::PanicInfo<'_>) -> ! {
+    semihosting::report_panic(info)
+}
 
 #[entry]
 fn main() -> ! {
@@ -13,6 +17,6 @@ fn main() -> ! {
     let table = [1u8, 2, 3];
     // An out-of-bounds index: a real panic from core, not a call to panic!.
     let value = table[limit];
-    firmware_sim::semihosting::println(format_args!("unreachable {value}"));
-    firmware_sim::semihosting::exit(true)
+    semihosting::println(format_args!("unreachable {value}"));
+    semihosting::exit(true)
 }

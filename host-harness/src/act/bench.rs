@@ -136,7 +136,7 @@ impl Case {
             noise: Tensor::randn([bsz, m.latent_dim], (Kind::Float, Device::Cpu)),
             samples: Vec::new(),
         };
-        let opt = train::AdamW::new(&policy, preset.train.lr, preset.train.lr_backbone, preset.train.weight_decay);
+        let opt = train::act_optimizer(&policy, &preset.train);
         let train_reps = if m.d_model >= 512 { reps.min(PAPER_TRAIN_REPS) } else { reps };
         Ok(Case {
             name: name.to_string(),

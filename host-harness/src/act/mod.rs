@@ -6,12 +6,16 @@
 //!   encoder, loss), with the tensor shapes of each step.
 //! - [`policy`]: normalisation, the batched inference call the selector
 //!   uses ([`policy::ActPolicy::infer`]), and checkpoints.
-//! - [`train`]: `train-act` (sampling, AdamW, validation, resumable checkpoints).
+//! - [`data`], [`checkpoint`], [`train`] (with the shared [`crate::optim`]): `train-act` (the data and
+//!   its batches, AdamW, atomic resumable checkpoints, the loop).
+//! - [`ship`]: `ship-act`; [`bench`]: `bench act`.
 //!
 //! Backbones train from scratch: no pretrained weights can be downloaded here.
 
 pub mod bench;
+pub mod checkpoint;
 pub mod config;
+pub mod data;
 pub mod model;
 pub mod policy;
 pub mod ship;

@@ -55,11 +55,11 @@ fn main() {
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Cmd::Smoke => {
-            let elf = firmware::build("smoke").map_err(anyhow::Error::msg)?;
-            let run = firmware::run_qemu(&elf, &[], Duration::from_secs(60)).map_err(anyhow::Error::msg)?;
-            print!("{}", run.stdout);
+            let elf = firmware::build("smoke")?;
+            let run = firmware::run_qemu(&elf, &[], Duration::from_secs(60))?;
+            print!("{}", run.console);
             if run.code != Some(0) {
-                bail!("firmware exited with {:?}: {}{}", run.code, run.stdout, run.stderr);
+                bail!("firmware exited with {:?}: {}{}", run.code, run.console, run.stderr);
             }
             println!("mcu: {} booted on qemu mps2-an386 and exited cleanly", elf.display());
             Ok(())
@@ -75,7 +75,7 @@ fn run(cli: Cli) -> Result<()> {
                 }
                 None => None,
             };
-            let elf = firmware::build("firmware-sim").map_err(anyhow::Error::msg)?;
+            let elf = firmware::build("firmware-sim")?;
             let bytes = flash::build_flash_image(&elf, image.as_deref())?;
             let tmp = out.with_extension("bin.tmp");
             std::fs::write(&tmp, &bytes)?;

@@ -7,6 +7,23 @@ use clap::Args;
 
 use crate::act::bench::{bench_act, ActBenchOptions};
 
+/// The benchmarks.
+#[derive(Debug, clap::Subcommand)]
+pub enum BenchCommand {
+    /// Physics-only and rendering control steps per second of both tasks.
+    Env(BenchEnvArgs),
+    /// ACT inference latency (batch 1 and 8) and training-step time per preset.
+    Act(BenchActArgs),
+}
+
+/// Runs one benchmark.
+pub fn run(which: &BenchCommand) -> Result<()> {
+    match which {
+        BenchCommand::Env(args) => bench_env(args),
+        BenchCommand::Act(args) => act(args),
+    }
+}
+
 /// Options of `bench env`.
 #[derive(Debug, Args)]
 pub struct BenchEnvArgs {

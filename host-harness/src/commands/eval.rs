@@ -5,7 +5,8 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 use clap::Args;
 
-use crate::eval::run::{merge_shards, EvalPlan, EvalRequest, PolicySpec, SeedRange, Shard};
+use crate::eval::run::{EvalPlan, EvalRequest, PolicySpec, SeedRange};
+use crate::eval::shard::{merge_shards, Shard};
 use crate::eval::schema::SelectorSite;
 use crate::sim::task::TaskId;
 use crate::weights;

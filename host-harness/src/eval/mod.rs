@@ -7,7 +7,8 @@
 //!   q8 on the host) and adaptive on the MCU (the firmware under QEMU).
 //! * [`schema`]: the typed eval file ([`schema::EvalDoc`]) and policy names.
 //! * [`report`]: per-policy summaries and the McNemar tests.
-//! * [`run`]: an evaluation checked before it runs, shards and their merge.
+//! * [`run`]: an evaluation checked before it runs.
+//! * [`shard`]: shard files of one evaluation, and their merge.
 //! * [`table`]: the Markdown table of every task and policy.
 //! * [`plots`]: the comparison figures (PNG) from the eval files.
 
@@ -16,6 +17,7 @@ pub mod plots;
 pub mod report;
 pub mod run;
 pub mod schema;
+pub mod shard;
 pub mod stats;
 pub mod table;
 

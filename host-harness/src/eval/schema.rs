@@ -22,6 +22,16 @@ use std::path::Path;
 use anyhow::{bail, ensure, Context, Result};
 use serde::{Deserialize, Serialize};
 
+/// Reads an `Option` field that must be present (as `null` or a value):
+/// serde would otherwise take a missing field for `None`.
+fn present<'de, D, T>(de: D) -> Result<Option<T>, D::Error>
+where
+    D: serde::Deserializer<'de>,
+    T: Deserialize<'de>,
+{
+    Option::<T>::deserialize(de)
+}
+
 /// One evaluated episode.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -39,6 +49,7 @@ pub struct EpisodeRecord {
     /// Control steps run.
     pub steps: usize,
     /// Steps until the first success.
+    #[serde(deserialize_with = "present")]
     pub steps_to_success: Option<usize>,
     /// k' of each decision.
     pub ks: Vec<u16>,
@@ -70,8 +81,10 @@ pub struct PolicySummary {
     /// Episodes that held reward 4 for 10 steps.
     pub held_successes: usize,
     /// Mean ACT queries per episode (`None` for no episodes).
+    #[serde(deserialize_with = "present")]
     pub mean_act_queries: Option<f64>,
     /// Mean steps to the first success over successful episodes.
+    #[serde(deserialize_with = "present")]
     pub mean_steps_to_success: Option<f64>,
     /// Decisions per k' (keys are k' in decimal).
     pub k_histogram: BTreeMap<String, usize>,
@@ -460,5 +473,69 @@ mod tests {
             doc.ordered_policies(),
             ["fixed_k100", "fixed_k30", "temporal_ensemble", "adaptive_f32", "adaptive_mcu", "adaptive_q8_x"]
         );
+    }
+}
+
+#[cfg(test)]
+mod committed_files {
+    use super::EvalDoc;
+
+    /// Every committed eval file loads, validates, and is written back byte
+    /// for byte as it is: the typed schema holds everything the files hold.
+    #[test]
+    fn committed_eval_files_round_trip_byte_for_byte() {
+        let results = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../results");
+        let mut checked = 0;
+        for entry in std::fs::read_dir(&results).unwrap() {
+            let dir = entry.unwrap().path();
+            for name in ["eval.json", "validation.json"] {
+                let path = dir.join(name);
+                if !path.is_file() {
+                    continue;
+                }
+                let doc = EvalDoc::load(&path).unwrap();
+                if name == "eval.json" {
+                    let (ours, theirs) = (doc.to_text().unwrap(), std::fs::read_to_string(&path).unwrap());
+                    let first = ours.lines().zip(theirs.lines()).position(|(a, b)| a != b);
+                    assert!(
+                        ours == theirs,
+                        "{} line {first:?}: {:?}",
+                        path.display(),
+                        first.map(|i| (ours.lines().nth(i), theirs.lines().nth(i)))
+                    );
+                }
+                checked += 1;
+            }
+        }
+        assert!(checked >= 6, "only {checked} committed eval files found");
+    }
+
+    /// A damaged file is an error naming the file and the field, never a default.
+    #[test]
+    fn a_missing_or_malformed_field_is_named() {
+        let dir = std::env::temp_dir().join(format!("hh-schema-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("eval.json");
+        let good = std::fs::read_to_string(
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../results/sim_transfer_cube_human/eval.json"),
+        )
+        .unwrap();
+        for (from, to, want) in [
+            ("\"mean_act_queries\": 5.96,", "", "missing field `mean_act_queries`"),
+            ("\"held_successes\": 168,", "\"held_successes\": \"168\",", "policies.adaptive_f32.held_successes"),
+            ("\"successes\": 168,", "\"successes\": 169,", "successes is 169"),
+            ("\"seed_start\": 100000,", "", "missing field `seed_start`"),
+        ] {
+            assert!(good.contains(from), "{from}");
+            std::fs::write(&path, good.replacen(from, to, 1)).unwrap();
+            let err = match EvalDoc::load(&path) {
+                Ok(_) => panic!("{want}: the damaged file was accepted"),
+                Err(e) => format!("{e:#}"),
+            };
+            assert!(err.contains("eval.json") && err.contains(want), "{want}: {err}");
+        }
+        std::fs::write(&path, &good[..good.len() / 2]).unwrap();
+        assert!(format!("{:#}", EvalDoc::load(&path).unwrap_err()).contains("eval.json"));
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

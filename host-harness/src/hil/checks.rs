@@ -5,6 +5,7 @@ use std::path::PathBuf;
 use super::{firmware, flash::build_flash_image, Mcu, McuOptions};
 use anyhow::{bail, Result};
 use selector_core::encode::AlignedImage;
+use selector_core::limits::{FIRMWARE_MAX_HIDDEN, FIRMWARE_MAX_INPUT};
 use selector_core::link::ACTION_DIM;
 use selector_core::{Kind, Model, Scratch};
 
@@ -12,7 +13,7 @@ use super::random_images::{encode, features, random_params, Rng};
 
 /// A flash binary on disk: firmware plus an optional image.
 pub fn write_flash(image: Option<&[u8]>, name: &str) -> Result<PathBuf> {
-    let elf = firmware::build("firmware-sim").map_err(anyhow::Error::msg)?;
+    let elf = firmware::build("firmware-sim")?;
     let bytes = build_flash_image(&elf, image)?;
     let dir = std::env::temp_dir().join(format!("ksel-hil-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;
@@ -33,7 +34,7 @@ pub struct BitExact {
     /// Mean SysTick ticks per decision on the MCU.
     pub mean_ticks: f64,
     /// Multiply-accumulates per decision.
-    pub macs: usize,
+    pub macs: u64,
     /// Image bytes.
     pub image_bytes: usize,
     /// The firmware's stack high-water mark after the run, in bytes.
@@ -59,17 +60,17 @@ pub fn bit_exact(kind: Kind, d: usize, h: usize, n: usize, seed: u64) -> Result<
 
 /// Sends the given feature vectors (for instance ones recorded from ACT
 /// rollouts) through the firmware booted with `image` and through the host
-/// core, and compares every logit bit for bit.
+/// core (with the firmware's limits), and compares every logit bit for bit.
 pub fn bit_exact_on(image: &AlignedImage, vectors: &[Vec<f32>], name: &str) -> Result<BitExact> {
-    let host = Model::<1536, 512>::decode(image.as_bytes())?;
-    let mut scratch = Box::new(Scratch::<1536, 512>::new());
+    let host = Model::<FIRMWARE_MAX_INPUT, FIRMWARE_MAX_HIDDEN>::decode(image.as_bytes())?;
+    let mut scratch = Box::new(Scratch::<FIRMWARE_MAX_INPUT, FIRMWARE_MAX_HIDDEN>::new());
     let flash = write_flash(Some(image.as_bytes()), name)?;
     let mut mcu = Mcu::spawn(&flash, McuOptions::default())?;
     if mcu.boot.mode != selector_core::link::Mode::Adaptive {
         bail!("firmware refused the image: {:?}", mcu.boot);
     }
     let actions = vec![[0.25f32; ACTION_DIM]; host.header().chunk_len as usize];
-    let mut out = BitExact { macs: usize::try_from(host.header().macs()).unwrap_or(usize::MAX), image_bytes: image.as_bytes().len(), ..Default::default() };
+    let mut out = BitExact { macs: host.header().macs(), image_bytes: image.as_bytes().len(), ..Default::default() };
     let mut ticks = 0u64;
     for (seq, x) in vectors.iter().enumerate() {
         let want = host.select(x, &mut scratch)?;

@@ -3,7 +3,7 @@
 use std::path::Path;
 use std::process::Command;
 
-use anyhow::{bail, Context, Result};
+use super::error::{io, HilError, Result};
 
 /// Flash offset of the selector image slot (see firmware-sim/memory.x).
 pub const IMAGE_SLOT_OFFSET: usize = 0x0004_0000;
@@ -14,24 +14,25 @@ pub const IMAGE_SLOT_BYTES: usize = 0x0040_0000 - IMAGE_SLOT_OFFSET;
 /// or nothing for an empty slot) at [`IMAGE_SLOT_OFFSET`].
 pub fn build_flash_image(firmware_elf: &Path, image: Option<&[u8]>) -> Result<Vec<u8>> {
     let tmp = std::env::temp_dir().join(format!("fw-{}-{}.bin", std::process::id(), rand_suffix()));
-    let status = Command::new("arm-none-eabi-objcopy")
+    const OBJCOPY: &str = "arm-none-eabi-objcopy";
+    let status = Command::new(OBJCOPY)
         .args(["-O", "binary"])
         .arg(firmware_elf)
         .arg(&tmp)
         .status()
-        .context("running arm-none-eabi-objcopy (run `cargo xtask setup`)")?;
+        .map_err(|_| HilError::MissingTool { tool: OBJCOPY.into(), hint: "run `cargo xtask setup`" })?;
     if !status.success() {
-        bail!("arm-none-eabi-objcopy failed on {}", firmware_elf.display());
+        return Err(HilError::ToolFailed { tool: OBJCOPY, file: firmware_elf.to_path_buf() });
     }
-    let mut bytes = std::fs::read(&tmp)?;
+    let mut bytes = std::fs::read(&tmp).map_err(io(format!("reading {}", tmp.display())))?;
     let _ = std::fs::remove_file(&tmp);
     if bytes.len() > IMAGE_SLOT_OFFSET {
-        bail!("firmware is {} bytes, more than the {IMAGE_SLOT_OFFSET}-byte code region", bytes.len());
+        return Err(HilError::TooLarge { what: "the firmware", bytes: bytes.len(), limit: IMAGE_SLOT_OFFSET });
     }
     bytes.resize(IMAGE_SLOT_OFFSET, 0);
     if let Some(image) = image {
         if image.len() > IMAGE_SLOT_BYTES {
-            bail!("selector image is {} bytes; the slot holds {IMAGE_SLOT_BYTES}", image.len());
+            return Err(HilError::TooLarge { what: "the selector image", bytes: image.len(), limit: IMAGE_SLOT_BYTES });
         }
         bytes.extend_from_slice(image);
     }

@@ -7,20 +7,24 @@
 //! or corrupted frames (see [`FaultInjection`]) only cost time.
 
 pub mod checks;
+pub mod error;
 pub mod firmware;
 pub mod flash;
+pub mod qemu;
 pub mod random_images;
 pub mod report;
 
+pub use error::HilError;
+
 use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
-use std::process::{Child, ChildStdin, Command, Stdio};
+use std::process::{Child, ChildStdin};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use anyhow::{anyhow, bail, Context, Result};
+use error::{io, Result};
 use selector_core::link::{
     decode_frame, encode_frame, BootInfo, Counters, FrameReceiver, HostMessage, McuMessage, Received, ACTION_DIM,
 };
@@ -51,7 +55,8 @@ pub struct McuOptions {
     pub reply_timeout: Duration,
     /// Retransmissions before giving up.
     pub max_retries: u32,
-    /// Where the firmware's semihosting console goes.
+    /// Where the firmware's semihosting console goes (default: the flash
+    /// binary's path with the extension `console.log`).
     pub console_log: Option<PathBuf>,
 }
 
@@ -170,6 +175,7 @@ impl Fault {
 /// A running firmware instance.
 pub struct Mcu {
     child: Child,
+    console: PathBuf,
     stdin: ChildStdin,
     replies: Receiver<McuMessage>,
     stats: Arc<Mutex<HostLinkStats>>,
@@ -193,22 +199,20 @@ impl Mcu {
     /// Boot report and first NeedChunk.
     pub fn spawn(flash_bin: &Path, options: McuOptions) -> Result<Self> {
         if !flash_bin.exists() {
-            bail!("flash image {} not found", flash_bin.display());
+            return Err(HilError::Io {
+                what: format!("flash image {}", flash_bin.display()),
+                source: std::io::ErrorKind::NotFound.into(),
+            });
         }
         let console = options.console_log.clone().unwrap_or_else(|| flash_bin.with_extension("console.log"));
-        let mut cmd = Command::new("qemu-system-arm");
-        cmd.args(["-machine", "mps2-an386", "-cpu", "cortex-m4", "-display", "none", "-monitor", "none"])
-            .args(["-chardev", "stdio,id=link,signal=off", "-serial", "chardev:link"])
-            .arg("-chardev")
-            .arg(format!("file,id=semi,path={}", console.display()))
-            .args(["-semihosting-config", "enable=on,target=native,chardev=semi"]);
-        if options.icount {
-            cmd.args(["-icount", "shift=0"]);
-        }
-        cmd.arg("-kernel").arg(flash_bin).stdin(Stdio::piped()).stdout(Stdio::piped()).stderr(Stdio::inherit());
-        let mut child = cmd.spawn().context("starting qemu-system-arm (run `cargo xtask setup`)")?;
-        let stdin = child.stdin.take().ok_or_else(|| anyhow!("no QEMU stdin"))?;
-        let mut stdout = child.stdout.take().ok_or_else(|| anyhow!("no QEMU stdout"))?;
+        let qemu = qemu::Qemu { kernel: flash_bin.to_path_buf(), console: console.clone(), icount: options.icount, link: true };
+        let mut child = qemu
+            .command()
+            .spawn()
+            .map_err(|source| HilError::Spawn { tool: format!("{} (run `cargo xtask setup`)", qemu::QEMU), source })?;
+        let no_pipe = || HilError::Unexpected("QEMU started without its stdio pipes".into());
+        let stdin = child.stdin.take().ok_or_else(no_pipe)?;
+        let mut stdout = child.stdout.take().ok_or_else(no_pipe)?;
 
         let stats = Arc::new(Mutex::new(HostLinkStats::default()));
         let (tx, replies) = mpsc::channel();
@@ -265,6 +269,7 @@ impl Mcu {
         };
         let mut mcu = Mcu {
             child,
+            console,
             stdin,
             replies,
             stats,
@@ -281,12 +286,13 @@ impl Mcu {
     }
 
     fn await_boot(&mut self) -> Result<BootInfo> {
+        const BOOT_WAIT: Duration = Duration::from_secs(30);
         let mut boot = None;
         let mut need = false;
-        let deadline = Instant::now() + Duration::from_secs(30);
+        let deadline = Instant::now() + BOOT_WAIT;
         while !(boot.is_some() && need) {
             if Instant::now() > deadline {
-                bail!("the firmware did not report Boot and NeedChunk within 30 s");
+                return Err(HilError::BootTimeout(BOOT_WAIT));
             }
             match self.replies.recv_timeout(self.options.reply_timeout) {
                 Ok(McuMessage::Boot(info)) => boot = Some(info),
@@ -295,20 +301,31 @@ impl Mcu {
                 Err(RecvTimeoutError::Timeout) => {
                     self.send(&HostMessage::Sync)?;
                 }
-                Err(RecvTimeoutError::Disconnected) => bail!("QEMU exited during boot"),
+                Err(RecvTimeoutError::Disconnected) => return Err(self.exited("during boot")),
             }
         }
-        boot.ok_or_else(|| anyhow!("no Boot report"))
+        boot.ok_or_else(|| HilError::Unexpected("no Boot report".into()))
+    }
+
+    /// The error for QEMU having exited, with the end of the console (where
+    /// a firmware panic's message is).
+    fn exited(&mut self, during: &'static str) -> HilError {
+        let _ = self.child.wait();
+        HilError::QemuExited { during, console_tail: qemu::console_tail(&self.console, 8) }
+    }
+
+    /// The firmware's semihosting console so far.
+    pub fn console(&self) -> String {
+        std::fs::read_to_string(&self.console).unwrap_or_default()
     }
 
     /// Sends one frame; returns its length in bytes.
     fn send(&mut self, message: &HostMessage<'_>) -> Result<usize> {
-        let frame = encode_frame(message, &mut self.scratch, &mut self.frame)
-            .map_err(|e| anyhow!("encoding {message:?}: {e}"))?;
+        let frame = encode_frame(message, &mut self.scratch, &mut self.frame).map_err(HilError::Encode)?;
         let len = frame.len();
         if let Some(frame) = self.tx_fault.apply(frame.to_vec()) {
-            self.stdin.write_all(&frame).context("writing to the MCU link")?;
-            self.stdin.flush()?;
+            self.stdin.write_all(&frame).map_err(io("writing to the MCU link"))?;
+            self.stdin.flush().map_err(io("writing to the MCU link"))?;
         }
         Ok(len)
     }
@@ -339,7 +356,7 @@ impl Mcu {
                     wait = (wait * 2).min(MAX_REPLY_WAIT.max(wait));
                     self.send(request)?;
                 }
-                Err(RecvTimeoutError::Disconnected) => bail!("QEMU exited"),
+                Err(RecvTimeoutError::Disconnected) => return Err(self.exited("while a reply was awaited")),
             }
         }
     }
@@ -347,7 +364,7 @@ impl Mcu {
     /// The error for a request that got no usable reply: says whether the
     /// firmware still answers a Sync (then it is out of step with the host)
     /// or is silent (QEMU stalled or the firmware hung), with the link counts.
-    fn no_reply(&mut self, request: &HostMessage<'_>, tries: u32, waited: Duration) -> anyhow::Error {
+    fn no_reply(&mut self, request: &HostMessage<'_>, tries: u32, waited: Duration) -> HilError {
         let asked = match request {
             HostMessage::Chunk { seq, .. } => format!("Chunk {{ seq: {seq} }}"),
             other => format!("{other:?}"),
@@ -366,11 +383,7 @@ impl Mcu {
             _ if heard.is_empty() => "the firmware is silent even to a Sync".to_string(),
             _ => format!("the firmware answers a Sync with {}, so it is out of step with the host", heard.join(", ")),
         };
-        anyhow!(
-            "no reply from the MCU to {asked} after {tries} tries in {:.1} s; {firmware}; link: {:?}",
-            waited.as_secs_f64(),
-            self.link_stats(),
-        )
+        HilError::NoReply { request: asked, tries, waited, firmware, link: format!("{:?}", self.link_stats()) }
     }
 
     /// Sends chunk `seq` and returns the decision and first target.
@@ -380,6 +393,7 @@ impl Mcu {
         let actions: Vec<u8> = actions.iter().flatten().flat_map(|v| v.to_le_bytes()).collect();
         let request = HostMessage::Chunk { seq, features: &features, actions: &actions };
         let mut decision: Option<(u8, u16, Logits, u32)> = None;
+        type Refusal = (u16, selector_core::link::ChunkPart, u32);
         let reply = self.exchange(&request, |m| match m {
             McuMessage::Decision { seq: s, index, k, logits, ticks } if s == seq => {
                 decision = Some((index, k, logits, ticks));
@@ -390,11 +404,10 @@ impl Mcu {
                     Ok(ChunkReply { index, k, logits, ticks, target: Target { seq: s, index: 0, step, q } })
                 })
             }
-            McuMessage::Rejected { seq: s, error, .. } if s == seq => Some(Err(error)),
+            McuMessage::Rejected { seq: s, error, part, index } if s == seq => Some(Err::<ChunkReply, Refusal>((error, part, index))),
             _ => None,
         })?;
-        let reply =
-            reply.map_err(|code| anyhow!("the MCU rejected chunk {seq}: {}", selector_core::Error::code_name(code)))?;
+        let reply = reply.map_err(|(cause, part, index)| HilError::Rejected { seq, cause, part, index })?;
         self.accepted = Some(seq);
         Ok(reply)
     }
@@ -429,7 +442,7 @@ impl Mcu {
             match self.tick(step)? {
                 StepReply::Target(t) => step = t.step,
                 StepReply::NeedChunk(_) => return Ok(ticks),
-                other => bail!("unexpected reply {other:?} to a Tick"),
+                other => return Err(HilError::Unexpected(format!("{other:?} to a Tick"))),
             }
         }
     }

@@ -4,25 +4,44 @@
 //! bit-exact counts per image kind, flash and RAM use from the ELF, the painted
 //! stack's high-water mark, MACs and instructions per decision. Instructions
 //! are exact: QEMU runs with `-icount shift=0` (1 instruction = 1 ns) and
-//! SysTick counts at 25 MHz, so one tick is 40 instructions.
+//! SysTick counts at 25 MHz, so one tick is
+//! [`selector_core::limits::INSTRUCTIONS_PER_TICK`] instructions.
 
 use std::path::Path;
 use std::process::Command;
 
 use anyhow::{bail, Context, Result};
-use selector_core::Kind;
+use selector_core::image::{Header, Layout};
+use selector_core::{limits, Kind};
 use serde_json::json;
 
 use super::checks::{bit_exact, BitExact};
 use super::firmware;
 
 /// Instructions per SysTick tick (25 MHz core clock, 1 instruction per ns).
-pub const INSTRUCTIONS_PER_TICK: f64 = 40.0;
+pub const INSTRUCTIONS_PER_TICK: f64 = limits::INSTRUCTIONS_PER_TICK as f64;
 
-/// Receive buffer in the firmware (`RX_BYTES` in firmware-sim/src/main.rs).
-const RX_BUFFER_BYTES: u64 = 16 * 1024;
-/// Transmit buffers on the firmware's stack (`TX_BYTES` scratch plus frame).
-const TX_BUFFER_BYTES: u64 = 512 + 512 + 512 / 128 + 4;
+/// Receive buffer in the firmware (a static).
+const RX_BUFFER_BYTES: u64 = limits::FIRMWARE_RX_BYTES as u64;
+/// Transmit buffers on the firmware's stack (scratch plus frame).
+const TX_BUFFER_BYTES: u64 = (limits::FIRMWARE_TX_BYTES + limits::FIRMWARE_TX_FRAME_BYTES) as u64;
+
+/// Bytes of a paper-size (D 1536, H 512, the paper's candidates) f32 image
+/// with normalisation, from the format's layout.
+pub fn paper_f32_image_bytes() -> Result<usize> {
+    let header = Header {
+        kind: Kind::F32,
+        input_dim: limits::PAPER_INPUT_DIM,
+        hidden_dim: limits::PAPER_HIDDEN_DIM,
+        chunk_len: limits::PAPER_CHUNK_LEN,
+        candidates: limits::PAPER_CANDIDATES.iter().copied().collect(),
+        normalization: true,
+        activation_scales: [0.0; limits::NUM_LAYERS],
+    };
+    let mut head = [0u8; selector_core::image::MAX_HEADER_LEN];
+    let header_len = selector_core::image::write_header(&header.to_body()?, &mut head)?;
+    Ok(Layout::new(&header, header_len)?.image_len())
+}
 
 /// One measured configuration.
 struct Measured {
@@ -61,7 +80,7 @@ fn section_sizes(elf: &Path) -> Result<Vec<(String, u64)>> {
 
 /// Runs every measurement and writes `out` (JSON) and the Markdown table beside it.
 pub fn write(out: &Path, vectors: usize) -> Result<()> {
-    let elf = firmware::build("firmware-sim").map_err(anyhow::Error::msg)?;
+    let elf = firmware::build("firmware-sim")?;
     let sections = section_sizes(&elf)?;
     let size_of =
         |names: &[&str]| -> u64 { sections.iter().filter(|(n, _)| names.contains(&n.as_str())).map(|(_, s)| s).sum() };
@@ -101,6 +120,15 @@ pub fn write(out: &Path, vectors: usize) -> Result<()> {
     let cpu_f32 = by_name("cpu_f32").map(Measured::per_mac).unwrap_or(f64::NAN);
     let largest_f32 = by_name("largest_f32").map(Measured::per_mac).unwrap_or(f64::NAN);
     let paper_q8_image = by_name("paper_q8").map(|m| m.result.image_bytes).unwrap_or(0);
+    let paper_f32_image = paper_f32_image_bytes()?;
+    let slot = super::flash::IMAGE_SLOT_BYTES;
+    let paper_f32_fits = paper_f32_image <= slot;
+    let paper_f32_note = format!(
+        "the paper-size f32 image ({:.2} MB) {} the {:.2} MiB slot of the board's 4 MiB flash; largest_f32 (H = 384) is the largest that fits",
+        paper_f32_image as f64 / 1e6,
+        if paper_f32_fits { "fits" } else { "exceeds" },
+        slot as f64 / (1024.0 * 1024.0),
+    );
 
     let mut per_mac = serde_json::Map::new();
     let mut per_decision = serde_json::Map::new();
@@ -129,8 +157,9 @@ pub fn write(out: &Path, vectors: usize) -> Result<()> {
         "macs_per_decision": macs,
         "instructions_per_decision": per_decision,
         "instructions_per_mac": per_mac,
-        "paper_f32_fits": false,
-        "paper_f32_note": "the paper-size f32 image (5.25 MB) exceeds the 3.75 MiB slot of the board's 4 MiB flash; largest_f32 (H = 384) is the largest that fits",
+        "paper_f32_fits": paper_f32_fits,
+        "paper_f32_image_bytes": paper_f32_image,
+        "paper_f32_note": paper_f32_note,
         "targets": {
             "paper_q8_instructions_per_mac_le_1_0": paper_q8 <= 1.0,
             "f32_instructions_per_mac_le_2_5": cpu_f32 <= 2.5 && largest_f32 <= 2.5,
@@ -166,4 +195,29 @@ pub fn write(out: &Path, vectors: usize) -> Result<()> {
     print!("{md}");
     println!("mcu report: wrote {} and {}", out.display(), out.with_extension("md").display());
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::hil::random_images::{encode, random_params, Rng};
+
+    /// The computed paper-size f32 length is that of a real encoded image,
+    /// and it does not fit the slot (so `paper_f32_fits` is false).
+    #[test]
+    fn the_paper_f32_image_length_is_computed_from_the_layout() {
+        let mut rng = Rng(3);
+        let params = random_params(
+            &mut rng,
+            limits::PAPER_INPUT_DIM,
+            limits::PAPER_HIDDEN_DIM,
+            &limits::PAPER_CANDIDATES,
+            limits::PAPER_CHUNK_LEN,
+        );
+        let image = encode(&params, Kind::F32, &[]);
+        assert_eq!(paper_f32_image_bytes().unwrap(), image.as_bytes().len());
+        assert!(paper_f32_image_bytes().unwrap() > super::super::flash::IMAGE_SLOT_BYTES);
+        assert_eq!(TX_BUFFER_BYTES, 512 + 512 + 512 / 128 + 4, "the firmware's two transmit buffers");
+        assert_eq!(INSTRUCTIONS_PER_TICK, 40.0);
+    }
 }

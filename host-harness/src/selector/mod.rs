@@ -7,11 +7,17 @@
 //! * [`export`]: tch actor -> `SelectorParams` -> `.ksel` (f32 or q8).
 //! * [`options`]: checks of the training options (candidates, reward weights).
 //! * [`preset`]: the TOML presets (`presets/selector/*.toml`).
-//! * [`train`]: `train-selector`, PPO rollouts on the frozen ACT in MuJoCo.
+//! * [`reward`]: a decision's reward behind one trait ([`reward::ChunkReward`]).
+//! * [`rollout`]: episodes on several environments, ACT batched over them.
+//! * [`checkpoint`]: the run's folder, atomic and exactly resumable.
+//! * [`train`]: `train-selector`, the loop.
 
+pub mod checkpoint;
 pub mod export;
 pub mod network;
 pub mod options;
 pub mod ppo;
 pub mod preset;
+pub mod reward;
+pub mod rollout;
 pub mod train;

@@ -11,11 +11,20 @@
 //! A_t     = delta_t + d_t * lambda * (1 - done_t) * A_{t+1}
 //! R_t     = A_t + V(s_t)
 //! ```
+//!
+//! Dropout is off both when a rollout samples k' and when the update
+//! recomputes the log-probabilities: the policy PPO optimises is the one it
+//! sampled (and the one exported), so the ratio of the first minibatch of
+//! the first epoch is exactly 1 and the clip acts on the update, not on
+//! dropout noise. The selector's dropout layers are therefore inert in PPO
+//! training; they stay in the network for the paper's architecture.
 
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use tch::{nn, Kind, Tensor};
+use tch::{Kind, Tensor};
+
+use crate::optim::AdamW;
 
 use super::network::SelectorNet;
 
@@ -25,6 +34,9 @@ use super::network::SelectorNet;
 pub struct PpoConfig {
     /// Adam learning rate (CleanRL 2.5e-4).
     pub learning_rate: f64,
+    /// Adam's denominator epsilon (CleanRL 1e-5).
+    #[serde(default = "cleanrl_adam_eps")]
+    pub adam_eps: f64,
     /// Linearly anneal the learning rate to 0 over training (CleanRL: on).
     pub anneal_lr: bool,
     /// Discount per control step (0.99).
@@ -51,10 +63,17 @@ pub struct PpoConfig {
     pub target_kl: Option<f64>,
 }
 
+/// CleanRL's Adam epsilon; runs configured before it was a field used 1e-8
+/// (tch's default) but are read with this one.
+fn cleanrl_adam_eps() -> f64 {
+    1e-5
+}
+
 impl Default for PpoConfig {
     fn default() -> Self {
         PpoConfig {
             learning_rate: 2.5e-4,
+            adam_eps: cleanrl_adam_eps(),
             anneal_lr: true,
             gamma: 0.99,
             gae_lambda: 0.95,
@@ -132,12 +151,23 @@ pub struct UpdateStats {
     pub clip_fraction: f64,
     /// Epochs run (fewer than configured after a target-KL stop).
     pub epochs: usize,
+    /// Largest |ratio - 1| in the first minibatch of the first epoch: 0 up
+    /// to rounding, since the update recomputes what the rollout sampled.
+    pub first_ratio_error: f64,
+}
+
+/// The optimiser PPO steps: Adam (no weight decay) over `vs`, with `cfg`'s
+/// learning rate and epsilon.
+pub fn optimizer(vs: &tch::nn::VarStore, cfg: &PpoConfig) -> AdamW {
+    let mut opt = AdamW::new(vs, cfg.learning_rate, cfg.learning_rate, 0.0, None);
+    opt.eps = cfg.adam_eps;
+    opt
 }
 
 /// One PPO update on a batch of trajectories. `seed` fixes the minibatch order.
 pub fn update(
     net: &SelectorNet,
-    optimizer: &mut nn::Optimizer,
+    optimizer: &mut AdamW,
     trajectories: &[Trajectory],
     cfg: &PpoConfig,
     seed: u64,
@@ -180,8 +210,8 @@ pub fn update(
             let x = b_x.index_select(0, &idx);
             let action = b_actions.index_select(0, &idx).unsqueeze(-1);
 
-            // New log-probabilities and entropy, dropout on.
-            let logits = net.logits(&x, true);
+            // New log-probabilities and entropy, dropout off (as sampled).
+            let logits = net.logits(&x, false);
             let log_probs = logits.log_softmax(-1, Kind::Float);
             let new_logp = log_probs.gather(-1, &action, false).squeeze_dim(-1);
             let entropy = -(log_probs.exp() * &log_probs).sum_dim_intlist(-1, false, Kind::Float);
@@ -190,6 +220,9 @@ pub fn update(
             let log_ratio = &new_logp - b_logp.index_select(0, &idx);
             let ratio = log_ratio.exp();
             let approx_kl = tch::no_grad(|| ((&ratio - 1.0) - &log_ratio).mean(Kind::Float).double_value(&[]));
+            if epoch == 0 && counted == 0 {
+                stats.first_ratio_error = tch::no_grad(|| (&ratio - 1.0).abs().max().double_value(&[]));
+            }
             clipped += tch::no_grad(|| {
                 (&ratio - 1.0).abs().gt(cfg.clip_coef).to_kind(Kind::Float).sum(Kind::Float).double_value(&[])
             });
@@ -207,7 +240,7 @@ pub fn update(
             let policy_loss = pg1.max_other(&pg2).mean(Kind::Float);
 
             // Value loss, clipped around the old values.
-            let new_value = net.value(&x, true);
+            let new_value = net.value(&x, false);
             let ret = b_ret.index_select(0, &idx);
             let value_loss = if cfg.clip_vloss {
                 let old = b_values.index_select(0, &idx);
@@ -221,10 +254,7 @@ pub fn update(
 
             let entropy_mean = entropy.mean(Kind::Float);
             let loss = &policy_loss - cfg.ent_coef * &entropy_mean + cfg.vf_coef * &value_loss;
-            optimizer.zero_grad();
-            loss.backward();
-            optimizer.clip_grad_norm(cfg.max_grad_norm);
-            optimizer.step();
+            optimizer.backward_step_clipped(&loss, cfg.max_grad_norm);
 
             stats.policy_loss = policy_loss.double_value(&[]);
             stats.value_loss = value_loss.double_value(&[]);

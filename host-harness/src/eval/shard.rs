@@ -1,0 +1,130 @@
+//! Evaluation shards: N processes share the seeds of one evaluation, each
+//! writing its own file, and [`merge_shards`] combines the files. No file
+//! is shared and no lock is taken, so shards may run on any machines that
+//! see the output folder (NFS included).
+
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
+
+use anyhow::{ensure, Context, Result};
+
+use super::schema::{EvalDoc, WeightHashes};
+
+/// One of N processes sharing an evaluation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Shard {
+    /// This process's index, below `count`.
+    pub index: usize,
+    /// Number of processes.
+    pub count: usize,
+}
+
+impl Shard {
+    /// Parses `I/N` with I < N.
+    ///
+    /// # Errors
+    /// Says what is wrong with `text`.
+    pub fn parse(text: &str) -> Result<Self, String> {
+        let (i, n) = text.split_once('/').ok_or_else(|| format!("expected I/N, got {text:?}"))?;
+        let index: usize = i.trim().parse().map_err(|_| format!("bad shard index {i:?}"))?;
+        let count: usize = n.trim().parse().map_err(|_| format!("bad shard count {n:?}"))?;
+        if count == 0 || index >= count {
+            return Err(format!("shard {index}/{count}: the index must be below the count"));
+        }
+        Ok(Self { index, count })
+    }
+
+    /// True when episode `i` belongs to this shard.
+    pub fn owns(self, i: usize) -> bool {
+        i % self.count == self.index
+    }
+
+    /// The file this shard writes, beside `out`: `eval.json` gives
+    /// `eval.shard-I-of-N.json`.
+    pub fn file(self, out: &Path) -> PathBuf {
+        let stem = out.file_stem().map_or("eval".into(), |s| s.to_string_lossy().to_string());
+        out.with_file_name(format!("{stem}.shard-{}-of-{}.json", self.index, self.count))
+    }
+}
+
+/// Combines shard files into one evaluation and merges it into `out`.
+///
+/// # Errors
+/// Shards of other tasks, first seeds, counts or policies; a shard missing
+/// or given twice; seeds that overlap or are missing; weight hashes that
+/// differ; or `out` already holding one of the policies without `replace`.
+pub fn merge_shards(shard_files: &[PathBuf], out: &Path, replace: bool) -> Result<EvalDoc> {
+    ensure!(!shard_files.is_empty(), "merge needs at least one shard file");
+    let shards: Vec<(PathBuf, EvalDoc)> = shard_files
+        .iter()
+        .map(|p| Ok((p.clone(), EvalDoc::load(p)?)))
+        .collect::<Result<_>>()?;
+    let (first_path, first) = &shards[0];
+    let info = first.shard.with_context(|| format!("{} is not a shard file (no `shard` field)", first_path.display()))?;
+    let names: BTreeSet<&String> = first.policies.keys().collect();
+    let mut indices = BTreeSet::new();
+    for (path, doc) in &shards {
+        let s = doc.shard.with_context(|| format!("{} is not a shard file (no `shard` field)", path.display()))?;
+        ensure!(doc.task == first.task, "{} holds task {}, {} holds {}", path.display(), doc.task, first_path.display(), first.task);
+        ensure!(doc.seed_start == first.seed_start, "{} starts at seed {}, {} at {}", path.display(), doc.seed_start, first_path.display(), first.seed_start);
+        ensure!(
+            (s.count, s.episodes) == (info.count, info.episodes),
+            "{} is shard {}/{} of {} episodes, {} is of {}/{} of {}",
+            path.display(),
+            s.index,
+            s.count,
+            s.episodes,
+            first_path.display(),
+            info.index,
+            info.count,
+            info.episodes
+        );
+        ensure!(indices.insert(s.index), "shard {}/{} is given twice ({})", s.index, s.count, path.display());
+        let these: BTreeSet<&String> = doc.policies.keys().collect();
+        ensure!(these == names, "{} holds policies {these:?}, {} holds {names:?}", path.display(), first_path.display());
+    }
+    let missing: Vec<usize> = (0..info.count).filter(|i| !indices.contains(i)).collect();
+    ensure!(missing.is_empty(), "shards {missing:?} of {} are missing", info.count);
+
+    let mut target = EvalDoc::load_or_new(out, &first.task, first.seed_start)?;
+    ensure!(target.shard.is_none(), "{} is itself a shard file", out.display());
+    for name in names {
+        let hashes = WeightHashes::of(&first.policies[name]);
+        let mut episodes = Vec::new();
+        let mut seeds = BTreeSet::new();
+        for (path, doc) in &shards {
+            let p = &doc.policies[name];
+            ensure!(WeightHashes::of(p) == hashes, "{}: policy {name} ran other weights than in {}", path.display(), first_path.display());
+            for e in &p.per_episode {
+                ensure!(seeds.insert(e.seed), "policy {name}: seed {} is in two shards", e.seed);
+            }
+            episodes.extend(p.per_episode.iter().cloned());
+        }
+        let want: BTreeSet<u64> = (0..info.episodes as u64).map(|i| first.seed_start + i).collect();
+        let absent: Vec<u64> = want.difference(&seeds).copied().take(5).collect();
+        ensure!(absent.is_empty(), "policy {name}: seeds {absent:?}... are in no shard (an unfinished shard?)");
+        let extra: Vec<u64> = seeds.difference(&want).copied().take(5).collect();
+        ensure!(extra.is_empty(), "policy {name}: seeds {extra:?} lie outside the {} episodes", info.episodes);
+        ensure!(
+            replace || !target.policies.contains_key(name),
+            "{} already holds policy {name}; pass --replace to discard it, or merge into another --out",
+            out.display()
+        );
+        target.set_policy(name, episodes, hashes);
+    }
+    target.save(out)?;
+    Ok(target)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shards_name_their_own_files() {
+        let s = Shard::parse("1/3").unwrap();
+        assert_eq!(s.file(Path::new("out/eval.json")), Path::new("out/eval.shard-1-of-3.json"));
+        assert!((0..9).filter(|&i| s.owns(i)).eq([1, 4, 7]));
+        assert!(Shard::parse("3/3").is_err() && Shard::parse("0/0").is_err() && Shard::parse("x").is_err());
+    }
+}
