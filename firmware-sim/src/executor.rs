@@ -271,9 +271,14 @@ impl Executor {
         if !actions.len().is_multiple_of(ROW) || k != expected_k {
             return Err(Rejection::length(ChunkPart::Actions, expected_k * ACTION_DIM, actions.len()));
         }
-        let non_finite = actions.chunks_exact(4).position(|b| !f32::from_le_bytes([b[0], b[1], b[2], b[3]]).is_finite());
+        let non_finite =
+            actions.chunks_exact(4).position(|b| !f32::from_le_bytes([b[0], b[1], b[2], b[3]]).is_finite());
         if let Some(index) = non_finite {
-            return Err(Rejection { error: Error::NonFiniteInput { index }, part: ChunkPart::Actions, index: index as u32 });
+            return Err(Rejection {
+                error: Error::NonFiniteInput { index },
+                part: ChunkPart::Actions,
+                index: index as u32,
+            });
         }
         // Decide before touching the action buffer, so a rejected chunk leaves
         // the buffered actions intact.

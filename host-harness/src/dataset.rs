@@ -332,7 +332,11 @@ pub fn replay(episode_path: &Path, target: &ReplayTarget, every: usize, progress
         }
         ReplayTarget::PngFolder(dir) => {
             std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-            let bar = if progress { crate::progress::bar(frames.len() as u64, "frames") } else { indicatif::ProgressBar::hidden() };
+            let bar = if progress {
+                crate::progress::bar(frames.len() as u64, "frames")
+            } else {
+                indicatif::ProgressBar::hidden()
+            };
             for &t in &frames {
                 let path = dir.join(format!("frame_{t:04}.png"));
                 crate::sim::image::write_png(&path, episode.frame(t), episode.height, episode.width)?;

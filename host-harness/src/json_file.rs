@@ -96,7 +96,8 @@ mod tests {
         write_atomic(&path, &serde_json::json!({"b": 1, "a": [1, 2]})).unwrap();
         write_atomic(&path, &serde_json::json!({"c": true})).unwrap();
         assert_eq!(std::fs::read_to_string(&path).unwrap(), "{\n  \"c\": true\n}\n");
-        let names: Vec<_> = std::fs::read_dir(path.parent().unwrap()).unwrap().map(|e| e.unwrap().file_name()).collect();
+        let names: Vec<_> =
+            std::fs::read_dir(path.parent().unwrap()).unwrap().map(|e| e.unwrap().file_name()).collect();
         assert_eq!(names, vec![std::ffi::OsString::from("a.json")]);
         std::fs::remove_dir_all(&dir).unwrap();
     }

@@ -12,6 +12,7 @@
 //! - [`json_file`]: atomic writes and field-naming reads of JSON files.
 //! - [`optim`], [`checkpoint`]: the optimiser and the atomic checkpoint folders
 //!   both trainers use.
+//! - [`presets`]: the shipped TOML presets, embedded, and the TOML reader.
 //! - [`malloc`], [`machine`], [`progress`], [`smoke`], [`torch_check`]: support.
 
 pub mod act;
@@ -25,6 +26,7 @@ pub mod json_file;
 pub mod machine;
 pub mod malloc;
 pub mod optim;
+pub mod presets;
 pub mod progress;
 pub mod selector;
 pub mod sim;

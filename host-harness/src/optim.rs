@@ -7,7 +7,6 @@ use std::path::Path;
 use anyhow::{ensure, Context, Result};
 use tch::{nn, Device, Tensor};
 
-
 /// AdamW with decoupled weight decay (Loshchilov and Hutter), written out so
 /// that its moments can be saved and restored. Variables whose name starts
 /// with the optimiser's `backbone_prefix` use `lr_backbone`.
@@ -101,9 +100,14 @@ pub const EPS: f64 = 1e-8;
 impl AdamW {
     /// An optimiser over the trainable variables of `vs`; variables whose
     /// name starts with `backbone_prefix` use `lr_backbone`.
-    pub fn new(vs: &nn::VarStore, lr: f64, lr_backbone: f64, weight_decay: f64, backbone_prefix: Option<&'static str>) -> Self {
-        let mut params: Vec<(String, Tensor)> =
-            vs.variables().into_iter().filter(|(_, t)| t.requires_grad()).collect();
+    pub fn new(
+        vs: &nn::VarStore,
+        lr: f64,
+        lr_backbone: f64,
+        weight_decay: f64,
+        backbone_prefix: Option<&'static str>,
+    ) -> Self {
+        let mut params: Vec<(String, Tensor)> = vs.variables().into_iter().filter(|(_, t)| t.requires_grad()).collect();
         params.sort_by(|a, b| a.0.cmp(&b.0));
         let m = params.iter().map(|(_, p)| p.zeros_like()).collect();
         let v = params.iter().map(|(_, p)| p.zeros_like()).collect();
@@ -134,7 +138,8 @@ impl AdamW {
         let vars: Vec<&Tensor> = self.params.iter().map(|(_, p)| p).collect();
         let mut grads = Tensor::run_backward(&[loss], &vars, false, false);
         tch::no_grad(|| {
-            let squares: Vec<Tensor> = grads.iter().filter(|g| g.defined()).map(|g| g.square().sum(tch::Kind::Float)).collect();
+            let squares: Vec<Tensor> =
+                grads.iter().filter(|g| g.defined()).map(|g| g.square().sum(tch::Kind::Float)).collect();
             if squares.is_empty() {
                 return;
             }

@@ -150,9 +150,8 @@ pub fn default_selector(task: TaskId) -> Option<PathBuf> {
 pub fn act_dir_or_default(given: Option<&Path>, task: TaskId) -> Result<PathBuf> {
     match given {
         Some(dir) => Ok(dir.to_path_buf()),
-        None => default_act(task).with_context(|| {
-            format!("--act is needed: there is no shipped weights/act/{task} in the current folder")
-        }),
+        None => default_act(task)
+            .with_context(|| format!("--act is needed: there is no shipped weights/act/{task} in the current folder")),
     }
 }
 

@@ -395,7 +395,7 @@ fn presets_parse_and_bad_presets_are_rejected() {
     let paper = Preset::load("paper").unwrap();
     assert_eq!((paper.model.d_model, paper.model.dim_feedforward, paper.model.n_decoder_layers), (512, 3200, 7));
     assert_eq!(paper.model.backbone, BackboneKind::Resnet18);
-    let text = std::fs::read_to_string(host_harness::act::config::presets_dir().join("smoke.toml")).unwrap();
+    let text = host_harness::presets::text(host_harness::presets::Family::Act, "smoke").unwrap().0;
     let typo = text.replace("d_model = ", "d_modl = ");
     let e = format!("{:#}", Preset::from_toml(&typo, "typo.toml").unwrap_err());
     assert!(e.contains("d_modl"), "{e}");
@@ -516,12 +516,10 @@ fn init_starts_from_a_checkpoints_weights_and_refuses_another_architecture() {
     gentle.train.seed = 99;
     gentle.train.warmup_steps = 1_000_000_000;
     let init_dir = temp_dir("init-run");
-    let run = |p: Preset, from: Option<PathBuf>| {
-        train::train(
-            &data,
-            &TrainOptions { preset: p, out_dir: Some(init_dir.clone()), init_from: from, ..options.clone() },
-        )
+    let run_into = |dir: &PathBuf, p: Preset, from: Option<PathBuf>| {
+        train::train(&data, &TrainOptions { preset: p, out_dir: Some(dir.clone()), init_from: from, ..options.clone() })
     };
+    let run = |p: Preset, from: Option<PathBuf>| run_into(&init_dir, p, from);
     let report = run(gentle.clone(), Some(last.clone())).unwrap();
     let (qpos, images) = random_inputs(2);
     let a = source.infer(&qpos, &images).unwrap().chunks;
@@ -531,14 +529,17 @@ fn init_starts_from_a_checkpoints_weights_and_refuses_another_architecture() {
     let saved: CheckpointConfig =
         serde_json::from_str(&std::fs::read_to_string(init_dir.join("last").join(CONFIG_FILE)).unwrap()).unwrap();
     assert!(saved.init_from.as_deref().is_some_and(|s| s.contains("step 10")), "the lineage is recorded: {saved:?}");
-    let fresh = run(gentle.clone(), None).unwrap();
+    // A second run into a folder that holds one is refused; a fresh folder works.
+    let err = format!("{:#}", run(gentle.clone(), None).unwrap_err());
+    assert!(err.contains("already holds a training run"), "{err}");
+    let fresh = run_into(&temp_dir("init-fresh"), gentle.clone(), None).unwrap();
     let c = fresh.policy.infer(&qpos, &images).unwrap().chunks;
     let d = source.infer(&qpos, &images).unwrap().chunks;
     assert!((c - d).abs().max().double_value(&[]) > 1e-2, "a fresh run must differ from the source");
 
     let mut other = gentle;
     other.model.d_model *= 2;
-    let err = format!("{:#}", run(other, Some(last)).unwrap_err());
+    let err = format!("{:#}", run_into(&temp_dir("init-other"), other, Some(last)).unwrap_err());
     assert!(err.contains("another architecture"), "{err}");
 }
 

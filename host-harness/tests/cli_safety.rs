@@ -56,9 +56,11 @@ impl Scratch {
             "eval".to_string(),
             "--task=sim_transfer_cube_scripted".into(),
             format!("--act={}", self.act.display()),
-            "--episodes=2".into(),
             format!("--out={}", self.out().display()),
         ];
+        if !extra.iter().any(|e| e.starts_with("--episodes")) {
+            argv.push("--episodes=2".into());
+        }
         argv.extend(extra.iter().map(|s| s.to_string()));
         Cli::try_parse_from(argv).unwrap().eval
     }
@@ -187,11 +189,59 @@ fn the_default_output_is_outside_the_committed_results() {
 #[test]
 fn render_and_replay_refuse_outputs_of_another_kind() {
     use host_harness::sim::env::RenderSettings;
-    use host_harness::sim::snapshot::{render_task, check_png_path};
+    use host_harness::sim::snapshot::{check_png_path, render_task};
     use host_harness::sim::task::Task;
     assert_contains(&check_png_path(Path::new("x.json")).unwrap_err().to_string(), "must be a .png file");
     let err = render_task(Task::TransferCube, 0, "nope", RenderSettings::plain(48, 64), Path::new("x.png"));
     assert_contains(&err.unwrap_err().to_string(), "--camera \"nope\"");
     let err = host_harness::dataset::ReplayTarget::of(Path::new("one.png")).unwrap_err().to_string();
     assert_contains(&err, "cannot hold an episode's frames");
+}
+
+#[test]
+fn record_refuses_a_folder_that_holds_episodes_unless_resumed() {
+    use host_harness::commands::sim::{record_episodes, RecordArgs, ScriptedEvalArgs};
+    #[derive(Parser)]
+    struct Record {
+        #[command(flatten)]
+        args: RecordArgs,
+    }
+    #[derive(Parser)]
+    struct Scripted {
+        #[command(flatten)]
+        args: ScriptedEvalArgs,
+    }
+    let s = Scratch::new("record", "sim_transfer_cube_scripted");
+    let data = s.dir.join("data");
+    let argv = |episodes: &str, extra: &[&str]| {
+        let mut v = vec![
+            "record".to_string(),
+            "--task=sim_transfer_cube_scripted".into(),
+            format!("--episodes={episodes}"),
+            format!("--out={}", data.display()),
+            "--height=48".into(),
+            "--width=64".into(),
+        ];
+        v.extend(extra.iter().map(|e| e.to_string()));
+        Record::try_parse_from(v)
+    };
+    assert!(argv("0", &[]).is_err(), "--episodes 0 is refused at parse time");
+    let defaults = Record::try_parse_from(["record", "--task=sim_transfer_cube_scripted", "--episodes=1", "--out=x"]);
+    let defaults = defaults.unwrap().args;
+    assert_eq!((defaults.height, defaults.width, defaults.uncompressed), (120, 160, false), "the shipped recipe");
+    record_episodes(&argv("1", &[]).unwrap().args).unwrap();
+    let first = std::fs::read(data.join("episode_0.hdf5")).unwrap();
+    let err = format!("{:#}", record_episodes(&argv("2", &[]).unwrap().args).unwrap_err());
+    assert_contains(&err, "already holds 1 episodes");
+    assert_contains(&err, "--resume");
+    assert_eq!(std::fs::read(data.join("episode_0.hdf5")).unwrap(), first, "the refused run left the episode alone");
+    record_episodes(&argv("2", &["--resume"]).unwrap().args).unwrap();
+    let seeds: Vec<u64> = (0..2)
+        .map(|i| {
+            let e = host_harness::dataset::read_episode(&data.join(format!("episode_{i}.hdf5")), None).unwrap();
+            e.metadata.unwrap().seed
+        })
+        .collect();
+    assert!(seeds[1] > seeds[0], "the resumed episode continues after the last seed: {seeds:?}");
+    assert!(Scripted::try_parse_from(["scripted-eval", "--task=sim_transfer_cube_scripted", "--episodes=0"]).is_err());
 }

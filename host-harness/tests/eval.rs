@@ -89,22 +89,23 @@ fn mcu_in_the_loop_matches_the_host_selector() {
 fn table_has_a_row_per_task_and_policy_and_keeps_the_text_around_its_markers() {
     use host_harness::eval::schema::EpisodeRecord;
     let dir = std::env::temp_dir().join(format!("eval-table-{}", std::process::id()));
-    let episodes = |successes: usize, held: usize, queries: usize, steps_to_success: Option<usize>| -> Vec<EpisodeRecord> {
-        (0..200)
-            .map(|i| EpisodeRecord {
-                seed: 100_000 + i as u64,
-                max_reward: 4,
-                success: i < successes,
-                held_success: i < held,
-                queries,
-                steps: 400,
-                steps_to_success: steps_to_success.filter(|_| i < successes),
-                ks: vec![100; queries],
-                decision_stages: vec![0; queries],
-                targets_hash: 0,
-            })
-            .collect()
-    };
+    let episodes =
+        |successes: usize, held: usize, queries: usize, steps_to_success: Option<usize>| -> Vec<EpisodeRecord> {
+            (0..200)
+                .map(|i| EpisodeRecord {
+                    seed: 100_000 + i as u64,
+                    max_reward: 4,
+                    success: i < successes,
+                    held_success: i < held,
+                    queries,
+                    steps: 400,
+                    steps_to_success: steps_to_success.filter(|_| i < successes),
+                    ks: vec![100; queries],
+                    decision_stages: vec![0; queries],
+                    targets_hash: 0,
+                })
+                .collect()
+        };
     let doc = |task: &str, rate: f64| {
         let mut doc = EvalDoc::new(task, 100000);
         doc.set_policy("fixed_k100", episodes((rate * 200.0) as usize, 10, 4, Some(250)), WeightHashes::default());

@@ -99,7 +99,11 @@ fn ppo_learns_an_input_dependent_choice() {
             .collect();
         let stats = update(&net, &mut opt, &trajectories, &cfg, iteration);
         assert!(stats.approx_kl.is_finite() && stats.entropy.is_finite());
-        assert!(stats.first_ratio_error < 1e-6, "iteration {iteration}: first ratio off by {}", stats.first_ratio_error);
+        assert!(
+            stats.first_ratio_error < 1e-6,
+            "iteration {iteration}: first ratio off by {}",
+            stats.first_ratio_error
+        );
     }
     let after = accuracy(&net, &mut rng);
     println!("bandit accuracy {before:.3} -> {after:.3}");

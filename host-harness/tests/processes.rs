@@ -151,7 +151,8 @@ fn three_shard_processes_merge_to_one_process() {
         let out = child.wait_with_output().unwrap();
         assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     }
-    let shards: Vec<String> = (0..3).map(|i| dir.join(&format!("eval.shard-{i}-of-3.json")).display().to_string()).collect();
+    let shards: Vec<String> =
+        (0..3).map(|i| dir.join(&format!("eval.shard-{i}-of-3.json")).display().to_string()).collect();
     let mut merge = vec![s("merge"), format!("--out={}", out.display())];
     merge.extend(shards);
     finish(&merge);
@@ -173,7 +174,9 @@ fn record_args(out: &Path, episodes: usize) -> Vec<String> {
 fn episodes_of(dir: &Path) -> Vec<host_harness::dataset::Episode> {
     let mut files: Vec<PathBuf> = std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().path()).collect();
     files.retain(|p| p.extension().is_some_and(|e| e == "hdf5"));
-    files.sort_by_key(|p| p.file_stem().unwrap().to_string_lossy().trim_start_matches("episode_").parse::<usize>().unwrap());
+    files.sort_by_key(|p| {
+        p.file_stem().unwrap().to_string_lossy().trim_start_matches("episode_").parse::<usize>().unwrap()
+    });
     files.iter().map(|p| read_episode(p, None).unwrap()).collect()
 }
 
@@ -183,23 +186,53 @@ fn killed_recording_and_training_resume_to_the_uninterrupted_files() {
     let data = dir.join("data");
     finish(&record_args(&data, 4));
     let killed_data = dir.join("killed-data");
-    let has_episodes = || std::fs::read_dir(&killed_data).is_ok_and(|mut d| d.any(|e| e.is_ok_and(|e| e.file_name().to_string_lossy().ends_with(".hdf5") && !e.file_name().to_string_lossy().starts_with('.'))));
+    let has_episodes = || {
+        std::fs::read_dir(&killed_data).is_ok_and(|mut d| {
+            d.any(|e| {
+                e.is_ok_and(|e| {
+                    e.file_name().to_string_lossy().ends_with(".hdf5")
+                        && !e.file_name().to_string_lossy().starts_with('.')
+                })
+            })
+        })
+    };
     let landed = kill_then_resume(&record_args(&killed_data, 4), has_episodes, Duration::from_secs(6), 2);
     println!("record: {landed} of {KILLS} kills landed");
     assert_eq!(episodes_of(&killed_data), episodes_of(&data), "the resumed recording differs");
-    let leftovers: Vec<_> = std::fs::read_dir(&killed_data).unwrap().map(|e| e.unwrap().file_name()).filter(|n| n.to_string_lossy().starts_with('.')).collect();
-    assert!(leftovers.is_empty() || leftovers.iter().all(|n| n.to_string_lossy().ends_with(".partial")), "{leftovers:?}");
+    let leftovers: Vec<_> = std::fs::read_dir(&killed_data)
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .filter(|n| n.to_string_lossy().starts_with('.'))
+        .collect();
+    assert!(
+        leftovers.is_empty() || leftovers.iter().all(|n| n.to_string_lossy().ends_with(".partial")),
+        "{leftovers:?}"
+    );
 
     let train_act = |out: &Path| -> Vec<String> {
-        vec![s("train-act"), format!("--task={TASK}"), s("--preset=smoke"), format!("--data={}", data.display()), format!("--out={}", out.display())]
+        vec![
+            s("train-act"),
+            format!("--task={TASK}"),
+            s("--preset=smoke"),
+            format!("--data={}", data.display()),
+            format!("--out={}", out.display()),
+        ]
     };
     let whole = dir.join("act-whole");
     finish(&train_act(&whole));
     let killed = dir.join("act-killed");
-    let landed = kill_then_resume(&train_act(&killed), || killed.join("last/train_state.json").exists(), Duration::from_secs(8), 3);
+    let landed = kill_then_resume(
+        &train_act(&killed),
+        || killed.join("last/train_state.json").exists(),
+        Duration::from_secs(8),
+        3,
+    );
     println!("train-act: {landed} of {KILLS} kills landed");
     for file in ["last/model.safetensors", "last/optimizer.safetensors", "best/model.safetensors"] {
-        assert!(std::fs::read(whole.join(file)).unwrap() == std::fs::read(killed.join(file)).unwrap(), "{file} differs");
+        assert!(
+            std::fs::read(whole.join(file)).unwrap() == std::fs::read(killed.join(file)).unwrap(),
+            "{file} differs"
+        );
     }
 
     let train_selector = |out: &Path| -> Vec<String> {
@@ -215,10 +248,17 @@ fn killed_recording_and_training_resume_to_the_uninterrupted_files() {
     let whole_sel = dir.join("sel-whole");
     finish(&train_selector(&whole_sel));
     let killed_sel = dir.join("sel-killed");
-    let landed =
-        kill_then_resume(&train_selector(&killed_sel), || killed_sel.join("selector.json").exists(), Duration::from_secs(20), 4);
+    let landed = kill_then_resume(
+        &train_selector(&killed_sel),
+        || killed_sel.join("selector.json").exists(),
+        Duration::from_secs(20),
+        4,
+    );
     println!("train-selector: {landed} of {KILLS} kills landed");
     for file in ["selector.safetensors", "optimizer.safetensors", "features.safetensors"] {
-        assert!(std::fs::read(whole_sel.join(file)).unwrap() == std::fs::read(killed_sel.join(file)).unwrap(), "{file} differs");
+        assert!(
+            std::fs::read(whole_sel.join(file)).unwrap() == std::fs::read(killed_sel.join(file)).unwrap(),
+            "{file} differs"
+        );
     }
 }

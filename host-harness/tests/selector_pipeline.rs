@@ -11,8 +11,12 @@ use host_harness::sim::env::{AlohaEnv, EarlyTermination, EnvConfig, RenderSettin
 use host_harness::sim::task::TaskId;
 use selector_core::PaperModel;
 
+/// Torch's generator is global: the tests of this file take turns.
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 #[test]
 fn train_resume_export_and_evaluate() {
+    let _turn = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     tch::manual_seed(2);
     let root = std::env::temp_dir().join(format!("selector-pipeline-{}", std::process::id()));
     let act_dir = root.join("act");
@@ -74,6 +78,7 @@ fn train_resume_export_and_evaluate() {
 /// optimiser state and every logged number.
 #[test]
 fn a_resumed_run_equals_an_uninterrupted_one_bit_for_bit() {
+    let _turn = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     tch::set_num_threads(1);
     tch::manual_seed(4);
     let root = std::env::temp_dir().join(format!("selector-resume-{}", std::process::id()));

@@ -174,11 +174,21 @@ fn random_mcu(rng: &mut Rng) -> McuMessage {
             for _ in 0..rng.below(17) {
                 let _ = logits.push(rng.f32());
             }
-            McuMessage::Decision { seq: rng.next() as u32, index: rng.next() as u8, k: rng.next() as u16, logits, ticks: rng.next() as u32 }
+            McuMessage::Decision {
+                seq: rng.next() as u32,
+                index: rng.next() as u8,
+                k: rng.next() as u16,
+                logits,
+                ticks: rng.next() as u32,
+            }
         }
         3 => McuMessage::Target { seq: rng.next() as u32, index: rng.next() as u16, step: rng.next() as u32, q },
         4 => McuMessage::Starved { seq: rng.next() as u32, index: rng.next() as u16, step: rng.next() as u32, q },
-        5 => McuMessage::Report(Counters { frames_ok: rng.next() as u32, select_ticks: rng.next(), ..Counters::default() }),
+        5 => McuMessage::Report(Counters {
+            frames_ok: rng.next() as u32,
+            select_ticks: rng.next(),
+            ..Counters::default()
+        }),
         _ => McuMessage::Rejected {
             seq: rng.next() as u32,
             error: rng.next() as u16,

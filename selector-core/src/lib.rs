@@ -51,8 +51,7 @@ pub use model::{Model, Scratch};
 // The shape limits and paper sizes live in `limits`; re-exported here, where
 // they were first defined.
 pub use limits::{
-    MAX_CANDIDATES, NUM_HIDDEN_LAYERS, NUM_LAYERS, PAPER_CANDIDATES, PAPER_CHUNK_LEN, PAPER_HIDDEN_DIM,
-    PAPER_INPUT_DIM,
+    MAX_CANDIDATES, NUM_HIDDEN_LAYERS, NUM_LAYERS, PAPER_CANDIDATES, PAPER_CHUNK_LEN, PAPER_HIDDEN_DIM, PAPER_INPUT_DIM,
 };
 
 /// A model whose limits fit the paper-size selector (D = 1536, H = 512).

@@ -286,7 +286,8 @@ fn non_zero_q8_padding_weights_are_rejected() {
     let weight0 = offset_of(&good, |l| l.layers[0].weight.start);
     let head = offset_of(&good, |l| l.layers[3].weight.start);
     // (layer weight offset, row, col, out_dim, in_dim): layer 0 is 5 x 7, the head 6 x 5.
-    let cases = [(weight0, 0usize, 7usize, 5usize, 7usize), (weight0, 2, 7, 5, 7), (weight0, 6, 3, 5, 7), (head, 7, 0, 6, 5)];
+    let cases =
+        [(weight0, 0usize, 7usize, 5usize, 7usize), (weight0, 2, 7, 5, 7), (weight0, 6, 3, 5, 7), (head, 7, 0, 6, 5)];
     for (start, row, col, out_dim, in_dim) in cases {
         assert!(col >= in_dim || row >= out_dim, "a padding position");
         assert!(col < q8_row_len(in_dim) && row < out_dim.div_ceil(4) * 4);

@@ -24,8 +24,10 @@ fn header(kind: Kind, d: usize, h: usize, c: usize, normalization: bool) -> Head
 /// description in `image/layout.rs`; None where a u32 would overflow.
 fn image_len_u32(kind: Kind, d: u32, h: u32, c: u32, normalization: bool, header_len: u32) -> Option<u32> {
     let align = |n: u32| n.checked_add(15).map(|m| m / 16 * 16);
-    let take = |at: u32, elements: u32, size: u32| -> Option<u32> { align(at)?.checked_add(elements.checked_mul(size)?) };
-    let q8_len = |out: u32, inp: u32| -> Option<u32> { (out.checked_add(3)? / 4 * 4).checked_mul(inp.checked_add(3)? / 4 * 4) };
+    let take =
+        |at: u32, elements: u32, size: u32| -> Option<u32> { align(at)?.checked_add(elements.checked_mul(size)?) };
+    let q8_len =
+        |out: u32, inp: u32| -> Option<u32> { (out.checked_add(3)? / 4 * 4).checked_mul(inp.checked_add(3)? / 4 * 4) };
     let mut at = align(header_len)?;
     if normalization {
         at = take(at, d, 4)?;

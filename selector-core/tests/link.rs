@@ -111,7 +111,10 @@ fn corrupted_frames_are_errors_never_messages() {
 fn the_receiver_splits_frames_and_drops_oversized_ones() {
     let mut rx = FrameReceiver::<8>::new();
     let pushed: Vec<Received> = [1u8, 2, 3, 0, 0].iter().map(|&b| rx.push(b)).collect();
-    assert_eq!(pushed, [Received::Pending, Received::Pending, Received::Pending, Received::Frame(3), Received::Pending]);
+    assert_eq!(
+        pushed,
+        [Received::Pending, Received::Pending, Received::Pending, Received::Frame(3), Received::Pending]
+    );
     let results: Vec<Received> = (1..=9u8).chain([0]).map(|b| rx.push(b)).collect();
     assert_eq!(results.last(), Some(&Received::Oversized));
     assert_eq!(rx.push(4), Received::Pending);

@@ -231,7 +231,8 @@ fn extreme_valid_configs_give_finite_rewards() {
         for (k, k_min, k_max) in [(u16::MAX, 1, u16::MAX), (1, 1, u16::MAX), (u16::MAX, u16::MAX, u16::MAX)] {
             let o = ChunkOutcome { stage_rewards: &stages[..k as usize], k, k_min, k_max, succeeded_before: false };
             let t = paper_reward(&cfg, &o).unwrap();
-            for v in [t.raw, t.progress_ratio, t.success, t.progress, t.efficiency, t.exploration, t.effective, t.total] {
+            for v in [t.raw, t.progress_ratio, t.success, t.progress, t.efficiency, t.exploration, t.effective, t.total]
+            {
                 assert!(v.is_finite(), "{t:?}");
             }
         }

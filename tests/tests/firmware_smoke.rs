@@ -31,7 +31,8 @@ fn the_firmware_reports_a_size_overflow_where_usize_is_32_bits() {
     let elf = build("smoke").unwrap_or_else(|e| panic!("{e}"));
     let run = run_qemu(&elf, &[], Duration::from_secs(60)).unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(run.code, Some(0), "firmware failed: {run:?}");
-    let want = format!("smoke size_check={}", selector_core::Error::code_name(selector_core::Error::SizeOverflow.code()));
+    let want =
+        format!("smoke size_check={}", selector_core::Error::code_name(selector_core::Error::SizeOverflow.code()));
     assert!(run.console.lines().any(|l| l.trim() == want), "expected `{want}`, firmware printed:\n{}", run.console);
 }
 

@@ -139,7 +139,10 @@ fn test(root: &Path) -> Result<()> {
         ("selector-core without features", &["test", "-p", "selector-core", "--no-fail-fast"]),
         // The firmware's hardware-free executor, built for the host (run from
         // the root so firmware-sim/.cargo/config.toml's thumbv7em target is not used).
-        ("firmware executor on the host", &["test", "--manifest-path", "firmware-sim/Cargo.toml", "--lib", "--no-fail-fast"]),
+        (
+            "firmware executor on the host",
+            &["test", "--manifest-path", "firmware-sim/Cargo.toml", "--lib", "--no-fail-fast"],
+        ),
     ];
     for (what, args) in suites {
         println!("xtask test: {what}");
@@ -405,7 +408,8 @@ fn verify_manifest(root: &Path) -> Result<()> {
             Some(_) => {}
         }
     }
-    problems.extend(have.keys().filter(|f| !want.contains_key(*f)).map(|f| format!("weights/{f} is not in the manifest")));
+    problems
+        .extend(have.keys().filter(|f| !want.contains_key(*f)).map(|f| format!("weights/{f} is not in the manifest")));
     if !problems.is_empty() {
         bail!("{} does not match the shipped files: {}", path.display(), problems.join("; "));
     }

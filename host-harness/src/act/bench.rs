@@ -15,8 +15,8 @@ use std::io::{BufRead, Write};
 use std::path::PathBuf;
 use std::time::Instant;
 
-use anyhow::{bail, ensure, Context, Result};
 use crate::act::{train, ActConfig, ActPolicy, Normalization, Preset};
+use anyhow::{bail, ensure, Context, Result};
 use serde::Serialize;
 use tch::{Device, Kind, Tensor};
 

@@ -3,7 +3,6 @@
 //! `OUT/best/` whenever the validation loss improves. Each folder is
 //! replaced atomically by [`crate::checkpoint`].
 
-
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 use tch::nn;

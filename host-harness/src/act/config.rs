@@ -2,9 +2,7 @@
 //! settings ([`TrainConfig`]) and the TOML presets that hold both
 //! ([`Preset`], files under `host-harness/presets/act/`).
 
-use std::path::{Path, PathBuf};
-
-use anyhow::{bail, ensure, Context, Result};
+use anyhow::{ensure, Context, Result};
 use serde::{Deserialize, Serialize};
 
 /// Joint-state (qpos) dimension of ALOHA.
@@ -283,91 +281,26 @@ pub struct Preset {
     pub train: TrainConfig,
 }
 
-/// The folder of the shipped presets (`host-harness/presets/act`).
-pub fn presets_dir() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("presets").join("act")
-}
-
 impl Preset {
     /// Parses preset TOML text; `origin` names it in errors.
     ///
     /// # Errors
     /// Fails on bad TOML, unknown or missing keys, or invalid values.
     pub fn from_toml(text: &str, origin: &str) -> Result<Self> {
-        let json = toml_to_json(text, origin)?;
+        let json = crate::presets::toml_to_json(text, origin)?;
         let preset: Preset = serde_json::from_value(json).with_context(|| format!("{origin}: bad preset"))?;
         preset.model.validate().with_context(|| format!("{origin}: [model]"))?;
         preset.train.validate().with_context(|| format!("{origin}: [train]"))?;
         Ok(preset)
     }
 
-    /// Loads a preset by name (`smoke`, `cpu`, `paper`: a file in
-    /// [`presets_dir`]) or by path to a TOML file.
+    /// Loads a preset by name (`smoke`, `cpu`, `paper`: shipped in the
+    /// binary, see [`crate::presets`]) or by path to a TOML file.
     ///
     /// # Errors
-    /// Fails when the file is missing or invalid.
+    /// Fails when the name is unknown, or the file is missing or invalid.
     pub fn load(name_or_path: &str) -> Result<Self> {
-        let path = preset_path(name_or_path, &presets_dir());
-        let text = std::fs::read_to_string(&path)
-            .with_context(|| format!("cannot read preset {name_or_path:?} ({})", path.display()))?;
-        Self::from_toml(&text, &path.display().to_string())
+        let (text, origin) = crate::presets::text(crate::presets::Family::Act, name_or_path)?;
+        Self::from_toml(&text, &origin)
     }
-}
-
-/// Where a preset named on the command line lives: `name_or_path` itself
-/// when it is a `.toml` path or an existing file, else `<dir>/<name>.toml`.
-pub fn preset_path(name_or_path: &str, dir: &Path) -> PathBuf {
-    let as_path = Path::new(name_or_path);
-    if as_path.extension().is_some_and(|e| e == "toml") || as_path.exists() {
-        as_path.to_path_buf()
-    } else {
-        dir.join(format!("{name_or_path}.toml"))
-    }
-}
-
-/// Parses TOML text into JSON (so serde can read it); `origin` names the
-/// text in errors.
-///
-/// # Errors
-/// Fails on bad TOML or on dates and arrays of tables (presets use neither).
-pub fn toml_to_json(text: &str, origin: &str) -> Result<serde_json::Value> {
-    let doc: toml_edit::DocumentMut = text.parse().with_context(|| format!("{origin}: not valid TOML"))?;
-    table_to_json(doc.as_table()).with_context(|| format!("{origin}: unsupported TOML value"))
-}
-
-/// Converts a TOML table to JSON (for serde).
-fn table_to_json(table: &toml_edit::Table) -> Result<serde_json::Value> {
-    let mut map = serde_json::Map::new();
-    for (key, item) in table.iter() {
-        map.insert(key.to_string(), item_to_json(item).with_context(|| format!("key {key}"))?);
-    }
-    Ok(serde_json::Value::Object(map))
-}
-
-fn item_to_json(item: &toml_edit::Item) -> Result<serde_json::Value> {
-    match item {
-        toml_edit::Item::Value(v) => value_to_json(v),
-        toml_edit::Item::Table(t) => table_to_json(t),
-        toml_edit::Item::None => Ok(serde_json::Value::Null),
-        toml_edit::Item::ArrayOfTables(_) => bail!("arrays of tables are not used in presets"),
-    }
-}
-
-fn value_to_json(value: &toml_edit::Value) -> Result<serde_json::Value> {
-    use serde_json::Value as J;
-    Ok(match value {
-        toml_edit::Value::String(s) => J::String(s.value().clone()),
-        toml_edit::Value::Integer(i) => J::from(*i.value()),
-        toml_edit::Value::Float(f) => J::from(*f.value()),
-        toml_edit::Value::Boolean(b) => J::Bool(*b.value()),
-        toml_edit::Value::Array(a) => J::Array(a.iter().map(value_to_json).collect::<Result<_>>()?),
-        toml_edit::Value::InlineTable(t) => {
-            let mut map = serde_json::Map::new();
-            for (k, v) in t.iter() {
-                map.insert(k.to_string(), value_to_json(v)?);
-            }
-            J::Object(map)
-        }
-        toml_edit::Value::Datetime(_) => bail!("dates are not used in presets"),
-    })
 }

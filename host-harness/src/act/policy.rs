@@ -316,12 +316,8 @@ impl ActPolicy {
         let weights_tmp = dir.join(format!(".{WEIGHTS_FILE}.partial"));
         Tensor::write_safetensors(&tensors, &weights_tmp)
             .with_context(|| format!("cannot write {}", weights_tmp.display()))?;
-        let config_tmp = dir.join(format!(".{CONFIG_FILE}.partial"));
-        std::fs::write(&config_tmp, serde_json::to_string_pretty(&config)? + "\n")
-            .with_context(|| format!("cannot write {}", config_tmp.display()))?;
         std::fs::rename(&weights_tmp, dir.join(WEIGHTS_FILE))?;
-        std::fs::rename(&config_tmp, dir.join(CONFIG_FILE))?;
-        Ok(())
+        crate::json_file::write_atomic(&dir.join(CONFIG_FILE), &config)
     }
 
     /// Loads the checkpoint folder `dir` onto `device`.

@@ -18,12 +18,17 @@ use indicatif::{ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
 use tch::Device;
 
-pub use super::checkpoint::{checkpoint_info, copy_weights, TrainState, BEST_DIR, LAST_DIR, OPTIMIZER_FILE, STATE_FILE};
-pub use crate::checkpoint::{recover_dir, write_dir_atomically};
+pub use super::checkpoint::{
+    checkpoint_info, copy_weights, TrainState, BEST_DIR, LAST_DIR, OPTIMIZER_FILE, STATE_FILE,
+};
 use super::config::{Preset, TrainConfig};
-pub use super::data::{batch_rng, make_batch, sample_batch, sample_batch_from, split_episodes, standard_normal, Batch, DataSet, EarlyStarts};
-pub use crate::optim::{adamw_update, AdamW, BETA1, BETA2, EPS};
+pub use super::data::{
+    batch_rng, make_batch, sample_batch, sample_batch_from, split_episodes, standard_normal, Batch, DataSet,
+    EarlyStarts,
+};
 use super::policy::{load_weights, ActPolicy};
+pub use crate::checkpoint::{recover_dir, write_dir_atomically};
+pub use crate::optim::{adamw_update, AdamW, BETA1, BETA2, EPS};
 
 /// Loss values of one batch.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -107,8 +112,8 @@ pub fn act_optimizer(policy: &ActPolicy, tc: &TrainConfig) -> AdamW {
 /// `--init`: copies the weights of the checkpoint `init` into `policy`;
 /// returns the note kept in the run's state.
 fn start_from(policy: &ActPolicy, init: &Path, preset: &Preset, device: Device) -> Result<String> {
-    let (source, info) =
-        ActPolicy::load(init, device).with_context(|| format!("--init: cannot load the checkpoint {}", init.display()))?;
+    let (source, info) = ActPolicy::load(init, device)
+        .with_context(|| format!("--init: cannot load the checkpoint {}", init.display()))?;
     // Dropout changes no shape, and coordinate channels only widen the
     // first convolution (see `copy_weights`).
     let shapes = |c: &super::ActConfig| super::ActConfig { dropout: 0.0, coord_channels: false, ..c.clone() };
@@ -124,7 +129,14 @@ fn start_from(policy: &ActPolicy, init: &Path, preset: &Preset, device: Device) 
 
 /// `--resume`: loads the run in `last` into `policy` and `opt` and returns
 /// its state, after checking that only the training length changed.
-fn resume_from(last: &Path, policy: &ActPolicy, opt: &mut AdamW, preset: &Preset, data: &DataSet, device: Device) -> Result<TrainState> {
+fn resume_from(
+    last: &Path,
+    policy: &ActPolicy,
+    opt: &mut AdamW,
+    preset: &Preset,
+    data: &DataSet,
+    device: Device,
+) -> Result<TrainState> {
     recover_dir(last)?;
     let state_path = last.join(STATE_FILE);
     if !state_path.exists() {
@@ -158,7 +170,15 @@ fn resume_from(last: &Path, policy: &ActPolicy, opt: &mut AdamW, preset: &Preset
 }
 
 /// Writes `OUT/last/`: weights, config, optimiser moments and state.
-fn save_last(dir: &Path, policy: &ActPolicy, opt: &AdamW, data: &DataSet, tc: &TrainConfig, state: &TrainState, val: Option<f64>) -> Result<()> {
+fn save_last(
+    dir: &Path,
+    policy: &ActPolicy,
+    opt: &AdamW,
+    data: &DataSet,
+    tc: &TrainConfig,
+    state: &TrainState,
+    val: Option<f64>,
+) -> Result<()> {
     let info = checkpoint_info(policy, data, tc, state, val);
     write_dir_atomically(dir, |tmp| {
         policy.save(tmp, &info)?;

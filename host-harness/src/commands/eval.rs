@@ -6,23 +6,15 @@ use anyhow::{bail, Context, Result};
 use clap::Args;
 
 use crate::eval::run::{EvalPlan, EvalRequest, PolicySpec, SeedRange};
-use crate::eval::shard::{merge_shards, Shard};
 use crate::eval::schema::SelectorSite;
-use crate::sim::task::TaskId;
+use crate::eval::shard::{merge_shards, Shard};
 use crate::weights;
 
 /// Arguments of `eval`.
 #[derive(Debug, Args)]
 pub struct EvalArgs {
-    /// Task id.
-    #[arg(long)]
-    pub task: TaskId,
-    /// ACT checkpoint folder (default: the shipped weights/act/<task>).
-    #[arg(long)]
-    pub act: Option<PathBuf>,
-    /// Run an ACT trained for another task.
-    #[arg(long)]
-    pub allow_task_mismatch: bool,
+    #[command(flatten)]
+    pub act: super::ActArgs,
     /// Comma-separated policies: fixed_k<N>, temporal_ensemble (one ACT
     /// query per step: about 2 min per 10 episodes here),
     /// adaptive_f32=IMAGE.ksel / adaptive_q8=IMAGE.ksel (selector-core on
@@ -76,23 +68,25 @@ impl EvalArgs {
     /// # Errors
     /// A malformed policy list, a bad seed range, or no ACT to run.
     pub fn request(&self) -> Result<EvalRequest> {
-        let act = weights::act_dir_or_default(self.act.as_deref(), self.task)?;
+        let (task, act) = (self.act.task, self.act.dir()?);
         let policies = match &self.policies {
             Some(text) => text.clone(),
-            None => match weights::default_selector(self.task) {
+            None => match weights::default_selector(task) {
                 Some(image) => format!("fixed_k100,adaptive_f32={}", image.display()),
                 None => "fixed_k100".to_string(),
             },
         };
-        let task = self.task.to_string();
         Ok(EvalRequest {
-            task: self.task,
+            task,
             act,
-            allow_task_mismatch: self.allow_task_mismatch,
+            allow_task_mismatch: self.act.allow_task_mismatch,
             policies: PolicySpec::parse_list(&policies, self.executor)?,
             seeds: SeedRange::new(self.seed_start, self.episodes, self.allow_demo_seeds)?,
             ensemble_m: self.ensemble_m,
-            out: self.out.clone().unwrap_or_else(|| Path::new("target").join("eval").join(&task).join("eval.json")),
+            out: self
+                .out
+                .clone()
+                .unwrap_or_else(|| Path::new("target").join("eval").join(task.to_string()).join("eval.json")),
             resume: self.resume,
             replace: self.replace,
             shard: self.shard,

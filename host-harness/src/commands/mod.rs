@@ -15,6 +15,34 @@ pub mod eval;
 pub mod selector;
 pub mod sim;
 
+use std::path::PathBuf;
+
+use crate::sim::task::TaskId;
+
+/// The task and the frozen ACT a command runs on.
+#[derive(Debug, clap::Args)]
+pub struct ActArgs {
+    /// Task id.
+    #[arg(long)]
+    pub task: TaskId,
+    /// ACT checkpoint folder (default: the shipped weights/act/<task>).
+    #[arg(long)]
+    pub act: Option<PathBuf>,
+    /// Run an ACT trained for another task.
+    #[arg(long)]
+    pub allow_task_mismatch: bool,
+}
+
+impl ActArgs {
+    /// The ACT folder: `--act`, or the shipped one.
+    ///
+    /// # Errors
+    /// When neither is given.
+    pub fn dir(&self) -> anyhow::Result<PathBuf> {
+        crate::weights::act_dir_or_default(self.act.as_deref(), self.task)
+    }
+}
+
 /// Parses a finite number for a flag (NaN and infinities are refused at
 /// parse time, before any work).
 ///

@@ -9,21 +9,13 @@ use crate::selector::export::{export_to_file, ImageFormat};
 use crate::selector::options::{check_candidates, check_weight, reward_weights};
 use crate::selector::preset::SelectorPreset;
 use crate::selector::train::{train, RewardKind, SelectorTrainConfig};
-use crate::sim::task::TaskId;
 use crate::weights;
 
 /// Arguments of `train-selector`.
 #[derive(Debug, Args)]
 pub struct TrainSelectorArgs {
-    /// Task id.
-    #[arg(long)]
-    pub task: TaskId,
-    /// The frozen ACT checkpoint folder (default: the shipped weights/act/<task>).
-    #[arg(long)]
-    pub act: Option<PathBuf>,
-    /// Train over an ACT trained for another task.
-    #[arg(long)]
-    pub allow_task_mismatch: bool,
+    #[command(flatten)]
+    pub act: super::ActArgs,
     /// Output folder (checkpoint after every iteration).
     #[arg(long)]
     pub out: PathBuf,
@@ -79,10 +71,11 @@ pub fn train_selector(args: &TrainSelectorArgs) -> Result<()> {
     preset.num_envs = args.num_envs.unwrap_or(preset.num_envs);
     preset.hidden_dim = args.hidden.unwrap_or(preset.hidden_dim);
     preset.validate()?;
-    let act_dir = weights::act_dir_or_default(args.act.as_deref(), args.task)?;
-    let act = weights::load_act(&act_dir, args.task, args.allow_task_mismatch)?;
+    let (task, act_dir) = (args.act.task, args.act.dir()?);
+    let act = weights::load_act(&act_dir, task, args.act.allow_task_mismatch)?;
     let config = act.policy.config();
-    let mut cfg = SelectorTrainConfig::new(config.feature_dim() as usize, preset.iterations, preset.episodes_per_iteration);
+    let mut cfg =
+        SelectorTrainConfig::new(config.feature_dim() as usize, preset.iterations, preset.episodes_per_iteration);
     cfg.selector.hidden_dim = preset.hidden_dim;
     cfg.selector.chunk_len = config.chunk_size as u16;
     cfg.num_envs = preset.num_envs;
@@ -98,7 +91,7 @@ pub fn train_selector(args: &TrainSelectorArgs) -> Result<()> {
         check_candidates(candidates, cfg.selector.chunk_len)?;
         cfg.selector.candidates = candidates.clone();
     }
-    let state = train(args.task, &act.policy, &act_dir, &args.out, cfg, args.resume, true)?;
+    let state = train(task, &act.policy, &act_dir, &args.out, cfg, args.resume, true)?;
     if let Some(last) = state.log.last() {
         println!(
             "train-selector: {} iterations; last: return {:.2}, success {:.0}%, mean k' {:.1}",

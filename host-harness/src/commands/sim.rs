@@ -97,7 +97,13 @@ pub fn render(args: &RenderArgs) -> Result<()> {
     if let Some(task) = &args.task {
         let task = parse_task(task)?;
         snapshot::render_task(task, args.seed, &args.camera, settings, &args.out)?;
-        println!("wrote {} ({task}, seed {}, {}x{} top)", args.out.display(), args.seed, settings.height, settings.width);
+        println!(
+            "wrote {} ({task}, seed {}, {}x{} top)",
+            args.out.display(),
+            args.seed,
+            settings.height,
+            settings.width
+        );
         return Ok(());
     }
     let scene = args.scene.as_deref().expect("clap requires --scene without --task");

@@ -45,11 +45,19 @@ pub struct ScriptedEvalReport {
 /// # Errors
 /// No episodes, a seed range that overflows, or a failed simulation; an
 /// episode whose replay reports no tracking error is an error, not a 0.
-pub fn scripted_eval(task: TaskId, episodes: u64, seed_start: u64, options: DemoOptions, progress: bool) -> Result<ScriptedEvalReport> {
+pub fn scripted_eval(
+    task: TaskId,
+    episodes: u64,
+    seed_start: u64,
+    options: DemoOptions,
+    progress: bool,
+) -> Result<ScriptedEvalReport> {
     ensure!(episodes >= 1, "--episodes must be at least 1");
-    let end = seed_start.checked_add(episodes).ok_or_else(|| anyhow::anyhow!("--seed-start plus --episodes overflows"))?;
+    let end =
+        seed_start.checked_add(episodes).ok_or_else(|| anyhow::anyhow!("--seed-start plus --episodes overflows"))?;
     let mut generator = DemoGenerator::new(task, options)?;
-    let bar = if progress { crate::progress::bar(episodes, &task.to_string()) } else { indicatif::ProgressBar::hidden() };
+    let bar =
+        if progress { crate::progress::bar(episodes, &task.to_string()) } else { indicatif::ProgressBar::hidden() };
     let start = Instant::now();
     let (mut max_rewards, mut runs, mut ee_ok, mut tracking) = (Vec::new(), Vec::new(), 0usize, 0.0);
     for seed in seed_start..end {
@@ -57,9 +65,8 @@ pub fn scripted_eval(task: TaskId, episodes: u64, seed_start: u64, options: Demo
         max_rewards.push(demo.tracker.max_reward);
         runs.push(demo.tracker.longest_run_at_max);
         ee_ok += usize::from(demo.ee_max_reward == Some(4));
-        tracking += demo
-            .tracking_error
-            .ok_or_else(|| anyhow::anyhow!("seed {seed}: the replay measured no tracking error"))?;
+        tracking +=
+            demo.tracking_error.ok_or_else(|| anyhow::anyhow!("seed {seed}: the replay measured no tracking error"))?;
         bar.inc(1);
     }
     bar.finish_and_clear();

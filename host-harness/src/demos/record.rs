@@ -92,12 +92,7 @@ pub fn existing_episodes(dir: &Path, task: TaskId, render: RenderSettings) -> Re
         let meta = episode
             .metadata
             .with_context(|| format!("{}: no recording metadata; it was not written by `record`", path.display()))?;
-        ensure!(
-            meta.task_id == task.to_string(),
-            "{} holds a {} episode, not {task}",
-            path.display(),
-            meta.task_id
-        );
+        ensure!(meta.task_id == task.to_string(), "{} holds a {} episode, not {task}", path.display(), meta.task_id);
         ensure!(
             (meta.render.height, meta.render.width) == (render.height, render.width),
             "{} has {}x{} images; this run renders {}x{}",
@@ -180,7 +175,10 @@ pub fn record(o: &RecordOptions) -> Result<RecordReport> {
         let probe = checker.generate(seed)?;
         if probe.held_success() {
             let demo = renderer.replay(seed, &probe.objects, &probe.action)?;
-            ensure!(demo.rewards == probe.rewards, "seed {seed}: the rendered replay diverged from the physics-only one");
+            ensure!(
+                demo.rewards == probe.rewards,
+                "seed {seed}: the rendered replay diverged from the physics-only one"
+            );
             let episode = to_episode(&demo, &o.physics, &generator_params)?;
             write_episode(&o.out.join(episode_file_name(kept)), &episode, o.compress)?;
             kept += 1;

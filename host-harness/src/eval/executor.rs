@@ -3,6 +3,7 @@
 
 use anyhow::{bail, ensure, Context, Result};
 use selector_core::encode::AlignedImage;
+use selector_core::limits::{FIRMWARE_MAX_HIDDEN, FIRMWARE_MAX_INPUT};
 use selector_core::link::ACTION_DIM;
 use selector_core::{Model, Scratch};
 
@@ -10,8 +11,9 @@ use crate::act::policy::ActPolicy;
 use crate::hil::{Mcu, StepReply};
 use crate::sim::env::{AlohaEnv, StepOutcome};
 
-/// Selector limits on the host: the paper size.
-type HostModel<'a> = Model<'a, 1536, 512>;
+/// Selector limits on the host: the firmware's (the paper size), so that
+/// every image the host runs also fits the MCU.
+type HostModel<'a> = Model<'a, FIRMWARE_MAX_INPUT, FIRMWARE_MAX_HIDDEN>;
 
 /// A chunk-execution strategy.
 pub enum Executor {
@@ -153,7 +155,7 @@ pub fn run_episode(
                 model.header().input_dim,
                 policy.config().feature_dim()
             );
-            let mut scratch = Box::new(Scratch::<1536, 512>::new());
+            let mut scratch = Box::new(Scratch::<FIRMWARE_MAX_INPUT, FIRMWARE_MAX_HIDDEN>::new());
             run_chunks(policy, env, &mut ep, |features| Ok(model.select(features, &mut scratch)?.k as usize))?;
         }
         Executor::Mcu { mcu, next_seq } => {

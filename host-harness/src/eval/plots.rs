@@ -10,9 +10,9 @@
 
 use std::path::{Path, PathBuf};
 
+use super::schema::{EpisodeRecord, EvalDoc};
 use anyhow::{bail, Context, Result};
 use plotters::prelude::*;
-use super::schema::{EpisodeRecord, EvalDoc};
 
 /// Where the font comes from: Debian's fonts-dejavu-core (`cargo xtask setup`
 /// installs it). plotters' ab_glyph text needs the bytes of one font.

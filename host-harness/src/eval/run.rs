@@ -12,8 +12,8 @@ use indicatif::{ProgressBar, ProgressStyle};
 use selector_core::encode::AlignedImage;
 
 use super::executor::{run_episode, Executor};
-pub use super::shard::Shard;
 use super::schema::{mcu_name, EvalDoc, Numbers, PolicyKind, SelectorSite, ShardInfo, WeightHashes};
+pub use super::shard::Shard;
 use crate::act::policy::ActPolicy;
 use crate::hil::{Mcu, McuOptions};
 use crate::sim::env::{AlohaEnv, EarlyTermination, EnvConfig, RenderSettings};
@@ -48,7 +48,10 @@ impl SeedRange {
     /// Says which rule the range breaks.
     pub fn new(start: u64, episodes: usize, allow_demo_seeds: bool) -> Result<Self> {
         ensure!(episodes >= 1, "--episodes must be at least 1");
-        ensure!(episodes <= MAX_EPISODES, "--episodes {episodes} is more than the {MAX_EPISODES} one evaluation may run");
+        ensure!(
+            episodes <= MAX_EPISODES,
+            "--episodes {episodes} is more than the {MAX_EPISODES} one evaluation may run"
+        );
         ensure!(
             start.checked_add(episodes as u64).is_some(),
             "--seed-start {start} plus {episodes} episodes runs past the largest seed ({})",
@@ -219,7 +222,8 @@ fn renamed_for(name: &str, kind: Numbers) -> String {
 /// [`crate::hil::flash::IMAGE_SLOT_OFFSET`] bytes, then a valid selector image.
 fn check_flash(path: &Path, name: &str, numbers: Numbers, act: &ActPolicy) -> Result<()> {
     use crate::hil::flash::IMAGE_SLOT_OFFSET;
-    let bytes = std::fs::read(path).with_context(|| format!("cannot read policy {name}'s flash binary {}", path.display()))?;
+    let bytes =
+        std::fs::read(path).with_context(|| format!("cannot read policy {name}'s flash binary {}", path.display()))?;
     ensure!(
         bytes.len() > IMAGE_SLOT_OFFSET,
         "{} ({} bytes) is not a flash binary with a selector: the firmware region alone is {IMAGE_SLOT_OFFSET} \
@@ -279,9 +283,9 @@ impl EvalPlan {
             let info = ShardInfo { index: shard.index, count: shard.count, episodes: request.seeds.episodes };
             ensure!(
                 doc.shard.is_none_or(|s| s == info) && (doc.shard.is_some() || doc.policies.is_empty()),
-                "{} holds another share of the seeds ({:?}); use another --out",
+                "{} holds {}, not {info}; use another --out",
                 file.display(),
-                doc.shard
+                doc.shard.map_or("a whole evaluation".to_string(), |s| s.to_string())
             );
             doc.shard = Some(info);
         } else {
@@ -304,7 +308,8 @@ impl EvalPlan {
                 }
                 (PolicyKind::TemporalEnsemble, _) => Source::TemporalEnsemble(request.ensemble_m),
                 (PolicyKind::Adaptive { numbers, site }, Some(path)) => {
-                    weights::verify_if_shipped(path)?;
+                    ensure!(path.is_file(), "policy {name}: the file {} does not exist", path.display());
+                    weights::verify_if_shipped(path).with_context(|| format!("policy {name}"))?;
                     hashes.selector = Some(weights::sha256_file(path)?);
                     let is_flash = path.extension().is_some_and(|e| e == "bin");
                     match (site, is_flash) {
@@ -408,7 +413,8 @@ impl EvalPlan {
         let config = self.act.config();
         let render = RenderSettings::plain(config.image_height as usize, config.image_width as usize);
         let task = self.request.task;
-        let env_config = EnvConfig { episode_len: task.episode_len(), early_termination: EarlyTermination::Never, render };
+        let env_config =
+            EnvConfig { episode_len: task.episode_len(), early_termination: EarlyTermination::Never, render };
         let mut env = AlohaEnv::new(task.task, env_config)?;
         let policies = std::mem::take(&mut self.policies);
         for policy in &policies {

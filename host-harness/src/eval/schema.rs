@@ -108,6 +108,12 @@ pub struct ShardInfo {
     pub episodes: usize,
 }
 
+impl fmt::Display for ShardInfo {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "shard {}/{} of {} episodes", self.index, self.count, self.episodes)
+    }
+}
+
 /// An eval file.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -269,7 +275,9 @@ impl PolicySummary {
             ensure!((0.0..=1.0).contains(&value), "{field} = {value} is not in [0, 1]");
         }
         ensure!(self.k_entropy.is_finite() && self.k_entropy > -1e-12, "k_entropy = {} is not >= 0", self.k_entropy);
-        for (field, value) in [("mean_act_queries", self.mean_act_queries), ("mean_steps_to_success", self.mean_steps_to_success)] {
+        for (field, value) in
+            [("mean_act_queries", self.mean_act_queries), ("mean_steps_to_success", self.mean_steps_to_success)]
+        {
             if let Some(v) = value {
                 ensure!(v.is_finite() && v >= 0.0, "{field} = {v} is not a finite count");
             }
@@ -382,7 +390,8 @@ impl PolicyKind {
             return Ok(Self::TemporalEnsemble);
         }
         if let Some(k) = name.strip_prefix("fixed_k") {
-            let k: usize = k.parse().map_err(|_| anyhow::anyhow!("bad policy {name}: expected fixed_k<N>, N a number"))?;
+            let k: usize =
+                k.parse().map_err(|_| anyhow::anyhow!("bad policy {name}: expected fixed_k<N>, N a number"))?;
             ensure!(k >= 1, "bad policy {name}: k must be at least 1");
             return Ok(Self::Fixed { k });
         }

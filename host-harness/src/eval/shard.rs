@@ -55,18 +55,31 @@ impl Shard {
 /// differ; or `out` already holding one of the policies without `replace`.
 pub fn merge_shards(shard_files: &[PathBuf], out: &Path, replace: bool) -> Result<EvalDoc> {
     ensure!(!shard_files.is_empty(), "merge needs at least one shard file");
-    let shards: Vec<(PathBuf, EvalDoc)> = shard_files
-        .iter()
-        .map(|p| Ok((p.clone(), EvalDoc::load(p)?)))
-        .collect::<Result<_>>()?;
+    let shards: Vec<(PathBuf, EvalDoc)> =
+        shard_files.iter().map(|p| Ok((p.clone(), EvalDoc::load(p)?))).collect::<Result<_>>()?;
     let (first_path, first) = &shards[0];
-    let info = first.shard.with_context(|| format!("{} is not a shard file (no `shard` field)", first_path.display()))?;
+    let info =
+        first.shard.with_context(|| format!("{} is not a shard file (no `shard` field)", first_path.display()))?;
     let names: BTreeSet<&String> = first.policies.keys().collect();
     let mut indices = BTreeSet::new();
     for (path, doc) in &shards {
         let s = doc.shard.with_context(|| format!("{} is not a shard file (no `shard` field)", path.display()))?;
-        ensure!(doc.task == first.task, "{} holds task {}, {} holds {}", path.display(), doc.task, first_path.display(), first.task);
-        ensure!(doc.seed_start == first.seed_start, "{} starts at seed {}, {} at {}", path.display(), doc.seed_start, first_path.display(), first.seed_start);
+        ensure!(
+            doc.task == first.task,
+            "{} holds task {}, {} holds {}",
+            path.display(),
+            doc.task,
+            first_path.display(),
+            first.task
+        );
+        ensure!(
+            doc.seed_start == first.seed_start,
+            "{} starts at seed {}, {} at {}",
+            path.display(),
+            doc.seed_start,
+            first_path.display(),
+            first.seed_start
+        );
         ensure!(
             (s.count, s.episodes) == (info.count, info.episodes),
             "{} is shard {}/{} of {} episodes, {} is of {}/{} of {}",
@@ -81,7 +94,12 @@ pub fn merge_shards(shard_files: &[PathBuf], out: &Path, replace: bool) -> Resul
         );
         ensure!(indices.insert(s.index), "shard {}/{} is given twice ({})", s.index, s.count, path.display());
         let these: BTreeSet<&String> = doc.policies.keys().collect();
-        ensure!(these == names, "{} holds policies {these:?}, {} holds {names:?}", path.display(), first_path.display());
+        ensure!(
+            these == names,
+            "{} holds policies {these:?}, {} holds {names:?}",
+            path.display(),
+            first_path.display()
+        );
     }
     let missing: Vec<usize> = (0..info.count).filter(|i| !indices.contains(i)).collect();
     ensure!(missing.is_empty(), "shards {missing:?} of {} are missing", info.count);
@@ -94,7 +112,12 @@ pub fn merge_shards(shard_files: &[PathBuf], out: &Path, replace: bool) -> Resul
         let mut seeds = BTreeSet::new();
         for (path, doc) in &shards {
             let p = &doc.policies[name];
-            ensure!(WeightHashes::of(p) == hashes, "{}: policy {name} ran other weights than in {}", path.display(), first_path.display());
+            ensure!(
+                WeightHashes::of(p) == hashes,
+                "{}: policy {name} ran other weights than in {}",
+                path.display(),
+                first_path.display()
+            );
             for e in &p.per_episode {
                 ensure!(seeds.insert(e.seed), "policy {name}: seed {} is in two shards", e.seed);
             }

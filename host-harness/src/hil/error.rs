@@ -77,6 +77,8 @@ pub enum HilError {
         firmware: String,
         /// The link counters, formatted.
         link: String,
+        /// The end of the firmware's console (a panic's message is there).
+        console_tail: String,
     },
     /// The MCU refused a chunk.
     Rejected {
@@ -116,11 +118,17 @@ impl fmt::Display for HilError {
                 }
                 Ok(())
             }
-            HilError::NoReply { request, tries, waited, firmware, link } => write!(
-                f,
-                "no reply from the MCU to {request} after {tries} tries in {:.1} s; {firmware}; link: {link}",
-                waited.as_secs_f64()
-            ),
+            HilError::NoReply { request, tries, waited, firmware, link, console_tail } => {
+                write!(
+                    f,
+                    "no reply from the MCU to {request} after {tries} tries in {:.1} s; {firmware}; link: {link}",
+                    waited.as_secs_f64()
+                )?;
+                if !console_tail.is_empty() {
+                    write!(f, "; the firmware's console ends with:\n{console_tail}")?;
+                }
+                Ok(())
+            }
             HilError::Rejected { seq, cause, part, index } => {
                 let what = match part {
                     ChunkPart::Features => "features",

@@ -205,7 +205,12 @@ impl Mcu {
             });
         }
         let console = options.console_log.clone().unwrap_or_else(|| flash_bin.with_extension("console.log"));
-        let qemu = qemu::Qemu { kernel: flash_bin.to_path_buf(), console: console.clone(), icount: options.icount, link: true };
+        let qemu = qemu::Qemu {
+            kernel: flash_bin.to_path_buf(),
+            console: console.clone(),
+            icount: options.icount,
+            link: true,
+        };
         let mut child = qemu
             .command()
             .spawn()
@@ -383,7 +388,14 @@ impl Mcu {
             _ if heard.is_empty() => "the firmware is silent even to a Sync".to_string(),
             _ => format!("the firmware answers a Sync with {}, so it is out of step with the host", heard.join(", ")),
         };
-        HilError::NoReply { request: asked, tries, waited, firmware, link: format!("{:?}", self.link_stats()) }
+        HilError::NoReply {
+            request: asked,
+            tries,
+            waited,
+            firmware,
+            link: format!("{:?}", self.link_stats()),
+            console_tail: qemu::console_tail(&self.console, 8),
+        }
     }
 
     /// Sends chunk `seq` and returns the decision and first target.
@@ -404,7 +416,9 @@ impl Mcu {
                     Ok(ChunkReply { index, k, logits, ticks, target: Target { seq: s, index: 0, step, q } })
                 })
             }
-            McuMessage::Rejected { seq: s, error, part, index } if s == seq => Some(Err::<ChunkReply, Refusal>((error, part, index))),
+            McuMessage::Rejected { seq: s, error, part, index } if s == seq => {
+                Some(Err::<ChunkReply, Refusal>((error, part, index)))
+            }
             _ => None,
         })?;
         let reply = reply.map_err(|(cause, part, index)| HilError::Rejected { seq, cause, part, index })?;

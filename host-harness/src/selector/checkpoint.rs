@@ -71,7 +71,14 @@ pub struct IterationLog {
 ///
 /// # Errors
 /// When a file cannot be written.
-pub fn save(out: &Path, vs: &nn::VarStore, opt: &AdamW, memory: &VecDeque<Vec<f32>>, input_dim: usize, state: &SelectorCheckpoint) -> Result<()> {
+pub fn save(
+    out: &Path,
+    vs: &nn::VarStore,
+    opt: &AdamW,
+    memory: &VecDeque<Vec<f32>>,
+    input_dim: usize,
+    state: &SelectorCheckpoint,
+) -> Result<()> {
     crate::checkpoint::write_dir_atomically(out, |tmp| {
         std::fs::create_dir_all(tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
         vs.save(tmp.join(WEIGHTS)).with_context(|| format!("cannot write {}", tmp.join(WEIGHTS).display()))?;

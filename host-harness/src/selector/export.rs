@@ -81,7 +81,12 @@ pub struct ExportReport {
 /// # Errors
 /// A checkpoint without recorded features, an existing `out` unless
 /// `overwrite`, or a failed encode or write.
-pub fn export_to_file(selector: &std::path::Path, format: ImageFormat, out: &std::path::Path, overwrite: bool) -> Result<ExportReport> {
+pub fn export_to_file(
+    selector: &std::path::Path,
+    format: ImageFormat,
+    out: &std::path::Path,
+    overwrite: bool,
+) -> Result<ExportReport> {
     use anyhow::{bail, ensure};
     ensure!(
         overwrite || !out.exists(),

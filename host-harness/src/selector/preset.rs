@@ -1,6 +1,5 @@
-//! Selector training presets: `host-harness/presets/selector/<name>.toml`.
-
-use std::path::{Path, PathBuf};
+//! Selector training presets: `host-harness/presets/selector/<name>.toml`,
+//! embedded in the binary (see [`crate::presets`]).
 
 use anyhow::{ensure, Context, Result};
 use serde::{Deserialize, Serialize};
@@ -25,11 +24,6 @@ pub struct SelectorPreset {
     pub warmup_episodes: usize,
 }
 
-/// The folder of the shipped selector presets.
-pub fn presets_dir() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("presets").join("selector")
-}
-
 impl SelectorPreset {
     /// Loads a preset by name (`smoke`, `cpu`, `paper`) or by path to a TOML file.
     ///
@@ -37,13 +31,10 @@ impl SelectorPreset {
     /// Fails when the file is missing, is not valid TOML, has unknown or
     /// missing keys, or holds a zero count.
     pub fn load(name_or_path: &str) -> Result<Self> {
-        let path = crate::act::config::preset_path(name_or_path, &presets_dir());
-        let text = std::fs::read_to_string(&path)
-            .with_context(|| format!("cannot read selector preset {name_or_path:?} ({})", path.display()))?;
-        let origin = path.display().to_string();
-        let json = crate::act::config::toml_to_json(&text, &origin)?;
+        let (text, origin) = crate::presets::text(crate::presets::Family::Selector, name_or_path)?;
+        let json = crate::presets::toml_to_json(&text, &origin)?;
         let preset: Self = serde_json::from_value(json).with_context(|| format!("{origin}: bad selector preset"))?;
-        preset.validate().with_context(|| path.display().to_string())?;
+        preset.validate().with_context(|| origin.clone())?;
         Ok(preset)
     }
 

@@ -99,7 +99,12 @@ impl SelectorTrainConfig {
 
 /// Measures the feature normalisation on warm-up episodes with uniformly
 /// random k' and sets it in `net`.
-fn measure_normalization(act: &ActPolicy, envs: &mut Vec<AlohaEnv>, cfg: &SelectorTrainConfig, net: &mut SelectorNet) -> Result<()> {
+fn measure_normalization(
+    act: &ActPolicy,
+    envs: &mut Vec<AlohaEnv>,
+    cfg: &SelectorTrainConfig,
+    net: &mut SelectorNet,
+) -> Result<()> {
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
     let c = cfg.selector.candidates.len();
     let scorer = super::reward::for_run(cfg);
@@ -126,7 +131,13 @@ fn measure_normalization(act: &ActPolicy, envs: &mut Vec<AlohaEnv>, cfg: &Select
 }
 
 /// The log line of iteration `it` (0-based).
-fn iteration_log(it: usize, cfg: &SelectorTrainConfig, trajectories: &[Trajectory], outcomes: &[(f64, bool)], stats: &UpdateStats) -> IterationLog {
+fn iteration_log(
+    it: usize,
+    cfg: &SelectorTrainConfig,
+    trajectories: &[Trajectory],
+    outcomes: &[(f64, bool)],
+    stats: &UpdateStats,
+) -> IterationLog {
     let c = cfg.selector.candidates.len();
     let mut counts = vec![0usize; c];
     for t in trajectories.iter().flat_map(|t| &t.steps) {
