@@ -10,6 +10,10 @@ use rand_chacha::ChaCha8Rng;
 use selector_core::Model;
 use tch::{nn, Device, Tensor};
 
+/// Torch's generator is global: the tests that seed it take turns, so that
+/// each sees the weights its seed gives.
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 fn step(reward: f32, value: f32, discount: f32, done: bool) -> Transition {
     Transition { features: vec![0.0], action: 0, log_prob: 0.0, value, reward, discount, done }
 }
@@ -56,6 +60,7 @@ fn best(x: &[f32]) -> i64 {
 
 #[test]
 fn ppo_learns_an_input_dependent_choice() {
+    let _turn = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     tch::manual_seed(0);
     let d = 6;
     let vs = nn::VarStore::new(Device::Cpu);
@@ -114,6 +119,7 @@ fn ppo_learns_an_input_dependent_choice() {
 /// log-probabilities the rollout sampled: the first ratio is 1.
 #[test]
 fn the_first_ratio_is_one_with_dropout_in_the_network() {
+    let _turn = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     tch::manual_seed(5);
     let d = 6;
     let vs = nn::VarStore::new(Device::Cpu);
@@ -152,6 +158,7 @@ fn the_first_ratio_is_one_with_dropout_in_the_network() {
 
 #[test]
 fn exported_images_reproduce_the_actor() {
+    let _turn = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     tch::manual_seed(3);
     let d = 24;
     let vs = nn::VarStore::new(Device::Cpu);
