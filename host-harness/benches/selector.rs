@@ -6,8 +6,8 @@
 //! `cargo bench -p host-harness --bench selector`
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
-use host_harness::hil::random_images::{encode, features, random_params, Rng};
 use selector_core::encode::SelectorParams;
+use selector_core::testkit::{encode, features, random_params, Rng};
 use selector_core::{Kind, Model, Scratch, PAPER_CANDIDATES};
 use tch::{nn, nn::Module, Device, Kind as TchKind, Tensor};
 

@@ -13,9 +13,9 @@ use std::time::Instant;
 use anyhow::{bail, Context, Result};
 use host_harness::hil::checks::SHORT_CANDIDATES;
 use host_harness::hil::flash::build_flash_image;
-use host_harness::hil::random_images::{encode, features, random_params, Rng};
 use host_harness::hil::{Mcu, McuOptions};
 use selector_core::link::ACTION_DIM;
+use selector_core::testkit::{encode, features, random_params, Rng};
 use selector_core::{Kind, PAPER_CANDIDATES};
 
 fn main() -> Result<()> {

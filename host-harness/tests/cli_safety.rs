@@ -9,7 +9,7 @@ use host_harness::act::config::Preset;
 use host_harness::act::policy::{ActPolicy, CheckpointConfig, Normalization};
 use host_harness::commands::eval::EvalArgs;
 use host_harness::eval::run::EvalPlan;
-use host_harness::hil::random_images::{encode, features, random_params, Rng};
+use selector_core::testkit::{encode, features, random_params, Rng};
 use selector_core::{Kind, PAPER_CANDIDATES};
 
 #[derive(Parser)]

@@ -7,10 +7,10 @@ use host_harness::act::policy::{ActPolicy, Normalization};
 use host_harness::eval::executor::{run_episode, Executor};
 use host_harness::eval::schema::{EvalDoc, WeightHashes};
 use host_harness::hil::checks::write_flash;
-use host_harness::hil::random_images::{encode, features, random_params, Rng};
 use host_harness::hil::{Mcu, McuOptions};
 use host_harness::sim::env::{AlohaEnv, EarlyTermination, EnvConfig, RenderSettings};
 use host_harness::sim::task::Task;
+use selector_core::testkit::{encode, features, random_params, Rng};
 use selector_core::{Kind, PAPER_CANDIDATES};
 
 const STEPS: usize = 120;

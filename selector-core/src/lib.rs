@@ -43,6 +43,9 @@ pub mod reward;
 #[cfg(feature = "std")]
 pub mod encode;
 
+#[cfg(feature = "testkit")]
+pub mod testkit;
+
 pub use decision::{Decision, Logits};
 pub use error::Error;
 pub use image::{Header, Kind};

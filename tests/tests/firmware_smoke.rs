@@ -4,7 +4,7 @@
 
 use std::time::Duration;
 
-use host_harness::hil::firmware::{build, run_qemu};
+use host_harness::hil::firmware::{elf as build, run_qemu};
 use selector_core::reward::{paper_reward, ChunkOutcome, RewardConfig};
 
 fn host_reward_bits() -> u32 {

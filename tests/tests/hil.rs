@@ -5,11 +5,11 @@
 use std::collections::HashMap;
 
 use host_harness::hil::checks::{bit_exact, bit_exact_on, read_features, write_flash};
-use host_harness::hil::random_images::{encode, features, random_params, Rng};
 use host_harness::hil::{FaultInjection, HilError, Mcu, McuOptions, StepReply, Target};
 use selector_core::encode::AlignedImage;
 use selector_core::limits::INSTRUCTIONS_PER_TICK;
 use selector_core::link::{ChunkPart, Mode, ACTION_DIM};
+use selector_core::testkit::{encode, features, random_params, Rng};
 use selector_core::{Error, Kind, PAPER_CANDIDATES};
 
 /// CPU-preset-sized selector: d_model 256 -> D = 768, H = 256.

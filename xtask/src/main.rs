@@ -20,6 +20,7 @@
 //! * `bench-peers`: the simulation and ACT against gym-aloha and PyTorch
 //!   eager on this machine (see `peers.rs`).
 
+mod firmware;
 mod peers;
 mod pins;
 mod setup;
@@ -50,9 +51,14 @@ fn real_main() -> Result<()> {
             let secs = args.get(1).map(|s| s.parse::<f64>()).transpose().context("SECONDS must be a number")?;
             fuzz(&root, secs.unwrap_or(60.0)).map(|_| ())
         }
-        Some("firmware") => firmware_smoke(),
+        Some("firmware") => {
+            setup::run(&root)?;
+            firmware::build_for_children(&root)?;
+            firmware_smoke()
+        }
         Some("flash-image") => {
             setup::run(&root)?;
+            firmware::build_for_children(&root)?;
             let rest: Vec<&str> = args[1..].iter().map(String::as_str).collect();
             mcu_tool(&[&["flash-image"], rest.as_slice()].concat())
         }
@@ -64,6 +70,7 @@ fn real_main() -> Result<()> {
         }
         Some("fw-report") => {
             setup::run(&root)?;
+            firmware::build_for_children(&root)?;
             mcu_tool(&["report", "--out", "results/firmware.json"])
         }
         _ => bail!("{USAGE}"),
@@ -132,6 +139,9 @@ fn test(root: &Path) -> Result<()> {
     let started = Instant::now();
     setup::run(root)?;
     let mut total = Tally::default();
+    // The QEMU tests read the ELF files from KSEL_FIRMWARE_DIR.
+    println!("xtask test: building the firmware");
+    firmware::build_for_children(root)?;
 
     let suites: [(&str, &[&str]); 3] = [
         ("host workspace (with the QEMU firmware tests)", &["test", "--workspace", "--all-features", "--no-fail-fast"]),
@@ -376,6 +386,7 @@ fn pipeline(root: &Path, o: &RunOptions) -> Result<()> {
 fn run(root: &Path, args: &[String]) -> Result<()> {
     let options = parse_run(args)?;
     setup::run(root)?;
+    firmware::build_for_children(root)?;
     if options.from_scratch {
         return pipeline(root, &options);
     }

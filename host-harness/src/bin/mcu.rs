@@ -55,7 +55,7 @@ fn main() {
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Cmd::Smoke => {
-            let elf = firmware::build("smoke")?;
+            let elf = firmware::elf("smoke")?;
             let run = firmware::run_qemu(&elf, &[], Duration::from_secs(60))?;
             print!("{}", run.console);
             if run.code != Some(0) {
@@ -75,7 +75,7 @@ fn run(cli: Cli) -> Result<()> {
                 }
                 None => None,
             };
-            let elf = firmware::build("firmware-sim")?;
+            let elf = firmware::elf("firmware-sim")?;
             let bytes = flash::build_flash_image(&elf, image.as_deref())?;
             let tmp = out.with_extension("bin.tmp");
             std::fs::write(&tmp, &bytes)?;

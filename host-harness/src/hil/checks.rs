@@ -9,11 +9,11 @@ use selector_core::limits::{FIRMWARE_MAX_HIDDEN, FIRMWARE_MAX_INPUT};
 use selector_core::link::ACTION_DIM;
 use selector_core::{Kind, Model, Scratch};
 
-use super::random_images::{encode, features, random_params, Rng};
+use selector_core::testkit::{encode, features, random_params, Rng};
 
 /// A flash binary on disk: firmware plus an optional image.
 pub fn write_flash(image: Option<&[u8]>, name: &str) -> Result<PathBuf> {
-    let elf = firmware::build("firmware-sim")?;
+    let elf = firmware::elf("firmware-sim")?;
     let bytes = build_flash_image(&elf, image)?;
     let dir = std::env::temp_dir().join(format!("ksel-hil-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;

@@ -102,7 +102,13 @@ impl fmt::Display for HilError {
             HilError::Spawn { tool, source } => write!(f, "cannot run {tool}: {source}"),
             HilError::Io { what, source } => write!(f, "{what}: {source}"),
             HilError::Build { stderr } => write!(f, "firmware build failed:\n{stderr}"),
-            HilError::NoBinary(path) => write!(f, "firmware build produced no {}", path.display()),
+            HilError::NoBinary(path) => write!(
+                f,
+                "no firmware ELF {}: build it with `cargo xtask firmware` (run from the repository root, or set \
+                 {} to the folder of the ELF files)",
+                path.display(),
+                super::firmware::FIRMWARE_DIR_VAR
+            ),
             HilError::ToolFailed { tool, file } => write!(f, "{tool} failed on {}", file.display()),
             HilError::TooLarge { what, bytes, limit } => {
                 write!(f, "{what} is {bytes} bytes, more than the {limit} bytes of its flash region")

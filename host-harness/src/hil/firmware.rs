@@ -1,80 +1,51 @@
-//! Builds `firmware-sim` for thumbv7em-none-eabihf and runs it under QEMU
-//! (through the one launcher, [`super::qemu`]).
+//! The firmware's ELF files, and running one under QEMU (through the one
+//! launcher, [`super::qemu`]).
 //!
-//! The firmware builds with Debian's rustc/cargo 1.96 (`cargo xtask setup`
-//! installs them) and `-Zbuild-std=core`; rustup's toolchain has no core for
-//! that target here. The environment that rustup's cargo sets for this process
-//! is removed so the Debian cargo uses the Debian rustc.
+//! This library never builds the firmware: `cargo xtask firmware` (and every
+//! xtask command that needs it) builds `firmware-sim` with Debian's toolchain
+//! and points [`FIRMWARE_DIR_VAR`] at the ELF files. Without the variable the
+//! ELFs are looked for where that build puts them, under the current folder
+//! or a parent of it (the repository root, like `weights/`).
 
 use std::io::Read;
 use std::path::{Path, PathBuf};
-use std::process::Command;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use super::error::{io, HilError, Result};
 use super::qemu::{Qemu, QEMU};
 
-/// Debian's cargo and rustc.
-pub const DEBIAN_CARGO: &str = "/usr/bin/cargo";
-/// Debian's rustc.
-pub const DEBIAN_RUSTC: &str = "/usr/bin/rustc";
-/// The firmware's target triple.
-pub const TARGET: &str = "thumbv7em-none-eabihf";
+/// The environment variable naming the folder of the firmware ELF files.
+pub const FIRMWARE_DIR_VAR: &str = "KSEL_FIRMWARE_DIR";
 
-/// The repository root.
-pub fn repo_root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("host-harness/ has a parent").to_path_buf()
-}
+/// Where `cargo xtask firmware` leaves the ELF files, from the repository root.
+pub const DEFAULT_FIRMWARE_DIR: &str = "firmware-sim/target/thumbv7em-none-eabihf/release";
 
-/// The firmware crate's directory.
+/// The folder of the firmware ELF files: [`FIRMWARE_DIR_VAR`], or else
+/// [`DEFAULT_FIRMWARE_DIR`] under the current folder or the nearest parent
+/// that has it (so that tests, which run in their crate's folder, find it).
 pub fn firmware_dir() -> PathBuf {
-    repo_root().join("firmware-sim")
+    if let Some(dir) = std::env::var_os(FIRMWARE_DIR_VAR) {
+        return PathBuf::from(dir);
+    }
+    let here = std::env::current_dir().unwrap_or_default();
+    here.ancestors()
+        .map(|d| d.join(DEFAULT_FIRMWARE_DIR))
+        .find(|d| d.is_dir())
+        .unwrap_or_else(|| PathBuf::from(DEFAULT_FIRMWARE_DIR))
 }
 
-/// Builds the firmware (release) and returns the ELF path of binary `bin`.
-pub fn build(bin: &str) -> Result<PathBuf> {
-    for tool in [DEBIAN_CARGO, DEBIAN_RUSTC] {
-        if !Path::new(tool).exists() {
-            return Err(HilError::MissingTool {
-                tool: tool.to_string(),
-                hint: "run `cargo xtask setup` (installs rustc-web, cargo-web, rust-web-src)",
-            });
-        }
+/// The ELF of firmware binary `bin` (`firmware-sim`, `smoke`, `panic-probe`).
+///
+/// # Errors
+/// When it has not been built, saying how to build it.
+pub fn elf(bin: &str) -> Result<PathBuf> {
+    let path = firmware_dir().join(bin);
+    if path.is_file() {
+        Ok(path)
+    } else {
+        Err(HilError::NoBinary(path))
     }
-    let dir = firmware_dir();
-    let mut cmd = Command::new(DEBIAN_CARGO);
-    cmd.current_dir(&dir).args(["build", "--release", "--quiet", "--bins"]);
-    for var in [
-        "RUSTUP_TOOLCHAIN",
-        "RUSTUP_HOME",
-        "CARGO",
-        "RUSTC",
-        "RUSTDOC",
-        "RUSTC_WRAPPER",
-        "CARGO_TARGET_DIR",
-        "RUSTFLAGS",
-        "CARGO_ENCODED_RUSTFLAGS",
-        "CARGO_BUILD_TARGET",
-    ] {
-        cmd.env_remove(var);
-    }
-    // Drop rustup's toolchain directory from PATH so nothing picks its rustc.
-    if let Some(path) = std::env::var_os("PATH") {
-        let kept: Vec<PathBuf> =
-            std::env::split_paths(&path).filter(|p| !p.to_string_lossy().contains("/.rustup/toolchains/")).collect();
-        cmd.env("PATH", std::env::join_paths(kept).unwrap_or(path));
-    }
-    cmd.env("RUSTC", DEBIAN_RUSTC).env("RUSTC_BOOTSTRAP", "1");
-    let out = cmd.output().map_err(|source| HilError::Spawn { tool: DEBIAN_CARGO.into(), source })?;
-    if !out.status.success() {
-        return Err(HilError::Build { stderr: String::from_utf8_lossy(&out.stderr).into_owned() });
-    }
-    let elf = dir.join("target").join(TARGET).join("release").join(bin);
-    if !elf.exists() {
-        return Err(HilError::NoBinary(elf));
-    }
-    Ok(elf)
 }
 
 /// What a QEMU run wrote and how it ended.

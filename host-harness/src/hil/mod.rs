@@ -11,7 +11,6 @@ pub mod error;
 pub mod firmware;
 pub mod flash;
 pub mod qemu;
-pub mod random_images;
 pub mod report;
 
 pub use error::HilError;

@@ -80,7 +80,7 @@ fn section_sizes(elf: &Path) -> Result<Vec<(String, u64)>> {
 
 /// Runs every measurement and writes `out` (JSON) and the Markdown table beside it.
 pub fn write(out: &Path, vectors: usize) -> Result<()> {
-    let elf = firmware::build("firmware-sim")?;
+    let elf = firmware::elf("firmware-sim")?;
     let sections = section_sizes(&elf)?;
     let size_of =
         |names: &[&str]| -> u64 { sections.iter().filter(|(n, _)| names.contains(&n.as_str())).map(|(_, s)| s).sum() };
@@ -200,7 +200,7 @@ pub fn write(out: &Path, vectors: usize) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::hil::random_images::{encode, random_params, Rng};
+    use selector_core::testkit::{encode, random_params, Rng};
 
     /// The computed paper-size f32 length is that of a real encoded image,
     /// and it does not fit the slot (so `paper_f32_fits` is false).

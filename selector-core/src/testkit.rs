@@ -1,9 +1,10 @@
-//! Random selector images for the cross tests, shaped like trained ones.
+//! Test fixtures (feature `testkit`): random selector images shaped like
+//! trained ones, and their inputs, from a reproducible generator. The host
+//! and firmware tests and the firmware report use them; nothing else should.
 
-use selector_core::encode::{
-    calibrate, encode_f32, encode_q8, AlignedImage, DenseParams, NormalizationParams, SelectorParams,
-};
-use selector_core::Kind;
+use crate::encode::{calibrate, encode_f32, encode_q8, AlignedImage, DenseParams, NormalizationParams, SelectorParams};
+use crate::Kind;
+use std::vec::Vec;
 
 /// xorshift64* RNG, so every run is reproducible.
 pub struct Rng(pub u64);
