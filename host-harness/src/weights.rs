@@ -1,6 +1,7 @@
 //! Which weights a command runs, and proof that they are the ones shipped.
 //!
-//! - [`sha256_file`]: the identity recorded with every result.
+//! - [`sha256_file`], [`verified_sha256`]: the identity recorded with every
+//!   result (the second also checks the manifest, hashing the file once).
 //! - [`verify_if_shipped`]: a file under a `weights/` folder that holds a
 //!   `manifest.json` must match its entry there, byte for byte.
 //! - [`load_act`]: an ACT checkpoint, verified, checked against the task,
@@ -60,10 +61,20 @@ fn shipped_location(path: &Path) -> Result<Option<(PathBuf, String)>> {
 /// manifest; a file outside such a folder passes unchecked.
 ///
 /// # Errors
-/// Names the file when it is not listed, or when its size or SHA-256
-/// differs from the manifest's.
+/// As [`verified_sha256`].
 pub fn verify_if_shipped(path: &Path) -> Result<()> {
-    let Some((weights, relative)) = shipped_location(path)? else { return Ok(()) };
+    verified_sha256(path).map(|_| ())
+}
+
+/// The SHA-256 of `path` (hashed once), after checking it against the
+/// manifest when it lies in a shipped `weights/` folder.
+///
+/// # Errors
+/// Names the file when it cannot be read, is not listed, or when its size
+/// or SHA-256 differs from the manifest's.
+pub fn verified_sha256(path: &Path) -> Result<String> {
+    let sha = sha256_file(path)?;
+    let Some((weights, relative)) = shipped_location(path)? else { return Ok(sha) };
     let manifest_path = weights.join(MANIFEST);
     let manifest: Manifest = crate::json_file::read(&manifest_path)?;
     let entry = manifest.files.iter().find(|e| e.path == relative).with_context(|| {
@@ -75,7 +86,6 @@ pub fn verify_if_shipped(path: &Path) -> Result<()> {
         )
     })?;
     let bytes = std::fs::metadata(path).with_context(|| format!("cannot stat {}", path.display()))?.len();
-    let sha = sha256_file(path)?;
     if bytes != entry.bytes || sha != entry.sha256 {
         bail!(
             "{} does not match {}: {bytes} bytes with SHA-256 {sha}, the manifest says {} bytes with {}. The \
@@ -87,7 +97,7 @@ pub fn verify_if_shipped(path: &Path) -> Result<()> {
             path.display()
         );
     }
-    Ok(())
+    Ok(sha)
 }
 
 /// An ACT checkpoint loaded for a command.
@@ -107,12 +117,10 @@ pub struct LoadedAct {
 /// A missing, corrupt or altered checkpoint, or one of another task.
 pub fn load_act(dir: &Path, task: TaskId, allow_task_mismatch: bool) -> Result<LoadedAct> {
     ensure!(dir.is_dir(), "ACT checkpoint folder {} not found", dir.display());
-    for file in [CONFIG_FILE, WEIGHTS_FILE] {
-        verify_if_shipped(&dir.join(file))?;
-    }
+    verify_if_shipped(&dir.join(CONFIG_FILE))?;
+    let sha256 = verified_sha256(&dir.join(WEIGHTS_FILE))?;
     let (policy, config) = ActPolicy::load(dir, tch::Device::Cpu)?;
     check_task(dir, &config.task, task, allow_task_mismatch)?;
-    let sha256 = sha256_file(&dir.join(WEIGHTS_FILE))?;
     Ok(LoadedAct { policy, config, sha256 })
 }
 

@@ -404,13 +404,17 @@ fn verify_manifest(root: &Path) -> Result<()> {
     let committed: serde_json::Value =
         serde_json::from_str(&text).with_context(|| format!("{} is not JSON", path.display()))?;
     let now = manifest_doc(root)?;
-    let rows = |doc: &serde_json::Value| -> std::collections::BTreeMap<String, serde_json::Value> {
-        doc["files"]
-            .as_array()
-            .map(|a| a.iter().filter_map(|r| Some((r["path"].as_str()?.to_string(), r.clone()))).collect())
-            .unwrap_or_default()
+    let rows = |doc: &serde_json::Value| -> Result<std::collections::BTreeMap<String, serde_json::Value>> {
+        let files = doc["files"].as_array().with_context(|| format!("{}: no `files` list", path.display()))?;
+        files
+            .iter()
+            .map(|r| {
+                let file = r["path"].as_str().with_context(|| format!("{}: a row without `path`", path.display()))?;
+                Ok((file.to_string(), r.clone()))
+            })
+            .collect()
     };
-    let (want, have) = (rows(&committed), rows(&now));
+    let (want, have) = (rows(&committed)?, rows(&now)?);
     let mut problems = Vec::new();
     for (file, row) in &want {
         match have.get(file) {

@@ -101,8 +101,8 @@ impl PolicySpec {
                 (PolicyKind::Adaptive { .. }, None | Some("")) => {
                     bail!("policy {name} needs a file: {name}=PATH")
                 }
-                (PolicyKind::Fixed { .. } | PolicyKind::TemporalEnsemble, Some(_)) => {
-                    bail!("policy {name} takes no file: remove `={}`", file.unwrap_or_default())
+                (PolicyKind::Fixed { .. } | PolicyKind::TemporalEnsemble, Some(file)) => {
+                    bail!("policy {name} takes no file: remove `={file}`")
                 }
                 _ => {}
             }
@@ -309,8 +309,7 @@ impl EvalPlan {
                 (PolicyKind::TemporalEnsemble, _) => Source::TemporalEnsemble(request.ensemble_m),
                 (PolicyKind::Adaptive { numbers, site }, Some(path)) => {
                     ensure!(path.is_file(), "policy {name}: the file {} does not exist", path.display());
-                    weights::verify_if_shipped(path).with_context(|| format!("policy {name}"))?;
-                    hashes.selector = Some(weights::sha256_file(path)?);
+                    hashes.selector = Some(weights::verified_sha256(path).with_context(|| format!("policy {name}"))?);
                     let is_flash = path.extension().is_some_and(|e| e == "bin");
                     match (site, is_flash) {
                         (SelectorSite::Mcu, true) => {
