@@ -10,6 +10,7 @@ use std::vec::Vec;
 
 use crate::error::{Error, Section};
 use crate::image::layout::{blocked_index, q8_index, q8_stored_byte, q8_weight_len, Layout, Span};
+use crate::profile::Profile;
 use crate::image::{write_header, Header, HeaderBody, Kind, CRC, CRC_LEN, MAX_HEADER_LEN};
 use crate::{quant, MAX_CANDIDATES, NUM_LAYERS};
 
@@ -67,6 +68,8 @@ pub struct SelectorParams {
     pub normalization: Option<NormalizationParams>,
     /// Hidden layers 0..=2 (D->H, H->H, H->H) and the head (H->C).
     pub layers: [DenseParams; NUM_LAYERS],
+    /// The execution mode and input the selector was trained for.
+    pub profile: Profile,
 }
 
 impl SelectorParams {
@@ -135,6 +138,8 @@ impl SelectorParams {
             candidates: self.candidates.iter().copied().collect(),
             normalization: self.normalization.is_some(),
             activation_scales,
+            execution: self.profile.execution.to_byte(),
+            features: self.profile.features.to_byte(),
         };
         Header::validate(&body, usize::MAX, usize::MAX)
     }

@@ -197,6 +197,41 @@ pub enum Error {
     /// A link frame was sent by the wrong side (an MCU message where a host
     /// message is expected, or the reverse).
     FrameWrongDirection,
+    /// The header's execution byte is neither plain (0) nor ensembled (1).
+    UnknownExecution(u8),
+    /// The header's feature-set byte is neither encoder (0) nor encoder and chunk (1).
+    UnknownFeatureSet(u8),
+    /// The chunk features (3 per candidate) leave no room for encoder
+    /// features in the image's D.
+    ChunkFeaturesExceedInput {
+        /// D.
+        input_dim: u32,
+        /// Chunk features the candidates need.
+        chunk_inputs: u32,
+    },
+    /// A chunk is empty, shorter than its use needs, or longer than the buffer.
+    ChunkLength {
+        /// Its length.
+        len: usize,
+        /// The least length accepted.
+        min: usize,
+        /// The largest length accepted.
+        max: usize,
+    },
+    /// No buffered chunk covers the step whose target was asked for.
+    StepNotCovered {
+        /// The step.
+        step: u32,
+    },
+    /// A chunk starts before the newest buffered one.
+    ChunkOutOfOrder {
+        /// Its first step.
+        start: u32,
+        /// The newest buffered chunk's first step.
+        newest: u32,
+    },
+    /// The ensembling decay m is not finite or is negative.
+    InvalidEnsembleDecay,
 }
 
 /// Declares each variant's stable code and short name in one list: the code
@@ -270,6 +305,13 @@ error_codes! {
     NonCanonicalHeader => "non-canonical header",
     FrameTrailingBytes => "frame trailing bytes",
     FrameWrongDirection => "frame wrong direction",
+    UnknownExecution => "unknown execution",
+    UnknownFeatureSet => "unknown feature set",
+    ChunkFeaturesExceedInput => "chunk features exceed input",
+    ChunkLength => "chunk length",
+    StepNotCovered => "step not covered",
+    ChunkOutOfOrder => "chunk out of order",
+    InvalidEnsembleDecay => "invalid ensemble decay",
 }
 
 impl fmt::Display for Error {
@@ -344,6 +386,17 @@ impl fmt::Display for Error {
             NonCanonicalHeader => write!(f, "image header is not in its canonical encoding"),
             FrameTrailingBytes => write!(f, "link frame has bytes after its message"),
             FrameWrongDirection => write!(f, "link frame comes from the wrong side of the link"),
+            UnknownExecution(b) => write!(f, "unknown execution mode {b} (0 = plain, 1 = ensembled)"),
+            UnknownFeatureSet(b) => write!(f, "unknown feature set {b} (0 = encoder, 1 = encoder and chunk)"),
+            ChunkFeaturesExceedInput { input_dim, chunk_inputs } => {
+                write!(f, "D = {input_dim} leaves no encoder features beside {chunk_inputs} chunk features")
+            }
+            ChunkLength { len, min, max } => write!(f, "chunk of {len} actions is outside {min}..={max}"),
+            StepNotCovered { step } => write!(f, "no buffered chunk covers step {step}"),
+            ChunkOutOfOrder { start, newest } => {
+                write!(f, "chunk starting at step {start} is older than the newest one (step {newest})")
+            }
+            InvalidEnsembleDecay => write!(f, "the ensembling decay m must be finite and >= 0"),
         }
     }
 }
@@ -363,7 +416,8 @@ mod tests {
         assert_eq!(Error::CrcMismatch { stored: 0, computed: 0 }.code(), 14);
         assert_eq!(Error::NonFiniteInput { index: 0 }.code(), 19);
         assert_eq!(Error::FrameUnknown.code(), 29);
-        assert_eq!(Error::FrameWrongDirection.code(), Error::CODES);
+        assert_eq!(Error::FrameWrongDirection.code(), 34);
+        assert_eq!(Error::InvalidEnsembleDecay.code(), Error::CODES);
         assert_eq!(Error::code_name(Error::BadMagic.code()), "bad magic");
         assert_eq!(Error::code_name(Error::SizeOverflow.code()), "size overflow");
         assert_eq!(Error::code_name(0), "unknown error");

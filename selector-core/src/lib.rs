@@ -14,6 +14,9 @@
 //! * [`mlp`]: f32 and fixed-point (q8) inference kernels.
 //! * [`Model::select`] / [`Model::select_sampled`] give a [`Decision`].
 //! * [`reward`]: the paper's five-term PPO reward and a semi-Markov alternative.
+//! * [`chunk`]: ensembled execution of overlapping chunks and the
+//!   chunk-aware selector inputs, in 14-dim joint-vector math.
+//! * [`profile`]: the execution mode and input an image was trained for.
 //! * [`link`]: the host <-> MCU serial protocol (COBS + postcard + CRC frames).
 //! * [`limits`]: every size limit shared with the firmware and the host.
 //! * `encode` (feature `std`): the host-side image writer and q8 calibration.
@@ -29,6 +32,7 @@
 #[cfg(any(feature = "std", test))]
 extern crate std;
 
+pub mod chunk;
 pub mod decision;
 pub mod error;
 pub mod image;
@@ -37,6 +41,7 @@ pub mod link;
 pub mod math;
 pub mod mlp;
 pub mod model;
+pub mod profile;
 pub mod quant;
 pub mod reward;
 
@@ -50,6 +55,7 @@ pub use decision::{Decision, Logits};
 pub use error::Error;
 pub use image::{Header, Kind};
 pub use model::{Model, Scratch};
+pub use profile::{Execution, FeatureSet, Profile};
 
 // The shape limits and paper sizes live in `limits`; re-exported here, where
 // they were first defined.

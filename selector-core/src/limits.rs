@@ -24,8 +24,14 @@ pub const PAPER_CANDIDATES: [u16; 6] = [1, 30, 50, 70, 90, 100];
 /// ACT's chunk length in the paper.
 pub const PAPER_CHUNK_LEN: u16 = 100;
 
-/// Largest D the firmware's scratch holds (the paper's).
-pub const FIRMWARE_MAX_INPUT: usize = PAPER_INPUT_DIM;
+/// Largest D the firmware's scratch holds: the paper's encoder features
+/// plus the chunk features of up to [`MAX_CANDIDATES`] candidates.
+pub const FIRMWARE_MAX_INPUT: usize = PAPER_INPUT_DIM + crate::chunk::features::PER_CANDIDATE * MAX_CANDIDATES;
+
+/// Chunks the firmware buffers for ensembled execution (the newest and the
+/// remainders of earlier ones): with K = 100 and k' >= 25 no chunk that
+/// still covers a step is ever dropped.
+pub const FIRMWARE_ENSEMBLE_SLOTS: usize = 4;
 
 /// Largest H the firmware's scratch holds (the paper's).
 pub const FIRMWARE_MAX_HIDDEN: usize = PAPER_HIDDEN_DIM;

@@ -1,6 +1,8 @@
 //! A decoded selector and its forward pass.
 
+use crate::chunk::{self, Row};
 use crate::decision::{self, Decision, Logits};
+use crate::profile::FeatureSet;
 use crate::error::Error;
 use crate::image::layout::q8_row_len;
 use crate::image::{self, DecodedImage, Header, Kind};
@@ -134,6 +136,29 @@ impl<'a, const MAX_INPUT: usize, const MAX_HIDDEN: usize> Model<'a, MAX_INPUT, M
         &self.header
     }
 
+    /// Writes the selector's input into `out[..D]` and returns it: ACT's
+    /// encoder features, then, when the image reads the chunk
+    /// ([`FeatureSet::EncoderAndChunk`]), the chunk features of `chunk`.
+    ///
+    /// # Errors
+    /// [`Error::InputLength`] when `encoder` is not [`Header::encoder_dim`]
+    /// long or `out` is shorter than D, and the errors of
+    /// [`chunk::features::compute`].
+    pub fn input_for<'o>(&self, encoder: &[f32], chunk: &[Row], out: &'o mut [f32]) -> Result<&'o [f32], Error> {
+        let (d, e) = (self.header.input_dim, self.header.encoder_dim());
+        if encoder.len() != e {
+            return Err(Error::InputLength { expected: e, found: encoder.len() });
+        }
+        let available = out.len();
+        let out = out.get_mut(..d).ok_or(Error::InputLength { expected: d, found: available })?;
+        let (head, tail) = out.split_at_mut(e);
+        head.copy_from_slice(encoder);
+        if self.header.profile.features == FeatureSet::EncoderAndChunk {
+            chunk::features::compute(chunk, &self.header.candidates, tail)?;
+        }
+        Ok(out)
+    }
+
     /// The weights, for inspection and tests.
     pub fn weights(&self) -> &Weights<'a> {
         &self.weights
@@ -234,6 +259,7 @@ impl<'a, const MAX_INPUT: usize, const MAX_HIDDEN: usize> Model<'a, MAX_INPUT, M
     ///     candidates: vec![1, 50, 100],
     ///     normalization: None,
     ///     layers: [dense(8, 4), dense(8, 8), dense(8, 8), head],
+    ///     profile: Default::default(),
     /// };
     /// let image = encode_f32(&params).unwrap();
     /// let model = Model::<64, 32>::decode(image.as_bytes()).unwrap();

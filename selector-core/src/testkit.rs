@@ -49,6 +49,7 @@ pub fn random_params(rng: &mut Rng, d: usize, h: usize, candidates: &[u16], chun
             std: (0..d).map(|_| 0.2 + rng.uniform() * 2.0).collect(),
         }),
         layers: [dense(rng, h, d), dense(rng, h, h), dense(rng, h, h), dense(rng, candidates.len(), h)],
+        profile: Default::default(),
     }
 }
 

@@ -7,7 +7,7 @@ use proptest::prelude::*;
 use selector_core::encode::{calibrate, encode_f32, encode_q8, AlignedImage, SelectorParams};
 use selector_core::error::{Dim, Section};
 use selector_core::image::layout::{blocked_index, q8_index, q8_row_len, q8_weight_len, q8_weight_of};
-use selector_core::image::{CRC, FORMAT_VERSION};
+use selector_core::image::{CRC, FORMAT_VERSION, FORMAT_VERSION_PAPER};
 use selector_core::model::Weights;
 use selector_core::{Error, Kind, Model};
 
@@ -246,7 +246,7 @@ fn non_canonical_varints_are_rejected() {
     // postcard alone accepts the long form: the decoder's own check is what rejects it.
     let long = [b'K', b'S', b'E', b'L', 0x82, 0x00];
     let preamble: Preamble = postcard::from_bytes(&long).unwrap();
-    assert_eq!(preamble.version, FORMAT_VERSION);
+    assert_eq!(preamble.version, FORMAT_VERSION_PAPER);
 
     let mut rng = Rng(21);
     let p = params(&mut rng, 8, 4, &PAPER, true);

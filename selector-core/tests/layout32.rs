@@ -17,6 +17,7 @@ fn header(kind: Kind, d: usize, h: usize, c: usize, normalization: bool) -> Head
         candidates: (1..=c as u16).collect(),
         normalization,
         activation_scales: if kind == Kind::Q8 { [1.0; 4] } else { [0.0; 4] },
+        profile: Default::default(),
     }
 }
 

@@ -48,6 +48,8 @@ fn size_check() -> Result<usize, selector_core::Error> {
         candidates,
         normalization: false,
         activation_scales: [0.0; 4],
+        execution: 0,
+        features: 0,
     };
     let mut region = [0u8; MAX_HEADER_LEN];
     image::write_header(&body, &mut region)?;

@@ -79,6 +79,7 @@ fn image(pick: usize, k: u16) -> &'static [u8] {
         candidates: CANDIDATES.to_vec(),
         normalization: None,
         layers: [dense(H, D), dense(H, H), dense(H, H), head],
+        profile: Default::default(),
     };
     let image: &'static AlignedImage = Box::leak(Box::new(encode_f32(&params).unwrap()));
     image.as_bytes()

@@ -2,7 +2,7 @@
 //! weight is used.
 
 use super::layout::{q8_index, q8_row_len, q8_stored_byte, Layout, Span, Q8_QUAD};
-use super::{Header, HeaderBody, Preamble, CRC, CRC_LEN, FORMAT_VERSION, MAGIC, MAX_HEADER_LEN};
+use super::{Header, HeaderBody, HeaderBodyV2, Preamble, CRC, CRC_LEN, FORMAT_VERSION, FORMAT_VERSION_PAPER, MAGIC, MAX_HEADER_LEN};
 use crate::error::{Error, Section};
 use crate::quant;
 
@@ -67,6 +67,7 @@ impl<'a> DecodedImage<'a> {
 ///     candidates: vec![1, 50, 100],
 ///     normalization: None,
 ///     layers: [dense(8, 4), dense(8, 8), dense(8, 8), dense(3, 8)],
+///     profile: Default::default(),
 /// };
 /// let mut img = encode_f32(&params).unwrap();
 /// let decoded = image::decode(img.as_bytes(), 64, 32).unwrap();
@@ -113,10 +114,12 @@ fn read_header(bytes: &[u8], max_input: usize, max_hidden: usize) -> Result<(Hea
     if preamble.magic != MAGIC {
         return Err(Error::BadMagic);
     }
-    if preamble.version != FORMAT_VERSION {
-        return Err(Error::UnsupportedVersion { found: preamble.version, supported: FORMAT_VERSION });
+    let (body, rest) = match preamble.version {
+        FORMAT_VERSION_PAPER => postcard::take_from_bytes::<HeaderBodyV2>(rest).map(|(b, r)| (b.upgrade(), r)),
+        FORMAT_VERSION => postcard::take_from_bytes::<HeaderBody>(rest),
+        found => return Err(Error::UnsupportedVersion { found, supported: FORMAT_VERSION }),
     }
-    let (body, rest) = postcard::take_from_bytes::<HeaderBody>(rest).map_err(|_| Error::MalformedHeader)?;
+    .map_err(|_| Error::MalformedHeader)?;
     let header_len = bytes.len() - rest.len();
     check_canonical(&bytes[..header_len], &body)?;
     let header = Header::validate(&body, max_input, max_hidden)?;
@@ -127,8 +130,8 @@ fn read_header(bytes: &[u8], max_input: usize, max_hidden: usize) -> Result<(Hea
 /// The header bytes must be exactly what the encoder writes for the decoded
 /// values: postcard also reads varints with redundant continuation bytes
 /// (the version 2 written `82 00`), which would give one image two encodings.
-/// The preamble was checked to hold `MAGIC` and `FORMAT_VERSION`, which is
-/// what `write_header` writes.
+/// This also rejects a version 3 header with the paper's profile, which is
+/// written in version 2.
 fn check_canonical(stored: &[u8], body: &HeaderBody) -> Result<(), Error> {
     let mut buf = [0u8; MAX_HEADER_LEN];
     let len = super::write_header(body, &mut buf).map_err(|_| Error::NonCanonicalHeader)?;

@@ -21,13 +21,20 @@ pub use layout::{Layout, Span};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Dim, Error};
+use crate::profile::{Execution, FeatureSet, Profile};
 use crate::MAX_CANDIDATES;
 
 /// The four bytes every image starts with.
 pub const MAGIC: [u8; 4] = *b"KSEL";
 
-/// The format version this build writes and reads.
-pub const FORMAT_VERSION: u16 = 2;
+/// The newest format version this build writes and reads: version 2 plus
+/// the [`Profile`] bytes. Images with the paper's profile are still written
+/// in version 2, byte for byte as before, and version 2 images read as that
+/// profile.
+pub const FORMAT_VERSION: u16 = 3;
+
+/// The version of images with [`Profile::PAPER`] (no profile bytes).
+pub const FORMAT_VERSION_PAPER: u16 = 2;
 
 /// Alignment of the payload and of every array in it.
 pub const ALIGN: usize = 16;
@@ -79,7 +86,9 @@ pub struct Preamble {
     pub version: u16,
 }
 
-/// The rest of the header, as stored (format version 2, [`FORMAT_VERSION`]).
+/// The rest of the header, as stored. Version 3 stores every field; version
+/// 2 ([`FORMAT_VERSION_PAPER`]) stops before `execution`, which then reads
+/// as 0 (plain) and `features` as 0 (encoder).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct HeaderBody {
     /// [`Kind::to_byte`].
@@ -99,6 +108,53 @@ pub struct HeaderBody {
     /// q8: the scale of each linear layer's int16 input (real = q * scale).
     /// f32: unused and zero.
     pub activation_scales: [f32; crate::NUM_LAYERS],
+    /// [`Execution::to_byte`] (version 3 only).
+    pub execution: u8,
+    /// [`FeatureSet::to_byte`] (version 3 only).
+    pub features: u8,
+}
+
+/// [`HeaderBody`] as format version 2 stores it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub(crate) struct HeaderBodyV2 {
+    kind: u8,
+    input_dim: u32,
+    hidden_dim: u32,
+    num_candidates: u32,
+    chunk_len: u16,
+    candidates: heapless::Vec<u16, MAX_CANDIDATES>,
+    normalization: bool,
+    activation_scales: [f32; crate::NUM_LAYERS],
+}
+
+impl HeaderBodyV2 {
+    pub(crate) fn upgrade(self) -> HeaderBody {
+        HeaderBody {
+            kind: self.kind,
+            input_dim: self.input_dim,
+            hidden_dim: self.hidden_dim,
+            num_candidates: self.num_candidates,
+            chunk_len: self.chunk_len,
+            candidates: self.candidates,
+            normalization: self.normalization,
+            activation_scales: self.activation_scales,
+            execution: Execution::Plain.to_byte(),
+            features: FeatureSet::Encoder.to_byte(),
+        }
+    }
+
+    fn of(body: &HeaderBody) -> Self {
+        HeaderBodyV2 {
+            kind: body.kind,
+            input_dim: body.input_dim,
+            hidden_dim: body.hidden_dim,
+            num_candidates: body.num_candidates,
+            chunk_len: body.chunk_len,
+            candidates: body.candidates.clone(),
+            normalization: body.normalization,
+            activation_scales: body.activation_scales,
+        }
+    }
 }
 
 /// A validated header.
@@ -118,9 +174,16 @@ pub struct Header {
     pub normalization: bool,
     /// q8 activation scales (zero for f32).
     pub activation_scales: [f32; crate::NUM_LAYERS],
+    /// The execution mode and input the selector was trained for.
+    pub profile: Profile,
 }
 
 impl Header {
+    /// Inputs that come from ACT's encoder: D less the chunk features.
+    pub fn encoder_dim(&self) -> usize {
+        self.input_dim - self.profile.features.chunk_inputs(self.num_candidates())
+    }
+
     /// C.
     pub fn num_candidates(&self) -> usize {
         self.candidates.len()
@@ -138,6 +201,8 @@ impl Header {
     /// Checks a stored header against the format rules and the caller's limits.
     pub fn validate(body: &HeaderBody, max_input: usize, max_hidden: usize) -> Result<Self, Error> {
         let kind = Kind::from_byte(body.kind)?;
+        let profile =
+            Profile { execution: Execution::from_byte(body.execution)?, features: FeatureSet::from_byte(body.features)? };
         check_dim(Dim::Input, body.input_dim, max_input)?;
         check_dim(Dim::Hidden, body.hidden_dim, max_hidden)?;
         if body.kind == Kind::Q8.to_byte() {
@@ -161,6 +226,10 @@ impl Header {
             if i > 0 && k <= body.candidates[i - 1] {
                 return Err(Error::CandidatesNotIncreasing { index: i });
             }
+        }
+        let chunk_inputs = profile.features.chunk_inputs(body.candidates.len()) as u32;
+        if chunk_inputs >= body.input_dim {
+            return Err(Error::ChunkFeaturesExceedInput { input_dim: body.input_dim, chunk_inputs });
         }
         match kind {
             Kind::F32 => {
@@ -187,6 +256,7 @@ impl Header {
             candidates: body.candidates.clone(),
             normalization: body.normalization,
             activation_scales: body.activation_scales,
+            profile,
         })
     }
 
@@ -206,6 +276,8 @@ impl Header {
             candidates: self.candidates.clone(),
             normalization: self.normalization,
             activation_scales: self.activation_scales,
+            execution: self.profile.execution.to_byte(),
+            features: self.profile.features.to_byte(),
         })
     }
 }
@@ -227,18 +299,22 @@ pub const fn align_up(n: usize) -> Option<usize> {
 }
 
 /// Writes the header as the format stores it (the preamble with [`MAGIC`]
-/// and [`FORMAT_VERSION`], then `body`, postcard) into `out`; returns its
-/// length. The encoder writes images with it, and the decoder compares a
+/// and the version, then `body`, postcard) into `out`; returns its length.
+/// The paper's profile is written in version 2 (without the profile bytes),
+/// every other profile in version 3. The encoder writes images with it, and the decoder compares a
 /// stored header with it to reject non-canonical encodings.
 ///
 /// # Errors
 /// [`Error::SizeOverflow`] when `out` is too short (a header never needs
 /// more than [`MAX_HEADER_LEN`] bytes).
 pub fn write_header(body: &HeaderBody, out: &mut [u8]) -> Result<usize, Error> {
-    let preamble = Preamble { magic: MAGIC, version: FORMAT_VERSION };
+    let paper = body.execution == 0 && body.features == 0;
+    let version = if paper { FORMAT_VERSION_PAPER } else { FORMAT_VERSION };
+    let preamble = Preamble { magic: MAGIC, version };
     let used = postcard::to_slice(&preamble, out).map_err(|_| Error::SizeOverflow)?.len();
     let rest = out.get_mut(used..).ok_or(Error::SizeOverflow)?;
-    let body_len = postcard::to_slice(body, rest).map_err(|_| Error::SizeOverflow)?.len();
+    let written = if paper { postcard::to_slice(&HeaderBodyV2::of(body), rest) } else { postcard::to_slice(body, rest) };
+    let body_len = written.map_err(|_| Error::SizeOverflow)?.len();
     Ok(used + body_len)
 }
 
