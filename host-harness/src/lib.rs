@@ -21,6 +21,7 @@ pub mod commands;
 pub mod dataset;
 pub mod demos;
 pub mod eval;
+pub mod execution;
 pub mod hil;
 pub mod json_file;
 pub mod machine;

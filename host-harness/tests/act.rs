@@ -466,7 +466,7 @@ fn smoke_preset_trains_on_recorded_episodes_and_drives_the_sim() {
     assert!(config.val_loss.is_some());
 
     let mut env = AlohaEnv::new(task.task, EnvConfig { episode_len: 120, render, ..EnvConfig::default() }).unwrap();
-    let result = run_episode(&policy, &mut env, 1000, &mut Executor::Fixed { k: 50 }).unwrap();
+    let result = run_episode(&policy, &mut env, 1000, &mut Executor::fixed(50)).unwrap();
     assert_eq!(result.steps, 120);
     assert_eq!(result.queries, 3);
     let _ = std::fs::remove_dir_all(&data_dir);

@@ -117,6 +117,14 @@ fn images_must_match_their_label_and_the_chunk() {
     let long = s.image("k200.ksel", Kind::F32, &[1, 50, 150], 200);
     let err = s.refusal(&[&format!("--policies=adaptive_f32={}", long.display())]);
     assert_contains(&err, "k' = 150 is longer than ACT's chunk (100 actions)");
+    let mut rng = Rng(8);
+    let mut params = random_params(&mut rng, s.features, 16, &PAPER_CANDIDATES, 100);
+    params.profile.execution = selector_core::Execution::Ensembled;
+    let te = s.dir.join("te.ksel");
+    encode(&params, Kind::F32, &features(&mut rng, &params, 8)).write(&te).unwrap();
+    let err = s.refusal(&[&format!("--policies=adaptive_f32={}", te.display())]);
+    assert_contains(&err, "was trained for Ensembled execution but policy adaptive_f32 runs Plain: name it adaptive_te");
+    EvalPlan::prepare(s.args(&[&format!("--policies=adaptive_te={}", te.display())]).request().unwrap()).unwrap();
     let flash = s.image("a.bin", Kind::F32, &PAPER_CANDIDATES, 100);
     assert_contains(&s.refusal(&[&format!("--policies=adaptive_f32={}", flash.display())]), "is a flash binary");
 }

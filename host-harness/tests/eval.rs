@@ -4,14 +4,16 @@
 
 use host_harness::act::config::Preset;
 use host_harness::act::policy::{ActPolicy, Normalization};
-use host_harness::eval::executor::{run_episode, Executor};
+use host_harness::eval::executor::{run_episode, Executor, Rule};
+use host_harness::eval::schema::{CutRule, MIN_CUT};
+use host_harness::execution::ChunkStream;
 use host_harness::eval::schema::{EvalDoc, WeightHashes};
 use host_harness::hil::checks::write_flash;
 use host_harness::hil::{Mcu, McuOptions};
 use host_harness::sim::env::{AlohaEnv, EarlyTermination, EnvConfig, RenderSettings};
 use host_harness::sim::task::Task;
 use selector_core::testkit::{encode, features, random_params, Rng};
-use selector_core::{Kind, PAPER_CANDIDATES};
+use selector_core::{Execution, FeatureSet, Kind, Profile, PAPER_CANDIDATES};
 
 const STEPS: usize = 120;
 
@@ -31,16 +33,62 @@ fn setup() -> (ActPolicy, AlohaEnv) {
 #[test]
 fn query_counts_follow_the_strategy() {
     let (policy, mut env) = setup();
-    let fixed100 = run_episode(&policy, &mut env, 7, &mut Executor::Fixed { k: 100 }).unwrap();
+    let fixed100 = run_episode(&policy, &mut env, 7, &mut Executor::fixed(100)).unwrap();
     assert_eq!((fixed100.steps, fixed100.queries), (STEPS, 2));
-    let fixed30 = run_episode(&policy, &mut env, 7, &mut Executor::Fixed { k: 30 }).unwrap();
+    let fixed30 = run_episode(&policy, &mut env, 7, &mut Executor::fixed(30)).unwrap();
     assert_eq!(fixed30.queries, 4);
     let ensemble = run_episode(&policy, &mut env, 7, &mut Executor::TemporalEnsemble { m: 0.01 }).unwrap();
     assert_eq!(ensemble.queries, STEPS);
     // The same seed and strategy give the same episode.
-    let again = run_episode(&policy, &mut env, 7, &mut Executor::Fixed { k: 30 }).unwrap();
+    let again = run_episode(&policy, &mut env, 7, &mut Executor::fixed(30)).unwrap();
     assert_eq!(again, fixed30);
-    assert!(run_episode(&policy, &mut env, 7, &mut Executor::Fixed { k: 101 }).is_err());
+    assert!(run_episode(&policy, &mut env, 7, &mut Executor::fixed(101)).is_err());
+}
+
+#[test]
+fn ensembled_execution_keeps_the_query_count_and_equals_plain_when_chunks_do_not_overlap() {
+    let (policy, mut env) = setup();
+    let ensembled = |k| Executor::Chunked { rule: Rule::Fixed(k), stream: ChunkStream::exact(Execution::Ensembled) };
+    // k = K: one chunk covers each step, so the targets are the chunk's own.
+    let plain = run_episode(&policy, &mut env, 7, &mut Executor::fixed(100)).unwrap();
+    assert_eq!(run_episode(&policy, &mut env, 7, &mut ensembled(100)).unwrap(), plain);
+    // k = 10: ten times the queries, and the average of overlapping chunks moves the targets.
+    let plain10 = run_episode(&policy, &mut env, 7, &mut Executor::fixed(10)).unwrap();
+    let te10 = run_episode(&policy, &mut env, 7, &mut ensembled(10)).unwrap();
+    assert_eq!((te10.queries, plain10.queries), (12, 12));
+    assert_ne!(te10.targets_hash, plain10.targets_hash);
+}
+
+#[test]
+fn cut_rules_cut_within_the_chunk_and_the_uncertainty_cut_counts_its_samples() {
+    let (policy, mut env) = setup();
+    for (rule, threshold) in [(CutRule::Speed, 1e6), (CutRule::Gripper, -1.0), (CutRule::Uncertainty, 0.0)] {
+        let mut executor =
+            Executor::Chunked { rule: Rule::Cut(rule, threshold), stream: ChunkStream::exact(Execution::Plain) };
+        let e = run_episode(&policy, &mut env, 7, &mut executor).unwrap();
+        // Each threshold makes its rule cut at the first step it may: the
+        // minimum length (the gripper cut right after a change at step 9).
+        assert!(e.ks.iter().all(|&k| k as usize == MIN_CUT), "{rule:?}: {:?}", e.ks);
+        let samples = (rule == CutRule::Uncertainty).then_some(e.queries * 9);
+        assert_eq!(e.act_samples, samples, "{rule:?}");
+    }
+}
+
+#[test]
+fn an_ensembled_chunk_aware_selector_runs_in_its_mode() {
+    let (policy, mut env) = setup();
+    let candidates = [10u16, 30, 100];
+    let d = policy.config().feature_dim() as usize + 3 * candidates.len();
+    let mut rng = Rng(9);
+    let mut params = random_params(&mut rng, d, 32, &candidates, 100);
+    params.profile = Profile { execution: Execution::Ensembled, features: FeatureSet::EncoderAndChunk };
+    let image = encode(&params, Kind::F32, &features(&mut rng, &params, 8));
+    let e = run_episode(&policy, &mut env, 3, &mut Executor::selector(image.clone()).unwrap()).unwrap();
+    assert!(!e.ks.is_empty() && e.ks.iter().all(|k| candidates.contains(k)), "{:?}", e.ks);
+    // Run plainly, the same image is refused.
+    let mut wrong = Executor::Chunked { rule: Rule::Selector(image), stream: ChunkStream::firmware(Execution::Plain) };
+    let err = run_episode(&policy, &mut env, 3, &mut wrong).unwrap_err().to_string();
+    assert!(err.contains("trained for Ensembled execution"), "{err}");
 }
 
 #[test]
@@ -51,7 +99,7 @@ fn mcu_in_the_loop_matches_the_host_selector() {
     let params = random_params(&mut rng, d, 32, &PAPER_CANDIDATES, 100);
     let image = encode(&params, Kind::F32, &features(&mut rng, &params, 8));
     let flash = write_flash(Some(image.as_bytes()), "eval-mcu").unwrap();
-    let mut host = Executor::Adaptive { image };
+    let mut host = Executor::selector(image).unwrap();
     let mut mcu = Executor::Mcu { mcu: Box::new(Mcu::spawn(&flash, McuOptions::default()).unwrap()), next_seq: 0 };
     let mut host_eps = Vec::new();
     for seed in [3u64, 4] {
@@ -67,7 +115,7 @@ fn mcu_in_the_loop_matches_the_host_selector() {
     let _ = std::fs::remove_file(&path);
     let vanilla: Vec<_> = [3u64, 4]
         .iter()
-        .map(|&s| run_episode(&policy, &mut env, s, &mut Executor::Fixed { k: 100 }).unwrap())
+        .map(|&s| run_episode(&policy, &mut env, s, &mut Executor::fixed(100)).unwrap())
         .collect();
     let mut doc = EvalDoc::load_or_new(&path, "sim_transfer_cube_scripted", 3).unwrap();
     doc.set_policy("fixed_k100", vanilla, WeightHashes::default());
@@ -103,6 +151,7 @@ fn table_has_a_row_per_task_and_policy_and_keeps_the_text_around_its_markers() {
                     ks: vec![100; queries],
                     decision_stages: vec![0; queries],
                     targets_hash: 0,
+                    act_samples: None,
                 })
                 .collect()
         };

@@ -43,7 +43,15 @@ fn gae_matches_hand_computed_values() {
 }
 
 fn small_config(d: usize) -> SelectorConfig {
-    SelectorConfig { input_dim: d, hidden_dim: 32, candidates: vec![1, 50, 100], chunk_len: 100, dropout: 0.0 }
+    SelectorConfig {
+        input_dim: d,
+        hidden_dim: 32,
+        candidates: vec![1, 50, 100],
+        chunk_len: 100,
+        dropout: 0.0,
+        execution: Default::default(),
+        chunk_features: false,
+    }
 }
 
 /// One-step episodes: the best candidate is index 0 when x[0] > 0.5, index 2

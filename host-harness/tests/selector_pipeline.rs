@@ -67,7 +67,7 @@ fn train_resume_export_and_evaluate() {
     let mut env =
         AlohaEnv::new(task.task, EnvConfig { episode_len: 100, early_termination: EarlyTermination::Never, render })
             .unwrap();
-    let record = run_episode(&act, &mut env, 42, &mut Executor::Adaptive { image: f32_image }).unwrap();
+    let record = run_episode(&act, &mut env, 42, &mut Executor::selector(f32_image).unwrap()).unwrap();
     assert_eq!(record.steps, 100);
     assert!(record.ks.iter().all(|k| cfg.selector.candidates.contains(k)));
     let _ = std::fs::remove_dir_all(&root);
@@ -104,5 +104,51 @@ fn a_resumed_run_equals_an_uninterrupted_one_bit_for_bit() {
         let (a, b) = (std::fs::read(whole.join(file)).unwrap(), std::fs::read(split.join(file)).unwrap());
         assert!(a == b, "{file} differs after the resume");
     }
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+/// A selector trained in ensembled execution on chunk-aware input exports
+/// that profile, and its image runs in that mode: D is ACT's features plus
+/// three per candidate, and the eval executor takes the mode from the image.
+#[test]
+fn an_ensembled_chunk_aware_selector_trains_exports_and_runs() {
+    use host_harness::execution::ExecutionMode;
+    use selector_core::{Execution, FeatureSet};
+    let _turn = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    tch::manual_seed(6);
+    let root = std::env::temp_dir().join(format!("selector-ensembled-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    let preset = Preset::load("smoke").unwrap();
+    let act = ActPolicy::new(&preset.model, Normalization::identity(), tch::Device::Cpu).unwrap();
+    let act_dir = root.join("act");
+    act.save(&act_dir, &CheckpointConfig::new(preset.model.clone(), Normalization::identity())).unwrap();
+    let task: TaskId = "sim_transfer_cube_scripted".parse().unwrap();
+    let encoder = act.config().feature_dim() as usize;
+    let mut cfg = SelectorTrainConfig::new(encoder, 1, 2);
+    cfg.selector.hidden_dim = 16;
+    cfg.selector.candidates = vec![10, 30, 100];
+    cfg.selector.execution = ExecutionMode::Ensembled;
+    cfg.selector.chunk_features = true;
+    cfg.num_envs = 2;
+    cfg.warmup_episodes = 1;
+    cfg.ppo.num_minibatches = 1;
+    // D must count the chunk features.
+    let err = train(task, &act, &act_dir, &root.join("bad"), cfg.clone(), false, false).unwrap_err().to_string();
+    assert!(err.contains("encoder features"), "{err}");
+    cfg.selector.input_dim = encoder + 9;
+    let out = root.join("selector");
+    train(task, &act, &act_dir, &out, cfg.clone(), false, false).unwrap();
+    let (_vs, net, _state, features) = load(&out).unwrap();
+    assert!(features.iter().all(|f| f.len() == encoder + 9));
+    let image = export_f32(&net).unwrap();
+    let header = PaperModel::decode(image.as_bytes()).unwrap().header().clone();
+    assert_eq!((header.profile.execution, header.profile.features), (Execution::Ensembled, FeatureSet::EncoderAndChunk));
+    assert_eq!(header.encoder_dim(), encoder);
+    let render = RenderSettings::plain(preset.model.image_height as usize, preset.model.image_width as usize);
+    let mut env =
+        AlohaEnv::new(task.task, EnvConfig { episode_len: 100, early_termination: EarlyTermination::Never, render })
+            .unwrap();
+    let record = run_episode(&act, &mut env, 42, &mut Executor::selector(image).unwrap()).unwrap();
+    assert!(record.ks.iter().all(|k| cfg.selector.candidates.contains(k)));
     let _ = std::fs::remove_dir_all(&root);
 }

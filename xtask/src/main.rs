@@ -4,9 +4,11 @@
 //! * `test`: setup, then the whole suite: host workspace tests (which include
 //!   the QEMU firmware tests) and a short decoder fuzz run. Ends with
 //!   `N passed, N failed`.
-//! * `run [--task T|all] [--episodes N]`: setup, then the main job on the
-//!   shipped weights (vanilla ACT against the adaptive selector, a short
-//!   MCU-in-the-loop set, the table and plots, into target/run/);
+//! * `run [--task T|all] [--episodes N] [--te-episodes N]`: setup, then the
+//!   main job on the shipped weights (default transfer-human: vanilla ACT,
+//!   the shipped selectors and temporal ensembling on the first
+//!   --te-episodes seeds, an MCU-in-the-loop set, the comparison with TE, the
+//!   table and plots, into target/run/);
 //!   `run --from-scratch --preset smoke|cpu [--task T]`: the whole pipeline
 //!   (record, train ACT, train the selector, export, evaluate on the host and
 //!   with the MCU in the loop) into target/pipeline/.
@@ -31,7 +33,7 @@ use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 
-const USAGE: &str = "usage: cargo xtask <setup | test | run [--task T|all] [--episodes N] [--from-scratch --preset smoke|cpu] | fuzz [SECONDS] | firmware | flash-image --weights W.ksel --out F.bin | fw-report | manifest | bench-peers [--rounds N] [--reps N] [--pause-ms N] [--peer-malloc system|retained]>";
+const USAGE: &str = "usage: cargo xtask <setup | test | run [--task T|all] [--episodes N] [--te-episodes N] [--from-scratch --preset smoke|cpu] | fuzz [SECONDS] | firmware | flash-image --weights W.ksel --out F.bin | fw-report | manifest | bench-peers [--rounds N] [--reps N] [--pause-ms N] [--peer-malloc system|retained]>";
 
 fn main() {
     if let Err(e) = real_main() {
@@ -250,6 +252,8 @@ struct RunOptions {
     task: String,
     /// Episodes per policy of the main job (the MCU set is a tenth of it).
     episodes: usize,
+    /// Episodes of temporal ensembling in the main job (0: none).
+    te_episodes: usize,
 }
 
 /// The four task ids, for `--task all`.
@@ -260,8 +264,10 @@ fn parse_run(args: &[String]) -> Result<RunOptions> {
     let mut o = RunOptions {
         from_scratch: false,
         preset: "smoke".into(),
-        task: "sim_transfer_cube_scripted".into(),
+        // The task where the selector's effect is visible (see the README).
+        task: "sim_transfer_cube_human".into(),
         episodes: 50,
+        te_episodes: 10,
     };
     let mut it = args.iter();
     while let Some(a) = it.next() {
@@ -273,8 +279,15 @@ fn parse_run(args: &[String]) -> Result<RunOptions> {
                 o.episodes =
                     it.next().context("--episodes needs a number")?.parse().context("--episodes needs a number")?
             }
+            "--te-episodes" => {
+                o.te_episodes = it
+                    .next()
+                    .context("--te-episodes needs a number")?
+                    .parse()
+                    .context("--te-episodes needs a number")?
+            }
             other => {
-                bail!("unknown option {other}; usage: cargo xtask run [--from-scratch --preset smoke|cpu] [--task T|all] [--episodes N]")
+                bail!("unknown option {other}; usage: cargo xtask run [--from-scratch --preset smoke|cpu] [--task T|all] [--episodes N] [--te-episodes N]")
             }
         }
     }
@@ -458,6 +471,12 @@ fn main_job(root: &Path, o: &RunOptions) -> Result<()> {
         let eval = dir.join("eval.json");
         let _ = std::fs::remove_file(&eval); // a fresh comparison, not a merge into an old one
         let d = |p: &Path| p.display().to_string();
+        // The ensembled selector, where one is shipped for the task.
+        let te_image = root.join("weights").join("selector").join(format!("{task}.te.f32.ksel"));
+        let mut policies = format!("fixed_k100,adaptive_f32={},adaptive_q8={}", d(&f32_image), d(&q8_image));
+        if te_image.exists() {
+            policies.push_str(&format!(",adaptive_te={}", d(&te_image)));
+        }
         harness(&[
             s("eval"),
             s("--task"),
@@ -465,12 +484,29 @@ fn main_job(root: &Path, o: &RunOptions) -> Result<()> {
             s("--act"),
             d(&act),
             s("--policies"),
-            format!("fixed_k100,adaptive_f32={},adaptive_q8={}", d(&f32_image), d(&q8_image)),
+            policies,
             s("--episodes"),
             o.episodes.to_string(),
             s("--out"),
             d(&eval),
         ])?;
+        // Temporal ensembling queries ACT every step (about 12 s per episode
+        // on 2 cores), so it runs on the first --te-episodes seeds only.
+        if o.te_episodes > 0 {
+            harness(&[
+                s("eval"),
+                s("--task"),
+                s(task),
+                s("--act"),
+                d(&act),
+                s("--policies"),
+                s("temporal_ensemble"),
+                s("--episodes"),
+                o.te_episodes.to_string(),
+                s("--out"),
+                d(&eval),
+            ])?;
+        }
         let flash = dir.join("flash.f32.bin");
         mcu_tool(&["flash-image", "--weights", &d(&f32_image), "--out", &d(&flash)])?;
         harness(&[
@@ -492,9 +528,38 @@ fn main_job(root: &Path, o: &RunOptions) -> Result<()> {
         bail!("no task has shipped ACT and selector weights (weights/act/<task>, weights/selector/<task>.{{f32,q8}}.ksel); `cargo xtask run --from-scratch --preset smoke` runs the whole pipeline on a tiny configuration");
     }
     let results = out_root.display().to_string();
+    for task in &ran {
+        print_comparison(&out_root.join(task).join("eval.json"))?;
+    }
     harness(&[s("table"), s("--results"), results.clone()])?;
     harness(&[s("plot"), s("--results"), results.clone(), s("--out"), format!("{results}/plots")])?;
     println!("xtask run: done ({}); results and plots in {results}", ran.join(", "));
+    Ok(())
+}
+
+/// Prints each policy of an eval file against temporal ensembling: success
+/// with its episodes, ACT queries per episode, and the queries as a share of
+/// TE's.
+fn print_comparison(eval: &Path) -> Result<()> {
+    let text = std::fs::read_to_string(eval).with_context(|| format!("cannot read {}", eval.display()))?;
+    let doc: serde_json::Value = serde_json::from_str(&text).with_context(|| format!("{} is not JSON", eval.display()))?;
+    let policies = doc["policies"].as_object().with_context(|| format!("{}: no policies", eval.display()))?;
+    let queries = |p: &serde_json::Value| p["mean_act_queries"].as_f64();
+    let te = policies.get("temporal_ensemble").and_then(queries);
+    println!("xtask run: {} against temporal ensembling", doc["task"].as_str().unwrap_or("?"));
+    for (name, p) in policies {
+        let (n, k) = (p["episodes"].as_u64().unwrap_or(0), p["successes"].as_u64().unwrap_or(0));
+        let lo_hi = p["wilson95"].as_array().map(|w| {
+            format!("[{:.1}, {:.1}]", 100.0 * w[0].as_f64().unwrap_or(0.0), 100.0 * w[1].as_f64().unwrap_or(0.0))
+        });
+        let q = queries(p).unwrap_or(0.0);
+        let share = te.map_or(String::new(), |t| format!(", {:.1} % of TE's queries", 100.0 * q / t));
+        println!(
+            "  {name:>24}: {k}/{n} ({:.1} %, Wilson 95% {}), {q:.1} ACT queries/episode{share}",
+            100.0 * k as f64 / n.max(1) as f64,
+            lo_hi.unwrap_or_default()
+        );
+    }
     Ok(())
 }
 

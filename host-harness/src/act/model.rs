@@ -468,6 +468,12 @@ impl ActModel {
     /// Encoder memory [B, 2 + N, d] from normalised qpos [B, 14], images
     /// [B, H, W, 3] uint8 and z [B, L].
     fn encode(&self, qpos: &Tensor, images: &Tensor, z: &Tensor, train: bool) -> Tensor {
+        let image_tokens = self.image_tokens(images, train);
+        self.encode_tokens(qpos, &image_tokens, z, train)
+    }
+
+    /// The backbone's image tokens [B, N, d] from images [B, H, W, 3] uint8.
+    fn image_tokens(&self, images: &Tensor, train: bool) -> Tensor {
         let device = self.queries.device();
         let mean = Tensor::from_slice(&IMAGE_MEAN).to_kind(Kind::Float).to_device(device).view([1, 3, 1, 1]);
         let std = Tensor::from_slice(&IMAGE_STD).to_kind(Kind::Float).to_device(device).view([1, 3, 1, 1]);
@@ -481,15 +487,42 @@ impl ActModel {
             x = Tensor::cat(&[x, xs, ys], 1); // [B, 5, H, W]
         }
         let features = self.backbone.forward(&x, train).apply(&self.input_proj); // [B, d, h, w]
-        let image_tokens = features.flatten(2, 3).transpose(1, 2); // [B, N, d]
+        features.flatten(2, 3).transpose(1, 2) // [B, N, d]
+    }
+
+    /// Encoder memory [B, 2 + N, d] from normalised qpos [B, 14], image
+    /// tokens [B, N, d] and z [B, L].
+    fn encode_tokens(&self, qpos: &Tensor, image_tokens: &Tensor, z: &Tensor, train: bool) -> Tensor {
+        let device = self.queries.device();
         let style = z.apply(&self.latent_proj).unsqueeze(1); // [B, 1, d]
         let state = qpos.to_device(device).to_kind(Kind::Float).apply(&self.state_proj).unsqueeze(1); // [B, 1, d]
-        let mut x = Tensor::cat(&[style, state, image_tokens], 1); // [B, 2 + N, d]
+        let mut x = Tensor::cat(&[style, state, image_tokens.shallow_clone()], 1); // [B, 2 + N, d]
         let pos = Tensor::cat(&[&self.token_pos, &self.image_pos], 0); // [2 + N, d]
         for layer in &self.encoder {
             x = layer.forward(&x, &pos, None, train);
         }
         x
+    }
+
+    /// Inference for one observation under S latents (no dropout):
+    /// normalised qpos [1, 14], images [1, H, W, 3] uint8, z [S, L] ->
+    /// normalised actions [S, K, 14]. The backbone runs once; the encoder
+    /// and decoder run for every latent.
+    ///
+    /// # Errors
+    /// Fails on wrong shapes.
+    pub fn forward_latents(&self, qpos: &Tensor, images: &Tensor, z: &Tensor) -> Result<Tensor> {
+        let b = self.check_inputs(qpos, images)?;
+        ensure!(b == 1, "forward_latents takes one observation, got {b}");
+        let l = self.config.latent_dim;
+        ensure!(z.dim() == 2 && z.size()[1] == l, "the latents must be [S, {l}], got {:?}", z.size());
+        let s = z.size()[0];
+        let tokens = self.image_tokens(images, false); // [1, N, d]
+        let n = tokens.size()[1];
+        let tokens = tokens.expand([s, n, self.config.d_model], true); // [S, N, d]
+        let qpos = qpos.expand([s, STATE_DIM], true); // [S, 14]
+        let memory = self.encode_tokens(&qpos, &tokens, &z.to_device(self.queries.device()), false);
+        Ok(self.decode(&memory, false))
     }
 
     /// Normalised actions [B, K, 14] from the encoder memory [B, 2 + N, d],

@@ -292,6 +292,26 @@ impl ActPolicy {
         self.infer(&q, &images)
     }
 
+    /// One observation's chunks under several latents: `qpos` and the packed
+    /// `top` frame as in [`ActPolicy::infer_frames`], `z` [S, L] (row 0 is
+    /// usually z = 0, ACT's own chunk). Returns the de-normalised chunks
+    /// [S, K, 14] (f32). One backbone pass, S transformer passes.
+    ///
+    /// # Errors
+    /// Fails when a shape or size does not match the model.
+    pub fn infer_latents(&self, qpos: &[f64; 14], frame: &[u8], z: &Tensor) -> Result<Tensor> {
+        let (h, w) = (self.config().image_height, self.config().image_width);
+        ensure!(frame.len() == (h * w * 3) as usize, "the frame has {} bytes, the model takes {h}x{w}x3", frame.len());
+        let q: Vec<f32> = qpos.iter().map(|&v| v as f32).collect();
+        let q = Tensor::from_slice(&q).view([1, STATE_DIM]);
+        let images = Tensor::from_slice(frame).view([1, h, w, 3]);
+        tch::no_grad(|| {
+            let q = self.normalization.normalize_qpos(&q.to_device(self.device()));
+            let actions = self.model.forward_latents(&q, &images, z)?;
+            Ok(self.normalization.denormalize_actions(&actions))
+        })
+    }
+
     /// Writes the checkpoint folder `dir` (created if needed): the weights
     /// (stored as `info.weights` says) and `info` with this policy's
     /// architecture and normalisation. Files are written under temporary

@@ -9,6 +9,7 @@ use crate::selector::export::{export_to_file, ImageFormat};
 use crate::selector::options::{check_candidates, check_weight, reward_weights};
 use crate::selector::preset::SelectorPreset;
 use crate::selector::train::{train, RewardKind, SelectorTrainConfig};
+use crate::execution::ExecutionMode;
 use crate::weights;
 
 /// Arguments of `train-selector`.
@@ -54,6 +55,16 @@ pub struct TrainSelectorArgs {
     /// Override: weight of the paper reward's exploration term (the paper: 0.5).
     #[arg(long)]
     pub exploration_weight: Option<f32>,
+    /// How the chosen k' actions run: plain (the newest chunk's actions) or
+    /// ensembled (each target averages every buffered chunk that covers the
+    /// step, ACT's temporal-ensembling weights; the MCU keeps 4 chunks).
+    #[arg(long, value_enum, default_value_t = ExecutionMode::Plain)]
+    pub execution: ExecutionMode,
+    /// Add the chunk features (per candidate: predicted joint speed at the
+    /// cut, gripper change near it, distance from the chunk's start) to
+    /// ACT's encoder features.
+    #[arg(long)]
+    pub chunk_features: bool,
     /// Training seed.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -91,6 +102,10 @@ pub fn train_selector(args: &TrainSelectorArgs) -> Result<()> {
         check_candidates(candidates, cfg.selector.chunk_len)?;
         cfg.selector.candidates = candidates.clone();
     }
+    cfg.selector.execution = args.execution;
+    cfg.selector.chunk_features = args.chunk_features;
+    cfg.selector.input_dim = config.feature_dim() as usize
+        + cfg.selector.profile().features.chunk_inputs(cfg.selector.candidates.len());
     let state = train(task, &act.policy, &act_dir, &args.out, cfg, args.resume, true)?;
     if let Some(last) = state.log.last() {
         println!(

@@ -2,12 +2,18 @@
 //! evaluation episode under each strategy.
 
 use anyhow::{bail, ensure, Context, Result};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 use selector_core::encode::AlignedImage;
 use selector_core::limits::{FIRMWARE_MAX_HIDDEN, FIRMWARE_MAX_INPUT};
 use selector_core::link::ACTION_DIM;
-use selector_core::{Model, Scratch};
+use selector_core::{Execution, Model, Scratch};
+use tch::{Kind, Tensor};
 
+use super::cuts;
+use super::schema::{CutRule, UNCERTAINTY_SAMPLES};
 use crate::act::policy::ActPolicy;
+use crate::execution::ChunkStream;
 use crate::hil::{Mcu, StepReply};
 use crate::sim::env::{AlohaEnv, StepOutcome};
 
@@ -17,21 +23,19 @@ type HostModel<'a> = Model<'a, FIRMWARE_MAX_INPUT, FIRMWARE_MAX_HIDDEN>;
 
 /// A chunk-execution strategy.
 pub enum Executor {
-    /// Execute the first `k` actions of every chunk (k = K is vanilla ACT).
-    Fixed {
-        /// Actions per chunk.
-        k: usize,
-    },
     /// Query every step and average all chunks' predictions for the step,
     /// weighted `w_i = exp(-m i)` with i = 0 the oldest prediction (ACT's).
     TemporalEnsemble {
         /// Weight decay m (ACT: 0.01).
         m: f64,
     },
-    /// The selector (selector-core on the host, f32 or q8) picks k' per chunk.
-    Adaptive {
-        /// The `.ksel` image.
-        image: AlignedImage,
+    /// Query ACT, let `rule` pick k', run k' targets from `stream` (plain
+    /// or ensembled), repeat.
+    Chunked {
+        /// Where each chunk is cut.
+        rule: Rule,
+        /// How the k' actions become targets.
+        stream: ChunkStream,
     },
     /// The firmware under QEMU picks k' and streams the targets.
     Mcu {
@@ -40,6 +44,37 @@ pub enum Executor {
         /// Next chunk number.
         next_seq: u32,
     },
+}
+
+impl Executor {
+    /// The first `k` actions of every chunk, as predicted.
+    pub fn fixed(k: usize) -> Self {
+        Executor::Chunked { rule: Rule::Fixed(k), stream: ChunkStream::exact(Execution::Plain) }
+    }
+
+    /// The selector `image` in the execution mode it was trained for, with
+    /// the firmware's chunk buffer.
+    ///
+    /// # Errors
+    /// The image does not decode.
+    pub fn selector(image: AlignedImage) -> Result<Self> {
+        let execution = HostModel::decode(image.as_bytes())
+            .context("the selector image does not decode")?
+            .header()
+            .profile
+            .execution;
+        Ok(Executor::Chunked { rule: Rule::Selector(image), stream: ChunkStream::firmware(execution) })
+    }
+}
+
+/// Where a chunk is cut.
+pub enum Rule {
+    /// Execute the first `k` actions (k = K is vanilla ACT).
+    Fixed(usize),
+    /// The selector (selector-core on the host, f32 or q8) picks k'.
+    Selector(AlignedImage),
+    /// A training-free cut rule with its threshold.
+    Cut(CutRule, f32),
 }
 
 pub use super::schema::EpisodeRecord;
@@ -62,6 +97,7 @@ impl Episode {
             ks: Vec::new(),
             decision_stages: Vec::new(),
             targets_hash: 0xcbf2_9ce4_8422_2325,
+            act_samples: None,
         };
         Episode { record, last: None }
     }
@@ -118,17 +154,46 @@ pub fn run_episode(
     env.reset(seed)?;
     let mut ep = Episode::new(seed);
     match executor {
-        Executor::Fixed { k } => {
+        Executor::Chunked { rule: Rule::Fixed(k), stream } => {
             let k = *k;
             ensure!(k >= 1 && k <= k_max, "fixed k = {k} must be in 1..={k_max}");
-            run_chunks(policy, env, &mut ep, |_| Ok(k))?;
+            run_chunks(policy, env, &mut ep, stream, false, |_| Ok(k))?;
+        }
+        Executor::Chunked { rule: Rule::Cut(rule, threshold), stream } => {
+            let (rule, threshold) = (*rule, *threshold);
+            let sampled = rule == CutRule::Uncertainty;
+            run_chunks(policy, env, &mut ep, stream, sampled, |q| {
+                Ok(cuts::cut(rule, threshold, &q.chunk, q.spread.as_deref()))
+            })?;
+        }
+        Executor::Chunked { rule: Rule::Selector(image), stream } => {
+            let model = HostModel::decode(image.as_bytes()).context("the selector image does not decode")?;
+            let header = model.header();
+            ensure!(
+                header.encoder_dim() == policy.config().feature_dim() as usize,
+                "the selector takes {} encoder features, ACT gives {}",
+                header.encoder_dim(),
+                policy.config().feature_dim()
+            );
+            ensure!(
+                header.profile.execution == stream.execution(),
+                "the selector image was trained for {:?} execution, this run executes {:?}",
+                header.profile.execution,
+                stream.execution()
+            );
+            let mut scratch = Box::new(Scratch::<FIRMWARE_MAX_INPUT, FIRMWARE_MAX_HIDDEN>::new());
+            let mut input = vec![0f32; header.input_dim];
+            run_chunks(policy, env, &mut ep, stream, false, |q| {
+                let x = model.input_for(&q.features, &q.chunk, &mut input)?;
+                Ok(model.select(x, &mut scratch)?.k as usize)
+            })?;
         }
         Executor::TemporalEnsemble { m } => {
             let mut chunks: Vec<(usize, Vec<[f32; ACTION_DIM]>)> = Vec::new();
             loop {
-                let (chunk, _) = query(policy, env, &mut ep)?;
+                let q = query(policy, env, &mut ep, false)?;
                 let t = ep.record.steps;
-                chunks.push((t, chunk));
+                chunks.push((t, q.chunk));
                 chunks.retain(|(start, c)| t < start + c.len());
                 // Oldest first: weight exp(-m i), i = 0 the oldest.
                 let mut q = [0f64; ACTION_DIM];
@@ -147,20 +212,9 @@ pub fn run_episode(
                 }
             }
         }
-        Executor::Adaptive { image } => {
-            let model = HostModel::decode(image.as_bytes()).context("the selector image does not decode")?;
-            ensure!(
-                model.header().input_dim == policy.config().feature_dim() as usize,
-                "the selector takes D = {} features, ACT gives {}",
-                model.header().input_dim,
-                policy.config().feature_dim()
-            );
-            let mut scratch = Box::new(Scratch::<FIRMWARE_MAX_INPUT, FIRMWARE_MAX_HIDDEN>::new());
-            run_chunks(policy, env, &mut ep, |features| Ok(model.select(features, &mut scratch)?.k as usize))?;
-        }
         Executor::Mcu { mcu, next_seq } => {
             loop {
-                let (chunk, features) = query(policy, env, &mut ep)?;
+                let Query { chunk, features, .. } = query(policy, env, &mut ep, false)?;
                 let seq = *next_seq;
                 let reply = mcu.chunk(seq, &features, &chunk)?;
                 *next_seq += 1;
@@ -195,33 +249,72 @@ pub fn run_episode(
     Ok(ep.finish(env))
 }
 
-/// Decision after decision: query ACT, let `decide(features)` pick k', run the
-/// first k' actions of the chunk; until the episode ends.
+/// Decision after decision: query ACT, let `decide` pick k', run k'
+/// targets from `stream`; until the episode ends. With `sampled` each query
+/// also decodes [`UNCERTAINTY_SAMPLES`] latents for the chunk's spread.
 fn run_chunks(
     policy: &ActPolicy,
     env: &mut AlohaEnv,
     ep: &mut Episode,
-    mut decide: impl FnMut(&[f32]) -> Result<usize>,
+    stream: &mut ChunkStream,
+    sampled: bool,
+    mut decide: impl FnMut(&Query) -> Result<usize>,
 ) -> Result<()> {
+    stream.start_episode();
     loop {
-        let (chunk, features) = query(policy, env, ep)?;
-        let k = decide(&features)?.min(chunk.len());
+        let q = query(policy, env, ep, sampled)?;
+        let k = decide(&q)?.clamp(1, q.chunk.len());
         ep.record.ks.push(k as u16);
-        for q in chunk.iter().take(k) {
-            if ep.step(env, q)? {
+        let start = ep.record.steps;
+        stream.push(start, &q.chunk)?;
+        for step in start..start + k {
+            if ep.step(env, &stream.target(step)?)? {
                 return Ok(());
             }
         }
     }
 }
 
+/// What one ACT query gives.
+struct Query {
+    /// The chunk (z = 0), f32.
+    chunk: Vec<[f32; ACTION_DIM]>,
+    /// The selector's encoder features.
+    features: Vec<f32>,
+    /// Per step, the spread of the latent samples' chunks (sampled queries).
+    spread: Option<Vec<f32>>,
+}
+
 /// One ACT query on the current state: renders `top`, returns the chunk (f32)
-/// and the features.
-fn query(policy: &ActPolicy, env: &mut AlohaEnv, ep: &mut Episode) -> Result<(Vec<[f32; ACTION_DIM]>, Vec<f32>)> {
+/// and the features; with `sampled`, also the spread over
+/// [`UNCERTAINTY_SAMPLES`] latents z ~ N(0, I), decoded in the same batch.
+fn query(policy: &ActPolicy, env: &mut AlohaEnv, ep: &mut Episode, sampled: bool) -> Result<Query> {
     let qpos = env.observation().qpos;
     ep.record.decision_stages.push(env.reward());
     let frame = env.render_top()?.to_vec();
     let inference = tch::no_grad(|| policy.infer_frames(&[qpos], &[&frame]))?;
     ep.record.queries += 1;
-    Ok((to_f32(&inference.chunk(0)), inference.features_of(0)))
+    let mut q = Query { chunk: to_f32(&inference.chunk(0)), features: inference.features_of(0), spread: None };
+    if sampled {
+        // The latents come from the episode seed and the query number, so a
+        // resumed or sharded run draws the same ones.
+        let mut rng = ChaCha8Rng::seed_from_u64(ep.record.seed ^ (ep.record.queries as u64) << 40);
+        let l = policy.config().latent_dim as usize;
+        let z: Vec<f32> = (0..UNCERTAINTY_SAMPLES * l).map(|_| standard_normal(&mut rng)).collect();
+        let z = Tensor::from_slice(&z).view([UNCERTAINTY_SAMPLES as i64, l as i64]);
+        let chunks = policy.infer_latents(&qpos, &frame, &z)?; // [M, K, 14]
+        let spread = chunks.std_dim(0, false, false).mean_dim(-1, false, Kind::Float); // [K]
+        q.spread = Some(Vec::try_from(spread.to_kind(Kind::Float).contiguous())?);
+        *ep.record.act_samples.get_or_insert(0) += 1 + UNCERTAINTY_SAMPLES;
+    } else if ep.record.act_samples.is_some() {
+        *ep.record.act_samples.get_or_insert(0) += 1;
+    }
+    Ok(q)
+}
+
+/// A standard normal sample (Box-Muller).
+fn standard_normal(rng: &mut ChaCha8Rng) -> f32 {
+    let u1: f64 = rng.gen_range(f64::EPSILON..1.0);
+    let u2: f64 = rng.gen();
+    ((-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()) as f32
 }

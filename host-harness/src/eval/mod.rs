@@ -12,6 +12,7 @@
 //! * [`table`]: the Markdown table of every task and policy.
 //! * [`plots`]: the comparison figures (PNG) from the eval files.
 
+pub mod cuts;
 pub mod executor;
 pub mod plots;
 pub mod report;

@@ -7,6 +7,9 @@
 //!   an adaptive policy (the paper's Figures 4 and 5).
 //! - `k_by_stage_<task>.png`: the share of each k' among the decisions taken
 //!   at each stage reward 0..4: do short chunks go to the contact phases?
+//! - `pareto_<task>.png`: success (Wilson 95% bars) against ACT queries per
+//!   episode, log x, one point per host policy: what each policy's success
+//!   costs in ACT queries.
 
 use std::path::{Path, PathBuf};
 
@@ -54,6 +57,9 @@ pub fn write_all(eval_files: &[PathBuf], out_dir: &Path) -> Result<Vec<PathBuf>>
     std::fs::create_dir_all(out_dir).with_context(|| format!("cannot create {}", out_dir.display()))?;
     let tasks: Vec<TaskResults> = eval_files.iter().map(|p| load(p)).collect::<Result<_>>()?;
     let mut written = vec![success_bars(&tasks, &out_dir.join("success.png"))?];
+    for t in &tasks {
+        written.push(pareto(t, &out_dir.join(format!("pareto_{}.png", t.task)))?);
+    }
     for t in &tasks {
         let found = ["adaptive_f32", "adaptive_q8", "adaptive_mcu"]
             .into_iter()
@@ -137,6 +143,51 @@ fn success_bars(tasks: &[TaskResults], path: &Path) -> Result<PathBuf> {
         }
     }
     draw_legend(&mut chart)?;
+    root.present().map_err(draw_err)?;
+    Ok(path.to_path_buf())
+}
+
+/// Success against ACT queries per episode (log x), one labelled point per
+/// policy with its Wilson 95% bar. MCU rows repeat their host rows on fewer
+/// episodes and are left out.
+fn pareto(t: &TaskResults, path: &Path) -> Result<PathBuf> {
+    let points: Vec<(&str, f64, f64, f64, f64)> = t
+        .doc
+        .ordered_policies()
+        .into_iter()
+        .filter(|name| !name.starts_with("adaptive_mcu"))
+        .filter_map(|name| {
+            let p = t.doc.policies.get(name)?;
+            let q = p.mean_act_queries?.max(1.0);
+            Some((name, q, 100.0 * p.success_rate, 100.0 * p.wilson95[0], 100.0 * p.wilson95[1]))
+        })
+        .collect();
+    let x_max = points.iter().map(|p| p.1).fold(10.0, f64::max) * 2.0;
+    let root = BitMapBackend::new(path, (1000, 640)).into_drawing_area();
+    root.fill(&WHITE).map_err(draw_err)?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(format!("{}: success against ACT queries per episode", t.task), ("sans-serif", 20))
+        .margin(16)
+        .x_label_area_size(40)
+        .y_label_area_size(50)
+        .build_cartesian_2d((1f64..x_max).log_scale(), 0f64..100f64)
+        .map_err(draw_err)?;
+    chart
+        .configure_mesh()
+        .x_desc("ACT queries per episode (log)")
+        .y_desc("success % (Wilson 95%)")
+        .draw()
+        .map_err(draw_err)?;
+    for (j, &(name, q, rate, lo, hi)) in points.iter().enumerate() {
+        let color = Palette99::pick(j).to_rgba();
+        chart.draw_series(std::iter::once(PathElement::new(vec![(q, lo), (q, hi)], color))).map_err(draw_err)?;
+        // Labels alternate sides so that neighbours overlap less.
+        let dx = if j % 2 == 0 { 7 } else { -7 - 7 * name.len() as i32 };
+        let point = EmptyElement::at((q, rate))
+            + Circle::new((0, 0), 4, color.filled())
+            + Text::new(name.to_string(), (dx, -7), ("sans-serif", 12).into_font());
+        chart.draw_series(std::iter::once(point)).map_err(draw_err)?;
+    }
     root.present().map_err(draw_err)?;
     Ok(path.to_path_buf())
 }
@@ -289,6 +340,7 @@ mod tests {
             ks,
             decision_stages: stages,
             targets_hash: 0,
+            act_samples: None,
         };
         let mut doc = EvalDoc::new("sim_transfer_cube_scripted", 1);
         doc.set_policy("fixed_k100", vec![episode(1, vec![100], vec![0])], WeightHashes::default());

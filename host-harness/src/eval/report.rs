@@ -38,6 +38,11 @@ pub fn summarize(episodes: &[EpisodeRecord]) -> PolicySummary {
         wilson95: [lo, hi],
         held_successes,
         mean_act_queries: mean(episodes.iter().map(|e| e.queries as f64).collect()),
+        mean_act_samples: if episodes.iter().any(|e| e.act_samples.is_some()) {
+            mean(episodes.iter().map(|e| e.act_samples.unwrap_or(e.queries) as f64).collect())
+        } else {
+            None
+        },
         mean_steps_to_success: mean(episodes.iter().filter_map(|e| e.steps_to_success.map(|s| s as f64)).collect()),
         k_histogram: by_k.iter().map(|(k, c)| (k.to_string(), *c)).collect(),
         // One k' only gives -0.0 (a sum of -1 * ln 1); say 0.
@@ -82,6 +87,7 @@ mod tests {
             decision_stages: vec![0; ks.len()],
             ks,
             targets_hash: seed,
+            act_samples: None,
         }
     }
 

@@ -11,8 +11,12 @@ use anyhow::{bail, ensure, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use selector_core::encode::AlignedImage;
 
-use super::executor::{run_episode, Executor};
-use super::schema::{mcu_name, EvalDoc, Numbers, PolicyKind, SelectorSite, ShardInfo, WeightHashes};
+use super::executor::{run_episode, Executor, Rule};
+use super::schema::{
+    adaptive_renamed, mcu_name, CutRule, EvalDoc, Numbers, PolicyKind, SelectorSite, ShardInfo, WeightHashes,
+};
+use crate::execution::ChunkStream;
+use selector_core::Execution;
 pub use super::shard::Shard;
 use crate::act::policy::ActPolicy;
 use crate::hil::{Mcu, McuOptions};
@@ -98,16 +102,14 @@ impl PolicySpec {
             let mut kind = PolicyKind::of_name(name)?;
             let mut name = name.to_string();
             match (kind, file) {
-                (PolicyKind::Adaptive { .. }, None | Some("")) => {
-                    bail!("policy {name} needs a file: {name}=PATH")
-                }
-                (PolicyKind::Fixed { .. } | PolicyKind::TemporalEnsemble, Some(file)) => {
-                    bail!("policy {name} takes no file: remove `={file}`")
-                }
+                (k, None | Some("")) if k.needs_file() => bail!("policy {name} needs a file: {name}=PATH"),
+                (k, Some(file)) if !k.needs_file() => bail!("policy {name} takes no file: remove `={file}`"),
                 _ => {}
             }
-            if let (PolicyKind::Adaptive { numbers, site: SelectorSite::Host }, SelectorSite::Mcu) = (kind, site) {
-                kind = PolicyKind::Adaptive { numbers, site: SelectorSite::Mcu };
+            if let (PolicyKind::Adaptive { numbers, site: SelectorSite::Host, execution }, SelectorSite::Mcu) =
+                (kind, site)
+            {
+                kind = PolicyKind::Adaptive { numbers, site: SelectorSite::Mcu, execution };
                 name = mcu_name(&name);
             }
             ensure!(!specs.iter().any(|s| s.name == name), "policy {name} is given twice in --policies");
@@ -146,9 +148,10 @@ pub struct EvalRequest {
 
 /// How a prepared policy executes.
 enum Source {
-    Fixed(usize),
+    Fixed(usize, Execution),
+    Cut(CutRule, f32, Execution),
     TemporalEnsemble(f64),
-    HostImage(AlignedImage),
+    HostImage(AlignedImage, Execution),
     /// A selector image the firmware runs (flashed at run time).
     McuImage(AlignedImage, PathBuf),
     /// A flash binary, checked.
@@ -176,7 +179,13 @@ pub struct EvalPlan {
 
 /// Decodes the selector image `bytes` (from `path`) and checks it against the
 /// policy's number format and ACT's chunk length and feature size.
-fn check_image(bytes: &[u8], path: &Path, name: &str, numbers: Numbers, act: &ActPolicy) -> Result<()> {
+fn check_image(
+    bytes: &[u8],
+    path: &Path,
+    name: &str,
+    (numbers, execution): (Numbers, Execution),
+    act: &ActPolicy,
+) -> Result<()> {
     let header = selector_core::image::decode(bytes, usize::MAX, usize::MAX)
         .map(|d| d.header)
         .map_err(|e| anyhow::anyhow!("{}: not a valid selector image for policy {name}: {e}", path.display()))?;
@@ -188,7 +197,14 @@ fn check_image(bytes: &[u8], path: &Path, name: &str, numbers: Numbers, act: &Ac
         kind == numbers,
         "{} is a {kind} selector image but policy {name} runs {numbers} images: name it {}",
         path.display(),
-        renamed_for(name, kind)
+        adaptive_renamed(name, kind, execution)
+    );
+    let trained = header.profile.execution;
+    ensure!(
+        trained == execution,
+        "{} was trained for {trained:?} execution but policy {name} runs {execution:?}: name it {}",
+        path.display(),
+        adaptive_renamed(name, kind, trained)
     );
     let config = act.config();
     let chunk_len = config.chunk_size as u16;
@@ -201,26 +217,18 @@ fn check_image(bytes: &[u8], path: &Path, name: &str, numbers: Numbers, act: &Ac
         );
     }
     ensure!(
-        header.input_dim == config.feature_dim() as usize,
-        "{}: policy {name}'s selector takes {} features, this ACT gives {}",
+        header.encoder_dim() == config.feature_dim() as usize,
+        "{}: policy {name}'s selector takes {} encoder features, this ACT gives {}",
         path.display(),
-        header.input_dim,
+        header.encoder_dim(),
         config.feature_dim()
     );
     Ok(())
 }
 
-/// `name` with its number format changed to `kind`.
-fn renamed_for(name: &str, kind: Numbers) -> String {
-    match kind {
-        Numbers::Q8 => name.replacen("adaptive_f32", "adaptive_q8", 1).replacen("adaptive_mcu", "adaptive_mcu_q8", 1),
-        Numbers::F32 => name.replacen("adaptive_q8", "adaptive_f32", 1).replacen("adaptive_mcu_q8", "adaptive_mcu", 1),
-    }
-}
-
 /// Checks a flash binary's layout before QEMU boots it: a firmware region of
 /// [`crate::hil::flash::IMAGE_SLOT_OFFSET`] bytes, then a valid selector image.
-fn check_flash(path: &Path, name: &str, numbers: Numbers, act: &ActPolicy) -> Result<()> {
+fn check_flash(path: &Path, name: &str, numbers: (Numbers, Execution), act: &ActPolicy) -> Result<()> {
     use crate::hil::flash::IMAGE_SLOT_OFFSET;
     let bytes =
         std::fs::read(path).with_context(|| format!("cannot read policy {name}'s flash binary {}", path.display()))?;
@@ -301,19 +309,20 @@ impl EvalPlan {
             let name = spec.name.clone();
             let mut hashes = WeightHashes { act: Some(act.sha256.clone()), selector: None };
             let source = match (spec.kind, &spec.file) {
-                (PolicyKind::Fixed { k }, _) => {
+                (PolicyKind::Fixed { k, execution }, _) => {
                     let chunk = act.policy.config().chunk_size as usize;
                     ensure!(k <= chunk, "policy {name}: k = {k} is longer than ACT's chunk ({chunk} actions)");
-                    Source::Fixed(k)
+                    Source::Fixed(k, execution)
                 }
+                (PolicyKind::Cut { rule, threshold, execution }, _) => Source::Cut(rule, threshold, execution),
                 (PolicyKind::TemporalEnsemble, _) => Source::TemporalEnsemble(request.ensemble_m),
-                (PolicyKind::Adaptive { numbers, site }, Some(path)) => {
+                (PolicyKind::Adaptive { numbers, site, execution }, Some(path)) => {
                     ensure!(path.is_file(), "policy {name}: the file {} does not exist", path.display());
                     hashes.selector = Some(weights::verified_sha256(path).with_context(|| format!("policy {name}"))?);
                     let is_flash = path.extension().is_some_and(|e| e == "bin");
                     match (site, is_flash) {
                         (SelectorSite::Mcu, true) => {
-                            check_flash(path, &name, numbers, &act.policy)?;
+                            check_flash(path, &name, (numbers, execution), &act.policy)?;
                             Source::McuFlash(path.clone())
                         }
                         (SelectorSite::Host, true) => bail!(
@@ -325,11 +334,11 @@ impl EvalPlan {
                             let image = AlignedImage::read(path).with_context(|| {
                                 format!("cannot read policy {name}'s selector image {}", path.display())
                             })?;
-                            check_image(image.as_bytes(), path, &name, numbers, &act.policy)?;
+                            check_image(image.as_bytes(), path, &name, (numbers, execution), &act.policy)?;
                             if site == SelectorSite::Mcu {
                                 Source::McuImage(image, path.clone())
                             } else {
-                                Source::HostImage(image)
+                                Source::HostImage(image, execution)
                             }
                         }
                     }
@@ -418,9 +427,17 @@ impl EvalPlan {
         let policies = std::mem::take(&mut self.policies);
         for policy in &policies {
             let mut executor = match &policy.source {
-                Source::Fixed(k) => Executor::Fixed { k: *k },
+                Source::Fixed(k, execution) => {
+                    Executor::Chunked { rule: Rule::Fixed(*k), stream: ChunkStream::exact(*execution) }
+                }
+                Source::Cut(rule, threshold, execution) => {
+                    Executor::Chunked { rule: Rule::Cut(*rule, *threshold), stream: ChunkStream::exact(*execution) }
+                }
                 Source::TemporalEnsemble(m) => Executor::TemporalEnsemble { m: *m },
-                Source::HostImage(image) => Executor::Adaptive { image: image.clone() },
+                Source::HostImage(image, execution) => Executor::Chunked {
+                    rule: Rule::Selector(image.clone()),
+                    stream: ChunkStream::firmware(*execution),
+                },
                 Source::McuImage(..) | Source::McuFlash(_) => self.spawn_mcu(policy)?,
             };
             let mut episodes = match self.doc.policies.get(&policy.name) {

@@ -20,6 +20,7 @@ use std::fmt;
 use std::path::Path;
 
 use anyhow::{bail, ensure, Context, Result};
+use selector_core::Execution;
 use serde::{Deserialize, Serialize};
 
 /// Reads an `Option` field that must be present (as `null` or a value):
@@ -57,6 +58,10 @@ pub struct EpisodeRecord {
     pub decision_stages: Vec<u8>,
     /// FNV-1a hash of every executed target's f32 bits, in order.
     pub targets_hash: u64,
+    /// ACT forward samples (chunks decoded), where a query decodes more
+    /// than one (the uncertainty cut); absent otherwise.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub act_samples: Option<usize>,
 }
 
 /// The summary of one policy's episodes, with the episodes.
@@ -83,6 +88,10 @@ pub struct PolicySummary {
     /// Mean ACT queries per episode (`None` for no episodes).
     #[serde(deserialize_with = "present")]
     pub mean_act_queries: Option<f64>,
+    /// Mean ACT forward samples per episode, for policies whose queries
+    /// decode several chunks (the uncertainty cut); absent otherwise.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mean_act_samples: Option<f64>,
     /// Mean steps to the first success over successful episodes.
     #[serde(deserialize_with = "present")]
     pub mean_steps_to_success: Option<f64>,
@@ -335,39 +344,112 @@ pub enum SelectorSite {
     Mcu,
 }
 
-/// What a policy name means. Names are `fixed_k<N>`, `temporal_ensemble`,
-/// and `adaptive_f32`, `adaptive_q8`, `adaptive_mcu`, `adaptive_mcu_q8`,
-/// each of the adaptive ones optionally followed by `_<label>` (for
-/// example `adaptive_f32_with_k1`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// What a policy name means. Names are:
+/// - `fixed_k<N>`: the first N actions of every chunk; `fixed_k<N>_te` runs
+///   them ensembled with the earlier chunks' remainders;
+/// - `temporal_ensemble`: ACT's temporal ensembling (a query every step);
+/// - `speed_cut_<x>`, `gripper_cut_<x>`, `uncertainty_cut_<x>` (each
+///   optionally `_te`): the training-free cut rules of [`CutRule`], with
+///   threshold x;
+/// - `adaptive_f32`, `adaptive_q8`, `adaptive_mcu`, `adaptive_mcu_q8` (plain
+///   execution) and `adaptive_te`, `adaptive_te_q8`, `adaptive_mcu_te`,
+///   `adaptive_mcu_te_q8` (ensembled execution), each optionally followed by
+///   `_<label>` (for example `adaptive_f32_with_k1`).
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub enum PolicyKind {
     /// Execute the first k actions of every chunk (k = K is vanilla ACT).
     Fixed {
         /// Actions per chunk.
         k: usize,
+        /// Plain or ensembled.
+        execution: Execution,
     },
     /// Query every step and average the chunks' predictions (ACT's).
     TemporalEnsemble,
+    /// A training-free rule cuts each chunk.
+    Cut {
+        /// Which rule.
+        rule: CutRule,
+        /// Its threshold.
+        threshold: f32,
+        /// Plain or ensembled.
+        execution: Execution,
+    },
     /// The trained selector picks k' per chunk.
     Adaptive {
         /// f32 or q8.
         numbers: Numbers,
         /// Host or MCU.
         site: SelectorSite,
+        /// Plain or ensembled (the image must say the same).
+        execution: Execution,
     },
 }
 
+/// The training-free baselines from the 2025-26 adaptive-horizon
+/// literature. Each cuts the chunk at the first step t >= [`MIN_CUT`] that
+/// its test picks (k' = t), and runs the whole chunk when none does.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CutRule {
+    /// PACE-like: the predicted joint speed `|a[t] - a[t-1]|_1` drops below
+    /// the threshold (a low-speed point).
+    Speed,
+    /// The predicted gripper command changes by more than the threshold
+    /// between steps t-1 and t (summed over both grippers); the cut comes
+    /// right after the change (k' = t + 1).
+    Gripper,
+    /// AAC / ChunkTrust-like: the spread (mean over joints of the standard
+    /// deviation) of [`UNCERTAINTY_SAMPLES`] chunks decoded from latents
+    /// z ~ N(0, I) exceeds the threshold; the executed chunk is ACT's z = 0.
+    Uncertainty,
+}
+
+/// The shortest chunk a cut rule executes.
+pub const MIN_CUT: usize = 10;
+
+/// Latent samples M of the uncertainty cut: each query decodes ACT's z = 0
+/// chunk (the one executed) and, in one batch sharing the image backbone,
+/// M chunks from z ~ N(0, I); `act_samples` counts 1 + M per query.
+pub const UNCERTAINTY_SAMPLES: usize = 8;
+
+impl CutRule {
+    const ALL: [(CutRule, &'static str); 3] =
+        [(CutRule::Speed, "speed_cut_"), (CutRule::Gripper, "gripper_cut_"), (CutRule::Uncertainty, "uncertainty_cut_")];
+}
+
 /// The adaptive name stems, longest first so that `adaptive_mcu_q8` is not
-/// read as `adaptive_mcu` with label `q8`.
-const ADAPTIVE_STEMS: [(&str, Numbers, SelectorSite); 4] = [
-    ("adaptive_mcu_q8", Numbers::Q8, SelectorSite::Mcu),
-    ("adaptive_mcu", Numbers::F32, SelectorSite::Mcu),
-    ("adaptive_f32", Numbers::F32, SelectorSite::Host),
-    ("adaptive_q8", Numbers::Q8, SelectorSite::Host),
+/// read as `adaptive_mcu` with label `q8`, nor `adaptive_mcu_te` as
+/// `adaptive_mcu` with label `te`.
+const ADAPTIVE_STEMS: [(&str, Numbers, SelectorSite, Execution); 8] = [
+    ("adaptive_mcu_te_q8", Numbers::Q8, SelectorSite::Mcu, Execution::Ensembled),
+    ("adaptive_mcu_te", Numbers::F32, SelectorSite::Mcu, Execution::Ensembled),
+    ("adaptive_mcu_q8", Numbers::Q8, SelectorSite::Mcu, Execution::Plain),
+    ("adaptive_mcu", Numbers::F32, SelectorSite::Mcu, Execution::Plain),
+    ("adaptive_te_q8", Numbers::Q8, SelectorSite::Host, Execution::Ensembled),
+    ("adaptive_te", Numbers::F32, SelectorSite::Host, Execution::Ensembled),
+    ("adaptive_f32", Numbers::F32, SelectorSite::Host, Execution::Plain),
+    ("adaptive_q8", Numbers::Q8, SelectorSite::Host, Execution::Plain),
 ];
 
+/// The stem of an adaptive policy of this kind.
+fn adaptive_stem(numbers: Numbers, site: SelectorSite, execution: Execution) -> &'static str {
+    ADAPTIVE_STEMS
+        .iter()
+        .find(|(_, n, s, e)| (*n, *s, *e) == (numbers, site, execution))
+        .map_or("adaptive_f32", |(stem, ..)| stem)
+}
+
+/// Splits an adaptive name into its kind and its label suffix (`""` or
+/// `_<label>`).
+fn split_adaptive(name: &str) -> Option<(Numbers, SelectorSite, Execution, &str)> {
+    ADAPTIVE_STEMS.iter().find_map(|&(stem, numbers, site, execution)| {
+        let rest = name.strip_prefix(stem)?;
+        (rest.is_empty() || (rest.len() > 1 && rest.starts_with('_'))).then_some((numbers, site, execution, rest))
+    })
+}
+
 /// Names in reading order (see [`EvalDoc::ordered_policies`]).
-const READING_ORDER: [&str; 10] = [
+const READING_ORDER: [&str; 12] = [
     "fixed_k100",
     "fixed_k90",
     "fixed_k70",
@@ -378,6 +460,8 @@ const READING_ORDER: [&str; 10] = [
     "adaptive_f32",
     "adaptive_q8",
     "adaptive_mcu",
+    "adaptive_te",
+    "adaptive_mcu_te",
 ];
 
 impl PolicyKind {
@@ -389,28 +473,48 @@ impl PolicyKind {
         if name == "temporal_ensemble" {
             return Ok(Self::TemporalEnsemble);
         }
-        if let Some(k) = name.strip_prefix("fixed_k") {
-            let k: usize =
-                k.parse().map_err(|_| anyhow::anyhow!("bad policy {name}: expected fixed_k<N>, N a number"))?;
+        let (base, execution) = match name.strip_suffix("_te") {
+            Some(base) if !name.starts_with("adaptive") => (base, Execution::Ensembled),
+            _ => (name, Execution::Plain),
+        };
+        if let Some(k) = base.strip_prefix("fixed_k") {
+            let k: usize = k
+                .parse()
+                .map_err(|_| anyhow::anyhow!("bad policy {name}: expected fixed_k<N> or fixed_k<N>_te, N a number"))?;
             ensure!(k >= 1, "bad policy {name}: k must be at least 1");
-            return Ok(Self::Fixed { k });
+            return Ok(Self::Fixed { k, execution });
         }
-        for (stem, numbers, site) in ADAPTIVE_STEMS {
-            if let Some(rest) = name.strip_prefix(stem) {
-                if rest.is_empty() || (rest.len() > 1 && rest.starts_with('_')) {
-                    return Ok(Self::Adaptive { numbers, site });
-                }
+        for (rule, prefix) in CutRule::ALL {
+            if let Some(x) = base.strip_prefix(prefix) {
+                let threshold: f32 = x.parse().map_err(|_| {
+                    anyhow::anyhow!("bad policy {name}: expected {prefix}<threshold>, the threshold a number")
+                })?;
+                ensure!(
+                    threshold.is_finite() && threshold >= 0.0,
+                    "bad policy {name}: the threshold must be a finite number >= 0"
+                );
+                return Ok(Self::Cut { rule, threshold, execution });
             }
         }
+        if let Some((numbers, site, execution, _)) = split_adaptive(name) {
+            return Ok(Self::Adaptive { numbers, site, execution });
+        }
         bail!(
-            "unknown policy {name:?}: use fixed_k<N>, temporal_ensemble, or adaptive_f32, adaptive_q8, adaptive_mcu, \
-             adaptive_mcu_q8 (each optionally followed by _<label>)"
+            "unknown policy {name:?}: use fixed_k<N>[_te], temporal_ensemble, speed_cut_<x>[_te], \
+             gripper_cut_<x>[_te], uncertainty_cut_<x>[_te], or adaptive_f32, adaptive_q8, adaptive_mcu, \
+             adaptive_mcu_q8, adaptive_te, adaptive_te_q8, adaptive_mcu_te, adaptive_mcu_te_q8 (each optionally \
+             followed by _<label>)"
         )
     }
 
     /// True for the selector policies.
     pub fn is_adaptive(self) -> bool {
         matches!(self, Self::Adaptive { .. })
+    }
+
+    /// True for the policies that need a selector file.
+    pub fn needs_file(self) -> bool {
+        self.is_adaptive()
     }
 
     /// Rank of `name` in reading order: the canonical names first, in order,
@@ -431,14 +535,24 @@ impl fmt::Display for Numbers {
 
 /// The name a host adaptive policy takes when `--executor mcu` runs it on
 /// the firmware: `adaptive_f32[_label]` becomes `adaptive_mcu[_label]`,
-/// `adaptive_q8[_label]` becomes `adaptive_mcu_q8[_label]`.
+/// `adaptive_q8[_label]` `adaptive_mcu_q8[_label]`, `adaptive_te[_label]`
+/// `adaptive_mcu_te[_label]`, `adaptive_te_q8[_label]`
+/// `adaptive_mcu_te_q8[_label]`.
 pub fn mcu_name(name: &str) -> String {
-    if let Some(rest) = name.strip_prefix("adaptive_f32") {
-        format!("adaptive_mcu{rest}")
-    } else if let Some(rest) = name.strip_prefix("adaptive_q8") {
-        format!("adaptive_mcu_q8{rest}")
-    } else {
-        name.to_string()
+    match split_adaptive(name) {
+        Some((numbers, SelectorSite::Host, execution, label)) => {
+            format!("{}{label}", adaptive_stem(numbers, SelectorSite::Mcu, execution))
+        }
+        _ => name.to_string(),
+    }
+}
+
+/// An adaptive `name` with its number format and execution changed (its
+/// site and label kept): the name an image of that kind must run under.
+pub fn adaptive_renamed(name: &str, numbers: Numbers, execution: Execution) -> String {
+    match split_adaptive(name) {
+        Some((_, site, _, label)) => format!("{}{label}", adaptive_stem(numbers, site, execution)),
+        None => name.to_string(),
     }
 }
 
@@ -448,19 +562,51 @@ mod tests {
 
     #[test]
     fn every_committed_policy_name_has_a_kind() {
-        let host_f32 = PolicyKind::Adaptive { numbers: Numbers::F32, site: SelectorSite::Host };
-        assert_eq!(PolicyKind::of_name("fixed_k100").unwrap(), PolicyKind::Fixed { k: 100 });
+        let (plain, te) = (Execution::Plain, Execution::Ensembled);
+        let host_f32 = PolicyKind::Adaptive { numbers: Numbers::F32, site: SelectorSite::Host, execution: plain };
+        assert_eq!(PolicyKind::of_name("fixed_k100").unwrap(), PolicyKind::Fixed { k: 100, execution: plain });
+        assert_eq!(PolicyKind::of_name("fixed_k10_te").unwrap(), PolicyKind::Fixed { k: 10, execution: te });
+        assert_eq!(
+            PolicyKind::of_name("speed_cut_0.05_te").unwrap(),
+            PolicyKind::Cut { rule: CutRule::Speed, threshold: 0.05, execution: te }
+        );
+        assert_eq!(
+            PolicyKind::of_name("uncertainty_cut_2").unwrap(),
+            PolicyKind::Cut { rule: CutRule::Uncertainty, threshold: 2.0, execution: plain }
+        );
+        assert_eq!(
+            PolicyKind::of_name("adaptive_mcu_te").unwrap(),
+            PolicyKind::Adaptive { numbers: Numbers::F32, site: SelectorSite::Mcu, execution: te }
+        );
+        assert_eq!(
+            PolicyKind::of_name("adaptive_te_q8_chunk").unwrap(),
+            PolicyKind::Adaptive { numbers: Numbers::Q8, site: SelectorSite::Host, execution: te }
+        );
         assert_eq!(PolicyKind::of_name("temporal_ensemble").unwrap(), PolicyKind::TemporalEnsemble);
         assert_eq!(PolicyKind::of_name("adaptive_f32_ent_coef_0.01").unwrap(), host_f32);
         assert_eq!(
             PolicyKind::of_name("adaptive_mcu_q8").unwrap(),
-            PolicyKind::Adaptive { numbers: Numbers::Q8, site: SelectorSite::Mcu }
+            PolicyKind::Adaptive { numbers: Numbers::Q8, site: SelectorSite::Mcu, execution: plain }
         );
         assert_eq!(
             PolicyKind::of_name("adaptive_mcu_with_k1").unwrap(),
-            PolicyKind::Adaptive { numbers: Numbers::F32, site: SelectorSite::Mcu }
+            PolicyKind::Adaptive { numbers: Numbers::F32, site: SelectorSite::Mcu, execution: plain }
         );
-        for bad in ["fixed_k", "fixed_k0", "fixed_kx", "adaptive", "adaptive_f32_", "adaptive_f32x", "vanilla", ""] {
+        for bad in [
+            "fixed_k",
+            "fixed_k0",
+            "fixed_kx",
+            "fixed_k10_",
+            "adaptive",
+            "adaptive_f32_",
+            "adaptive_f32x",
+            "vanilla",
+            "speed_cut_",
+            "speed_cut_x",
+            "gripper_cut_-1",
+            "uncertainty_cut_nan",
+            "",
+        ] {
             assert!(PolicyKind::of_name(bad).is_err(), "{bad:?} must be refused");
         }
     }
@@ -470,6 +616,10 @@ mod tests {
         assert_eq!(mcu_name("adaptive_f32"), "adaptive_mcu");
         assert_eq!(mcu_name("adaptive_q8_with_k1"), "adaptive_mcu_q8_with_k1");
         assert_eq!(mcu_name("fixed_k100"), "fixed_k100");
+        assert_eq!(mcu_name("adaptive_te"), "adaptive_mcu_te");
+        assert_eq!(mcu_name("adaptive_te_q8_chunk"), "adaptive_mcu_te_q8_chunk");
+        assert_eq!(adaptive_renamed("adaptive_f32_x", Numbers::Q8, Execution::Ensembled), "adaptive_te_q8_x");
+        assert_eq!(adaptive_renamed("adaptive_mcu_te", Numbers::F32, Execution::Plain), "adaptive_mcu");
     }
 
     #[test]

@@ -35,6 +35,7 @@ pub fn selector_params(net: &SelectorNet) -> Result<SelectorParams> {
         candidates: net.config.candidates.clone(),
         normalization: Some(NormalizationParams { mean: to_vec(&mean)?, std: to_vec(&std)? }),
         layers,
+        profile: net.config.profile(),
     })
 }
 

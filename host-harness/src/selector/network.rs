@@ -8,6 +8,9 @@
 //! rollouts are those of the network that gets exported.
 
 use anyhow::{bail, Result};
+use selector_core::{FeatureSet, Profile};
+
+use crate::execution::ExecutionMode;
 use tch::nn::{self, Init, LinearConfig, Module};
 use tch::{Kind, Tensor};
 
@@ -24,6 +27,14 @@ pub struct SelectorConfig {
     pub chunk_len: u16,
     /// Dropout probability in the hidden blocks.
     pub dropout: f64,
+    /// How the chosen k' actions run (plain, or ensembled with the earlier
+    /// chunks' remainders); recorded in the exported image.
+    #[serde(default)]
+    pub execution: ExecutionMode,
+    /// Whether the input adds the chunk features (3 per candidate, computed
+    /// from ACT's chunk) after ACT's encoder features; D includes them.
+    #[serde(default)]
+    pub chunk_features: bool,
 }
 
 impl SelectorConfig {
@@ -35,7 +46,20 @@ impl SelectorConfig {
             candidates: selector_core::PAPER_CANDIDATES.to_vec(),
             chunk_len: selector_core::PAPER_CHUNK_LEN,
             dropout: 0.1,
+            execution: ExecutionMode::Plain,
+            chunk_features: false,
         }
+    }
+
+    /// The image profile these settings export to.
+    pub fn profile(&self) -> Profile {
+        let features = if self.chunk_features { FeatureSet::EncoderAndChunk } else { FeatureSet::Encoder };
+        Profile { execution: self.execution.core(), features }
+    }
+
+    /// Inputs from ACT's encoder: D less the chunk features.
+    pub fn encoder_dim(&self) -> usize {
+        self.input_dim.saturating_sub(self.profile().features.chunk_inputs(self.candidates.len()))
     }
 }
 

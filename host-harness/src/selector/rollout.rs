@@ -1,16 +1,21 @@
 //! PPO rollouts for the selector: episodes on several environments at once,
-//! ACT batched over every environment that needs a decision, the first k'
-//! actions of each chunk run in MuJoCo, each decision scored by a
-//! [`ChunkReward`].
+//! ACT batched over every environment that needs a decision, k' targets of
+//! each chunk run in MuJoCo (plain, or ensembled through the firmware's
+//! [`ChunkStream`]), each decision scored by a [`ChunkReward`]. The input is
+//! ACT's encoder features, followed by the chunk features when the config
+//! asks for them.
 
 use anyhow::{Context, Result};
+use selector_core::chunk::features;
 use selector_core::reward::best_stage;
+use selector_core::Execution;
 use tch::Tensor;
 
 use super::ppo::{Trajectory, Transition};
 use super::reward::{ChunkResult, ChunkReward};
 use super::train::SelectorTrainConfig;
 use crate::act::policy::ActPolicy;
+use crate::execution::ChunkStream;
 use crate::sim::env::AlohaEnv;
 
 /// One environment's episode in progress.
@@ -20,11 +25,16 @@ struct Slot {
     /// Best stage reward reached so far (success, and the shaping potential).
     best_stage: u8,
     episode_return: f64,
+    /// The episode's chunks (ensembled execution).
+    stream: ChunkStream,
+    /// Control steps run.
+    t: usize,
 }
 
 impl Slot {
-    fn new(env: AlohaEnv) -> Self {
-        Slot { env, steps: Vec::new(), best_stage: 0, episode_return: 0.0 }
+    fn new(env: AlohaEnv, execution: Execution) -> Self {
+        let stream = ChunkStream::firmware(execution);
+        Slot { env, steps: Vec::new(), best_stage: 0, episode_return: 0.0, stream, t: 0 }
     }
 
     /// Whether the episode has reached the final stage.
@@ -56,6 +66,7 @@ pub fn collect(
     mut choose: impl FnMut(&Tensor) -> Result<(Vec<i64>, Vec<f32>, Vec<f32>)>,
 ) -> Result<Rollouts> {
     let candidates = &cfg.selector.candidates;
+    let execution = cfg.selector.execution.core();
     let max_stage = scorer.max_stage_reward();
     let (mut trajectories, mut outcomes, mut all_features) = (Vec::new(), Vec::new(), Vec::new());
     // Environments move into slots while an episode runs on them, and back
@@ -67,7 +78,7 @@ pub fn collect(
         if next_episode < episodes {
             let seed = first_seed + next_episode as u64;
             env.reset(seed)?;
-            slots.push(Some(Slot::new(env)));
+            slots.push(Some(Slot::new(env, execution)));
             next_episode += 1;
         } else {
             idle.push(env);
@@ -85,17 +96,38 @@ pub fn collect(
         }
         let frame_refs: Vec<&[u8]> = frames.iter().map(Vec::as_slice).collect();
         let inference = act.infer_frames(&qpos, &frame_refs)?;
-        let feats: Vec<Vec<f32>> = (0..active.len()).map(|b| inference.features_of(b)).collect();
+        let chunks: Vec<Vec<[f64; 14]>> = (0..active.len()).map(|b| inference.chunk(b)).collect();
+        let chunks32: Vec<Vec<[f32; 14]>> =
+            chunks.iter().map(|c| c.iter().map(|r| std::array::from_fn(|j| r[j] as f32)).collect()).collect();
+        let mut feats: Vec<Vec<f32>> = (0..active.len()).map(|b| inference.features_of(b)).collect();
+        if cfg.selector.chunk_features {
+            for (f, chunk) in feats.iter_mut().zip(&chunks32) {
+                let mut extra = vec![0f32; features::PER_CANDIDATE * candidates.len()];
+                features::compute(chunk, candidates, &mut extra)?;
+                f.extend_from_slice(&extra);
+            }
+        }
         let x = Tensor::from_slice(&feats.concat()).reshape([active.len() as i64, cfg.selector.input_dim as i64]);
         let (indices, log_probs, values) = choose(&x)?;
         for (b, &i) in active.iter().enumerate() {
             let slot = slots[i].as_mut().context("slot")?;
             let k = candidates[indices[b] as usize];
-            let chunk = inference.chunk(b);
             let mut stages = Vec::with_capacity(k as usize);
             let mut done = false;
-            for action in chunk.iter().take(k as usize) {
-                let out = slot.env.step(action)?;
+            // Plain execution steps with ACT's f64 rows; ensembled with the
+            // f32 targets the firmware computes.
+            let start = slot.t;
+            if execution == Execution::Ensembled {
+                slot.stream.push(start, &chunks32[b])?;
+            }
+            for (i, action) in chunks[b].iter().take(k as usize).enumerate() {
+                let out = if execution == Execution::Ensembled {
+                    let q = slot.stream.target(start + i)?;
+                    slot.env.step(&q.map(f64::from))?
+                } else {
+                    slot.env.step(action)?
+                };
+                slot.t += 1;
                 stages.push(out.reward);
                 done = out.done || (cfg.stop_on_success && out.success);
                 if done {
@@ -124,7 +156,7 @@ pub fn collect(
                 if next_episode < episodes {
                     let seed = first_seed + next_episode as u64;
                     env.reset(seed)?;
-                    slots[i] = Some(Slot::new(env));
+                    slots[i] = Some(Slot::new(env, execution));
                     next_episode += 1;
                 } else {
                     idle.push(env);

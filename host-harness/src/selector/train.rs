@@ -187,9 +187,10 @@ pub fn train(
         out.display()
     );
     ensure!(
-        act.config().feature_dim() as usize == cfg.selector.input_dim,
-        "ACT gives {} features; the selector config says D = {}",
+        act.config().feature_dim() as usize == cfg.selector.encoder_dim(),
+        "ACT gives {} features; the selector config takes {} encoder features (D = {})",
         act.config().feature_dim(),
+        cfg.selector.encoder_dim(),
         cfg.selector.input_dim
     );
     ensure!(

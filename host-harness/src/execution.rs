@@ -1,0 +1,157 @@
+//! How a chunk's actions become the executed targets, on the host exactly as
+//! on the firmware: plain (the newest chunk's rows, as predicted) or
+//! ensembled (selector-core's [`Ensemble`] over the buffered chunks, ACT's
+//! temporal-ensembling weights). Training rollouts and evaluation both run
+//! chunks through a [`ChunkStream`], so a selector trained in a mode is
+//! evaluated, and runs on the MCU, in the same mode.
+
+use anyhow::{ensure, Result};
+use selector_core::chunk::ensemble::{Ensemble, Weights, ACT_DECAY};
+use selector_core::chunk::Row;
+use selector_core::limits::{FIRMWARE_ENSEMBLE_SLOTS, FIRMWARE_MAX_CHUNK};
+use selector_core::Execution;
+use serde::{Deserialize, Serialize};
+
+/// The execution mode, as the command line and the training config spell it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum ExecutionMode {
+    /// The first k' actions of the newest chunk.
+    #[default]
+    Plain,
+    /// Each target averages every buffered chunk covering the step.
+    Ensembled,
+}
+
+impl ExecutionMode {
+    /// selector-core's value.
+    pub fn core(self) -> Execution {
+        match self {
+            ExecutionMode::Plain => Execution::Plain,
+            ExecutionMode::Ensembled => Execution::Ensembled,
+        }
+    }
+}
+
+/// Chunks buffered by [`ChunkStream::exact`]: every chunk that can cover a
+/// step (k' >= 1), so ensembling there is exactly ACT's.
+pub const EXACT_SLOTS: usize = FIRMWARE_MAX_CHUNK;
+
+/// The chunk buffer: the firmware's size, or one that never drops a chunk.
+enum Buffer {
+    Firmware(Box<Ensemble<FIRMWARE_ENSEMBLE_SLOTS, FIRMWARE_MAX_CHUNK>>, Weights<FIRMWARE_ENSEMBLE_SLOTS>),
+    Exact(Box<Ensemble<EXACT_SLOTS, FIRMWARE_MAX_CHUNK>>, Weights<EXACT_SLOTS>),
+}
+
+/// The chunks of one episode and the targets they give.
+pub struct ChunkStream {
+    execution: Execution,
+    buffer: Buffer,
+}
+
+impl ChunkStream {
+    /// The firmware's buffer ([`FIRMWARE_ENSEMBLE_SLOTS`] chunks): what the
+    /// selector policies use, so that the host and the MCU agree bit for bit.
+    pub fn firmware(execution: Execution) -> Self {
+        let weights = Weights::new(ACT_DECAY).expect("ACT's decay is valid");
+        ChunkStream { execution, buffer: Buffer::Firmware(Box::new(Ensemble::new()), weights) }
+    }
+
+    /// A buffer that keeps every covering chunk (for policies that never run
+    /// on the MCU, such as `fixed_k10_te`).
+    pub fn exact(execution: Execution) -> Self {
+        let weights = Weights::new(ACT_DECAY).expect("ACT's decay is valid");
+        ChunkStream { execution, buffer: Buffer::Exact(Box::new(Ensemble::new()), weights) }
+    }
+
+    /// The mode.
+    pub fn execution(&self) -> Execution {
+        self.execution
+    }
+
+    /// Forgets the previous episode's chunks.
+    pub fn start_episode(&mut self) {
+        match &mut self.buffer {
+            Buffer::Firmware(e, _) => e.clear(),
+            Buffer::Exact(e, _) => e.clear(),
+        }
+    }
+
+    /// Adds a chunk whose first action is the target of step `step`.
+    ///
+    /// # Errors
+    /// A chunk longer than [`FIRMWARE_MAX_CHUNK`], empty, or older than the last.
+    pub fn push(&mut self, step: usize, chunk: &[Row]) -> Result<()> {
+        ensure!(chunk.len() <= FIRMWARE_MAX_CHUNK, "ACT's chunk of {} actions is longer than the {FIRMWARE_MAX_CHUNK} the firmware buffers", chunk.len());
+        let step = u32::try_from(step)?;
+        let rows = match &mut self.buffer {
+            Buffer::Firmware(e, _) => e.begin(step, chunk.len())?,
+            Buffer::Exact(e, _) => e.begin(step, chunk.len())?,
+        };
+        rows.copy_from_slice(chunk);
+        Ok(())
+    }
+
+    /// The target of step `step`.
+    ///
+    /// # Errors
+    /// No chunk covers the step.
+    pub fn target(&self, step: usize) -> Result<Row> {
+        let step = u32::try_from(step)?;
+        let newest = |start: u32, rows: &[Row]| -> Result<Row> {
+            let i = step.checked_sub(start).map(|i| i as usize).filter(|&i| i < rows.len());
+            i.map(|i| rows[i]).ok_or_else(|| anyhow::anyhow!("the newest chunk does not cover step {step}"))
+        };
+        Ok(match (&self.buffer, self.execution) {
+            (Buffer::Firmware(e, _), Execution::Plain) => {
+                let (start, rows) = e.newest().ok_or_else(|| anyhow::anyhow!("no chunk yet"))?;
+                newest(start, rows)?
+            }
+            (Buffer::Exact(e, _), Execution::Plain) => {
+                let (start, rows) = e.newest().ok_or_else(|| anyhow::anyhow!("no chunk yet"))?;
+                newest(start, rows)?
+            }
+            (Buffer::Firmware(e, w), Execution::Ensembled) => e.target(step, w)?,
+            (Buffer::Exact(e, w), Execution::Ensembled) => e.target(step, w)?,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn chunk(base: f32, len: usize) -> Vec<Row> {
+        (0..len).map(|t| [base + t as f32; 14]).collect()
+    }
+
+    #[test]
+    fn plain_runs_the_newest_chunk_and_ensembled_averages() {
+        for mut stream in [ChunkStream::firmware(Execution::Plain), ChunkStream::exact(Execution::Plain)] {
+            stream.start_episode();
+            stream.push(0, &chunk(0.0, 100)).unwrap();
+            stream.push(30, &chunk(1000.0, 100)).unwrap();
+            assert_eq!(stream.target(31).unwrap()[0], 1001.0);
+            assert!(stream.target(29).is_err());
+        }
+        let mut stream = ChunkStream::firmware(Execution::Ensembled);
+        stream.push(0, &chunk(0.0, 100)).unwrap();
+        assert_eq!(stream.target(5).unwrap()[0], 5.0, "one chunk: its own action");
+        stream.push(30, &chunk(1000.0, 100)).unwrap();
+        let w = Weights::<4>::new(ACT_DECAY).unwrap();
+        let expect = (31.0 * w.get(0) + 1001.0 * w.get(1)) / (w.get(0) + w.get(1));
+        assert_eq!(stream.target(31).unwrap()[0], expect);
+        stream.start_episode();
+        assert!(stream.target(31).is_err(), "a new episode forgets the chunks");
+    }
+
+    #[test]
+    fn the_firmware_buffer_keeps_four_chunks_the_exact_one_all() {
+        let (mut fw, mut exact) = (ChunkStream::firmware(Execution::Ensembled), ChunkStream::exact(Execution::Ensembled));
+        for i in 0..6 {
+            fw.push(i * 10, &chunk(i as f32 * 100.0, 100)).unwrap();
+            exact.push(i * 10, &chunk(i as f32 * 100.0, 100)).unwrap();
+        }
+        assert_ne!(fw.target(55).unwrap(), exact.target(55).unwrap());
+    }
+}
