@@ -19,9 +19,13 @@ pub struct EvalArgs {
     /// query per step: about 2 min per 10 episodes here),
     /// adaptive_f32=IMAGE.ksel / adaptive_q8=IMAGE.ksel (selector-core on
     /// the host; with `--executor mcu` on the firmware) or
-    /// adaptive_mcu=FLASH.bin (a flash binary under QEMU, slow). Adaptive
-    /// names may carry a label: adaptive_f32_<label>=FILE. Default:
-    /// fixed_k100, plus adaptive_f32 with the shipped selector when there is one.
+    /// adaptive_mcu=FLASH.bin (a flash binary under QEMU, slow);
+    /// adaptive_te=IMAGE.ksel / adaptive_te_q8=IMAGE.ksel for images trained
+    /// with ensembled execution; the training-free baselines
+    /// speed_cut_<x>, gripper_cut_<x>, uncertainty_cut_<x>; and `_te` after
+    /// fixed_k<N> or a cut rule for ensembled execution. Adaptive names may
+    /// carry a label: adaptive_f32_<label>=FILE. Default: fixed_k100, plus
+    /// adaptive_f32 with the shipped selector when there is one.
     #[arg(long)]
     pub policies: Option<String>,
     /// Episodes per policy; episode i starts from seed `seed_start + i`.
@@ -33,7 +37,8 @@ pub struct EvalArgs {
     /// Allow seeds below 100000, which demonstrations are recorded from.
     #[arg(long)]
     pub allow_demo_seeds: bool,
-    /// Temporal-ensembling weight decay m.
+    /// Temporal-ensembling weight decay m of `temporal_ensemble` (the `_te`
+    /// policies use ACT's m = 0.01, as the firmware does).
     #[arg(long, default_value_t = 0.01, value_parser = super::non_negative_f64)]
     pub ensemble_m: f64,
     /// Output file (default target/eval/<task>/eval.json, outside the
