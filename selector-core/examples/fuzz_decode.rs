@@ -25,7 +25,7 @@ use selector_core::link::{
     decode_frame, encode_frame, ChunkPart, Counters, FrameReceiver, HostMessage, McuMessage, Mode, Received,
     HOST_TO_MCU, MCU_TO_HOST,
 };
-use selector_core::{Logits, Model};
+use selector_core::{Execution, FeatureSet, Logits, Model, Profile};
 
 type SmallModel<'a> = Model<'a, 64, 32>;
 type SmallScratch = selector_core::Scratch<64, 32>;
@@ -148,6 +148,7 @@ fn random_host<'a>(rng: &mut Rng, features: &'a [u8], actions: &'a [u8]) -> Host
     match rng.below(5) {
         0 => HostMessage::Chunk {
             seq: rng.next() as u32,
+            first_of_episode: rng.below(2) == 0,
             features: &features[..rng.below(features.len() + 1)],
             actions: &actions[..rng.below(actions.len() + 1)],
         },
@@ -167,6 +168,10 @@ fn random_mcu(rng: &mut Rng) -> McuMessage {
             dims: core::array::from_fn(|_| rng.next() as u32),
             image_error: rng.next() as u16,
             chunk_len: rng.next() as u16,
+            profile: Profile {
+                execution: if rng.below(2) == 0 { Execution::Plain } else { Execution::Ensembled },
+                features: if rng.below(2) == 0 { FeatureSet::Encoder } else { FeatureSet::EncoderAndChunk },
+            },
         }),
         1 => McuMessage::NeedChunk { seq: rng.next() as u32 },
         2 => {

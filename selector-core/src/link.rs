@@ -13,8 +13,10 @@
 //! ```text
 //! MCU  -> host  Boot { .. }                      once, after validating the image
 //! MCU  -> host  NeedChunk { seq }                 ask for chunk `seq`
-//! host -> MCU   Chunk { seq, features, actions }  answered by Decision + Target(step 0);
-//!                                                 a repeated seq is answered again
+//! host -> MCU   Chunk { seq, first_of_episode,    answered by Decision + Target(step 0);
+//!                       features, actions }       a repeated seq is answered again;
+//!                                                 first_of_episode clears the chunks
+//!                                                 an ensembled image buffers
 //! host -> MCU   Tick { step }                     physics advanced past target `step`;
 //!                                                 answered by the next Target, or
 //!                                                 NeedChunk after the k'-th
@@ -31,11 +33,18 @@
 //!
 //! Float arrays travel as little-endian bytes, borrowed from the frame, so a
 //! receiver never needs an allocator or a second copy.
+//!
+//! Wire changes: `Chunk.first_of_episode` (one byte after `seq`) and
+//! `BootInfo.profile` (two bytes at its end: the execution mode and the
+//! feature set) were added together with image profiles; a host and a
+//! firmware from before them do not understand each other (their frames fail
+//! to decode and are counted as unknown).
 
 use serde::{Deserialize, Serialize};
 
 use crate::error::Error;
 use crate::image::CRC;
+use crate::profile::Profile;
 use crate::Logits;
 
 /// Joints of the bimanual ALOHA action (2 x (6 joints + gripper)).
@@ -87,6 +96,18 @@ pub struct BootInfo {
     pub image_error: u16,
     /// K used for execution (the image's, or the firmware default in fallback).
     pub chunk_len: u16,
+    /// How the firmware executes chunks and what the selector reads: the
+    /// image's profile, or [`Profile::PAPER`] in fallback.
+    pub profile: Profile,
+}
+
+impl BootInfo {
+    /// Encoder features each Chunk must carry: D less the chunk features the
+    /// firmware computes itself (0 in fallback, where features are ignored).
+    pub fn encoder_dim(&self) -> usize {
+        let [d, _, c, _] = self.dims;
+        (d as usize).saturating_sub(self.profile.features.chunk_inputs(c as usize))
+    }
 }
 
 /// The firmware's counters.
@@ -119,10 +140,16 @@ pub struct Counters {
 /// Host -> MCU.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub enum HostMessage<'a> {
-    /// A new chunk: `features` is D little-endian f32, `actions` K x 14.
+    /// A new chunk: `features` is the image's encoder features
+    /// ([`BootInfo::encoder_dim`]: D, less the chunk features the MCU
+    /// computes for a [`crate::profile::FeatureSet::EncoderAndChunk`] image) as
+    /// little-endian f32, `actions` K x 14.
     Chunk {
         /// Chunk number, as asked for by NeedChunk.
         seq: u32,
+        /// True for the first chunk of an episode: an ensembled image's
+        /// buffered chunks belong to the previous episode and are dropped.
+        first_of_episode: bool,
         /// Selector features, LE f32 bytes.
         #[serde(borrow)]
         features: &'a [u8],

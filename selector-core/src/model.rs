@@ -1,6 +1,6 @@
 //! A decoded selector and its forward pass.
 
-use crate::chunk::{self, Row};
+use crate::chunk::{self, Row, Rows};
 use crate::decision::{self, Decision, Logits};
 use crate::profile::FeatureSet;
 use crate::error::Error;
@@ -153,10 +153,25 @@ impl<'a, const MAX_INPUT: usize, const MAX_HIDDEN: usize> Model<'a, MAX_INPUT, M
         let out = out.get_mut(..d).ok_or(Error::InputLength { expected: d, found: available })?;
         let (head, tail) = out.split_at_mut(e);
         head.copy_from_slice(encoder);
-        if self.header.profile.features == FeatureSet::EncoderAndChunk {
-            chunk::features::compute(chunk, &self.header.candidates, tail)?;
-        }
+        self.chunk_inputs(chunk, tail)?;
         Ok(out)
+    }
+
+    /// Writes the part of the input that comes from the chunk (the D -
+    /// [`Header::encoder_dim`] values after the encoder features) into
+    /// `out`, from any [`Rows`]: the firmware fills its input in place, with
+    /// the encoder features already there, from the chunk's wire bytes.
+    /// [`Model::input_for`] is this after copying the encoder features.
+    ///
+    /// # Errors
+    /// [`Error::InputLength`] when `out` does not hold exactly those values,
+    /// and the errors of [`chunk::features::compute`].
+    pub fn chunk_inputs<R: Rows + ?Sized>(&self, chunk: &R, out: &mut [f32]) -> Result<(), Error> {
+        match self.header.profile.features {
+            FeatureSet::EncoderAndChunk => chunk::features::compute_rows(chunk, &self.header.candidates, out),
+            FeatureSet::Encoder if out.is_empty() => Ok(()),
+            FeatureSet::Encoder => Err(Error::InputLength { expected: 0, found: out.len() }),
+        }
     }
 
     /// The weights, for inspection and tests.

@@ -1,11 +1,16 @@
 //! How an image expects to be run: the execution mode its k' was trained
 //! for, and the input it reads. Both are recorded in the image header, so a
 //! selector is never run in a mode or on an input it was not trained for.
+//! The firmware reports the profile it runs in its Boot message
+//! ([`crate::link::BootInfo::profile`]): on the link each enum is one byte,
+//! its variant index, which equals its header byte.
+
+use serde::{Deserialize, Serialize};
 
 use crate::error::Error;
 
 /// How the chosen k' actions are executed.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 pub enum Execution {
     /// The first k' actions of the newest chunk, as predicted.
     #[default]
@@ -16,7 +21,7 @@ pub enum Execution {
 }
 
 /// What the selector's input vector holds.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 pub enum FeatureSet {
     /// ACT's encoder output only (the paper's 3 x d_model).
     #[default]
@@ -27,7 +32,7 @@ pub enum FeatureSet {
 }
 
 /// An image's execution mode and input.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 pub struct Profile {
     /// How the k' actions run.
     pub execution: Execution,

@@ -3,10 +3,10 @@
 
 use selector_core::image::CRC;
 use selector_core::link::{
-    decode_frame, encode_frame, ChunkPart, Counters, FrameReceiver, HostMessage, McuMessage, Received, HOST_TO_MCU,
-    MCU_TO_HOST,
+    decode_frame, encode_frame, BootInfo, ChunkPart, Counters, FrameReceiver, HostMessage, McuMessage, Mode, Received,
+    HOST_TO_MCU, MCU_TO_HOST,
 };
-use selector_core::Error;
+use selector_core::{Error, Execution, FeatureSet, Profile};
 
 /// A frame's bytes without the delimiter.
 fn frame_of<T: serde::Serialize + selector_core::link::Direction>(m: &T) -> Vec<u8> {
@@ -30,7 +30,8 @@ fn seal(body: &[u8]) -> Vec<u8> {
 fn every_message_round_trips_in_its_direction() {
     let features = [1u8, 2, 3, 4];
     let host = [
-        HostMessage::Chunk { seq: 7, features: &features, actions: &[] },
+        HostMessage::Chunk { seq: 7, first_of_episode: false, features: &features, actions: &[] },
+        HostMessage::Chunk { seq: 8, first_of_episode: true, features: &[], actions: &features },
         HostMessage::Tick { step: 3 },
         HostMessage::Late { step: 9 },
         HostMessage::Sync,
@@ -41,6 +42,14 @@ fn every_message_round_trips_in_its_direction() {
         assert_eq!(&decode_frame::<HostMessage<'_>>(&mut f).unwrap(), m);
     }
     let mcu = [
+        McuMessage::Boot(BootInfo {
+            mode: Mode::Adaptive,
+            kind: 1,
+            dims: [780, 256, 4, 100],
+            image_error: 0,
+            chunk_len: 100,
+            profile: Profile { execution: Execution::Ensembled, features: FeatureSet::EncoderAndChunk },
+        }),
         McuMessage::NeedChunk { seq: 3 },
         McuMessage::Report(Counters { rejected: 2, frames_ok: 5, ..Counters::default() }),
         McuMessage::Rejected { seq: 4, error: 19, part: ChunkPart::Actions, index: 1_234 },
@@ -120,4 +129,39 @@ fn the_receiver_splits_frames_and_drops_oversized_ones() {
     assert_eq!(rx.push(4), Received::Pending);
     assert_eq!(rx.push(0), Received::Frame(1));
     assert_eq!(rx.frame(1), [4]);
+}
+
+/// The episode flag is one byte after `seq`, and the profile two bytes at the
+/// end of BootInfo, each its variant index (the header byte): a flipped flag
+/// or profile byte is another message, never lost.
+#[test]
+fn the_episode_flag_and_the_profile_have_fixed_bytes() {
+    let chunk = |first| {
+        postcard::to_allocvec(&HostMessage::Chunk { seq: 5, first_of_episode: first, features: &[], actions: &[] })
+            .unwrap()
+    };
+    // Variant 0, seq 5, the flag, two empty arrays.
+    assert_eq!(chunk(false), [0, 5, 0, 0, 0]);
+    assert_eq!(chunk(true), [0, 5, 1, 0, 0]);
+    let boot = |profile| BootInfo {
+        mode: Mode::Adaptive,
+        kind: 0,
+        dims: [64, 8, 4, 100],
+        image_error: 0,
+        chunk_len: 100,
+        profile,
+    };
+    for execution in [Execution::Plain, Execution::Ensembled] {
+        for features in [FeatureSet::Encoder, FeatureSet::EncoderAndChunk] {
+            let info = boot(Profile { execution, features });
+            let bytes = postcard::to_allocvec(&info).unwrap();
+            assert_eq!(bytes[bytes.len() - 2..], [execution.to_byte(), features.to_byte()]);
+            let mut f = frame_of(&McuMessage::Boot(info));
+            assert_eq!(decode_frame::<McuMessage>(&mut f).unwrap(), McuMessage::Boot(info));
+        }
+    }
+    // The encoder features a Chunk carries: D less 3 per candidate for a chunk-feature image.
+    assert_eq!(boot(Profile::PAPER).encoder_dim(), 64);
+    let chunked = boot(Profile { execution: Execution::Plain, features: FeatureSet::EncoderAndChunk });
+    assert_eq!(chunked.encoder_dim(), 64 - 12);
 }

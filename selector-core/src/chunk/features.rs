@@ -11,7 +11,7 @@
 //!    clamped to the chunk;
 //! 3. the distance from the chunk's start: `|a[k'-1] - a[0]|_1`.
 
-use super::{joints, l1, Row};
+use super::{joints, l1, Row, Rows};
 use crate::error::Error;
 
 /// Values per candidate.
@@ -25,14 +25,23 @@ pub const GRIPPER_WINDOW: usize = 5;
 
 /// The predicted joint speed `|a[i] - a[i-1]|_1` (needs 1 <= i < len).
 pub fn speed(chunk: &[Row], i: usize) -> f32 {
-    l1(&(joints(&chunk[i]) - joints(&chunk[i - 1])))
+    speed_of(chunk, i)
+}
+
+fn speed_of<R: Rows + ?Sized>(chunk: &R, i: usize) -> f32 {
+    l1(&(joints(&chunk.row(i)) - joints(&chunk.row(i - 1))))
 }
 
 /// The summed |change| of the gripper targets between rows `lo` and `hi`.
 pub fn gripper_change(chunk: &[Row], lo: usize, hi: usize) -> f32 {
+    gripper_change_of(chunk, lo, hi)
+}
+
+fn gripper_change_of<R: Rows + ?Sized>(chunk: &R, lo: usize, hi: usize) -> f32 {
+    let (lo, hi) = (chunk.row(lo), chunk.row(hi));
     let mut sum = 0.0f32;
     for g in GRIPPER_JOINTS {
-        sum = sum + (chunk[hi][g] - chunk[lo][g]).abs();
+        sum = sum + (hi[g] - lo[g]).abs();
     }
     sum
 }
@@ -46,7 +55,16 @@ pub fn gripper_change(chunk: &[Row], lo: usize, hi: usize) -> f32 {
 /// length, [`Error::InputLength`] when `out` does not hold exactly
 /// `3 * candidates.len()` values.
 pub fn compute(chunk: &[Row], candidates: &[u16], out: &mut [f32]) -> Result<(), Error> {
-    let k_max = chunk.len();
+    compute_rows(chunk, candidates, out)
+}
+
+/// [`compute`] over any [`Rows`]: the same arithmetic in the same order, so
+/// a chunk still in its wire bytes ([`super::LeRows`]) gives the same bits.
+///
+/// # Errors
+/// As [`compute`].
+pub fn compute_rows<R: Rows + ?Sized>(chunk: &R, candidates: &[u16], out: &mut [f32]) -> Result<(), Error> {
+    let k_max = chunk.count();
     if k_max < 2 || k_max > u16::MAX as usize {
         return Err(Error::ChunkLength { len: k_max, min: 2, max: u16::MAX as usize });
     }
@@ -62,9 +80,9 @@ pub fn compute(chunk: &[Row], candidates: &[u16], out: &mut [f32]) -> Result<(),
         let cut = k.min(k_max - 1);
         let lo = last.saturating_sub(GRIPPER_WINDOW);
         let hi = (last + GRIPPER_WINDOW).min(k_max - 1);
-        values[0] = speed(chunk, cut);
-        values[1] = gripper_change(chunk, lo, hi);
-        values[2] = l1(&(joints(&chunk[last]) - joints(&chunk[0])));
+        values[0] = speed_of(chunk, cut);
+        values[1] = gripper_change_of(chunk, lo, hi);
+        values[2] = l1(&(joints(&chunk.row(last)) - joints(&chunk.row(0))));
     }
     Ok(())
 }
@@ -96,6 +114,25 @@ mod tests {
         assert!((out[6] - arm_speed).abs() < 1e-4); // k' = K: the last step's speed
         assert_eq!(out[7], 0.0);
         assert!((out[8] - (arm_speed * 99.0 + 2.0)).abs() < 1e-2);
+    }
+
+    #[test]
+    fn wire_bytes_give_the_same_bits_as_rows() {
+        let mut chunk = [[0.0f32; 14]; 30];
+        let mut x = 0.37f32;
+        for row in chunk.iter_mut() {
+            for v in row.iter_mut() {
+                x = (x * 3.7 + 0.11) % 2.0 - 1.0;
+                *v = x;
+            }
+        }
+        let bytes: [u8; 30 * 56] = core::array::from_fn(|i| chunk[i / 56][i % 56 / 4].to_le_bytes()[i % 4]);
+        let rows = super::super::LeRows::new(&bytes).unwrap();
+        let (mut a, mut b) = ([0.0f32; 12], [0.0f32; 12]);
+        compute(&chunk, &[1, 7, 29, 30], &mut a).unwrap();
+        compute_rows(&rows, &[1, 7, 29, 30], &mut b).unwrap();
+        assert_eq!(a.map(f32::to_bits), b.map(f32::to_bits));
+        assert!(super::super::LeRows::new(&bytes[..55]).is_err());
     }
 
     #[test]
