@@ -4,16 +4,37 @@
 //! to the board through a [`Board`] (a timer and a stack probe), so the same
 //! code runs on the Cortex-M4F and in the host unit tests below.
 //!
+//! The image's profile picks how the k' actions run and what the selector
+//! reads (`selector_core::profile`):
+//!
+//! * Plain execution: the first k' actions of the newest chunk, as predicted.
+//! * Ensembled execution: each of the k' targets is the temporal-ensembling
+//!   average (`selector_core::chunk::ensemble`, weights `exp(-0.01 i)`) over
+//!   every buffered chunk that covers the step. [`ENSEMBLE_SLOTS`] chunks are
+//!   buffered: with K = 100 and k' >= 25 at most 4 chunks cover a step, so
+//!   no covering chunk is ever dropped (a smaller k' drops the oldest). A
+//!   Chunk with `first_of_episode` empties the buffer first. Past k' (the
+//!   host's Late path) the targets are the newest chunk's raw actions, as in
+//!   plain execution: the ensemble is for the steps the selector chose.
+//! * Encoder features: the Chunk carries the selector's whole input.
+//! * Encoder and chunk features: the Chunk carries the encoder features
+//!   only; the MCU appends three values per candidate computed from the
+//!   chunk's actions (`selector_core::chunk::features`).
+//!
 //! Invariants: every emitted target is an action of a chunk that arrived intact
-//! (CRC-checked) and passed validation, or the held repeat of the last such
-//! target. Nothing here panics on input.
+//! (CRC-checked) and passed validation, the ensembled average of such actions,
+//! or the held repeat of the last such target. A rejected chunk changes
+//! nothing but the counters. Nothing here panics on input.
 
 use heapless::Vec;
-use selector_core::limits::{FIRMWARE_MAX_CHUNK, FIRMWARE_MAX_HIDDEN, FIRMWARE_MAX_INPUT};
+use selector_core::chunk::ensemble::{Ensemble, Weights, ACT_DECAY};
+use selector_core::chunk::{LeRows, Row, ROW_BYTES};
+use selector_core::error::Dim;
+use selector_core::limits::{FIRMWARE_ENSEMBLE_SLOTS, FIRMWARE_MAX_CHUNK, FIRMWARE_MAX_HIDDEN, FIRMWARE_MAX_INPUT};
 use selector_core::link::{
     decode_frame, read_f32s, BootInfo, ChunkPart, Counters, HostMessage, McuMessage, Mode, ACTION_DIM,
 };
-use selector_core::{Error, Logits, Model, Scratch};
+use selector_core::{Error, Execution, FeatureSet, Logits, Model, Profile, Scratch};
 
 /// Largest D the firmware's scratch holds (the paper's 1536).
 pub const MAX_INPUT: usize = FIRMWARE_MAX_INPUT;
@@ -23,6 +44,10 @@ pub const MAX_HIDDEN: usize = FIRMWARE_MAX_HIDDEN;
 pub const MAX_CHUNK: usize = FIRMWARE_MAX_CHUNK;
 /// K executed in fallback mode when no image is valid (vanilla ACT).
 pub const FALLBACK_CHUNK: usize = MAX_CHUNK;
+/// Chunks buffered for ensembled execution.
+pub const ENSEMBLE_SLOTS: usize = FIRMWARE_ENSEMBLE_SLOTS;
+/// Chunk features need a speed at the cut, so at least two actions.
+pub const MIN_CHUNK_FOR_FEATURES: usize = 2;
 
 /// The selector model type the firmware runs.
 pub type FirmwareModel = Model<'static, MAX_INPUT, MAX_HIDDEN>;
@@ -84,7 +109,11 @@ pub struct Executor {
     boot: BootInfo,
     scratch: Scratch<MAX_INPUT, MAX_HIDDEN>,
     features: [f32; MAX_INPUT],
-    actions: [[f32; ACTION_DIM]; MAX_CHUNK],
+    /// The buffered chunks, newest last. Plain execution keeps only the
+    /// newest; ensembled execution keeps every one that still covers a step.
+    chunks: Ensemble<ENSEMBLE_SLOTS, MAX_CHUNK>,
+    /// The ensembling weights; `Some` only for an ensembled image.
+    weights: Option<Weights<ENSEMBLE_SLOTS>>,
     /// K of the current chunk; 0 before the first.
     chunk_len: usize,
     seq: u32,
@@ -108,12 +137,21 @@ impl Executor {
     pub const fn new() -> Self {
         Executor {
             model: None,
-            // All zeros, so the 27 KiB executor lives in .bss, not in flash.
-            // `boot` fills in the real values.
-            boot: BootInfo { mode: Mode::Fallback, kind: 0, dims: [0; 4], image_error: 0, chunk_len: 0 },
+            // `boot` fills in the real values. Not all zeros (`None` of the
+            // model is a niche value), so the 45 KB executor is in .data and
+            // its initial image takes as much flash; RAM is the same either way.
+            boot: BootInfo {
+                mode: Mode::Fallback,
+                kind: 0,
+                dims: [0; 4],
+                image_error: 0,
+                chunk_len: 0,
+                profile: Profile::PAPER,
+            },
             scratch: Scratch::new(),
             features: [0.0; MAX_INPUT],
-            actions: [[0.0; ACTION_DIM]; MAX_CHUNK],
+            chunks: Ensemble::new(),
+            weights: None,
             chunk_len: 0,
             seq: 0,
             wanted: None,
@@ -139,23 +177,16 @@ impl Executor {
     }
 
     /// Validates the image slot and picks the mode. Never runs an image that
-    /// did not decode.
+    /// did not decode, or one whose profile this firmware cannot run.
     pub fn boot(&mut self, slot: &'static [u8]) -> BootInfo {
         let decoded = selector_core::image::image_len(slot, MAX_INPUT, MAX_HIDDEN)
             .and_then(|len| FirmwareModel::decode(&slot[..len]))
             .and_then(|model| {
-                if model.header().chunk_len as usize > MAX_CHUNK {
-                    Err(Error::DimensionOutOfRange {
-                        dim: selector_core::error::Dim::ChunkLen,
-                        value: model.header().chunk_len as u32,
-                        max: MAX_CHUNK as u32,
-                    })
-                } else {
-                    Ok(model)
-                }
+                let weights = Self::runnable(model.header())?;
+                Ok((model, weights))
             });
         self.boot = match decoded {
-            Ok(model) => {
+            Ok((model, weights)) => {
                 let h = model.header();
                 let info = BootInfo {
                     mode: Mode::Adaptive,
@@ -163,8 +194,10 @@ impl Executor {
                     dims: [h.input_dim as u32, h.hidden_dim as u32, h.num_candidates() as u32, h.chunk_len as u32],
                     image_error: 0,
                     chunk_len: h.chunk_len,
+                    profile: h.profile,
                 };
                 self.model = Some(model);
+                self.weights = weights;
                 info
             }
             Err(e) => BootInfo {
@@ -173,13 +206,32 @@ impl Executor {
                 dims: [0; 4],
                 image_error: e.code(),
                 chunk_len: FALLBACK_CHUNK as u16,
+                profile: Profile::PAPER,
             },
         };
+        self.chunks.clear();
         self.wanted = Some(0);
         self.reply.clear();
         let _ = self.reply.push(McuMessage::Boot(self.boot));
         let _ = self.reply.push(McuMessage::NeedChunk { seq: 0 });
         self.boot
+    }
+
+    /// Checks that this firmware can run a decoded image: K fits the chunk
+    /// buffer, chunk features have the two actions they need; returns the
+    /// ensembling weights an ensembled image needs.
+    fn runnable(h: &selector_core::Header) -> Result<Option<Weights<ENSEMBLE_SLOTS>>, Error> {
+        let k = h.chunk_len as usize;
+        if k > MAX_CHUNK {
+            return Err(Error::DimensionOutOfRange { dim: Dim::ChunkLen, value: k as u32, max: MAX_CHUNK as u32 });
+        }
+        if h.profile.features == FeatureSet::EncoderAndChunk && k < MIN_CHUNK_FOR_FEATURES {
+            return Err(Error::ChunkLength { len: k, min: MIN_CHUNK_FOR_FEATURES, max: MAX_CHUNK });
+        }
+        match h.profile.execution {
+            Execution::Plain => Ok(None),
+            Execution::Ensembled => Weights::new(ACT_DECAY).map(Some),
+        }
     }
 
     /// Sends the current reply (after boot: Boot and NeedChunk).
@@ -224,7 +276,9 @@ impl Executor {
             return self.resend(link); // a retransmission: same answer, no new work
         }
         let handled = match message {
-            HostMessage::Chunk { seq, features, actions } => self.on_chunk(seq, features, actions, board),
+            HostMessage::Chunk { seq, first_of_episode, features, actions } => {
+                self.on_chunk(seq, first_of_episode, features, actions, board)
+            }
             HostMessage::Tick { step } => self.on_tick(step),
             HostMessage::Late { step } => self.on_late(step),
             _ => false,
@@ -237,11 +291,11 @@ impl Executor {
         }
     }
 
-    fn on_chunk(&mut self, seq: u32, features: &[u8], actions: &[u8], board: &impl Board) -> bool {
+    fn on_chunk(&mut self, seq: u32, first: bool, features: &[u8], actions: &[u8], board: &impl Board) -> bool {
         if self.wanted != Some(seq) {
             return false; // stale or unasked-for: ignore
         }
-        match self.accept_chunk(seq, features, actions, board) {
+        match self.accept_chunk(seq, first, features, actions, board) {
             Ok(decision) => {
                 self.reply.clear();
                 let _ = self.reply.push(decision);
@@ -257,18 +311,25 @@ impl Executor {
         true
     }
 
-    /// Validates a chunk completely, then commits it and decides k'.
+    /// Validates a chunk completely and decides k', then commits it.
+    ///
+    /// Nothing is written before the decision has succeeded, so a rejected
+    /// chunk leaves the buffered chunks and the step count as they were. The
+    /// chunk features are therefore computed from the validated wire bytes
+    /// (`LeRows`, one row decoded at a time) straight into the input's tail,
+    /// by the same selector-core code the host runs on rows: no staging copy
+    /// of the chunk, whose 5.6 KB would otherwise sit beside the buffer.
     fn accept_chunk(
         &mut self,
         seq: u32,
+        first: bool,
         features: &[u8],
         actions: &[u8],
         board: &impl Board,
     ) -> Result<McuMessage, Rejection> {
-        const ROW: usize = ACTION_DIM * 4;
-        let k = actions.len() / ROW;
+        let k = actions.len() / ROW_BYTES;
         let expected_k = self.boot.chunk_len as usize;
-        if !actions.len().is_multiple_of(ROW) || k != expected_k {
+        if !actions.len().is_multiple_of(ROW_BYTES) || k != expected_k || k == 0 || k > MAX_CHUNK {
             return Err(Rejection::length(ChunkPart::Actions, expected_k * ACTION_DIM, actions.len()));
         }
         let non_finite =
@@ -280,17 +341,25 @@ impl Executor {
                 index: index as u32,
             });
         }
-        // Decide before touching the action buffer, so a rejected chunk leaves
-        // the buffered actions intact.
+        let rows = LeRows::new(actions).map_err(|error| Rejection { error, part: ChunkPart::Actions, index: 0 })?;
         let (index, k_prime, logits, ticks) = match &self.model {
             Some(model) => {
-                let d = model.header().input_dim;
-                if features.len() != d * 4 {
-                    return Err(Rejection::length(ChunkPart::Features, d, features.len()));
+                let (d, e) = (model.header().input_dim, model.header().encoder_dim());
+                if features.len() != e * 4 {
+                    return Err(Rejection::length(ChunkPart::Features, e, features.len()));
                 }
-                read_f32s(features, &mut self.features[..d]).map_err(Rejection::features)?;
+                let input = &mut self.features[..d];
+                let (encoder, tail) = input.split_at_mut(e);
+                read_f32s(features, encoder).map_err(Rejection::features)?;
+                model.chunk_inputs(&rows, tail).map_err(|error| Rejection {
+                    error,
+                    part: ChunkPart::Actions,
+                    index: 0,
+                })?;
                 let start = board.mark();
-                let decision = model.select(&self.features[..d], &mut self.scratch).map_err(Rejection::features)?;
+                // A non-finite chunk feature (finite actions can overflow a
+                // difference) is rejected here, its index >= e.
+                let decision = model.select(input, &mut self.scratch).map_err(Rejection::features)?;
                 let ticks = board.since(start);
                 self.counters.decisions += 1;
                 self.counters.select_ticks += ticks as u64;
@@ -298,10 +367,22 @@ impl Executor {
             }
             None => (0, k, Logits::new(), 0),
         };
-        for (row, bytes) in self.actions.iter_mut().zip(actions.chunks_exact(ROW)) {
-            // Lengths were checked above, so this cannot fail; were it to,
-            // the chunk is refused rather than half-copied into use.
-            read_f32s(bytes, row).map_err(|error| Rejection { error, part: ChunkPart::Actions, index: 0 })?;
+        // Commit. The chunk's first action is the target of the next step.
+        let start = self.next_step();
+        let ensembled = self.weights.is_some();
+        // Plain execution keeps the newest chunk only. A start before the
+        // newest chunk's (the u32 step count wrapped) would be refused by
+        // `begin`, so it starts afresh too.
+        let stale = self.chunks.newest().is_some_and(|(newest, _)| start < newest);
+        if first || !ensembled || stale {
+            self.chunks.clear();
+        }
+        // Cannot fail: 1 <= k <= MAX_CHUNK and `start` is not before the newest chunk.
+        let slot =
+            self.chunks.begin(start, k).map_err(|error| Rejection { error, part: ChunkPart::Actions, index: 0 })?;
+        for (row, bytes) in slot.iter_mut().zip(actions.chunks_exact(ROW_BYTES)) {
+            // Lengths were checked above, so this cannot fail either.
+            let _ = read_f32s(bytes, row);
         }
         self.chunk_len = k;
         self.seq = seq;
@@ -311,12 +392,29 @@ impl Executor {
         Ok(McuMessage::Decision { seq, index, k: k_prime as u16, logits, ticks })
     }
 
-    /// Emits the next buffered action as a target for the next step.
+    /// The global step of the next target.
+    fn next_step(&self) -> u32 {
+        self.step.map_or(0, |s| s.wrapping_add(1))
+    }
+
+    /// Action `index` of the newest chunk (the held target if there is none).
+    fn raw(&self, index: usize) -> Row {
+        self.chunks.newest().and_then(|(_, rows)| rows.get(index).copied()).unwrap_or(self.last_q)
+    }
+
+    /// Emits the next target: within k' of an ensembled image the ensemble's
+    /// average for the step, otherwise the newest chunk's next action.
     fn emit_next(&mut self) -> McuMessage {
         let index = self.next.min(self.chunk_len.saturating_sub(1));
-        self.last_q = self.actions[index];
+        let step = self.next_step();
+        let ensembled = match &self.weights {
+            Some(weights) if self.next < self.limit => self.chunks.target(step, weights).ok(),
+            _ => None,
+        };
+        // The newest chunk covers every step within k' <= K, so the ensemble
+        // always answers there; the raw action is the never-taken fallback.
+        self.last_q = ensembled.unwrap_or_else(|| self.raw(index));
         self.next += 1;
-        let step = self.step.map_or(0, |s| s.wrapping_add(1));
         self.step = Some(step);
         McuMessage::Target { seq: self.seq, index: index as u16, step, q: self.last_q }
     }

@@ -55,9 +55,10 @@ fn main() -> ! {
 
     let boot = executor.boot(board::image_slot());
     match boot.mode {
-        Mode::Adaptive => {
-            semihosting::println(format_args!("boot: selector image valid, dims {:?}, kind {}", boot.dims, boot.kind))
-        }
+        Mode::Adaptive => semihosting::println(format_args!(
+            "boot: selector image valid, dims {:?}, kind {}, {:?} execution on {:?} features",
+            boot.dims, boot.kind, boot.profile.execution, boot.profile.features
+        )),
         Mode::Fallback => semihosting::println(format_args!(
             "boot: no valid selector image ({}): fixed-k fallback, K = {}",
             Error::code_name(boot.image_error),

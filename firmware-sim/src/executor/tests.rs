@@ -1,17 +1,23 @@
 //! Host unit tests of the executor, with a fake board and a recording link:
 //! boot, chunk sequencing, NeedChunk/Tick ordering, retransmissions,
-//! fallback, rejected chunks, Late and Starved, and frame counting.
+//! fallback, rejected chunks, Late and Starved, and frame counting; image
+//! profiles: ensembled targets and chunk features against selector-core on
+//! the host, episode starts, rejections that change nothing, profiles this
+//! firmware cannot run.
 
 use std::boxed::Box;
 use std::cell::Cell;
 use std::vec;
 use std::vec::Vec;
 
+use selector_core::chunk::ensemble::{Ensemble, Weights, ACT_DECAY};
+use selector_core::chunk::Row;
 use selector_core::encode::{encode_f32, AlignedImage, DenseParams, SelectorParams};
 use selector_core::link::{encode_frame, ChunkPart, HostMessage, McuMessage, Mode, ACTION_DIM};
-use selector_core::Error;
+use selector_core::testkit::{self, Rng};
+use selector_core::{Error, Execution, FeatureSet, Kind, Profile};
 
-use super::{Board, Executor, Link, FALLBACK_CHUNK, MAX_CHUNK};
+use super::{Board, Executor, Link, ENSEMBLE_SLOTS, FALLBACK_CHUNK, MAX_CHUNK, MAX_HIDDEN, MAX_INPUT};
 
 /// A board whose timer advances by a fixed step per mark and whose stack
 /// probe returns a set value.
@@ -116,7 +122,10 @@ impl Rig {
         self.link.take()
     }
     fn chunk(&mut self, seq: u32, f: &[u8], a: &[u8]) -> Vec<McuMessage> {
-        self.send(HostMessage::Chunk { seq, features: f, actions: a })
+        self.send(HostMessage::Chunk { seq, first_of_episode: false, features: f, actions: a })
+    }
+    fn chunk_ep(&mut self, seq: u32, first: bool, f: &[u8], a: &[u8]) -> Vec<McuMessage> {
+        self.send(HostMessage::Chunk { seq, first_of_episode: first, features: f, actions: a })
     }
     fn tick(&mut self, step: u32) -> Vec<McuMessage> {
         self.send(HostMessage::Tick { step })
@@ -409,4 +418,359 @@ fn report_carries_the_counters_and_the_boards_stack_high_water() {
     }
     // Report is not a request: the next Tick is still answered.
     assert_eq!(target(&rig.tick(0)[0]), (0, 1, 1, 1.0));
+}
+
+/// Encodes an f32 image and leaks it, as the firmware's flash slot would hold it.
+fn leak(params: &SelectorParams) -> &'static [u8] {
+    let image: &'static AlignedImage = Box::leak(Box::new(encode_f32(params).unwrap()));
+    image.as_bytes()
+}
+
+const ENSEMBLED_ON_CHUNK: Profile = Profile { execution: Execution::Ensembled, features: FeatureSet::EncoderAndChunk };
+
+/// An f32 image whose k' is scripted by the input: the hidden layers pass
+/// the first D_ENC inputs through unchanged (identity weights, ReLU on
+/// non-negative values) and ignore the chunk features, and the head's logit
+/// c is 10 x input c. A one-hot input at c picks candidate c.
+fn scripted(profile: Profile, candidates: &[u16], k: u16) -> &'static [u8] {
+    let c = candidates.len();
+    let d = D + profile.features.chunk_inputs(c);
+    let layer = |out_dim: usize, in_dim: usize, gain: f32| {
+        let mut weight = vec![0.0; out_dim * in_dim];
+        for i in 0..out_dim.min(in_dim).min(D) {
+            weight[i * in_dim + i] = gain;
+        }
+        DenseParams { out_dim, in_dim, weight, bias: vec![0.0; out_dim] }
+    };
+    leak(&SelectorParams {
+        chunk_len: k,
+        candidates: candidates.to_vec(),
+        normalization: None,
+        layers: [layer(H, d, 1.0), layer(H, H, 1.0), layer(H, H, 1.0), layer(c, H, 10.0)],
+        profile,
+    })
+}
+
+/// Encoder features that make [`scripted`] pick candidate `pick`.
+fn pick(pick: usize) -> Vec<u8> {
+    let mut f = [0.0f32; D];
+    f[pick] = 1.0;
+    features(&f)
+}
+
+fn random_rows(rng: &mut Rng, k: usize) -> Vec<Row> {
+    (0..k).map(|_| std::array::from_fn(|_| rng.normal())).collect()
+}
+
+fn bytes_of(rows: &[Row]) -> Vec<u8> {
+    rows.iter().flatten().flat_map(|v| v.to_le_bytes()).collect()
+}
+
+fn target_q(m: &McuMessage) -> (u32, Row) {
+    match m {
+        McuMessage::Target { step, q, .. } => (*step, *q),
+        other => panic!("expected a Target, got {other:?}"),
+    }
+}
+
+fn bits(q: &Row) -> [u32; ACTION_DIM] {
+    q.map(f32::to_bits)
+}
+
+/// The host's side of ensembled execution: selector-core's own Ensemble fed
+/// the same chunks at the same steps.
+struct Reference {
+    chunks: Box<Ensemble<ENSEMBLE_SLOTS, MAX_CHUNK>>,
+    weights: Weights<ENSEMBLE_SLOTS>,
+}
+
+impl Reference {
+    fn new() -> Self {
+        Reference { chunks: Box::new(Ensemble::new()), weights: Weights::new(ACT_DECAY).unwrap() }
+    }
+    fn add(&mut self, start: u32, first: bool, rows: &[Row]) {
+        if first {
+            self.chunks.clear();
+        }
+        self.chunks.begin(start, rows.len()).unwrap().copy_from_slice(rows);
+    }
+    fn target(&self, step: u32) -> Row {
+        self.chunks.target(step, &self.weights).unwrap()
+    }
+}
+
+/// What [`run_scripted`] saw.
+struct Run {
+    /// The step after the last target.
+    next_step: u32,
+    /// Targets averaged over more than one chunk.
+    averaged: usize,
+    /// Targets of a step that more chunks of the episode covered than
+    /// there are slots (so the oldest had been dropped).
+    beyond_slots: usize,
+}
+
+/// Runs chunks with the scripted k' on `rig`, comparing every target with
+/// `reference`; `first` marks the chunks that start an episode.
+fn run_scripted(rig: &mut Rig, reference: &mut Reference, script: &[(usize, bool)], k: usize, rng: &mut Rng) -> Run {
+    let mut step = rig.exec.next_step();
+    let mut run = Run { next_step: step, averaged: 0, beyond_slots: 0 };
+    let mut episode: Vec<u32> = Vec::new();
+    for (seq, &(choice, first)) in script.iter().enumerate() {
+        if first {
+            episode.clear();
+        }
+        episode.push(step);
+        let rows = random_rows(rng, k);
+        let reply = rig.chunk_ep(seq as u32, first, &pick(choice), &bytes_of(&rows));
+        let k_prime = match &reply[0] {
+            McuMessage::Decision { k, .. } => *k as usize,
+            other => panic!("chunk {seq}: {other:?}"),
+        };
+        assert_eq!(k_prime, CANDIDATES[choice] as usize);
+        reference.add(step, first, &rows);
+        let mut got = vec![target_q(&reply[1])];
+        for _ in 1..k_prime {
+            got.push(target_q(&rig.tick(got.last().unwrap().0)[0]));
+        }
+        for (i, (s, q)) in got.iter().enumerate() {
+            assert_eq!(*s, step + i as u32);
+            assert_eq!(bits(q), bits(&reference.target(*s)), "chunk {seq}, step {s}");
+            run.averaged += (reference.chunks.covering(*s) > 1) as usize;
+            let sent = episode.iter().filter(|&&start| *s >= start && *s < start + k as u32).count();
+            run.beyond_slots += (sent > ENSEMBLE_SLOTS) as usize;
+        }
+        step += k_prime as u32;
+        assert_eq!(rig.tick(step - 1), [McuMessage::NeedChunk { seq: seq as u32 + 1 }]);
+    }
+    run.next_step = step;
+    run
+}
+
+#[test]
+fn ensembled_targets_equal_selector_cores_ensemble_for_a_scripted_k_prime() {
+    // K = 5 with k' in {1, 3, 5}: up to 5 chunks cover a step, one more than
+    // the slots, so the oldest is dropped at times, on both sides alike.
+    let profile = Profile { execution: Execution::Ensembled, features: FeatureSet::Encoder };
+    let mut rig = Rig::boot(scripted(profile, &CANDIDATES, K));
+    let mut reference = Reference::new();
+    // Candidate indices (k' = 1, 3, 5); the second episode starts at chunk 13.
+    let picks = [0, 1, 0, 0, 2, 1, 0, 0, 0, 0, 0, 0, 1, 2, 2, 0, 0, 1];
+    let script: Vec<(usize, bool)> = picks.iter().enumerate().map(|(i, &c)| (c, i == 0 || i == 13)).collect();
+    let mut rng = Rng(11);
+    let run = run_scripted(&mut rig, &mut reference, &script, K as usize, &mut rng);
+    assert!(run.averaged > 10, "only {} targets were averaged", run.averaged);
+    assert!(run.beyond_slots > 0, "the script never filled the slots");
+}
+
+#[test]
+fn an_episode_start_clears_the_buffered_chunks() {
+    let profile = Profile { execution: Execution::Ensembled, features: FeatureSet::Encoder };
+    let mut rng = Rng(3);
+    let (a, b) = (random_rows(&mut rng, K as usize), random_rows(&mut rng, K as usize));
+    for first in [false, true] {
+        let mut rig = Rig::boot(scripted(profile, &CANDIDATES, K));
+        rig.chunk_ep(0, true, &pick(1), &bytes_of(&a)); // k' = 3
+        rig.tick(0);
+        rig.tick(1);
+        assert_eq!(rig.tick(2), [McuMessage::NeedChunk { seq: 1 }]);
+        let reply = rig.chunk_ep(1, first, &pick(1), &bytes_of(&b));
+        let (step, q) = target_q(&reply[1]);
+        assert_eq!(step, 3);
+        let mut reference = Reference::new();
+        reference.add(0, true, &a);
+        reference.add(3, first, &b);
+        assert_eq!(bits(&q), bits(&reference.target(3)));
+        if first {
+            assert_eq!(bits(&q), bits(&b[0]), "a new episode starts from its own chunk alone");
+        } else {
+            assert_ne!(bits(&q), bits(&b[0]), "within an episode the earlier chunk is averaged in");
+        }
+    }
+}
+
+#[test]
+fn plain_images_ignore_the_episode_flag_and_emit_raw_actions() {
+    let mut rng = Rng(4);
+    let rows = random_rows(&mut rng, K as usize);
+    let mut rig = Rig::boot(scripted(Profile::PAPER, &CANDIDATES, K));
+    for (seq, first) in [(0u32, true), (1, false), (2, true)] {
+        let reply = rig.chunk_ep(seq, first, &pick(1), &bytes_of(&rows));
+        let mut got = vec![target_q(&reply[1])];
+        got.push(target_q(&rig.tick(got[0].0)[0]));
+        got.push(target_q(&rig.tick(got[1].0)[0]));
+        for (i, (_, q)) in got.iter().enumerate() {
+            assert_eq!(bits(q), bits(&rows[i]));
+        }
+        assert_eq!(rig.tick(got[2].0), [McuMessage::NeedChunk { seq: seq + 1 }]);
+    }
+}
+
+#[test]
+fn late_in_ensembled_mode_runs_the_newest_chunks_raw_actions() {
+    let profile = Profile { execution: Execution::Ensembled, features: FeatureSet::Encoder };
+    let mut rig = Rig::boot(scripted(profile, &CANDIDATES, K));
+    let mut rng = Rng(5);
+    let (a, b) = (random_rows(&mut rng, K as usize), random_rows(&mut rng, K as usize));
+    rig.chunk_ep(0, true, &pick(0), &bytes_of(&a)); // k' = 1
+    rig.tick(0);
+    rig.chunk_ep(1, false, &pick(0), &bytes_of(&b)); // k' = 1, averaged with a
+    assert_eq!(rig.tick(1), [McuMessage::NeedChunk { seq: 2 }]);
+    for (i, step) in (1..K as u32).zip(1u32..) {
+        let (s, q) = target_q(&rig.send(HostMessage::Late { step })[0]);
+        assert_eq!((s, bits(&q)), (step + 1, bits(&b[i as usize])));
+    }
+}
+
+/// Random f32 and q8 images (testkit) that read the chunk: each decision's
+/// logits equal, bit for bit, the host's `select` on `input_for`'s input.
+#[test]
+fn chunk_feature_images_decide_on_encoder_and_chunk_features() {
+    let candidates = [1u16, 30, 50, 100];
+    let (k, e) = (100usize, 40usize);
+    for (kind, seed) in [(Kind::F32, 21u64), (Kind::Q8, 22)] {
+        let mut rng = Rng(seed);
+        let mut params = testkit::random_params(&mut rng, e + 3 * candidates.len(), 32, &candidates, k as u16);
+        params.profile = ENSEMBLED_ON_CHUNK;
+        let calibration = testkit::features(&mut rng, &params, 64);
+        let image: &'static AlignedImage = Box::leak(Box::new(testkit::encode(&params, kind, &calibration)));
+        let host = selector_core::Model::<MAX_INPUT, MAX_HIDDEN>::decode(image.as_bytes()).unwrap();
+        assert_eq!(host.header().encoder_dim(), e);
+        let mut scratch = Box::new(selector_core::Scratch::<MAX_INPUT, MAX_HIDDEN>::new());
+        let mut rig = Rig::boot(image.as_bytes());
+        match &rig.booted[0] {
+            McuMessage::Boot(info) => {
+                assert_eq!((info.mode, info.profile, info.encoder_dim()), (Mode::Adaptive, ENSEMBLED_ON_CHUNK, e));
+            }
+            other => panic!("{other:?}"),
+        }
+        let encoder = testkit::features(&mut rng, &params, 1).remove(0)[..e].to_vec();
+        let mut logits_seen = Vec::new();
+        for seq in 0..6u32 {
+            // The same encoder features each time: only the chunk moves the logits.
+            let rows: Vec<Row> = random_rows(&mut rng, k).iter().map(|r| r.map(|v| v * (1 + seq) as f32)).collect();
+            let mut input = vec![0.0f32; host.header().input_dim];
+            let want = host.select(host.input_for(&encoder, &rows, &mut input).unwrap(), &mut scratch).unwrap();
+            let reply = rig.chunk_ep(seq, seq == 0, &features(&encoder), &bytes_of(&rows));
+            match &reply[0] {
+                McuMessage::Decision { index, k, logits, .. } => {
+                    assert_eq!((*index as usize, *k), (want.index, want.k), "{kind:?} chunk {seq}");
+                    assert_eq!(
+                        logits.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                        want.logits.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                        "{kind:?} chunk {seq}"
+                    );
+                    logits_seen.push(logits.clone());
+                }
+                other => panic!("{other:?}"),
+            }
+            let mut step = target_q(&reply[1]).0;
+            while let [McuMessage::Target { step: s, .. }] = rig.tick(step)[..] {
+                step = s;
+            }
+        }
+        assert!(logits_seen.windows(2).any(|w| w[0] != w[1]), "{kind:?}: the chunk features never changed a logit");
+    }
+}
+
+/// A chunk rejected for a NaN action, a wrong feature count or an
+/// overflowing chunk feature leaves everything as it was: the next good
+/// chunk's targets equal the reference that never saw the bad one.
+#[test]
+fn a_rejected_chunk_leaves_the_ensemble_and_the_steps_unchanged() {
+    let mut rig = Rig::boot(scripted(ENSEMBLED_ON_CHUNK, &CANDIDATES, K));
+    let mut reference = Reference::new();
+    let mut rng = Rng(8);
+    let step = run_scripted(&mut rig, &mut reference, &[(1, true), (0, false)], K as usize, &mut rng).next_step;
+    let decisions = rig.exec.counters.decisions;
+
+    let good = random_rows(&mut rng, K as usize);
+    let mut nan = bytes_of(&good);
+    nan[(2 * ACTION_DIM + 5) * 4..][..4].copy_from_slice(&f32::NAN.to_le_bytes());
+    let code = Error::NonFiniteInput { index: 0 }.code();
+    let want = McuMessage::Rejected { seq: 2, error: code, part: ChunkPart::Actions, index: 2 * ACTION_DIM as u32 + 5 };
+    assert_eq!(rig.chunk(2, &pick(2), &nan), [want]);
+    // All D inputs sent, where the image computes the last 9 itself.
+    let length = Error::InputLength { expected: 0, found: 0 }.code();
+    let full = features(&[0.0; D + 9]);
+    let want = McuMessage::Rejected { seq: 2, error: length, part: ChunkPart::Features, index: D as u32 + 9 };
+    assert_eq!(rig.chunk(2, &full, &bytes_of(&good)), [want]);
+    // Finite actions whose difference overflows: a non-finite chunk feature, named by its input index.
+    let mut huge = good.clone();
+    huge[1][0] = f32::MAX;
+    huge[0][0] = -f32::MAX;
+    match &rig.chunk(2, &pick(2), &bytes_of(&huge))[..] {
+        [McuMessage::Rejected { seq: 2, error, part: ChunkPart::Features, index }] => {
+            assert_eq!(*error, code);
+            assert!(*index as usize >= D, "a chunk feature, not an encoder one: {index}");
+        }
+        other => panic!("{other:?}"),
+    }
+    assert_eq!(rig.exec.counters.rejected, 3);
+    assert_eq!(rig.exec.counters.decisions, decisions, "no rejected chunk was decided");
+    assert_eq!(rig.exec.next_step(), step, "no step was taken");
+    // The good chunk now: k' = 5, each target as if the bad ones never came.
+    let reply = rig.chunk(2, &pick(2), &bytes_of(&good));
+    reference.add(step, false, &good);
+    let mut got = vec![target_q(&reply[1])];
+    for _ in 1..5 {
+        got.push(target_q(&rig.tick(got.last().unwrap().0)[0]));
+    }
+    for (i, (s, q)) in got.iter().enumerate() {
+        assert_eq!(*s, step + i as u32);
+        assert_eq!(bits(q), bits(&reference.target(*s)));
+    }
+}
+
+#[test]
+fn the_boot_report_carries_the_profile_the_firmware_runs() {
+    for execution in [Execution::Plain, Execution::Ensembled] {
+        for features in [FeatureSet::Encoder, FeatureSet::EncoderAndChunk] {
+            let profile = Profile { execution, features };
+            let rig = Rig::boot(scripted(profile, &CANDIDATES, K));
+            match &rig.booted[0] {
+                McuMessage::Boot(info) => {
+                    assert_eq!((info.mode, info.profile), (Mode::Adaptive, profile));
+                    assert_eq!(info.encoder_dim(), D);
+                    assert_eq!(rig.exec.weights.is_some(), execution == Execution::Ensembled);
+                }
+                other => panic!("{other:?}"),
+            }
+        }
+    }
+    static EMPTY: [u8; 16] = [0; 16];
+    match &Rig::boot(&EMPTY).booted[0] {
+        McuMessage::Boot(info) => assert_eq!(info.profile, Profile::PAPER, "fallback runs plain on nothing"),
+        other => panic!("{other:?}"),
+    }
+}
+
+/// A chunk-feature image with K = 1 has no speed at any cut: the firmware
+/// cannot compute its input, so it boots in fallback and says why.
+#[test]
+fn a_chunk_feature_image_with_k_1_boots_in_fallback() {
+    let rig = Rig::boot(scripted(ENSEMBLED_ON_CHUNK, &[1], 1));
+    match &rig.booted[0] {
+        McuMessage::Boot(info) => {
+            assert_eq!((info.mode, info.profile), (Mode::Fallback, Profile::PAPER));
+            assert_eq!(info.image_error, Error::ChunkLength { len: 0, min: 0, max: 0 }.code());
+        }
+        other => panic!("{other:?}"),
+    }
+}
+
+/// Sent to a chunk-feature image, a plain image's Chunk (all D inputs) is
+/// rejected, and so is a chunk-feature image's Chunk (the encoder inputs
+/// only) sent to a plain one: neither is run on an input it was not made for.
+#[test]
+fn a_chunk_for_the_other_feature_set_is_rejected() {
+    let length = Error::InputLength { expected: 0, found: 0 }.code();
+    let on_encoder = Profile { execution: Execution::Ensembled, features: FeatureSet::Encoder };
+    let mut rig = Rig::boot(scripted(on_encoder, &CANDIDATES, K));
+    let reply = rig.chunk(0, &features(&[0.0; D - 3]), &actions(K as usize));
+    assert_eq!(reply, [McuMessage::Rejected { seq: 0, error: length, part: ChunkPart::Features, index: D as u32 - 3 }]);
+    let mut rig = Rig::boot(scripted(ENSEMBLED_ON_CHUNK, &CANDIDATES, K));
+    let reply = rig.chunk(0, &features(&[0.0; D + 9]), &actions(K as usize));
+    assert_eq!(reply, [McuMessage::Rejected { seq: 0, error: length, part: ChunkPart::Features, index: D as u32 + 9 }]);
+    assert_eq!(rig.exec.counters.decisions, 0);
 }
