@@ -40,7 +40,7 @@ fn main() -> Result<()> {
     let started = Instant::now();
     let mut ticks = 0usize;
     for (seq, x) in vectors.iter().enumerate() {
-        let first = mcu.chunk(seq as u32, x, &actions)?.target.step;
+        let first = mcu.chunk(seq as u32, seq == 0, x, &actions)?.target.step;
         ticks += mcu.finish_chunk(first)?;
     }
     let secs = started.elapsed().as_secs_f64();

@@ -1,16 +1,20 @@
 //! Host vs firmware: the same selector-core on x86_64 and on an emulated
-//! Cortex-M4F (QEMU mps2-an386) gives bit-identical logits; the executor
+//! Cortex-M4F (QEMU mps2-an386) gives bit-identical logits, and for an
+//! ensembled chunk-feature image bit-identical targets; the executor
 //! survives a faulty link; a corrupted image boots in fallback.
 
 use std::collections::HashMap;
 
 use host_harness::hil::checks::{bit_exact, bit_exact_on, read_features, write_flash};
 use host_harness::hil::{FaultInjection, HilError, Mcu, McuOptions, StepReply, Target};
+use selector_core::chunk::ensemble::{Ensemble, Weights, ACT_DECAY};
 use selector_core::encode::AlignedImage;
-use selector_core::limits::INSTRUCTIONS_PER_TICK;
+use selector_core::limits::{
+    FIRMWARE_ENSEMBLE_SLOTS, FIRMWARE_MAX_CHUNK, FIRMWARE_MAX_HIDDEN, FIRMWARE_MAX_INPUT, INSTRUCTIONS_PER_TICK,
+};
 use selector_core::link::{ChunkPart, Mode, ACTION_DIM};
 use selector_core::testkit::{encode, features, random_params, Rng};
-use selector_core::{Error, Kind, PAPER_CANDIDATES};
+use selector_core::{Error, Execution, FeatureSet, Kind, Model, Profile, Scratch, PAPER_CANDIDATES};
 
 /// CPU-preset-sized selector: d_model 256 -> D = 768, H = 256.
 const CPU_D: usize = 768;
@@ -89,7 +93,7 @@ fn executor_survives_a_faulty_link() {
     while seq < chunks as u32 {
         let actions = random_chunk(&mut rng, 100);
         sent.insert(seq, actions.clone());
-        let reply = mcu.chunk(seq, &feats.next().unwrap(), &actions).unwrap();
+        let reply = mcu.chunk(seq, seq == 0, &feats.next().unwrap(), &actions).unwrap();
         assert_from_sent_chunk(&reply.target, &sent);
         let mut step = reply.target.step;
         targets += 1;
@@ -165,7 +169,7 @@ fn corrupted_image_boots_in_fixed_k_fallback() {
     // Fallback executes all K actions of each chunk, like vanilla ACT.
     let actions = random_chunk(&mut rng, 100);
     let sent = HashMap::from([(0u32, actions.clone())]);
-    let reply = mcu.chunk(0, &[0.0; 64], &actions).unwrap();
+    let reply = mcu.chunk(0, true, &[0.0; 64], &actions).unwrap();
     assert_eq!(reply.k, 100);
     assert!(reply.logits.is_empty());
     let mut step = reply.target.step;
@@ -186,7 +190,7 @@ fn empty_slot_boots_in_fallback_and_rejects_bad_chunks() {
     assert_eq!(mcu.boot.image_error, Error::BadMagic.code());
     // A chunk of the wrong length is rejected, with the cause and the
     // number of values received ...
-    let err = mcu.chunk(0, &[], &[[0.0; ACTION_DIM]; 99]).unwrap_err();
+    let err = mcu.chunk(0, true, &[], &[[0.0; ACTION_DIM]; 99]).unwrap_err();
     assert!(err.to_string().contains("rejected"), "{err}");
     let length = Error::InputLength { expected: 0, found: 0 }.code();
     match err {
@@ -198,7 +202,7 @@ fn empty_slot_boots_in_fallback_and_rejects_bad_chunks() {
     // ... and so is a NaN action, with its index.
     let mut bad = vec![[0.0; ACTION_DIM]; 100];
     bad[3][2] = f32::NAN;
-    match mcu.chunk(0, &[], &bad).unwrap_err() {
+    match mcu.chunk(0, true, &[], &bad).unwrap_err() {
         HilError::Rejected { seq: 0, cause, part: ChunkPart::Actions, index } => {
             assert_eq!(cause, Error::NonFiniteInput { index: 0 }.code());
             assert_eq!(index, 3 * ACTION_DIM as u32 + 2);
@@ -223,7 +227,7 @@ fn a_clean_run_has_no_bad_frames_and_the_console_reaches_its_file() {
     let options = McuOptions { console_log: Some(console.clone()), ..McuOptions::default() };
     let mut mcu = Mcu::spawn(&flash, options).unwrap();
     let actions = vec![[0.5f32; ACTION_DIM]; 100];
-    let reply = mcu.chunk(0, &[], &actions).unwrap();
+    let reply = mcu.chunk(0, true, &[], &actions).unwrap();
     assert_eq!(mcu.finish_chunk(reply.target.step).unwrap(), 100, "99 targets, then NeedChunk");
     let counters = mcu.report().unwrap();
     let link = mcu.link_stats();
@@ -251,4 +255,121 @@ fn an_ignored_request_is_reported_as_out_of_step() {
     assert!(err.contains("out of step"), "{err}");
     assert!(err.contains("NeedChunk { seq: 0 }"), "{err}");
     assert_eq!(mcu.link_stats().retransmissions, 2);
+}
+
+fn bits(q: &[f32; ACTION_DIM]) -> [u32; ACTION_DIM] {
+    q.map(f32::to_bits)
+}
+
+/// An ensembled image on encoder and chunk features (random q8 weights,
+/// K = 100, candidates 1, 30, 50, 100, D = 64 + 12) over three episodes of
+/// random chunks: every decision and every target the MCU streams equals the
+/// host's reference bit for bit. The reference is selector-core on the host:
+/// `Model::input_for` and `select` for k', selector-core's `Ensemble` for
+/// the targets within k', the newest chunk's raw action for a Late step.
+#[test]
+fn ensembled_chunk_feature_targets_equal_the_hosts_bit_for_bit() {
+    const CANDIDATES: [u16; 4] = [1, 30, 50, 100];
+    const K: usize = 100;
+    const E: usize = 64;
+    let profile = Profile { execution: Execution::Ensembled, features: FeatureSet::EncoderAndChunk };
+    let mut rng = Rng(0xe45e);
+    let mut params = random_params(&mut rng, E + 3 * CANDIDATES.len(), 32, &CANDIDATES, K as u16);
+    params.profile = profile;
+    // Normalise the chunk features by their spread over random chunks, as a
+    // trained image would, so that they move the decisions.
+    let samples: Vec<[f32; 12]> = (0..64)
+        .map(|_| {
+            let mut out = [0.0f32; 12];
+            selector_core::chunk::features::compute(&random_chunk(&mut rng, K), &CANDIDATES, &mut out).unwrap();
+            out
+        })
+        .collect();
+    let norm = params.normalization.as_mut().unwrap();
+    for j in 0..12 {
+        let mean = samples.iter().map(|s| s[j]).sum::<f32>() / samples.len() as f32;
+        let var = samples.iter().map(|s| (s[j] - mean) * (s[j] - mean)).sum::<f32>() / samples.len() as f32;
+        norm.mean[E + j] = mean;
+        norm.std[E + j] = var.sqrt().max(1e-3);
+    }
+    let calibration = features(&mut rng, &params, 64);
+    let image = encode(&params, Kind::Q8, &calibration);
+    let host = Model::<FIRMWARE_MAX_INPUT, FIRMWARE_MAX_HIDDEN>::decode(image.as_bytes()).unwrap();
+    let mut scratch = Box::new(Scratch::<FIRMWARE_MAX_INPUT, FIRMWARE_MAX_HIDDEN>::new());
+    let flash = write_flash(Some(image.as_bytes()), "ensembled").unwrap();
+    let mut mcu = Mcu::spawn(&flash, McuOptions::default()).unwrap();
+    assert_eq!(mcu.boot.mode, Mode::Adaptive);
+    assert_eq!((mcu.profile(), mcu.boot.encoder_dim()), (profile, E));
+    mcu.expect_profile(profile).unwrap();
+    let refused = mcu.expect_profile(Profile::PAPER).unwrap_err();
+    assert!(matches!(refused, HilError::ProfileMismatch { .. }), "{refused}");
+
+    let mut ensemble = Box::new(Ensemble::<FIRMWARE_ENSEMBLE_SLOTS, FIRMWARE_MAX_CHUNK>::new());
+    let weights = Weights::new(ACT_DECAY).unwrap();
+    let (mut seq, mut step, mut averaged, mut late) = (0u32, 0u32, 0usize, 0usize);
+    let mut ks = Vec::new();
+    for _episode in 0..3 {
+        for i in 0..7 {
+            let rows = random_chunk(&mut rng, K);
+            let encoder = features(&mut rng, &params, 1).remove(0)[..E].to_vec();
+            let mut input = vec![0.0f32; host.header().input_dim];
+            let want = host.select(host.input_for(&encoder, &rows, &mut input).unwrap(), &mut scratch).unwrap();
+            let reply = mcu.chunk(seq, i == 0, &encoder, &rows).unwrap();
+            assert_eq!((reply.index as usize, reply.k), (want.index, want.k), "chunk {seq}");
+            assert_eq!(bits_of(&reply.logits), bits_of(&want.logits), "chunk {seq}");
+            let k_prime = want.k as usize;
+            ks.push(k_prime);
+            // The host's side: the chunk starts at the step of its first target.
+            let start = reply.target.step;
+            assert_eq!(start, step, "chunk {seq} starts right after the previous target");
+            if i == 0 {
+                ensemble.clear();
+            }
+            ensemble.begin(start, K).unwrap().copy_from_slice(&rows);
+            let mut t = reply.target;
+            let mut asked = false;
+            for j in 0..k_prime {
+                assert_eq!((t.seq, t.index as usize, t.step), (seq, j, start + j as u32));
+                let expect = ensemble.target(t.step, &weights).unwrap();
+                assert_eq!(bits(&t.q), bits(&expect), "chunk {seq}, step {}", t.step);
+                averaged += (ensemble.covering(t.step) > 1) as usize;
+                match mcu.tick(t.step).unwrap() {
+                    StepReply::Target(next) => t = next,
+                    StepReply::NeedChunk(next) => {
+                        assert_eq!((next, j + 1), (seq + 1, k_prime), "NeedChunk after the k'-th target");
+                        asked = true;
+                        break;
+                    }
+                    other => panic!("{other:?}"),
+                }
+            }
+            assert!(asked, "chunk {seq}: a target beyond k' = {k_prime}");
+            step = t.step + 1;
+            // Once an episode the next chunk is late: past k' the MCU runs
+            // the newest chunk's raw actions.
+            if i == 3 && k_prime < K {
+                match mcu.late(t.step).unwrap() {
+                    StepReply::Target(l) => {
+                        assert_eq!((l.index as usize, l.step), (k_prime, t.step + 1));
+                        assert_eq!(bits(&l.q), bits(&rows[k_prime]), "a Late step is not ensembled");
+                        step = l.step + 1;
+                        late += 1;
+                    }
+                    other => panic!("{other:?}"),
+                }
+            }
+            seq += 1;
+        }
+    }
+    let counters = mcu.report().unwrap();
+    println!("k' {ks:?}; {averaged} averaged targets, {late} late steps; MCU counters {counters:?}");
+    assert_eq!(counters.rejected, 0);
+    assert!(averaged > 0, "no target was averaged over two chunks");
+    ks.sort_unstable();
+    ks.dedup();
+    assert!(ks.len() >= 2, "the selector always chose k' = {ks:?}");
+}
+
+fn bits_of(v: &[f32]) -> Vec<u32> {
+    v.iter().map(|x| x.to_bits()).collect()
 }

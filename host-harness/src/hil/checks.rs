@@ -74,7 +74,7 @@ pub fn bit_exact_on(image: &AlignedImage, vectors: &[Vec<f32>], name: &str) -> R
     let mut ticks = 0u64;
     for (seq, x) in vectors.iter().enumerate() {
         let want = host.select(x, &mut scratch)?;
-        let got = mcu.chunk(seq as u32, x, &actions)?;
+        let got = mcu.chunk(seq as u32, seq == 0, x, &actions)?;
         out.vectors += 1;
         ticks += got.ticks as u64;
         let same = got.logits.len() == want.logits.len()

@@ -6,6 +6,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use selector_core::link::ChunkPart;
+use selector_core::Profile;
 
 /// What went wrong between the host and the emulated MCU.
 #[derive(Debug)]
@@ -91,6 +92,14 @@ pub enum HilError {
         /// The offending value's index (or the length received).
         index: u32,
     },
+    /// The firmware runs its image in another profile (execution mode or
+    /// feature set) than the caller was made for.
+    ProfileMismatch {
+        /// The profile the caller runs.
+        expected: Profile,
+        /// The profile the firmware reported at boot.
+        found: Profile,
+    },
     /// A reply that the protocol does not allow here.
     Unexpected(String),
 }
@@ -146,6 +155,12 @@ impl fmt::Display for HilError {
                     selector_core::Error::code_name(*cause)
                 )
             }
+            HilError::ProfileMismatch { expected, found } => write!(
+                f,
+                "the firmware runs its image with {:?} execution on {:?} features, not {:?} execution on {:?} \
+                 features as expected",
+                found.execution, found.features, expected.execution, expected.features
+            ),
             HilError::Unexpected(what) => write!(f, "unexpected reply from the MCU: {what}"),
         }
     }

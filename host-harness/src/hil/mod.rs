@@ -27,7 +27,7 @@ use error::{io, Result};
 use selector_core::link::{
     decode_frame, encode_frame, BootInfo, Counters, FrameReceiver, HostMessage, McuMessage, Received, ACTION_DIM,
 };
-use selector_core::Logits;
+use selector_core::{Logits, Profile};
 
 /// Random link faults, applied independently in both directions.
 #[derive(Debug, Clone, Copy, Default)]
@@ -270,6 +270,7 @@ impl Mcu {
             dims: [0; 4],
             image_error: 0,
             chunk_len: 0,
+            profile: Profile::PAPER,
         };
         let mut mcu = Mcu {
             child,
@@ -397,12 +398,39 @@ impl Mcu {
         }
     }
 
+    /// The profile the firmware runs (its image's, or the paper's in fallback).
+    pub fn profile(&self) -> Profile {
+        self.boot.profile
+    }
+
+    /// Refuses a firmware whose image runs in another profile than `expected`
+    /// (say an ensembled image, where the caller runs plain execution).
+    ///
+    /// # Errors
+    /// [`HilError::ProfileMismatch`].
+    pub fn expect_profile(&self, expected: Profile) -> Result<()> {
+        let found = self.profile();
+        if found != expected {
+            return Err(HilError::ProfileMismatch { expected, found });
+        }
+        Ok(())
+    }
+
     /// Sends chunk `seq` and returns the decision and first target.
-    /// `features` has D values, `actions` K x 14.
-    pub fn chunk(&mut self, seq: u32, features: &[f32], actions: &[[f32; ACTION_DIM]]) -> Result<ChunkReply> {
+    /// `features` has the encoder's values ([`BootInfo::encoder_dim`]: D,
+    /// less the chunk features a chunk-feature image computes on the MCU),
+    /// `actions` K x 14. `first_of_episode` marks an episode's first chunk:
+    /// an ensembled image then forgets the chunks it buffered.
+    pub fn chunk(
+        &mut self,
+        seq: u32,
+        first_of_episode: bool,
+        features: &[f32],
+        actions: &[[f32; ACTION_DIM]],
+    ) -> Result<ChunkReply> {
         let features: Vec<u8> = features.iter().flat_map(|v| v.to_le_bytes()).collect();
         let actions: Vec<u8> = actions.iter().flatten().flat_map(|v| v.to_le_bytes()).collect();
-        let request = HostMessage::Chunk { seq, features: &features, actions: &actions };
+        let request = HostMessage::Chunk { seq, first_of_episode, features: &features, actions: &actions };
         let mut decision: Option<(u8, u16, Logits, u32)> = None;
         type Refusal = (u16, selector_core::link::ChunkPart, u32);
         let reply = self.exchange(&request, |m| match m {
