@@ -5,9 +5,9 @@ use std::path::PathBuf;
 use super::{firmware, flash::build_flash_image, Mcu, McuOptions};
 use anyhow::{bail, Result};
 use selector_core::encode::AlignedImage;
-use selector_core::limits::{FIRMWARE_MAX_HIDDEN, FIRMWARE_MAX_INPUT};
+use selector_core::limits::{FIRMWARE_MAX_HIDDEN, FIRMWARE_MAX_INPUT, PAPER_CANDIDATES, PAPER_CHUNK_LEN};
 use selector_core::link::ACTION_DIM;
-use selector_core::{Kind, Model, Scratch};
+use selector_core::{Execution, FeatureSet, Kind, Model, Profile, Scratch};
 
 use selector_core::testkit::{encode, features, random_params, Rng};
 
@@ -90,6 +90,43 @@ pub fn bit_exact_on(image: &AlignedImage, vectors: &[Vec<f32>], name: &str) -> R
     out.stack_high_water = mcu.report()?.stack_high_water;
     out.mean_ticks = ticks as f64 / out.vectors.max(1) as f64;
     Ok(out)
+}
+
+/// Runs `chunks` random K = 100 chunks through the firmware booted with a
+/// random ensembled image on encoder and chunk features (`kind`, the paper's
+/// candidates, D = `encoder_dim` + 18, H = `h`) and returns the firmware's
+/// stack high-water mark: the executor's other path (chunk features from the
+/// wire bytes, ensembled targets), beside the plain one [`bit_exact`]
+/// measures.
+///
+/// # Errors
+/// A link or image failure, or a decision whose logits differ from the host's.
+pub fn ensembled_stack(kind: Kind, encoder_dim: usize, h: usize, chunks: usize, seed: u64) -> Result<u32> {
+    let mut rng = Rng(seed | 1);
+    let profile = Profile { execution: Execution::Ensembled, features: FeatureSet::EncoderAndChunk };
+    let d = encoder_dim + profile.features.chunk_inputs(PAPER_CANDIDATES.len());
+    let mut params = random_params(&mut rng, d, h, &PAPER_CANDIDATES, PAPER_CHUNK_LEN);
+    params.profile = profile;
+    let calibration = features(&mut rng, &params, 128);
+    let image = encode(&params, kind, &calibration);
+    let host = Model::<FIRMWARE_MAX_INPUT, FIRMWARE_MAX_HIDDEN>::decode(image.as_bytes())?;
+    let mut scratch = Box::new(Scratch::<FIRMWARE_MAX_INPUT, FIRMWARE_MAX_HIDDEN>::new());
+    let flash = write_flash(Some(image.as_bytes()), &format!("stack-ensembled-{kind:?}"))?;
+    let mut mcu = Mcu::spawn(&flash, McuOptions::default())?;
+    mcu.expect_profile(profile)?;
+    let mut input = vec![0.0f32; d];
+    for seq in 0..chunks {
+        let rows: Vec<[f32; ACTION_DIM]> =
+            (0..PAPER_CHUNK_LEN).map(|_| std::array::from_fn(|_| rng.normal())).collect();
+        let encoder = features(&mut rng, &params, 1).remove(0)[..encoder_dim].to_vec();
+        let want = host.select(host.input_for(&encoder, &rows, &mut input)?, &mut scratch)?;
+        let got = mcu.chunk(seq as u32, seq == 0, &encoder, &rows)?;
+        if got.logits.iter().zip(&want.logits).any(|(a, b)| a.to_bits() != b.to_bits()) || got.k != want.k {
+            bail!("ensembled {kind:?} chunk {seq}: the MCU decided {:?}, the host {:?}", got.logits, want.logits);
+        }
+        mcu.finish_chunk(got.target.step)?;
+    }
+    Ok(mcu.report()?.stack_high_water)
 }
 
 /// Reads recorded selector inputs: the `features` tensor [N, D] f32 of a

@@ -15,7 +15,7 @@ use selector_core::image::{Header, Layout};
 use selector_core::{limits, Kind};
 use serde_json::json;
 
-use super::checks::{bit_exact, BitExact};
+use super::checks::{bit_exact, ensembled_stack, BitExact};
 use super::firmware;
 
 /// Instructions per SysTick tick (25 MHz core clock, 1 instruction per ns).
@@ -89,6 +89,19 @@ pub fn write(out: &Path, vectors: usize) -> Result<()> {
     let data = size_of(&[".data"]);
     let bss = size_of(&[".bss", ".uninit"]);
 
+    // The other path of the executor (chunk features, ensembled targets) has
+    // its own stack depth; the RAM figure takes the deeper of the two. First,
+    // as it is short.
+    let mut stack_ensembled = 0u64;
+    for (i, kind) in [Kind::F32, Kind::Q8].into_iter().enumerate() {
+        eprintln!(
+            "mcu report: ensembled chunk-feature {kind:?} image (D = 768 + 18, H = 256): 4 chunks, for the stack"
+        );
+        let stack = ensembled_stack(kind, 768, 256, 4, 0xe5e + i as u64)?;
+        eprintln!("  stack high-water {stack} B");
+        stack_ensembled = stack_ensembled.max(stack as u64);
+    }
+
     // The CPU-preset size (d_model 256 -> D = 768, H = 256), the paper size in
     // q8, and the largest f32 image that fits the 3.75 MiB slot (H = 384).
     let plan: [(&'static str, Kind, usize, usize, usize); 4] = [
@@ -104,7 +117,8 @@ pub fn write(out: &Path, vectors: usize) -> Result<()> {
         eprintln!("  {result:?}");
         measured.push(Measured { name, kind, d, h, result });
     }
-    let stack = measured.iter().map(|m| m.result.stack_high_water).max().unwrap_or(0) as u64;
+    let stack_plain = measured.iter().map(|m| m.result.stack_high_water).max().unwrap_or(0) as u64;
+    let stack = stack_plain.max(stack_ensembled);
     let ram_static = data + bss;
     let ram_excluding_buffers = (ram_static + stack).saturating_sub(RX_BUFFER_BYTES + TX_BUFFER_BYTES);
 
@@ -153,6 +167,8 @@ pub fn write(out: &Path, vectors: usize) -> Result<()> {
             "rx_buffer": RX_BUFFER_BYTES,
             "tx_buffers_on_stack": TX_BUFFER_BYTES,
             "stack_high_water": stack,
+            "stack_high_water_plain": stack_plain,
+            "stack_high_water_ensembled_chunk_features": stack_ensembled,
             "excluding_message_buffers": ram_excluding_buffers,
         },
         "macs_per_decision": macs,
@@ -190,7 +206,7 @@ pub fn write(out: &Path, vectors: usize) -> Result<()> {
         );
     }
     md += &format!(
-        "\nFlash: code {code} B (+{data} B .data image). RAM: static {ram_static} B (incl. {RX_BUFFER_BYTES} B receive buffer), stack high-water {stack} B, {ram_excluding_buffers} B excluding message buffers.\n"
+        "\nFlash: code {code} B (+{data} B .data image). RAM: static {ram_static} B (incl. {RX_BUFFER_BYTES} B receive buffer), stack high-water {stack} B ({stack_plain} B plain, {stack_ensembled} B ensembled on chunk features), {ram_excluding_buffers} B excluding message buffers.\n"
     );
     std::fs::write(out.with_extension("md"), &md)?;
     print!("{md}");
