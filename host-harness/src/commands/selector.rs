@@ -6,7 +6,7 @@ use anyhow::Result;
 use clap::Args;
 
 use crate::selector::export::{export_to_file, ImageFormat};
-use crate::selector::options::{check_candidates, check_weight, reward_weights};
+use crate::selector::options::{check_candidates, check_weight, query_cost, reward_weights};
 use crate::selector::preset::SelectorPreset;
 use crate::selector::train::{train, RewardKind, SelectorTrainConfig};
 use crate::execution::ExecutionMode;
@@ -55,6 +55,10 @@ pub struct TrainSelectorArgs {
     /// Override: weight of the paper reward's exploration term (the paper: 0.5).
     #[arg(long)]
     pub exploration_weight: Option<f32>,
+    /// The semi-Markov reward's cost per ACT query (default 0.005, against a
+    /// success bonus of 1); smaller buys more queries for a success.
+    #[arg(long)]
+    pub query_cost: Option<f32>,
     /// How the chosen k' actions run: plain (the newest chunk's actions) or
     /// ensembled (each target averages every buffered chunk that covers the
     /// step, ACT's temporal-ensembling weights; the MCU keeps 4 chunks).
@@ -98,6 +102,7 @@ pub fn train_selector(args: &TrainSelectorArgs) -> Result<()> {
         cfg.ppo.ent_coef = ent_coef;
     }
     (cfg.stage_shaping, cfg.exploration_weight) = (stage_shaping, exploration_weight);
+    cfg.query_cost = query_cost(args.reward, args.query_cost)?;
     if let Some(candidates) = &args.candidates {
         check_candidates(candidates, cfg.selector.chunk_len)?;
         cfg.selector.candidates = candidates.clone();

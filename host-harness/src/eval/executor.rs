@@ -216,7 +216,9 @@ pub fn run_episode(
             loop {
                 let Query { chunk, features, .. } = query(policy, env, &mut ep, false)?;
                 let seq = *next_seq;
-                let reply = mcu.chunk(seq, &features, &chunk)?;
+                // The episode's first chunk empties an ensembled image's buffer.
+                let first_of_episode = ep.record.queries == 1;
+                let reply = mcu.chunk(seq, first_of_episode, &features, &chunk)?;
                 *next_seq += 1;
                 ep.record.ks.push(reply.k);
                 let mut target = reply.target;

@@ -352,7 +352,9 @@ mod tests {
         let file = dir.join("eval.json");
         doc.save(&file).unwrap();
         let written = write_all(&[file], &dir).unwrap();
-        assert_eq!(written.len(), 3);
+        // success.png, the k' heatmap, the k' by stage plot and the Pareto plot.
+        assert_eq!(written.len(), 4);
+        assert!(written.iter().any(|p| p.ends_with("pareto_sim_transfer_cube_scripted.png")), "{written:?}");
         for p in written {
             let len = std::fs::metadata(&p).unwrap().len();
             assert!(len > 2000, "{} is only {len} bytes", p.display());

@@ -409,6 +409,15 @@ impl EvalPlan {
                 selector_core::Error::code_name(mcu.boot.image_error)
             );
         }
+        if let PolicyKind::Adaptive { execution, .. } = PolicyKind::of_name(&policy.name)? {
+            ensure!(
+                mcu.profile().execution == execution,
+                "policy {}: the firmware runs its image with {:?} execution, the policy name asks for {:?}",
+                policy.name,
+                mcu.profile().execution,
+                execution
+            );
+        }
         Ok(Executor::Mcu { mcu: Box::new(mcu), next_seq: 0 })
     }
 

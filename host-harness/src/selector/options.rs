@@ -51,9 +51,25 @@ pub fn reward_weights(reward: RewardKind, stage_shaping: Option<f32>, exploratio
     Ok((stage_shaping.unwrap_or(0.0), exploration.unwrap_or(paper.exploration_weight)))
 }
 
+/// The semi-Markov reward's cost per ACT query: `cost`, or selector-core's
+/// default (0.005) when the flag is absent.
+///
+/// # Errors
+/// A cost that is negative or not finite, or one given for the paper's reward.
+pub fn query_cost(reward: RewardKind, cost: Option<f32>) -> Result<f32> {
+    if let Some(c) = cost {
+        check_weight("--query-cost", c.into())?;
+    }
+    ensure!(
+        cost.is_none() || reward == RewardKind::SemiMarkov,
+        "--query-cost is the semi-Markov reward's cost per ACT query: add --reward semi-markov"
+    );
+    Ok(cost.unwrap_or(selector_core::reward::SemiMarkovConfig::default().query_cost))
+}
+
 #[cfg(test)]
 mod tests {
-    use super::{check_candidates, reward_weights};
+    use super::{check_candidates, query_cost, reward_weights};
     use crate::selector::train::RewardKind;
 
     #[test]
@@ -70,6 +86,21 @@ mod tests {
         ] {
             let err = reward_weights(reward, shaping, exploration).unwrap_err().to_string();
             assert!(err.contains(why), "{reward:?} {shaping:?} {exploration:?}: {err}");
+        }
+    }
+
+    #[test]
+    fn the_query_cost_belongs_to_the_semi_markov_reward() {
+        assert_eq!(query_cost(RewardKind::SemiMarkov, None).unwrap(), 0.005);
+        assert_eq!(query_cost(RewardKind::SemiMarkov, Some(0.001)).unwrap(), 0.001);
+        assert_eq!(query_cost(RewardKind::Paper, None).unwrap(), 0.005);
+        for (reward, cost, why) in [
+            (RewardKind::Paper, Some(0.001), "add --reward semi-markov"),
+            (RewardKind::SemiMarkov, Some(-0.001), ">= 0"),
+            (RewardKind::SemiMarkov, Some(f32::NAN), ">= 0"),
+        ] {
+            let err = query_cost(reward, cost).unwrap_err().to_string();
+            assert!(err.contains(why), "{reward:?} {cost:?}: {err}");
         }
     }
 

@@ -111,7 +111,8 @@ pub fn for_run(cfg: &SelectorTrainConfig) -> Box<dyn ChunkReward> {
             gamma,
         }),
         RewardKind::SemiMarkov => {
-            Box::new(SemiMarkovReward { config: SemiMarkovConfig::default(), shaping: cfg.stage_shaping, gamma })
+            let config = SemiMarkovConfig { query_cost: cfg.query_cost, ..SemiMarkovConfig::default() };
+            Box::new(SemiMarkovReward { config, shaping: cfg.stage_shaping, gamma })
         }
     }
 }

@@ -22,7 +22,7 @@ use anyhow::{ensure, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use selector_core::reward::RewardConfig;
+use selector_core::reward::{RewardConfig, SemiMarkovConfig};
 use serde::{Deserialize, Serialize};
 use tch::{nn, Device};
 
@@ -57,6 +57,10 @@ pub struct SelectorTrainConfig {
     /// paper's reward, which has its own progress term.
     #[serde(default)]
     pub stage_shaping: f32,
+    /// The semi-Markov reward's cost per ACT query (selector-core's default
+    /// 0.005 against a success bonus of 1). Not used by the paper's reward.
+    #[serde(default = "semi_markov_query_cost")]
+    pub query_cost: f32,
     /// Weight of the paper reward's R_exploration (the paper: 0.5).
     #[serde(default = "paper_exploration_weight")]
     pub exploration_weight: f32,
@@ -74,6 +78,10 @@ pub struct SelectorTrainConfig {
     pub seed: u64,
 }
 
+fn semi_markov_query_cost() -> f32 {
+    SemiMarkovConfig::default().query_cost
+}
+
 fn paper_exploration_weight() -> f32 {
     RewardConfig::default().exploration_weight
 }
@@ -86,6 +94,7 @@ impl SelectorTrainConfig {
             ppo: PpoConfig::default(),
             reward: RewardKind::Paper,
             stage_shaping: 0.0,
+            query_cost: semi_markov_query_cost(),
             exploration_weight: paper_exploration_weight(),
             iterations,
             episodes_per_iteration,
