@@ -82,7 +82,11 @@ impl ChunkStream {
     /// # Errors
     /// A chunk longer than [`FIRMWARE_MAX_CHUNK`], empty, or older than the last.
     pub fn push(&mut self, step: usize, chunk: &[Row]) -> Result<()> {
-        ensure!(chunk.len() <= FIRMWARE_MAX_CHUNK, "ACT's chunk of {} actions is longer than the {FIRMWARE_MAX_CHUNK} the firmware buffers", chunk.len());
+        ensure!(
+            chunk.len() <= FIRMWARE_MAX_CHUNK,
+            "ACT's chunk of {} actions is longer than the {FIRMWARE_MAX_CHUNK} the firmware buffers",
+            chunk.len()
+        );
         let step = u32::try_from(step)?;
         let rows = match &mut self.buffer {
             Buffer::Firmware(e, _) => e.begin(step, chunk.len())?,
@@ -147,7 +151,8 @@ mod tests {
 
     #[test]
     fn the_firmware_buffer_keeps_four_chunks_the_exact_one_all() {
-        let (mut fw, mut exact) = (ChunkStream::firmware(Execution::Ensembled), ChunkStream::exact(Execution::Ensembled));
+        let (mut fw, mut exact) =
+            (ChunkStream::firmware(Execution::Ensembled), ChunkStream::exact(Execution::Ensembled));
         for i in 0..6 {
             fw.push(i * 10, &chunk(i as f32 * 100.0, 100)).unwrap();
             exact.push(i * 10, &chunk(i as f32 * 100.0, 100)).unwrap();

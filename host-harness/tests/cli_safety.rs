@@ -123,7 +123,10 @@ fn images_must_match_their_label_and_the_chunk() {
     let te = s.dir.join("te.ksel");
     encode(&params, Kind::F32, &features(&mut rng, &params, 8)).write(&te).unwrap();
     let err = s.refusal(&[&format!("--policies=adaptive_f32={}", te.display())]);
-    assert_contains(&err, "was trained for Ensembled execution but policy adaptive_f32 runs Plain: name it adaptive_te");
+    assert_contains(
+        &err,
+        "was trained for Ensembled execution but policy adaptive_f32 runs Plain: name it adaptive_te",
+    );
     EvalPlan::prepare(s.args(&[&format!("--policies=adaptive_te={}", te.display())]).request().unwrap()).unwrap();
     let flash = s.image("a.bin", Kind::F32, &PAPER_CANDIDATES, 100);
     assert_contains(&s.refusal(&[&format!("--policies=adaptive_f32={}", flash.display())]), "is a flash binary");

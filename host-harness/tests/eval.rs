@@ -6,8 +6,8 @@ use host_harness::act::config::Preset;
 use host_harness::act::policy::{ActPolicy, Normalization};
 use host_harness::eval::executor::{run_episode, Executor, Rule};
 use host_harness::eval::schema::{CutRule, MIN_CUT};
-use host_harness::execution::ChunkStream;
 use host_harness::eval::schema::{EvalDoc, WeightHashes};
+use host_harness::execution::ChunkStream;
 use host_harness::hil::checks::write_flash;
 use host_harness::hil::{Mcu, McuOptions};
 use host_harness::sim::env::{AlohaEnv, EarlyTermination, EnvConfig, RenderSettings};
@@ -113,10 +113,8 @@ fn mcu_in_the_loop_matches_the_host_selector() {
     let dir = std::env::temp_dir().join(format!("eval-merge-{}", std::process::id()));
     let path = dir.join("eval.json");
     let _ = std::fs::remove_file(&path);
-    let vanilla: Vec<_> = [3u64, 4]
-        .iter()
-        .map(|&s| run_episode(&policy, &mut env, s, &mut Executor::fixed(100)).unwrap())
-        .collect();
+    let vanilla: Vec<_> =
+        [3u64, 4].iter().map(|&s| run_episode(&policy, &mut env, s, &mut Executor::fixed(100)).unwrap()).collect();
     let mut doc = EvalDoc::load_or_new(&path, "sim_transfer_cube_scripted", 3).unwrap();
     doc.set_policy("fixed_k100", vanilla, WeightHashes::default());
     doc.save(&path).unwrap();

@@ -14,17 +14,23 @@ use selector_core::PaperModel;
 /// Torch's generator is global: the tests of this file take turns.
 static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
+/// A random-weight smoke-preset ACT, saved under `root/act`.
+fn smoke_act(root: &std::path::Path) -> (ActPolicy, std::path::PathBuf) {
+    let preset = Preset::load("smoke").unwrap();
+    let act = ActPolicy::new(&preset.model, Normalization::identity(), tch::Device::Cpu).unwrap();
+    let act_dir = root.join("act");
+    act.save(&act_dir, &CheckpointConfig::new(preset.model.clone(), Normalization::identity())).unwrap();
+    (act, act_dir)
+}
+
 #[test]
 fn train_resume_export_and_evaluate() {
     let _turn = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     tch::manual_seed(2);
     let root = std::env::temp_dir().join(format!("selector-pipeline-{}", std::process::id()));
-    let act_dir = root.join("act");
     let out = root.join("selector");
     let _ = std::fs::remove_dir_all(&root);
-    let preset = Preset::load("smoke").unwrap();
-    let act = ActPolicy::new(&preset.model, Normalization::identity(), tch::Device::Cpu).unwrap();
-    act.save(&act_dir, &CheckpointConfig::new(preset.model.clone(), Normalization::identity())).unwrap();
+    let (act, act_dir) = smoke_act(&root);
     let task: TaskId = "sim_transfer_cube_scripted".parse().unwrap();
 
     let mut cfg = SelectorTrainConfig::new(act.config().feature_dim() as usize, 1, 2);
@@ -63,7 +69,7 @@ fn train_resume_export_and_evaluate() {
     for image in [&f32_image, &q8_image] {
         PaperModel::decode(image.as_bytes()).unwrap();
     }
-    let render = RenderSettings::plain(preset.model.image_height as usize, preset.model.image_width as usize);
+    let render = RenderSettings::plain(act.config().image_height as usize, act.config().image_width as usize);
     let mut env =
         AlohaEnv::new(task.task, EnvConfig { episode_len: 100, early_termination: EarlyTermination::Never, render })
             .unwrap();
@@ -83,10 +89,7 @@ fn a_resumed_run_equals_an_uninterrupted_one_bit_for_bit() {
     tch::manual_seed(4);
     let root = std::env::temp_dir().join(format!("selector-resume-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&root);
-    let preset = Preset::load("smoke").unwrap();
-    let act = ActPolicy::new(&preset.model, Normalization::identity(), tch::Device::Cpu).unwrap();
-    let act_dir = root.join("act");
-    act.save(&act_dir, &CheckpointConfig::new(preset.model.clone(), Normalization::identity())).unwrap();
+    let (act, act_dir) = smoke_act(&root);
     let task: TaskId = "sim_transfer_cube_scripted".parse().unwrap();
     let mut cfg = SelectorTrainConfig::new(act.config().feature_dim() as usize, 2, 2);
     cfg.selector.hidden_dim = 16;
@@ -118,10 +121,7 @@ fn an_ensembled_chunk_aware_selector_trains_exports_and_runs() {
     tch::manual_seed(6);
     let root = std::env::temp_dir().join(format!("selector-ensembled-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&root);
-    let preset = Preset::load("smoke").unwrap();
-    let act = ActPolicy::new(&preset.model, Normalization::identity(), tch::Device::Cpu).unwrap();
-    let act_dir = root.join("act");
-    act.save(&act_dir, &CheckpointConfig::new(preset.model.clone(), Normalization::identity())).unwrap();
+    let (act, act_dir) = smoke_act(&root);
     let task: TaskId = "sim_transfer_cube_scripted".parse().unwrap();
     let encoder = act.config().feature_dim() as usize;
     let mut cfg = SelectorTrainConfig::new(encoder, 1, 2);
@@ -142,9 +142,12 @@ fn an_ensembled_chunk_aware_selector_trains_exports_and_runs() {
     assert!(features.iter().all(|f| f.len() == encoder + 9));
     let image = export_f32(&net).unwrap();
     let header = PaperModel::decode(image.as_bytes()).unwrap().header().clone();
-    assert_eq!((header.profile.execution, header.profile.features), (Execution::Ensembled, FeatureSet::EncoderAndChunk));
+    assert_eq!(
+        (header.profile.execution, header.profile.features),
+        (Execution::Ensembled, FeatureSet::EncoderAndChunk)
+    );
     assert_eq!(header.encoder_dim(), encoder);
-    let render = RenderSettings::plain(preset.model.image_height as usize, preset.model.image_width as usize);
+    let render = RenderSettings::plain(act.config().image_height as usize, act.config().image_width as usize);
     let mut env =
         AlohaEnv::new(task.task, EnvConfig { episode_len: 100, early_termination: EarlyTermination::Never, render })
             .unwrap();

@@ -10,8 +10,8 @@ use std::vec::Vec;
 
 use crate::error::{Error, Section};
 use crate::image::layout::{blocked_index, q8_index, q8_stored_byte, q8_weight_len, Layout, Span};
-use crate::profile::Profile;
 use crate::image::{write_header, Header, HeaderBody, Kind, CRC, CRC_LEN, MAX_HEADER_LEN};
+use crate::profile::Profile;
 use crate::{quant, MAX_CANDIDATES, NUM_LAYERS};
 
 /// One linear layer, row-major.

@@ -2,11 +2,11 @@
 
 use crate::chunk::{self, Row, Rows};
 use crate::decision::{self, Decision, Logits};
-use crate::profile::FeatureSet;
 use crate::error::Error;
 use crate::image::layout::q8_row_len;
 use crate::image::{self, DecodedImage, Header, Kind};
 use crate::mlp::{DenseF32, DenseQ8, HeadQ8};
+use crate::profile::FeatureSet;
 use crate::{quant, NUM_HIDDEN_LAYERS, NUM_LAYERS};
 
 /// Activation buffers for a model with at most `MAX_INPUT` features and

@@ -477,22 +477,7 @@ fn main_job(root: &Path, o: &RunOptions) -> Result<()> {
         if te_image.exists() {
             policies.push_str(&format!(",adaptive_te={}", d(&te_image)));
         }
-        harness(&[
-            s("eval"),
-            s("--task"),
-            s(task),
-            s("--act"),
-            d(&act),
-            s("--policies"),
-            policies,
-            s("--episodes"),
-            o.episodes.to_string(),
-            s("--out"),
-            d(&eval),
-        ])?;
-        // Temporal ensembling queries ACT every step (about 12 s per episode
-        // on 2 cores), so it runs on the first --te-episodes seeds only.
-        if o.te_episodes > 0 {
+        let eval_run = |policies: String, episodes: usize| {
             harness(&[
                 s("eval"),
                 s("--task"),
@@ -500,12 +485,18 @@ fn main_job(root: &Path, o: &RunOptions) -> Result<()> {
                 s("--act"),
                 d(&act),
                 s("--policies"),
-                s("temporal_ensemble"),
+                policies,
                 s("--episodes"),
-                o.te_episodes.to_string(),
+                episodes.to_string(),
                 s("--out"),
                 d(&eval),
-            ])?;
+            ])
+        };
+        eval_run(policies, o.episodes)?;
+        // Temporal ensembling queries ACT every step (about 12 s per episode
+        // on 2 cores), so it runs on the first --te-episodes seeds only.
+        if o.te_episodes > 0 {
+            eval_run(s("temporal_ensemble"), o.te_episodes)?;
         }
         let flash = dir.join("flash.f32.bin");
         mcu_tool(&["flash-image", "--weights", &d(&f32_image), "--out", &d(&flash)])?;
@@ -542,22 +533,30 @@ fn main_job(root: &Path, o: &RunOptions) -> Result<()> {
 /// TE's.
 fn print_comparison(eval: &Path) -> Result<()> {
     let text = std::fs::read_to_string(eval).with_context(|| format!("cannot read {}", eval.display()))?;
-    let doc: serde_json::Value = serde_json::from_str(&text).with_context(|| format!("{} is not JSON", eval.display()))?;
+    let doc: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| format!("{} is not JSON", eval.display()))?;
     let policies = doc["policies"].as_object().with_context(|| format!("{}: no policies", eval.display()))?;
     let queries = |p: &serde_json::Value| p["mean_act_queries"].as_f64();
     let te = policies.get("temporal_ensemble").and_then(queries);
     println!("xtask run: {} against temporal ensembling", doc["task"].as_str().unwrap_or("?"));
     for (name, p) in policies {
-        let (n, k) = (p["episodes"].as_u64().unwrap_or(0), p["successes"].as_u64().unwrap_or(0));
-        let lo_hi = p["wilson95"].as_array().map(|w| {
-            format!("[{:.1}, {:.1}]", 100.0 * w[0].as_f64().unwrap_or(0.0), 100.0 * w[1].as_f64().unwrap_or(0.0))
-        });
-        let q = queries(p).unwrap_or(0.0);
+        let field = |key: &str| {
+            p[key].as_f64().with_context(|| format!("{}: policy {name} has no number {key}", eval.display()))
+        };
+        let (n, k, q) = (field("episodes")?, field("successes")?, field("mean_act_queries")?);
+        let (lo, hi) = match p["wilson95"].as_array().map(Vec::as_slice) {
+            Some([lo, hi]) => (lo.as_f64(), hi.as_f64()),
+            _ => (None, None),
+        };
+        let (Some(lo), Some(hi)) = (lo, hi) else {
+            bail!("{}: policy {name} has no wilson95 pair", eval.display());
+        };
         let share = te.map_or(String::new(), |t| format!(", {:.1} % of TE's queries", 100.0 * q / t));
         println!(
-            "  {name:>24}: {k}/{n} ({:.1} %, Wilson 95% {}), {q:.1} ACT queries/episode{share}",
-            100.0 * k as f64 / n.max(1) as f64,
-            lo_hi.unwrap_or_default()
+            "  {name:>24}: {k}/{n} ({:.1} %, Wilson 95% [{:.1}, {:.1}]), {q:.1} ACT queries/episode{share}",
+            100.0 * k / n.max(1.0),
+            100.0 * lo,
+            100.0 * hi
         );
     }
     Ok(())

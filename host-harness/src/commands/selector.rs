@@ -5,11 +5,11 @@ use std::path::PathBuf;
 use anyhow::Result;
 use clap::Args;
 
+use crate::execution::ExecutionMode;
 use crate::selector::export::{export_to_file, ImageFormat};
 use crate::selector::options::{check_candidates, check_weight, query_cost, reward_weights};
 use crate::selector::preset::SelectorPreset;
 use crate::selector::train::{train, RewardKind, SelectorTrainConfig};
-use crate::execution::ExecutionMode;
 use crate::weights;
 
 /// Arguments of `train-selector`.
@@ -109,8 +109,8 @@ pub fn train_selector(args: &TrainSelectorArgs) -> Result<()> {
     }
     cfg.selector.execution = args.execution;
     cfg.selector.chunk_features = args.chunk_features;
-    cfg.selector.input_dim = config.feature_dim() as usize
-        + cfg.selector.profile().features.chunk_inputs(cfg.selector.candidates.len());
+    cfg.selector.input_dim =
+        config.feature_dim() as usize + cfg.selector.profile().features.chunk_inputs(cfg.selector.candidates.len());
     let state = train(task, &act.policy, &act_dir, &args.out, cfg, args.resume, true)?;
     if let Some(last) = state.log.last() {
         println!(

@@ -14,9 +14,9 @@ pub fn cut(rule: CutRule, threshold: f32, chunk: &[Row], spread: Option<&[f32]>)
     let first = MIN_CUT.min(k_max.saturating_sub(1)).max(1);
     let found = match rule {
         CutRule::Speed => (first..k_max).find(|&t| speed(chunk, t) < threshold),
-        CutRule::Gripper => {
-            (first.saturating_sub(1).max(1)..k_max).find(|&t| gripper_change(chunk, t - 1, t) > threshold).map(|t| t + 1)
-        }
+        CutRule::Gripper => (first.saturating_sub(1).max(1)..k_max)
+            .find(|&t| gripper_change(chunk, t - 1, t) > threshold)
+            .map(|t| t + 1),
         CutRule::Uncertainty => spread.and_then(|s| (first..k_max.min(s.len())).find(|&t| s[t] > threshold)),
     };
     found.unwrap_or(k_max).clamp(1, k_max)

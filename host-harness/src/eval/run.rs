@@ -15,14 +15,14 @@ use super::executor::{run_episode, Executor, Rule};
 use super::schema::{
     adaptive_renamed, mcu_name, CutRule, EvalDoc, Numbers, PolicyKind, SelectorSite, ShardInfo, WeightHashes,
 };
-use crate::execution::ChunkStream;
-use selector_core::Execution;
 pub use super::shard::Shard;
 use crate::act::policy::ActPolicy;
+use crate::execution::ChunkStream;
 use crate::hil::{Mcu, McuOptions};
 use crate::sim::env::{AlohaEnv, EarlyTermination, EnvConfig, RenderSettings};
 use crate::sim::task::TaskId;
 use crate::weights;
+use selector_core::Execution;
 
 /// Seeds below this are demonstration seeds: `record` starts at 0 and a
 /// task needs a few thousand attempts at most, so evaluation starts here.
@@ -443,10 +443,9 @@ impl EvalPlan {
                     Executor::Chunked { rule: Rule::Cut(*rule, *threshold), stream: ChunkStream::exact(*execution) }
                 }
                 Source::TemporalEnsemble(m) => Executor::TemporalEnsemble { m: *m },
-                Source::HostImage(image, execution) => Executor::Chunked {
-                    rule: Rule::Selector(image.clone()),
-                    stream: ChunkStream::firmware(*execution),
-                },
+                Source::HostImage(image, execution) => {
+                    Executor::Chunked { rule: Rule::Selector(image.clone()), stream: ChunkStream::firmware(*execution) }
+                }
                 Source::McuImage(..) | Source::McuFlash(_) => self.spawn_mcu(policy)?,
             };
             let mut episodes = match self.doc.policies.get(&policy.name) {

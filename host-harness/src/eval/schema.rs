@@ -413,8 +413,11 @@ pub const MIN_CUT: usize = 10;
 pub const UNCERTAINTY_SAMPLES: usize = 8;
 
 impl CutRule {
-    const ALL: [(CutRule, &'static str); 3] =
-        [(CutRule::Speed, "speed_cut_"), (CutRule::Gripper, "gripper_cut_"), (CutRule::Uncertainty, "uncertainty_cut_")];
+    const ALL: [(CutRule, &'static str); 3] = [
+        (CutRule::Speed, "speed_cut_"),
+        (CutRule::Gripper, "gripper_cut_"),
+        (CutRule::Uncertainty, "uncertainty_cut_"),
+    ];
 }
 
 /// The adaptive name stems, longest first so that `adaptive_mcu_q8` is not

@@ -2,7 +2,10 @@
 //! weight is used.
 
 use super::layout::{q8_index, q8_row_len, q8_stored_byte, Layout, Span, Q8_QUAD};
-use super::{Header, HeaderBody, HeaderBodyV2, Preamble, CRC, CRC_LEN, FORMAT_VERSION, FORMAT_VERSION_PAPER, MAGIC, MAX_HEADER_LEN};
+use super::{
+    Header, HeaderBody, HeaderBodyV2, Preamble, CRC, CRC_LEN, FORMAT_VERSION, FORMAT_VERSION_PAPER, MAGIC,
+    MAX_HEADER_LEN,
+};
 use crate::error::{Error, Section};
 use crate::quant;
 

@@ -201,8 +201,10 @@ impl Header {
     /// Checks a stored header against the format rules and the caller's limits.
     pub fn validate(body: &HeaderBody, max_input: usize, max_hidden: usize) -> Result<Self, Error> {
         let kind = Kind::from_byte(body.kind)?;
-        let profile =
-            Profile { execution: Execution::from_byte(body.execution)?, features: FeatureSet::from_byte(body.features)? };
+        let profile = Profile {
+            execution: Execution::from_byte(body.execution)?,
+            features: FeatureSet::from_byte(body.features)?,
+        };
         check_dim(Dim::Input, body.input_dim, max_input)?;
         check_dim(Dim::Hidden, body.hidden_dim, max_hidden)?;
         if body.kind == Kind::Q8.to_byte() {
@@ -313,7 +315,8 @@ pub fn write_header(body: &HeaderBody, out: &mut [u8]) -> Result<usize, Error> {
     let preamble = Preamble { magic: MAGIC, version };
     let used = postcard::to_slice(&preamble, out).map_err(|_| Error::SizeOverflow)?.len();
     let rest = out.get_mut(used..).ok_or(Error::SizeOverflow)?;
-    let written = if paper { postcard::to_slice(&HeaderBodyV2::of(body), rest) } else { postcard::to_slice(body, rest) };
+    let written =
+        if paper { postcard::to_slice(&HeaderBodyV2::of(body), rest) } else { postcard::to_slice(body, rest) };
     let body_len = written.map_err(|_| Error::SizeOverflow)?.len();
     Ok(used + body_len)
 }

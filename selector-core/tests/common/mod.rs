@@ -44,7 +44,13 @@ pub fn params(rng: &mut Rng, d: usize, h: usize, candidates: &[u16], normalizati
         mean: (0..d).map(|_| rng.normal() * 0.5).collect(),
         std: (0..d).map(|_| 0.2 + rng.uniform() * 2.0).collect(),
     });
-    SelectorParams { chunk_len: 100, candidates: candidates.to_vec(), normalization, layers, profile: Default::default() }
+    SelectorParams {
+        chunk_len: 100,
+        candidates: candidates.to_vec(),
+        normalization,
+        layers,
+        profile: Default::default(),
+    }
 }
 
 /// Feature vectors shaped like ACT encoder outputs under `params`' normalisation:
