@@ -24,6 +24,7 @@ pub mod eval;
 pub mod execution;
 pub mod hil;
 pub mod json_file;
+pub mod lerobot;
 pub mod machine;
 pub mod malloc;
 pub mod optim;

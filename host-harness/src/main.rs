@@ -5,7 +5,7 @@
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
-use host_harness::commands::{act, bench, eval, selector, sim};
+use host_harness::commands::{act, bench, eval, lerobot, selector, sim};
 
 /// Host harness of the adaptive action-chunk selector (ALOHA MuJoCo + ACT).
 /// New here? Run `host-harness smoke` first (about 5 s), then
@@ -46,6 +46,12 @@ enum Command {
     Table(eval::TableArgs),
     /// Draw the comparison figures (PNG) from <results>/<task>/eval.json files.
     Plot(eval::PlotArgs),
+    /// Import a LeRobot ACT policy folder (lerobot 0.6.1 `save_pretrained`) as an ACT checkpoint.
+    ImportLerobot(lerobot::ImportLerobotArgs),
+    /// Export an ACT checkpoint (ResNet18 backbone) as a LeRobot ACT policy folder.
+    ExportLerobot(lerobot::ExportLerobotArgs),
+    /// Convert a LeRobot v3 dataset (parquet, mp4, meta/) into ACT-layout HDF5 episodes for `train-act`.
+    ImportDataset(lerobot::ImportDatasetArgs),
     /// Benchmarks, written as JSON.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
@@ -67,6 +73,9 @@ fn main() -> ExitCode {
         Command::Merge(args) => eval::merge(&args),
         Command::Table(args) => eval::table(&args),
         Command::Plot(args) => eval::plot(&args),
+        Command::ImportLerobot(args) => lerobot::import_lerobot(&args),
+        Command::ExportLerobot(args) => lerobot::export_lerobot(&args),
+        Command::ImportDataset(args) => lerobot::import_dataset(&args),
         Command::Bench(which) => bench::run(&which),
     };
     match result {

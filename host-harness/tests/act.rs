@@ -43,6 +43,9 @@ fn tiny_config() -> ActConfig {
         image_width: W as i64,
         kl_weight: 10.0,
         coord_channels: false,
+        image_mean: host_harness::act::config::IMAGENET_MEAN,
+        image_std: host_harness::act::config::IMAGENET_STD,
+        frozen_batch_norm: false,
     }
 }
 

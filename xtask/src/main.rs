@@ -23,6 +23,7 @@
 //!   eager on this machine (see `peers.rs`).
 
 mod firmware;
+mod lerobot;
 mod peers;
 mod pins;
 mod setup;
@@ -33,7 +34,7 @@ use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 
-const USAGE: &str = "usage: cargo xtask <setup | test | run [--task T|all] [--episodes N] [--te-episodes N] [--from-scratch --preset smoke|cpu] | fuzz [SECONDS] | firmware | flash-image --weights W.ksel --out F.bin | fw-report | manifest | bench-peers [--rounds N] [--reps N] [--pause-ms N] [--peer-malloc system|retained]>";
+const USAGE: &str = "usage: cargo xtask <setup | test | run [--task T|all] [--episodes N] [--te-episodes N] [--from-scratch --preset smoke|cpu] | fuzz [SECONDS] | firmware | flash-image --weights W.ksel --out F.bin | fw-report | manifest | lerobot-fixtures | bench-peers [--rounds N] [--reps N] [--pause-ms N] [--peer-malloc system|retained]>";
 
 fn main() {
     if let Err(e) = real_main() {
@@ -65,6 +66,10 @@ fn real_main() -> Result<()> {
             mcu_tool(&[&["flash-image"], rest.as_slice()].concat())
         }
         Some("manifest") => manifest(&root),
+        Some("lerobot-fixtures") => {
+            setup::run(&root)?;
+            lerobot::fixtures(&root)
+        }
         Some("bench-peers") => {
             let options = peers::PeersOptions::parse(&args[1..])?;
             setup::run(&root)?;

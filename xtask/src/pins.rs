@@ -45,8 +45,17 @@ pub const GYM_ALOHA: Wheel = Wheel {
     sha256: "1794dd9a1146268a9b56f4a4931bcba69ca27714c2ac9ac146e471801bf0c7b3",
 };
 
+/// LeRobot, for `cargo xtask lerobot-fixtures` and `bench-peers`'s
+/// lerobot-eval (its own venv: it needs Python >= 3.12 and torch < 2.12).
+pub const LEROBOT: Wheel = Wheel {
+    requirement: "lerobot==0.6.1",
+    file: "lerobot-0.6.1-py3-none-any.whl",
+    sha256: "1894516040c65f80a45bd9741f8174aae90ed5d93da0627ab4f1a85fd8d75e90",
+};
+
 /// Debian packages: the firmware toolchain, QEMU, Mesa EGL for offscreen
-/// rendering, HDF5 for the datasets, and a font for the plots.
+/// rendering, HDF5 for the datasets, a font for the plots, and ffmpeg for
+/// the videos of LeRobot datasets (`import-dataset`).
 pub const APT_PACKAGES: &[&str] = &[
     "rustc-web",
     "cargo-web",
@@ -60,4 +69,5 @@ pub const APT_PACKAGES: &[&str] = &[
     "libhdf5-dev",
     "pkg-config",
     "fonts-dejavu-core",
+    "ffmpeg",
 ];

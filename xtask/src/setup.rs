@@ -197,7 +197,7 @@ fn download(cache: &Path, wheel: &Wheel) -> Result<PathBuf> {
     Ok(file)
 }
 
-fn sha256(path: &Path) -> Result<String> {
+pub fn sha256(path: &Path) -> Result<String> {
     let mut f = fs::File::open(path)?;
     let mut hasher = Sha256::new();
     let mut buf = vec![0u8; 1 << 20];

@@ -62,6 +62,42 @@ pub struct ActConfig {
     /// features carry where they are, not only what they see.
     #[serde(default)]
     pub coord_channels: bool,
+    /// Per-channel mean of the images scaled to [0, 1]; the backbone sees
+    /// `(x - image_mean) / image_std` (ImageNet's statistics unless a
+    /// checkpoint says otherwise; LeRobot stores its own per policy).
+    #[serde(default = "imagenet_mean", skip_serializing_if = "is_imagenet_mean")]
+    pub image_mean: [f64; 3],
+    /// Per-channel standard deviation of the images scaled to [0, 1].
+    #[serde(default = "imagenet_std", skip_serializing_if = "is_imagenet_std")]
+    pub image_std: [f64; 3],
+    /// Batch norm always uses its running statistics and its affine terms
+    /// are not trained (torchvision's `FrozenBatchNorm2d`, as in LeRobot's
+    /// and the original ACT's ResNet18).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub frozen_batch_norm: bool,
+}
+
+/// ImageNet channel means, the default [`ActConfig::image_mean`].
+pub const IMAGENET_MEAN: [f64; 3] = [0.485, 0.456, 0.406];
+/// ImageNet channel standard deviations, the default [`ActConfig::image_std`].
+pub const IMAGENET_STD: [f64; 3] = [0.229, 0.224, 0.225];
+
+fn imagenet_mean() -> [f64; 3] {
+    IMAGENET_MEAN
+}
+
+fn imagenet_std() -> [f64; 3] {
+    IMAGENET_STD
+}
+
+// Checkpoints with the default statistics keep the config files they had
+// before the statistics became settings.
+fn is_imagenet_mean(v: &[f64; 3]) -> bool {
+    *v == IMAGENET_MEAN
+}
+
+fn is_imagenet_std(v: &[f64; 3]) -> bool {
+    *v == IMAGENET_STD
 }
 
 impl ActConfig {
@@ -85,6 +121,12 @@ impl ActConfig {
         ensure!(self.latent_dim > 0, "latent_dim must be positive");
         ensure!((0.0..1.0).contains(&self.dropout), "dropout must be in [0, 1), got {}", self.dropout);
         ensure!(self.kl_weight >= 0.0, "kl_weight must be non-negative");
+        ensure!(self.image_mean.iter().all(|m| m.is_finite()), "image_mean must be finite, got {:?}", self.image_mean);
+        ensure!(
+            self.image_std.iter().all(|s| s.is_finite() && *s > 0.0),
+            "image_std must be finite and positive, got {:?}",
+            self.image_std
+        );
         if self.backbone == BackboneKind::SmallCnn {
             ensure!(!self.cnn_channels.is_empty(), "the small_cnn backbone needs cnn_channels");
             ensure!(self.cnn_channels.iter().all(|&c| c > 0), "cnn_channels must be positive");

@@ -28,11 +28,6 @@ pub const STATE_TOKEN: i64 = 1;
 /// Index of the first image token in the encoder's token sequence.
 pub const FIRST_IMAGE_TOKEN: i64 = 2;
 
-/// ImageNet channel means applied to images scaled to [0, 1].
-const IMAGE_MEAN: [f64; 3] = [0.485, 0.456, 0.406];
-/// ImageNet channel standard deviations.
-const IMAGE_STD: [f64; 3] = [0.229, 0.224, 0.225];
-
 /// Multi-head scaled dot-product attention with separate q, k, v and output
 /// projections.
 #[derive(Debug)]
@@ -187,23 +182,36 @@ struct BasicBlock {
     shortcut: Option<(nn::Conv2D, nn::BatchNorm)>,
 }
 
+/// A batch norm; with `frozen` its affine terms take no gradient (the
+/// forward pass then also keeps it in evaluation mode, see
+/// [`ActConfig::frozen_batch_norm`]).
+fn batch_norm(p: nn::Path, channels: i64, frozen: bool) -> nn::BatchNorm {
+    let bn = nn::batch_norm2d(p, channels, Default::default());
+    if frozen {
+        for t in bn.ws.iter().chain(bn.bs.iter()) {
+            let _ = t.set_requires_grad(false);
+        }
+    }
+    bn
+}
+
 fn conv_no_bias(p: nn::Path, c_in: i64, c_out: i64, k: i64, stride: i64, padding: i64) -> nn::Conv2D {
     nn::conv2d(p, c_in, c_out, k, nn::ConvConfig { stride, padding, bias: false, ..Default::default() })
 }
 
 impl BasicBlock {
-    fn new(p: nn::Path, c_in: i64, c_out: i64, stride: i64) -> Self {
+    fn new(p: nn::Path, c_in: i64, c_out: i64, stride: i64, frozen: bool) -> Self {
         let shortcut = (stride != 1 || c_in != c_out).then(|| {
             (
                 conv_no_bias(&p / "downsample" / "0", c_in, c_out, 1, stride, 0),
-                nn::batch_norm2d(&p / "downsample" / "1", c_out, Default::default()),
+                batch_norm(&p / "downsample" / "1", c_out, frozen),
             )
         });
         Self {
             conv1: conv_no_bias(&p / "conv1", c_in, c_out, 3, stride, 1),
-            bn1: nn::batch_norm2d(&p / "bn1", c_out, Default::default()),
+            bn1: batch_norm(&p / "bn1", c_out, frozen),
             conv2: conv_no_bias(&p / "conv2", c_out, c_out, 3, 1, 1),
-            bn2: nn::batch_norm2d(&p / "bn2", c_out, Default::default()),
+            bn2: batch_norm(&p / "bn2", c_out, frozen),
             shortcut,
         }
     }
@@ -237,13 +245,13 @@ impl Backbone {
                 for (layer, c_out) in [64, 128, 256, 512].into_iter().enumerate() {
                     let stride = if layer == 0 { 1 } else { 2 };
                     let lp = &p / format!("layer{}", layer + 1);
-                    blocks.push(BasicBlock::new(&lp / "0", c_in, c_out, stride));
-                    blocks.push(BasicBlock::new(&lp / "1", c_out, c_out, 1));
+                    blocks.push(BasicBlock::new(&lp / "0", c_in, c_out, stride, c.frozen_batch_norm));
+                    blocks.push(BasicBlock::new(&lp / "1", c_out, c_out, 1, c.frozen_batch_norm));
                     c_in = c_out;
                 }
                 Backbone::Resnet18 {
                     conv1: conv_no_bias(&p / "conv1", c.input_channels(), 64, 7, 2, 3),
-                    bn1: nn::batch_norm2d(&p / "bn1", 64, Default::default()),
+                    bn1: batch_norm(&p / "bn1", 64, c.frozen_batch_norm),
                     blocks,
                 }
             }
@@ -475,8 +483,9 @@ impl ActModel {
     /// The backbone's image tokens [B, N, d] from images [B, H, W, 3] uint8.
     fn image_tokens(&self, images: &Tensor, train: bool) -> Tensor {
         let device = self.queries.device();
-        let mean = Tensor::from_slice(&IMAGE_MEAN).to_kind(Kind::Float).to_device(device).view([1, 3, 1, 1]);
-        let std = Tensor::from_slice(&IMAGE_STD).to_kind(Kind::Float).to_device(device).view([1, 3, 1, 1]);
+        let mean =
+            Tensor::from_slice(&self.config.image_mean).to_kind(Kind::Float).to_device(device).view([1, 3, 1, 1]);
+        let std = Tensor::from_slice(&self.config.image_std).to_kind(Kind::Float).to_device(device).view([1, 3, 1, 1]);
         let mut x = (images.to_device(device).permute([0, 3, 1, 2]).to_kind(Kind::Float) / 255.0 - mean) / std; // [B, 3, H, W]
         if self.config.coord_channels {
             let (b, h, w) = (x.size()[0], self.config.image_height, self.config.image_width);
@@ -486,7 +495,9 @@ impl ActModel {
                 Tensor::linspace(-1.0, 1.0, w, (Kind::Float, device)).view([1, 1, 1, w]).expand([b, 1, h, w], true);
             x = Tensor::cat(&[x, xs, ys], 1); // [B, 5, H, W]
         }
-        let features = self.backbone.forward(&x, train).apply(&self.input_proj); // [B, d, h, w]
+        // Frozen batch norm normalises with its running statistics even in training.
+        let batch_stats = train && !self.config.frozen_batch_norm;
+        let features = self.backbone.forward(&x, batch_stats).apply(&self.input_proj); // [B, d, h, w]
         features.flatten(2, 3).transpose(1, 2) // [B, N, d]
     }
 

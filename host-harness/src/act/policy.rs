@@ -150,6 +150,11 @@ pub struct CheckpointConfig {
     /// run did not start from scratch.
     #[serde(default)]
     pub init_from: Option<String>,
+    /// The LeRobot feature keys and execution settings, for a policy made
+    /// by `import-lerobot` (its LeRobot files are kept in the `lerobot/`
+    /// sub-folder).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lerobot: Option<crate::lerobot::Origin>,
 }
 
 impl CheckpointConfig {
@@ -166,6 +171,7 @@ impl CheckpointConfig {
             step: 0,
             val_loss: None,
             init_from: None,
+            lerobot: None,
         }
     }
 }

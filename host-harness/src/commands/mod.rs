@@ -6,12 +6,14 @@
 //! - [`selector`]: `train-selector`, `export`.
 //! - [`eval`]: `eval`, `merge`, `table`, `plot`.
 //! - [`bench`]: `bench env`, `bench act`.
+//! - [`lerobot`]: `import-lerobot`, `export-lerobot`, `import-dataset`.
 //!
 //! The firmware tools are the separate `mcu` binary (`src/bin/mcu.rs`).
 
 pub mod act;
 pub mod bench;
 pub mod eval;
+pub mod lerobot;
 pub mod selector;
 pub mod sim;
 
