@@ -338,3 +338,98 @@ fn bad_datasets_are_refused_naming_the_file_and_field() {
     assert!(format!("{:#}", r.unwrap_err()).contains("`codebase_version`"));
     std::fs::remove_dir_all(&src).unwrap();
 }
+
+/// Runs `bin args` and returns its stdout, failing with its output when it fails.
+fn cli(bin: &str, args: &[&str]) -> String {
+    let out = std::process::Command::new(bin).args(args).output().unwrap();
+    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "{bin} {args:?} failed:\n{text}");
+    text
+}
+
+const HARNESS: &str = env!("CARGO_BIN_EXE_host-harness");
+
+/// import-lerobot -> eval -> train-selector (smoke) -> export -> flash image
+/// -> eval with the selector on the emulated MCU, as a user runs them; the
+/// MCU's decisions and targets equal the host's.
+#[test]
+fn an_imported_policy_goes_through_eval_selector_training_export_and_the_mcu() {
+    let _guard = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = temp_dir("pipeline");
+    std::fs::create_dir_all(&dir).unwrap();
+    let p = |name: &str| dir.join(name).display().to_string();
+    let fixture_policy = fixture().join("policy").display().to_string();
+    cli(HARNESS, &["import-lerobot", "--policy", &fixture_policy, "--out", &p("act")]);
+    let task = "sim_transfer_cube_scripted";
+    // Seeds far from the test (100000+) and validation (200000+) ranges.
+    let eval = |policies: &str, episodes: &str| {
+        cli(
+            HARNESS,
+            &[
+                "eval",
+                "--task",
+                task,
+                "--act",
+                &p("act"),
+                "--policies",
+                policies,
+                "--episodes",
+                episodes,
+                "--seed-start",
+                "900000",
+                "--out",
+                &p("eval.json"),
+            ],
+        )
+    };
+    eval("fixed_k100", "1");
+    cli(HARNESS, &["train-selector", "--task", task, "--act", &p("act"), "--out", &p("selector"), "--preset", "smoke"]);
+    cli(HARNESS, &["export", "--selector", &p("selector"), "--format", "q8", "--out", &p("selector.q8.ksel")]);
+    cli(env!("CARGO_BIN_EXE_mcu"), &["flash-image", "--weights", &p("selector.q8.ksel"), "--out", &p("flash.q8.bin")]);
+    eval(&format!("adaptive_q8={},adaptive_mcu_q8={}", p("selector.q8.ksel"), p("flash.q8.bin")), "2");
+
+    let results: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("eval.json")).unwrap()).unwrap();
+    let policies = &results["policies"];
+    assert_eq!(policies["fixed_k100"]["per_episode"][0]["queries"], 4);
+    let (host, mcu) = (&policies["adaptive_q8"]["per_episode"], &policies["adaptive_mcu_q8"]["per_episode"]);
+    assert_eq!(host.as_array().unwrap().len(), 2);
+    for e in 0..2 {
+        assert_eq!(host[e]["steps"], 400);
+        for field in ["ks", "queries", "targets_hash"] {
+            assert_eq!(host[e][field], mcu[e][field], "episode {e}: {field} differs between host and MCU");
+        }
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// import-dataset -> train-act: a LeRobot dataset trains this project's ACT.
+#[test]
+fn train_act_trains_on_an_imported_lerobot_dataset() {
+    let _guard = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = temp_dir("train");
+    std::fs::create_dir_all(&dir).unwrap();
+    let p = |name: &str| dir.join(name).display().to_string();
+    let dataset = fixture().join("dataset").display().to_string();
+    let out = cli(HARNESS, &["import-dataset", "--lerobot", &dataset, "--out", &p("data")]);
+    assert!(out.contains("imported 2 episodes, 40 frames"), "{out}");
+    cli(
+        HARNESS,
+        &[
+            "train-act",
+            "--task",
+            "sim_transfer_cube_human",
+            "--preset",
+            "smoke",
+            "--data",
+            &p("data"),
+            "--out",
+            &p("act"),
+            "--steps",
+            "3",
+        ],
+    );
+    let (policy, info) = ActPolicy::load(&dir.join("act/last"), Device::Cpu).unwrap();
+    assert_eq!(info.step, 3);
+    assert!(policy.normalization().qpos_std.iter().all(|s| *s > 0.0));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
