@@ -147,6 +147,45 @@ fn shapes_and_selector_features() {
     assert!(policy.infer_frames(&[[0.0; 14]], &[&frame]).unwrap_err().to_string().contains("bytes"));
 }
 
+/// Frozen batch norm (LeRobot's and the original ACT's backbone) uses its
+/// running statistics in training too and takes no gradient; plain batch
+/// norm normalises with the batch's statistics when training.
+#[test]
+fn frozen_batch_norm_ignores_the_batch_and_is_not_trained() {
+    tch::set_num_threads(2);
+    let forward = |frozen: bool| {
+        tch::manual_seed(5);
+        let config = ActConfig {
+            backbone: BackboneKind::Resnet18,
+            cnn_channels: vec![],
+            image_height: 64,
+            image_width: 96,
+            frozen_batch_norm: frozen,
+            ..tiny_config()
+        };
+        let policy = ActPolicy::new(&config, Normalization::identity(), Device::Cpu).unwrap();
+        for (name, t) in policy.var_store().variables() {
+            let is_bn = name.starts_with("backbone.") && (name.contains(".bn") || name.contains("downsample.1"));
+            if name.contains("running_") {
+                assert!(!t.requires_grad(), "{name}");
+            } else {
+                assert_eq!(t.requires_grad(), !(frozen && is_bn), "{name}");
+            }
+        }
+        let qpos = Tensor::randn([3, 14], (Kind::Float, Device::Cpu));
+        let images = Tensor::randint(256, [3, 64, 96, 3], (Kind::Uint8, Device::Cpu));
+        let actions = Tensor::zeros([3, 10, 14], (Kind::Float, Device::Cpu));
+        let is_pad = Tensor::zeros([3, 10], (Kind::Bool, Device::Cpu));
+        let noise = Tensor::zeros([3, 32], (Kind::Float, Device::Cpu));
+        let m = policy.model();
+        let train = tch::no_grad(|| m.forward_train(&qpos, &images, &actions, &is_pad, &noise, true).unwrap().actions);
+        let eval = tch::no_grad(|| m.forward_train(&qpos, &images, &actions, &is_pad, &noise, false).unwrap().actions);
+        (&train - &eval).abs().max().double_value(&[])
+    };
+    assert_eq!(forward(true), 0.0, "frozen batch norm changed with the training flag");
+    assert!(forward(false) > 1e-4, "plain batch norm should use the batch's statistics when training");
+}
+
 #[test]
 fn resnet18_backbone_gives_stride_32_tokens() {
     tch::set_num_threads(2);

@@ -145,3 +145,157 @@ pub fn fixtures(root: &Path) -> Result<()> {
     println!("lerobot-fixtures: wrote {}", out.display());
     Ok(())
 }
+
+/// What the venv needs beside lerobot to run `lerobot-eval` on gym-aloha
+/// (gym-aloha itself goes in without its dependencies: its pins would pull
+/// an old MuJoCo).
+pub const EVAL_REQUIREMENTS: &[&str] = &["mujoco==3.17.0", "dm_control==1.0.50", "imageio>=2.34,<3"];
+/// Installed without dependencies.
+pub const EVAL_NO_DEPS: &[&str] = &["gym-aloha==0.1.5"];
+
+/// Adds gym-aloha and its simulator to the venv unless its stamp says so.
+fn ensure_eval_packages(venv: &Path) -> Result<()> {
+    let stamp = venv.join("lerobot-eval-installed.txt");
+    let want = format!("{EVAL_REQUIREMENTS:?} {EVAL_NO_DEPS:?}");
+    if std::fs::read_to_string(&stamp).is_ok_and(|s| s == want) {
+        return Ok(());
+    }
+    let pip = venv.join("bin/pip");
+    run(Command::new(&pip).args(["install", "-q"]).args(EVAL_REQUIREMENTS), "pip install (lerobot-eval's simulator)")?;
+    run(Command::new(&pip).args(["install", "-q", "--no-deps"]).args(EVAL_NO_DEPS), "pip install gym-aloha")?;
+    std::fs::write(&stamp, want)?;
+    Ok(())
+}
+
+/// Threads of both sides of the eval race.
+const EVAL_THREADS: &str = "2";
+
+/// Runs `cmd` and returns its wall time in seconds and its stdout.
+fn timed(cmd: &mut Command, what: &str) -> Result<(f64, String)> {
+    let start = std::time::Instant::now();
+    let out = cmd.output().with_context(|| format!("cannot start {what}"))?;
+    let wall = start.elapsed().as_secs_f64();
+    if !out.status.success() {
+        bail!("{what} failed ({}):\n{}", out.status, String::from_utf8_lossy(&out.stderr));
+    }
+    Ok((wall, String::from_utf8_lossy(&out.stdout).to_string()))
+}
+
+/// `cargo xtask bench-peers --lerobot-eval [--episodes N] [--lerobot-episodes N]`:
+/// the fixture's LeRobot ACT, imported, evaluated on transfer-cube by
+/// `host-harness eval` (fixed_k100, as LeRobot's n_action_steps = 100
+/// executes it) and by LeRobot (its eval loop with no video, and the
+/// `lerobot-eval` command as shipped), at 480x640 and 2 threads on each
+/// side. Writes `results/bench/lerobot_eval.json` and its summary into
+/// `results/bench/peers.json` (key `lerobot_eval`).
+pub fn bench_eval(root: &Path, rust_episodes: usize, peer_episodes: usize) -> Result<()> {
+    let venv = ensure_venv(root)?;
+    ensure_eval_packages(&venv)?;
+    run(crate::cargo().args(["build", "--release", "-p", "host-harness"]), "cargo build host-harness")?;
+    let harness = root.join("target/release/host-harness");
+    let work = root.join("target/peers/lerobot");
+    let _ = std::fs::remove_dir_all(&work);
+    std::fs::create_dir_all(&work)?;
+    let (act, exported) = (work.join("act"), work.join("exported"));
+    let policy = root.join(FIXTURE_DIR).join("policy");
+    run(
+        Command::new(&harness).arg("import-lerobot").arg("--policy").arg(&policy).arg("--out").arg(&act),
+        "import-lerobot",
+    )?;
+    run(
+        Command::new(&harness).arg("export-lerobot").arg("--act").arg(&act).arg("--out").arg(&exported),
+        "export-lerobot",
+    )?;
+    let seed = 900_000;
+    let env = |cmd: &mut Command| {
+        cmd.env("OMP_NUM_THREADS", EVAL_THREADS).env("MKL_NUM_THREADS", EVAL_THREADS).env("MUJOCO_GL", "egl");
+    };
+
+    println!("bench-peers: host-harness eval, {rust_episodes} episodes");
+    let mut rust = Command::new(&harness);
+    rust.arg("eval")
+        .args(["--task", "sim_transfer_cube_scripted", "--policies", "fixed_k100"])
+        .arg("--act")
+        .arg(&act)
+        .args(["--episodes", &rust_episodes.to_string(), "--seed-start", &seed.to_string()])
+        .arg("--out")
+        .arg(work.join("eval.json"));
+    env(&mut rust);
+    let (rust_wall, _) = timed(&mut rust, "host-harness eval")?;
+
+    let script = root.join("xtask/peers/lerobot_eval_bench.py");
+    let peer = |mode: &str| -> Result<serde_json::Value> {
+        println!("bench-peers: LeRobot ({mode}), {peer_episodes} episodes");
+        let mut cmd = Command::new(venv.join("bin/python"));
+        cmd.arg(&script)
+            .args(["--mode", mode, "--episodes", &peer_episodes.to_string(), "--seed", &seed.to_string()])
+            .arg("--policy")
+            .arg(&exported)
+            .arg("--work")
+            .arg(&work)
+            .args(["--threads", EVAL_THREADS]);
+        env(&mut cmd);
+        let (_, out) = timed(&mut cmd, "lerobot_eval_bench.py")?;
+        let line = out.lines().last().unwrap_or_default();
+        serde_json::from_str(line).with_context(|| format!("lerobot_eval_bench.py printed {line:?}"))
+    };
+    let lerobot_loop = peer("loop")?;
+    let lerobot_cli = peer("cli")?;
+
+    let per_minute = |episodes: usize, seconds: f64| episodes as f64 * 60.0 / seconds;
+    let rust_rate = per_minute(rust_episodes, rust_wall);
+    let loop_s =
+        lerobot_loop["loop_s"].as_f64().context("loop_s")? + lerobot_loop["setup_s"].as_f64().context("setup_s")?;
+    let loop_rate = per_minute(peer_episodes, loop_s);
+    let cli_rate = per_minute(peer_episodes, lerobot_cli["wall_s"].as_f64().context("wall_s")?);
+    let result = serde_json::json!({
+        "what": "the fixture's random-weight LeRobot ACT (lerobot 0.6.1 save_pretrained), imported by import-lerobot; \
+                 LeRobot runs its export-lerobot round trip (outputs identical, see host-harness/tests/fixtures/lerobot/roundtrip.json). \
+                 Success is 0 on both sides: a speed comparison only.",
+        "goal": "host-harness eval >= 3x LeRobot's episodes per minute at equal settings",
+        "settings": {
+            "task": "transfer cube, scripted initial poses (host-harness sim_transfer_cube_scripted, gym-aloha AlohaTransferCube-v0)",
+            "episode_steps": 400,
+            "image": [480, 640],
+            "threads": EVAL_THREADS,
+            "mujoco_gl": "egl (Mesa, CPU)",
+            "execution": "100 actions per chunk: LeRobot's n_action_steps = 100, host-harness's fixed_k100",
+            "seeds_from": seed,
+            "rendering": "host-harness renders the top camera when ACT is queried (4 times an episode); gym-aloha renders it every step",
+            "timing": "wall clock of the whole command for host-harness eval (process start, ACT load included); \
+                       LeRobot loop: policy and env setup plus eval_policy; lerobot-eval: the whole command",
+        },
+        "host_harness": {"episodes": rust_episodes, "wall_s": rust_wall, "episodes_per_minute": rust_rate},
+        "lerobot_loop": {"episodes_per_minute": loop_rate, "detail": lerobot_loop},
+        "lerobot_eval_cli": {"episodes_per_minute": cli_rate, "detail": lerobot_cli},
+        "ratio_vs_lerobot_loop": rust_rate / loop_rate,
+        "ratio_vs_lerobot_eval_cli": rust_rate / cli_rate,
+    });
+    let bench = root.join("results/bench");
+    std::fs::create_dir_all(&bench)?;
+    std::fs::write(bench.join("lerobot_eval.json"), serde_json::to_string_pretty(&result)? + "\n")?;
+    let peers_path = bench.join("peers.json");
+    let mut peers: serde_json::Value = std::fs::read_to_string(&peers_path)
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok())
+        .unwrap_or_else(|| serde_json::json!({}));
+    peers["lerobot_eval"] = serde_json::json!({
+        "settings": result["settings"],
+        "host_harness_episodes_per_minute": rust_rate,
+        "lerobot_loop_episodes_per_minute": loop_rate,
+        "lerobot_eval_cli_episodes_per_minute": cli_rate,
+        "ratio_vs_lerobot_loop": rust_rate / loop_rate,
+        "ratio_vs_lerobot_eval_cli": rust_rate / cli_rate,
+        "goal": result["goal"],
+        "detail": "results/bench/lerobot_eval.json",
+    });
+    std::fs::write(&peers_path, serde_json::to_string_pretty(&peers)? + "\n")?;
+    println!(
+        "bench-peers: episodes per minute: host-harness {rust_rate:.2}, LeRobot loop {loop_rate:.3}, lerobot-eval {cli_rate:.3}: \
+         {:.1}x and {:.1}x (goal >= 3x); wrote {}",
+        rust_rate / loop_rate,
+        rust_rate / cli_rate,
+        bench.join("lerobot_eval.json").display()
+    );
+    Ok(())
+}

@@ -34,7 +34,7 @@ use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 
-const USAGE: &str = "usage: cargo xtask <setup | test | run [--task T|all] [--episodes N] [--te-episodes N] [--from-scratch --preset smoke|cpu] | fuzz [SECONDS] | firmware | flash-image --weights W.ksel --out F.bin | fw-report | manifest | lerobot-fixtures | bench-peers [--rounds N] [--reps N] [--pause-ms N] [--peer-malloc system|retained]>";
+const USAGE: &str = "usage: cargo xtask <setup | test | run [--task T|all] [--episodes N] [--te-episodes N] [--from-scratch --preset smoke|cpu] | fuzz [SECONDS] | firmware | flash-image --weights W.ksel --out F.bin | fw-report | manifest | lerobot-fixtures | bench-peers --lerobot-eval [--episodes N] [--lerobot-episodes N] | bench-peers [--rounds N] [--reps N] [--pause-ms N] [--peer-malloc system|retained]>";
 
 fn main() {
     if let Err(e) = real_main() {
@@ -70,10 +70,25 @@ fn real_main() -> Result<()> {
             setup::run(&root)?;
             lerobot::fixtures(&root)
         }
+        Some("bench-peers") if args.iter().any(|a| a == "--lerobot-eval") => {
+            let number = |flag: &str, default: usize| -> Result<usize> {
+                match args.iter().position(|a| a == flag) {
+                    None => Ok(default),
+                    Some(i) => {
+                        args.get(i + 1).and_then(|v| v.parse().ok()).with_context(|| format!("{flag} needs a number"))
+                    }
+                }
+            };
+            let (rust, peer) = (number("--episodes", 10)?, number("--lerobot-episodes", 2)?);
+            setup::run(&root)?;
+            lerobot::bench_eval(&root, rust, peer)
+        }
         Some("bench-peers") => {
             let options = peers::PeersOptions::parse(&args[1..])?;
             setup::run(&root)?;
-            peers::bench_peers(&root, options, harness, harness_cmd)
+            peers::bench_peers(&root, options, harness, harness_cmd)?;
+            // The same LeRobot ACT under LeRobot's eval and host-harness eval.
+            lerobot::bench_eval(&root, 10, 2)
         }
         Some("fw-report") => {
             setup::run(&root)?;
