@@ -433,3 +433,58 @@ fn train_act_trains_on_an_imported_lerobot_dataset() {
     assert!(policy.normalization().qpos_std.iter().all(|s| *s > 0.0));
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// A checkpoint this project trained (ResNet18 backbone) exports with
+/// MEAN_STD processors and imports back as the same network; the small CNN
+/// is refused naming the field.
+#[test]
+fn a_resnet_checkpoint_of_this_project_exports_and_a_small_cnn_is_refused() {
+    use host_harness::act::config::{BackboneKind, Preset};
+    use host_harness::act::policy::{CheckpointConfig, Normalization};
+    let _guard = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    tch::manual_seed(11);
+    let smoke = Preset::load("smoke").unwrap().model;
+    let config = host_harness::act::ActConfig {
+        backbone: BackboneKind::Resnet18,
+        cnn_channels: vec![],
+        image_height: 64,
+        image_width: 96,
+        ..smoke.clone()
+    };
+    let norm = Normalization {
+        qpos_mean: std::array::from_fn(|i| 0.1 * i as f32),
+        qpos_std: [0.5; 14],
+        action_mean: std::array::from_fn(|i| -0.2 * i as f32),
+        action_std: [2.0; 14],
+    };
+    let dir = temp_dir("own");
+    let policy = ActPolicy::new(&config, norm.clone(), Device::Cpu).unwrap();
+    policy.save(&dir.join("act"), &CheckpointConfig::new(config.clone(), norm.clone())).unwrap();
+    lerobot::policy::export(&dir.join("act"), &dir.join("lerobot")).unwrap();
+    let imported = lerobot::policy::import(&dir.join("lerobot"), &dir.join("again")).unwrap();
+    assert_eq!(imported.origin.n_action_steps, config.chunk_size);
+    assert_eq!(imported.norm_map.get("ACTION").map(String::as_str), Some("MEAN_STD"));
+    let (back, _) = ActPolicy::load(&dir.join("again"), Device::Cpu).unwrap();
+    for (name, t) in policy.var_store().variables() {
+        assert_eq!(max_abs(&t, &back.var_store().variables()[&name]), 0.0, "{name}");
+    }
+    // LeRobot divides inputs by std + 1e-8, below f32 resolution at 0.5.
+    assert_eq!(back.normalization(), &norm);
+    for c in 0..3 {
+        assert!((back.config().image_mean[c] - config.image_mean[c]).abs() < 1e-6);
+        assert!((back.config().image_std[c] - config.image_std[c]).abs() < 1e-6);
+    }
+    let qpos = Tensor::randn([2, 14], (Kind::Float, Device::Cpu));
+    let images = Tensor::randint(256, [2, 64, 96, 3], (Kind::Uint8, Device::Cpu));
+    let (a, b) = (policy.infer(&qpos, &images).unwrap(), back.infer(&qpos, &images).unwrap());
+    // In normalised units; LeRobot's image std + 1e-8 moves an f32 by an ulp.
+    let diff = max_abs(&a.chunks, &b.chunks) / 2.0;
+    assert!(diff <= TOLERANCE, "the re-imported export differs by {diff:e}");
+
+    let small = ActPolicy::new(&smoke, norm.clone(), Device::Cpu).unwrap();
+    small.save(&dir.join("small"), &CheckpointConfig::new(smoke.clone(), norm)).unwrap();
+    let err = format!("{:#}", lerobot::policy::export(&dir.join("small"), &dir.join("small_lerobot")).unwrap_err());
+    assert!(err.contains("`model.backbone`"), "{err}");
+    assert!(!dir.join("small_lerobot").exists());
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -230,9 +230,46 @@ def roundtrip(out: Path, work: Path, host_harness: str) -> dict:
         "max_abs_output_difference": diffs,
         "passed": sorted(original) == sorted(exported) and max(diffs.values()) == 0.0,
     }
+    result["own_checkpoint"] = own_checkpoint(out, work, host_harness, env)
+    result["passed"] = result["passed"] and result["own_checkpoint"]["passed"]
     (out / "roundtrip.json").write_text(json.dumps(result, indent=2) + "\n")
     print(json.dumps(result, indent=2))
     return result
+
+
+def own_checkpoint(out: Path, work: Path, host_harness: str, env: dict) -> dict:
+    """A checkpoint this project trained (ResNet18, 5 steps on the imported
+    fixture dataset), exported: LeRobot loads every tensor of it."""
+    own = work / "own"
+    shutil.rmtree(own, ignore_errors=True)
+    own.mkdir(parents=True)
+    preset = own / "resnet_smoke.toml"
+    preset.write_text(
+        'description = "ResNet18 smoke for the export check"\n[model]\nchunk_size = 100\nd_model = 32\nn_heads = 4\n'
+        'dim_feedforward = 64\nn_encoder_layers = 1\nn_decoder_layers = 1\nn_vae_encoder_layers = 1\nlatent_dim = 32\n'
+        'dropout = 0.1\nbackbone = "resnet18"\nimage_height = 48\nimage_width = 64\nkl_weight = 10.0\n'
+        '[train]\nbatch_size = 8\nlr = 1e-3\nlr_backbone = 1e-3\nweight_decay = 1e-4\nepochs = 1\nmax_steps = 5\n'
+        'validate_every = 5\ncheckpoint_every = 5\nval_batches = 1\nval_fraction = 0.2\nseed = 0\n')
+    run = lambda *a: subprocess.run([host_harness, *a], check=True, env=env, stdout=subprocess.DEVNULL)
+    run("import-dataset", "--lerobot", str(out / "dataset"), "--out", str(own / "data"))
+    run("train-act", "--task", "sim_transfer_cube_human", "--preset", str(preset), "--data", str(own / "data"),
+        "--out", str(own / "act"))
+    run("export-lerobot", "--act", str(own / "act" / "last"), "--out", str(own / "lerobot"))
+    policy, pre, post = load(own / "lerobot")
+    stored = load_file(str(own / "lerobot" / "model.safetensors"))
+    state = policy.state_dict()
+    gen = torch.Generator().manual_seed(5)
+    with torch.no_grad():
+        chunk = post(policy.predict_action_chunk(pre({STATE: torch.randn(1, 14, generator=gen),
+                                                       "observation.images.top": torch.rand(1, 3, 48, 64, generator=gen)})))
+    same = sorted(stored) == sorted(state) and all(torch.equal(stored[k], state[k]) for k in state)
+    return {
+        "what": "import-dataset, train-act (ResNet18, 5 steps), export-lerobot; ACTPolicy.from_pretrained",
+        "every_tensor_loaded": same,
+        "chunk_shape": list(chunk.shape),
+        "chunk_finite": bool(torch.isfinite(chunk).all()),
+        "passed": same and bool(torch.isfinite(chunk).all()),
+    }
 
 
 def main() -> int:

@@ -274,6 +274,9 @@ struct RunOptions {
     episodes: usize,
     /// Episodes of temporal ensembling in the main job (0: none).
     te_episodes: usize,
+    /// An ACT checkpoint (for example from `import-lerobot`) the pipeline
+    /// starts from instead of recording demonstrations and training ACT.
+    act: Option<String>,
 }
 
 /// The four task ids, for `--task all`.
@@ -288,11 +291,17 @@ fn parse_run(args: &[String]) -> Result<RunOptions> {
         task: "sim_transfer_cube_human".into(),
         episodes: 50,
         te_episodes: 10,
+        act: None,
     };
     let mut it = args.iter();
     while let Some(a) = it.next() {
         match a.as_str() {
             "--from-scratch" => o.from_scratch = true,
+            "--act" => {
+                let dir = it.next().context("--act needs an ACT checkpoint folder")?;
+                let dir = std::fs::canonicalize(dir).with_context(|| format!("--act {dir}: no such folder"))?;
+                o.act = Some(dir.display().to_string());
+            }
             "--preset" => o.preset = it.next().context("--preset needs smoke or cpu")?.clone(),
             "--task" => o.task = it.next().context("--task needs a task id or all")?.clone(),
             "--episodes" => {
@@ -307,12 +316,20 @@ fn parse_run(args: &[String]) -> Result<RunOptions> {
                     .context("--te-episodes needs a number")?
             }
             other => {
-                bail!("unknown option {other}; usage: cargo xtask run [--from-scratch --preset smoke|cpu] [--task T|all] [--episodes N] [--te-episodes N]")
+                bail!("unknown option {other}; usage: cargo xtask run [--from-scratch --preset smoke|cpu] [--act DIR] [--task T|all] [--episodes N] [--te-episodes N]")
             }
         }
     }
     if !["smoke", "cpu"].contains(&o.preset.as_str()) {
         bail!("--preset must be smoke or cpu");
+    }
+    // The shipped selectors read the shipped ACT's features: another ACT
+    // needs its own selector, so --act runs the pipeline.
+    if o.act.is_some() {
+        if o.task == "all" {
+            bail!("--act takes one --task (the one its ACT was trained for)");
+        }
+        o.from_scratch = true;
     }
     Ok(o)
 }
@@ -333,31 +350,37 @@ fn pipeline(root: &Path, o: &RunOptions) -> Result<()> {
     // backbone trains from scratch; see presets/act/cpu.toml) and the cpu presets.
     let (demos, height, width) = if smoke { ("4", "48", "64") } else { ("200", "120", "160") };
     let (eval_eps, mcu_eps) = if smoke { ("4", "2") } else { ("200", "50") };
-    harness(&[
-        s("record"),
-        s("--task"),
-        o.task.clone(),
-        s("--episodes"),
-        s(demos),
-        s("--out"),
-        p("data"),
-        s("--height"),
-        s(height),
-        s("--width"),
-        s(width),
-    ])?;
-    harness(&[
-        s("train-act"),
-        s("--task"),
-        o.task.clone(),
-        s("--preset"),
-        o.preset.clone(),
-        s("--data"),
-        p("data"),
-        s("--out"),
-        p("act"),
-    ])?;
-    let act = p("act/best");
+    let act = match &o.act {
+        // A given ACT (imported from LeRobot, say): no demonstrations, no ACT training.
+        Some(act) => act.clone(),
+        None => {
+            harness(&[
+                s("record"),
+                s("--task"),
+                o.task.clone(),
+                s("--episodes"),
+                s(demos),
+                s("--out"),
+                p("data"),
+                s("--height"),
+                s(height),
+                s("--width"),
+                s(width),
+            ])?;
+            harness(&[
+                s("train-act"),
+                s("--task"),
+                o.task.clone(),
+                s("--preset"),
+                o.preset.clone(),
+                s("--data"),
+                p("data"),
+                s("--out"),
+                p("act"),
+            ])?;
+            p("act/best")
+        }
+    };
     harness(&[
         s("train-selector"),
         s("--task"),

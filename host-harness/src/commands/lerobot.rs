@@ -26,9 +26,9 @@ pub fn import_lerobot(args: &ImportLerobotArgs) -> Result<()> {
     let imported = lerobot::policy::import(&args.policy, &args.out)?;
     let m = &imported.model;
     println!(
-        "imported {} ({} parameters): ResNet18 with frozen batch norm, d_model {}, {} encoder / {} decoder / {} CVAE layers, chunk {}, images {}x{}",
+        "imported {} ({} values: parameters and batch-norm statistics): ResNet18 with frozen batch norm, d_model {}, {} encoder / {} decoder / {} CVAE layers, chunk {}, images {}x{}",
         args.policy.display(),
-        imported.parameters,
+        imported.values,
         m.d_model,
         m.n_encoder_layers,
         m.n_decoder_layers,
@@ -47,7 +47,9 @@ pub fn import_lerobot(args: &ImportLerobotArgs) -> Result<()> {
         );
     }
     if let Some(c) = o.temporal_ensemble_coeff {
-        println!("LeRobot runs it with temporal ensembling (coefficient {c}): evaluate `temporal_ensembling`");
+        println!(
+            "LeRobot runs it with temporal ensembling (coefficient {c}): evaluate `temporal_ensemble` with `--ensemble-m {c}`"
+        );
     }
     println!("wrote {}", args.out.display());
     Ok(())

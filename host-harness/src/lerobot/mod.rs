@@ -38,7 +38,8 @@ pub struct Origin {
     /// this project's `fixed_k<N>` policy executes the same.
     pub n_action_steps: i64,
     /// LeRobot's temporal-ensembling coefficient, when the policy was saved
-    /// with it (this project's `temporal_ensembling` policy uses 0.01).
+    /// with it (this project's `temporal_ensemble` policy takes it as
+    /// `eval --ensemble-m`; its default is ACT's 0.01).
     pub temporal_ensemble_coeff: Option<f64>,
 }
 

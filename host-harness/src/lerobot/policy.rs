@@ -31,8 +31,8 @@ pub struct Imported {
     pub origin: Origin,
     /// Normalisation mode per feature type, as the pre-processor applies it.
     pub norm_map: BTreeMap<String, String>,
-    /// Parameters copied.
-    pub parameters: i64,
+    /// Values copied: parameters and batch-norm statistics.
+    pub values: i64,
 }
 
 /// A LeRobot policy folder's model: its config and processors, read.
@@ -50,7 +50,7 @@ fn read_lerobot(dir: &Path) -> Result<(LeRobotConfig, stats::Processors)> {
 /// Copies LeRobot's state dict `weights` (read from `path`) into `policy`.
 fn copy_into(policy: &ActPolicy, weights: HashMap<String, Tensor>, path: &Path) -> Result<i64> {
     let mut used = HashSet::new();
-    let mut parameters = 0;
+    let mut values = 0;
     let mut vars: Vec<(String, Tensor)> = policy.var_store().variables().into_iter().collect();
     vars.sort_by(|a, b| a.0.cmp(&b.0));
     tch::no_grad(|| -> Result<()> {
@@ -90,7 +90,7 @@ fn copy_into(policy: &ActPolicy, weights: HashMap<String, Tensor>, path: &Path) 
             );
             let mut target = var.shallow_clone();
             target.copy_(&t.to_kind(Kind::Float));
-            parameters += t.numel() as i64;
+            values += t.numel() as i64;
             used.insert(source.name);
         }
         Ok(())
@@ -122,7 +122,7 @@ fn copy_into(policy: &ActPolicy, weights: HashMap<String, Tensor>, path: &Path) 
             extra.len()
         );
     }
-    Ok(parameters)
+    Ok(values)
 }
 
 fn refuse_existing(out: &Path) -> Result<()> {
@@ -152,7 +152,7 @@ pub fn import(src: &Path, out: &Path) -> Result<Imported> {
         })?
         .into_iter()
         .collect();
-    let parameters = copy_into(&policy, weights, &weights_path)?;
+    let values = copy_into(&policy, weights, &weights_path)?;
     let mut info = CheckpointConfig::new(parsed.model.clone(), processors.normalization.clone());
     info.lerobot = Some(parsed.origin.clone());
     info.init_from = Some(format!("lerobot:{}", src.display()));
@@ -165,7 +165,7 @@ pub fn import(src: &Path, out: &Path) -> Result<Imported> {
         }
         Ok(())
     })?;
-    Ok(Imported { model: parsed.model, origin: parsed.origin, norm_map: processors.norm_map, parameters })
+    Ok(Imported { model: parsed.model, origin: parsed.origin, norm_map: processors.norm_map, values })
 }
 
 /// LeRobot's files in a policy folder other than the weights: the config,
