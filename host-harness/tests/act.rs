@@ -46,6 +46,7 @@ fn tiny_config() -> ActConfig {
         image_mean: host_harness::act::config::IMAGENET_MEAN,
         image_std: host_harness::act::config::IMAGENET_STD,
         frozen_batch_norm: false,
+        render_as_shipped: false,
     }
 }
 

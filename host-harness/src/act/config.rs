@@ -75,6 +75,12 @@ pub struct ActConfig {
     /// and the original ACT's ResNet18).
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub frozen_batch_norm: bool,
+    /// The model sees the scene rendered as it ships, with shadows and 4x
+    /// MSAA, as gym-aloha renders it (so LeRobot's ALOHA datasets and the
+    /// policies trained on them); off, without either, several times
+    /// faster on a software renderer (this project's own recordings).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub render_as_shipped: bool,
 }
 
 /// ImageNet channel means, the default [`ActConfig::image_mean`].
@@ -199,6 +205,16 @@ impl ActConfig {
     pub fn image_tokens(&self) -> i64 {
         let (h, w) = self.feature_map_size();
         h * w
+    }
+
+    /// How the simulation renders the images this model is queried with.
+    pub fn render_settings(&self) -> crate::sim::env::RenderSettings {
+        let (h, w) = (self.image_height as usize, self.image_width as usize);
+        if self.render_as_shipped {
+            crate::sim::env::RenderSettings::as_shipped(h, w)
+        } else {
+            crate::sim::env::RenderSettings::plain(h, w)
+        }
     }
 
     /// Width of the selector features: 3 * d_model.

@@ -19,7 +19,7 @@ pub use super::shard::Shard;
 use crate::act::policy::ActPolicy;
 use crate::execution::ChunkStream;
 use crate::hil::{Mcu, McuOptions};
-use crate::sim::env::{AlohaEnv, EarlyTermination, EnvConfig, RenderSettings};
+use crate::sim::env::{AlohaEnv, EarlyTermination, EnvConfig};
 use crate::sim::task::TaskId;
 use crate::weights;
 use selector_core::Execution;
@@ -428,7 +428,7 @@ impl EvalPlan {
     /// A failed episode or write; what was saved before it stays.
     pub fn run(mut self) -> Result<EvalDoc> {
         let config = self.act.config();
-        let render = RenderSettings::plain(config.image_height as usize, config.image_width as usize);
+        let render = config.render_settings();
         let task = self.request.task;
         let env_config =
             EnvConfig { episode_len: task.episode_len(), early_termination: EarlyTermination::Never, render };

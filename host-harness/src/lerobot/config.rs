@@ -246,6 +246,8 @@ pub fn parse(text: &str) -> Result<LeRobotConfig> {
         image_mean: IMAGENET_MEAN,
         image_std: IMAGENET_STD,
         frozen_batch_norm: true,
+        // LeRobot's ALOHA policies see gym-aloha's pictures.
+        render_as_shipped: true,
     };
     model.validate().context("the architecture it describes is invalid")?;
     Ok(LeRobotConfig {
@@ -383,7 +385,7 @@ mod tests {
         let parsed = parse(&fixture().to_string()).unwrap();
         assert_eq!((parsed.model.d_model, parsed.model.dim_feedforward, parsed.model.n_decoder_layers), (512, 3200, 1));
         assert_eq!((parsed.model.image_height, parsed.model.image_width), (480, 640));
-        assert!(parsed.model.frozen_batch_norm);
+        assert!(parsed.model.frozen_batch_norm && parsed.model.render_as_shipped);
         assert_eq!(parsed.origin.image_key, TOP_CAMERA_KEY);
         let back = to_json(&parsed.model, &parsed.origin, &parsed.normalization_mapping, Some(fixture())).unwrap();
         assert_eq!(back, fixture());

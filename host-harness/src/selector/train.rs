@@ -31,7 +31,7 @@ use super::network::{SelectorConfig, SelectorNet};
 use super::ppo::{optimizer, update, PpoConfig, Trajectory, UpdateStats};
 use super::rollout::{collect, Rollouts};
 use crate::act::policy::ActPolicy;
-use crate::sim::env::{AlohaEnv, EarlyTermination, EnvConfig, RenderSettings};
+use crate::sim::env::{AlohaEnv, EarlyTermination, EnvConfig};
 use crate::sim::task::TaskId;
 
 /// Which reward trains the selector.
@@ -208,7 +208,7 @@ pub fn train(
         act.config().chunk_size,
         cfg.selector.chunk_len
     );
-    let render = RenderSettings::plain(act.config().image_height as usize, act.config().image_width as usize);
+    let render = act.config().render_settings();
     let env_config = EnvConfig { episode_len: task.episode_len(), early_termination: EarlyTermination::Never, render };
     let mut envs: Vec<AlohaEnv> =
         (0..cfg.num_envs.max(1)).map(|_| AlohaEnv::new(task.task, env_config)).collect::<Result<_>>()?;

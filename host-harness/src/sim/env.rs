@@ -53,6 +53,11 @@ impl RenderSettings {
         Self { height, width, shadows: false, msaa_samples: 0 }
     }
 
+    /// The scene as it ships: shadows and 4x MSAA, as gym-aloha renders it.
+    pub fn as_shipped(height: usize, width: usize) -> Self {
+        Self { height, width, shadows: true, msaa_samples: 4 }
+    }
+
     /// The renderer options part of the settings.
     pub fn options(&self) -> RenderOptions {
         RenderOptions { shadows: self.shadows, msaa_samples: self.msaa_samples }
