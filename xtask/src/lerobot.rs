@@ -261,7 +261,8 @@ pub fn bench_eval(root: &Path, rust_episodes: usize, peer_episodes: usize) -> Re
             "mujoco_gl": "egl (Mesa, CPU)",
             "execution": "100 actions per chunk: LeRobot's n_action_steps = 100, host-harness's fixed_k100",
             "seeds_from": seed,
-            "rendering": "host-harness renders the top camera when ACT is queried (4 times an episode); gym-aloha renders it every step",
+            "rendering": "both with the scene's shadows and 4x MSAA (the imported policy's render_as_shipped; gym-aloha's renderer as shipped); \
+                          host-harness renders the top camera when ACT is queried (4 times an episode), gym-aloha's env.step renders its cameras every step",
             "timing": "wall clock of the whole command for host-harness eval (process start, ACT load included); \
                        LeRobot loop: policy and env setup plus eval_policy; lerobot-eval: the whole command",
         },
