@@ -154,10 +154,14 @@ fn edit_json(path: &Path, edit: impl FnOnce(&mut serde_json::Value)) {
     std::fs::write(path, serde_json::to_vec_pretty(&v).unwrap()).unwrap();
 }
 
+/// A change to a copied policy folder.
+type Edit = Box<dyn FnOnce(&Path)>;
+
 #[test]
 fn bad_policy_folders_are_refused_naming_the_file_and_field() {
     let _guard = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let cases: Vec<(&str, Box<dyn FnOnce(&Path)>, &str)> = vec![
+    // (tag, the change, what the error must name)
+    let cases: Vec<(&str, Edit, &str)> = vec![
         (
             "prenorm",
             Box::new(|d: &Path| edit_json(&d.join("config.json"), |v| v["pre_norm"] = true.into())),

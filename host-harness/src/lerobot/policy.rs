@@ -13,7 +13,6 @@ use super::config::{self, LeRobotConfig};
 use super::names::{lerobot_source, VAE_POSITION_TABLE};
 use super::stats::{self, POSTPROCESSOR_FILE, PREPROCESSOR_FILE};
 use super::{Origin, SOURCE_DIR};
-use crate::act::config::BackboneKind;
 use crate::act::model::sine_position_table_1d;
 use crate::act::policy::{CheckpointConfig, CONFIG_FILE, WEIGHTS_FILE};
 use crate::act::{ActConfig, ActPolicy};
@@ -227,7 +226,6 @@ pub fn export(act: &Path, out: &Path) -> Result<()> {
     let (policy, info) = ActPolicy::load(act, Device::Cpu)?;
     let model = policy.config().clone();
     config::check_exportable(&model).with_context(|| format!("{}", act.join(CONFIG_FILE).display()))?;
-    ensure!(model.backbone == BackboneKind::Resnet18, "only the ResNet18 backbone can be exported");
     let origin = info.lerobot.clone().unwrap_or_else(|| Origin {
         state_key: "observation.state".into(),
         image_key: config::TOP_CAMERA_KEY.into(),
