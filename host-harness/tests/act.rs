@@ -148,6 +148,17 @@ fn shapes_and_selector_features() {
     assert!(policy.infer_frames(&[[0.0; 14]], &[&frame]).unwrap_err().to_string().contains("bytes"));
 }
 
+/// [`tiny_config`] with the ResNet18 backbone at 64x96 (2x3 feature map).
+fn tiny_resnet_config() -> ActConfig {
+    ActConfig {
+        backbone: BackboneKind::Resnet18,
+        cnn_channels: vec![],
+        image_height: 64,
+        image_width: 96,
+        ..tiny_config()
+    }
+}
+
 /// Frozen batch norm (LeRobot's and the original ACT's backbone) uses its
 /// running statistics in training too and takes no gradient; plain batch
 /// norm normalises with the batch's statistics when training.
@@ -156,14 +167,7 @@ fn frozen_batch_norm_ignores_the_batch_and_is_not_trained() {
     tch::set_num_threads(2);
     let forward = |frozen: bool| {
         tch::manual_seed(5);
-        let config = ActConfig {
-            backbone: BackboneKind::Resnet18,
-            cnn_channels: vec![],
-            image_height: 64,
-            image_width: 96,
-            frozen_batch_norm: frozen,
-            ..tiny_config()
-        };
+        let config = ActConfig { frozen_batch_norm: frozen, ..tiny_resnet_config() };
         let policy = ActPolicy::new(&config, Normalization::identity(), Device::Cpu).unwrap();
         for (name, t) in policy.var_store().variables() {
             let is_bn = name.starts_with("backbone.") && (name.contains(".bn") || name.contains("downsample.1"));
@@ -191,13 +195,7 @@ fn frozen_batch_norm_ignores_the_batch_and_is_not_trained() {
 fn resnet18_backbone_gives_stride_32_tokens() {
     tch::set_num_threads(2);
     tch::manual_seed(0);
-    let config = ActConfig {
-        backbone: BackboneKind::Resnet18,
-        cnn_channels: vec![],
-        image_height: 64,
-        image_width: 96,
-        ..tiny_config()
-    };
+    let config = tiny_resnet_config();
     assert_eq!(config.feature_map_size(), (2, 3));
     let policy = ActPolicy::new(&config, Normalization::identity(), Device::Cpu).unwrap();
     let qpos = Tensor::zeros([2, 14], (Kind::Float, Device::Cpu));

@@ -14,6 +14,7 @@ use std::process::Command;
 
 use anyhow::{bail, Context, Result};
 
+use crate::peers::run;
 use crate::pins::LEROBOT;
 
 /// What the venv holds beside lerobot (installed without its
@@ -75,14 +76,6 @@ fn python() -> Result<PathBuf> {
     found.into_iter().next().context(
         "lerobot 0.6.1 needs Python >= 3.12 and none was found (python3.12, python3.13, ~/.pyenv/versions/3.1[23]*); set LEROBOT_PYTHON",
     )
-}
-
-fn run(cmd: &mut Command, what: &str) -> Result<()> {
-    let status = cmd.status().with_context(|| format!("cannot start {what}"))?;
-    if !status.success() {
-        bail!("{what} failed ({status})");
-    }
-    Ok(())
 }
 
 /// Creates the venv unless its stamp says it holds these pins.

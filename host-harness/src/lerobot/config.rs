@@ -292,9 +292,8 @@ pub fn to_json(
     base: Option<Value>,
 ) -> Result<Value> {
     check_exportable(model)?;
-    let mut c = match base {
-        Some(Value::Object(map)) => map,
-        _ => json!({
+    let defaults = || {
+        json!({
             "device": "cpu",
             "use_amp": false,
             "use_peft": false,
@@ -310,9 +309,9 @@ pub fn to_json(
             "optimizer_weight_decay": 1e-4,
             "optimizer_lr_backbone": 1e-5,
         })
-        .as_object()
-        .cloned()
-        .unwrap_or_default(),
+    };
+    let Value::Object(mut c) = base.filter(Value::is_object).unwrap_or_else(defaults) else {
+        unreachable!("both sides are objects")
     };
     let mut set = |k: &str, v: Value| {
         c.insert(k.to_string(), v);

@@ -68,11 +68,11 @@ pub struct Report {
     pub fps: f64,
     /// Image height and width.
     pub image: (usize, usize),
-    /// The keys used.
+    /// The feature read as qpos.
     pub state_key: String,
-    /// The keys used.
+    /// The feature read as the action.
     pub action_key: String,
-    /// The keys used.
+    /// The camera feature decoded as the images.
     pub image_key: String,
     /// Whether qvel came from the dataset (false: zeros).
     pub velocity: bool,

@@ -137,7 +137,7 @@ impl NormalizerStep {
 
 /// Reads a pipeline file and its normaliser step (`registry`); the other
 /// steps must be among `harmless`.
-fn read_pipeline(dir: &Path, file: &str, registry: &str, harmless: &[&str]) -> Result<(Value, NormalizerStep)> {
+fn read_pipeline(dir: &Path, file: &str, registry: &str, harmless: &[&str]) -> Result<NormalizerStep> {
     let path = dir.join(file);
     let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
     let pipeline: Value = serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))?;
@@ -193,7 +193,7 @@ fn read_pipeline(dir: &Path, file: &str, registry: &str, harmless: &[&str]) -> R
                 .collect()
         }
     };
-    Ok((pipeline, NormalizerStep { eps, feature_types, norm_map, stats, origin }))
+    Ok(NormalizerStep { eps, feature_types, norm_map, stats, origin })
 }
 
 /// The normalisation a LeRobot policy folder's processors apply.
@@ -219,9 +219,9 @@ fn array<const N: usize>(v: &[f32]) -> [f32; N] {
 /// Names the file and field that is missing, malformed, or a step this
 /// project does not run.
 pub fn read(dir: &Path, origin: &Origin) -> Result<Processors> {
-    let (_, pre) =
+    let pre =
         read_pipeline(dir, PREPROCESSOR_FILE, "normalizer_processor", &["to_batch_processor", "device_processor"])?;
-    let (_, post) = read_pipeline(dir, POSTPROCESSOR_FILE, "unnormalizer_processor", &["device_processor"])?;
+    let post = read_pipeline(dir, POSTPROCESSOR_FILE, "unnormalizer_processor", &["device_processor"])?;
     let (qpos_mean, qpos_std) = pre.affine(&origin.state_key, 14, false)?;
     let (image_mean, image_std) = pre.affine(&origin.image_key, 3, false)?;
     let (action_mean, action_std) = post.affine(&origin.action_key, 14, true)?;
