@@ -27,6 +27,7 @@ pub mod json_file;
 pub mod lerobot;
 pub mod machine;
 pub mod malloc;
+pub mod numerics;
 pub mod optim;
 pub mod presets;
 pub mod progress;

@@ -6,6 +6,15 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 use host_harness::commands::{act, bench, eval, lerobot, selector, sim};
+use host_harness::numerics::{self, Mode};
+
+/// `host-harness numerics`: the fingerprint, as results record it.
+fn print_numerics() -> anyhow::Result<()> {
+    let fingerprint = numerics::Fingerprint::this_process();
+    println!("{}", serde_json::to_string_pretty(&fingerprint)?);
+    eprintln!("{}", fingerprint.summary());
+    Ok(())
+}
 
 /// Host harness of the adaptive action-chunk selector (ALOHA MuJoCo + ACT).
 /// New here? Run `host-harness smoke` first (about 5 s), then
@@ -13,6 +22,16 @@ use host_harness::commands::{act, bench, eval, lerobot, selector, sim};
 #[derive(Debug, Parser)]
 #[command(version, about)]
 struct Cli {
+    /// ACT's numerics: `portable` (fixed kernels, meant to give the same bits
+    /// on every x86-64 CPU with AVX2; one thread unless --threads) or `native`
+    /// (libtorch's choice for this CPU: faster, other bits elsewhere).
+    /// Every result records which ran (`host-harness numerics` prints it).
+    #[arg(long, global = true, value_enum, default_value_t = Mode::Portable, env = "KSEL_NUMERICS")]
+    numerics: Mode,
+    /// libtorch intra-op threads (default: 1 in portable mode, libtorch's own
+    /// in native mode). Part of the numerics fingerprint.
+    #[arg(long, global = true, value_parser = clap::value_parser!(i32).range(1..=1024))]
+    threads: Option<i32>,
     #[command(subcommand)]
     command: Command,
 }
@@ -52,6 +71,8 @@ enum Command {
     ExportLerobot(lerobot::ExportLerobotArgs),
     /// Convert a LeRobot v3 dataset (parquet, mp4, meta/) into ACT-layout HDF5 episodes for `train-act`.
     ImportDataset(lerobot::ImportDatasetArgs),
+    /// Print this process's numerics fingerprint (mode, libtorch, MKL, threads, dispatch, probe, CPU) as JSON.
+    Numerics,
     /// Benchmarks, written as JSON.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
@@ -59,7 +80,13 @@ enum Command {
 
 fn main() -> ExitCode {
     host_harness::malloc::retain_freed_memory();
-    let result = match Cli::parse().command {
+    let cli = Cli::parse();
+    // Before any tensor work: libtorch reads its dispatch settings once.
+    if let Err(e) = numerics::apply(numerics::Settings { mode: cli.numerics, threads: cli.threads }) {
+        eprintln!("error: {e:#}");
+        return ExitCode::FAILURE;
+    }
+    let result = match cli.command {
         Command::Smoke(args) => sim::smoke(&args),
         Command::Render(args) => sim::render(&args),
         Command::ScriptedEval(args) => sim::scripted_eval(&args),
@@ -76,6 +103,7 @@ fn main() -> ExitCode {
         Command::ImportLerobot(args) => lerobot::import_lerobot(&args),
         Command::ExportLerobot(args) => lerobot::export_lerobot(&args),
         Command::ImportDataset(args) => lerobot::import_dataset(&args),
+        Command::Numerics => print_numerics(),
         Command::Bench(which) => bench::run(&which),
     };
     match result {

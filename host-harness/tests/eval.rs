@@ -116,10 +116,10 @@ fn mcu_in_the_loop_matches_the_host_selector() {
     let vanilla: Vec<_> =
         [3u64, 4].iter().map(|&s| run_episode(&policy, &mut env, s, &mut Executor::fixed(100)).unwrap()).collect();
     let mut doc = EvalDoc::load_or_new(&path, "sim_transfer_cube_scripted", 3).unwrap();
-    doc.set_policy("fixed_k100", vanilla, WeightHashes::default());
+    doc.set_policy("fixed_k100", vanilla, WeightHashes::default(), None);
     doc.save(&path).unwrap();
     let mut doc = EvalDoc::load_or_new(&path, "sim_transfer_cube_scripted", 3).unwrap();
-    doc.set_policy("adaptive_f32", host_eps, WeightHashes::default());
+    doc.set_policy("adaptive_f32", host_eps, WeightHashes::default(), None);
     doc.save(&path).unwrap();
     let doc = EvalDoc::load(&path).unwrap();
     assert_eq!(doc.policies["fixed_k100"].episodes, 2, "merging must keep earlier policies");
@@ -155,12 +155,12 @@ fn table_has_a_row_per_task_and_policy_and_keeps_the_text_around_its_markers() {
         };
     let doc = |task: &str, rate: f64| {
         let mut doc = EvalDoc::new(task, 100000);
-        doc.set_policy("fixed_k100", episodes((rate * 200.0) as usize, 10, 4, Some(250)), WeightHashes::default());
+        doc.set_policy("fixed_k100", episodes((rate * 200.0) as usize, 10, 4, Some(250)), WeightHashes::default(), None);
         let mut adaptive = episodes(150, 150, 9, None);
         for e in adaptive.iter_mut().take(100) {
             e.queries = 10; // 9.5 queries per episode on average
         }
-        doc.set_policy("adaptive_f32", adaptive, WeightHashes::default());
+        doc.set_policy("adaptive_f32", adaptive, WeightHashes::default(), None);
         let v = doc.policies.get_mut("fixed_k100").unwrap();
         v.wilson95 = [rate - 0.05, rate + 0.05];
         let a = doc.policies.get_mut("adaptive_f32").unwrap();
@@ -172,7 +172,7 @@ fn table_has_a_row_per_task_and_policy_and_keeps_the_text_around_its_markers() {
         doc(task, rate).save(&dir.join(task).join("eval.json")).unwrap();
     }
     let files = vec![dir.join("sim_insertion_scripted/eval.json"), dir.join("sim_transfer_cube_scripted/eval.json")];
-    let table = host_harness::eval::table::markdown(&files).unwrap();
+    let table = host_harness::eval::table::markdown(&files, false).unwrap();
     let rows: Vec<&str> = table.lines().skip(2).collect();
     assert_eq!(rows.len(), 4, "{table}");
     assert!(

@@ -206,7 +206,8 @@ pub fn bench_eval(root: &Path, rust_episodes: usize, peer_episodes: usize) -> Re
 
     println!("bench-peers: host-harness eval, {rust_episodes} episodes");
     let mut rust = Command::new(&harness);
-    rust.arg("eval")
+    // Native numerics at the peer's thread count: a speed race, like for like.
+    rust.args(["--numerics", "native", "--threads", EVAL_THREADS, "eval"])
         .args(["--task", "sim_transfer_cube_scripted", "--policies", "fixed_k100"])
         .arg("--act")
         .arg(&act)

@@ -337,7 +337,12 @@ fn act_interleaved(
     serve_cmd: impl Fn(&[String]) -> Command,
 ) -> Result<(Value, Value)> {
     let reps = options.reps;
-    let args: Vec<String> = vec!["bench".into(), "act".into(), "--serve".into(), "--reps".into(), reps.to_string()];
+    // Native numerics at two threads, as the PyTorch peer runs.
+    let args: Vec<String> = ["--numerics", "native", "--threads", "2", "bench", "act", "--serve", "--reps"]
+        .iter()
+        .map(|s| s.to_string())
+        .chain([reps.to_string()])
+        .collect();
     println!("bench-peers: ACT, building every preset on both sides (host-harness {})", args.join(" "));
     let mut rust = Server::spawn("host-harness bench act --serve", serve_cmd(&args))?;
     let mut rust_doc: Value =

@@ -66,6 +66,8 @@ struct ActBench {
 #[derive(Serialize)]
 struct Report {
     threads: i32,
+    /// The numerics the timings ran under.
+    numerics: crate::numerics::Fingerprint,
     cpus: usize,
     /// Load average when the run started (`null` off Linux).
     load_average_1min_at_start: Option<f64>,
@@ -205,8 +207,10 @@ pub fn bench_act(args: &ActBenchOptions) -> Result<()> {
     ensure!(args.reps > 0, "--reps must be positive");
     let load_at_start = load_average_1min();
     tch::set_num_threads(args.threads);
+    let numerics = crate::numerics::Fingerprint::this_process();
     let report = |presets| Report {
         threads: args.threads,
+        numerics: numerics.clone(),
         cpus: std::thread::available_parallelism().map_or(1, |n| n.get()),
         load_average_1min_at_start: load_at_start,
         malloc: crate::malloc::in_force(),

@@ -67,10 +67,8 @@ pub struct BenchActArgs {
     /// cpu preset's batch-1 latency varied by a third between runs.
     #[arg(long, default_value_t = 20, value_parser = super::at_least_one)]
     pub reps: usize,
-    /// libtorch intra-op threads.
-    #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(i32).range(1..))]
-    pub threads: i32,
-    /// Output JSON file.
+    /// Output JSON file (libtorch's threads and numerics: the global
+    /// `--threads` and `--numerics`, recorded in it).
     #[arg(long, default_value = "results/bench/act.json")]
     pub out: PathBuf,
     /// Time single repetitions on command from stdin (see `act::bench`)
@@ -84,7 +82,7 @@ pub fn act(args: &BenchActArgs) -> Result<()> {
     bench_act(&ActBenchOptions {
         presets: args.presets.clone(),
         reps: args.reps,
-        threads: args.threads,
+        threads: tch::get_num_threads(),
         out: args.out.clone(),
         serve: args.serve,
     })

@@ -65,6 +65,11 @@ pub struct EvalArgs {
     /// combines the N files.
     #[arg(long, value_parser = Shard::parse)]
     pub shard: Option<Shard>,
+    /// Add this run's policies to a file whose other policies ran under
+    /// other numerics (another machine, mode or thread count), pairing them
+    /// on purpose: the file is marked `mixed_numerics` and the table says so.
+    #[arg(long)]
+    pub allow_mixed_numerics: bool,
 }
 
 impl EvalArgs {
@@ -95,6 +100,7 @@ impl EvalArgs {
             resume: self.resume,
             replace: self.replace,
             shard: self.shard,
+            allow_mixed_numerics: self.allow_mixed_numerics,
             progress: true,
         })
     }
@@ -121,11 +127,15 @@ pub struct MergeArgs {
     /// Replace policies the eval file already holds.
     #[arg(long)]
     pub replace: bool,
+    /// Merge shards (or into a file) recorded under other numerics, on
+    /// purpose: the file is marked `mixed_numerics` and the table says so.
+    #[arg(long)]
+    pub allow_mixed_numerics: bool,
 }
 
 /// Runs `merge`.
 pub fn merge(args: &MergeArgs) -> Result<()> {
-    let doc = merge_shards(&args.shards, &args.out, args.replace)?;
+    let doc = merge_shards(&args.shards, &args.out, args.replace, args.allow_mixed_numerics)?;
     println!("merged {} shards into {} ({} policies)", args.shards.len(), args.out.display(), doc.policies.len());
     Ok(())
 }
@@ -159,11 +169,15 @@ pub struct TableArgs {
     /// with them; an existing file without them is refused).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Print rows that ran under different numerics fingerprints in one
+    /// table (listed under it); without it such a table is refused.
+    #[arg(long)]
+    pub allow_mixed_numerics: bool,
 }
 
 /// Runs `table`: prints the comparison table and optionally writes it.
 pub fn table(args: &TableArgs) -> Result<()> {
-    let table = crate::eval::table::markdown(&eval_files(&args.results)?)?;
+    let table = crate::eval::table::markdown(&eval_files(&args.results)?, args.allow_mixed_numerics)?;
     print!("{table}");
     if let Some(path) = &args.out {
         crate::eval::table::write_between_markers(path, &table)?;

@@ -343,11 +343,12 @@ mod tests {
             act_samples: None,
         };
         let mut doc = EvalDoc::new("sim_transfer_cube_scripted", 1);
-        doc.set_policy("fixed_k100", vec![episode(1, vec![100], vec![0])], WeightHashes::default());
+        doc.set_policy("fixed_k100", vec![episode(1, vec![100], vec![0])], WeightHashes::default(), None);
         doc.set_policy(
             "adaptive_f32",
             vec![episode(1, vec![100, 30, 1, 1, 50], vec![0, 1, 2, 3, 3]), episode(2, vec![70, 90], vec![0, 4])],
             WeightHashes::default(),
+            None,
         );
         let file = dir.join("eval.json");
         doc.save(&file).unwrap();

@@ -2,7 +2,7 @@
 
 use std::collections::BTreeMap;
 
-use super::schema::{EpisodeRecord, PolicyKind, PolicySummary};
+use super::schema::{numerics_differences, EpisodeRecord, PolicyKind, PolicySummary};
 use super::stats::{discordant, mcnemar_exact, wilson95};
 
 /// The summary of one policy's episodes (no weight hashes: the caller sets them).
@@ -32,6 +32,7 @@ pub fn summarize(episodes: &[EpisodeRecord]) -> PolicySummary {
     PolicySummary {
         act_sha256: None,
         selector_sha256: None,
+        numerics: None,
         episodes: n,
         successes,
         success_rate: if n > 0 { successes as f64 / n as f64 } else { 0.0 },
@@ -54,11 +55,21 @@ pub fn summarize(episodes: &[EpisodeRecord]) -> PolicySummary {
 
 /// The exact McNemar p of every adaptive policy against `fixed_k100`, on
 /// the seeds both ran, keyed `NAME_vs_vanilla`; empty without `fixed_k100`.
-pub fn mcnemar_against_vanilla(policies: &BTreeMap<String, PolicySummary>) -> BTreeMap<String, f64> {
+/// A policy whose numerics do not pair with vanilla's gets no test unless
+/// `mixed_numerics` (the user paired them on purpose).
+pub fn mcnemar_against_vanilla(
+    policies: &BTreeMap<String, PolicySummary>,
+    mixed_numerics: bool,
+) -> BTreeMap<String, f64> {
     let mut tests = BTreeMap::new();
-    let Some(vanilla) = policies.get("fixed_k100").map(PolicySummary::outcomes) else { return tests };
+    let Some(vanilla_summary) = policies.get("fixed_k100") else { return tests };
+    let vanilla = vanilla_summary.outcomes();
     for (name, summary) in policies {
         if !PolicyKind::of_name(name).is_ok_and(PolicyKind::is_adaptive) {
+            continue;
+        }
+        let paired = numerics_differences(summary.numerics.as_ref(), vanilla_summary.numerics.as_ref()).is_empty();
+        if !paired && !mixed_numerics {
             continue;
         }
         let adaptive = summary.outcomes();
@@ -109,7 +120,7 @@ mod tests {
         policies.insert("fixed_k100".to_string(), summarize(&vanilla));
         policies.insert("adaptive_f32".to_string(), summarize(&adaptive));
         policies.insert("fixed_k30".to_string(), summarize(&adaptive));
-        let tests = mcnemar_against_vanilla(&policies);
+        let tests = mcnemar_against_vanilla(&policies, false);
         assert_eq!(tests.keys().collect::<Vec<_>>(), ["adaptive_f32_vs_vanilla"]);
         assert!((tests["adaptive_f32_vs_vanilla"] - mcnemar_exact(10, 0)).abs() < 1e-15);
     }

@@ -13,12 +13,14 @@ use selector_core::encode::AlignedImage;
 
 use super::executor::{run_episode, Executor, Rule};
 use super::schema::{
-    adaptive_renamed, mcu_name, CutRule, EvalDoc, Numbers, PolicyKind, SelectorSite, ShardInfo, WeightHashes,
+    adaptive_renamed, mcu_name, numerics_differences, CutRule, EvalDoc, Numbers, PolicyKind, SelectorSite, ShardInfo,
+    WeightHashes,
 };
 pub use super::shard::Shard;
 use crate::act::policy::ActPolicy;
 use crate::execution::ChunkStream;
 use crate::hil::{Mcu, McuOptions};
+use crate::numerics::Fingerprint;
 use crate::sim::env::{AlohaEnv, EarlyTermination, EnvConfig};
 use crate::sim::task::TaskId;
 use crate::weights;
@@ -142,6 +144,9 @@ pub struct EvalRequest {
     pub replace: bool,
     /// This process's share of the seeds.
     pub shard: Option<Shard>,
+    /// Let this run's policies share the file with policies recorded under
+    /// other numerics (the file is then marked `mixed_numerics`).
+    pub allow_mixed_numerics: bool,
     /// Show progress bars.
     pub progress: bool,
 }
@@ -170,6 +175,8 @@ struct PreparedPolicy {
 /// An evaluation whose inputs are all checked.
 pub struct EvalPlan {
     request: EvalRequest,
+    /// The numerics this process runs under, recorded with every policy.
+    numerics: Fingerprint,
     act: ActPolicy,
     policies: Vec<PreparedPolicy>,
     /// The file written: `out`, or the shard's file beside it.
@@ -304,6 +311,7 @@ impl EvalPlan {
             );
         }
 
+        let numerics = Fingerprint::this_process();
         let mut policies = Vec::new();
         for spec in &request.policies {
             let name = spec.name.clone();
@@ -365,6 +373,14 @@ impl EvalPlan {
                         hashes.act.as_deref().unwrap_or("-"),
                         hashes.selector.as_deref().unwrap_or("-")
                     );
+                    let why = numerics_differences(old.numerics.as_ref(), Some(&numerics));
+                    ensure!(
+                        why.is_empty(),
+                        "{}: policy {name} was recorded under other numerics than this run's ({}); its episodes \
+                         would not be paired runs. Use another --out, or --replace without --resume",
+                        file.display(),
+                        why.join("; ")
+                    );
                     old.episodes
                 }
                 Some(old) => {
@@ -380,7 +396,21 @@ impl EvalPlan {
             };
             policies.push(PreparedPolicy { name, source, hashes, recorded });
         }
-        Ok(Self { request, act: act.policy, policies, file, doc })
+        let ours: BTreeSet<&str> = policies.iter().map(|p| p.name.as_str()).collect();
+        let conflicts = doc.numerics_conflicts(Some(&numerics), &ours);
+        if !conflicts.is_empty() {
+            ensure!(
+                request.allow_mixed_numerics,
+                "{} holds policies recorded under other numerics than this run's ({}): {}. Their episodes and \
+                 this run's would not be paired runs. Evaluate into another --out, rerun them here, or pass \
+                 --allow-mixed-numerics to pair them on purpose (the table then says so)",
+                file.display(),
+                numerics.summary(),
+                conflicts.join(", ")
+            );
+            doc.mixed_numerics = true;
+        }
+        Ok(Self { request, numerics, act: act.policy, policies, file, doc })
     }
 
     /// The file the run writes.
@@ -433,6 +463,7 @@ impl EvalPlan {
         let env_config =
             EnvConfig { episode_len: task.episode_len(), early_termination: EarlyTermination::Never, render };
         let mut env = AlohaEnv::new(task.task, env_config)?;
+        println!("numerics: {}", self.numerics.summary());
         let policies = std::mem::take(&mut self.policies);
         for policy in &policies {
             let mut executor = match &policy.source {
@@ -476,12 +507,17 @@ impl EvalPlan {
                     eprintln!("eval {}: {}/{} episodes, success {successes}", policy.name, i + 1, todo.len());
                 }
                 if (i + 1) % SAVE_EVERY == 0 {
-                    self.doc.set_policy(&policy.name, episodes.clone(), policy.hashes.clone());
+                    self.doc.set_policy(
+                        &policy.name,
+                        episodes.clone(),
+                        policy.hashes.clone(),
+                        Some(self.numerics.clone()),
+                    );
                     self.doc.save(&self.file)?;
                 }
             }
             bar.finish_and_clear();
-            self.doc.set_policy(&policy.name, episodes, policy.hashes.clone());
+            self.doc.set_policy(&policy.name, episodes, policy.hashes.clone(), Some(self.numerics.clone()));
             self.doc.save(&self.file)?;
             let p = &self.doc.policies[&policy.name];
             println!(

@@ -3,7 +3,8 @@
 //!
 //! ```text
 //! { "task", "seed_start", ["purpose"], ["shard": { index, count, episodes }],
-//!   "policies": { NAME: { ["act_sha256"], episodes, successes, success_rate,
+//!   ["mixed_numerics": true],
+//!   "policies": { NAME: { ["act_sha256"], ["numerics": Fingerprint], episodes, successes, success_rate,
 //!                         wilson95: [lo, hi], held_successes, mean_act_queries,
 //!                         mean_steps_to_success, k_histogram, k_entropy,
 //!                         top_k_share, per_episode: [EpisodeRecord],
@@ -22,6 +23,8 @@ use std::path::Path;
 use anyhow::{bail, ensure, Context, Result};
 use selector_core::Execution;
 use serde::{Deserialize, Serialize};
+
+use crate::numerics::Fingerprint;
 
 /// Reads an `Option` field that must be present (as `null` or a value):
 /// serde would otherwise take a missing field for `None`.
@@ -75,6 +78,10 @@ pub struct PolicySummary {
     /// SHA-256 of the selector image or flash binary (adaptive policies).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub selector_sha256: Option<String>,
+    /// The numerics the episodes ran under (absent in files written before
+    /// fingerprints were recorded).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub numerics: Option<Fingerprint>,
     /// Episodes run.
     pub episodes: usize,
     /// Episodes that reached reward 4.
@@ -137,6 +144,10 @@ pub struct EvalDoc {
     /// Set in a shard file (`eval --shard`), absent in a whole evaluation.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub shard: Option<ShardInfo>,
+    /// Set when a user paired policies run under different numerics on
+    /// purpose (`--allow-mixed-numerics`): the table then says so.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub mixed_numerics: bool,
     /// The policies by name.
     pub policies: BTreeMap<String, PolicySummary>,
     /// Exact McNemar p of each adaptive policy against `fixed_k100`, on the
@@ -152,6 +163,7 @@ impl EvalDoc {
             seed_start,
             purpose: None,
             shard: None,
+            mixed_numerics: false,
             policies: BTreeMap::new(),
             mcnemar_p: BTreeMap::new(),
         }
@@ -230,14 +242,36 @@ impl EvalDoc {
     }
 
     /// Sets policy `name` to `episodes` (sorted by seed) with the weight
-    /// hashes given, then recomputes the McNemar tests.
-    pub fn set_policy(&mut self, name: &str, mut episodes: Vec<EpisodeRecord>, hashes: WeightHashes) {
+    /// hashes and numerics given, then recomputes the McNemar tests.
+    pub fn set_policy(
+        &mut self,
+        name: &str,
+        mut episodes: Vec<EpisodeRecord>,
+        hashes: WeightHashes,
+        numerics: Option<Fingerprint>,
+    ) {
         episodes.sort_by_key(|e| e.seed);
         let mut summary = super::report::summarize(&episodes);
         summary.act_sha256 = hashes.act;
         summary.selector_sha256 = hashes.selector;
+        summary.numerics = numerics;
         self.policies.insert(name.to_string(), summary);
-        self.mcnemar_p = super::report::mcnemar_against_vanilla(&self.policies);
+        self.mcnemar_p = super::report::mcnemar_against_vanilla(&self.policies, self.mixed_numerics);
+    }
+
+    /// Why `numerics` may not join this file's policies other than those in
+    /// `except`: one line per policy whose numerics differ, with the fields;
+    /// empty when all pair. A policy recorded without numerics never pairs
+    /// with one that has them.
+    pub fn numerics_conflicts(&self, numerics: Option<&Fingerprint>, except: &BTreeSet<&str>) -> Vec<String> {
+        self.policies
+            .iter()
+            .filter(|(name, _)| !except.contains(name.as_str()))
+            .filter_map(|(name, p)| {
+                let why = numerics_differences(p.numerics.as_ref(), numerics);
+                (!why.is_empty()).then(|| format!("{name} ({})", why.join("; ")))
+            })
+            .collect()
     }
 
     /// The policy names in reading order: vanilla ACT, the other fixed
@@ -302,6 +336,16 @@ impl PolicySummary {
     /// Successes per seed.
     pub fn outcomes(&self) -> BTreeMap<u64, bool> {
         self.per_episode.iter().map(|e| (e.seed, e.success)).collect()
+    }
+}
+
+/// Why two recorded numerics do not pair (empty when they do): both
+/// absent pair (files from before fingerprints), one absent never does.
+pub fn numerics_differences(a: Option<&Fingerprint>, b: Option<&Fingerprint>) -> Vec<String> {
+    match (a, b) {
+        (None, None) => Vec::new(),
+        (Some(a), Some(b)) => a.differences(b),
+        (Some(_), None) | (None, Some(_)) => vec!["one was recorded without a numerics fingerprint".into()],
     }
 }
 
@@ -629,7 +673,7 @@ mod tests {
     fn reading_order_puts_canonical_names_first() {
         let mut doc = EvalDoc::new("sim_transfer_cube_scripted", 100_000);
         for name in ["adaptive_q8_x", "adaptive_f32", "temporal_ensemble", "fixed_k30", "fixed_k100", "adaptive_mcu"] {
-            doc.set_policy(name, Vec::new(), WeightHashes::default());
+            doc.set_policy(name, Vec::new(), WeightHashes::default(), None);
         }
         assert_eq!(
             doc.ordered_policies(),

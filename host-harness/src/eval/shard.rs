@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{ensure, Context, Result};
 
-use super::schema::{EvalDoc, WeightHashes};
+use super::schema::{numerics_differences, EvalDoc, WeightHashes};
 
 /// One of N processes sharing an evaluation.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -52,8 +52,15 @@ impl Shard {
 /// # Errors
 /// Shards of other tasks, first seeds, counts or policies; a shard missing
 /// or given twice; seeds that overlap or are missing; weight hashes that
-/// differ; or `out` already holding one of the policies without `replace`.
-pub fn merge_shards(shard_files: &[PathBuf], out: &Path, replace: bool) -> Result<EvalDoc> {
+/// differ; numerics that do not pair (between shards, or with the policies
+/// `out` keeps) without `allow_mixed_numerics`; or `out` already holding one
+/// of the policies without `replace`.
+pub fn merge_shards(
+    shard_files: &[PathBuf],
+    out: &Path,
+    replace: bool,
+    allow_mixed_numerics: bool,
+) -> Result<EvalDoc> {
     ensure!(!shard_files.is_empty(), "merge needs at least one shard file");
     let shards: Vec<(PathBuf, EvalDoc)> =
         shard_files.iter().map(|p| Ok((p.clone(), EvalDoc::load(p)?))).collect::<Result<_>>()?;
@@ -106,8 +113,23 @@ pub fn merge_shards(shard_files: &[PathBuf], out: &Path, replace: bool) -> Resul
 
     let mut target = EvalDoc::load_or_new(out, &first.task, first.seed_start)?;
     ensure!(target.shard.is_none(), "{} is itself a shard file", out.display());
+    let mut mixed = shards.iter().any(|(_, doc)| doc.mixed_numerics);
+    let merged: BTreeSet<&str> = names.iter().map(|n| n.as_str()).collect();
+    for name in &names {
+        let numerics = first.policies[*name].numerics.as_ref();
+        let conflicts = target.numerics_conflicts(numerics, &merged);
+        ensure!(
+            conflicts.is_empty() || allow_mixed_numerics,
+            "{} holds policies recorded under other numerics than the shards' policy {name}: {}; merge into \
+             another --out, or pass --allow-mixed-numerics to pair them on purpose",
+            out.display(),
+            conflicts.join(", ")
+        );
+        mixed |= !conflicts.is_empty();
+    }
     for name in names {
         let hashes = WeightHashes::of(&first.policies[name]);
+        let numerics = first.policies[name].numerics.clone();
         let mut episodes = Vec::new();
         let mut seeds = BTreeSet::new();
         for (path, doc) in &shards {
@@ -118,6 +140,16 @@ pub fn merge_shards(shard_files: &[PathBuf], out: &Path, replace: bool) -> Resul
                 path.display(),
                 first_path.display()
             );
+            let why = numerics_differences(p.numerics.as_ref(), numerics.as_ref());
+            ensure!(
+                why.is_empty() || allow_mixed_numerics,
+                "{}: policy {name} ran under other numerics than in {} ({}); its shards are not paired runs. \
+                 Rerun the shard on a machine with the same fingerprint, or pass --allow-mixed-numerics",
+                path.display(),
+                first_path.display(),
+                why.join("; ")
+            );
+            mixed |= !why.is_empty();
             for e in &p.per_episode {
                 ensure!(seeds.insert(e.seed), "policy {name}: seed {} is in two shards", e.seed);
             }
@@ -133,7 +165,8 @@ pub fn merge_shards(shard_files: &[PathBuf], out: &Path, replace: bool) -> Resul
             "{} already holds policy {name}; pass --replace to discard it, or merge into another --out",
             out.display()
         );
-        target.set_policy(name, episodes, hashes);
+        target.mixed_numerics |= mixed;
+        target.set_policy(name, episodes, hashes, numerics);
     }
     target.save(out)?;
     Ok(target)

@@ -4,20 +4,33 @@
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-use anyhow::{bail, Result};
+use std::collections::BTreeMap;
 
-use super::schema::{EvalDoc, PolicyKind};
+use anyhow::{bail, ensure, Result};
+
+use super::schema::{EvalDoc, PolicyKind, PolicySummary};
+use crate::numerics::Fingerprint;
 
 /// Formats `x` with `digits` decimals, or `-` when absent.
 fn num(x: Option<f64>, digits: usize) -> String {
     x.map_or("-".to_string(), |v| format!("{v:.digits$}"))
 }
 
-/// The table's rows for one eval file.
-fn task_rows(path: &Path, out: &mut String) -> Result<()> {
+/// The numerics label of a policy's row (`not recorded` for files from
+/// before fingerprints).
+fn numerics_label(p: &PolicySummary) -> String {
+    p.numerics.as_ref().map_or_else(|| "not recorded".to_string(), Fingerprint::label)
+}
+
+/// The table's rows for one eval file; each row's numerics label goes into
+/// `labels`, with a `*` where the file pairs numerics on purpose.
+fn task_rows(path: &Path, out: &mut String, labels: &mut BTreeMap<String, Vec<String>>) -> Result<()> {
     let doc = EvalDoc::load(path)?;
     for name in doc.ordered_policies() {
         let p = &doc.policies[name];
+        let label = numerics_label(p);
+        labels.entry(label.clone()).or_default().push(format!("{} {name}", doc.task));
+        let numerics = if doc.mixed_numerics { format!("{label} *") } else { label };
         let wilson = format!("[{:.1}, {:.1}]", 100.0 * p.wilson95[0], 100.0 * p.wilson95[1]);
         let held = 100.0 * p.held_successes as f64 / p.episodes.max(1) as f64;
         let mcnemar = doc.mcnemar_p.get(&format!("{name}_vs_vanilla")).copied();
@@ -28,7 +41,7 @@ fn task_rows(path: &Path, out: &mut String) -> Result<()> {
         };
         writeln!(
             out,
-            "| {} | {name} | {} | {} | {wilson} | {} | {} | {} | {} | {k_mix} |",
+            "| {} | {name} | {} | {} | {wilson} | {} | {} | {} | {} | {k_mix} | {numerics} |",
             doc.task,
             p.episodes,
             num(Some(100.0 * p.success_rate), 1),
@@ -51,19 +64,40 @@ fn p_value(p: f64) -> String {
     }
 }
 
-/// The Markdown table of the given eval files, in their order.
+/// The Markdown table of the given eval files, in their order. Every row
+/// names the numerics it ran under; a table holds one fingerprint unless
+/// `allow_mixed_numerics`, and then lists them under the table.
 ///
 /// # Errors
-/// Fails when there are no files or one cannot be read.
-pub fn markdown(eval_files: &[PathBuf]) -> Result<String> {
+/// Fails when there are no files, one cannot be read, or the rows ran under
+/// more than one numerics fingerprint without `allow_mixed_numerics`.
+pub fn markdown(eval_files: &[PathBuf], allow_mixed_numerics: bool) -> Result<String> {
     if eval_files.is_empty() {
         bail!("no eval.json files for the table");
     }
     let mut out = String::from(
-        "| task | policy | episodes | success % | Wilson 95% | held 10 steps % | ACT queries / episode | steps to success | McNemar p vs vanilla | k' entropy (nats) / top k' share % |\n|---|---|---|---|---|---|---|---|---|---|\n",
+        "| task | policy | episodes | success % | Wilson 95% | held 10 steps % | ACT queries / episode | steps to success | McNemar p vs vanilla | k' entropy (nats) / top k' share % | numerics |\n|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
+    let mut labels = BTreeMap::new();
     for path in eval_files {
-        task_rows(path, &mut out)?;
+        task_rows(path, &mut out, &mut labels)?;
+    }
+    if labels.len() > 1 {
+        let list: Vec<String> = labels
+            .iter()
+            .map(|(label, rows)| format!("{label}: {} rows (first: {})", rows.len(), rows[0]))
+            .collect();
+        ensure!(
+            allow_mixed_numerics,
+            "the rows ran under {} numerics fingerprints, so they are not paired runs: {}. Rerun the odd ones \
+             out under one fingerprint, or pass --allow-mixed-numerics to print them together",
+            labels.len(),
+            list.join("; ")
+        );
+        writeln!(out, "\nThese rows ran under {} numerics fingerprints: {}.", labels.len(), list.join("; "))?;
+    }
+    if out.contains(" * |") {
+        writeln!(out, "\n`*`: the file pairs policies run under different numerics on purpose (`--allow-mixed-numerics`).")?;
     }
     Ok(out)
 }
