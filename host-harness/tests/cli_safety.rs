@@ -256,3 +256,87 @@ fn record_refuses_a_folder_that_holds_episodes_unless_resumed() {
     assert!(seeds[1] > seeds[0], "the resumed episode continues after the last seed: {seeds:?}");
     assert!(Scripted::try_parse_from(["scripted-eval", "--task=sim_transfer_cube_scripted", "--episodes=0"]).is_err());
 }
+
+/// Writes `out` holding policy `name` with one episode, recorded under
+/// `numerics` and this ACT's hash, as a run on another machine would.
+fn write_recorded(s: &Scratch, out: &Path, name: &str, numerics: host_harness::numerics::Fingerprint) {
+    use host_harness::eval::schema::{EpisodeRecord, EvalDoc, WeightHashes};
+    let mut doc = EvalDoc::new("sim_transfer_cube_scripted", 100_000);
+    let episode = EpisodeRecord {
+        seed: 100_000,
+        max_reward: 4,
+        success: true,
+        held_success: true,
+        queries: 4,
+        steps: 400,
+        steps_to_success: Some(300),
+        ks: vec![100; 4],
+        decision_stages: vec![0; 4],
+        targets_hash: 1,
+        act_samples: None,
+    };
+    let act_sha = host_harness::weights::sha256_file(&s.act.join(host_harness::act::policy::WEIGHTS_FILE)).unwrap();
+    let hashes = WeightHashes { act: Some(act_sha), selector: None };
+    doc.set_policy(name, vec![episode], hashes, Some(numerics));
+    doc.save(out).unwrap();
+}
+
+#[test]
+fn episodes_under_other_numerics_are_not_paired_unless_asked_for() {
+    use host_harness::eval::schema::EvalDoc;
+    use host_harness::numerics::Fingerprint;
+    let s = Scratch::new("numerics", "sim_transfer_cube_scripted");
+    let mut elsewhere = Fingerprint::this_process();
+    elsewhere.probe = "0000000000000000".into();
+    elsewhere.threads += 1;
+    write_recorded(&s, &s.out(), "fixed_k100", elsewhere.clone());
+    let before = std::fs::read(s.out()).unwrap();
+    let prepare = |extra: &[&str]| s.args(extra).request().and_then(EvalPlan::prepare).map(|_| ()).map_err(|e| format!("{e:#}"));
+    // --resume onto episodes of other numerics: refused, even with the flag.
+    let err = prepare(&["--policies=fixed_k100", "--resume"]).unwrap_err();
+    assert_contains(&err, "recorded under other numerics");
+    assert_contains(&err, "probe: 0000000000000000 vs");
+    assert_contains(&err, "threads:");
+    let err = prepare(&["--policies=fixed_k100", "--resume", "--allow-mixed-numerics"]).unwrap_err();
+    assert_contains(&err, "recorded under other numerics");
+    // A new policy beside them: refused unless the pairing is on purpose.
+    let err = prepare(&["--policies=fixed_k30"]).unwrap_err();
+    assert_contains(&err, "holds policies recorded under other numerics");
+    assert_contains(&err, "--allow-mixed-numerics");
+    assert_eq!(std::fs::read(s.out()).unwrap(), before, "a refused run changed the file");
+    prepare(&["--policies=fixed_k30", "--allow-mixed-numerics"]).unwrap();
+    // Replacing the only policy leaves nothing to pair with.
+    prepare(&["--policies=fixed_k100", "--replace"]).unwrap();
+
+    // merge: shards of one policy under two numerics.
+    let (a, b) = (s.dir.join("eval.shard-0-of-2.json"), s.dir.join("eval.shard-1-of-2.json"));
+    for (path, index, numerics) in [(&a, 0, Fingerprint::this_process()), (&b, 1, elsewhere)] {
+        write_recorded(&s, path, "fixed_k100", numerics);
+        let mut doc = EvalDoc::load(path).unwrap();
+        doc.shard = Some(host_harness::eval::schema::ShardInfo { index, count: 2, episodes: 2 });
+        let mut p = doc.policies.remove("fixed_k100").unwrap();
+        p.per_episode[0].seed = 100_000 + index as u64;
+        let (numerics, hashes) = (p.numerics.clone(), host_harness::eval::schema::WeightHashes::of(&p));
+        doc.set_policy("fixed_k100", p.per_episode, hashes, numerics);
+        doc.save(path).unwrap();
+    }
+    let merged = s.dir.join("merged.json");
+    let merge = |allow| host_harness::eval::shard::merge_shards(&[a.clone(), b.clone()], &merged, false, allow);
+    assert_contains(&format!("{:#}", merge(false).unwrap_err()), "ran under other numerics");
+    assert!(!merged.exists(), "a refused merge wrote its output");
+    assert!(merge(true).unwrap().mixed_numerics);
+
+    // table: rows under two fingerprints are refused unless asked for; the
+    // file marked mixed says so.
+    let results = s.dir.join("results");
+    for (task, file) in [("sim_transfer_cube_scripted", &s.out()), ("sim_insertion_scripted", &merged)] {
+        std::fs::create_dir_all(results.join(task)).unwrap();
+        std::fs::copy(file, results.join(task).join("eval.json")).unwrap();
+    }
+    let files = host_harness::commands::eval::eval_files(&results).unwrap();
+    let err = format!("{:#}", host_harness::eval::table::markdown(&files, false).unwrap_err());
+    assert_contains(&err, "numerics fingerprints, so they are not paired runs");
+    let table = host_harness::eval::table::markdown(&files, true).unwrap();
+    assert_contains(&table, "These rows ran under 2 numerics fingerprints");
+    assert_contains(&table, "on purpose (`--allow-mixed-numerics`)");
+}

@@ -21,11 +21,16 @@
 //! * `manifest`: hash every file under `weights/` into `weights/manifest.json`.
 //! * `bench-peers`: the simulation and ACT against gym-aloha and PyTorch
 //!   eager on this machine (see `peers.rs`).
+//! * `render-reference`: gym-aloha's frames for the renderer test (see `render.rs`).
+//! * `numerics-check [--cpus A,B]`: the golden episodes under emulated CPUs,
+//!   portable against native numerics (see `numerics.rs`).
 
 mod firmware;
 mod lerobot;
 mod peers;
+mod numerics;
 mod pins;
+mod render;
 mod setup;
 
 use std::path::{Path, PathBuf};
@@ -34,7 +39,7 @@ use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 
-const USAGE: &str = "usage: cargo xtask <setup | test | run [--task T|all] [--episodes N] [--te-episodes N] [--from-scratch --preset smoke|cpu] | fuzz [SECONDS] | firmware | flash-image --weights W.ksel --out F.bin | fw-report | manifest | lerobot-fixtures | bench-peers --lerobot-eval [--episodes N] [--lerobot-episodes N] | bench-peers [--rounds N] [--reps N] [--pause-ms N] [--peer-malloc system|retained]>";
+const USAGE: &str = "usage: cargo xtask <setup | test | run [--task T|all] [--episodes N] [--te-episodes N] [--from-scratch --preset smoke|cpu] | fuzz [SECONDS] | firmware | flash-image --weights W.ksel --out F.bin | fw-report | manifest | render-reference | numerics-check [--cpus A,B] [--out F] | lerobot-fixtures | bench-peers --lerobot-eval [--episodes N] [--lerobot-episodes N] | bench-peers [--rounds N] [--reps N] [--pause-ms N] [--peer-malloc system|retained]>";
 
 fn main() {
     if let Err(e) = real_main() {
@@ -66,6 +71,8 @@ fn real_main() -> Result<()> {
             mcu_tool(&[&["flash-image"], rest.as_slice()].concat())
         }
         Some("manifest") => manifest(&root),
+        Some("render-reference") => render::reference_frames(&root),
+        Some("numerics-check") => numerics::check(&root, &args[1..]),
         Some("lerobot-fixtures") => {
             setup::run(&root)?;
             lerobot::fixtures(&root)

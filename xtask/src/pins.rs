@@ -63,6 +63,8 @@ pub const APT_PACKAGES: &[&str] = &[
     "lld-22",
     "gcc-arm-none-eabi",
     "qemu-system-arm",
+    // qemu-x86_64 for `cargo xtask numerics-check` (other CPUs, emulated).
+    "qemu-user",
     "libegl1",
     "libegl-mesa0",
     "libgl1-mesa-dri",

@@ -32,6 +32,10 @@ pub struct TrainState {
     /// The checkpoint the run started from (`--init`), when not from scratch.
     #[serde(default)]
     pub init_from: Option<String>,
+    /// The numerics the run trains under (absent in runs from before
+    /// fingerprints); a resume must run under the same.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub numerics: Option<crate::numerics::Fingerprint>,
 }
 
 impl TrainState {
@@ -46,6 +50,7 @@ impl TrainState {
             train_history: Vec::new(),
             val_history: Vec::new(),
             init_from,
+            numerics: Some(crate::numerics::Fingerprint::this_process()),
         }
     }
 }

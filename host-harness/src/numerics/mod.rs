@@ -131,3 +131,28 @@ pub fn current_mode() -> Mode {
         Mode::Native
     }
 }
+
+/// Checks that a training run recorded under `recorded` (in `dir`) may be
+/// resumed in this process: a resumed run repeats the uninterrupted one bit
+/// for bit only under the same numerics. A run from before fingerprints is
+/// resumed with a warning.
+///
+/// # Errors
+/// The fingerprints differ; the message names the fields.
+pub fn check_resume(recorded: Option<&Fingerprint>, dir: &std::path::Path) -> Result<()> {
+    let Some(recorded) = recorded else {
+        eprintln!("warning: {} records no numerics fingerprint; resuming without checking it", dir.display());
+        return Ok(());
+    };
+    let here = Fingerprint::this_process();
+    let why = recorded.differences(&here);
+    if !why.is_empty() {
+        bail!(
+            "cannot resume {}: it was trained under other numerics ({}); resume it with the same --numerics and \
+             --threads on a machine whose fingerprint matches (`host-harness numerics`), or start a new --out",
+            dir.display(),
+            why.join("; ")
+        );
+    }
+    Ok(())
+}

@@ -45,6 +45,10 @@ pub struct SelectorCheckpoint {
     pub iteration: usize,
     /// Per-iteration log lines.
     pub log: Vec<IterationLog>,
+    /// The numerics the run trains under (absent in runs from before
+    /// fingerprints); a resume must run under the same.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub numerics: Option<crate::numerics::Fingerprint>,
 }
 
 /// One iteration's numbers.

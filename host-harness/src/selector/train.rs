@@ -222,6 +222,7 @@ pub fn train(
         // A resumed run may be extended (more iterations), nothing else.
         let same = SelectorTrainConfig { iterations: cfg.iterations, ..state.config.clone() } == cfg;
         ensure!(same, "the run in {} has another configuration; start a new --out", out.display());
+        crate::numerics::check_resume(state.numerics.as_ref(), out)?;
         state.config = cfg.clone();
         (state, memory)
     } else {
@@ -232,6 +233,7 @@ pub fn train(
             act: act_dir.to_path_buf(),
             iteration: 0,
             log: Vec::new(),
+            numerics: Some(crate::numerics::Fingerprint::this_process()),
         };
         (state, VecDeque::new())
     };
