@@ -22,6 +22,8 @@
 //! * `bench-peers`: the simulation and ACT against gym-aloha and PyTorch
 //!   eager on this machine (see `peers.rs`).
 //! * `render-reference`: gym-aloha's frames for the renderer test (see `render.rs`).
+//! * `bench-numerics [--reps N]`: ACT's inference, portable against native
+//!   numerics, interleaved (see `peers.rs`).
 //! * `numerics-check [--cpus A,B]`: the golden episodes under emulated CPUs,
 //!   portable against native numerics (see `numerics.rs`).
 
@@ -39,7 +41,7 @@ use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 
-const USAGE: &str = "usage: cargo xtask <setup | test | run [--task T|all] [--episodes N] [--te-episodes N] [--from-scratch --preset smoke|cpu] | fuzz [SECONDS] | firmware | flash-image --weights W.ksel --out F.bin | fw-report | manifest | render-reference | numerics-check [--cpus A,B] [--out F] | lerobot-fixtures | bench-peers --lerobot-eval [--episodes N] [--lerobot-episodes N] | bench-peers [--rounds N] [--reps N] [--pause-ms N] [--peer-malloc system|retained]>";
+const USAGE: &str = "usage: cargo xtask <setup | test | run [--task T|all] [--episodes N] [--te-episodes N] [--from-scratch --preset smoke|cpu] | fuzz [SECONDS] | firmware | flash-image --weights W.ksel --out F.bin | fw-report | manifest | render-reference | numerics-check [--cpus A,B] [--out F] | bench-numerics [--reps N] [--presets A,B] | lerobot-fixtures | bench-peers --lerobot-eval [--episodes N] [--lerobot-episodes N] | bench-peers [--rounds N] [--reps N] [--pause-ms N] [--peer-malloc system|retained]>";
 
 fn main() {
     if let Err(e) = real_main() {
@@ -73,6 +75,11 @@ fn real_main() -> Result<()> {
         Some("manifest") => manifest(&root),
         Some("render-reference") => render::reference_frames(&root),
         Some("numerics-check") => numerics::check(&root, &args[1..]),
+        Some("bench-numerics") => {
+            let reps = flag_value(&args, "--reps").map(|v| v.parse::<usize>()).transpose()?.unwrap_or(20);
+            let presets = flag_value(&args, "--presets").unwrap_or_else(|| "cpu,paper".into());
+            peers::bench_numerics(&root, reps, &presets)
+        }
         Some("lerobot-fixtures") => {
             setup::run(&root)?;
             lerobot::fixtures(&root)
@@ -104,6 +111,11 @@ fn real_main() -> Result<()> {
         }
         _ => bail!("{USAGE}"),
     }
+}
+
+/// The value after `flag` in `args`, if any.
+fn flag_value(args: &[String], flag: &str) -> Option<String> {
+    args.iter().position(|a| a == flag).and_then(|i| args.get(i + 1)).cloned()
 }
 
 fn repo_root() -> PathBuf {

@@ -594,3 +594,59 @@ mod tests {
         assert!(PeersOptions::parse(&args(&["--speed", "1"])).is_err());
     }
 }
+
+/// `cargo xtask bench-numerics [--reps N] [--presets A,B]`: ACT's inference
+/// in portable against native numerics, one thread each, two
+/// `host-harness bench act --serve` processes timed repetition by
+/// repetition (A B, B A, ...). Writes `results/bench/numerics.json`.
+pub fn bench_numerics(root: &Path, reps: usize, presets: &str) -> Result<()> {
+    let status = crate::cargo().args(["build", "--release", "-p", "host-harness"]).status()?;
+    ensure!(status.success(), "cargo build host-harness failed");
+    let harness = root.join("target/release/host-harness");
+    let spawn = |mode: &str| -> Result<(Server, Value)> {
+        let mut cmd = Command::new(&harness);
+        cmd.current_dir(root).env_remove("KSEL_NUMERICS");
+        cmd.args(["--numerics", mode, "--threads", "1", "bench", "act", "--serve", "--presets", presets]);
+        let mut server = Server::spawn(&format!("host-harness --numerics {mode} bench act --serve"), cmd)?;
+        let shapes: Value = serde_json::from_str(&server.read_line()?).context("the shapes line of bench act")?;
+        Ok((server, shapes))
+    };
+    let (mut portable, shapes) = spawn("portable")?;
+    let (mut native, native_shapes) = spawn("native")?;
+    let mut rows = Vec::new();
+    for row in shapes["presets"].as_array().context("no presets in the shapes line")? {
+        let preset = row["preset"].as_str().context("a preset without a name")?.to_string();
+        let mut out = json!({"preset": preset, "image": row["image"], "parameters": row["parameters"]});
+        for (measure, key) in [("infer1", "inference_batch1_ms"), ("infer8", "inference_batch8_ms")] {
+            let (a, b) = interleaved(
+                |_, _| reps,
+                || portable.time_ms(&preset, measure),
+                || native.time_ms(&preset, measure),
+                || std::thread::sleep(std::time::Duration::from_millis(50)),
+            )?;
+            let (pa, na) = (median(&a), median(&b));
+            println!("bench-numerics: {preset} {key}: portable {pa:.1} ms, native {na:.1} ms ({:.2}x)", pa / na);
+            out[format!("portable_{key}")] = json!(pa);
+            out[format!("native_{key}")] = json!(na);
+            out[format!("portable_over_native_{key}")] = json!(pa / na);
+            out[format!("portable_{key}_reps")] = json!(a);
+            out[format!("native_{key}_reps")] = json!(b);
+        }
+        rows.push(out);
+    }
+    portable.quit()?;
+    native.quit()?;
+    let doc = json!({
+        "about": "ACT inference (z = 0, random inputs) under portable and native numerics, one thread each; \
+                  medians of interleaved repetitions (A B, B A, ...)",
+        "command": format!("cargo xtask bench-numerics --reps {reps} --presets {presets}"),
+        "load_average_1min_at_start": shapes["load_average_1min_at_start"],
+        "portable": shapes["numerics"],
+        "native": native_shapes["numerics"],
+        "presets": rows,
+    });
+    let path = root.join("results/bench/numerics.json");
+    std::fs::write(&path, serde_json::to_string_pretty(&doc)? + "\n")?;
+    println!("bench-numerics: wrote {}", path.display());
+    Ok(())
+}
