@@ -692,8 +692,8 @@ mod committed_files {
     fn committed_eval_files_round_trip_byte_for_byte() {
         let results = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../results");
         let mut checked = 0;
-        for entry in std::fs::read_dir(&results).unwrap() {
-            let dir = entry.unwrap().path();
+        let task_dirs = |root: std::path::PathBuf| std::fs::read_dir(root).unwrap().map(|e| e.unwrap().path());
+        for dir in task_dirs(results.clone()).chain(task_dirs(results.join("history"))) {
             for name in ["eval.json", "validation.json"] {
                 let path = dir.join(name);
                 if !path.is_file() {
@@ -723,7 +723,8 @@ mod committed_files {
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join("eval.json");
         let good = std::fs::read_to_string(
-            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../results/sim_transfer_cube_human/eval.json"),
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("../results/history/sim_transfer_cube_human/eval.json"),
         )
         .unwrap();
         for (from, to, want) in [
