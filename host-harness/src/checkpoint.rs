@@ -61,9 +61,57 @@ pub fn recover_dir(dir: &Path) -> Result<()> {
     Ok(())
 }
 
+/// Checks a trainer's `--out` before any work: a file there is refused (it
+/// would be moved aside), and a new run (`resume` false) writes only into a
+/// folder that does not exist or is empty, so that no file a user keeps
+/// there is replaced. `what` names the run (`a selector run`).
+///
+/// # Errors
+/// `out` is a file, or a new run's `out` holds anything.
+pub fn check_output_folder(out: &Path, resume: bool, what: &str) -> Result<()> {
+    if out.exists() && !out.is_dir() {
+        anyhow::bail!("--out {} is a file, not a folder; {what} writes a folder, so choose another --out", out.display());
+    }
+    if resume || !out.is_dir() {
+        return Ok(());
+    }
+    let mut entries: Vec<String> = std::fs::read_dir(out)
+        .with_context(|| format!("cannot read --out {}", out.display()))?
+        .filter_map(|e| e.ok().map(|e| e.file_name().to_string_lossy().to_string()))
+        .collect();
+    if !entries.is_empty() {
+        entries.sort();
+        let shown = entries.iter().take(3).cloned().collect::<Vec<_>>().join(", ");
+        anyhow::bail!(
+            "--out {} already holds {} entries ({shown}{}); {what} starts only in a new or empty folder, so \
+             nothing there is replaced. Choose another --out, or pass --resume to continue the run it holds",
+            out.display(),
+            entries.len(),
+            if entries.len() > 3 { ", ..." } else { "" }
+        );
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_new_run_writes_only_into_a_new_or_empty_folder() {
+        let root = std::env::temp_dir().join(format!("hh-out-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&root);
+        std::fs::create_dir_all(root.join("empty")).unwrap();
+        check_output_folder(&root.join("absent"), false, "a run").unwrap();
+        check_output_folder(&root.join("empty"), false, "a run").unwrap();
+        std::fs::write(root.join("notes.txt"), b"mine").unwrap();
+        let err = check_output_folder(&root, false, "a run").unwrap_err().to_string();
+        assert!(err.contains("already holds 2 entries (empty, notes.txt)"), "{err}");
+        check_output_folder(&root, true, "a run").unwrap();
+        let err = check_output_folder(&root.join("notes.txt"), true, "a run").unwrap_err().to_string();
+        assert!(err.contains("is a file"), "{err}");
+        std::fs::remove_dir_all(&root).unwrap();
+    }
 
     #[test]
     fn a_kill_between_the_two_renames_is_recovered() {

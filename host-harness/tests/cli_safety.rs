@@ -340,3 +340,85 @@ fn episodes_under_other_numerics_are_not_paired_unless_asked_for() {
     assert_contains(&table, "These rows ran under 2 numerics fingerprints");
     assert_contains(&table, "on purpose (`--allow-mixed-numerics`)");
 }
+
+/// Runs the host-harness binary from the repository root (the shipped
+/// weights are the defaults); returns (success, stderr).
+fn harness(args: &[&str]) -> (bool, String) {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_host-harness"))
+        .current_dir(Path::new(env!("CARGO_MANIFEST_DIR")).join(".."))
+        .args(args)
+        .output()
+        .unwrap();
+    (out.status.success(), String::from_utf8_lossy(&out.stderr).to_string())
+}
+
+/// Every file under `dir` with its bytes, sorted: what must not change.
+fn tree(dir: &Path) -> Vec<(PathBuf, Vec<u8>)> {
+    let mut files = Vec::new();
+    let mut todo = vec![dir.to_path_buf()];
+    while let Some(d) = todo.pop() {
+        for entry in std::fs::read_dir(&d).unwrap() {
+            let path = entry.unwrap().path();
+            if path.is_dir() {
+                todo.push(path.clone());
+                files.push((path, Vec::new()));
+            } else {
+                files.push((path.clone(), std::fs::read(&path).unwrap()));
+            }
+        }
+    }
+    files.sort();
+    files
+}
+
+#[test]
+fn trainers_never_replace_what_they_do_not_own() {
+    let dir = std::env::temp_dir().join(format!("cli-safety-trainers-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let mine = dir.join("mine");
+    std::fs::create_dir_all(mine.join("best")).unwrap();
+    std::fs::write(mine.join("notes.txt"), b"a user's notes").unwrap();
+    std::fs::write(dir.join("file.txt"), b"a user's file").unwrap();
+    let before = tree(&dir);
+    let (mine_s, file_s, data_s) = (mine.display().to_string(), dir.join("file.txt").display().to_string(), dir.join("no-data").display().to_string());
+    let task = "sim_transfer_cube_scripted";
+    for (args, want) in [
+        (vec!["train-selector", "--task", task, "--preset", "smoke", "--out", &mine_s], "already holds 2 entries"),
+        (vec!["train-selector", "--task", task, "--preset", "smoke", "--out", &file_s], "is a file, not a folder"),
+        (vec!["train-act", "--task", task, "--preset", "smoke", "--data", &data_s, "--out", &mine_s], "already holds 2 entries"),
+        (vec!["train-act", "--task", task, "--preset", "smoke", "--data", &data_s, "--out", &file_s], "is a file, not a folder"),
+    ] {
+        let (ok, err) = harness(&args);
+        assert!(!ok && err.contains(want), "{args:?}: expected {want:?} in: {err}");
+        assert_eq!(tree(&dir), before, "{args:?} changed the user's files");
+    }
+
+    // A selector run of another task, or of another width: refused before
+    // any tensor loads (no libtorch error).
+    use host_harness::selector::checkpoint::{SelectorCheckpoint, STATE};
+    use host_harness::selector::train::SelectorTrainConfig;
+    let run = dir.join("run");
+    std::fs::create_dir_all(&run).unwrap();
+    let mut config = SelectorTrainConfig::new(768, 2, 2);
+    config.selector.hidden_dim = 32;
+    let mut state = SelectorCheckpoint {
+        config,
+        task: "sim_insertion_scripted".into(),
+        act: PathBuf::from("weights/act/sim_insertion_scripted"),
+        iteration: 1,
+        log: Vec::new(),
+        act_sha256: None,
+        numerics: None,
+    };
+    std::fs::write(run.join(STATE), serde_json::to_string(&state).unwrap()).unwrap();
+    let run_s = run.display().to_string();
+    let (ok, err) = harness(&["train-selector", "--task", task, "--preset", "smoke", "--resume", "--out", &run_s]);
+    assert!(!ok && err.contains("trains a selector for task sim_insertion_scripted, not sim_transfer_cube_scripted"), "{err}");
+    state.task = task.into();
+    std::fs::write(run.join(STATE), serde_json::to_string(&state).unwrap()).unwrap();
+    let (ok, err) =
+        harness(&["train-selector", "--task", task, "--preset", "smoke", "--resume", "--hidden", "64", "--out", &run_s]);
+    assert!(!ok && err.contains("has another configuration") && err.contains("hidden width is 32, asked for 64"), "{err}");
+    assert!(!err.contains("libtorch") && !err.contains("panicked"), "{err}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -33,8 +33,9 @@ pub struct BenchEnvArgs {
     /// Control steps of each rendering measurement per task.
     #[arg(long, default_value_t = 200, value_parser = super::at_least_one)]
     pub render_steps: usize,
-    /// Output JSON file.
-    #[arg(long, default_value = "results/bench/env.json")]
+    /// Output JSON file (default under target/; the committed
+    /// results/bench/env.json is written only when named).
+    #[arg(long, default_value = "target/bench/env.json")]
     pub out: PathBuf,
     /// gym-aloha's measured rates (`cargo xtask bench-peers` writes them).
     #[arg(long, default_value = "results/bench/env_peers.json")]
@@ -69,7 +70,9 @@ pub struct BenchActArgs {
     pub reps: usize,
     /// Output JSON file (libtorch's threads and numerics: the global
     /// `--threads` and `--numerics`, recorded in it).
-    #[arg(long, default_value = "results/bench/act.json")]
+    /// Default under target/: the committed results/bench/act.json is
+    /// written only when named.
+    #[arg(long, default_value = "target/bench/act.json")]
     pub out: PathBuf,
     /// Time single repetitions on command from stdin (see `act::bench`)
     /// instead of writing `--out`.

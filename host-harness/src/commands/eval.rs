@@ -192,7 +192,8 @@ pub struct PlotArgs {
     /// Results folder: every `<results>/<task>/eval.json` is plotted.
     #[arg(long, default_value = "results")]
     pub results: PathBuf,
-    /// Output folder (default `<results>/plots`).
+    /// Output folder (default `target/plots`: the committed results/plots is
+    /// written only when named, `--out results/plots`).
     #[arg(long)]
     pub out: Option<PathBuf>,
 }
@@ -200,7 +201,7 @@ pub struct PlotArgs {
 /// Runs `plot`.
 pub fn plot(args: &PlotArgs) -> Result<()> {
     let files = eval_files(&args.results)?;
-    let out = args.out.clone().unwrap_or_else(|| args.results.join("plots"));
+    let out = args.out.clone().unwrap_or_else(|| PathBuf::from("target/plots"));
     for path in crate::eval::plots::write_all(&files, &out)? {
         println!("wrote {}", path.display());
     }

@@ -137,8 +137,10 @@ pub struct ScriptedEvalArgs {
     /// (0: ACT's raw replay).
     #[arg(long, default_value_t = crate::demos::DEFAULT_TRACKING_ITERATIONS)]
     pub tracking_iterations: usize,
-    /// Results folder; the file is `<results>/<task id>/scripted.json`.
-    #[arg(long, default_value = "results")]
+    /// Results folder; the file is `<results>/<task id>/scripted.json`
+    /// (default under target/: the committed results/ is written only when
+    /// named, `--results results`).
+    #[arg(long, default_value = "target/scripted")]
     pub results: PathBuf,
 }
 

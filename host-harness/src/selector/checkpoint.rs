@@ -45,10 +45,22 @@ pub struct SelectorCheckpoint {
     pub iteration: usize,
     /// Per-iteration log lines.
     pub log: Vec<IterationLog>,
+    /// SHA-256 of the ACT weights the selector trains on (absent in runs
+    /// from before it was recorded); a resume must use the same.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub act_sha256: Option<String>,
     /// The numerics the run trains under (absent in runs from before
     /// fingerprints); a resume must run under the same.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub numerics: Option<crate::numerics::Fingerprint>,
+}
+
+/// The state file of the run in `out`, without its tensors.
+///
+/// # Errors
+/// A missing or corrupt file, named.
+pub fn read_state(out: &Path) -> Result<SelectorCheckpoint> {
+    crate::json_file::read(&out.join(STATE))
 }
 
 /// One iteration's numbers.

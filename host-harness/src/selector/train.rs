@@ -195,6 +195,39 @@ pub fn train(
         "{} already holds a selector run; pass --resume to continue it, or choose another --out",
         out.display()
     );
+    crate::checkpoint::check_output_folder(out, resume, "a selector run")?;
+    let act_sha256 = crate::weights::sha256_file(&act_dir.join(crate::act::policy::WEIGHTS_FILE))?;
+    if resume {
+        // Before any tensor is built: a run of another shape would otherwise
+        // fail inside libtorch.
+        let saved = super::checkpoint::read_state(out)?;
+        ensure!(
+            saved.task == task.to_string(),
+            "the run in {} trains a selector for task {}, not {task}; resume it with --task {}, or start a new --out",
+            out.display(),
+            saved.task,
+            saved.task
+        );
+        if let Some(trained_on) = &saved.act_sha256 {
+            ensure!(
+                *trained_on == act_sha256,
+                "the run in {} trains on another ACT (weights SHA-256 {trained_on}) than {} ({act_sha256}); resume \
+                 it with the ACT it started on, or start a new --out",
+                out.display(),
+                act_dir.display()
+            );
+        }
+        let same = SelectorTrainConfig { iterations: cfg.iterations, ..saved.config.clone() } == cfg;
+        ensure!(
+            same,
+            "the run in {} has another configuration (only --iterations may change on --resume; its hidden width is \
+             {}, asked for {}); start a new --out",
+            out.display(),
+            saved.config.selector.hidden_dim,
+            cfg.selector.hidden_dim
+        );
+        crate::numerics::check_resume(saved.numerics.as_ref(), out)?;
+    }
     ensure!(
         act.config().feature_dim() as usize == cfg.selector.encoder_dim(),
         "ACT gives {} features; the selector config takes {} encoder features (D = {})",
@@ -218,11 +251,8 @@ pub fn train(
     let mut net = SelectorNet::new(&vs.root(), cfg.selector.clone())?;
     let mut opt = optimizer(&vs, &cfg.ppo);
     let (mut state, mut memory) = if resume {
+        // Checked above: same task, ACT, configuration (but the length) and numerics.
         let (mut state, memory) = super::checkpoint::resume(out, &mut vs, &mut opt)?;
-        // A resumed run may be extended (more iterations), nothing else.
-        let same = SelectorTrainConfig { iterations: cfg.iterations, ..state.config.clone() } == cfg;
-        ensure!(same, "the run in {} has another configuration; start a new --out", out.display());
-        crate::numerics::check_resume(state.numerics.as_ref(), out)?;
         state.config = cfg.clone();
         (state, memory)
     } else {
@@ -233,6 +263,7 @@ pub fn train(
             act: act_dir.to_path_buf(),
             iteration: 0,
             log: Vec::new(),
+            act_sha256: Some(act_sha256.clone()),
             numerics: Some(crate::numerics::Fingerprint::this_process()),
         };
         (state, VecDeque::new())
