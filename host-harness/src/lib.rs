@@ -10,6 +10,7 @@
 //! - [`sim`]: the ALOHA MuJoCo scenes, stepped and rendered offscreen.
 //! - [`weights`]: hashes of the weights a result ran, and the shipped manifest.
 //! - [`json_file`]: atomic writes and field-naming reads of JSON files.
+//! - [`lock`]: one writer per output (advisory locks).
 //! - [`optim`], [`checkpoint`]: the optimiser and the atomic checkpoint folders
 //!   both trainers use.
 //! - [`presets`]: the shipped TOML presets, embedded, and the TOML reader.
@@ -25,6 +26,7 @@ pub mod execution;
 pub mod hil;
 pub mod json_file;
 pub mod lerobot;
+pub mod lock;
 pub mod machine;
 pub mod malloc;
 pub mod numerics;

@@ -422,3 +422,16 @@ fn trainers_never_replace_what_they_do_not_own() {
     assert!(!err.contains("libtorch") && !err.contains("panicked"), "{err}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn a_second_writer_of_one_eval_file_is_refused_naming_the_first() {
+    let s = Scratch::new("two-writers", "sim_transfer_cube_scripted");
+    let first = EvalPlan::prepare(s.args(&["--policies=fixed_k100"]).request().unwrap()).unwrap();
+    let err = format!("{:#}", EvalPlan::prepare(s.args(&["--policies=fixed_k30"]).request().unwrap()).err().unwrap());
+    assert_contains(&err, "is being written by another command");
+    assert_contains(&err, &format!("process {}", std::process::id()));
+    drop(first);
+    // Done: the next writer goes ahead, and no lock file stays behind.
+    drop(EvalPlan::prepare(s.args(&["--policies=fixed_k30"]).request().unwrap()).unwrap());
+    assert!(!s.dir.join(".eval.json.lock").exists());
+}

@@ -208,6 +208,16 @@ pub fn train(data: &DataSet, options: &TrainOptions) -> Result<TrainReport> {
         mc.image_height,
         mc.image_width
     );
+    // Held until training ends: a second run into the folder is refused, naming this one.
+    let _lock = match &options.out_dir {
+        Some(dir) => {
+            if let Some(parent) = dir.parent().filter(|d| !d.as_os_str().is_empty()) {
+                std::fs::create_dir_all(parent).with_context(|| format!("cannot create {}", parent.display()))?;
+            }
+            Some(crate::lock::OutputLock::acquire(dir)?)
+        }
+        None => None,
+    };
     let last_dir = options.out_dir.as_ref().map(|d| d.join(LAST_DIR));
     let best_dir = options.out_dir.as_ref().map(|d| d.join(BEST_DIR));
     if let (Some(last), false) = (&last_dir, options.resume) {

@@ -175,6 +175,8 @@ struct PreparedPolicy {
 /// An evaluation whose inputs are all checked.
 pub struct EvalPlan {
     request: EvalRequest,
+    /// Held until the run ends: no second command writes the same file.
+    _lock: crate::lock::OutputLock,
     /// The numerics this process runs under, recorded with every policy.
     numerics: Fingerprint,
     act: ActPolicy,
@@ -292,6 +294,7 @@ impl EvalPlan {
             None => request.out.clone(),
         };
         check_writable(&file)?;
+        let lock = crate::lock::OutputLock::acquire(&file)?;
         let task = request.task.to_string();
         let mut doc = EvalDoc::load_or_new(&file, &task, request.seeds.start)?;
         if let Some(shard) = request.shard {
@@ -410,7 +413,7 @@ impl EvalPlan {
             );
             doc.mixed_numerics = true;
         }
-        Ok(Self { request, numerics, act: act.policy, policies, file, doc })
+        Ok(Self { request, _lock: lock, numerics, act: act.policy, policies, file, doc })
     }
 
     /// The file the run writes.

@@ -111,6 +111,10 @@ pub fn merge_shards(
     let missing: Vec<usize> = (0..info.count).filter(|i| !indices.contains(i)).collect();
     ensure!(missing.is_empty(), "shards {missing:?} of {} are missing", info.count);
 
+    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    }
+    let _lock = crate::lock::OutputLock::acquire(out)?;
     let mut target = EvalDoc::load_or_new(out, &first.task, first.seed_start)?;
     ensure!(target.shard.is_none(), "{} is itself a shard file", out.display());
     let mut mixed = shards.iter().any(|(_, doc)| doc.mixed_numerics);

@@ -18,7 +18,7 @@
 use std::collections::VecDeque;
 use std::path::Path;
 
-use anyhow::{ensure, Result};
+use anyhow::{ensure, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -183,6 +183,11 @@ pub fn train(
     resume: bool,
     progress: bool,
 ) -> Result<SelectorCheckpoint> {
+    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    }
+    // Held until training ends: a second run into `out` is refused, naming this one.
+    let _lock = crate::lock::OutputLock::acquire(out)?;
     let has_state = super::checkpoint::exists(out)?;
     ensure!(
         !resume || has_state,
