@@ -2,8 +2,9 @@
 //!
 //! - [`config`]: the architecture ([`config::ActConfig`]), the optimisation
 //!   ([`config::TrainConfig`]) and the TOML presets (`presets/act/*.toml`).
-//! - [`model`]: the network (backbone, transformer encoder and decoder, CVAE
-//!   encoder, loss), with the tensor shapes of each step.
+//! - [`model`]: the network (CVAE encoder, the forward passes, loss), with
+//!   the tensor shapes of each step, over `backbone` (ResNet18, small CNN)
+//!   and `transformer` (attention, encoder and decoder layers).
 //! - [`policy`]: normalisation, the batched inference call the selector
 //!   uses ([`policy::ActPolicy::infer`]), and checkpoints.
 //! - [`data`], [`checkpoint`], [`train`] (with the shared [`crate::optim`]): `train-act` (the data and
@@ -12,6 +13,7 @@
 //!
 //! Backbones train from scratch: no pretrained weights can be downloaded here.
 
+mod backbone;
 pub mod bench;
 pub mod checkpoint;
 pub mod config;
@@ -20,6 +22,7 @@ pub mod model;
 pub mod policy;
 pub mod ship;
 pub mod train;
+mod transformer;
 
 pub use config::{ActConfig, BackboneKind, Preset, TrainConfig};
 pub use model::ActModel;
