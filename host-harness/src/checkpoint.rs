@@ -70,7 +70,10 @@ pub fn recover_dir(dir: &Path) -> Result<()> {
 /// `out` is a file, or a new run's `out` holds anything.
 pub fn check_output_folder(out: &Path, resume: bool, what: &str) -> Result<()> {
     if out.exists() && !out.is_dir() {
-        anyhow::bail!("--out {} is a file, not a folder; {what} writes a folder, so choose another --out", out.display());
+        anyhow::bail!(
+            "--out {} is a file, not a folder; {what} writes a folder, so choose another --out",
+            out.display()
+        );
     }
     if resume || !out.is_dir() {
         return Ok(());

@@ -291,7 +291,8 @@ fn episodes_under_other_numerics_are_not_paired_unless_asked_for() {
     elsewhere.threads += 1;
     write_recorded(&s, &s.out(), "fixed_k100", elsewhere.clone());
     let before = std::fs::read(s.out()).unwrap();
-    let prepare = |extra: &[&str]| s.args(extra).request().and_then(EvalPlan::prepare).map(|_| ()).map_err(|e| format!("{e:#}"));
+    let prepare =
+        |extra: &[&str]| s.args(extra).request().and_then(EvalPlan::prepare).map(|_| ()).map_err(|e| format!("{e:#}"));
     // --resume onto episodes of other numerics: refused, even with the flag.
     let err = prepare(&["--policies=fixed_k100", "--resume"]).unwrap_err();
     assert_contains(&err, "recorded under other numerics");
@@ -380,13 +381,23 @@ fn trainers_never_replace_what_they_do_not_own() {
     std::fs::write(mine.join("notes.txt"), b"a user's notes").unwrap();
     std::fs::write(dir.join("file.txt"), b"a user's file").unwrap();
     let before = tree(&dir);
-    let (mine_s, file_s, data_s) = (mine.display().to_string(), dir.join("file.txt").display().to_string(), dir.join("no-data").display().to_string());
+    let (mine_s, file_s, data_s) = (
+        mine.display().to_string(),
+        dir.join("file.txt").display().to_string(),
+        dir.join("no-data").display().to_string(),
+    );
     let task = "sim_transfer_cube_scripted";
     for (args, want) in [
         (vec!["train-selector", "--task", task, "--preset", "smoke", "--out", &mine_s], "already holds 2 entries"),
         (vec!["train-selector", "--task", task, "--preset", "smoke", "--out", &file_s], "is a file, not a folder"),
-        (vec!["train-act", "--task", task, "--preset", "smoke", "--data", &data_s, "--out", &mine_s], "already holds 2 entries"),
-        (vec!["train-act", "--task", task, "--preset", "smoke", "--data", &data_s, "--out", &file_s], "is a file, not a folder"),
+        (
+            vec!["train-act", "--task", task, "--preset", "smoke", "--data", &data_s, "--out", &mine_s],
+            "already holds 2 entries",
+        ),
+        (
+            vec!["train-act", "--task", task, "--preset", "smoke", "--data", &data_s, "--out", &file_s],
+            "is a file, not a folder",
+        ),
     ] {
         let (ok, err) = harness(&args);
         assert!(!ok && err.contains(want), "{args:?}: expected {want:?} in: {err}");
@@ -413,12 +424,28 @@ fn trainers_never_replace_what_they_do_not_own() {
     std::fs::write(run.join(STATE), serde_json::to_string(&state).unwrap()).unwrap();
     let run_s = run.display().to_string();
     let (ok, err) = harness(&["train-selector", "--task", task, "--preset", "smoke", "--resume", "--out", &run_s]);
-    assert!(!ok && err.contains("trains a selector for task sim_insertion_scripted, not sim_transfer_cube_scripted"), "{err}");
+    assert!(
+        !ok && err.contains("trains a selector for task sim_insertion_scripted, not sim_transfer_cube_scripted"),
+        "{err}"
+    );
     state.task = task.into();
     std::fs::write(run.join(STATE), serde_json::to_string(&state).unwrap()).unwrap();
-    let (ok, err) =
-        harness(&["train-selector", "--task", task, "--preset", "smoke", "--resume", "--hidden", "64", "--out", &run_s]);
-    assert!(!ok && err.contains("has another configuration") && err.contains("hidden width is 32, asked for 64"), "{err}");
+    let (ok, err) = harness(&[
+        "train-selector",
+        "--task",
+        task,
+        "--preset",
+        "smoke",
+        "--resume",
+        "--hidden",
+        "64",
+        "--out",
+        &run_s,
+    ]);
+    assert!(
+        !ok && err.contains("has another configuration") && err.contains("hidden width is 32, asked for 64"),
+        "{err}"
+    );
     assert!(!err.contains("libtorch") && !err.contains("panicked"), "{err}");
     std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -155,7 +155,12 @@ fn table_has_a_row_per_task_and_policy_and_keeps_the_text_around_its_markers() {
         };
     let doc = |task: &str, rate: f64| {
         let mut doc = EvalDoc::new(task, 100000);
-        doc.set_policy("fixed_k100", episodes((rate * 200.0) as usize, 10, 4, Some(250)), WeightHashes::default(), None);
+        doc.set_policy(
+            "fixed_k100",
+            episodes((rate * 200.0) as usize, 10, 4, Some(250)),
+            WeightHashes::default(),
+            None,
+        );
         let mut adaptive = episodes(150, 150, 9, None);
         for e in adaptive.iter_mut().take(100) {
             e.queries = 10; // 9.5 queries per episode on average
@@ -185,7 +190,11 @@ fn table_has_a_row_per_task_and_policy_and_keeps_the_text_around_its_markers() {
 
     let readme = dir.join("README.md");
     std::fs::write(&readme, "# Results\nintro\n<!-- table -->\nold rows\n<!-- /table -->\nafter\n").unwrap();
-    let args = host_harness::commands::eval::TableArgs { results: dir.clone(), out: Some(readme.clone()), allow_mixed_numerics: false };
+    let args = host_harness::commands::eval::TableArgs {
+        results: dir.clone(),
+        out: Some(readme.clone()),
+        allow_mixed_numerics: false,
+    };
     host_harness::commands::eval::table(&args).unwrap();
     let text = std::fs::read_to_string(&readme).unwrap();
     assert!(text.starts_with("# Results\nintro\n<!-- table -->\n| task |"), "{text}");
@@ -193,7 +202,11 @@ fn table_has_a_row_per_task_and_policy_and_keeps_the_text_around_its_markers() {
     // A file without the markers is refused and left as it was.
     let notes = dir.join("notes.md");
     std::fs::write(&notes, "my notes\n").unwrap();
-    let args = host_harness::commands::eval::TableArgs { results: dir.clone(), out: Some(notes.clone()), allow_mixed_numerics: false };
+    let args = host_harness::commands::eval::TableArgs {
+        results: dir.clone(),
+        out: Some(notes.clone()),
+        allow_mixed_numerics: false,
+    };
     let err = host_harness::commands::eval::table(&args).unwrap_err().to_string();
     assert!(err.contains("markers"), "{err}");
     assert_eq!(std::fs::read_to_string(&notes).unwrap(), "my notes\n");
@@ -240,7 +253,12 @@ fn resumed_and_sharded_runs_fill_in_the_missing_seeds_only() {
     let shard1 = dir.join("eval.shard-1-of-2.json");
     assert_eq!(seeds(&read(&shard1)), vec![100041]);
     let shard0 = dir.join("eval.shard-0-of-2.json");
-    let merge_args = |shards: Vec<std::path::PathBuf>| MergeArgs { shards, out: out.clone(), replace: false, allow_mixed_numerics: false };
+    let merge_args = |shards: Vec<std::path::PathBuf>| MergeArgs {
+        shards,
+        out: out.clone(),
+        replace: false,
+        allow_mixed_numerics: false,
+    };
     let err = merge(&merge_args(vec![shard1.clone()])).unwrap_err().to_string();
     assert!(err.contains("missing"), "a merge without every shard is refused: {err}");
     eval(&args(3, &["--shard=0/2"])).unwrap();

@@ -159,7 +159,11 @@ fn golden_episodes_reproduce_bit_for_bit() {
         drift.join("\n"),
         numerics.summary(),
         golden.recorded_under.summary(),
-        if why.is_empty() { "none in the fingerprint (a kernel the probe does not cover)".into() } else { why.join("; ") }
+        if why.is_empty() {
+            "none in the fingerprint (a kernel the probe does not cover)".into()
+        } else {
+            why.join("; ")
+        }
     );
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -29,10 +29,10 @@
 
 mod firmware;
 mod lerobot;
-mod peers;
-mod pipeline;
 mod numerics;
+mod peers;
 mod pins;
+mod pipeline;
 mod render;
 mod setup;
 

@@ -47,7 +47,8 @@ fn harness(root: &Path, cpu: &str, args: &[&str]) -> Result<String> {
 
 fn measure(root: &Path, scratch: &Path, cpu: &str, mode: &'static str) -> Result<Row> {
     let started = Instant::now();
-    let fingerprint: Value = serde_json::from_str(&harness(root, cpu, &["--numerics", mode, "--threads", "1", "numerics"])?)?;
+    let fingerprint: Value =
+        serde_json::from_str(&harness(root, cpu, &["--numerics", mode, "--threads", "1", "numerics"])?)?;
     let out = scratch.join(format!("{cpu}-{mode}.json"));
     let _ = std::fs::remove_file(&out);
     let out_arg = out.to_string_lossy().to_string();
@@ -77,8 +78,8 @@ fn measure(root: &Path, scratch: &Path, cpu: &str, mode: &'static str) -> Result
     Ok(Row {
         cpu: cpu.to_string(),
         mode,
-        cpu_model: fingerprint["cpu"]["model"].as_str().unwrap_or_default().to_string(),
-        probe: fingerprint["probe"].as_str().unwrap_or_default().to_string(),
+        cpu_model: fingerprint["cpu"]["model"].as_str().context("`numerics` printed no cpu.model")?.to_string(),
+        probe: fingerprint["probe"].as_str().context("`numerics` printed no probe")?.to_string(),
         targets_hash: episode["targets_hash"].as_u64().context("the eval file has no targets_hash")?,
         seconds: started.elapsed().as_secs_f64(),
     })

@@ -139,7 +139,14 @@ impl DecoderLayer {
 
     /// tgt [B, K, d], query_pos [K, d], memory [B, M, d], memory_pos [M, d]
     /// -> [B, K, d].
-    pub(super) fn forward(&self, tgt: &Tensor, query_pos: &Tensor, memory: &Tensor, memory_pos: &Tensor, train: bool) -> Tensor {
+    pub(super) fn forward(
+        &self,
+        tgt: &Tensor,
+        query_pos: &Tensor,
+        memory: &Tensor,
+        memory_pos: &Tensor,
+        train: bool,
+    ) -> Tensor {
         let q = tgt + query_pos;
         let attended = self.self_attn.forward(&q, &q, tgt, None, train);
         let tgt = (tgt + attended.dropout(self.dropout, train)).apply(&self.norm1);

@@ -55,12 +55,7 @@ impl Shard {
 /// differ; numerics that do not pair (between shards, or with the policies
 /// `out` keeps) without `allow_mixed_numerics`; or `out` already holding one
 /// of the policies without `replace`.
-pub fn merge_shards(
-    shard_files: &[PathBuf],
-    out: &Path,
-    replace: bool,
-    allow_mixed_numerics: bool,
-) -> Result<EvalDoc> {
+pub fn merge_shards(shard_files: &[PathBuf], out: &Path, replace: bool, allow_mixed_numerics: bool) -> Result<EvalDoc> {
     ensure!(!shard_files.is_empty(), "merge needs at least one shard file");
     let shards: Vec<(PathBuf, EvalDoc)> =
         shard_files.iter().map(|p| Ok((p.clone(), EvalDoc::load(p)?))).collect::<Result<_>>()?;

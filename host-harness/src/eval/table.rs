@@ -83,10 +83,8 @@ pub fn markdown(eval_files: &[PathBuf], allow_mixed_numerics: bool) -> Result<St
         task_rows(path, &mut out, &mut labels)?;
     }
     if labels.len() > 1 {
-        let list: Vec<String> = labels
-            .iter()
-            .map(|(label, rows)| format!("{label}: {} rows (first: {})", rows.len(), rows[0]))
-            .collect();
+        let list: Vec<String> =
+            labels.iter().map(|(label, rows)| format!("{label}: {} rows (first: {})", rows.len(), rows[0])).collect();
         ensure!(
             allow_mixed_numerics,
             "the rows ran under {} numerics fingerprints, so they are not paired runs: {}. Rerun the odd ones \
@@ -97,7 +95,10 @@ pub fn markdown(eval_files: &[PathBuf], allow_mixed_numerics: bool) -> Result<St
         writeln!(out, "\nThese rows ran under {} numerics fingerprints: {}.", labels.len(), list.join("; "))?;
     }
     if out.contains(" * |") {
-        writeln!(out, "\n`*`: the file pairs policies run under different numerics on purpose (`--allow-mixed-numerics`).")?;
+        writeln!(
+            out,
+            "\n`*`: the file pairs policies run under different numerics on purpose (`--allow-mixed-numerics`)."
+        )?;
     }
     Ok(out)
 }

@@ -164,7 +164,7 @@ impl Fingerprint {
         if self.mode == Mode::Native {
             key.push_str(&format!("|{}|{}|{}", self.cpu.vendor, self.cpu.model, self.cpu.flags.join(" ")));
         }
-        let h = key.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ u64::from(b)).wrapping_mul(0x100_0000_01b3));
+        let h = probe::fnv1a(key.bytes());
         format!("{}-{:08x}", self.mode, h as u32)
     }
 

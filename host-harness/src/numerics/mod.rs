@@ -83,7 +83,7 @@ impl Default for Settings {
     }
 }
 
-/// Sets the mode's variables, oneDNN's switch and the thread count. Call it
+/// Sets the mode's variables and the thread count. Call it
 /// first in `main`, before any other thread starts and before libtorch runs.
 ///
 /// # Errors
@@ -113,7 +113,6 @@ pub fn apply(settings: Settings) -> Result<()> {
             // Single-threaded here: `apply` runs first in main.
             std::env::set_var(var, value);
         }
-        libtorch::set_onednn_enabled(true);
         tch::set_num_threads(settings.threads.unwrap_or(PORTABLE_THREADS));
     } else if let Some(n) = settings.threads {
         tch::set_num_threads(n);

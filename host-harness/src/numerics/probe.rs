@@ -24,12 +24,16 @@ fn fixed(shape: &[i64], salt: u32, fan_in: i64) -> Tensor {
     Tensor::from_slice(&values(n, salt, scale)).reshape(shape)
 }
 
+/// FNV-1a (64-bit) over `bytes`.
+pub(super) fn fnv1a(bytes: impl IntoIterator<Item = u8>) -> u64 {
+    bytes.into_iter().fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3))
+}
+
 /// FNV-1a over the f32 bits of `t`, in row-major order.
-fn fnv1a(t: &Tensor) -> u64 {
-    let flat: Vec<f32> = Vec::<f32>::try_from(t.to_kind(Kind::Float).contiguous().view(-1)).unwrap_or_default();
-    flat.iter().flat_map(|x| x.to_bits().to_le_bytes()).fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
-        (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3)
-    })
+fn tensor_hash(t: &Tensor) -> u64 {
+    let flat = Vec::<f32>::try_from(t.to_kind(Kind::Float).contiguous().view(-1))
+        .expect("a contiguous f32 tensor converts to a Vec<f32>");
+    fnv1a(flat.iter().flat_map(|x| x.to_bits().to_le_bytes()))
 }
 
 /// Runs the probe at batch 1 and batch 3 and returns the hash of both
@@ -39,7 +43,7 @@ pub fn probe_hash() -> String {
         let mut h = 0u64;
         for batch in [1i64, 3] {
             let out = forward(&fixed(&[batch, 3, 48, 64], 1, 1));
-            h = h.rotate_left(7) ^ fnv1a(&out);
+            h = h.rotate_left(7) ^ tensor_hash(&out);
         }
         format!("{h:016x}")
     })
@@ -67,9 +71,10 @@ fn forward(image: &Tensor) -> Tensor {
     x = x.conv2d(&fixed(&[d, d, 1, 1], 10, d), Some(fixed(&[d], 11, 1)), [1, 1], [0, 0], [1, 1], 1);
     let (b, c) = (x.size()[0], x.size()[1]);
     let tokens = x.view([b, c, -1]).permute([0, 2, 1]); // [B, L, d]
-    // One attention block with a feed-forward layer, post-norm as ACT's.
+                                                        // One attention block with a feed-forward layer, post-norm as ACT's.
     let heads = 4i64;
-    let linear = |t: &Tensor, salt: u32, i: i64, o: i64| t.linear(&fixed(&[o, i], salt, i), Some(fixed(&[o], salt + 1, 1)));
+    let linear =
+        |t: &Tensor, salt: u32, i: i64, o: i64| t.linear(&fixed(&[o, i], salt, i), Some(fixed(&[o], salt + 1, 1)));
     let split = |t: Tensor| t.view([b, -1, heads, d / heads]).transpose(1, 2); // [B, H, L, d/H]
     let (q, k, v) =
         (split(linear(&tokens, 20, d, d)), split(linear(&tokens, 22, d, d)), split(linear(&tokens, 24, d, d)));
