@@ -38,12 +38,14 @@ impl ExecutionMode {
 pub const EXACT_SLOTS: usize = FIRMWARE_MAX_CHUNK;
 
 /// The chunk buffer: the firmware's size, or one that never drops a chunk.
+#[derive(Clone)]
 enum Buffer {
     Firmware(Box<Ensemble<FIRMWARE_ENSEMBLE_SLOTS, FIRMWARE_MAX_CHUNK>>, Weights<FIRMWARE_ENSEMBLE_SLOTS>),
     Exact(Box<Ensemble<EXACT_SLOTS, FIRMWARE_MAX_CHUNK>>, Weights<EXACT_SLOTS>),
 }
 
 /// The chunks of one episode and the targets they give.
+#[derive(Clone)]
 pub struct ChunkStream {
     execution: Execution,
     buffer: Buffer,
@@ -57,11 +59,16 @@ impl ChunkStream {
         ChunkStream { execution, buffer: Buffer::Firmware(Box::new(Ensemble::new()), weights) }
     }
 
-    /// A buffer that keeps every covering chunk (for policies that never run
-    /// on the MCU, such as `fixed_k10_te`).
-    pub fn exact(execution: Execution) -> Self {
-        let weights = Weights::new(ACT_DECAY).expect("ACT's decay is valid");
-        ChunkStream { execution, buffer: Buffer::Exact(Box::new(Ensemble::new()), weights) }
+    /// A buffer that keeps every covering chunk, with ensembling decay `m`
+    /// (ACT's is [`ACT_DECAY`]): for the policies that never run on the MCU,
+    /// such as `fixed_k10_te` and temporal ensembling (`fixed_k1` over this
+    /// buffer).
+    ///
+    /// # Errors
+    /// `m` is not finite and >= 0.
+    pub fn exact(execution: Execution, m: f32) -> Result<Self> {
+        let weights = Weights::new(m).map_err(|e| anyhow::anyhow!("ensembling decay m = {m}: {e}"))?;
+        Ok(ChunkStream { execution, buffer: Buffer::Exact(Box::new(Ensemble::new()), weights) })
     }
 
     /// The mode.
@@ -131,7 +138,9 @@ mod tests {
 
     #[test]
     fn plain_runs_the_newest_chunk_and_ensembled_averages() {
-        for mut stream in [ChunkStream::firmware(Execution::Plain), ChunkStream::exact(Execution::Plain)] {
+        for mut stream in
+            [ChunkStream::firmware(Execution::Plain), ChunkStream::exact(Execution::Plain, ACT_DECAY).unwrap()]
+        {
             stream.start_episode();
             stream.push(0, &chunk(0.0, 100)).unwrap();
             stream.push(30, &chunk(1000.0, 100)).unwrap();
@@ -152,7 +161,7 @@ mod tests {
     #[test]
     fn the_firmware_buffer_keeps_four_chunks_the_exact_one_all() {
         let (mut fw, mut exact) =
-            (ChunkStream::firmware(Execution::Ensembled), ChunkStream::exact(Execution::Ensembled));
+            (ChunkStream::firmware(Execution::Ensembled), ChunkStream::exact(Execution::Ensembled, ACT_DECAY).unwrap());
         for i in 0..6 {
             fw.push(i * 10, &chunk(i as f32 * 100.0, 100)).unwrap();
             exact.push(i * 10, &chunk(i as f32 * 100.0, 100)).unwrap();

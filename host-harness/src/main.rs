@@ -63,6 +63,8 @@ enum Command {
     Merge(eval::MergeArgs),
     /// Print the Markdown table of every task and policy (<results>/<task>/eval.json).
     Table(eval::TableArgs),
+    /// Each adaptive policy of an eval file against its matched frontier point (cheapest fixed_k<N>_te with at least its queries).
+    Frontier(eval::FrontierArgs),
     /// Draw the comparison figures (PNG) from <results>/<task>/eval.json files.
     Plot(eval::PlotArgs),
     /// Import a LeRobot ACT policy folder (lerobot 0.6.1 `save_pretrained`) as an ACT checkpoint.
@@ -99,6 +101,7 @@ fn main() -> ExitCode {
         Command::Eval(args) => eval::eval(&args),
         Command::Merge(args) => eval::merge(&args),
         Command::Table(args) => eval::table(&args),
+        Command::Frontier(args) => eval::frontier(&args),
         Command::Plot(args) => eval::plot(&args),
         Command::ImportLerobot(args) => lerobot::import_lerobot(&args),
         Command::ExportLerobot(args) => lerobot::export_lerobot(&args),

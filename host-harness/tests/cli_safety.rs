@@ -260,7 +260,7 @@ fn record_refuses_a_folder_that_holds_episodes_unless_resumed() {
 /// Writes `out` holding policy `name` with one episode, recorded under
 /// `numerics` and this ACT's hash, as a run on another machine would.
 fn write_recorded(s: &Scratch, out: &Path, name: &str, numerics: host_harness::numerics::Fingerprint) {
-    use host_harness::eval::schema::{EpisodeRecord, EvalDoc, WeightHashes};
+    use host_harness::eval::schema::{EpisodeRecord, EvalDoc, PolicyIdentity};
     let mut doc = EvalDoc::new("sim_transfer_cube_scripted", 100_000);
     let episode = EpisodeRecord {
         seed: 100_000,
@@ -276,7 +276,7 @@ fn write_recorded(s: &Scratch, out: &Path, name: &str, numerics: host_harness::n
         act_samples: None,
     };
     let act_sha = host_harness::weights::sha256_file(&s.act.join(host_harness::act::policy::WEIGHTS_FILE)).unwrap();
-    let hashes = WeightHashes { act: Some(act_sha), selector: None };
+    let hashes = PolicyIdentity { act: Some(act_sha), selector: None, ensemble_m: None };
     doc.set_policy(name, vec![episode], hashes, Some(numerics));
     doc.save(out).unwrap();
 }
@@ -317,7 +317,7 @@ fn episodes_under_other_numerics_are_not_paired_unless_asked_for() {
         doc.shard = Some(host_harness::eval::schema::ShardInfo { index, count: 2, episodes: 2 });
         let mut p = doc.policies.remove("fixed_k100").unwrap();
         p.per_episode[0].seed = 100_000 + index as u64;
-        let (numerics, hashes) = (p.numerics.clone(), host_harness::eval::schema::WeightHashes::of(&p));
+        let (numerics, hashes) = (p.numerics.clone(), host_harness::eval::schema::PolicyIdentity::of("fixed_k100", &p));
         doc.set_policy("fixed_k100", p.per_episode, hashes, numerics);
         doc.save(path).unwrap();
     }
@@ -461,4 +461,66 @@ fn a_second_writer_of_one_eval_file_is_refused_naming_the_first() {
     // Done: the next writer goes ahead, and no lock file stays behind.
     drop(EvalPlan::prepare(s.args(&["--policies=fixed_k30"]).request().unwrap()).unwrap());
     assert!(!s.dir.join(".eval.json.lock").exists());
+}
+
+/// The ensembling decay m changes every ensembled episode, so it is recorded
+/// with the policy: resume refuses another m, and a file from before m was
+/// recorded is read as ACT's m for the rules (no other value reached them)
+/// and as unknown for temporal ensembling.
+#[test]
+fn resume_and_merge_refuse_another_ensembling_decay() {
+    use host_harness::eval::schema::{EvalDoc, PolicyIdentity};
+    use host_harness::numerics::Fingerprint;
+    let s = Scratch::new("ensemble-m", "sim_transfer_cube_scripted");
+    let prepare =
+        |extra: &[&str]| s.args(extra).request().and_then(EvalPlan::prepare).map(|_| ()).map_err(|e| format!("{e:#}"));
+    for name in ["fixed_k10_te", "temporal_ensemble"] {
+        write_recorded(&s, &s.out(), name, Fingerprint::this_process());
+        let mut doc = EvalDoc::load(&s.out()).unwrap();
+        let p = doc.policies.remove(name).unwrap();
+        let identity = PolicyIdentity { ensemble_m: Some(0.01), ..PolicyIdentity::of(name, &p) };
+        doc.set_policy(name, p.per_episode, identity, p.numerics);
+        doc.save(&s.out()).unwrap();
+        assert!(std::fs::read_to_string(s.out()).unwrap().contains("\"ensemble_m\": 0.01"), "m is written");
+        let before = std::fs::read(s.out()).unwrap();
+        let policies = format!("--policies={name}");
+        let err = prepare(&[&policies, "--resume", "--ensemble-m=0.9"]).unwrap_err();
+        assert_contains(&err, "ensembling decay m = 0.01");
+        assert_contains(&err, "--ensemble-m 0.01");
+        prepare(&[&policies, "--resume"]).unwrap();
+        prepare(&[&policies, "--resume", "--ensemble-m=0.01"]).unwrap();
+        assert_eq!(std::fs::read(s.out()).unwrap(), before, "a refused run changed the file");
+        std::fs::remove_file(s.out()).unwrap();
+    }
+    // Files from before m was recorded.
+    let summary = |name: &str| {
+        write_recorded(&s, &s.out(), name, Fingerprint::this_process());
+        EvalDoc::load(&s.out()).unwrap().policies.remove(name).unwrap()
+    };
+    let old_rule = summary("fixed_k10_te");
+    assert_eq!(old_rule.ensemble_m, None);
+    assert_eq!(PolicyIdentity::of("fixed_k10_te", &old_rule).ensemble_m, Some(0.01));
+    prepare(&["--policies=fixed_k10_te", "--resume"]).unwrap();
+    let old_te = summary("temporal_ensemble");
+    assert_eq!(PolicyIdentity::of("temporal_ensemble", &old_te).ensemble_m, None, "TE's m is unknown");
+    let err = prepare(&["--policies=temporal_ensemble", "--resume"]).unwrap_err();
+    assert_contains(&err, "unrecorded");
+    assert_eq!(PolicyIdentity::of("fixed_k100", &summary("fixed_k100")).ensemble_m, None, "plain: no m");
+
+    // merge: two shards of one policy under two m.
+    let (a, b) = (s.dir.join("eval.shard-0-of-2.json"), s.dir.join("eval.shard-1-of-2.json"));
+    for (path, index, m) in [(&a, 0, 0.01f64), (&b, 1, 0.9)] {
+        write_recorded(&s, path, "fixed_k10_te", Fingerprint::this_process());
+        let mut doc = EvalDoc::load(path).unwrap();
+        doc.shard = Some(host_harness::eval::schema::ShardInfo { index, count: 2, episodes: 2 });
+        let mut p = doc.policies.remove("fixed_k10_te").unwrap();
+        p.per_episode[0].seed = 100_000 + index as u64;
+        let identity = PolicyIdentity { ensemble_m: Some(m), ..PolicyIdentity::of("fixed_k10_te", &p) };
+        doc.set_policy("fixed_k10_te", p.per_episode, identity, p.numerics);
+        doc.save(path).unwrap();
+    }
+    let merged = s.dir.join("merged.json");
+    let err = host_harness::eval::shard::merge_shards(&[a, b], &merged, false, false).unwrap_err();
+    assert_contains(&format!("{err:#}"), "ensembling decay m");
+    assert!(!merged.exists(), "a refused merge wrote its output");
 }

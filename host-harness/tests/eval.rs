@@ -6,12 +6,13 @@ use host_harness::act::config::Preset;
 use host_harness::act::policy::{ActPolicy, Normalization};
 use host_harness::eval::executor::{run_episode, Executor, Rule};
 use host_harness::eval::schema::{CutRule, MIN_CUT};
-use host_harness::eval::schema::{EvalDoc, WeightHashes};
+use host_harness::eval::schema::{EvalDoc, PolicyIdentity};
 use host_harness::execution::ChunkStream;
 use host_harness::hil::checks::write_flash;
 use host_harness::hil::{Mcu, McuOptions};
 use host_harness::sim::env::{AlohaEnv, EarlyTermination, EnvConfig, RenderSettings};
 use host_harness::sim::task::Task;
+use selector_core::chunk::ensemble::ACT_DECAY;
 use selector_core::testkit::{encode, features, random_params, Rng};
 use selector_core::{Execution, FeatureSet, Kind, Profile, PAPER_CANDIDATES};
 
@@ -37,7 +38,7 @@ fn query_counts_follow_the_strategy() {
     assert_eq!((fixed100.steps, fixed100.queries), (STEPS, 2));
     let fixed30 = run_episode(&policy, &mut env, 7, &mut Executor::fixed(30)).unwrap();
     assert_eq!(fixed30.queries, 4);
-    let ensemble = run_episode(&policy, &mut env, 7, &mut Executor::TemporalEnsemble { m: 0.01 }).unwrap();
+    let ensemble = run_episode(&policy, &mut env, 7, &mut Executor::temporal_ensemble(0.01).unwrap()).unwrap();
     assert_eq!(ensemble.queries, STEPS);
     // The same seed and strategy give the same episode.
     let again = run_episode(&policy, &mut env, 7, &mut Executor::fixed(30)).unwrap();
@@ -48,7 +49,10 @@ fn query_counts_follow_the_strategy() {
 #[test]
 fn ensembled_execution_keeps_the_query_count_and_equals_plain_when_chunks_do_not_overlap() {
     let (policy, mut env) = setup();
-    let ensembled = |k| Executor::Chunked { rule: Rule::Fixed(k), stream: ChunkStream::exact(Execution::Ensembled) };
+    let ensembled = |k| Executor::Chunked {
+        rule: Rule::Fixed(k),
+        stream: ChunkStream::exact(Execution::Ensembled, ACT_DECAY).unwrap(),
+    };
     // k = K: one chunk covers each step, so the targets are the chunk's own.
     let plain = run_episode(&policy, &mut env, 7, &mut Executor::fixed(100)).unwrap();
     assert_eq!(run_episode(&policy, &mut env, 7, &mut ensembled(100)).unwrap(), plain);
@@ -59,12 +63,41 @@ fn ensembled_execution_keeps_the_query_count_and_equals_plain_when_chunks_do_not
     assert_ne!(te10.targets_hash, plain10.targets_hash);
 }
 
+/// The oracle tries the base rule's own choice at every decision, so it is
+/// never worse than `fixed_k<base>_te` on a seed: it succeeds where the rule
+/// does, and where the rule fails it spends no more queries.
+#[test]
+fn the_rollout_oracle_is_never_worse_than_its_base_rule() {
+    let (policy, mut env) = setup();
+    let base = 30;
+    for seed in [7, 8] {
+        let rule = Executor::Chunked {
+            rule: Rule::Fixed(base),
+            stream: ChunkStream::exact(Execution::Ensembled, ACT_DECAY).unwrap(),
+        };
+        let rule = run_episode(&policy, &mut env, seed, &mut { rule }).unwrap();
+        let oracle = run_episode(&policy, &mut env, seed, &mut Executor::oracle(base, ACT_DECAY).unwrap()).unwrap();
+        assert!(oracle.success >= rule.success, "seed {seed}");
+        if !rule.success {
+            assert!(oracle.queries <= rule.queries, "seed {seed}: {} > {}", oracle.queries, rule.queries);
+        }
+        assert_eq!(oracle.steps, STEPS, "the executed path runs the whole episode");
+        assert_eq!(oracle.queries, oracle.ks.len(), "only the executed path's queries count");
+        let candidates = host_harness::eval::oracle::ORACLE_CANDIDATES;
+        assert!(oracle.ks.iter().all(|k| candidates.contains(k)), "{:?}", oracle.ks);
+        let again = run_episode(&policy, &mut env, seed, &mut Executor::oracle(base, ACT_DECAY).unwrap()).unwrap();
+        assert_eq!(again, oracle, "seed {seed}: the oracle is deterministic");
+    }
+}
+
 #[test]
 fn cut_rules_cut_within_the_chunk_and_the_uncertainty_cut_counts_its_samples() {
     let (policy, mut env) = setup();
     for (rule, threshold) in [(CutRule::Speed, 1e6), (CutRule::Gripper, -1.0), (CutRule::Uncertainty, 0.0)] {
-        let mut executor =
-            Executor::Chunked { rule: Rule::Cut(rule, threshold), stream: ChunkStream::exact(Execution::Plain) };
+        let mut executor = Executor::Chunked {
+            rule: Rule::Cut(rule, threshold),
+            stream: ChunkStream::exact(Execution::Plain, ACT_DECAY).unwrap(),
+        };
         let e = run_episode(&policy, &mut env, 7, &mut executor).unwrap();
         // Each threshold makes its rule cut at the first step it may: the
         // minimum length (the gripper cut right after a change at step 9).
@@ -116,10 +149,10 @@ fn mcu_in_the_loop_matches_the_host_selector() {
     let vanilla: Vec<_> =
         [3u64, 4].iter().map(|&s| run_episode(&policy, &mut env, s, &mut Executor::fixed(100)).unwrap()).collect();
     let mut doc = EvalDoc::load_or_new(&path, "sim_transfer_cube_scripted", 3).unwrap();
-    doc.set_policy("fixed_k100", vanilla, WeightHashes::default(), None);
+    doc.set_policy("fixed_k100", vanilla, PolicyIdentity::default(), None);
     doc.save(&path).unwrap();
     let mut doc = EvalDoc::load_or_new(&path, "sim_transfer_cube_scripted", 3).unwrap();
-    doc.set_policy("adaptive_f32", host_eps, WeightHashes::default(), None);
+    doc.set_policy("adaptive_f32", host_eps, PolicyIdentity::default(), None);
     doc.save(&path).unwrap();
     let doc = EvalDoc::load(&path).unwrap();
     assert_eq!(doc.policies["fixed_k100"].episodes, 2, "merging must keep earlier policies");
@@ -158,14 +191,14 @@ fn table_has_a_row_per_task_and_policy_and_keeps_the_text_around_its_markers() {
         doc.set_policy(
             "fixed_k100",
             episodes((rate * 200.0) as usize, 10, 4, Some(250)),
-            WeightHashes::default(),
+            PolicyIdentity::default(),
             None,
         );
         let mut adaptive = episodes(150, 150, 9, None);
         for e in adaptive.iter_mut().take(100) {
             e.queries = 10; // 9.5 queries per episode on average
         }
-        doc.set_policy("adaptive_f32", adaptive, WeightHashes::default(), None);
+        doc.set_policy("adaptive_f32", adaptive, PolicyIdentity::default(), None);
         let v = doc.policies.get_mut("fixed_k100").unwrap();
         v.wilson95 = [rate - 0.05, rate + 0.05];
         let a = doc.policies.get_mut("adaptive_f32").unwrap();
@@ -178,8 +211,10 @@ fn table_has_a_row_per_task_and_policy_and_keeps_the_text_around_its_markers() {
     }
     let files = vec![dir.join("sim_insertion_scripted/eval.json"), dir.join("sim_transfer_cube_scripted/eval.json")];
     let table = host_harness::eval::table::markdown(&files, false).unwrap();
-    let rows: Vec<&str> = table.lines().skip(2).collect();
+    let rows: Vec<&str> = table.lines().skip(2).take_while(|l| l.starts_with('|')).collect();
     assert_eq!(rows.len(), 4, "{table}");
+    // The matched-frontier section: no fixed_k<N>_te rule in these files.
+    assert!(table.contains("| sim_insertion_scripted | adaptive_f32 | - (9.5) | none at this budget |"), "{table}");
     assert!(
         rows[0].starts_with("| sim_insertion_scripted | fixed_k100 | 200 | 40.0 | [35.0, 45.0] | 5.0 | 4.0 | 250 |"),
         "{}",

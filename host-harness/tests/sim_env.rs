@@ -133,3 +133,42 @@ fn rendered_top_frame_shows_the_scene() {
     env.reset(2).unwrap();
     assert_ne!(env.render_top().unwrap(), &frame[..]);
 }
+
+/// A snapshot taken mid-episode and restored after a different future
+/// continues bit for bit as the uninterrupted run, frames included: the
+/// rollout oracle's branches compare choices on the same state.
+#[test]
+fn a_restored_snapshot_continues_bit_for_bit() {
+    for task in [Task::TransferCube, Task::Insertion] {
+        let bits = |q: &[f64]| q.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        let mut env = env(task);
+        env.reset(7).unwrap();
+        for t in 0..30 {
+            env.step(&wiggle(t)).unwrap();
+        }
+        let snap = env.snapshot();
+        let frame_at_snapshot = env.render_top().unwrap().to_vec();
+        let mut straight = Vec::new();
+        for t in 30..60 {
+            straight.push((bits(&env.step(&wiggle(t)).unwrap().observation.qpos), env.tracker().max_reward));
+        }
+        let frame_straight = env.render_top().unwrap().to_vec();
+        // Another future first, then back to the snapshot (through a reused one).
+        let mut reused = env.snapshot();
+        env.restore(&snap).unwrap();
+        for t in 0..40 {
+            env.step(&wiggle(t + 500)).unwrap();
+        }
+        env.snapshot_into(&mut reused).unwrap();
+        env.restore(&snap).unwrap();
+        assert_eq!(env.steps(), 30);
+        assert_eq!(env.render_top().unwrap(), &frame_at_snapshot[..], "{task:?}: the frame at the snapshot");
+        for (t, want) in (30..60).zip(&straight) {
+            let got = (bits(&env.step(&wiggle(t)).unwrap().observation.qpos), env.tracker().max_reward);
+            assert_eq!(&got, want, "{task:?}: step {t} after restore");
+        }
+        assert_eq!(env.render_top().unwrap(), &frame_straight[..], "{task:?}: the frame after restore");
+        env.restore(&reused).unwrap();
+        assert_eq!(env.steps(), 70, "the reused snapshot holds the other future");
+    }
+}

@@ -21,6 +21,10 @@ struct RunOptions {
     act: Option<String>,
 }
 
+/// The N of the `fixed_k<N>_te` rules the main job evaluates (the frontier
+/// of issue 28 without N = 5, which alone costs as much as the rest).
+const FRONTIER_N: [usize; 7] = [100, 70, 50, 40, 30, 20, 10];
+
 /// The four task ids, for `--task all`.
 const TASKS: [&str; 4] =
     ["sim_transfer_cube_scripted", "sim_transfer_cube_human", "sim_insertion_scripted", "sim_insertion_human"];
@@ -193,8 +197,9 @@ pub fn run(root: &Path, args: &[String]) -> Result<()> {
 }
 
 /// The main job on the shipped weights: per task, vanilla ACT against the
-/// adaptive selector (f32 and q8 on the host), a short MCU-in-the-loop set,
-/// then the table and the plots, all under target/run/.
+/// adaptive selector (f32 and q8 on the host), the `fixed_k<N>_te` frontier,
+/// a short MCU-in-the-loop set, then each adaptive row against its matched
+/// frontier point, the table and the plots, all under target/run/.
 fn main_job(root: &Path, o: &RunOptions) -> Result<()> {
     let s = |x: &str| x.to_string();
     let tasks: Vec<&str> = if o.task == "all" { TASKS.to_vec() } else { vec![o.task.as_str()] };
@@ -245,6 +250,11 @@ fn main_job(root: &Path, o: &RunOptions) -> Result<()> {
         if o.te_episodes > 0 {
             eval_run(s("temporal_ensemble"), o.te_episodes)?;
         }
+        // The matched frontier: ensembled execution re-queried every N
+        // steps, on the same seeds, so each adaptive row meets the cheapest
+        // rule with at least its queries.
+        let rules: Vec<String> = FRONTIER_N.iter().map(|n| format!("fixed_k{n}_te")).collect();
+        eval_run(rules.join(","), o.episodes)?;
         let flash = dir.join("flash.f32.bin");
         mcu_tool(&["flash-image", "--weights", &d(&f32_image), "--out", &d(&flash)])?;
         harness(&[
@@ -267,7 +277,10 @@ fn main_job(root: &Path, o: &RunOptions) -> Result<()> {
     }
     let results = out_root.display().to_string();
     for task in &ran {
-        print_comparison(&out_root.join(task).join("eval.json"))?;
+        let eval = out_root.join(task).join("eval.json");
+        print_comparison(&eval)?;
+        println!("xtask run: {task}: each adaptive row against its matched frontier point");
+        harness(&[s("frontier"), s("--eval"), eval.display().to_string()])?;
     }
     harness(&[s("table"), s("--results"), results.clone()])?;
     harness(&[s("plot"), s("--results"), results.clone(), s("--out"), format!("{results}/plots")])?;

@@ -37,8 +37,10 @@ pub struct EvalArgs {
     /// Allow seeds below 100000, which demonstrations are recorded from.
     #[arg(long)]
     pub allow_demo_seeds: bool,
-    /// Temporal-ensembling weight decay m of `temporal_ensemble` (the `_te`
-    /// policies use ACT's m = 0.01, as the firmware does).
+    /// Temporal-ensembling weight decay m of `temporal_ensemble`, the
+    /// `fixed_k<N>_te` and cut `_te` rules and the oracle (recorded with each
+    /// policy; resume and merge refuse another m). Selector images run the
+    /// firmware's m = 0.01 whatever this says.
     #[arg(long, default_value_t = 0.01, value_parser = super::non_negative_f64)]
     pub ensemble_m: f64,
     /// Output file (default target/eval/<task>/eval.json, outside the
@@ -182,6 +184,29 @@ pub fn table(args: &TableArgs) -> Result<()> {
     if let Some(path) = &args.out {
         crate::eval::table::write_between_markers(path, &table)?;
         println!("wrote {}", path.display());
+    }
+    Ok(())
+}
+
+/// Options of `frontier`.
+#[derive(Debug, Args)]
+pub struct FrontierArgs {
+    /// The eval file.
+    #[arg(long)]
+    pub eval: PathBuf,
+}
+
+/// Runs `frontier`: each adaptive policy of the file against its matched
+/// frontier point (the cheapest `fixed_k<N>_te` rule with at least its
+/// queries), paired by seed.
+pub fn frontier(args: &FrontierArgs) -> Result<()> {
+    let doc = crate::eval::schema::EvalDoc::load(&args.eval)?;
+    let lines = crate::eval::frontier::report_lines(&doc);
+    if lines.is_empty() {
+        println!("{}: no adaptive policy", args.eval.display());
+    }
+    for line in lines {
+        println!("{line}");
     }
     Ok(())
 }

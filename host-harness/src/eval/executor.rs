@@ -4,6 +4,7 @@
 use anyhow::{bail, ensure, Context, Result};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use selector_core::chunk::ensemble::ACT_DECAY;
 use selector_core::encode::AlignedImage;
 use selector_core::limits::{FIRMWARE_MAX_HIDDEN, FIRMWARE_MAX_INPUT};
 use selector_core::link::ACTION_DIM;
@@ -23,18 +24,19 @@ type HostModel<'a> = Model<'a, FIRMWARE_MAX_INPUT, FIRMWARE_MAX_HIDDEN>;
 
 /// A chunk-execution strategy.
 pub enum Executor {
-    /// Query every step and average all chunks' predictions for the step,
-    /// weighted `w_i = exp(-m i)` with i = 0 the oldest prediction (ACT's).
-    TemporalEnsemble {
-        /// Weight decay m (ACT: 0.01).
-        m: f64,
-    },
     /// Query ACT, let `rule` pick k', run k' targets from `stream` (plain
     /// or ensembled), repeat.
     Chunked {
         /// Where each chunk is cut.
         rule: Rule,
         /// How the k' actions become targets.
+        stream: ChunkStream,
+    },
+    /// The rollout oracle (evaluation only) over an exact ensembled buffer.
+    Oracle {
+        /// Candidates and base rule.
+        oracle: super::oracle::Oracle,
+        /// The path's chunk buffer.
         stream: ChunkStream,
     },
     /// The firmware under QEMU picks k' and streams the targets.
@@ -49,7 +51,31 @@ pub enum Executor {
 impl Executor {
     /// The first `k` actions of every chunk, as predicted.
     pub fn fixed(k: usize) -> Self {
-        Executor::Chunked { rule: Rule::Fixed(k), stream: ChunkStream::exact(Execution::Plain) }
+        let stream = ChunkStream::exact(Execution::Plain, ACT_DECAY).expect("ACT's decay is valid");
+        Executor::Chunked { rule: Rule::Fixed(k), stream }
+    }
+
+    /// Temporal ensembling with decay `m`: a query every step, each target
+    /// the ensemble of every chunk covering the step (`fixed_k1` over the
+    /// exact ensembled buffer, the one ensembling implementation).
+    ///
+    /// # Errors
+    /// `m` is not finite and >= 0.
+    pub fn temporal_ensemble(m: f32) -> Result<Self> {
+        Ok(Executor::Chunked { rule: Rule::Fixed(1), stream: ChunkStream::exact(Execution::Ensembled, m)? })
+    }
+
+    /// The rollout oracle over the selectors' candidates, each branch
+    /// finished by `fixed_k<base>_te` (see [`super::oracle`]).
+    ///
+    /// # Errors
+    /// `m` is not finite and >= 0.
+    pub fn oracle(base: usize, m: f32) -> Result<Self> {
+        let candidates = super::oracle::ORACLE_CANDIDATES.iter().map(|&k| k as usize).collect();
+        Ok(Executor::Oracle {
+            oracle: super::oracle::Oracle { candidates, base },
+            stream: ChunkStream::exact(Execution::Ensembled, m)?,
+        })
     }
 
     /// The selector `image` in the execution mode it was trained for, with
@@ -79,8 +105,10 @@ pub enum Rule {
 
 pub use super::schema::EpisodeRecord;
 
-struct Episode {
-    record: EpisodeRecord,
+/// One episode's record as it runs (cloned by the oracle's branches).
+#[derive(Clone)]
+pub(super) struct Episode {
+    pub(super) record: EpisodeRecord,
     last: Option<StepOutcome>,
 }
 
@@ -103,7 +131,7 @@ impl Episode {
     }
 
     /// Steps the env with `q` (as f32, the precision ACT and the MCU use).
-    fn step(&mut self, env: &mut AlohaEnv, q: &[f32; ACTION_DIM]) -> Result<bool> {
+    pub(super) fn step(&mut self, env: &mut AlohaEnv, q: &[f32; ACTION_DIM]) -> Result<bool> {
         for v in q {
             for b in v.to_bits().to_le_bytes() {
                 self.record.targets_hash = (self.record.targets_hash ^ b as u64).wrapping_mul(0x0100_0000_01b3);
@@ -188,29 +216,8 @@ pub fn run_episode(
                 Ok(model.select(x, &mut scratch)?.k as usize)
             })?;
         }
-        Executor::TemporalEnsemble { m } => {
-            let mut chunks: Vec<(usize, Vec<[f32; ACTION_DIM]>)> = Vec::new();
-            loop {
-                let q = query(policy, env, &mut ep, false)?;
-                let t = ep.record.steps;
-                chunks.push((t, q.chunk));
-                chunks.retain(|(start, c)| t < start + c.len());
-                // Oldest first: weight exp(-m i), i = 0 the oldest.
-                let mut q = [0f64; ACTION_DIM];
-                let mut total = 0f64;
-                for (i, (start, c)) in chunks.iter().enumerate() {
-                    let w = (-*m * i as f64).exp();
-                    for (acc, v) in q.iter_mut().zip(&c[t - start]) {
-                        *acc += w * *v as f64;
-                    }
-                    total += w;
-                }
-                let q: [f32; ACTION_DIM] = std::array::from_fn(|i| (q[i] / total) as f32);
-                ep.record.ks.push(1);
-                if ep.step(env, &q)? {
-                    break;
-                }
-            }
+        Executor::Oracle { oracle, stream } => {
+            super::oracle::run(policy, env, &mut ep, stream, oracle)?;
         }
         Executor::Mcu { mcu, next_seq } => {
             loop {
@@ -278,9 +285,9 @@ fn run_chunks(
 }
 
 /// What one ACT query gives.
-struct Query {
+pub(super) struct Query {
     /// The chunk (z = 0), f32.
-    chunk: Vec<[f32; ACTION_DIM]>,
+    pub(super) chunk: Vec<[f32; ACTION_DIM]>,
     /// The selector's encoder features.
     features: Vec<f32>,
     /// Per step, the spread of the latent samples' chunks (sampled queries).
@@ -290,7 +297,7 @@ struct Query {
 /// One ACT query on the current state: renders `top`, returns the chunk (f32)
 /// and the features; with `sampled`, also the spread over
 /// [`UNCERTAINTY_SAMPLES`] latents z ~ N(0, I), decoded in the same batch.
-fn query(policy: &ActPolicy, env: &mut AlohaEnv, ep: &mut Episode, sampled: bool) -> Result<Query> {
+pub(super) fn query(policy: &ActPolicy, env: &mut AlohaEnv, ep: &mut Episode, sampled: bool) -> Result<Query> {
     let qpos = env.observation().qpos;
     ep.record.decision_stages.push(env.reward());
     let frame = env.render_top()?.to_vec();

@@ -6,6 +6,9 @@
 //! * [`executor`]: fixed k, temporal ensembling, adaptive (selector-core f32 or
 //!   q8 on the host) and adaptive on the MCU (the firmware under QEMU).
 //! * [`schema`]: the typed eval file ([`schema::EvalDoc`]) and policy names.
+//! * [`frontier`]: the fixed-schedule frontier and each adaptive row's
+//!   matched frontier point.
+//! * [`oracle`]: the rollout oracle (evaluation only, simulator snapshots).
 //! * [`report`]: per-policy summaries and the McNemar tests.
 //! * [`run`]: an evaluation checked before it runs.
 //! * [`shard`]: shard files of one evaluation, and their merge.
@@ -14,6 +17,8 @@
 
 pub mod cuts;
 pub mod executor;
+pub mod frontier;
+pub mod oracle;
 pub mod plots;
 pub mod report;
 pub mod run;

@@ -8,12 +8,15 @@
 //! - `k_by_stage_<task>.png`: the share of each k' among the decisions taken
 //!   at each stage reward 0..4: do short chunks go to the contact phases?
 //! - `pareto_<task>.png`: success (Wilson 95% bars) against ACT queries per
-//!   episode, log x, one point per host policy: what each policy's success
-//!   costs in ACT queries.
+//!   episode, log x: the fixed-schedule families as lines, every other host
+//!   policy as a point: what each policy's success costs in ACT queries.
 
 use std::path::{Path, PathBuf};
 
-use super::schema::{EpisodeRecord, EvalDoc};
+use selector_core::Execution;
+
+use super::frontier;
+use super::schema::{EpisodeRecord, EvalDoc, PolicyKind};
 use anyhow::{bail, Context, Result};
 use plotters::prelude::*;
 
@@ -76,12 +79,21 @@ fn draw_err(e: impl std::fmt::Display) -> anyhow::Error {
 }
 
 /// Grouped bars: one group per task, one bar per policy, Wilson 95% whiskers.
+/// Of the fixed rules only vanilla ACT (`fixed_k100`) and the adaptive rows'
+/// matched frontier points get bars; the whole frontier is in the Pareto plots.
 fn success_bars(tasks: &[TaskResults], path: &Path) -> Result<PathBuf> {
+    let matched: Vec<String> =
+        tasks.iter().flat_map(|t| frontier::matched_all(&t.doc)).filter_map(|(_, m)| m.ok().map(|m| m.rule)).collect();
+    let drawn = |name: &str| {
+        name == "fixed_k100"
+            || matched.iter().any(|m| m == name)
+            || !matches!(PolicyKind::of_name(name), Ok(PolicyKind::Fixed { .. }))
+    };
     let names: Vec<String> = {
         let mut all: Vec<String> = Vec::new();
         for t in tasks {
             for p in t.doc.ordered_policies() {
-                if !all.iter().any(|a| a == p) {
+                if drawn(p) && !all.iter().any(|a| a == p) {
                     all.push(p.to_string());
                 }
             }
@@ -147,22 +159,30 @@ fn success_bars(tasks: &[TaskResults], path: &Path) -> Result<PathBuf> {
     Ok(path.to_path_buf())
 }
 
-/// Success against ACT queries per episode (log x), one labelled point per
-/// policy with its Wilson 95% bar. MCU rows repeat their host rows on fewer
-/// episodes and are left out.
+/// Success against ACT queries per episode (log x): the two fixed-schedule
+/// families (`fixed_k<N>` plain, `fixed_k<N>_te` ensembled) as lines with
+/// their N at each point, every other policy (selectors, temporal
+/// ensembling, cut rules) as a labelled point; each with its Wilson 95% bar.
+/// MCU rows repeat their host rows on fewer episodes and are left out.
 fn pareto(t: &TaskResults, path: &Path) -> Result<PathBuf> {
+    let families = [
+        ("fixed_k<N> (plain)", frontier::rules(&t.doc, Execution::Plain), RGBColor(90, 90, 160)),
+        ("fixed_k<N>_te (ensembled)", frontier::rules(&t.doc, Execution::Ensembled), RGBColor(220, 120, 20)),
+    ];
     let points: Vec<(&str, f64, f64, f64, f64)> = t
         .doc
         .ordered_policies()
         .into_iter()
         .filter(|name| !name.starts_with("adaptive_mcu"))
+        .filter(|name| !matches!(PolicyKind::of_name(name), Ok(PolicyKind::Fixed { .. })))
         .filter_map(|name| {
             let p = t.doc.policies.get(name)?;
             let q = p.mean_act_queries?.max(1.0);
             Some((name, q, 100.0 * p.success_rate, 100.0 * p.wilson95[0], 100.0 * p.wilson95[1]))
         })
         .collect();
-    let x_max = points.iter().map(|p| p.1).fold(10.0, f64::max) * 2.0;
+    let rule_queries = families.iter().flat_map(|f| f.1.iter().map(|r| r.queries));
+    let x_max = points.iter().map(|p| p.1).chain(rule_queries).fold(10.0, f64::max) * 2.0;
     let root = BitMapBackend::new(path, (1000, 640)).into_drawing_area();
     root.fill(&WHITE).map_err(draw_err)?;
     let mut chart = ChartBuilder::on(&root)
@@ -178,15 +198,46 @@ fn pareto(t: &TaskResults, path: &Path) -> Result<PathBuf> {
         .y_desc("success % (Wilson 95%)")
         .draw()
         .map_err(draw_err)?;
+    for (label, rules, color) in &families {
+        if rules.is_empty() {
+            continue;
+        }
+        let color = *color;
+        let line: Vec<(f64, f64)> = rules.iter().map(|r| (r.queries.max(1.0), 100.0 * r.success_rate)).collect();
+        chart
+            .draw_series(LineSeries::new(line.clone(), color.stroke_width(2)))
+            .map_err(draw_err)?
+            .label(*label)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
+        for (r, &(q, rate)) in rules.iter().zip(&line) {
+            let (lo, hi) = (100.0 * r.wilson95[0], 100.0 * r.wilson95[1]);
+            chart
+                .draw_series(std::iter::once(PathElement::new(vec![(q, lo), (q, hi)], color.mix(0.4))))
+                .map_err(draw_err)?;
+            let point = EmptyElement::at((q, rate))
+                + Circle::new((0, 0), 3, color.filled())
+                + Text::new(r.k.to_string(), (4, 4), ("sans-serif", 11).into_font().color(&color));
+            chart.draw_series(std::iter::once(point)).map_err(draw_err)?;
+        }
+    }
     for (j, &(name, q, rate, lo, hi)) in points.iter().enumerate() {
         let color = Palette99::pick(j).to_rgba();
         chart.draw_series(std::iter::once(PathElement::new(vec![(q, lo), (q, hi)], color))).map_err(draw_err)?;
         // Labels alternate sides so that neighbours overlap less.
         let dx = if j % 2 == 0 { 7 } else { -7 - 7 * name.len() as i32 };
         let point = EmptyElement::at((q, rate))
-            + Circle::new((0, 0), 4, color.filled())
+            + Circle::new((0, 0), 5, color.filled())
             + Text::new(name.to_string(), (dx, -7), ("sans-serif", 12).into_font());
         chart.draw_series(std::iter::once(point)).map_err(draw_err)?;
+    }
+    if families.iter().any(|f| !f.1.is_empty()) {
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .position(SeriesLabelPosition::LowerRight)
+            .draw()
+            .map_err(draw_err)?;
     }
     root.present().map_err(draw_err)?;
     Ok(path.to_path_buf())
@@ -326,7 +377,7 @@ mod tests {
     /// A small eval file gives the three figures as non-trivial PNGs.
     #[test]
     fn plots_are_written() {
-        use crate::eval::schema::WeightHashes;
+        use crate::eval::schema::PolicyIdentity;
         let dir = std::env::temp_dir().join(format!("hh-plots-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let episode = |seed: u64, ks: Vec<u16>, stages: Vec<u8>| EpisodeRecord {
@@ -343,11 +394,11 @@ mod tests {
             act_samples: None,
         };
         let mut doc = EvalDoc::new("sim_transfer_cube_scripted", 1);
-        doc.set_policy("fixed_k100", vec![episode(1, vec![100], vec![0])], WeightHashes::default(), None);
+        doc.set_policy("fixed_k100", vec![episode(1, vec![100], vec![0])], PolicyIdentity::default(), None);
         doc.set_policy(
             "adaptive_f32",
             vec![episode(1, vec![100, 30, 1, 1, 50], vec![0, 1, 2, 3, 3]), episode(2, vec![70, 90], vec![0, 4])],
-            WeightHashes::default(),
+            PolicyIdentity::default(),
             None,
         );
         let file = dir.join("eval.json");

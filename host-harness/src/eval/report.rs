@@ -32,6 +32,7 @@ pub fn summarize(episodes: &[EpisodeRecord]) -> PolicySummary {
     PolicySummary {
         act_sha256: None,
         selector_sha256: None,
+        ensemble_m: None,
         numerics: None,
         episodes: n,
         successes,

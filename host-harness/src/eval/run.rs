@@ -13,8 +13,8 @@ use selector_core::encode::AlignedImage;
 
 use super::executor::{run_episode, Executor, Rule};
 use super::schema::{
-    adaptive_renamed, mcu_name, numerics_differences, CutRule, EvalDoc, Numbers, PolicyKind, SelectorSite, ShardInfo,
-    WeightHashes,
+    adaptive_renamed, mcu_name, numerics_differences, CutRule, EvalDoc, Numbers, PolicyIdentity, PolicyKind,
+    SelectorSite, ShardInfo, ACT_M,
 };
 pub use super::shard::Shard;
 use crate::act::policy::ActPolicy;
@@ -155,7 +155,9 @@ pub struct EvalRequest {
 enum Source {
     Fixed(usize, Execution),
     Cut(CutRule, f32, Execution),
-    TemporalEnsemble(f64),
+    TemporalEnsemble(f32),
+    /// The rollout oracle with base rule `fixed_k<N>_te`.
+    Oracle(usize),
     HostImage(AlignedImage, Execution),
     /// A selector image the firmware runs (flashed at run time).
     McuImage(AlignedImage, PathBuf),
@@ -167,7 +169,7 @@ enum Source {
 struct PreparedPolicy {
     name: String,
     source: Source,
-    hashes: WeightHashes,
+    hashes: PolicyIdentity,
     /// Seeds already recorded for it (with `--resume`).
     recorded: usize,
 }
@@ -318,7 +320,13 @@ impl EvalPlan {
         let mut policies = Vec::new();
         for spec in &request.policies {
             let name = spec.name.clone();
-            let mut hashes = WeightHashes { act: Some(act.sha256.clone()), selector: None };
+            // Rules and temporal ensembling run --ensemble-m; a selector image
+            // runs the firmware's m (ACT's), whatever the flag says.
+            let ensemble_m = spec.kind.ensembled().then_some(match spec.kind {
+                PolicyKind::Adaptive { .. } => ACT_M,
+                _ => request.ensemble_m,
+            });
+            let mut hashes = PolicyIdentity { act: Some(act.sha256.clone()), selector: None, ensemble_m };
             let source = match (spec.kind, &spec.file) {
                 (PolicyKind::Fixed { k, execution }, _) => {
                     let chunk = act.policy.config().chunk_size as usize;
@@ -326,7 +334,12 @@ impl EvalPlan {
                     Source::Fixed(k, execution)
                 }
                 (PolicyKind::Cut { rule, threshold, execution }, _) => Source::Cut(rule, threshold, execution),
-                (PolicyKind::TemporalEnsemble, _) => Source::TemporalEnsemble(request.ensemble_m),
+                (PolicyKind::TemporalEnsemble, _) => Source::TemporalEnsemble(request.ensemble_m as f32),
+                (PolicyKind::Oracle { base }, _) => {
+                    let chunk = act.policy.config().chunk_size as usize;
+                    ensure!(base <= chunk, "policy {name}: N = {base} is longer than ACT's chunk ({chunk} actions)");
+                    Source::Oracle(base)
+                }
                 (PolicyKind::Adaptive { numbers, site, execution }, Some(path)) => {
                     ensure!(path.is_file(), "policy {name}: the file {} does not exist", path.display());
                     hashes.selector = Some(weights::verified_sha256(path).with_context(|| format!("policy {name}"))?);
@@ -359,7 +372,19 @@ impl EvalPlan {
             let recorded = match doc.policies.get(&name) {
                 None => 0,
                 Some(old) if request.resume => {
-                    let old_hashes = WeightHashes::of(old);
+                    let old_hashes = PolicyIdentity::of(&name, old);
+                    ensure!(
+                        old_hashes.ensemble_m == hashes.ensemble_m,
+                        "{}: policy {name} was recorded with ensembling decay m = {} and this run uses m = {}; its \
+                         episodes would mix two policies under one name. Pass --ensemble-m {}, use another --out, \
+                         or --replace without --resume",
+                        file.display(),
+                        old_hashes
+                            .ensemble_m
+                            .map_or("unrecorded (a file from before m was recorded)".into(), |m| m.to_string()),
+                        hashes.ensemble_m.map_or("-".into(), |m| m.to_string()),
+                        old_hashes.ensemble_m.map_or("<m>".into(), |m| m.to_string()),
+                    );
                     ensure!(
                         old_hashes.act.is_some(),
                         "{}: policy {name} was recorded without weight hashes, so --resume cannot check that it \
@@ -469,14 +494,16 @@ impl EvalPlan {
         println!("numerics: {}", self.numerics.summary());
         let policies = std::mem::take(&mut self.policies);
         for policy in &policies {
+            let m = self.request.ensemble_m as f32;
             let mut executor = match &policy.source {
                 Source::Fixed(k, execution) => {
-                    Executor::Chunked { rule: Rule::Fixed(*k), stream: ChunkStream::exact(*execution) }
+                    Executor::Chunked { rule: Rule::Fixed(*k), stream: ChunkStream::exact(*execution, m)? }
                 }
                 Source::Cut(rule, threshold, execution) => {
-                    Executor::Chunked { rule: Rule::Cut(*rule, *threshold), stream: ChunkStream::exact(*execution) }
+                    Executor::Chunked { rule: Rule::Cut(*rule, *threshold), stream: ChunkStream::exact(*execution, m)? }
                 }
-                Source::TemporalEnsemble(m) => Executor::TemporalEnsemble { m: *m },
+                Source::TemporalEnsemble(m) => Executor::temporal_ensemble(*m)?,
+                Source::Oracle(base) => Executor::oracle(*base, m)?,
                 Source::HostImage(image, execution) => {
                     Executor::Chunked { rule: Rule::Selector(image.clone()), stream: ChunkStream::firmware(*execution) }
                 }

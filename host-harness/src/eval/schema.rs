@@ -78,6 +78,10 @@ pub struct PolicySummary {
     /// SHA-256 of the selector image or flash binary (adaptive policies).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub selector_sha256: Option<String>,
+    /// Temporal-ensembling decay m of an ensembled policy (absent for plain
+    /// execution, and in files written before m was recorded).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ensemble_m: Option<f64>,
     /// The numerics the episodes ran under (absent in files written before
     /// fingerprints were recorded).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -247,13 +251,14 @@ impl EvalDoc {
         &mut self,
         name: &str,
         mut episodes: Vec<EpisodeRecord>,
-        hashes: WeightHashes,
+        hashes: PolicyIdentity,
         numerics: Option<Fingerprint>,
     ) {
         episodes.sort_by_key(|e| e.seed);
         let mut summary = super::report::summarize(&episodes);
         summary.act_sha256 = hashes.act;
         summary.selector_sha256 = hashes.selector;
+        summary.ensemble_m = hashes.ensemble_m;
         summary.numerics = numerics;
         self.policies.insert(name.to_string(), summary);
         self.mcnemar_p = super::report::mcnemar_against_vanilla(&self.policies, self.mixed_numerics);
@@ -354,19 +359,35 @@ fn is_sha256_hex(text: &str) -> bool {
     text.len() == 64 && text.bytes().all(|b| b.is_ascii_digit() || (b'a'..=b'f').contains(&b))
 }
 
-/// The identity of the weights a policy ran with.
-#[derive(Debug, Clone, Default, PartialEq, Eq)]
-pub struct WeightHashes {
+/// ACT's ensembling decay m as the command line spells it (`--ensemble-m`'s
+/// default); as f32 it is selector-core's `ACT_DECAY`, what every ensembled
+/// buffer computes with.
+pub const ACT_M: f64 = 0.01;
+
+/// What a policy ran with, beyond its name: the weights and the settings
+/// that change an episode's outcome. Resume and merge pair only equal ones.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct PolicyIdentity {
     /// SHA-256 of the ACT weights file.
     pub act: Option<String>,
     /// SHA-256 of the selector image or flash binary.
     pub selector: Option<String>,
+    /// Temporal-ensembling decay m of an ensembled policy (`None`: plain).
+    pub ensemble_m: Option<f64>,
 }
 
-impl WeightHashes {
-    /// The hashes recorded in `summary`.
-    pub fn of(summary: &PolicySummary) -> Self {
-        Self { act: summary.act_sha256.clone(), selector: summary.selector_sha256.clone() }
+impl PolicyIdentity {
+    /// The identity recorded in `summary` of policy `name`. Files from before
+    /// m was recorded lack it: an ensembled policy other than
+    /// `temporal_ensemble` then ran ACT's m (no other value reached it), and
+    /// `temporal_ensemble`'s m is unknown (`None`, so it pairs with no run
+    /// that records m).
+    pub fn of(name: &str, summary: &PolicySummary) -> Self {
+        let ensemble_m = summary.ensemble_m.or_else(|| match PolicyKind::of_name(name) {
+            Ok(kind) if kind.ensembled() && kind != PolicyKind::TemporalEnsemble => Some(ACT_M),
+            _ => None,
+        });
+        Self { act: summary.act_sha256.clone(), selector: summary.selector_sha256.clone(), ensemble_m }
     }
 }
 
@@ -392,6 +413,8 @@ pub enum SelectorSite {
 /// - `fixed_k<N>`: the first N actions of every chunk; `fixed_k<N>_te` runs
 ///   them ensembled with the earlier chunks' remainders;
 /// - `temporal_ensemble`: ACT's temporal ensembling (a query every step);
+/// - `oracle_k<N>_te`: the rollout oracle with base rule `fixed_k<N>_te`
+///   (evaluation only: it needs the simulator's snapshots);
 /// - `speed_cut_<x>`, `gripper_cut_<x>`, `uncertainty_cut_<x>` (each
 ///   optionally `_te`): the training-free cut rules of [`CutRule`], with
 ///   threshold x;
@@ -418,6 +441,13 @@ pub enum PolicyKind {
         threshold: f32,
         /// Plain or ensembled.
         execution: Execution,
+    },
+    /// The rollout oracle (evaluation only): at each decision it tries every
+    /// candidate k' from a simulator snapshot, continues each branch with
+    /// `fixed_k<base>_te`, and keeps the best (see [`super::oracle`]).
+    Oracle {
+        /// N of the base rule that finishes every branch.
+        base: usize,
     },
     /// The trained selector picks k' per chunk.
     Adaptive {
@@ -520,6 +550,12 @@ impl PolicyKind {
         if name == "temporal_ensemble" {
             return Ok(Self::TemporalEnsemble);
         }
+        if let Some(base) = name.strip_prefix("oracle_k").and_then(|r| r.strip_suffix("_te")) {
+            let base: usize =
+                base.parse().map_err(|_| anyhow::anyhow!("bad policy {name}: expected oracle_k<N>_te, N a number"))?;
+            ensure!(base >= 1, "bad policy {name}: N must be at least 1");
+            return Ok(Self::Oracle { base });
+        }
         let (base, execution) = match name.strip_suffix("_te") {
             Some(base) if !name.starts_with("adaptive") => (base, Execution::Ensembled),
             _ => (name, Execution::Plain),
@@ -547,7 +583,7 @@ impl PolicyKind {
             return Ok(Self::Adaptive { numbers, site, execution });
         }
         bail!(
-            "unknown policy {name:?}: use fixed_k<N>[_te], temporal_ensemble, speed_cut_<x>[_te], \
+            "unknown policy {name:?}: use fixed_k<N>[_te], temporal_ensemble, oracle_k<N>_te, speed_cut_<x>[_te], \
              gripper_cut_<x>[_te], uncertainty_cut_<x>[_te], or adaptive_f32, adaptive_q8, adaptive_mcu, \
              adaptive_mcu_q8, adaptive_te, adaptive_te_q8, adaptive_mcu_te, adaptive_mcu_te_q8 (each optionally \
              followed by _<label>)"
@@ -557,6 +593,23 @@ impl PolicyKind {
     /// True for the selector policies.
     pub fn is_adaptive(self) -> bool {
         matches!(self, Self::Adaptive { .. })
+    }
+
+    /// True for the policies that choose k' per decision and so have a
+    /// matched frontier point: the selectors and the rollout oracle.
+    pub fn chooses_k(self) -> bool {
+        matches!(self, Self::Adaptive { .. } | Self::Oracle { .. })
+    }
+
+    /// True for the policies whose targets average buffered chunks
+    /// (ensembled execution, temporal ensembling, the oracle).
+    pub fn ensembled(self) -> bool {
+        match self {
+            Self::Fixed { execution, .. } | Self::Cut { execution, .. } | Self::Adaptive { execution, .. } => {
+                execution == Execution::Ensembled
+            }
+            Self::TemporalEnsemble | Self::Oracle { .. } => true,
+        }
     }
 
     /// True for the policies that need a selector file.
@@ -630,6 +683,11 @@ mod tests {
             PolicyKind::Adaptive { numbers: Numbers::Q8, site: SelectorSite::Host, execution: te }
         );
         assert_eq!(PolicyKind::of_name("temporal_ensemble").unwrap(), PolicyKind::TemporalEnsemble);
+        assert_eq!(ACT_M as f32, selector_core::chunk::ensemble::ACT_DECAY);
+        assert_eq!(PolicyKind::of_name("oracle_k50_te").unwrap(), PolicyKind::Oracle { base: 50 });
+        for bad in ["oracle_k50", "oracle_k0_te", "oracle_kx_te", "oracle_k_te"] {
+            assert!(PolicyKind::of_name(bad).is_err(), "{bad}");
+        }
         assert_eq!(PolicyKind::of_name("adaptive_f32_ent_coef_0.01").unwrap(), host_f32);
         assert_eq!(
             PolicyKind::of_name("adaptive_mcu_q8").unwrap(),
@@ -673,7 +731,7 @@ mod tests {
     fn reading_order_puts_canonical_names_first() {
         let mut doc = EvalDoc::new("sim_transfer_cube_scripted", 100_000);
         for name in ["adaptive_q8_x", "adaptive_f32", "temporal_ensemble", "fixed_k30", "fixed_k100", "adaptive_mcu"] {
-            doc.set_policy(name, Vec::new(), WeightHashes::default(), None);
+            doc.set_policy(name, Vec::new(), PolicyIdentity::default(), None);
         }
         assert_eq!(
             doc.ordered_policies(),

@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{ensure, Context, Result};
 
-use super::schema::{numerics_differences, EvalDoc, WeightHashes};
+use super::schema::{numerics_differences, EvalDoc, PolicyIdentity};
 
 /// One of N processes sharing an evaluation.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -127,15 +127,15 @@ pub fn merge_shards(shard_files: &[PathBuf], out: &Path, replace: bool, allow_mi
         mixed |= !conflicts.is_empty();
     }
     for name in names {
-        let hashes = WeightHashes::of(&first.policies[name]);
+        let hashes = PolicyIdentity::of(name, &first.policies[name]);
         let numerics = first.policies[name].numerics.clone();
         let mut episodes = Vec::new();
         let mut seeds = BTreeSet::new();
         for (path, doc) in &shards {
             let p = &doc.policies[name];
             ensure!(
-                WeightHashes::of(p) == hashes,
-                "{}: policy {name} ran other weights than in {}",
+                PolicyIdentity::of(name, p) == hashes,
+                "{}: policy {name} ran other weights or ensembling decay m than in {}",
                 path.display(),
                 first_path.display()
             );

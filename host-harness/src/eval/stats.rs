@@ -36,8 +36,25 @@ pub fn discordant(first: &[bool], second: &[bool]) -> (usize, usize) {
     first.iter().zip(second).fold((0, 0), |(b, c), (&x, &y)| (b + (x && !y) as usize, c + (!x && y) as usize))
 }
 
+/// A p-value with three decimals, or in scientific notation below 0.001
+/// (where three decimals would print a misleading 0.000).
+pub fn p_value(p: f64) -> String {
+    if p < 1e-3 {
+        format!("{p:.1e}")
+    } else {
+        format!("{p:.3}")
+    }
+}
+
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn small_p_values_keep_their_size() {
+        assert_eq!(super::p_value(0.0123), "0.012");
+        assert_eq!(super::p_value(3.3888e-6), "3.4e-6");
+        assert_eq!(super::p_value(0.25), "0.250");
+    }
+
     use super::*;
 
     #[test]

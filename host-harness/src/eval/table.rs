@@ -8,7 +8,9 @@ use std::collections::BTreeMap;
 
 use anyhow::{bail, ensure, Result};
 
+use super::frontier::{self, NoMatch};
 use super::schema::{EvalDoc, PolicyKind, PolicySummary};
+use super::stats::p_value;
 use crate::numerics::Fingerprint;
 
 /// Formats `x` with `digits` decimals, or `-` when absent.
@@ -54,16 +56,6 @@ fn task_rows(path: &Path, out: &mut String, labels: &mut BTreeMap<String, Vec<St
     Ok(())
 }
 
-/// A p-value with three decimals, or in scientific notation below 0.001
-/// (where three decimals would print a misleading 0.000).
-fn p_value(p: f64) -> String {
-    if p < 1e-3 {
-        format!("{p:.1e}")
-    } else {
-        format!("{p:.3}")
-    }
-}
-
 /// The Markdown table of the given eval files, in their order. Every row
 /// names the numerics it ran under; a table holds one fingerprint unless
 /// `allow_mixed_numerics`, and then lists them under the table.
@@ -82,6 +74,7 @@ pub fn markdown(eval_files: &[PathBuf], allow_mixed_numerics: bool) -> Result<St
     for path in eval_files {
         task_rows(path, &mut out, &mut labels)?;
     }
+    let matched = matched_rows(eval_files)?;
     if labels.len() > 1 {
         let list: Vec<String> =
             labels.iter().map(|(label, rows)| format!("{label}: {} rows (first: {})", rows.len(), rows[0])).collect();
@@ -100,7 +93,48 @@ pub fn markdown(eval_files: &[PathBuf], allow_mixed_numerics: bool) -> Result<St
             "\n`*`: the file pairs policies run under different numerics on purpose (`--allow-mixed-numerics`)."
         )?;
     }
+    out.push_str(&matched);
     Ok(out)
+}
+
+/// The matched-frontier table: each adaptive row against the `fixed_k<N>_te`
+/// rule with the fewest queries at or above its own, paired by seed. Empty
+/// when no file has an adaptive row.
+fn matched_rows(eval_files: &[PathBuf]) -> Result<String> {
+    let mut rows = String::new();
+    for path in eval_files {
+        let doc = EvalDoc::load(path)?;
+        for (name, m) in frontier::matched_all(&doc) {
+            let line = match m {
+                Ok(m) => format!(
+                    "| {} | {name} | {} ({:.1}) | {} | {} ({:.1}) | {} | {} | {} |",
+                    doc.task,
+                    m.policy_successes,
+                    m.policy_queries,
+                    m.rule,
+                    m.rule_successes,
+                    m.rule_queries,
+                    m.episodes,
+                    m.paired(),
+                    p_value(m.p)
+                ),
+                Err(NoMatch::NoQueries) => continue,
+                Err(NoMatch::NoRuleAtBudget { queries }) => {
+                    format!("| {} | {name} | - ({queries:.1}) | none at this budget | - | - | - | - |", doc.task)
+                }
+            };
+            writeln!(rows, "{line}")?;
+        }
+    }
+    if rows.is_empty() {
+        return Ok(rows);
+    }
+    Ok(format!(
+        "\nEach adaptive row against its matched frontier point: the `fixed_k<N>_te` rule with the fewest ACT \
+         queries per episode at or above the row's, on the same seeds under the same numerics.\n\n\
+         | task | policy | successes (queries) | matched rule | its successes (queries) | paired episodes | \
+         won/lost | McNemar p |\n|---|---|---|---|---|---|---|---|\n{rows}"
+    ))
 }
 
 /// The markers `write_between_markers` writes between.
@@ -126,14 +160,4 @@ pub fn write_between_markers(path: &Path, table: &str) -> Result<()> {
         Err(e) => return Err(anyhow::Error::new(e).context(format!("cannot read {}", path.display()))),
     };
     crate::json_file::write_bytes_atomic(path, text.as_bytes())
-}
-
-#[cfg(test)]
-mod tests {
-    #[test]
-    fn small_p_values_keep_their_size() {
-        assert_eq!(super::p_value(0.0123), "0.012");
-        assert_eq!(super::p_value(3.3888e-6), "3.4e-6");
-        assert_eq!(super::p_value(0.25), "0.250");
-    }
 }

@@ -143,6 +143,15 @@ fn check_action(action: &[f64]) -> Result<()> {
     Ok(())
 }
 
+/// One moment of an episode, from [`AlohaEnv::snapshot`].
+pub struct EnvSnapshot {
+    data: mujoco_rs::prelude::MjData<Box<mujoco_rs::prelude::MjModel>>,
+    tracker: SuccessTracker,
+    steps: usize,
+    last_reward: u8,
+    done: bool,
+}
+
 /// The joint-space simulation of one task.
 #[derive(Debug)]
 pub struct AlohaEnv {
@@ -322,6 +331,54 @@ impl AlohaEnv {
     /// Whether the episode is over.
     pub fn done(&self) -> bool {
         self.done
+    }
+
+    /// The whole state of the episode: MuJoCo's data (state, derived
+    /// quantities and solver warm start, so the next step computes the same
+    /// bits), the reward bookkeeping and the step count. With
+    /// [`AlohaEnv::restore`] it lets an evaluation-only policy try several
+    /// futures from one state (the rollout oracle).
+    pub fn snapshot(&self) -> EnvSnapshot {
+        EnvSnapshot {
+            data: self.scene.data().clone(),
+            tracker: self.tracker,
+            steps: self.steps,
+            last_reward: self.last_reward,
+            done: self.done,
+        }
+    }
+
+    /// [`AlohaEnv::snapshot`] into an existing snapshot of this
+    /// environment, reusing its memory (the model is not copied again).
+    ///
+    /// # Errors
+    /// `into` was taken from another task's environment.
+    pub fn snapshot_into(&self, into: &mut EnvSnapshot) -> Result<()> {
+        self.scene
+            .data()
+            .copy_to(&mut into.data)
+            .map_err(|e| anyhow::anyhow!("the snapshot belongs to another scene: {e}"))?;
+        into.tracker = self.tracker;
+        into.steps = self.steps;
+        into.last_reward = self.last_reward;
+        into.done = self.done;
+        Ok(())
+    }
+
+    /// Returns to the state `snapshot` holds.
+    ///
+    /// # Errors
+    /// The snapshot was taken from another task's environment.
+    pub fn restore(&mut self, snapshot: &EnvSnapshot) -> Result<()> {
+        snapshot
+            .data
+            .copy_to(self.scene.data_mut())
+            .map_err(|e| anyhow::anyhow!("the snapshot belongs to another scene: {e}"))?;
+        self.tracker = snapshot.tracker;
+        self.steps = snapshot.steps;
+        self.last_reward = snapshot.last_reward;
+        self.done = snapshot.done;
+        Ok(())
     }
 
     /// Renders the `top` camera of the current state with the configured

@@ -50,6 +50,7 @@ impl<const SLOTS: usize> Weights<SLOTS> {
 
 /// Up to `SLOTS` chunks of at most `K` actions each, oldest first.
 /// `const`-constructible so the firmware can keep it in a static.
+#[derive(Clone)]
 pub struct Ensemble<const SLOTS: usize, const K: usize> {
     rows: [[Row; K]; SLOTS],
     start: [u32; SLOTS],
