@@ -130,6 +130,18 @@ fn images_must_match_their_label_and_the_chunk() {
     EvalPlan::prepare(s.args(&[&format!("--policies=adaptive_te={}", te.display())]).request().unwrap()).unwrap();
     let flash = s.image("a.bin", Kind::F32, &PAPER_CANDIDATES, 100);
     assert_contains(&s.refusal(&[&format!("--policies=adaptive_f32={}", flash.display())]), "is a flash binary");
+    // Wider than the firmware runs: refused before the run, with the limit
+    // the episodes would decode it with (one set of limits).
+    let wide = s.dir.join("wide.ksel");
+    let hidden = selector_core::limits::FIRMWARE_MAX_HIDDEN + 1;
+    let params = random_params(&mut rng, s.features, hidden, &PAPER_CANDIDATES, 100);
+    encode(&params, Kind::F32, &features(&mut rng, &params, 8)).write(&wide).unwrap();
+    let err = s.refusal(&[&format!("--policies=adaptive_f32={}", wide.display())]);
+    assert_contains(&err, "not a valid selector image for policy adaptive_f32");
+    assert_contains(
+        &err,
+        &format!("at most {} inputs and {} hidden units", selector_core::limits::FIRMWARE_MAX_INPUT, hidden - 1),
+    );
 }
 
 #[test]

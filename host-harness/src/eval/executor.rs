@@ -19,8 +19,13 @@ use crate::hil::{Mcu, StepReply};
 use crate::sim::env::{AlohaEnv, StepOutcome};
 
 /// Selector limits on the host: the firmware's (the paper size), so that
-/// every image the host runs also fits the MCU.
+/// every image the host runs also fits the MCU. `eval` checks images with
+/// these limits before it runs ([`IMAGE_LIMITS`]), so no image passes the
+/// check and fails mid-run.
 type HostModel<'a> = Model<'a, FIRMWARE_MAX_INPUT, FIRMWARE_MAX_HIDDEN>;
+
+/// (most inputs, most hidden units) of a selector image the host runs.
+pub const IMAGE_LIMITS: (usize, usize) = (FIRMWARE_MAX_INPUT, FIRMWARE_MAX_HIDDEN);
 
 /// A chunk-execution strategy.
 pub enum Executor {

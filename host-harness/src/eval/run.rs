@@ -11,7 +11,7 @@ use anyhow::{bail, ensure, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use selector_core::encode::AlignedImage;
 
-use super::executor::{run_episode, Executor, Rule};
+use super::executor::{run_episode, Executor, Rule, IMAGE_LIMITS};
 use super::schema::{
     adaptive_renamed, mcu_name, numerics_differences, CutRule, EvalDoc, Numbers, PolicyIdentity, PolicyKind,
     SelectorSite, ShardInfo, ACT_M,
@@ -197,9 +197,14 @@ fn check_image(
     (numbers, execution): (Numbers, Execution),
     act: &ActPolicy,
 ) -> Result<()> {
-    let header = selector_core::image::decode(bytes, usize::MAX, usize::MAX)
-        .map(|d| d.header)
-        .map_err(|e| anyhow::anyhow!("{}: not a valid selector image for policy {name}: {e}", path.display()))?;
+    let (max_input, max_hidden) = IMAGE_LIMITS;
+    let header = selector_core::image::decode(bytes, max_input, max_hidden).map(|d| d.header).map_err(|e| {
+        anyhow::anyhow!(
+            "{}: not a valid selector image for policy {name}: {e} (the host and the firmware run images of at \
+             most {max_input} inputs and {max_hidden} hidden units)",
+            path.display()
+        )
+    })?;
     let kind = match header.kind {
         selector_core::Kind::F32 => Numbers::F32,
         selector_core::Kind::Q8 => Numbers::Q8,
@@ -260,7 +265,7 @@ fn check_flash(path: &Path, name: &str, numbers: (Numbers, Execution), act: &Act
         path.display()
     );
     let slot = AlignedImage::from_bytes(&bytes[IMAGE_SLOT_OFFSET..]);
-    let len = selector_core::image::image_len(slot.as_bytes(), usize::MAX, usize::MAX).map_err(|e| {
+    let len = selector_core::image::image_len(slot.as_bytes(), IMAGE_LIMITS.0, IMAGE_LIMITS.1).map_err(|e| {
         anyhow::anyhow!("{}: the selector slot at {IMAGE_SLOT_OFFSET:#x} holds no valid image ({e})", path.display())
     })?;
     check_image(&slot.as_bytes()[..len.min(slot.as_bytes().len())], path, name, numbers, act)

@@ -16,8 +16,8 @@ use anyhow::{ensure, Context, Result};
 use serde::{Deserialize, Serialize};
 use tch::{nn, Device, Tensor};
 
+use super::config::SelectorTrainConfig;
 use super::network::SelectorNet;
-use super::train::SelectorTrainConfig;
 use crate::optim::AdamW;
 
 /// The weights file.

@@ -94,7 +94,7 @@ pub fn export_to_file(
         "{} exists; pass --overwrite to replace it, or choose another --out",
         out.display()
     );
-    let (_vs, net, _state, features) = super::train::load(selector)?;
+    let (_vs, net, _state, features) = super::checkpoint::load(selector)?;
     if features.is_empty() {
         bail!("{} has no recorded rollout features (features.safetensors)", selector.display());
     }

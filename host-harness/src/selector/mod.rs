@@ -1,6 +1,8 @@
 //! The adaptive chunk selector on the host: its actor-critic network in tch,
 //! the PPO algorithm that trains it, and export to selector-core flash images.
 //!
+//! * [`config`]: the run's configuration (a leaf: the presets deserialize
+//!   into it, every other module reads it).
 //! * [`network`]: actor (the selector MLP) and critic, shapes matching
 //!   selector-core's so the actor exports one-to-one.
 //! * [`ppo`]: PPO-clip with GAE(lambda), in one place with every equation visible.
@@ -13,6 +15,7 @@
 //! * [`train`]: `train-selector`, the loop.
 
 pub mod checkpoint;
+pub mod config;
 pub mod export;
 pub mod network;
 pub mod options;

@@ -3,7 +3,7 @@
 
 use anyhow::{ensure, Result};
 
-use super::train::RewardKind;
+use super::config::RewardKind;
 
 /// Checks a candidate set: 1 to [`selector_core::MAX_CANDIDATES`] values,
 /// strictly ascending, each in `1..=chunk_len`.
@@ -70,7 +70,7 @@ pub fn query_cost(reward: RewardKind, cost: Option<f32>) -> Result<f32> {
 #[cfg(test)]
 mod tests {
     use super::{check_candidates, query_cost, reward_weights};
-    use crate::selector::train::RewardKind;
+    use crate::selector::config::RewardKind;
 
     #[test]
     fn reward_weights_belong_to_their_reward() {

@@ -5,7 +5,7 @@ use anyhow::{ensure, Context, Result};
 use serde::{Deserialize, Serialize};
 
 /// The schedule and size a preset fixes; everything else is
-/// [`super::train::SelectorTrainConfig`]'s default.
+/// [`super::config::SelectorTrainConfig`]'s default.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SelectorPreset {

@@ -13,7 +13,7 @@ use selector_core::reward::{
     paper_reward, semi_markov_reward, stage_shaping, ChunkOutcome, RewardConfig, SemiMarkovConfig,
 };
 
-use super::train::{RewardKind, SelectorTrainConfig};
+use super::config::{RewardKind, SelectorTrainConfig};
 
 /// What one decision's chunk did.
 #[derive(Debug, Clone, Copy)]

@@ -11,9 +11,9 @@ use selector_core::reward::best_stage;
 use selector_core::Execution;
 use tch::Tensor;
 
+use super::config::SelectorTrainConfig;
 use super::ppo::{Trajectory, Transition};
 use super::reward::{ChunkResult, ChunkReward};
-use super::train::SelectorTrainConfig;
 use crate::act::policy::ActPolicy;
 use crate::execution::ChunkStream;
 use crate::sim::env::AlohaEnv;
