@@ -64,6 +64,20 @@ fn train_resume_export_and_evaluate() {
     // The checkpoint keeps the features of every iteration's decisions (up to
     // FEATURE_MEMORY), not only the last one's.
     assert!(features.len() > after_first && after_first > 0, "{} then {}", after_first, features.len());
+    // export writes a new file, replaces only a selector image and only
+    // with --replace, and leaves a user's file as it was.
+    use host_harness::selector::export::{export_to_file, ImageFormat};
+    let image_path = root.join("a.ksel");
+    export_to_file(&out, ImageFormat::F32, &image_path, false).unwrap();
+    let err = format!("{:#}", export_to_file(&out, ImageFormat::F32, &image_path, false).unwrap_err());
+    assert!(err.contains("pass --replace"), "{err}");
+    export_to_file(&out, ImageFormat::Q8, &image_path, true).unwrap();
+    let notes = root.join("notes.txt");
+    std::fs::write(&notes, b"a user's notes").unwrap();
+    let err = format!("{:#}", export_to_file(&out, ImageFormat::F32, &notes, true).unwrap_err());
+    assert!(err.contains("is not a selector image"), "{err}");
+    assert_eq!(std::fs::read(&notes).unwrap(), b"a user's notes");
+
     let f32_image = export_f32(&net).unwrap();
     let q8_image = export_q8(&net, &features).unwrap();
     for image in [&f32_image, &q8_image] {

@@ -172,3 +172,25 @@ fn a_restored_snapshot_continues_bit_for_bit() {
         assert_eq!(env.steps(), 70, "the reused snapshot holds the other future");
     }
 }
+
+/// A huge image is refused before MuJoCo sees it: no fatal error, no
+/// MUJOCO_LOG.TXT in the current folder, no output file.
+#[test]
+fn a_huge_render_is_an_error_not_a_mujoco_fatal() {
+    use host_harness::sim::snapshot::{render_scene, render_task};
+    let dir = std::env::temp_dir().join(format!("huge-render-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let out = dir.join("big.png");
+    let huge = RenderSettings::plain(100_000, 100_000);
+    let err = format!("{:#}", render_task(Task::TransferCube, 1, "top", huge, &out).unwrap_err());
+    assert!(err.contains("each side must be at most 8192 pixels"), "{err}");
+    let wide = RenderSettings::plain(64, 1 << 20);
+    let scene = host_harness::sim::TRANSFER_CUBE_XML;
+    let err = format!("{:#}", render_scene(scene, 0, "top", wide, &out).unwrap_err());
+    assert!(err.contains("at most 8192"), "{err}");
+    let config = EnvConfig { render: huge, ..EnvConfig::default() };
+    assert!(AlohaEnv::new(Task::Insertion, config).is_err());
+    assert!(!out.exists());
+    assert!(!std::path::Path::new("MUJOCO_LOG.TXT").exists(), "MuJoCo logged a fatal error");
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -4,7 +4,7 @@
 //! * `mcu flash-image --weights FILE.ksel --out FILE.bin`: the binary one would
 //!   flash, firmware at 0 and the image at its slot (omit `--weights` for an
 //!   empty slot, which boots in fallback mode).
-//! * `mcu report [--out results/firmware.json]`: bit-exactness, memory and
+//! * `mcu report [--out target/firmware.json]`: bit-exactness, memory and
 //!   instruction counts (see `host_harness::hil::report`).
 
 use std::path::PathBuf;
@@ -37,7 +37,7 @@ enum Cmd {
     /// Measure the firmware and write the report JSON and README table.
     Report {
         /// Where the JSON goes.
-        #[arg(long, default_value = "results/firmware.json")]
+        #[arg(long, default_value = "target/firmware.json")]
         out: PathBuf,
         /// Feature vectors per bit-exactness check.
         #[arg(long, default_value_t = 1000)]

@@ -136,16 +136,16 @@ pub struct ExportArgs {
     /// Output `.ksel` file.
     #[arg(long)]
     pub out: PathBuf,
-    /// Replace an existing --out.
+    /// Replace an existing --out (the flag every command uses for this).
     #[arg(long)]
-    pub overwrite: bool,
+    pub replace: bool,
 }
 
 /// Runs `export`: writes the image and reports the greedy agreement between
 /// the tch actor, the f32 image and (for q8) the q8 image on the recorded
 /// rollout features.
 pub fn export(args: &ExportArgs) -> Result<()> {
-    let r = export_to_file(&args.selector, args.format, &args.out, args.overwrite)?;
+    let r = export_to_file(&args.selector, args.format, &args.out, args.replace)?;
     println!(
         "export: tch vs selector-core f32 pick the same k' on {:.2}% of {} recorded decisions",
         100.0 * r.f32_agrees_with_tch,

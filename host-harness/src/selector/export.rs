@@ -81,19 +81,29 @@ pub struct ExportReport {
 ///
 /// # Errors
 /// A checkpoint without recorded features, an existing `out` unless
-/// `overwrite`, or a failed encode or write.
+/// `replace`, or a failed encode or write.
 pub fn export_to_file(
     selector: &std::path::Path,
     format: ImageFormat,
     out: &std::path::Path,
-    overwrite: bool,
+    replace: bool,
 ) -> Result<ExportReport> {
-    use anyhow::{bail, ensure};
+    use anyhow::{bail, ensure, Context};
     ensure!(
-        overwrite || !out.exists(),
-        "{} exists; pass --overwrite to replace it, or choose another --out",
+        replace || !out.exists(),
+        "{} exists; pass --replace to replace it, or choose another --out",
         out.display()
     );
+    if out.exists() {
+        // --replace replaces only a selector image, never another file.
+        let old = std::fs::read(out).with_context(|| format!("cannot read {}", out.display()))?;
+        let old = selector_core::encode::AlignedImage::from_bytes(&old);
+        ensure!(
+            selector_core::image::decode(old.as_bytes(), usize::MAX, usize::MAX).is_ok(),
+            "{} is not a selector image, so --replace does not replace it; choose another --out",
+            out.display()
+        );
+    }
     let (_vs, net, _state, features) = super::checkpoint::load(selector)?;
     if features.is_empty() {
         bail!("{} has no recorded rollout features (features.safetensors)", selector.display());

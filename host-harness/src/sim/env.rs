@@ -175,11 +175,12 @@ impl AlohaEnv {
     /// when `config` has a zero episode length or image size.
     pub fn new(task: Task, config: EnvConfig) -> Result<Self> {
         ensure!(config.episode_len > 0, "the episode length must be positive");
+        let (h, w) = (config.render.height, config.render.width);
+        ensure!(h > 0 && w > 0, "cannot render a {h}x{w} image");
         ensure!(
-            config.render.height > 0 && config.render.width > 0,
-            "cannot render a {}x{} image",
-            config.render.height,
-            config.render.width
+            h <= super::MAX_RENDER_SIDE && w <= super::MAX_RENDER_SIDE,
+            "cannot render a {h}x{w} image: each side must be at most {} pixels",
+            super::MAX_RENDER_SIDE
         );
         let path = super::scene_path(task.joint_scene())?;
         let model = mujoco_rs::prelude::MjModel::from_xml(&path)

@@ -87,6 +87,10 @@ pub struct RenderOptions {
     pub msaa_samples: u32,
 }
 
+/// The largest image side the offscreen renderer takes (pixels): well inside
+/// every GL driver's framebuffer limit (llvmpipe's is 16384).
+pub const MAX_RENDER_SIDE: usize = 8192;
+
 /// A loaded MuJoCo model together with its simulation state.
 #[derive(Debug)]
 pub struct Scene {
@@ -262,6 +266,12 @@ impl CameraRenderer {
     pub fn new(scene: &mut Scene, camera: &str, height: usize, width: usize, options: RenderOptions) -> Result<Self> {
         if height == 0 || width == 0 {
             bail!("cannot render a {height}x{width} image");
+        }
+        // Checked here, before MuJoCo sees the size: a framebuffer larger than
+        // the GL driver allows is a MuJoCo fatal error (and a MUJOCO_LOG.TXT
+        // in the current folder), not an error it returns.
+        if height > MAX_RENDER_SIDE || width > MAX_RENDER_SIDE {
+            bail!("cannot render a {height}x{width} image: each side must be at most {MAX_RENDER_SIDE} pixels");
         }
         let camera_id = scene.camera_id(camera)?;
         let global = &mut scene.data.model_vis_mut().global;
