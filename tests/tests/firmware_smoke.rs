@@ -47,3 +47,25 @@ fn firmware_panic_exits_qemu_with_failure() {
     assert!(run.console.contains("index out of bounds"), "the panic's message: {}", run.console);
     assert!(run.stdout.is_empty(), "the panic must not reach QEMU's stdout (the link): {:?}", run.stdout);
 }
+
+/// The firmware's bytes do not depend on where the clone sits: no source
+/// path of this machine (the clone, cargo's home) is left in the ELF, so its
+/// size is the same in every folder.
+#[test]
+fn the_firmware_holds_no_path_of_this_machine() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap().to_path_buf();
+    let home = std::env::var_os("CARGO_HOME")
+        .map(std::path::PathBuf::from)
+        .or_else(|| std::env::var_os("HOME").map(|h| std::path::PathBuf::from(h).join(".cargo")));
+    for bin in ["firmware-sim", "smoke", "panic-probe"] {
+        let bytes = std::fs::read(build(bin).unwrap_or_else(|e| panic!("{e}"))).unwrap();
+        for path in std::iter::once(root.clone()).chain(home.clone()) {
+            let needle = path.to_string_lossy().into_owned().into_bytes();
+            assert!(
+                !bytes.windows(needle.len()).any(|w| w == needle.as_slice()),
+                "{bin} embeds {} (build it with `cargo xtask firmware`, which remaps the paths)",
+                path.display()
+            );
+        }
+    }
+}

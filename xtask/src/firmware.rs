@@ -57,6 +57,19 @@ pub fn build(root: &Path) -> Result<PathBuf> {
         cmd.env("PATH", std::env::join_paths(kept).unwrap_or(path));
     }
     cmd.env("RUSTC", DEBIAN_RUSTC).env("RUSTC_BOOTSTRAP", "1");
+    // Panic locations embed source paths: map the clone's folder and cargo's
+    // home to fixed names, so the firmware's bytes (and its reported size) do
+    // not depend on where the clone or the registry sits. `--config` arrays
+    // join the config file's rustflags instead of replacing them.
+    let cargo_home = std::env::var_os("CARGO_HOME")
+        .map(PathBuf::from)
+        .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cargo")));
+    let mut remaps = vec![format!("--remap-path-prefix={}=/ksel", root.display())];
+    if let Some(home) = cargo_home {
+        remaps.push(format!("--remap-path-prefix={}=/cargo", home.display()));
+    }
+    let flags: Vec<String> = remaps.iter().map(|r| format!("{r:?}")).collect();
+    cmd.arg("--config").arg(format!("target.{TARGET}.rustflags=[{}]", flags.join(", ")));
     let out = cmd.output().with_context(|| format!("running {DEBIAN_CARGO}"))?;
     if !out.status.success() {
         bail!("firmware build failed:\n{}", String::from_utf8_lossy(&out.stderr));
