@@ -117,11 +117,51 @@ pub struct LoadedAct {
 /// A missing, corrupt or altered checkpoint, or one of another task.
 pub fn load_act(dir: &Path, task: TaskId, allow_task_mismatch: bool) -> Result<LoadedAct> {
     ensure!(dir.is_dir(), "ACT checkpoint folder {} not found", dir.display());
+    check_act_folder(dir)?;
     verify_if_shipped(&dir.join(CONFIG_FILE))?;
     let sha256 = verified_sha256(&dir.join(WEIGHTS_FILE))?;
     let (policy, config) = ActPolicy::load(dir, tch::Device::Cpu)?;
     check_task(dir, &config.task, task, allow_task_mismatch)?;
     Ok(LoadedAct { policy, config, sha256 })
+}
+
+/// Says what to pass instead when `dir` is a folder one level off an ACT
+/// checkpoint: a `train-act` run (its checkpoints are `best/` and `last/`),
+/// a selector run, or a folder without the checkpoint's files.
+///
+/// # Errors
+/// When `dir` lacks the checkpoint's config or weights.
+pub fn check_act_folder(dir: &Path) -> Result<()> {
+    let has = |name: &str| dir.join(name).is_file();
+    if has(CONFIG_FILE) && has(WEIGHTS_FILE) {
+        return Ok(());
+    }
+    for sub in [crate::act::checkpoint::BEST_DIR, crate::act::checkpoint::LAST_DIR] {
+        if dir.join(sub).join(WEIGHTS_FILE).is_file() {
+            bail!(
+                "{} is a train-act run folder, not a checkpoint: pass its best checkpoint, --act {}, (or {} for \
+                 the last one)",
+                dir.display(),
+                dir.join(crate::act::checkpoint::BEST_DIR).display(),
+                dir.join(crate::act::checkpoint::LAST_DIR).display()
+            );
+        }
+    }
+    if has("selector.json") {
+        bail!(
+            "{} is a selector run (train-selector's output), not an ACT checkpoint: pass the ACT it was trained on \
+             as --act and this folder's exported image as the policy's file",
+            dir.display()
+        );
+    }
+    let missing: Vec<&str> = [CONFIG_FILE, WEIGHTS_FILE].into_iter().filter(|f| !has(f)).collect();
+    bail!(
+        "{} is not an ACT checkpoint: it has no {} (a checkpoint folder holds {CONFIG_FILE} and {WEIGHTS_FILE}, as \
+         weights/act/<task>/ or a train-act run's best/ does; a LeRobot policy folder needs `host-harness \
+         import-lerobot` first)",
+        dir.display(),
+        missing.join(" and ")
+    )
 }
 
 /// Checks that a checkpoint trained on `trained` (empty when unknown) may

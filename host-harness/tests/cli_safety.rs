@@ -536,3 +536,38 @@ fn resume_and_merge_refuse_another_ensembling_decay() {
     assert_contains(&format!("{err:#}"), "ensembling decay m");
     assert!(!merged.exists(), "a refused merge wrote its output");
 }
+
+/// `--act` one level off a checkpoint says what to pass instead.
+#[test]
+fn act_folders_one_level_off_say_what_to_pass() {
+    use host_harness::act::policy::{CONFIG_FILE, WEIGHTS_FILE};
+    let s = Scratch::new("act-folders", "sim_transfer_cube_scripted");
+    let run = s.dir.join("act-run");
+    std::fs::create_dir_all(run.join("best")).unwrap();
+    for f in [CONFIG_FILE, WEIGHTS_FILE] {
+        std::fs::copy(s.act.join(f), run.join("best").join(f)).unwrap();
+    }
+    let eval = |act: &Path| {
+        let args = Cli::try_parse_from([
+            "eval".to_string(),
+            "--task=sim_transfer_cube_scripted".into(),
+            format!("--act={}", act.display()),
+            "--policies=fixed_k100".into(),
+            format!("--out={}", s.out().display()),
+        ])
+        .unwrap()
+        .eval;
+        format!("{:#}", args.request().and_then(EvalPlan::prepare).map(|_| ()).unwrap_err())
+    };
+    let err = eval(&run);
+    assert_contains(&err, "is a train-act run folder");
+    assert_contains(&err, &run.join("best").display().to_string());
+    let selector_run = s.dir.join("selector-run");
+    std::fs::create_dir_all(&selector_run).unwrap();
+    std::fs::write(selector_run.join("selector.json"), b"{}").unwrap();
+    assert_contains(&eval(&selector_run), "is a selector run");
+    let empty = s.dir.join("empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    assert_contains(&eval(&empty), "is not an ACT checkpoint: it has no config.json and model.safetensors");
+    assert!(!s.out().exists());
+}
