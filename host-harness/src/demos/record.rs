@@ -110,6 +110,39 @@ pub fn existing_episodes(dir: &Path, task: TaskId, render: RenderSettings) -> Re
     Ok(found)
 }
 
+/// Refuses an output that is a file, or a folder holding anything but
+/// `record`'s episodes: record writes only into a new or empty folder or
+/// one of its own, so a user's files are never mixed with episodes.
+///
+/// # Errors
+/// Names the first few foreign entries.
+fn check_own_folder(dir: &Path) -> Result<()> {
+    if !dir.exists() {
+        return Ok(());
+    }
+    ensure!(dir.is_dir(), "--out {} is a file, not a folder of episodes; choose another --out", dir.display());
+    let mut foreign = Vec::new();
+    for entry in std::fs::read_dir(dir).with_context(|| format!("cannot read {}", dir.display()))? {
+        let name = entry?.file_name().to_string_lossy().to_string();
+        // A killed run's leftover `.episode_N.hdf5.partial` is ours too.
+        let episode = name.strip_prefix('.').and_then(|n| n.strip_suffix(".partial")).unwrap_or(&name);
+        let ours = episode.strip_prefix("episode_").and_then(|r| r.strip_suffix(".hdf5")).is_some();
+        if !ours {
+            foreign.push(name);
+        }
+    }
+    foreign.sort();
+    ensure!(
+        foreign.is_empty(),
+        "{} holds files that are not recorded episodes ({}{}); record writes only into a new or empty folder or \
+         one of its own: choose another --out",
+        dir.display(),
+        foreign.iter().take(3).cloned().collect::<Vec<_>>().join(", "),
+        if foreign.len() > 3 { ", ..." } else { "" }
+    );
+    Ok(())
+}
+
 /// Runs `record` (see the module docs).
 ///
 /// # Errors
@@ -118,6 +151,7 @@ pub fn existing_episodes(dir: &Path, task: TaskId, render: RenderSettings) -> Re
 /// budget (the episodes written are kept, and the error says how to go on).
 pub fn record(o: &RecordOptions) -> Result<RecordReport> {
     ensure!(o.episodes > 0, "--episodes must be at least 1");
+    check_own_folder(&o.out)?;
     let found = existing_episodes(&o.out, o.task, o.render)?;
     if !found.is_empty() && !o.resume {
         bail!(
