@@ -49,10 +49,7 @@ fn query_counts_follow_the_strategy() {
 #[test]
 fn ensembled_execution_keeps_the_query_count_and_equals_plain_when_chunks_do_not_overlap() {
     let (policy, mut env) = setup();
-    let ensembled = |k| Executor::Chunked {
-        rule: Rule::Fixed(k),
-        stream: ChunkStream::exact(Execution::Ensembled, ACT_DECAY).unwrap(),
-    };
+    let ensembled = |k| Executor::chunked(Rule::Fixed(k), ChunkStream::exact(Execution::Ensembled, ACT_DECAY).unwrap());
     // k = K: one chunk covers each step, so the targets are the chunk's own.
     let plain = run_episode(&policy, &mut env, 7, &mut Executor::fixed(100)).unwrap();
     assert_eq!(run_episode(&policy, &mut env, 7, &mut ensembled(100)).unwrap(), plain);
@@ -71,10 +68,7 @@ fn the_rollout_oracle_is_never_worse_than_its_base_rule() {
     let (policy, mut env) = setup();
     let base = 30;
     for seed in [7, 8] {
-        let rule = Executor::Chunked {
-            rule: Rule::Fixed(base),
-            stream: ChunkStream::exact(Execution::Ensembled, ACT_DECAY).unwrap(),
-        };
+        let rule = Executor::chunked(Rule::Fixed(base), ChunkStream::exact(Execution::Ensembled, ACT_DECAY).unwrap());
         let rule = run_episode(&policy, &mut env, seed, &mut { rule }).unwrap();
         let oracle = run_episode(&policy, &mut env, seed, &mut Executor::oracle(base, ACT_DECAY).unwrap()).unwrap();
         assert!(oracle.success >= rule.success, "seed {seed}");
@@ -94,10 +88,8 @@ fn the_rollout_oracle_is_never_worse_than_its_base_rule() {
 fn cut_rules_cut_within_the_chunk_and_the_uncertainty_cut_counts_its_samples() {
     let (policy, mut env) = setup();
     for (rule, threshold) in [(CutRule::Speed, 1e6), (CutRule::Gripper, -1.0), (CutRule::Uncertainty, 0.0)] {
-        let mut executor = Executor::Chunked {
-            rule: Rule::Cut(rule, threshold),
-            stream: ChunkStream::exact(Execution::Plain, ACT_DECAY).unwrap(),
-        };
+        let mut executor =
+            Executor::chunked(Rule::Cut(rule, threshold), ChunkStream::exact(Execution::Plain, ACT_DECAY).unwrap());
         let e = run_episode(&policy, &mut env, 7, &mut executor).unwrap();
         // Each threshold makes its rule cut at the first step it may: the
         // minimum length (the gripper cut right after a change at step 9).
@@ -119,7 +111,7 @@ fn an_ensembled_chunk_aware_selector_runs_in_its_mode() {
     let e = run_episode(&policy, &mut env, 3, &mut Executor::selector(image.clone()).unwrap()).unwrap();
     assert!(!e.ks.is_empty() && e.ks.iter().all(|k| candidates.contains(k)), "{:?}", e.ks);
     // Run plainly, the same image is refused.
-    let mut wrong = Executor::Chunked { rule: Rule::Selector(image), stream: ChunkStream::firmware(Execution::Plain) };
+    let mut wrong = Executor::chunked(Rule::Selector(image), ChunkStream::firmware(Execution::Plain));
     let err = run_episode(&policy, &mut env, 3, &mut wrong).unwrap_err().to_string();
     assert!(err.contains("trained for Ensembled execution"), "{err}");
 }
@@ -133,7 +125,7 @@ fn mcu_in_the_loop_matches_the_host_selector() {
     let image = encode(&params, Kind::F32, &features(&mut rng, &params, 8));
     let flash = write_flash(Some(image.as_bytes()), "eval-mcu").unwrap();
     let mut host = Executor::selector(image).unwrap();
-    let mut mcu = Executor::Mcu { mcu: Box::new(Mcu::spawn(&flash, McuOptions::default()).unwrap()), next_seq: 0 };
+    let mut mcu = Executor::mcu(Mcu::spawn(&flash, McuOptions::default()).unwrap());
     let mut host_eps = Vec::new();
     for seed in [3u64, 4] {
         let a = run_episode(&policy, &mut env, seed, &mut host).unwrap();

@@ -3,8 +3,10 @@
 //! Wilson intervals into `results/<task>/eval.json`.
 //!
 //! * [`stats`]: Wilson 95% intervals and the exact McNemar test.
-//! * [`executor`]: fixed k, temporal ensembling, adaptive (selector-core f32 or
-//!   q8 on the host) and adaptive on the MCU (the firmware under QEMU).
+//! * [`executor`]: one episode, and [`executor::Strategy`], the trait of
+//!   every chunk-execution strategy.
+//! * [`strategy`]: the strategies, one per file: chunked (fixed k, cut rules,
+//!   the selector on the host, temporal ensembling) and on the MCU.
 //! * [`schema`]: the typed eval file ([`schema::EvalDoc`]) and policy names.
 //! * [`frontier`]: the fixed-schedule frontier and each adaptive row's
 //!   matched frontier point.
@@ -25,6 +27,7 @@ pub mod run;
 pub mod schema;
 pub mod shard;
 pub mod stats;
+pub mod strategy;
 pub mod table;
 
 /// First evaluation seed by default. Demonstrations are recorded from seed 0

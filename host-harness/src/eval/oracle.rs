@@ -21,7 +21,7 @@
 
 use anyhow::Result;
 
-use super::executor::{query, Episode};
+use super::executor::{query, Episode, Strategy};
 use crate::act::policy::ActPolicy;
 use crate::execution::ChunkStream;
 use crate::sim::env::AlohaEnv;
@@ -95,12 +95,26 @@ fn branch(
     Ok(BranchOutcome { success, queries: ep.record.queries, steps_to_success: ep.record.steps_to_success })
 }
 
+/// The oracle over its path's chunk buffer (an exact ensembled one).
+pub struct OracleRun {
+    /// Candidates and base rule.
+    pub oracle: Oracle,
+    /// The path's chunk buffer.
+    pub stream: ChunkStream,
+}
+
+impl Strategy for OracleRun {
+    fn run(&mut self, policy: &ActPolicy, env: &mut AlohaEnv, ep: &mut Episode) -> Result<()> {
+        run(policy, env, ep, &mut self.stream, &self.oracle)
+    }
+}
+
 /// Runs one oracle episode on the reset `env`; `stream` must be an exact
 /// ensembled buffer.
 ///
 /// # Errors
 /// A failed query, step or restore.
-pub(super) fn run(
+fn run(
     policy: &ActPolicy,
     env: &mut AlohaEnv,
     ep: &mut Episode,

@@ -481,7 +481,7 @@ impl EvalPlan {
                 execution
             );
         }
-        Ok(Executor::Mcu { mcu: Box::new(mcu), next_seq: 0 })
+        Ok(Executor::mcu(mcu))
     }
 
     /// Runs every policy's missing episodes, saving the file every
@@ -501,16 +501,14 @@ impl EvalPlan {
         for policy in &policies {
             let m = self.request.ensemble_m as f32;
             let mut executor = match &policy.source {
-                Source::Fixed(k, execution) => {
-                    Executor::Chunked { rule: Rule::Fixed(*k), stream: ChunkStream::exact(*execution, m)? }
-                }
+                Source::Fixed(k, execution) => Executor::chunked(Rule::Fixed(*k), ChunkStream::exact(*execution, m)?),
                 Source::Cut(rule, threshold, execution) => {
-                    Executor::Chunked { rule: Rule::Cut(*rule, *threshold), stream: ChunkStream::exact(*execution, m)? }
+                    Executor::chunked(Rule::Cut(*rule, *threshold), ChunkStream::exact(*execution, m)?)
                 }
                 Source::TemporalEnsemble(m) => Executor::temporal_ensemble(*m)?,
                 Source::Oracle(base) => Executor::oracle(*base, m)?,
                 Source::HostImage(image, execution) => {
-                    Executor::Chunked { rule: Rule::Selector(image.clone()), stream: ChunkStream::firmware(*execution) }
+                    Executor::chunked(Rule::Selector(image.clone()), ChunkStream::firmware(*execution))
                 }
                 Source::McuImage(..) | Source::McuFlash(_) => self.spawn_mcu(policy)?,
             };

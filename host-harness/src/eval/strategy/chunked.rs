@@ -1,0 +1,112 @@
+//! Decision after decision: query ACT, let a [`Rule`] pick k', run k'
+//! targets from the chunk stream; until the episode ends.
+
+use anyhow::{ensure, Context, Result};
+use selector_core::encode::AlignedImage;
+use selector_core::limits::{FIRMWARE_MAX_HIDDEN, FIRMWARE_MAX_INPUT};
+use selector_core::{Execution, Model, Scratch};
+
+use crate::act::policy::ActPolicy;
+use crate::eval::cuts;
+use crate::eval::executor::{query, Episode, Query, Strategy};
+use crate::eval::schema::CutRule;
+use crate::execution::ChunkStream;
+use crate::sim::env::AlohaEnv;
+
+/// The selector at the firmware's limits (see
+/// [`crate::eval::executor::IMAGE_LIMITS`]).
+type HostModel<'a> = Model<'a, FIRMWARE_MAX_INPUT, FIRMWARE_MAX_HIDDEN>;
+
+/// Where a chunk is cut.
+pub enum Rule {
+    /// Execute the first `k` actions (k = K is vanilla ACT).
+    Fixed(usize),
+    /// The selector (selector-core on the host, f32 or q8) picks k'.
+    Selector(AlignedImage),
+    /// A training-free cut rule with its threshold.
+    Cut(CutRule, f32),
+}
+
+/// The execution mode a selector image was trained for.
+///
+/// # Errors
+/// The image does not decode.
+pub fn image_execution(image: &AlignedImage) -> Result<Execution> {
+    Ok(HostModel::decode(image.as_bytes()).context("the selector image does not decode")?.header().profile.execution)
+}
+
+/// A [`Rule`] over a chunk stream.
+pub struct Chunked {
+    /// Where each chunk is cut.
+    pub rule: Rule,
+    /// How the k' actions become targets.
+    pub stream: ChunkStream,
+}
+
+impl Strategy for Chunked {
+    fn run(&mut self, policy: &ActPolicy, env: &mut AlohaEnv, ep: &mut Episode) -> Result<()> {
+        let stream = &mut self.stream;
+        match &self.rule {
+            Rule::Fixed(k) => {
+                let (k, k_max) = (*k, policy.config().chunk_size as usize);
+                ensure!(k >= 1 && k <= k_max, "fixed k = {k} must be in 1..={k_max}");
+                run_chunks(policy, env, ep, stream, false, |_| Ok(k))
+            }
+            Rule::Cut(rule, threshold) => {
+                let (rule, threshold) = (*rule, *threshold);
+                let sampled = rule == CutRule::Uncertainty;
+                run_chunks(policy, env, ep, stream, sampled, |q| {
+                    Ok(cuts::cut(rule, threshold, &q.chunk, q.spread.as_deref()))
+                })
+            }
+            Rule::Selector(image) => {
+                let model = HostModel::decode(image.as_bytes()).context("the selector image does not decode")?;
+                let header = model.header();
+                ensure!(
+                    header.encoder_dim() == policy.config().feature_dim() as usize,
+                    "the selector takes {} encoder features, ACT gives {}",
+                    header.encoder_dim(),
+                    policy.config().feature_dim()
+                );
+                ensure!(
+                    header.profile.execution == stream.execution(),
+                    "the selector image was trained for {:?} execution, this run executes {:?}",
+                    header.profile.execution,
+                    stream.execution()
+                );
+                let mut scratch = Box::new(Scratch::<FIRMWARE_MAX_INPUT, FIRMWARE_MAX_HIDDEN>::new());
+                let mut input = vec![0f32; header.input_dim];
+                run_chunks(policy, env, ep, stream, false, |q| {
+                    let x = model.input_for(&q.features, &q.chunk, &mut input)?;
+                    Ok(model.select(x, &mut scratch)?.k as usize)
+                })
+            }
+        }
+    }
+}
+
+/// Decision after decision: query ACT, let `decide` pick k', run k'
+/// targets from `stream`; until the episode ends. With `sampled` each query
+/// also decodes the uncertainty cut's latent samples.
+fn run_chunks(
+    policy: &ActPolicy,
+    env: &mut AlohaEnv,
+    ep: &mut Episode,
+    stream: &mut ChunkStream,
+    sampled: bool,
+    mut decide: impl FnMut(&Query) -> Result<usize>,
+) -> Result<()> {
+    stream.start_episode();
+    loop {
+        let q = query(policy, env, ep, sampled)?;
+        let k = decide(&q)?.clamp(1, q.chunk.len());
+        ep.record.ks.push(k as u16);
+        let start = ep.record.steps;
+        stream.push(start, &q.chunk)?;
+        for step in start..start + k {
+            if ep.step(env, &stream.target(step)?)? {
+                return Ok(());
+            }
+        }
+    }
+}
