@@ -1,0 +1,72 @@
+#!/usr/bin/env python3
+"""Writes the README's results block (between the readme-results markers)
+from results/<task>/eval.json: vanilla ACT, each shipped selector beside its
+matched frontier point (the fixed_k<N>_te rule with the fewest ACT queries
+per episode at or above the selector's, on the same seeds; the rule
+`host-harness frontier` and `table` use), and the best fixed_k<N>_te.
+Usage: python3 results/readme_results.py   (from the repository root)"""
+import json
+import math
+import re
+
+TASKS = [("transfer-scripted", "sim_transfer_cube_scripted"), ("transfer-human", "sim_transfer_cube_human"),
+         ("insertion-scripted", "sim_insertion_scripted"), ("insertion-human", "sim_insertion_human")]
+
+
+def mcnemar(b, c):
+    n = b + c
+    if n == 0:
+        return 1.0
+    tail = sum(math.comb(n, k) for k in range(min(b, c) + 1)) / 2 ** n
+    return min(1.0, 2 * tail)
+
+
+def fmt_p(p):
+    return f"{p:.1e}" if p < 1e-3 else f"{p:.3f}"
+
+
+def outcomes(p):
+    return {e["seed"]: e["success"] for e in p["per_episode"]}
+
+
+def matched(doc, name):
+    p = doc["policies"][name]
+    mine = outcomes(p)
+    rules = [(r["mean_act_queries"], -int(n[len("fixed_k"):-len("_te")]), n) for n, r in doc["policies"].items()
+             if re.fullmatch(r"fixed_k\d+_te", n) and set(mine) <= set(outcomes(r))]
+    rules = sorted(r for r in rules if r[0] >= p["mean_act_queries"])
+    if not rules:
+        return "none at this budget"
+    rule = rules[0][2]
+    theirs = outcomes(doc["policies"][rule])
+    won = sum(1 for s in mine if mine[s] and not theirs[s])
+    lost = sum(1 for s in mine if theirs[s] and not mine[s])
+    rs = sum(theirs[s] for s in mine)
+    return f"`{rule}` {rs} ({doc['policies'][rule]['mean_act_queries']:.0f}): +{won}/\u2212{lost}, p = {fmt_p(mcnemar(won, lost))}"
+
+
+def cell(p):
+    return f"{p['successes']}/{p['episodes']} ({p['mean_act_queries']:.1f})"
+
+
+rows = ["| task | vanilla ACT (queries) | `adaptive_f32` (queries) | its matched rule: successes (queries), paired, McNemar p "
+        "| `adaptive_te` (queries) | its matched rule | best `fixed_k<N>_te` (queries) |", "|---|---|---|---|---|---|---|"]
+for label, task in TASKS:
+    doc = json.load(open(f"results/{task}/eval.json"))
+    pol = doc["policies"]
+    te_rules = [(p["successes"], -p["mean_act_queries"], n) for n, p in pol.items()
+                if re.fullmatch(r"fixed_k\d+_te", n) and p["episodes"] == pol["fixed_k100"]["episodes"]]
+    best = max(te_rules)[2] if te_rules else None
+    f32 = pol.get("adaptive_f32")
+    te = pol.get("adaptive_te")
+    rows.append(" | ".join([
+        f"| {label}", cell(pol["fixed_k100"]),
+        cell(f32) if f32 else "-", matched(doc, "adaptive_f32") if f32 else "-",
+        cell(te) if te else "-", matched(doc, "adaptive_te") if te else "-",
+        f"`{best}` {cell(pol[best])}" if best else "-"]) + " |")
+
+text = open("README.md").read()
+start, end = "<!-- readme-results -->\n", "<!-- /readme-results -->"
+a, b = text.index(start) + len(start), text.index(end)
+open("README.md", "w").write(text[:a] + "\n".join(rows) + "\n" + text[b:])
+print("\n".join(rows))
