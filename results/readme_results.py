@@ -45,6 +45,19 @@ def matched(doc, name):
     return f"`{rule}` {rs} ({doc['policies'][rule]['mean_act_queries']:.0f}): +{won}/\u2212{lost}, p = {fmt_p(mcnemar(won, lost))}"
 
 
+def won_lost(doc, name):
+    """(won, lost) of policy `name` against its matched rule, or None."""
+    p = doc["policies"][name]
+    mine = outcomes(p)
+    rules = sorted((r["mean_act_queries"], -int(n[len("fixed_k"):-len("_te")]), n) for n, r in doc["policies"].items()
+                   if re.fullmatch(r"fixed_k\d+_te", n) and set(mine) <= set(outcomes(r))
+                   and r["mean_act_queries"] >= p["mean_act_queries"])
+    if not rules:
+        return None
+    theirs = outcomes(doc["policies"][rules[0][2]])
+    return (sum(1 for s in mine if mine[s] and not theirs[s]), sum(1 for s in mine if theirs[s] and not mine[s]))
+
+
 def cell(p):
     return f"{p['successes']}/{p['episodes']} ({p['mean_act_queries']:.1f})"
 
@@ -64,6 +77,20 @@ for label, task in TASKS:
         cell(f32) if f32 else "-", matched(doc, "adaptive_f32") if f32 else "-",
         cell(te) if te else "-", matched(doc, "adaptive_te") if te else "-",
         f"`{best}` {cell(pol[best])}" if best else "-"]) + " |")
+
+# Pooled over the four tasks, one selector per task, chosen by a rule fixed
+# before looking: adaptive_f32 everywhere; adaptive_te where one is shipped.
+for label, pick in [("`adaptive_f32` on every task", lambda pol: "adaptive_f32"),
+                    ("`adaptive_te` where shipped, else `adaptive_f32`",
+                     lambda pol: "adaptive_te" if "adaptive_te" in pol else "adaptive_f32")]:
+    won = lost = 0
+    for _, task in TASKS:
+        doc = json.load(open(f"results/{task}/eval.json"))
+        wl = won_lost(doc, pick(doc["policies"]))
+        if wl:
+            won, lost = won + wl[0], lost + wl[1]
+    rows.append("")
+    rows.append(f"Pooled against the matched points, {label}: +{won}/\u2212{lost}, McNemar p = {fmt_p(mcnemar(won, lost))}.")
 
 text = open("README.md").read()
 start, end = "<!-- readme-results -->\n", "<!-- /readme-results -->"
