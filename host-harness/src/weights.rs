@@ -100,6 +100,23 @@ pub fn verified_sha256(path: &Path) -> Result<String> {
     Ok(sha)
 }
 
+/// What a shipped selector image was trained for, from where it is shipped:
+/// `weights/selector/<task>.<variant>.ksel` was trained for `<task>` on the
+/// shipped ACT `weights/act/<task>`, whose hash the manifest gives. For the
+/// images shipped before the format recorded it (version 4); `None` for a
+/// file outside a shipped `weights/selector/` folder.
+///
+/// # Errors
+/// An unreadable manifest.
+pub fn shipped_selector_trained_for(path: &Path) -> Result<Option<(String, String)>> {
+    let Some((weights, relative)) = shipped_location(path)? else { return Ok(None) };
+    let Some(name) = relative.strip_prefix("selector/") else { return Ok(None) };
+    let Some((task, _)) = name.split_once('.') else { return Ok(None) };
+    let manifest: Manifest = crate::json_file::read(&weights.join(MANIFEST))?;
+    let act = format!("act/{task}/{}", crate::act::policy::WEIGHTS_FILE);
+    Ok(manifest.files.iter().find(|e| e.path == act).map(|e| (task.to_string(), e.sha256.clone())))
+}
+
 /// An ACT checkpoint loaded for a command.
 pub struct LoadedAct {
     /// The policy.

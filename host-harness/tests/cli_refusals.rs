@@ -165,6 +165,14 @@ fn cases() -> Vec<(Vec<String>, &'static str)> {
             with(s(&["eval", "--out=new.json", "--policies=adaptive_f32=notes.txt"]), &[task.clone(), act_arg.clone()]),
             "notes.txt",
         ),
+        // A selector trained for another task and ACT.
+        (
+            with(
+                s(&["eval", "--out=new.json", "--task=sim_transfer_cube_human"]),
+                &[format!("--policies=adaptive_f32={image}")],
+            ),
+            "--allow-selector-mismatch",
+        ),
         (
             with(s(&["eval", "--out=new.json", "--policies=oracle_k0_te"]), &[task.clone(), act_arg.clone()]),
             "oracle_k0_te",

@@ -99,6 +99,29 @@ fn cut_rules_cut_within_the_chunk_and_the_uncertainty_cut_counts_its_samples() {
     }
 }
 
+/// The stale-plan trigger only ever shortens a chunk: with a threshold no
+/// change reaches it runs as its base rule, bit for bit; with threshold 0
+/// it cuts every chunk it can, at the minimum length, and records the
+/// steps that ran.
+#[test]
+fn the_stale_plan_trigger_shortens_chunks_and_is_its_base_rule_when_it_never_fires() {
+    let (policy, mut env) = setup();
+    let stream = || ChunkStream::exact(Execution::Ensembled, ACT_DECAY).unwrap();
+    let base = run_episode(&policy, &mut env, 7, &mut Executor::chunked(Rule::Fixed(50), stream())).unwrap();
+    let never = Executor::chunked(Rule::Stale { k: 50, threshold: 1e9 }, stream());
+    assert_eq!(run_episode(&policy, &mut env, 7, &mut { never }).unwrap(), base);
+    let always = Executor::chunked(Rule::Stale { k: 50, threshold: 0.0 }, stream());
+    let cut = run_episode(&policy, &mut env, 7, &mut { always }).unwrap();
+    assert_eq!(cut.steps, STEPS);
+    assert_eq!(cut.queries, cut.ks.len());
+    assert!(cut.queries > base.queries, "{} <= {}", cut.queries, base.queries);
+    let (last, rest) = cut.ks.split_last().unwrap();
+    assert!(rest.iter().all(|&k| k as usize == MIN_CUT), "{:?}", cut.ks);
+    // The episode ends inside the last chunk, which keeps the k' it was given.
+    let before_last: usize = rest.iter().map(|&k| k as usize).sum();
+    assert!(before_last < STEPS && STEPS <= before_last + *last as usize && *last as usize <= 50);
+}
+
 #[test]
 fn an_ensembled_chunk_aware_selector_runs_in_its_mode() {
     let (policy, mut env) = setup();

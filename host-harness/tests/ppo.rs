@@ -187,7 +187,7 @@ fn exported_images_reproduce_the_actor() {
     let x = Tensor::from_slice(&xs.concat()).reshape([300, d as i64]);
     let want = Vec::<f32>::try_from(net.logits(&x, false).flatten(0, -1)).unwrap();
 
-    let image = export_f32(&net).unwrap();
+    let image = export_f32(&net, None).unwrap();
     let model = Model::<64, 64>::decode(image.as_bytes()).unwrap();
     let mut scratch = Box::new(selector_core::Scratch::<64, 64>::new());
     let (mut worst, mut same_k) = (0f32, 0usize);
@@ -209,7 +209,7 @@ fn exported_images_reproduce_the_actor() {
     assert!(same_k >= 299);
 
     // q8, calibrated on the same features, agrees on the greedy choice.
-    let q8 = export_q8(&net, &xs).unwrap();
+    let q8 = export_q8(&net, &xs, None).unwrap();
     let qmodel = Model::<64, 64>::decode(q8.as_bytes()).unwrap();
     let agree = xs
         .iter()
@@ -217,7 +217,7 @@ fn exported_images_reproduce_the_actor() {
         .count();
     println!("export q8: agrees with f32 on {agree}/300");
     assert!(agree >= 297);
-    assert_eq!(selector_params(&net).unwrap().layers[0].in_dim, d);
+    assert_eq!(selector_params(&net, None).unwrap().layers[0].in_dim, d);
 }
 
 #[test]

@@ -77,9 +77,16 @@ fn train_resume_export_and_evaluate() {
     let err = format!("{:#}", export_to_file(&out, ImageFormat::F32, &notes, true).unwrap_err());
     assert!(err.contains("is not a selector image"), "{err}");
     assert_eq!(std::fs::read(&notes).unwrap(), b"a user's notes");
+    // The image says what it was trained for: the run's task and its ACT's hash.
+    let written = selector_core::encode::AlignedImage::read(&image_path).unwrap();
+    let header = selector_core::image::decode(written.as_bytes(), usize::MAX, usize::MAX).unwrap().header;
+    let provenance = header.provenance.expect("a new image records its provenance");
+    assert_eq!(provenance.task.as_str(), task.to_string());
+    let act_sha = host_harness::weights::sha256_file(&act_dir.join("model.safetensors")).unwrap();
+    assert_eq!(host_harness::selector::export::sha256_hex(&provenance.act_sha256), act_sha);
 
-    let f32_image = export_f32(&net).unwrap();
-    let q8_image = export_q8(&net, &features).unwrap();
+    let f32_image = export_f32(&net, None).unwrap();
+    let q8_image = export_q8(&net, &features, None).unwrap();
     for image in [&f32_image, &q8_image] {
         PaperModel::decode(image.as_bytes()).unwrap();
     }
@@ -154,7 +161,7 @@ fn an_ensembled_chunk_aware_selector_trains_exports_and_runs() {
     train(task, &act, &act_dir, &out, cfg.clone(), false, false).unwrap();
     let (_vs, net, _state, features) = load(&out).unwrap();
     assert!(features.iter().all(|f| f.len() == encoder + 9));
-    let image = export_f32(&net).unwrap();
+    let image = export_f32(&net, None).unwrap();
     let header = PaperModel::decode(image.as_bytes()).unwrap().header().clone();
     assert_eq!(
         (header.profile.execution, header.profile.features),

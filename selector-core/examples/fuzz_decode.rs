@@ -67,7 +67,7 @@ fn random_params(rng: &mut Rng) -> SelectorParams {
         mean: (0..d).map(|_| rng.f32()).collect(),
         std: (0..d).map(|_| 0.5 + rng.f32().abs()).collect(),
     });
-    SelectorParams { chunk_len: 100, candidates, normalization, layers, profile: Default::default() }
+    SelectorParams { chunk_len: 100, candidates, normalization, layers, profile: Default::default(), provenance: None }
 }
 
 fn valid_image(rng: &mut Rng) -> AlignedImage {

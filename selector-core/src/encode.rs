@@ -10,7 +10,7 @@ use std::vec::Vec;
 
 use crate::error::{Error, Section};
 use crate::image::layout::{blocked_index, q8_index, q8_stored_byte, q8_weight_len, Layout, Span};
-use crate::image::{write_header, Header, HeaderBody, Kind, CRC, CRC_LEN, MAX_HEADER_LEN};
+use crate::image::{write_header, Header, HeaderBody, Kind, Provenance, CRC, CRC_LEN, MAX_HEADER_LEN};
 use crate::profile::Profile;
 use crate::{quant, MAX_CANDIDATES, NUM_LAYERS};
 
@@ -70,6 +70,9 @@ pub struct SelectorParams {
     pub layers: [DenseParams; NUM_LAYERS],
     /// The execution mode and input the selector was trained for.
     pub profile: Profile,
+    /// The task and ACT it was trained for (`None`: an image in the format
+    /// before version 4).
+    pub provenance: Option<Provenance>,
 }
 
 impl SelectorParams {
@@ -140,6 +143,7 @@ impl SelectorParams {
             activation_scales,
             execution: self.profile.execution.to_byte(),
             features: self.profile.features.to_byte(),
+            provenance: self.provenance.clone(),
         };
         Header::validate(&body, usize::MAX, usize::MAX)
     }

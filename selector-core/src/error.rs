@@ -232,6 +232,8 @@ pub enum Error {
     },
     /// The ensembling decay m is not finite or is negative.
     InvalidEnsembleDecay,
+    /// A stale-plan trigger's threshold is not finite or is negative.
+    InvalidTriggerThreshold,
 }
 
 /// Declares each variant's stable code and short name in one list: the code
@@ -312,6 +314,7 @@ error_codes! {
     StepNotCovered => "step not covered",
     ChunkOutOfOrder => "chunk out of order",
     InvalidEnsembleDecay => "invalid ensemble decay",
+    InvalidTriggerThreshold => "invalid trigger threshold",
 }
 
 impl fmt::Display for Error {
@@ -397,6 +400,7 @@ impl fmt::Display for Error {
                 write!(f, "chunk starting at step {start} is older than the newest one (step {newest})")
             }
             InvalidEnsembleDecay => write!(f, "the ensembling decay m must be finite and >= 0"),
+            InvalidTriggerThreshold => write!(f, "the stale-plan trigger's threshold must be finite and >= 0"),
         }
     }
 }
@@ -417,7 +421,7 @@ mod tests {
         assert_eq!(Error::NonFiniteInput { index: 0 }.code(), 19);
         assert_eq!(Error::FrameUnknown.code(), 29);
         assert_eq!(Error::FrameWrongDirection.code(), 34);
-        assert_eq!(Error::InvalidEnsembleDecay.code(), Error::CODES);
+        assert_eq!(Error::InvalidTriggerThreshold.code(), Error::CODES);
         assert_eq!(Error::code_name(Error::BadMagic.code()), "bad magic");
         assert_eq!(Error::code_name(Error::SizeOverflow.code()), "size overflow");
         assert_eq!(Error::code_name(0), "unknown error");

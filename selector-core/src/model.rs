@@ -275,6 +275,7 @@ impl<'a, const MAX_INPUT: usize, const MAX_HIDDEN: usize> Model<'a, MAX_INPUT, M
     ///     normalization: None,
     ///     layers: [dense(8, 4), dense(8, 8), dense(8, 8), head],
     ///     profile: Default::default(),
+    ///     provenance: None,
     /// };
     /// let image = encode_f32(&params).unwrap();
     /// let model = Model::<64, 32>::decode(image.as_bytes()).unwrap();

@@ -50,6 +50,7 @@ pub fn random_params(rng: &mut Rng, d: usize, h: usize, candidates: &[u16], chun
         }),
         layers: [dense(rng, h, d), dense(rng, h, h), dense(rng, h, h), dense(rng, candidates.len(), h)],
         profile: Default::default(),
+        provenance: None,
     }
 }
 

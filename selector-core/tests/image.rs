@@ -318,3 +318,44 @@ fn a_header_field_that_does_not_fit_is_an_error() {
     header.input_dim = u32::MAX as usize + 1;
     assert_eq!(header.to_body().map(|_| ()), Err(Error::SizeOverflow));
 }
+
+/// An image with a provenance is written in version 4 and reads back with
+/// it; the same network without one is still written (and read) in the
+/// version it had before, so older images keep their bytes.
+#[test]
+fn provenance_round_trips_in_version_4_and_older_versions_read_without_it() {
+    use selector_core::image::{Preamble, Provenance, FORMAT_VERSION_PROFILE};
+    use selector_core::profile::{Execution, Profile};
+    let mut rng = Rng(33);
+    let mut p = params(&mut rng, 8, 4, &PAPER, true);
+    let without = encode_f32(&p).unwrap();
+    let version = |img: &AlignedImage| postcard::from_bytes::<Preamble>(&img.as_bytes()[..6]).unwrap().version;
+    assert_eq!(version(&without), FORMAT_VERSION_PAPER);
+    let read = selector_core::image::decode(without.as_bytes(), 128, 64).unwrap();
+    assert_eq!(read.header.provenance, None);
+
+    let provenance = Provenance { task: "sim_insertion_scripted".try_into().unwrap(), act_sha256: [0xab; 32] };
+    p.provenance = Some(provenance.clone());
+    let with = encode_f32(&p).unwrap();
+    assert_eq!(version(&with), FORMAT_VERSION);
+    let read = selector_core::image::decode(with.as_bytes(), 128, 64).unwrap();
+    assert_eq!(read.header.provenance, Some(provenance.clone()));
+    // The weights are the same numbers.
+    let x = features(&mut rng, &p, 1).remove(0);
+    let mut s = selector_core::Scratch::<128, 64>::new();
+    let (a, b) = (TestModel::decode(without.as_bytes()).unwrap(), TestModel::decode(with.as_bytes()).unwrap());
+    assert_eq!(a.select(&x, &mut s).unwrap(), b.select(&x, &mut s).unwrap());
+
+    p.profile = Profile { execution: Execution::Ensembled, ..Profile::PAPER };
+    p.provenance = None;
+    assert_eq!(version(&encode_f32(&p).unwrap()), FORMAT_VERSION_PROFILE);
+
+    // A task name longer than a provenance holds does not decode.
+    let mut long = with.clone();
+    let name = b"sim_insertion_scripted";
+    let at = long.as_bytes().windows(name.len()).position(|w| w == name).unwrap();
+    assert_eq!(long.as_bytes()[at - 1], name.len() as u8, "the name's length varint");
+    long.as_bytes_mut()[at - 1] = (selector_core::image::MAX_TASK_LEN + 1) as u8;
+    reseal(&mut long);
+    assert_eq!(selector_core::image::decode(long.as_bytes(), 128, 64).unwrap_err(), Error::MalformedHeader);
+}

@@ -18,6 +18,7 @@ fn header(kind: Kind, d: usize, h: usize, c: usize, normalization: bool) -> Head
         normalization,
         activation_scales: if kind == Kind::Q8 { [1.0; 4] } else { [0.0; 4] },
         profile: Default::default(),
+        provenance: None,
     }
 }
 

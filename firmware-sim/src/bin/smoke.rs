@@ -50,6 +50,7 @@ fn size_check() -> Result<usize, selector_core::Error> {
         activation_scales: [0.0; 4],
         execution: 0,
         features: 0,
+        provenance: None,
     };
     let mut region = [0u8; MAX_HEADER_LEN];
     image::write_header(&body, &mut region)?;

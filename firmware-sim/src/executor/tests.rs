@@ -86,6 +86,7 @@ fn image(pick: usize, k: u16) -> &'static [u8] {
         normalization: None,
         layers: [dense(H, D), dense(H, H), dense(H, H), head],
         profile: Default::default(),
+        provenance: None,
     };
     let image: &'static AlignedImage = Box::leak(Box::new(encode_f32(&params).unwrap()));
     image.as_bytes()
@@ -448,6 +449,7 @@ fn scripted(profile: Profile, candidates: &[u16], k: u16) -> &'static [u8] {
         normalization: None,
         layers: [layer(H, d, 1.0), layer(H, H, 1.0), layer(H, H, 1.0), layer(c, H, 10.0)],
         profile,
+        provenance: None,
     })
 }
 

@@ -72,6 +72,10 @@ pub struct EvalArgs {
     /// on purpose: the file is marked `mixed_numerics` and the table says so.
     #[arg(long)]
     pub allow_mixed_numerics: bool,
+    /// Run selector images that record another task or ACT than this run's
+    /// (a deliberate transfer experiment); without it eval refuses them.
+    #[arg(long)]
+    pub allow_selector_mismatch: bool,
 }
 
 impl EvalArgs {
@@ -92,6 +96,7 @@ impl EvalArgs {
             task,
             act,
             allow_task_mismatch: self.act.allow_task_mismatch,
+            allow_selector_mismatch: self.allow_selector_mismatch,
             policies: PolicySpec::parse_list(&policies, self.executor)?,
             seeds: SeedRange::new(self.seed_start, self.episodes, self.allow_demo_seeds)?,
             ensemble_m: self.ensemble_m,

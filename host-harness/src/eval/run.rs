@@ -130,6 +130,8 @@ pub struct EvalRequest {
     pub act: PathBuf,
     /// Run an ACT trained for another task.
     pub allow_task_mismatch: bool,
+    /// Run selector images trained for another task or ACT.
+    pub allow_selector_mismatch: bool,
     /// The policies, in order.
     pub policies: Vec<PolicySpec>,
     /// The seeds.
@@ -155,6 +157,8 @@ pub struct EvalRequest {
 enum Source {
     Fixed(usize, Execution),
     Cut(CutRule, f32, Execution),
+    /// The stale-plan trigger (threshold) over at most k actions per chunk.
+    Stale(f32, usize, Execution),
     TemporalEnsemble(f32),
     /// The rollout oracle with base rule `fixed_k<N>_te`.
     Oracle(usize),
@@ -196,7 +200,7 @@ fn check_image(
     name: &str,
     (numbers, execution): (Numbers, Execution),
     act: &ActPolicy,
-) -> Result<()> {
+) -> Result<selector_core::image::Header> {
     let (max_input, max_hidden) = IMAGE_LIMITS;
     let header = selector_core::image::decode(bytes, max_input, max_hidden).map(|d| d.header).map_err(|e| {
         anyhow::anyhow!(
@@ -239,12 +243,73 @@ fn check_image(
         header.encoder_dim(),
         config.feature_dim()
     );
-    Ok(())
+    Ok(header)
+}
+
+/// What a selector image must have been trained for: `task` and the ACT
+/// whose weights hash to `act_sha256`, unless `allow_mismatch`.
+struct TrainedFor<'a> {
+    task: TaskId,
+    act_sha256: &'a str,
+    allow_mismatch: bool,
+}
+
+impl TrainedFor<'_> {
+    /// Refuses an image that records another task or ACT (unless allowed);
+    /// says so when the image records neither (a format before version 4).
+    fn check(&self, header: &selector_core::image::Header, path: &Path, name: &str) -> Result<()> {
+        // Images from before format version 4 record nothing; a shipped one
+        // is known by where it is shipped.
+        let (trained_task, trained_act) = match &header.provenance {
+            Some(p) => (p.task.as_str().to_string(), crate::selector::export::sha256_hex(&p.act_sha256)),
+            None => match crate::weights::shipped_selector_trained_for(path)? {
+                Some(shipped) => shipped,
+                None => {
+                    eprintln!(
+                        "note: policy {name}: {} records no task or ACT (an image from before format version 4), \
+                         so eval cannot check what it was trained for",
+                        path.display()
+                    );
+                    return Ok(());
+                }
+            },
+        };
+        let task = self.task.to_string();
+        let mut differences = Vec::new();
+        if trained_task != task {
+            differences.push(format!("task {trained_task} (this run: {task})"));
+        }
+        if trained_act != self.act_sha256 {
+            differences.push(format!("the ACT whose weights hash to {trained_act} (this run's: {})", self.act_sha256));
+        }
+        if differences.is_empty() {
+            return Ok(());
+        }
+        if self.allow_mismatch {
+            eprintln!(
+                "note: policy {name}: {} was trained for {}; running it anyway (--allow-selector-mismatch)",
+                path.display(),
+                differences.join(" and ")
+            );
+            return Ok(());
+        }
+        bail!(
+            "policy {name}: {} was trained for {}. Pass the selector trained for this task and ACT, or \
+             --allow-selector-mismatch for a deliberate transfer experiment",
+            path.display(),
+            differences.join(" and ")
+        )
+    }
 }
 
 /// Checks a flash binary's layout before QEMU boots it: a firmware region of
 /// [`crate::hil::flash::IMAGE_SLOT_OFFSET`] bytes, then a valid selector image.
-fn check_flash(path: &Path, name: &str, numbers: (Numbers, Execution), act: &ActPolicy) -> Result<()> {
+fn check_flash(
+    path: &Path,
+    name: &str,
+    numbers: (Numbers, Execution),
+    act: &ActPolicy,
+) -> Result<selector_core::image::Header> {
     use crate::hil::flash::IMAGE_SLOT_OFFSET;
     let bytes =
         std::fs::read(path).with_context(|| format!("cannot read policy {name}'s flash binary {}", path.display()))?;
@@ -322,6 +387,8 @@ impl EvalPlan {
         }
 
         let numerics = Fingerprint::this_process();
+        let trained_for =
+            TrainedFor { task: request.task, act_sha256: &act.sha256, allow_mismatch: request.allow_selector_mismatch };
         let mut policies = Vec::new();
         for spec in &request.policies {
             let name = spec.name.clone();
@@ -339,6 +406,11 @@ impl EvalPlan {
                     Source::Fixed(k, execution)
                 }
                 (PolicyKind::Cut { rule, threshold, execution }, _) => Source::Cut(rule, threshold, execution),
+                (PolicyKind::Stale { threshold, k, execution }, _) => {
+                    let chunk = act.policy.config().chunk_size as usize;
+                    ensure!(k <= chunk, "policy {name}: N = {k} is longer than ACT's chunk ({chunk} actions)");
+                    Source::Stale(threshold, k, execution)
+                }
                 (PolicyKind::TemporalEnsemble, _) => Source::TemporalEnsemble(request.ensemble_m as f32),
                 (PolicyKind::Oracle { base }, _) => {
                     let chunk = act.policy.config().chunk_size as usize;
@@ -351,7 +423,8 @@ impl EvalPlan {
                     let is_flash = path.extension().is_some_and(|e| e == "bin");
                     match (site, is_flash) {
                         (SelectorSite::Mcu, true) => {
-                            check_flash(path, &name, (numbers, execution), &act.policy)?;
+                            let header = check_flash(path, &name, (numbers, execution), &act.policy)?;
+                            trained_for.check(&header, path, &name)?;
                             Source::McuFlash(path.clone())
                         }
                         (SelectorSite::Host, true) => bail!(
@@ -363,7 +436,8 @@ impl EvalPlan {
                             let image = AlignedImage::read(path).with_context(|| {
                                 format!("cannot read policy {name}'s selector image {}", path.display())
                             })?;
-                            check_image(image.as_bytes(), path, &name, (numbers, execution), &act.policy)?;
+                            let header = check_image(image.as_bytes(), path, &name, (numbers, execution), &act.policy)?;
+                            trained_for.check(&header, path, &name)?;
                             if site == SelectorSite::Mcu {
                                 Source::McuImage(image, path.clone())
                             } else {
@@ -504,6 +578,9 @@ impl EvalPlan {
                 Source::Fixed(k, execution) => Executor::chunked(Rule::Fixed(*k), ChunkStream::exact(*execution, m)?),
                 Source::Cut(rule, threshold, execution) => {
                     Executor::chunked(Rule::Cut(*rule, *threshold), ChunkStream::exact(*execution, m)?)
+                }
+                Source::Stale(threshold, k, execution) => {
+                    Executor::chunked(Rule::Stale { k: *k, threshold: *threshold }, ChunkStream::exact(*execution, m)?)
                 }
                 Source::TemporalEnsemble(m) => Executor::temporal_ensemble(*m)?,
                 Source::Oracle(base) => Executor::oracle(*base, m)?,

@@ -418,6 +418,9 @@ pub enum SelectorSite {
 /// - `speed_cut_<x>`, `gripper_cut_<x>`, `uncertainty_cut_<x>` (each
 ///   optionally `_te`): the training-free cut rules of [`CutRule`], with
 ///   threshold x;
+/// - `stale_cut_<x>_k<N>` (optionally `_te`): at most N actions per chunk,
+///   cut earlier when the measured tracking error has changed by more than
+///   x since the chunk began (selector-core's `chunk::stale`);
 /// - `adaptive_f32`, `adaptive_q8`, `adaptive_mcu`, `adaptive_mcu_q8` (plain
 ///   execution) and `adaptive_te`, `adaptive_te_q8`, `adaptive_mcu_te`,
 ///   `adaptive_mcu_te_q8` (ensembled execution), each optionally followed by
@@ -439,6 +442,16 @@ pub enum PolicyKind {
         rule: CutRule,
         /// Its threshold.
         threshold: f32,
+        /// Plain or ensembled.
+        execution: Execution,
+    },
+    /// At most `k` actions per chunk, cut earlier inside the chunk when the
+    /// measured joints say the plan is stale (an event-triggered re-query).
+    Stale {
+        /// The trigger's threshold on the change of the tracking error.
+        threshold: f32,
+        /// The most actions a chunk runs.
+        k: usize,
         /// Plain or ensembled.
         execution: Execution,
     },
@@ -560,6 +573,18 @@ impl PolicyKind {
             Some(base) if !name.starts_with("adaptive") => (base, Execution::Ensembled),
             _ => (name, Execution::Plain),
         };
+        if let Some(rest) = base.strip_prefix("stale_cut_") {
+            let bad = || anyhow::anyhow!("bad policy {name}: expected stale_cut_<x>_k<N>[_te], x and N numbers");
+            let (x, k) = rest.rsplit_once("_k").ok_or_else(bad)?;
+            let threshold: f32 = x.parse().map_err(|_| bad())?;
+            let k: usize = k.parse().map_err(|_| bad())?;
+            ensure!(
+                threshold.is_finite() && threshold >= 0.0,
+                "bad policy {name}: the threshold must be a finite number >= 0"
+            );
+            ensure!(k >= 1, "bad policy {name}: N must be at least 1");
+            return Ok(Self::Stale { threshold, k, execution });
+        }
         if let Some(k) = base.strip_prefix("fixed_k") {
             let k: usize = k
                 .parse()
@@ -584,7 +609,7 @@ impl PolicyKind {
         }
         bail!(
             "unknown policy {name:?}: use fixed_k<N>[_te], temporal_ensemble, oracle_k<N>_te, speed_cut_<x>[_te], \
-             gripper_cut_<x>[_te], uncertainty_cut_<x>[_te], or adaptive_f32, adaptive_q8, adaptive_mcu, \
+             gripper_cut_<x>[_te], uncertainty_cut_<x>[_te], stale_cut_<x>_k<N>[_te], or adaptive_f32, adaptive_q8, adaptive_mcu, \
              adaptive_mcu_q8, adaptive_te, adaptive_te_q8, adaptive_mcu_te, adaptive_mcu_te_q8 (each optionally \
              followed by _<label>)"
         )
@@ -596,18 +621,20 @@ impl PolicyKind {
     }
 
     /// True for the policies that choose k' per decision and so have a
-    /// matched frontier point: the selectors and the rollout oracle.
+    /// matched frontier point: the selectors, the stale-plan trigger and the
+    /// rollout oracle.
     pub fn chooses_k(self) -> bool {
-        matches!(self, Self::Adaptive { .. } | Self::Oracle { .. })
+        matches!(self, Self::Adaptive { .. } | Self::Stale { .. } | Self::Oracle { .. })
     }
 
     /// True for the policies whose targets average buffered chunks
     /// (ensembled execution, temporal ensembling, the oracle).
     pub fn ensembled(self) -> bool {
         match self {
-            Self::Fixed { execution, .. } | Self::Cut { execution, .. } | Self::Adaptive { execution, .. } => {
-                execution == Execution::Ensembled
-            }
+            Self::Fixed { execution, .. }
+            | Self::Cut { execution, .. }
+            | Self::Stale { execution, .. }
+            | Self::Adaptive { execution, .. } => execution == Execution::Ensembled,
             Self::TemporalEnsemble | Self::Oracle { .. } => true,
         }
     }
@@ -685,6 +712,18 @@ mod tests {
         assert_eq!(PolicyKind::of_name("temporal_ensemble").unwrap(), PolicyKind::TemporalEnsemble);
         assert_eq!(ACT_M as f32, selector_core::chunk::ensemble::ACT_DECAY);
         assert_eq!(PolicyKind::of_name("oracle_k50_te").unwrap(), PolicyKind::Oracle { base: 50 });
+        assert_eq!(
+            PolicyKind::of_name("stale_cut_0.05_k50_te").unwrap(),
+            PolicyKind::Stale { threshold: 0.05, k: 50, execution: Execution::Ensembled }
+        );
+        assert_eq!(
+            PolicyKind::of_name("stale_cut_1_k100").unwrap(),
+            PolicyKind::Stale { threshold: 1.0, k: 100, execution: Execution::Plain }
+        );
+        for bad in ["stale_cut_0.05", "stale_cut_x_k50", "stale_cut_0.1_k0_te", "stale_cut_-1_k50", "stale_cut_nan_k5"]
+        {
+            assert!(PolicyKind::of_name(bad).is_err(), "{bad}");
+        }
         for bad in ["oracle_k50", "oracle_k0_te", "oracle_kx_te", "oracle_k_te"] {
             assert!(PolicyKind::of_name(bad).is_err(), "{bad}");
         }

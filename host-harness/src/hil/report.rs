@@ -38,6 +38,7 @@ pub fn paper_f32_image_bytes() -> Result<usize> {
         normalization: true,
         activation_scales: [0.0; limits::NUM_LAYERS],
         profile: selector_core::Profile::PAPER,
+        provenance: None,
     };
     let mut head = [0u8; selector_core::image::MAX_HEADER_LEN];
     let header_len = selector_core::image::write_header(&header.to_body()?, &mut head)?;

@@ -4,6 +4,7 @@ use anyhow::{anyhow, Result};
 use selector_core::encode::{
     calibrate, encode_f32, encode_q8, AlignedImage, DenseParams, NormalizationParams, SelectorParams,
 };
+use selector_core::image::{Provenance, MAX_TASK_LEN};
 use tch::Tensor;
 
 use super::network::SelectorNet;
@@ -13,8 +14,41 @@ fn to_vec(t: &Tensor) -> Result<Vec<f32>> {
         .map_err(|e| anyhow!("reading a tensor: {e}"))
 }
 
-/// The actor's weights in selector-core's form (row-major [out][in], as torch).
-pub fn selector_params(net: &SelectorNet) -> Result<SelectorParams> {
+/// What an image records it was trained for: the run's task and the
+/// SHA-256 (hex) of its ACT's weights.
+///
+/// # Errors
+/// A task name longer than the format holds, or a hash that is not 64 hex digits.
+pub fn provenance(task: &str, act_sha256_hex: &str) -> Result<Provenance> {
+    let task = heapless::String::try_from(task)
+        .map_err(|_| anyhow!("task name {task:?} is longer than an image holds ({MAX_TASK_LEN} bytes)"))?;
+    Ok(Provenance { task, act_sha256: sha256_bytes(act_sha256_hex)? })
+}
+
+/// A SHA-256 written as 64 hex digits, as bytes.
+///
+/// # Errors
+/// Anything but 64 hex digits.
+pub fn sha256_bytes(hex: &str) -> Result<[u8; 32]> {
+    let bad = || anyhow!("{hex:?} is not a SHA-256 (64 hex digits)");
+    if hex.len() != 64 || !hex.is_ascii() {
+        return Err(bad());
+    }
+    let mut out = [0u8; 32];
+    for (i, byte) in out.iter_mut().enumerate() {
+        *byte = u8::from_str_radix(&hex[2 * i..2 * i + 2], 16).map_err(|_| bad())?;
+    }
+    Ok(out)
+}
+
+/// A SHA-256 as 64 lowercase hex digits.
+pub fn sha256_hex(bytes: &[u8; 32]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// The actor's weights in selector-core's form (row-major [out][in], as
+/// torch), recording `provenance`.
+pub fn selector_params(net: &SelectorNet, provenance: Option<Provenance>) -> Result<SelectorParams> {
     let layers: Vec<DenseParams> = net
         .actor_layers()
         .iter()
@@ -36,18 +70,19 @@ pub fn selector_params(net: &SelectorNet) -> Result<SelectorParams> {
         normalization: Some(NormalizationParams { mean: to_vec(&mean)?, std: to_vec(&std)? }),
         layers,
         profile: net.config.profile(),
+        provenance,
     })
 }
 
-/// An f32 image of the actor.
-pub fn export_f32(net: &SelectorNet) -> Result<AlignedImage> {
-    Ok(encode_f32(&selector_params(net)?)?)
+/// An f32 image of the actor, recording `provenance`.
+pub fn export_f32(net: &SelectorNet, provenance: Option<Provenance>) -> Result<AlignedImage> {
+    Ok(encode_f32(&selector_params(net, provenance)?)?)
 }
 
 /// A q8 image of the actor, its scales calibrated on `features` (recorded
-/// from rollouts).
-pub fn export_q8(net: &SelectorNet, features: &[Vec<f32>]) -> Result<AlignedImage> {
-    let params = selector_params(net)?;
+/// from rollouts), recording `provenance`.
+pub fn export_q8(net: &SelectorNet, features: &[Vec<f32>], provenance: Option<Provenance>) -> Result<AlignedImage> {
+    let params = selector_params(net, provenance)?;
     let calibration = calibrate(&params, features.iter().map(Vec::as_slice))?;
     Ok(encode_q8(&params, &calibration)?)
 }
@@ -104,14 +139,26 @@ pub fn export_to_file(
             out.display()
         );
     }
-    let (_vs, net, _state, features) = super::checkpoint::load(selector)?;
+    let (_vs, net, state, features) = super::checkpoint::load(selector)?;
     if features.is_empty() {
         bail!("{} has no recorded rollout features (features.safetensors)", selector.display());
     }
-    let f32_image = export_f32(&net)?;
+    // A run from before ACT hashes were recorded cannot say what it was
+    // trained on: its image is written without a provenance, as before.
+    let provenance = match &state.act_sha256 {
+        Some(sha) => Some(provenance(&state.task, sha)?),
+        None => {
+            eprintln!(
+                "warning: {} does not record its ACT's hash, so the image records no task or ACT (eval cannot check                  them)",
+                selector.display()
+            );
+            None
+        }
+    };
+    let f32_image = export_f32(&net, provenance.clone())?;
     let image = match format {
         ImageFormat::F32 => f32_image.clone(),
-        ImageFormat::Q8 => export_q8(&net, &features)?,
+        ImageFormat::Q8 => export_q8(&net, &features, provenance)?,
     };
     let f32_model = selector_core::PaperModel::decode(f32_image.as_bytes())?;
     let model = selector_core::PaperModel::decode(image.as_bytes())?;

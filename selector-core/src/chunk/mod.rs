@@ -1,6 +1,7 @@
 //! What the core computes from an ACT chunk itself, beside the selector:
-//! the ensembled targets of several overlapping chunks ([`ensemble`]) and
-//! the chunk-aware selector inputs ([`features`]).
+//! the ensembled targets of several overlapping chunks ([`ensemble`]), the
+//! chunk-aware selector inputs ([`features`]) and the event-triggered cut of
+//! a running chunk ([`stale`]).
 //!
 //! Both are 14-dimensional joint-vector math on [`Joints`]. Every sum runs
 //! in one fixed order with separate multiplies and adds (nalgebra's
@@ -9,6 +10,7 @@
 
 pub mod ensemble;
 pub mod features;
+pub mod stale;
 
 use nalgebra::SVector;
 

@@ -3,8 +3,8 @@
 
 use super::layout::{q8_index, q8_row_len, q8_stored_byte, Layout, Span, Q8_QUAD};
 use super::{
-    Header, HeaderBody, HeaderBodyV2, Preamble, CRC, CRC_LEN, FORMAT_VERSION, FORMAT_VERSION_PAPER, MAGIC,
-    MAX_HEADER_LEN,
+    Header, HeaderBody, HeaderBodyV2, HeaderBodyV3, Preamble, Provenance, CRC, CRC_LEN, FORMAT_VERSION,
+    FORMAT_VERSION_PAPER, FORMAT_VERSION_PROFILE, MAGIC, MAX_HEADER_LEN,
 };
 use crate::error::{Error, Section};
 use crate::quant;
@@ -71,6 +71,7 @@ impl<'a> DecodedImage<'a> {
 ///     normalization: None,
 ///     layers: [dense(8, 4), dense(8, 8), dense(8, 8), dense(3, 8)],
 ///     profile: Default::default(),
+///     provenance: None,
 /// };
 /// let mut img = encode_f32(&params).unwrap();
 /// let decoded = image::decode(img.as_bytes(), 64, 32).unwrap();
@@ -119,7 +120,10 @@ fn read_header(bytes: &[u8], max_input: usize, max_hidden: usize) -> Result<(Hea
     }
     let (body, rest) = match preamble.version {
         FORMAT_VERSION_PAPER => postcard::take_from_bytes::<HeaderBodyV2>(rest).map(|(b, r)| (b.upgrade(), r)),
-        FORMAT_VERSION => postcard::take_from_bytes::<HeaderBody>(rest),
+        FORMAT_VERSION_PROFILE => postcard::take_from_bytes::<HeaderBodyV3>(rest).map(|(b, r)| (b.upgrade(None), r)),
+        FORMAT_VERSION => {
+            postcard::take_from_bytes::<(HeaderBodyV3, Provenance)>(rest).map(|((b, p), r)| (b.upgrade(Some(p)), r))
+        }
         found => return Err(Error::UnsupportedVersion { found, supported: FORMAT_VERSION }),
     }
     .map_err(|_| Error::MalformedHeader)?;
@@ -134,7 +138,8 @@ fn read_header(bytes: &[u8], max_input: usize, max_hidden: usize) -> Result<(Hea
 /// values: postcard also reads varints with redundant continuation bytes
 /// (the version 2 written `82 00`), which would give one image two encodings.
 /// This also rejects a version 3 header with the paper's profile, which is
-/// written in version 2.
+/// written in version 2, and a version 4 one is always written with its
+/// provenance.
 fn check_canonical(stored: &[u8], body: &HeaderBody) -> Result<(), Error> {
     let mut buf = [0u8; MAX_HEADER_LEN];
     let len = super::write_header(body, &mut buf).map_err(|_| Error::NonCanonicalHeader)?;

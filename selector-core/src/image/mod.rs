@@ -2,7 +2,9 @@
 //!
 //! ```text
 //! offset            contents
-//! 0                 header, postcard: Preamble { magic "KSEL", version } then HeaderBody
+//! 0                 header, postcard: Preamble { magic "KSEL", version } then the
+//!                   header body of that version (2: the network; 3: and the
+//!                   profile; 4: and the provenance, the task and ACT it was trained on)
 //! header_len        zero padding to a multiple of ALIGN (16)
 //! payload_start     payload: little-endian arrays, each starting at a multiple of ALIGN,
 //!                   zero padding between them (see `layout`)
@@ -27,11 +29,16 @@ use crate::MAX_CANDIDATES;
 /// The four bytes every image starts with.
 pub const MAGIC: [u8; 4] = *b"KSEL";
 
-/// The newest format version this build writes and reads: version 2 plus
-/// the [`Profile`] bytes. Images with the paper's profile are still written
-/// in version 2, byte for byte as before, and version 2 images read as that
-/// profile.
-pub const FORMAT_VERSION: u16 = 3;
+/// The newest format version this build writes and reads: version 3 plus
+/// the [`Provenance`] (the task and the ACT a selector was trained for).
+/// Every image with a provenance is written in version 4. Images without one
+/// (older exports, tests) are written as before: version 3 with a profile,
+/// version 2 with the paper's, byte for byte; both still read, with no
+/// provenance.
+pub const FORMAT_VERSION: u16 = 4;
+
+/// The version of images with a [`Profile`] and no provenance.
+pub const FORMAT_VERSION_PROFILE: u16 = 3;
 
 /// The version of images with [`Profile::PAPER`] (no profile bytes).
 pub const FORMAT_VERSION_PAPER: u16 = 2;
@@ -48,6 +55,19 @@ pub const FORMAT_MAX_DIM: u32 = 65_535;
 
 /// The CRC used for the trailer.
 pub const CRC: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC);
+
+/// Longest task name a [`Provenance`] holds.
+pub const MAX_TASK_LEN: usize = 32;
+
+/// What a selector was trained for: `eval` refuses to run it on another
+/// task or over another ACT unless asked to.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Provenance {
+    /// The task id (for example `sim_insertion_scripted`).
+    pub task: heapless::String<MAX_TASK_LEN>,
+    /// SHA-256 of the ACT weights file (`model.safetensors`) it was trained on.
+    pub act_sha256: [u8; 32],
+}
 
 /// Number representation of the weights.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -86,10 +106,11 @@ pub struct Preamble {
     pub version: u16,
 }
 
-/// The rest of the header, as stored. Version 3 stores every field; version
-/// 2 ([`FORMAT_VERSION_PAPER`]) stops before `execution`, which then reads
-/// as 0 (plain) and `features` as 0 (encoder).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+/// The rest of the header, as read. Version 4 stores every field; version 3
+/// ([`FORMAT_VERSION_PROFILE`]) stops before `provenance` (then `None`);
+/// version 2 ([`FORMAT_VERSION_PAPER`]) also before `execution`, which then
+/// reads as 0 (plain) and `features` as 0 (encoder).
+#[derive(Debug, Clone, PartialEq)]
 pub struct HeaderBody {
     /// [`Kind::to_byte`].
     pub kind: u8,
@@ -110,8 +131,59 @@ pub struct HeaderBody {
     pub activation_scales: [f32; crate::NUM_LAYERS],
     /// [`Execution::to_byte`] (version 3 only).
     pub execution: u8,
-    /// [`FeatureSet::to_byte`] (version 3 only).
+    /// [`FeatureSet::to_byte`] (version 3 and later).
     pub features: u8,
+    /// What the selector was trained for (version 4).
+    pub provenance: Option<Provenance>,
+}
+
+/// [`HeaderBody`] as format version 3 stores it; version 4 stores it
+/// followed by the [`Provenance`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub(crate) struct HeaderBodyV3 {
+    kind: u8,
+    input_dim: u32,
+    hidden_dim: u32,
+    num_candidates: u32,
+    chunk_len: u16,
+    candidates: heapless::Vec<u16, MAX_CANDIDATES>,
+    normalization: bool,
+    activation_scales: [f32; crate::NUM_LAYERS],
+    execution: u8,
+    features: u8,
+}
+
+impl HeaderBodyV3 {
+    pub(crate) fn upgrade(self, provenance: Option<Provenance>) -> HeaderBody {
+        HeaderBody {
+            kind: self.kind,
+            input_dim: self.input_dim,
+            hidden_dim: self.hidden_dim,
+            num_candidates: self.num_candidates,
+            chunk_len: self.chunk_len,
+            candidates: self.candidates,
+            normalization: self.normalization,
+            activation_scales: self.activation_scales,
+            execution: self.execution,
+            features: self.features,
+            provenance,
+        }
+    }
+
+    fn of(body: &HeaderBody) -> Self {
+        HeaderBodyV3 {
+            kind: body.kind,
+            input_dim: body.input_dim,
+            hidden_dim: body.hidden_dim,
+            num_candidates: body.num_candidates,
+            chunk_len: body.chunk_len,
+            candidates: body.candidates.clone(),
+            normalization: body.normalization,
+            activation_scales: body.activation_scales,
+            execution: body.execution,
+            features: body.features,
+        }
+    }
 }
 
 /// [`HeaderBody`] as format version 2 stores it.
@@ -140,6 +212,7 @@ impl HeaderBodyV2 {
             activation_scales: self.activation_scales,
             execution: Execution::Plain.to_byte(),
             features: FeatureSet::Encoder.to_byte(),
+            provenance: None,
         }
     }
 
@@ -176,6 +249,8 @@ pub struct Header {
     pub activation_scales: [f32; crate::NUM_LAYERS],
     /// The execution mode and input the selector was trained for.
     pub profile: Profile,
+    /// The task and ACT it was trained for (`None`: an image before version 4).
+    pub provenance: Option<Provenance>,
 }
 
 impl Header {
@@ -259,6 +334,7 @@ impl Header {
             normalization: body.normalization,
             activation_scales: body.activation_scales,
             profile,
+            provenance: body.provenance.clone(),
         })
     }
 
@@ -280,6 +356,7 @@ impl Header {
             activation_scales: self.activation_scales,
             execution: self.profile.execution.to_byte(),
             features: self.profile.features.to_byte(),
+            provenance: self.provenance.clone(),
         })
     }
 }
@@ -302,25 +379,34 @@ pub const fn align_up(n: usize) -> Option<usize> {
 
 /// Writes the header as the format stores it (the preamble with [`MAGIC`]
 /// and the version, then `body`, postcard) into `out`; returns its length.
-/// The paper's profile is written in version 2 (without the profile bytes),
-/// every other profile in version 3. The encoder writes images with it, and the decoder compares a
-/// stored header with it to reject non-canonical encodings.
+/// A header with a provenance is written in version 4; without one, the
+/// paper's profile in version 2 (without the profile bytes) and every other
+/// profile in version 3. The encoder writes images with it, and the decoder
+/// compares a stored header with it to reject non-canonical encodings.
 ///
 /// # Errors
 /// [`Error::SizeOverflow`] when `out` is too short (a header never needs
 /// more than [`MAX_HEADER_LEN`] bytes).
 pub fn write_header(body: &HeaderBody, out: &mut [u8]) -> Result<usize, Error> {
     let paper = body.execution == 0 && body.features == 0;
-    let version = if paper { FORMAT_VERSION_PAPER } else { FORMAT_VERSION };
+    let version = match (&body.provenance, paper) {
+        (Some(_), _) => FORMAT_VERSION,
+        (None, true) => FORMAT_VERSION_PAPER,
+        (None, false) => FORMAT_VERSION_PROFILE,
+    };
     let preamble = Preamble { magic: MAGIC, version };
     let used = postcard::to_slice(&preamble, out).map_err(|_| Error::SizeOverflow)?.len();
     let rest = out.get_mut(used..).ok_or(Error::SizeOverflow)?;
-    let written =
-        if paper { postcard::to_slice(&HeaderBodyV2::of(body), rest) } else { postcard::to_slice(body, rest) };
+    let written = match &body.provenance {
+        Some(provenance) => postcard::to_slice(&(HeaderBodyV3::of(body), provenance), rest),
+        None if paper => postcard::to_slice(&HeaderBodyV2::of(body), rest),
+        None => postcard::to_slice(&HeaderBodyV3::of(body), rest),
+    };
     let body_len = written.map_err(|_| Error::SizeOverflow)?.len();
     Ok(used + body_len)
 }
 
 /// Longest encoded header (preamble and body) the format allows: the
-/// largest varints, 16 candidates and the four scales take 92 bytes.
-pub const MAX_HEADER_LEN: usize = 128;
+/// largest varints, 16 candidates and the four scales take 92 bytes, the
+/// provenance at most 1 + 32 + 32 more.
+pub const MAX_HEADER_LEN: usize = 192;

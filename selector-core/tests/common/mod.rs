@@ -50,6 +50,7 @@ pub fn params(rng: &mut Rng, d: usize, h: usize, candidates: &[u16], normalizati
         normalization,
         layers,
         profile: Default::default(),
+        provenance: None,
     }
 }
 

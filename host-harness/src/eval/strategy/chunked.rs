@@ -1,7 +1,9 @@
 //! Decision after decision: query ACT, let a [`Rule`] pick k', run k'
-//! targets from the chunk stream; until the episode ends.
+//! targets from the chunk stream; until the episode ends. The stale-plan
+//! rule may also end a chunk early, from the joints measured at each step.
 
 use anyhow::{ensure, Context, Result};
+use selector_core::chunk::stale::StaleTrigger;
 use selector_core::encode::AlignedImage;
 use selector_core::limits::{FIRMWARE_MAX_HIDDEN, FIRMWARE_MAX_INPUT};
 use selector_core::{Execution, Model, Scratch};
@@ -9,7 +11,7 @@ use selector_core::{Execution, Model, Scratch};
 use crate::act::policy::ActPolicy;
 use crate::eval::cuts;
 use crate::eval::executor::{query, Episode, Query, Strategy};
-use crate::eval::schema::CutRule;
+use crate::eval::schema::{CutRule, MIN_CUT};
 use crate::execution::ChunkStream;
 use crate::sim::env::AlohaEnv;
 
@@ -25,6 +27,14 @@ pub enum Rule {
     Selector(AlignedImage),
     /// A training-free cut rule with its threshold.
     Cut(CutRule, f32),
+    /// At most `k` actions, cut earlier when selector-core's stale-plan
+    /// trigger fires on the measured joints (never before [`MIN_CUT`] steps).
+    Stale {
+        /// The most actions a chunk runs.
+        k: usize,
+        /// The trigger's threshold.
+        threshold: f32,
+    },
 }
 
 /// The execution mode a selector image was trained for.
@@ -50,12 +60,18 @@ impl Strategy for Chunked {
             Rule::Fixed(k) => {
                 let (k, k_max) = (*k, policy.config().chunk_size as usize);
                 ensure!(k >= 1 && k <= k_max, "fixed k = {k} must be in 1..={k_max}");
-                run_chunks(policy, env, ep, stream, false, |_| Ok(k))
+                run_chunks(policy, env, ep, stream, false, None, |_| Ok(k))
+            }
+            Rule::Stale { k, threshold } => {
+                let (k, k_max) = (*k, policy.config().chunk_size as usize);
+                ensure!(k >= 1 && k <= k_max, "stale-plan k = {k} must be in 1..={k_max}");
+                let mut trigger = StaleTrigger::new(*threshold, MIN_CUT as u16)?;
+                run_chunks(policy, env, ep, stream, false, Some(&mut trigger), |_| Ok(k))
             }
             Rule::Cut(rule, threshold) => {
                 let (rule, threshold) = (*rule, *threshold);
                 let sampled = rule == CutRule::Uncertainty;
-                run_chunks(policy, env, ep, stream, sampled, |q| {
+                run_chunks(policy, env, ep, stream, sampled, None, |q| {
                     Ok(cuts::cut(rule, threshold, &q.chunk, q.spread.as_deref()))
                 })
             }
@@ -76,7 +92,7 @@ impl Strategy for Chunked {
                 );
                 let mut scratch = Box::new(Scratch::<FIRMWARE_MAX_INPUT, FIRMWARE_MAX_HIDDEN>::new());
                 let mut input = vec![0f32; header.input_dim];
-                run_chunks(policy, env, ep, stream, false, |q| {
+                run_chunks(policy, env, ep, stream, false, None, |q| {
                     let x = model.input_for(&q.features, &q.chunk, &mut input)?;
                     Ok(model.select(x, &mut scratch)?.k as usize)
                 })
@@ -87,13 +103,16 @@ impl Strategy for Chunked {
 
 /// Decision after decision: query ACT, let `decide` pick k', run k'
 /// targets from `stream`; until the episode ends. With `sampled` each query
-/// also decodes the uncertainty cut's latent samples.
+/// also decodes the uncertainty cut's latent samples. With a `trigger` a
+/// chunk also ends after the step where it fires; `ks` then records the
+/// steps that ran instead of the k' chosen.
 fn run_chunks(
     policy: &ActPolicy,
     env: &mut AlohaEnv,
     ep: &mut Episode,
     stream: &mut ChunkStream,
     sampled: bool,
+    mut trigger: Option<&mut StaleTrigger>,
     mut decide: impl FnMut(&Query) -> Result<usize>,
 ) -> Result<()> {
     stream.start_episode();
@@ -103,9 +122,23 @@ fn run_chunks(
         ep.record.ks.push(k as u16);
         let start = ep.record.steps;
         stream.push(start, &q.chunk)?;
+        if let Some(t) = trigger.as_deref_mut() {
+            t.start_chunk();
+        }
         for step in start..start + k {
-            if ep.step(env, &stream.target(step)?)? {
+            let target = stream.target(step)?;
+            if ep.step(env, &target)? {
                 return Ok(());
+            }
+            if let Some(t) = trigger.as_deref_mut() {
+                // What a servo bus gives the MCU: the joints after the step, as f32.
+                let measured = env.observation().qpos.map(|v| v as f32);
+                if t.step(&target, &measured)? {
+                    if let Some(last) = ep.record.ks.last_mut() {
+                        *last = (step + 1 - start) as u16;
+                    }
+                    break;
+                }
             }
         }
     }
