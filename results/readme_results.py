@@ -3,7 +3,9 @@
 from results/<task>/eval.json: vanilla ACT, each shipped selector beside its
 matched frontier point (the fixed_k<N>_te rule with the fewest ACT queries
 per episode at or above the selector's, on the same seeds; the rule
-`host-harness frontier` and `table` use), and the best fixed_k<N>_te.
+`host-harness frontier` and `table` use), the stale-plan trigger chosen on
+the validation seeds (the one stale_cut_* row of the task's file) beside its
+matched point, and the best fixed_k<N>_te.
 Usage: python3 results/readme_results.py   (from the repository root)"""
 import json
 import math
@@ -62,8 +64,15 @@ def cell(p):
     return f"{p['successes']}/{p['episodes']} ({p['mean_act_queries']:.1f})"
 
 
+def stale_of(pol):
+    """The task's stale-plan trigger row (one per task, chosen on validation)."""
+    names = [n for n in pol if n.startswith("stale_cut_")]
+    return names[0] if len(names) == 1 else None
+
+
 rows = ["| task | vanilla ACT (queries) | `adaptive_f32` (queries) | its matched rule: successes (queries), paired, McNemar p "
-        "| `adaptive_te` (queries) | its matched rule | best `fixed_k<N>_te` (queries) |", "|---|---|---|---|---|---|---|"]
+        "| `adaptive_te` (queries) | its matched rule | stale-plan trigger (queries) | its matched rule "
+        "| best `fixed_k<N>_te` (queries) |", "|---|---|---|---|---|---|---|---|---|"]
 for label, task in TASKS:
     doc = json.load(open(f"results/{task}/eval.json"))
     pol = doc["policies"]
@@ -76,17 +85,21 @@ for label, task in TASKS:
         f"| {label}", cell(pol["fixed_k100"]),
         cell(f32) if f32 else "-", matched(doc, "adaptive_f32") if f32 else "-",
         cell(te) if te else "-", matched(doc, "adaptive_te") if te else "-",
+        f"`{stale_of(pol)}` {cell(pol[stale_of(pol)])}" if stale_of(pol) else "-",
+        matched(doc, stale_of(pol)) if stale_of(pol) else "-",
         f"`{best}` {cell(pol[best])}" if best else "-"]) + " |")
 
 # Pooled over the four tasks, one selector per task, chosen by a rule fixed
 # before looking: adaptive_f32 everywhere; adaptive_te where one is shipped.
 for label, pick in [("`adaptive_f32` on every task", lambda pol: "adaptive_f32"),
                     ("`adaptive_te` where shipped, else `adaptive_f32`",
-                     lambda pol: "adaptive_te" if "adaptive_te" in pol else "adaptive_f32")]:
+                     lambda pol: "adaptive_te" if "adaptive_te" in pol else "adaptive_f32"),
+                    ("the stale-plan trigger", stale_of)]:
     won = lost = 0
     for _, task in TASKS:
         doc = json.load(open(f"results/{task}/eval.json"))
-        wl = won_lost(doc, pick(doc["policies"]))
+        name = pick(doc["policies"])
+        wl = won_lost(doc, name) if name else None
         if wl:
             won, lost = won + wl[0], lost + wl[1]
     rows.append("")
