@@ -21,6 +21,12 @@
 //!   only; the MCU appends three values per candidate computed from the
 //!   chunk's actions (`selector_core::chunk::features`).
 //!
+//! The host's `Configure` adds, from the next chunk on: a cap on k' (or on K
+//! without an image), ensembled execution without an image, and the
+//! stale-plan trigger (`selector_core::chunk::stale`), which reads the joints
+//! each Tick carries and ends the chunk early when the tracking error has
+//! changed by more than its threshold since the chunk began.
+//!
 //! Invariants: every emitted target is an action of a chunk that arrived intact
 //! (CRC-checked) and passed validation, the ensembled average of such actions,
 //! or the held repeat of the last such target. A rejected chunk changes
@@ -28,11 +34,13 @@
 
 use heapless::Vec;
 use selector_core::chunk::ensemble::{Ensemble, Weights, ACT_DECAY};
+use selector_core::chunk::stale::StaleTrigger;
 use selector_core::chunk::{LeRows, Row, ROW_BYTES};
 use selector_core::error::Dim;
 use selector_core::limits::{FIRMWARE_ENSEMBLE_SLOTS, FIRMWARE_MAX_CHUNK, FIRMWARE_MAX_HIDDEN, FIRMWARE_MAX_INPUT};
 use selector_core::link::{
-    decode_frame, read_f32s, BootInfo, ChunkPart, Counters, HostMessage, McuMessage, Mode, ACTION_DIM,
+    decode_frame, read_f32s, BootInfo, ChunkPart, Counters, ExecutorConfig, HostMessage, McuMessage, Mode,
+    ACTION_DIM,
 };
 use selector_core::{Error, Execution, FeatureSet, Logits, Model, Profile, Scratch};
 
@@ -128,6 +136,10 @@ pub struct Executor {
     last_q: [f32; ACTION_DIM],
     last_request: Request,
     reply: Vec<McuMessage, 2>,
+    /// What the host's Configure set.
+    config: ExecutorConfig,
+    /// The stale-plan trigger, when configured.
+    trigger: Option<StaleTrigger>,
     /// The counters reported to the host.
     pub counters: Counters,
 }
@@ -161,6 +173,8 @@ impl Executor {
             last_q: [0.0; ACTION_DIM],
             last_request: Request::None,
             reply: Vec::new(),
+            config: ExecutorConfig { max_k: 0, stale_threshold: None, stale_min_steps: 0, ensembled_fallback: false },
+            trigger: None,
             counters: Counters {
                 frames_ok: 0,
                 bad_cobs: 0,
@@ -172,6 +186,7 @@ impl Executor {
                 decisions: 0,
                 select_ticks: 0,
                 stack_high_water: 0,
+                bad_joints: 0,
             },
         }
     }
@@ -234,6 +249,22 @@ impl Executor {
         }
     }
 
+    /// Applies a configuration from the next chunk on; a refused one (an
+    /// invalid trigger threshold) changes nothing.
+    fn configure(&mut self, config: ExecutorConfig) -> Result<(), Error> {
+        let trigger = match config.stale_threshold {
+            Some(threshold) => Some(StaleTrigger::new(threshold, config.stale_min_steps)?),
+            None => None,
+        };
+        if self.model.is_none() {
+            // Without an image the configuration picks the execution mode.
+            self.weights = if config.ensembled_fallback { Some(Weights::new(ACT_DECAY)?) } else { None };
+        }
+        self.config = config;
+        self.trigger = trigger;
+        Ok(())
+    }
+
     /// Sends the current reply (after boot: Boot and NeedChunk).
     pub fn resend(&self, link: &mut impl Link) {
         for m in &self.reply {
@@ -264,12 +295,17 @@ impl Executor {
     pub fn handle(&mut self, message: HostMessage<'_>, link: &mut impl Link, board: &impl Board) {
         let request = match &message {
             HostMessage::Chunk { seq, .. } => Request::Chunk(*seq),
-            HostMessage::Tick { step } => Request::Tick(*step),
+            HostMessage::Tick { step, .. } => Request::Tick(*step),
             HostMessage::Late { step } => Request::Late(*step),
             HostMessage::Sync => return self.resend(link),
             HostMessage::Report => {
                 self.counters.stack_high_water = board.stack_high_water();
                 return link.send(&McuMessage::Report(self.counters));
+            }
+            // Idempotent, so a retransmitted Configure is simply applied again.
+            HostMessage::Configure(config) => {
+                let error = self.configure(*config).err().map_or(0, |e| e.code());
+                return link.send(&McuMessage::Configured { config: self.config, error });
             }
         };
         if request == self.last_request {
@@ -279,7 +315,7 @@ impl Executor {
             HostMessage::Chunk { seq, first_of_episode, features, actions } => {
                 self.on_chunk(seq, first_of_episode, features, actions, board)
             }
-            HostMessage::Tick { step } => self.on_tick(step),
+            HostMessage::Tick { step, joints } => self.on_tick(step, joints),
             HostMessage::Late { step } => self.on_late(step),
             _ => false,
         };
@@ -387,9 +423,13 @@ impl Executor {
         self.chunk_len = k;
         self.seq = seq;
         self.wanted = None;
-        self.limit = k_prime;
+        let cap = self.config.max_k as usize;
+        self.limit = if cap > 0 { k_prime.min(cap) } else { k_prime };
         self.next = 0;
-        Ok(McuMessage::Decision { seq, index, k: k_prime as u16, logits, ticks })
+        if let Some(trigger) = self.trigger.as_mut() {
+            trigger.start_chunk();
+        }
+        Ok(McuMessage::Decision { seq, index, k: self.limit as u16, logits, ticks })
     }
 
     /// The global step of the next target.
@@ -419,9 +459,20 @@ impl Executor {
         McuMessage::Target { seq: self.seq, index: index as u16, step, q: self.last_q }
     }
 
-    fn on_tick(&mut self, step: u32) -> bool {
+    fn on_tick(&mut self, step: u32, joints: &[u8]) -> bool {
         if self.step != Some(step) {
             return false;
+        }
+        if let (Some(trigger), true) = (self.trigger.as_mut(), self.wanted.is_none() && self.next < self.limit) {
+            if !joints.is_empty() {
+                // The target just executed is the last one sent.
+                let mut measured = [0.0f32; ACTION_DIM];
+                match read_f32s(joints, &mut measured).and_then(|()| trigger.step(&self.last_q, &measured)) {
+                    Ok(true) => self.limit = self.next, // the plan is stale: ask for a chunk now
+                    Ok(false) => {}
+                    Err(_) => self.counters.bad_joints += 1,
+                }
+            }
         }
         self.reply.clear();
         if self.wanted.is_none() && self.next < self.limit {

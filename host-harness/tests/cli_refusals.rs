@@ -169,7 +169,10 @@ fn cases() -> Vec<(Vec<String>, &'static str)> {
         (
             with(
                 s(&["eval", "--out=new.json", "--task=sim_transfer_cube_human"]),
-                &[format!("--policies=adaptive_f32={image}")],
+                &[
+                    format!("--act={}", repo().join("weights/act/sim_transfer_cube_human").display()),
+                    format!("--policies=adaptive_f32={image}"),
+                ],
             ),
             "--allow-selector-mismatch",
         ),

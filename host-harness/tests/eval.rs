@@ -179,6 +179,39 @@ fn mcu_in_the_loop_matches_the_host_selector() {
     );
 }
 
+/// The firmware's stale-plan trigger, fed the joints measured after every
+/// step, cuts the same chunks at the same steps as the host's, bit for bit
+/// (the host with the firmware's 4-chunk buffer): with threshold 0 every
+/// chunk at the minimum length (more chunks overlap than the buffer holds),
+/// and at a threshold where some chunks run to the cap.
+#[test]
+fn the_stale_plan_trigger_on_the_mcu_matches_the_host() {
+    use host_harness::eval::schema::MIN_CUT;
+    use selector_core::link::ExecutorConfig;
+    let (policy, mut env) = setup();
+    let flash = write_flash(None, "eval-mcu-stale").unwrap();
+    for threshold in [0.0f32, 0.02] {
+        let mut mcu = Mcu::spawn(&flash, McuOptions::default()).unwrap();
+        mcu.configure(ExecutorConfig {
+            max_k: 50,
+            stale_threshold: Some(threshold),
+            stale_min_steps: MIN_CUT as u16,
+            ensembled_fallback: true,
+        })
+        .unwrap();
+        let mut on_mcu = Executor::mcu_measured(mcu);
+        let mut host = Executor::chunked(Rule::Stale { k: 50, threshold }, ChunkStream::firmware(Execution::Ensembled));
+        for seed in [3u64, 4] {
+            let a = run_episode(&policy, &mut env, seed, &mut host).unwrap();
+            let b = run_episode(&policy, &mut env, seed, &mut on_mcu).unwrap();
+            assert_eq!(a, b, "threshold {threshold}, seed {seed}: the MCU episode differs from the host's");
+            if threshold == 0.0 {
+                assert!(a.ks[..a.ks.len() - 1].iter().all(|&k| k as usize == MIN_CUT), "{:?}", a.ks);
+            }
+        }
+    }
+}
+
 #[test]
 fn table_has_a_row_per_task_and_policy_and_keeps_the_text_around_its_markers() {
     use host_harness::eval::schema::EpisodeRecord;

@@ -152,7 +152,7 @@ fn random_host<'a>(rng: &mut Rng, features: &'a [u8], actions: &'a [u8]) -> Host
             features: &features[..rng.below(features.len() + 1)],
             actions: &actions[..rng.below(actions.len() + 1)],
         },
-        1 => HostMessage::Tick { step: rng.next() as u32 },
+        1 => HostMessage::Tick { step: rng.next() as u32, joints: &[] },
         2 => HostMessage::Late { step: rng.next() as u32 },
         3 => HostMessage::Sync,
         _ => HostMessage::Report,

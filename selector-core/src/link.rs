@@ -4,8 +4,8 @@
 //! the CRC over the direction byte and the message. The direction byte
 //! ([`HOST_TO_MCU`] or [`MCU_TO_HOST`]) gives each side its own tag space, so
 //! a frame from the wrong side (say the MCU's `NeedChunk { seq: 3 }`, whose
-//! postcard bytes are those of the host's `Tick { step: 3 }`) is an error,
-//! never the other message. A frame that fails COBS, fails its CRC, overflows
+//! postcard bytes begin as those of the host's `Tick { step: 3, .. }`) is an
+//! error, never the other message. A frame that fails COBS, fails its CRC, overflows
 //! the receiver, comes from the wrong side, or is not exactly one message (no
 //! trailing bytes) is dropped and counted by the receiver; the protocol recovers by
 //! retransmission (host side) and idempotent replies (MCU side):
@@ -17,13 +17,17 @@
 //!                       features, actions }       a repeated seq is answered again;
 //!                                                 first_of_episode clears the chunks
 //!                                                 an ensembled image buffers
-//! host -> MCU   Tick { step }                     physics advanced past target `step`;
+//! host -> MCU   Tick { step, joints }             physics advanced past target `step`,
+//!                                                 the joints then measured (or none);
 //!                                                 answered by the next Target, or
-//!                                                 NeedChunk after the k'-th
+//!                                                 NeedChunk after the k'-th, or earlier
+//!                                                 when the stale-plan trigger fires
 //! MCU  -> host  Starved { .. }                    answers Late when no action is left:
 //!                                                 the last target is held
 //! host -> MCU   Late { step }                     the next step's deadline passed with no
 //!                                                 chunk: answered by a buffered Target
+//! host -> MCU   Configure(ExecutorConfig)         answered by Configured; applies from
+//!                                                 the next chunk (idempotent)
 //! host -> MCU   Sync                              answered by the last reply again
 //! host -> MCU   Report                            answered by Report { counters }
 //!
@@ -36,9 +40,10 @@
 //!
 //! Wire changes: `Chunk.first_of_episode` (one byte after `seq`) and
 //! `BootInfo.profile` (two bytes at its end: the execution mode and the
-//! feature set) were added together with image profiles; a host and a
-//! firmware from before them do not understand each other (their frames fail
-//! to decode and are counted as unknown).
+//! feature set) were added together with image profiles; `Tick.joints`,
+//! `Configure`, `Configured` and `Counters.bad_joints` with the stale-plan
+//! trigger. A host and a firmware from before a change do not understand
+//! each other (their frames fail to decode and are counted as unknown).
 
 use serde::{Deserialize, Serialize};
 
@@ -135,6 +140,25 @@ pub struct Counters {
     pub select_ticks: u64,
     /// Deepest stack use seen, in bytes (painted-stack high-water mark).
     pub stack_high_water: u32,
+    /// Ticks whose measured joints the stale-plan trigger could not use
+    /// (not 14 values, or not finite); the chunk then runs on.
+    pub bad_joints: u32,
+}
+
+/// How the executor runs chunks beyond what its image says, set by the host
+/// with [`HostMessage::Configure`]. The default changes nothing.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct ExecutorConfig {
+    /// The most actions a chunk runs: caps the selector's k' (or K in
+    /// fallback); 0 for no cap.
+    pub max_k: u16,
+    /// The stale-plan trigger (`chunk::stale`): its threshold on the change
+    /// of the tracking error, or `None` for no trigger.
+    pub stale_threshold: Option<f32>,
+    /// Steps of a chunk before the trigger may fire.
+    pub stale_min_steps: u16,
+    /// Without an image (fallback), execute ensembled instead of plain.
+    pub ensembled_fallback: bool,
 }
 
 /// Host -> MCU.
@@ -161,6 +185,10 @@ pub enum HostMessage<'a> {
     Tick {
         /// Global step of the target that was executed.
         step: u32,
+        /// The joints measured after it, 14 LE f32 bytes (as a servo bus
+        /// gives them); empty when the host measures none.
+        #[serde(borrow)]
+        joints: &'a [u8],
     },
     /// The deadline for the step after `step` passed without a chunk: the MCU
     /// answers with a buffered action beyond k' or, when none is left, the held
@@ -173,6 +201,8 @@ pub enum HostMessage<'a> {
     Sync,
     /// Asks for the counters.
     Report,
+    /// Sets how chunks run from the next one on; answered by Configured.
+    Configure(ExecutorConfig),
 }
 
 /// MCU -> host.
@@ -222,6 +252,14 @@ pub enum McuMessage {
     },
     /// The counters.
     Report(Counters),
+    /// Answer to Configure: the configuration now in force, and 0 or the
+    /// [`Error::code`] that refused the new one (the old one then stays).
+    Configured {
+        /// The configuration in force.
+        config: ExecutorConfig,
+        /// 0 when applied, else why it was refused.
+        error: u16,
+    },
     /// A Chunk whose arrays had the wrong lengths or non-finite values.
     Rejected {
         /// Chunk number.

@@ -3,8 +3,8 @@
 
 use selector_core::image::CRC;
 use selector_core::link::{
-    decode_frame, encode_frame, BootInfo, ChunkPart, Counters, FrameReceiver, HostMessage, McuMessage, Mode, Received,
-    HOST_TO_MCU, MCU_TO_HOST,
+    decode_frame, encode_frame, BootInfo, ChunkPart, Counters, ExecutorConfig, FrameReceiver, HostMessage, McuMessage,
+    Mode, Received, HOST_TO_MCU, MCU_TO_HOST,
 };
 use selector_core::{Error, Execution, FeatureSet, Profile};
 
@@ -32,10 +32,17 @@ fn every_message_round_trips_in_its_direction() {
     let host = [
         HostMessage::Chunk { seq: 7, first_of_episode: false, features: &features, actions: &[] },
         HostMessage::Chunk { seq: 8, first_of_episode: true, features: &[], actions: &features },
-        HostMessage::Tick { step: 3 },
+        HostMessage::Tick { step: 3, joints: &[] },
+        HostMessage::Tick { step: 4, joints: &features },
         HostMessage::Late { step: 9 },
         HostMessage::Sync,
         HostMessage::Report,
+        HostMessage::Configure(ExecutorConfig {
+            max_k: 50,
+            stale_threshold: Some(0.2),
+            stale_min_steps: 10,
+            ensembled_fallback: true,
+        }),
     ];
     for m in &host {
         let mut f = frame_of(m);
@@ -53,6 +60,7 @@ fn every_message_round_trips_in_its_direction() {
         McuMessage::NeedChunk { seq: 3 },
         McuMessage::Report(Counters { rejected: 2, frames_ok: 5, ..Counters::default() }),
         McuMessage::Rejected { seq: 4, error: 19, part: ChunkPart::Actions, index: 1_234 },
+        McuMessage::Configured { config: ExecutorConfig::default(), error: 42 },
     ];
     for m in &mcu {
         let mut f = frame_of(m);
@@ -60,19 +68,19 @@ fn every_message_round_trips_in_its_direction() {
     }
 }
 
-/// The MCU's NeedChunk { seq: 3 } and the host's Tick { step: 3 } have the
-/// same postcard bytes (tag 1, varint 3): only the direction byte tells them
-/// apart, and a frame from the wrong side is an error both ways.
+/// The MCU's NeedChunk { seq: 3 } has the postcard bytes that begin the
+/// host's Tick { step: 3, .. } (tag 1, varint 3): only the direction byte
+/// tells them apart, and a frame from the wrong side is an error both ways.
 #[test]
 fn a_frame_from_the_wrong_side_is_an_error() {
-    assert_eq!(
-        postcard::to_allocvec(&McuMessage::NeedChunk { seq: 3 }).unwrap(),
-        postcard::to_allocvec(&HostMessage::Tick { step: 3 }).unwrap(),
+    let tick = postcard::to_allocvec(&HostMessage::Tick { step: 3, joints: &[] }).unwrap();
+    assert!(
+        tick.starts_with(&postcard::to_allocvec(&McuMessage::NeedChunk { seq: 3 }).unwrap()),
         "the two tag spaces overlap, so the direction byte is what separates them"
     );
     let mut f = frame_of(&McuMessage::NeedChunk { seq: 3 });
     assert_eq!(decode_frame::<HostMessage<'_>>(&mut f), Err(Error::FrameWrongDirection));
-    let mut f = frame_of(&HostMessage::Tick { step: 3 });
+    let mut f = frame_of(&HostMessage::Tick { step: 3, joints: &[] });
     assert_eq!(decode_frame::<McuMessage>(&mut f), Err(Error::FrameWrongDirection));
     // Every host message is refused by the host's decoder of MCU messages, and the reverse.
     for m in [HostMessage::Sync, HostMessage::Report, HostMessage::Late { step: 0 }] {
@@ -90,7 +98,7 @@ fn a_frame_from_the_wrong_side_is_an_error() {
 #[test]
 fn a_frame_with_trailing_bytes_does_not_decode() {
     for extra in [&[0u8][..], &[1], &[0xff, 0xff, 0xff]] {
-        let body = postcard::to_allocvec(&HostMessage::Tick { step: 5 }).unwrap();
+        let body = postcard::to_allocvec(&HostMessage::Tick { step: 5, joints: &[] }).unwrap();
         let mut f = seal(&[&[HOST_TO_MCU][..], &body, extra].concat());
         assert_eq!(decode_frame::<HostMessage<'_>>(&mut f), Err(Error::FrameTrailingBytes), "{extra:?}");
         let body = postcard::to_allocvec(&McuMessage::NeedChunk { seq: 5 }).unwrap();
@@ -101,7 +109,7 @@ fn a_frame_with_trailing_bytes_does_not_decode() {
 
 #[test]
 fn corrupted_frames_are_errors_never_messages() {
-    let good = frame_of(&HostMessage::Tick { step: 77 });
+    let good = frame_of(&HostMessage::Tick { step: 77, joints: &[1, 2, 3, 4] });
     for i in 0..good.len() {
         for delta in 1..=255u8 {
             let mut f = good.clone();

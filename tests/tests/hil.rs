@@ -251,7 +251,7 @@ fn an_ignored_request_is_reported_as_out_of_step() {
     let mut mcu = Mcu::spawn(&flash, options).unwrap();
     let err = mcu.tick(12_345).unwrap_err().to_string();
     println!("{err}");
-    assert!(err.contains("no reply from the MCU to Tick { step: 12345 } after 3 tries"), "{err}");
+    assert!(err.contains("no reply from the MCU to Tick { step: 12345, joints: [] } after 3 tries"), "{err}");
     assert!(err.contains("out of step"), "{err}");
     assert!(err.contains("NeedChunk { seq: 0 }"), "{err}");
     assert_eq!(mcu.link_stats().retransmissions, 2);

@@ -13,7 +13,7 @@ use std::vec::Vec;
 use selector_core::chunk::ensemble::{Ensemble, Weights, ACT_DECAY};
 use selector_core::chunk::Row;
 use selector_core::encode::{encode_f32, AlignedImage, DenseParams, SelectorParams};
-use selector_core::link::{encode_frame, ChunkPart, HostMessage, McuMessage, Mode, ACTION_DIM};
+use selector_core::link::{encode_frame, ChunkPart, ExecutorConfig, HostMessage, McuMessage, Mode, ACTION_DIM};
 use selector_core::testkit::{self, Rng};
 use selector_core::{Error, Execution, FeatureSet, Kind, Profile};
 
@@ -129,7 +129,11 @@ impl Rig {
         self.send(HostMessage::Chunk { seq, first_of_episode: first, features: f, actions: a })
     }
     fn tick(&mut self, step: u32) -> Vec<McuMessage> {
-        self.send(HostMessage::Tick { step })
+        self.send(HostMessage::Tick { step, joints: &[] })
+    }
+    fn tick_measured(&mut self, step: u32, joints: &[f32; ACTION_DIM]) -> Vec<McuMessage> {
+        let bytes: Vec<u8> = joints.iter().flat_map(|v| v.to_le_bytes()).collect();
+        self.send(HostMessage::Tick { step, joints: &bytes })
     }
 }
 
@@ -775,4 +779,76 @@ fn a_chunk_for_the_other_feature_set_is_rejected() {
     let reply = rig.chunk(0, &features(&[0.0; D + 9]), &actions(K as usize));
     assert_eq!(reply, [McuMessage::Rejected { seq: 0, error: length, part: ChunkPart::Features, index: D as u32 + 9 }]);
     assert_eq!(rig.exec.counters.decisions, 0);
+}
+
+/// The stale-plan trigger on the MCU: a measured joint whose tracking error
+/// jumps ends the chunk at that Tick (never before the minimum), the cap
+/// shortens k', joints that cannot be used are counted and change nothing,
+/// and a bad threshold is refused, keeping the configuration in force.
+#[test]
+fn the_stale_plan_trigger_ends_a_chunk_when_the_measured_joints_leave_the_plan() {
+    static EMPTY: [u8; 64] = [0; 64];
+    let mut rig = Rig::boot(&EMPTY); // fallback: K = FALLBACK_CHUNK
+    let config = ExecutorConfig { max_k: 8, stale_threshold: Some(0.5), stale_min_steps: 3, ensembled_fallback: false };
+    assert_eq!(rig.send(HostMessage::Configure(config)), vec![McuMessage::Configured { config, error: 0 }]);
+    let bad = ExecutorConfig { stale_threshold: Some(f32::NAN), ..config };
+    assert_eq!(
+        rig.send(HostMessage::Configure(bad)),
+        vec![McuMessage::Configured { config, error: Error::InvalidTriggerThreshold.code() }]
+    );
+
+    let a = actions(FALLBACK_CHUNK);
+    let sent = rig.chunk(0, &[], &a);
+    assert!(matches!(sent[0], McuMessage::Decision { k: 8, .. }), "the cap: {:?}", sent[0]);
+    // The joints track each target with a constant lag of 0.1: no cut.
+    let lagging = |t: f32| [t - 0.1; ACTION_DIM];
+    assert_eq!(target(&rig.tick_measured(0, &lagging(0.0))[0]).2, 1);
+    // A joint blocked from step 1 on (error 0.1 -> 0.7): two steps have run,
+    // fewer than the minimum of 3, so step 1's Tick still gets a target ...
+    let mut blocked = lagging(1.0);
+    blocked[4] -= 0.6;
+    assert_eq!(target(&rig.tick_measured(1, &blocked)[0]).2, 2);
+    // ... and step 2's ends the chunk.
+    let mut blocked = lagging(2.0);
+    blocked[4] -= 0.6;
+    assert_eq!(rig.tick_measured(2, &blocked), vec![McuMessage::NeedChunk { seq: 1 }]);
+
+    // The next chunk starts a new baseline; joints that are not 14 finite
+    // values are counted and the chunk runs on to its cap.
+    let sent = rig.chunk(1, &[], &a);
+    assert_eq!(target(&sent[1]).2, 3);
+    let mut nan = lagging(0.0);
+    nan[0] = f32::NAN;
+    assert_eq!(target(&rig.tick_measured(3, &nan)[0]).2, 4);
+    assert_eq!(target(&rig.send(HostMessage::Tick { step: 4, joints: &[1, 2, 3] })[0]).2, 5);
+    for step in 5..10u32 {
+        assert_eq!(target(&rig.tick(step)[0]).2, step + 1);
+    }
+    assert_eq!(rig.tick(10), vec![McuMessage::NeedChunk { seq: 2 }], "8 targets, the cap");
+    assert_eq!(rig.exec.counters.bad_joints, 2);
+}
+
+/// Without an image, `ensembled_fallback` runs ensembled targets: the
+/// second chunk's first target averages both chunks, as the host's buffer does.
+#[test]
+fn a_configured_fallback_executes_ensembled() {
+    static EMPTY: [u8; 64] = [0; 64];
+    let mut rig = Rig::boot(&EMPTY);
+    let config = ExecutorConfig { max_k: 2, ensembled_fallback: true, ..ExecutorConfig::default() };
+    assert_eq!(rig.send(HostMessage::Configure(config))[0], McuMessage::Configured { config, error: 0 });
+    let a = actions(FALLBACK_CHUNK);
+    rig.chunk_ep(0, true, &[], &a);
+    assert_eq!(target(&rig.tick(0)[0]).3, 1.0);
+    assert_eq!(rig.tick(1), vec![McuMessage::NeedChunk { seq: 1 }]);
+    let sent = rig.chunk(1, &[], &a);
+    let mut host = Ensemble::<ENSEMBLE_SLOTS, MAX_CHUNK>::new();
+    for start in [0u32, 2] {
+        let slot = host.begin(start, FALLBACK_CHUNK).unwrap();
+        for (i, row) in slot.iter_mut().enumerate() {
+            *row = [i as f32; ACTION_DIM];
+        }
+    }
+    let expected = host.target(2, &Weights::new(ACT_DECAY).unwrap()).unwrap();
+    assert_eq!(target(&sent[1]).3.to_bits(), expected[0].to_bits());
+    assert_ne!(expected[0], 0.0, "the average differs from the newest chunk's own action 0");
 }

@@ -93,7 +93,13 @@ impl Executor {
 
     /// The firmware under QEMU picks k' and streams the targets.
     pub fn mcu(mcu: Mcu) -> Self {
-        Self::new(super::strategy::mcu::OnMcu { mcu: Box::new(mcu), next_seq: 0 })
+        Self::new(super::strategy::mcu::OnMcu { mcu: Box::new(mcu), next_seq: 0, measure: false })
+    }
+
+    /// The firmware under QEMU streams the targets and reads the joints
+    /// measured after every step (its stale-plan trigger, when configured).
+    pub fn mcu_measured(mcu: Mcu) -> Self {
+        Self::new(super::strategy::mcu::OnMcu { mcu: Box::new(mcu), next_seq: 0, measure: true })
     }
 }
 

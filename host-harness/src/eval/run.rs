@@ -108,11 +108,16 @@ impl PolicySpec {
                 (k, Some(file)) if !k.needs_file() => bail!("policy {name} takes no file: remove `={file}`"),
                 _ => {}
             }
-            if let (PolicyKind::Adaptive { numbers, site: SelectorSite::Host, execution }, SelectorSite::Mcu) =
-                (kind, site)
-            {
-                kind = PolicyKind::Adaptive { numbers, site: SelectorSite::Mcu, execution };
-                name = mcu_name(&name);
+            match (kind, site) {
+                (PolicyKind::Adaptive { numbers, site: SelectorSite::Host, execution }, SelectorSite::Mcu) => {
+                    kind = PolicyKind::Adaptive { numbers, site: SelectorSite::Mcu, execution };
+                    name = mcu_name(&name);
+                }
+                (PolicyKind::Stale { threshold, k, execution, site: SelectorSite::Host }, SelectorSite::Mcu) => {
+                    kind = PolicyKind::Stale { threshold, k, execution, site: SelectorSite::Mcu };
+                    name = mcu_name(&name);
+                }
+                _ => {}
             }
             ensure!(!specs.iter().any(|s| s.name == name), "policy {name} is given twice in --policies");
             specs.push(Self { name, kind, file: file.map(PathBuf::from) });
@@ -159,6 +164,8 @@ enum Source {
     Cut(CutRule, f32, Execution),
     /// The stale-plan trigger (threshold) over at most k actions per chunk.
     Stale(f32, usize, Execution),
+    /// The same trigger on the firmware (no selector image).
+    McuStale(f32, usize, Execution),
     TemporalEnsemble(f32),
     /// The rollout oracle with base rule `fixed_k<N>_te`.
     Oracle(usize),
@@ -406,10 +413,21 @@ impl EvalPlan {
                     Source::Fixed(k, execution)
                 }
                 (PolicyKind::Cut { rule, threshold, execution }, _) => Source::Cut(rule, threshold, execution),
-                (PolicyKind::Stale { threshold, k, execution }, _) => {
+                (PolicyKind::Stale { threshold, k, execution, site }, _) => {
                     let chunk = act.policy.config().chunk_size as usize;
                     ensure!(k <= chunk, "policy {name}: N = {k} is longer than ACT's chunk ({chunk} actions)");
-                    Source::Stale(threshold, k, execution)
+                    match site {
+                        SelectorSite::Host => Source::Stale(threshold, k, execution),
+                        SelectorSite::Mcu => {
+                            let fallback = selector_core::limits::FIRMWARE_MAX_CHUNK;
+                            ensure!(
+                                chunk == fallback,
+                                "policy {name}: the firmware runs a rule on chunks of {fallback} actions, ACT's has \
+                                 {chunk}"
+                            );
+                            Source::McuStale(threshold, k, execution)
+                        }
+                    }
                 }
                 (PolicyKind::TemporalEnsemble, _) => Source::TemporalEnsemble(request.ensemble_m as f32),
                 (PolicyKind::Oracle { base }, _) => {
@@ -525,6 +543,28 @@ impl EvalPlan {
         &self.file
     }
 
+    /// Boots the firmware without a selector image and configures its
+    /// stale-plan trigger over at most `k` actions per chunk.
+    fn spawn_mcu_stale(
+        &self,
+        policy: &PreparedPolicy,
+        threshold: f32,
+        k: usize,
+        execution: Execution,
+    ) -> Result<Executor> {
+        let console = self.file.with_file_name(format!("{}.console.log", policy.name));
+        let options = McuOptions { console_log: Some(console), ..McuOptions::default() };
+        let flash = crate::hil::checks::write_flash(None, "eval-stale")?;
+        let mut mcu = Mcu::spawn(&flash, options)?;
+        mcu.configure(selector_core::link::ExecutorConfig {
+            max_k: u16::try_from(k)?,
+            stale_threshold: Some(threshold),
+            stale_min_steps: super::schema::MIN_CUT as u16,
+            ensembled_fallback: execution == Execution::Ensembled,
+        })?;
+        Ok(Executor::mcu_measured(mcu))
+    }
+
     /// Boots the firmware for a policy.
     fn spawn_mcu(&self, policy: &PreparedPolicy) -> Result<Executor> {
         let console = self.file.with_file_name(format!("{}.console.log", policy.name));
@@ -588,6 +628,9 @@ impl EvalPlan {
                     Executor::chunked(Rule::Selector(image.clone()), ChunkStream::firmware(*execution))
                 }
                 Source::McuImage(..) | Source::McuFlash(_) => self.spawn_mcu(policy)?,
+                Source::McuStale(threshold, k, execution) => {
+                    self.spawn_mcu_stale(policy, *threshold, *k, *execution)?
+                }
             };
             let mut episodes = match self.doc.policies.get(&policy.name) {
                 Some(old) if self.request.resume => old.per_episode.clone(),

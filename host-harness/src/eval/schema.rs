@@ -421,6 +421,7 @@ pub enum SelectorSite {
 /// - `stale_cut_<x>_k<N>` (optionally `_te`): at most N actions per chunk,
 ///   cut earlier when the measured tracking error has changed by more than
 ///   x since the chunk began (selector-core's `chunk::stale`);
+///   `stale_mcu_cut_<x>_k<N>[_te]` runs the same trigger on the firmware;
 /// - `adaptive_f32`, `adaptive_q8`, `adaptive_mcu`, `adaptive_mcu_q8` (plain
 ///   execution) and `adaptive_te`, `adaptive_te_q8`, `adaptive_mcu_te`,
 ///   `adaptive_mcu_te_q8` (ensembled execution), each optionally followed by
@@ -454,6 +455,8 @@ pub enum PolicyKind {
         k: usize,
         /// Plain or ensembled.
         execution: Execution,
+        /// Host or MCU.
+        site: SelectorSite,
     },
     /// The rollout oracle (evaluation only): at each decision it tries every
     /// candidate k' from a simulator snapshot, continues each branch with
@@ -573,7 +576,10 @@ impl PolicyKind {
             Some(base) if !name.starts_with("adaptive") => (base, Execution::Ensembled),
             _ => (name, Execution::Plain),
         };
-        if let Some(rest) = base.strip_prefix("stale_cut_") {
+        let stale = [("stale_cut_", SelectorSite::Host), ("stale_mcu_cut_", SelectorSite::Mcu)]
+            .into_iter()
+            .find_map(|(prefix, site)| base.strip_prefix(prefix).map(|rest| (rest, site)));
+        if let Some((rest, site)) = stale {
             let bad = || anyhow::anyhow!("bad policy {name}: expected stale_cut_<x>_k<N>[_te], x and N numbers");
             let (x, k) = rest.rsplit_once("_k").ok_or_else(bad)?;
             let threshold: f32 = x.parse().map_err(|_| bad())?;
@@ -583,7 +589,7 @@ impl PolicyKind {
                 "bad policy {name}: the threshold must be a finite number >= 0"
             );
             ensure!(k >= 1, "bad policy {name}: N must be at least 1");
-            return Ok(Self::Stale { threshold, k, execution });
+            return Ok(Self::Stale { threshold, k, execution, site });
         }
         if let Some(k) = base.strip_prefix("fixed_k") {
             let k: usize = k
@@ -609,9 +615,9 @@ impl PolicyKind {
         }
         bail!(
             "unknown policy {name:?}: use fixed_k<N>[_te], temporal_ensemble, oracle_k<N>_te, speed_cut_<x>[_te], \
-             gripper_cut_<x>[_te], uncertainty_cut_<x>[_te], stale_cut_<x>_k<N>[_te], or adaptive_f32, adaptive_q8, adaptive_mcu, \
-             adaptive_mcu_q8, adaptive_te, adaptive_te_q8, adaptive_mcu_te, adaptive_mcu_te_q8 (each optionally \
-             followed by _<label>)"
+             gripper_cut_<x>[_te], uncertainty_cut_<x>[_te], stale_cut_<x>_k<N>[_te], \
+             stale_mcu_cut_<x>_k<N>[_te], or adaptive_f32, adaptive_q8, adaptive_mcu, adaptive_mcu_q8, adaptive_te, \
+             adaptive_te_q8, adaptive_mcu_te, adaptive_mcu_te_q8 (each optionally followed by _<label>)"
         )
     }
 
@@ -660,12 +666,16 @@ impl fmt::Display for Numbers {
     }
 }
 
-/// The name a host adaptive policy takes when `--executor mcu` runs it on
-/// the firmware: `adaptive_f32[_label]` becomes `adaptive_mcu[_label]`,
+/// The name a host policy takes when `--executor mcu` runs it on the
+/// firmware: `stale_cut_*` becomes `stale_mcu_cut_*`, and
+/// `adaptive_f32[_label]` becomes `adaptive_mcu[_label]`,
 /// `adaptive_q8[_label]` `adaptive_mcu_q8[_label]`, `adaptive_te[_label]`
 /// `adaptive_mcu_te[_label]`, `adaptive_te_q8[_label]`
 /// `adaptive_mcu_te_q8[_label]`.
 pub fn mcu_name(name: &str) -> String {
+    if let Some(rest) = name.strip_prefix("stale_cut_") {
+        return format!("stale_mcu_cut_{rest}");
+    }
     match split_adaptive(name) {
         Some((numbers, SelectorSite::Host, execution, label)) => {
             format!("{}{label}", adaptive_stem(numbers, SelectorSite::Mcu, execution))
@@ -714,11 +724,15 @@ mod tests {
         assert_eq!(PolicyKind::of_name("oracle_k50_te").unwrap(), PolicyKind::Oracle { base: 50 });
         assert_eq!(
             PolicyKind::of_name("stale_cut_0.05_k50_te").unwrap(),
-            PolicyKind::Stale { threshold: 0.05, k: 50, execution: Execution::Ensembled }
+            PolicyKind::Stale { threshold: 0.05, k: 50, execution: Execution::Ensembled, site: SelectorSite::Host }
+        );
+        assert_eq!(
+            PolicyKind::of_name("stale_mcu_cut_0.2_k70_te").unwrap(),
+            PolicyKind::Stale { threshold: 0.2, k: 70, execution: Execution::Ensembled, site: SelectorSite::Mcu }
         );
         assert_eq!(
             PolicyKind::of_name("stale_cut_1_k100").unwrap(),
-            PolicyKind::Stale { threshold: 1.0, k: 100, execution: Execution::Plain }
+            PolicyKind::Stale { threshold: 1.0, k: 100, execution: Execution::Plain, site: SelectorSite::Host }
         );
         for bad in ["stale_cut_0.05", "stale_cut_x_k50", "stale_cut_0.1_k0_te", "stale_cut_-1_k50", "stale_cut_nan_k5"]
         {
@@ -760,6 +774,7 @@ mod tests {
         assert_eq!(mcu_name("adaptive_f32"), "adaptive_mcu");
         assert_eq!(mcu_name("adaptive_q8_with_k1"), "adaptive_mcu_q8_with_k1");
         assert_eq!(mcu_name("fixed_k100"), "fixed_k100");
+        assert_eq!(mcu_name("stale_cut_0.2_k50_te"), "stale_mcu_cut_0.2_k50_te");
         assert_eq!(mcu_name("adaptive_te"), "adaptive_mcu_te");
         assert_eq!(mcu_name("adaptive_te_q8_chunk"), "adaptive_mcu_te_q8_chunk");
         assert_eq!(adaptive_renamed("adaptive_f32_x", Numbers::Q8, Execution::Ensembled), "adaptive_te_q8_x");

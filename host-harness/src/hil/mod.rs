@@ -25,7 +25,8 @@ use std::time::{Duration, Instant};
 
 use error::{io, Result};
 use selector_core::link::{
-    decode_frame, encode_frame, BootInfo, Counters, FrameReceiver, HostMessage, McuMessage, Received, ACTION_DIM,
+    decode_frame, encode_frame, BootInfo, Counters, ExecutorConfig, FrameReceiver, HostMessage, McuMessage, Received,
+    ACTION_DIM,
 };
 use selector_core::{Logits, Profile};
 
@@ -471,7 +472,33 @@ impl Mcu {
 
     /// Reports that target `step` was executed; returns the next target or NeedChunk.
     pub fn tick(&mut self, step: u32) -> Result<StepReply> {
-        self.step_reply(HostMessage::Tick { step }, step)
+        self.step_reply(HostMessage::Tick { step, joints: &[] }, step)
+    }
+
+    /// [`Mcu::tick`] with the joints measured after the step, which the
+    /// firmware's stale-plan trigger reads (when configured).
+    pub fn tick_measured(&mut self, step: u32, joints: &[f32; ACTION_DIM]) -> Result<StepReply> {
+        let bytes: Vec<u8> = joints.iter().flat_map(|v| v.to_le_bytes()).collect();
+        self.step_reply(HostMessage::Tick { step, joints: &bytes }, step)
+    }
+
+    /// Sets how the firmware runs chunks from the next one on (a k' cap,
+    /// ensembled execution without an image, the stale-plan trigger).
+    ///
+    /// # Errors
+    /// No reply, or the firmware refused the configuration (its error code).
+    pub fn configure(&mut self, config: ExecutorConfig) -> Result<()> {
+        let (in_force, error) = self.exchange(&HostMessage::Configure(config), |m| match m {
+            McuMessage::Configured { config, error } => Some((config, error)),
+            _ => None,
+        })?;
+        if error != 0 || in_force != config {
+            return Err(HilError::Unexpected(format!(
+                "the firmware refused {config:?} ({}); it runs {in_force:?}",
+                selector_core::Error::code_name(error)
+            )));
+        }
+        Ok(())
     }
 
     /// Ticks the current chunk's targets, from `step` on, until the MCU asks
