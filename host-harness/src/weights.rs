@@ -11,7 +11,7 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{bail, ensure, Context, Result};
+use anyhow::{anyhow, bail, ensure, Context, Result};
 use serde::Deserialize;
 use sha2::{Digest, Sha256};
 
@@ -27,7 +27,28 @@ pub const MANIFEST: &str = "manifest.json";
 /// Names the file when it cannot be read.
 pub fn sha256_file(path: &Path) -> Result<String> {
     let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
-    Ok(Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect())
+    Ok(sha256_hex(&Sha256::digest(&bytes).into()))
+}
+
+/// A SHA-256 written as 64 hex digits, as bytes.
+///
+/// # Errors
+/// Anything but 64 hex digits.
+pub fn sha256_bytes(hex: &str) -> Result<[u8; 32]> {
+    let bad = || anyhow!("{hex:?} is not a SHA-256 (64 hex digits)");
+    if hex.len() != 64 || !hex.is_ascii() {
+        return Err(bad());
+    }
+    let mut out = [0u8; 32];
+    for (i, byte) in out.iter_mut().enumerate() {
+        *byte = u8::from_str_radix(&hex[2 * i..2 * i + 2], 16).map_err(|_| bad())?;
+    }
+    Ok(out)
+}
+
+/// A SHA-256 as 64 lowercase hex digits.
+pub fn sha256_hex(bytes: &[u8; 32]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
 }
 
 /// One row of `weights/manifest.json`.

@@ -83,7 +83,7 @@ fn train_resume_export_and_evaluate() {
     let provenance = header.provenance.expect("a new image records its provenance");
     assert_eq!(provenance.task.as_str(), task.to_string());
     let act_sha = host_harness::weights::sha256_file(&act_dir.join("model.safetensors")).unwrap();
-    assert_eq!(host_harness::selector::export::sha256_hex(&provenance.act_sha256), act_sha);
+    assert_eq!(host_harness::weights::sha256_hex(&provenance.act_sha256), act_sha);
 
     let f32_image = export_f32(&net, None).unwrap();
     let q8_image = export_q8(&net, &features, None).unwrap();

@@ -268,7 +268,7 @@ impl TrainedFor<'_> {
         // Images from before format version 4 record nothing; a shipped one
         // is known by where it is shipped.
         let (trained_task, trained_act) = match &header.provenance {
-            Some(p) => (p.task.as_str().to_string(), crate::selector::export::sha256_hex(&p.act_sha256)),
+            Some(p) => (p.task.as_str().to_string(), crate::weights::sha256_hex(&p.act_sha256)),
             None => match crate::weights::shipped_selector_trained_for(path)? {
                 Some(shipped) => shipped,
                 None => {

@@ -22,28 +22,7 @@ fn to_vec(t: &Tensor) -> Result<Vec<f32>> {
 pub fn provenance(task: &str, act_sha256_hex: &str) -> Result<Provenance> {
     let task = heapless::String::try_from(task)
         .map_err(|_| anyhow!("task name {task:?} is longer than an image holds ({MAX_TASK_LEN} bytes)"))?;
-    Ok(Provenance { task, act_sha256: sha256_bytes(act_sha256_hex)? })
-}
-
-/// A SHA-256 written as 64 hex digits, as bytes.
-///
-/// # Errors
-/// Anything but 64 hex digits.
-pub fn sha256_bytes(hex: &str) -> Result<[u8; 32]> {
-    let bad = || anyhow!("{hex:?} is not a SHA-256 (64 hex digits)");
-    if hex.len() != 64 || !hex.is_ascii() {
-        return Err(bad());
-    }
-    let mut out = [0u8; 32];
-    for (i, byte) in out.iter_mut().enumerate() {
-        *byte = u8::from_str_radix(&hex[2 * i..2 * i + 2], 16).map_err(|_| bad())?;
-    }
-    Ok(out)
-}
-
-/// A SHA-256 as 64 lowercase hex digits.
-pub fn sha256_hex(bytes: &[u8; 32]) -> String {
-    bytes.iter().map(|b| format!("{b:02x}")).collect()
+    Ok(Provenance { task, act_sha256: crate::weights::sha256_bytes(act_sha256_hex)? })
 }
 
 /// The actor's weights in selector-core's form (row-major [out][in], as

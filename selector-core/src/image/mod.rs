@@ -129,7 +129,7 @@ pub struct HeaderBody {
     /// q8: the scale of each linear layer's int16 input (real = q * scale).
     /// f32: unused and zero.
     pub activation_scales: [f32; crate::NUM_LAYERS],
-    /// [`Execution::to_byte`] (version 3 only).
+    /// [`Execution::to_byte`] (version 3 and later).
     pub execution: u8,
     /// [`FeatureSet::to_byte`] (version 3 and later).
     pub features: u8,
@@ -137,56 +137,7 @@ pub struct HeaderBody {
     pub provenance: Option<Provenance>,
 }
 
-/// [`HeaderBody`] as format version 3 stores it; version 4 stores it
-/// followed by the [`Provenance`].
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub(crate) struct HeaderBodyV3 {
-    kind: u8,
-    input_dim: u32,
-    hidden_dim: u32,
-    num_candidates: u32,
-    chunk_len: u16,
-    candidates: heapless::Vec<u16, MAX_CANDIDATES>,
-    normalization: bool,
-    activation_scales: [f32; crate::NUM_LAYERS],
-    execution: u8,
-    features: u8,
-}
-
-impl HeaderBodyV3 {
-    pub(crate) fn upgrade(self, provenance: Option<Provenance>) -> HeaderBody {
-        HeaderBody {
-            kind: self.kind,
-            input_dim: self.input_dim,
-            hidden_dim: self.hidden_dim,
-            num_candidates: self.num_candidates,
-            chunk_len: self.chunk_len,
-            candidates: self.candidates,
-            normalization: self.normalization,
-            activation_scales: self.activation_scales,
-            execution: self.execution,
-            features: self.features,
-            provenance,
-        }
-    }
-
-    fn of(body: &HeaderBody) -> Self {
-        HeaderBodyV3 {
-            kind: body.kind,
-            input_dim: body.input_dim,
-            hidden_dim: body.hidden_dim,
-            num_candidates: body.num_candidates,
-            chunk_len: body.chunk_len,
-            candidates: body.candidates.clone(),
-            normalization: body.normalization,
-            activation_scales: body.activation_scales,
-            execution: body.execution,
-            features: body.features,
-        }
-    }
-}
-
-/// [`HeaderBody`] as format version 2 stores it.
+/// [`HeaderBody`] as format version 2 stores it: the network alone.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub(crate) struct HeaderBodyV2 {
     kind: u8,
@@ -200,7 +151,8 @@ pub(crate) struct HeaderBodyV2 {
 }
 
 impl HeaderBodyV2 {
-    pub(crate) fn upgrade(self) -> HeaderBody {
+    /// The header body of this network with the fields later versions add.
+    fn with(self, execution: u8, features: u8, provenance: Option<Provenance>) -> HeaderBody {
         HeaderBody {
             kind: self.kind,
             input_dim: self.input_dim,
@@ -210,10 +162,14 @@ impl HeaderBodyV2 {
             candidates: self.candidates,
             normalization: self.normalization,
             activation_scales: self.activation_scales,
-            execution: Execution::Plain.to_byte(),
-            features: FeatureSet::Encoder.to_byte(),
-            provenance: None,
+            execution,
+            features,
+            provenance,
         }
+    }
+
+    pub(crate) fn upgrade(self) -> HeaderBody {
+        self.with(Execution::Plain.to_byte(), FeatureSet::Encoder.to_byte(), None)
     }
 
     fn of(body: &HeaderBody) -> Self {
@@ -227,6 +183,27 @@ impl HeaderBodyV2 {
             normalization: body.normalization,
             activation_scales: body.activation_scales,
         }
+    }
+}
+
+/// [`HeaderBody`] as format version 3 stores it: version 2's fields, then
+/// the profile bytes (postcard writes a nested struct's fields in place, so
+/// the bytes are those of the flat list). Version 4 stores it followed by
+/// the [`Provenance`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub(crate) struct HeaderBodyV3 {
+    network: HeaderBodyV2,
+    execution: u8,
+    features: u8,
+}
+
+impl HeaderBodyV3 {
+    pub(crate) fn upgrade(self, provenance: Option<Provenance>) -> HeaderBody {
+        self.network.with(self.execution, self.features, provenance)
+    }
+
+    fn of(body: &HeaderBody) -> Self {
+        HeaderBodyV3 { network: HeaderBodyV2::of(body), execution: body.execution, features: body.features }
     }
 }
 
