@@ -32,6 +32,12 @@ struct Cli {
     /// in native mode). Part of the numerics fingerprint.
     #[arg(long, global = true, value_parser = clap::value_parser!(i32).range(1..=1024))]
     threads: Option<i32>,
+    /// The library behind ACT's linear layers and convolutions at inference:
+    /// `aten` (ATen's dispatch, the numerics of the committed results) or
+    /// `onednn` (ACT's inference 1.5x faster under portable numerics; other
+    /// bits, so another fingerprint). Part of the numerics fingerprint.
+    #[arg(long, global = true, value_enum, default_value_t = numerics::ActKernels::Aten, env = "KSEL_ACT_KERNELS")]
+    act_kernels: numerics::ActKernels,
     #[command(subcommand)]
     command: Command,
 }
@@ -84,7 +90,9 @@ fn main() -> ExitCode {
     host_harness::malloc::retain_freed_memory();
     let cli = Cli::parse();
     // Before any tensor work: libtorch reads its dispatch settings once.
-    if let Err(e) = numerics::apply(numerics::Settings { mode: cli.numerics, threads: cli.threads }) {
+    if let Err(e) =
+        numerics::apply(numerics::Settings { mode: cli.numerics, threads: cli.threads, act_kernels: cli.act_kernels })
+    {
         eprintln!("error: {e:#}");
         return ExitCode::FAILURE;
     }

@@ -24,24 +24,37 @@ fn golden_path() -> PathBuf {
 /// (200000+) ranges.
 const GOLDEN_SEED: u64 = 900_000;
 
-/// Per scene: the policies whose episode is pinned. Both scenes, plain,
-/// ensembled (fixed and selector) and temporal-ensembling execution.
-const GOLDEN_RUNS: [(&str, &str); 2] = [
+/// Per scene and kernel choice (`--act-kernels`): the policies whose episode
+/// is pinned. Both scenes, plain, ensembled (fixed and selector) and
+/// temporal-ensembling execution on ATen's kernels; plain and ensembled on
+/// oneDNN's, the fast path.
+const GOLDEN_RUNS: [(&str, &str, &str); 3] = [
     (
         "sim_transfer_cube_human",
+        "aten",
         "fixed_k100,adaptive_f32=weights/selector/sim_transfer_cube_human.f32.ksel,fixed_k10_te,temporal_ensemble",
     ),
     (
         "sim_insertion_scripted",
+        "aten",
         "fixed_k100,adaptive_te=weights/selector/sim_insertion_scripted.te.f32.ksel,fixed_k20_te,temporal_ensemble",
     ),
+    ("sim_transfer_cube_human", "onednn", "fixed_k100,fixed_k10_te"),
 ];
+
+/// The kernel choice of episodes recorded before it existed.
+fn aten() -> String {
+    "aten".into()
+}
 
 /// One pinned episode.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct GoldenEpisode {
     task: String,
+    /// `--act-kernels`.
+    #[serde(default = "aten")]
+    act_kernels: String,
     policy: String,
     seed: u64,
     targets_hash: u64,
@@ -56,7 +69,7 @@ struct GoldenEpisode {
 struct Golden {
     /// What this file is.
     about: String,
-    /// The numerics of the machine that wrote it.
+    /// The numerics of the machine that wrote it (ATen's kernels).
     recorded_under: Fingerprint,
     episodes: Vec<GoldenEpisode>,
 }
@@ -66,16 +79,18 @@ fn repo_root() -> PathBuf {
 }
 
 /// Runs the golden evaluations in portable mode; returns the episodes and
-/// the fingerprint the eval files recorded.
+/// the fingerprint the eval files on ATen's kernels recorded.
 fn run_golden(scratch: &Path) -> (Vec<GoldenEpisode>, Fingerprint) {
     let mut episodes = Vec::new();
     let mut numerics = None;
-    for (task, policies) in GOLDEN_RUNS {
-        let out = scratch.join(task).join("eval.json");
+    for (task, kernels, policies) in GOLDEN_RUNS {
+        let out = scratch.join(format!("{task}-{kernels}")).join("eval.json");
         let status = Command::new(HARNESS)
             .current_dir(repo_root())
             .env_remove("KSEL_NUMERICS")
-            .args(["--numerics", "portable", "eval", "--task", task, "--policies", policies, "--episodes", "1"])
+            .env_remove("KSEL_ACT_KERNELS")
+            .args(["--numerics", "portable", "--act-kernels", kernels, "eval", "--task", task])
+            .args(["--policies", policies, "--episodes", "1"])
             .args(["--seed-start", &GOLDEN_SEED.to_string()])
             .arg("--out")
             .arg(&out)
@@ -85,10 +100,13 @@ fn run_golden(scratch: &Path) -> (Vec<GoldenEpisode>, Fingerprint) {
         let doc = EvalDoc::load(&out).unwrap();
         for name in doc.ordered_policies() {
             let p = &doc.policies[name];
-            numerics = numerics.or_else(|| p.numerics.clone());
+            if kernels == "aten" {
+                numerics = numerics.or_else(|| p.numerics.clone());
+            }
             for e in &p.per_episode {
                 episodes.push(GoldenEpisode {
                     task: task.to_string(),
+                    act_kernels: kernels.to_string(),
                     policy: name.to_string(),
                     seed: e.seed,
                     targets_hash: e.targets_hash,
@@ -127,16 +145,17 @@ fn golden_episodes_reproduce_bit_for_bit() {
         return;
     }
     let golden: Golden = serde_json::from_str(&std::fs::read_to_string(golden_path()).unwrap()).unwrap();
-    let key = |e: &GoldenEpisode| (e.task.clone(), e.policy.clone(), e.seed);
+    let key = |e: &GoldenEpisode| (e.task.clone(), e.act_kernels.clone(), e.policy.clone(), e.seed);
     let ours: BTreeMap<_, _> = episodes.iter().map(|e| (key(e), e)).collect();
     let mut drift = Vec::new();
     for want in &golden.episodes {
         match ours.get(&key(want)) {
             Some(got) if *got == want => {}
             Some(got) => drift.push(format!(
-                "{} {} seed {}: targets {:016x} (golden {:016x}), queries {} ({}), success {} ({})",
+                "{} {} ({} kernels) seed {}: targets {:016x} (golden {:016x}), queries {} ({}), success {} ({})",
                 want.task,
                 want.policy,
+                want.act_kernels,
                 want.seed,
                 got.targets_hash,
                 want.targets_hash,
@@ -145,7 +164,10 @@ fn golden_episodes_reproduce_bit_for_bit() {
                 got.success,
                 want.success
             )),
-            None => drift.push(format!("{} {} seed {}: not run", want.task, want.policy, want.seed)),
+            None => drift.push(format!(
+                "{} {} ({} kernels) seed {}: not run",
+                want.task, want.policy, want.act_kernels, want.seed
+            )),
         }
     }
     assert_eq!(golden.episodes.len(), episodes.len(), "the golden file pins other episodes than the test runs");

@@ -24,8 +24,11 @@
 //! * `render-reference`: gym-aloha's frames for the renderer test (see `render.rs`).
 //! * `bench-numerics [--reps N]`: ACT's inference, portable against native
 //!   numerics, interleaved (see `peers.rs`).
-//! * `numerics-check [--cpus A,B]`: the golden episodes under emulated CPUs,
-//!   portable against native numerics (see `numerics.rs`).
+//! * `numerics-check [--cpus A,B] [--configs ..]`: the golden episodes under
+//!   emulated CPUs, portable against native numerics and portable with
+//!   oneDNN's kernels (see `numerics.rs`).
+//! * `bench-runtimes`: ACT's inference in libtorch (both kernel choices)
+//!   against ONNX Runtime and OpenVINO on the same network (see `runtimes.rs`).
 
 mod firmware;
 mod lerobot;
@@ -34,6 +37,7 @@ mod peers;
 mod pins;
 mod pipeline;
 mod render;
+mod runtimes;
 mod setup;
 
 use std::path::{Path, PathBuf};
@@ -42,7 +46,7 @@ use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 
-const USAGE: &str = "usage: cargo xtask <setup | test | run [--task T|all] [--episodes N] [--te-episodes N] [--from-scratch --preset smoke|cpu] | fuzz [SECONDS] | firmware | flash-image --weights W.ksel --out F.bin | fw-report | manifest | render-reference | numerics-check [--cpus A,B] [--out F] | bench-numerics [--reps N] [--presets A,B] | lerobot-fixtures | bench-peers --lerobot-eval [--episodes N] [--lerobot-episodes N] | bench-peers [--rounds N] [--reps N] [--pause-ms N] [--peer-malloc system|retained]>";
+const USAGE: &str = "usage: cargo xtask <setup | test | run [--task T|all] [--episodes N] [--te-episodes N] [--from-scratch --preset smoke|cpu] | fuzz [SECONDS] | firmware | flash-image --weights W.ksel --out F.bin | fw-report | manifest | render-reference | numerics-check [--cpus A,B] [--configs portable,native,portable-onednn] [--out F] | bench-numerics [--reps N] [--presets A,B] | lerobot-fixtures | bench-peers --lerobot-eval [--episodes N] [--lerobot-episodes N] | bench-peers [--rounds N] [--reps N] [--pause-ms N] [--peer-malloc system|retained] | bench-runtimes [--threads 1,2] [--reps N] [--presets cpu] [--pause-ms N]>";
 
 fn main() {
     if let Err(e) = real_main() {
@@ -104,6 +108,11 @@ fn real_main() -> Result<()> {
             peers::bench_peers(&root, options, harness, harness_cmd)?;
             // The same LeRobot ACT under LeRobot's eval and host-harness eval.
             lerobot::bench_eval(&root, 10, 2)
+        }
+        Some("bench-runtimes") => {
+            let options = runtimes::RuntimesOptions::parse(&args[1..])?;
+            setup::run(&root)?;
+            runtimes::bench_runtimes(&root, options)
         }
         Some("fw-report") => {
             setup::run(&root)?;

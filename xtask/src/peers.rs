@@ -159,7 +159,7 @@ impl PeersOptions {
 }
 
 /// The middle value (mean of the two middle ones for an even count).
-fn median(values: &[f64]) -> f64 {
+pub(crate) fn median(values: &[f64]) -> f64 {
     let mut v = values.to_vec();
     v.sort_by(f64::total_cmp);
     let n = v.len();
@@ -239,7 +239,7 @@ fn print_rows(rows: &Value, id: &str, keys: &[&str], sides: (&str, &str)) {
 
 /// A bench process that times one repetition per command line
 /// (`host-harness bench act --serve` or `act_bench.py --serve`).
-struct Server {
+pub(crate) struct Server {
     name: String,
     child: Child,
     stdin: ChildStdin,
@@ -247,7 +247,7 @@ struct Server {
 }
 
 impl Server {
-    fn spawn(name: &str, mut cmd: Command) -> Result<Self> {
+    pub(crate) fn spawn(name: &str, mut cmd: Command) -> Result<Self> {
         let mut child =
             cmd.stdin(Stdio::piped()).stdout(Stdio::piped()).spawn().with_context(|| format!("cannot start {name}"))?;
         let stdin = child.stdin.take().context("piped stdin")?;
@@ -255,7 +255,7 @@ impl Server {
         Ok(Server { name: name.to_string(), child, stdin, stdout })
     }
 
-    fn read_line(&mut self) -> Result<String> {
+    pub(crate) fn read_line(&mut self) -> Result<String> {
         let mut line = String::new();
         if self.stdout.read_line(&mut line)? == 0 {
             bail!("{} exited before answering (its error is above)", self.name);
@@ -263,16 +263,26 @@ impl Server {
         Ok(line.trim().to_string())
     }
 
-    /// Milliseconds of one repetition of `measure` on `preset`.
-    fn time_ms(&mut self, preset: &str, measure: &str) -> Result<f64> {
-        writeln!(self.stdin, "{preset} {measure}")
+    /// Sends one command line and returns the answer line.
+    pub(crate) fn ask(&mut self, command: &str) -> Result<String> {
+        writeln!(self.stdin, "{command}")
             .and_then(|()| self.stdin.flush())
             .with_context(|| format!("{} stopped listening", self.name))?;
-        let answer = self.read_line()?;
-        answer.parse().with_context(|| format!("{} answered {answer:?}, not milliseconds", self.name))
+        self.read_line()
     }
 
-    fn quit(mut self) -> Result<()> {
+    /// Milliseconds of the one repetition that `command` asks for.
+    pub(crate) fn time_command(&mut self, command: &str) -> Result<f64> {
+        let answer = self.ask(command)?;
+        answer.parse().with_context(|| format!("{} answered {answer:?} to {command:?}, not milliseconds", self.name))
+    }
+
+    /// Milliseconds of one repetition of `measure` on `preset`.
+    fn time_ms(&mut self, preset: &str, measure: &str) -> Result<f64> {
+        self.time_command(&format!("{preset} {measure}"))
+    }
+
+    pub(crate) fn quit(mut self) -> Result<()> {
         writeln!(self.stdin, "quit")?;
         drop(self.stdin);
         let status = self.child.wait()?;

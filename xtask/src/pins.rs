@@ -73,3 +73,23 @@ pub const APT_PACKAGES: &[&str] = &[
     "fonts-dejavu-core",
     "ffmpeg",
 ];
+
+/// The runtimes `cargo xtask bench-runtimes` races libtorch against, with
+/// the one dependency they import (installed without dependencies).
+pub const RUNTIME_WHEELS: [Wheel; 3] = [
+    Wheel {
+        requirement: "numpy==2.4.6",
+        file: "numpy-2.4.6-cp311-cp311-manylinux_2_27_x86_64.manylinux_2_28_x86_64.whl",
+        sha256: "89cd468399cfd2504718f0ba50e410dca55a170b61a02ad92bb18c8a65186e93",
+    },
+    Wheel {
+        requirement: "onnxruntime==1.32.0",
+        file: "onnxruntime-1.32.0-cp311-cp311-manylinux_2_28_x86_64.whl",
+        sha256: "5a34fc4dfeb5a7b4a74c95dcba1e773d722abda720b474edf1b0c419dc6d163d",
+    },
+    Wheel {
+        requirement: "openvino==2026.5.0",
+        file: "openvino-2026.5.0-23836-cp311-cp311-manylinux_2_28_x86_64.whl",
+        sha256: "8cd1463a43b83c481f22dbdb661da9d8e8d8a59435a0f37ce2e877c624671778",
+    },
+];

@@ -5,16 +5,45 @@ use tch::nn;
 use tch::Tensor;
 
 use super::config::{ActConfig, BackboneKind};
+use crate::numerics::kernels;
+
+/// A square-kernel 2-D convolution whose inference runs on the process's
+/// [`crate::numerics::ActKernels`] (tch's `nn::Conv2D` keeps its stride and
+/// padding private).
+#[derive(Debug)]
+pub(super) struct Conv2d {
+    layer: nn::Conv2D,
+    stride: i64,
+    padding: i64,
+}
+
+impl Conv2d {
+    /// `c_in` -> `c_out` channels, a `k` x `k` kernel, with or without bias.
+    pub(super) fn new(p: nn::Path, c_in: i64, c_out: i64, k: i64, stride: i64, padding: i64, bias: bool) -> Self {
+        let layer = nn::conv2d(p, c_in, c_out, k, nn::ConvConfig { stride, padding, bias, ..Default::default() });
+        Self { layer, stride, padding }
+    }
+
+    /// [B, C_in, H, W] -> [B, C_out, H', W']: ATen's layer (with gradients)
+    /// when `train`, else the process's kernels.
+    pub(super) fn forward(&self, x: &Tensor, train: bool) -> Tensor {
+        if train {
+            return x.apply(&self.layer);
+        }
+        let (s, p) = (self.stride, self.padding);
+        kernels::conv2d(x, &self.layer.ws, self.layer.bs.as_ref(), [s, s], [p, p], [1, 1], 1)
+    }
+}
 
 /// A ResNet basic block (two 3x3 convolutions with batch norm, identity or
 /// 1x1 projection shortcut).
 #[derive(Debug)]
 pub(super) struct BasicBlock {
-    conv1: nn::Conv2D,
+    conv1: Conv2d,
     bn1: nn::BatchNorm,
-    conv2: nn::Conv2D,
+    conv2: Conv2d,
     bn2: nn::BatchNorm,
-    shortcut: Option<(nn::Conv2D, nn::BatchNorm)>,
+    shortcut: Option<(Conv2d, nn::BatchNorm)>,
 }
 
 /// A batch norm; with `frozen` its affine terms take no gradient (the
@@ -30,8 +59,8 @@ fn batch_norm(p: nn::Path, channels: i64, frozen: bool) -> nn::BatchNorm {
     bn
 }
 
-fn conv_no_bias(p: nn::Path, c_in: i64, c_out: i64, k: i64, stride: i64, padding: i64) -> nn::Conv2D {
-    nn::conv2d(p, c_in, c_out, k, nn::ConvConfig { stride, padding, bias: false, ..Default::default() })
+fn conv_no_bias(p: nn::Path, c_in: i64, c_out: i64, k: i64, stride: i64, padding: i64) -> Conv2d {
+    Conv2d::new(p, c_in, c_out, k, stride, padding, false)
 }
 
 impl BasicBlock {
@@ -51,11 +80,14 @@ impl BasicBlock {
         }
     }
 
-    /// [B, C_in, h, w] -> [B, C_out, h / stride, w / stride].
-    pub(super) fn forward(&self, x: &Tensor, train: bool) -> Tensor {
-        let y = x.apply(&self.conv1).apply_t(&self.bn1, train).relu().apply(&self.conv2).apply_t(&self.bn2, train);
+    /// [B, C_in, h, w] -> [B, C_out, h / stride, w / stride]; batch norm
+    /// from the batch's statistics when `batch_stats`, gradients when `train`.
+    pub(super) fn forward(&self, x: &Tensor, batch_stats: bool, train: bool) -> Tensor {
+        let conv = |x: &Tensor, layer: &Conv2d| layer.forward(x, train);
+        let y = conv(&conv(x, &self.conv1).apply_t(&self.bn1, batch_stats).relu(), &self.conv2)
+            .apply_t(&self.bn2, batch_stats);
         let skip = match &self.shortcut {
-            Some((conv, bn)) => x.apply(conv).apply_t(bn, train),
+            Some((layer, bn)) => conv(x, layer).apply_t(bn, batch_stats),
             None => x.shallow_clone(),
         };
         (skip + y).relu()
@@ -66,9 +98,9 @@ impl BasicBlock {
 #[derive(Debug)]
 pub(super) enum Backbone {
     /// ResNet18 up to layer4 (torchvision's variable names).
-    Resnet18 { conv1: nn::Conv2D, bn1: nn::BatchNorm, blocks: Vec<BasicBlock> },
+    Resnet18 { conv1: Conv2d, bn1: nn::BatchNorm, blocks: Vec<BasicBlock> },
     /// Per stage: stride-2 conv + group norm + ReLU, then x + ReLU(GN(conv(x))).
-    SmallCnn { stages: Vec<(nn::Conv2D, nn::GroupNorm, nn::Conv2D, nn::GroupNorm)> },
+    SmallCnn { stages: Vec<(Conv2d, nn::GroupNorm, Conv2d, nn::GroupNorm)> },
 }
 
 impl Backbone {
@@ -96,15 +128,8 @@ impl Backbone {
                 for (i, &c_out) in c.cnn_channels.iter().enumerate() {
                     let sp = &p / format!("stage{i}");
                     let groups = if c_out % 8 == 0 { 8 } else { 1 };
-                    let conv = |name: &str, ci: i64, stride: i64| {
-                        nn::conv2d(
-                            &sp / name,
-                            ci,
-                            c_out,
-                            3,
-                            nn::ConvConfig { stride, padding: 1, ..Default::default() },
-                        )
-                    };
+                    let conv =
+                        |name: &str, ci: i64, stride: i64| Conv2d::new(&sp / name, ci, c_out, 3, stride, 1, true);
                     stages.push((
                         conv("down", c_in, 2),
                         nn::group_norm(&sp / "norm_down", groups, c_out, Default::default()),
@@ -118,20 +143,25 @@ impl Backbone {
         }
     }
 
-    pub(super) fn forward(&self, x: &Tensor, train: bool) -> Tensor {
+    /// [B, 3, H, W] -> [B, C, h, w]; batch norm from the batch's statistics
+    /// when `batch_stats`, gradients when `train` (inference runs on
+    /// [`crate::numerics::ActKernels`]).
+    pub(super) fn forward(&self, x: &Tensor, batch_stats: bool, train: bool) -> Tensor {
+        let conv = |x: &Tensor, layer: &Conv2d| layer.forward(x, train);
         match self {
             Backbone::Resnet18 { conv1, bn1, blocks } => {
-                let mut y = x.apply(conv1).apply_t(bn1, train).relu().max_pool2d([3, 3], [2, 2], [1, 1], [1, 1], false);
+                let mut y =
+                    conv(x, conv1).apply_t(bn1, batch_stats).relu().max_pool2d([3, 3], [2, 2], [1, 1], [1, 1], false);
                 for block in blocks {
-                    y = block.forward(&y, train);
+                    y = block.forward(&y, batch_stats, train);
                 }
                 y
             }
             Backbone::SmallCnn { stages } => {
                 let mut y = x.shallow_clone();
                 for (down, norm_down, res, norm_res) in stages {
-                    y = y.apply(down).apply(norm_down).relu();
-                    y = &y + y.apply(res).apply(norm_res).relu();
+                    y = conv(&y, down).apply(norm_down).relu();
+                    y = &y + conv(&y, res).apply(norm_res).relu();
                 }
                 y
             }

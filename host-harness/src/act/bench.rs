@@ -20,8 +20,10 @@ use anyhow::{bail, ensure, Context, Result};
 use serde::Serialize;
 use tch::{Device, Kind, Tensor};
 
-use crate::json_file::write_atomic;
+use crate::json_file::{write_atomic, write_bytes_atomic};
 use crate::machine::load_average_1min;
+use crate::numerics::kernels::{act_kernels, set_act_kernels};
+use crate::numerics::ActKernels;
 
 /// What `bench act` measures.
 #[derive(Debug, Clone)]
@@ -53,6 +55,9 @@ struct ActBench {
     inference_batch1_ms: Option<f64>,
     inference_batch8_ms: Option<f64>,
     train_step_ms: Option<f64>,
+    /// Floating-point operations of one inference at batch 1 and 8
+    /// ([`ActConfig::inference_flops`]).
+    inference_flops: [f64; 2],
     train_batch_size: usize,
     /// Timed training steps (the PyTorch peer times as many).
     train_reps: usize,
@@ -75,6 +80,8 @@ struct Report {
     /// see `host_harness::malloc`).
     malloc: crate::malloc::MallocPolicy,
     reps: usize,
+    /// One core's measured f32 peak (`machine::f32_peak_gflops`).
+    f32_peak_gflops: Option<f64>,
     presets: Vec<ActBench>,
 }
 
@@ -166,6 +173,29 @@ impl Case {
         }
     }
 
+    /// Writes `DIR/PRESET.b{1,8}.onnx` ([`crate::act::onnx::export`]) and,
+    /// per batch, the inputs and libtorch's outputs as raw little-endian
+    /// files (`.qpos.f32`, `.images.u8`, `.actions.f32`, `.memory.f32`), so
+    /// that another runtime is checked on the same numbers it is timed on.
+    fn export(&self, dir: &std::path::Path) -> Result<()> {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+        for (batch, (qpos, images)) in [(1, &self.single), (8, &self.eight)] {
+            let file = |ext: &str| dir.join(format!("{}.b{batch}.{ext}", self.name));
+            write_bytes_atomic(&file("onnx"), &crate::act::onnx::export(&self.policy, batch)?)?;
+            let out = tch::no_grad(|| self.policy.model().forward_inference(qpos, images))?;
+            let f32_bytes = |t: &Tensor| -> Result<Vec<u8>> {
+                let v = Vec::<f32>::try_from(t.to_kind(Kind::Float).contiguous().view(-1))?;
+                Ok(v.iter().flat_map(|x| x.to_le_bytes()).collect())
+            };
+            write_bytes_atomic(&file("qpos.f32"), &f32_bytes(qpos)?)?;
+            write_bytes_atomic(&file("actions.f32"), &f32_bytes(&out.actions)?)?;
+            write_bytes_atomic(&file("memory.f32"), &f32_bytes(&out.memory)?)?;
+            let pixels = Vec::<u8>::try_from(images.contiguous().view(-1))?;
+            write_bytes_atomic(&file("images.u8"), &pixels)?;
+        }
+        Ok(())
+    }
+
     /// Milliseconds of one repetition of `measure`.
     fn time_ms(&mut self, measure: Measure) -> Result<f64> {
         let start = Instant::now();
@@ -193,6 +223,7 @@ impl Case {
             inference_batch1_ms: timings.map(|t| t[0]),
             inference_batch8_ms: timings.map(|t| t[1]),
             train_step_ms: timings.map(|t| t[2]),
+            inference_flops: [m.inference_flops(1), m.inference_flops(8)],
             train_batch_size: self.preset.train.batch_size,
             train_reps: self.train_reps,
             model: m.clone(),
@@ -208,6 +239,7 @@ pub fn bench_act(args: &ActBenchOptions) -> Result<()> {
     let load_at_start = load_average_1min();
     tch::set_num_threads(args.threads);
     let numerics = crate::numerics::Fingerprint::this_process();
+    let peak = crate::machine::f32_peak_gflops();
     let report = |presets| Report {
         threads: args.threads,
         numerics: numerics.clone(),
@@ -215,6 +247,7 @@ pub fn bench_act(args: &ActBenchOptions) -> Result<()> {
         load_average_1min_at_start: load_at_start,
         malloc: crate::malloc::in_force(),
         reps: args.reps,
+        f32_peak_gflops: peak,
         presets,
     };
     if args.serve {
@@ -244,9 +277,14 @@ pub fn bench_act(args: &ActBenchOptions) -> Result<()> {
     Ok(())
 }
 
-/// `--serve`: prints `shapes`, then answers `PRESET MEASURE` lines with one
-/// repetition's milliseconds until `quit` or the end of input.
+/// What `--serve` reads.
+const SERVE_COMMANDS: &str = "PRESET infer1|infer8|train [aten|onednn], PRESET export DIR, or quit";
+
+/// `--serve`: prints `shapes`, then answers `PRESET MEASURE [KERNELS]`
+/// lines with one repetition's milliseconds (under `KERNELS`, else the
+/// process's [`ActKernels`]) until `quit` or the end of input.
 fn serve(cases: &mut [Case], shapes: &str) -> Result<()> {
+    let process_kernels = act_kernels();
     let mut out = std::io::stdout().lock();
     writeln!(out, "{shapes}")?;
     out.flush()?;
@@ -256,15 +294,32 @@ fn serve(cases: &mut [Case], shapes: &str) -> Result<()> {
         match words.as_slice() {
             [] => continue,
             ["quit"] => break,
-            [preset, measure] => {
-                let measure = Measure::parse(measure)?;
+            [preset, rest @ ..] if !rest.is_empty() => {
                 let Some(case) = cases.iter_mut().find(|c| c.name == *preset) else {
                     bail!("unknown preset {preset:?} (serving {:?})", cases.iter().map(|c| &c.name).collect::<Vec<_>>())
                 };
-                writeln!(out, "{:.6}", case.time_ms(measure)?)?;
+                match rest {
+                    ["export", dir] => {
+                        case.export(std::path::Path::new(dir))?;
+                        writeln!(out, "exported")?;
+                    }
+                    [measure] => {
+                        set_act_kernels(process_kernels);
+                        writeln!(out, "{:.6}", case.time_ms(Measure::parse(measure)?)?)?;
+                    }
+                    [measure, kernels] => {
+                        let kernels = <ActKernels as clap::ValueEnum>::from_str(kernels, false)
+                            .map_err(|e| anyhow::anyhow!("{kernels:?} is not a kernel choice: {e}"))?;
+                        set_act_kernels(kernels);
+                        let ms = case.time_ms(Measure::parse(measure)?);
+                        set_act_kernels(process_kernels);
+                        writeln!(out, "{:.6}", ms?)?;
+                    }
+                    _ => bail!("cannot read command {line:?}: use {SERVE_COMMANDS}"),
+                }
                 out.flush()?;
             }
-            _ => bail!("cannot read command {line:?}: use PRESET infer1|infer8|train, or quit"),
+            _ => bail!("cannot read command {line:?}: use {SERVE_COMMANDS}"),
         }
     }
     Ok(())

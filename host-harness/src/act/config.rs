@@ -174,6 +174,55 @@ impl ActConfig {
         }
     }
 
+    /// Floating-point operations of one inference at batch `batch` (z = 0),
+    /// counting 2 per multiply-add of every convolution, linear layer and
+    /// attention matmul (the element-wise work is left out). For the
+    /// reports' fraction of the core's peak.
+    pub fn inference_flops(&self, batch: i64) -> f64 {
+        let conv = |c_in: i64, c_out: i64, k: i64, h: i64, w: i64| 2.0 * (c_in * c_out * k * k * h * w) as f64;
+        let half = |n: i64| (n + 1) / 2;
+        let (mut h, mut w) = (self.image_height, self.image_width);
+        let mut flops = 0.0;
+        match self.backbone {
+            BackboneKind::SmallCnn => {
+                let mut c_in = self.input_channels();
+                for &c in &self.cnn_channels {
+                    (h, w) = (half(h), half(w));
+                    flops += conv(c_in, c, 3, h, w) + conv(c, c, 3, h, w);
+                    c_in = c;
+                }
+            }
+            BackboneKind::Resnet18 => {
+                (h, w) = (half(h), half(w));
+                flops += conv(self.input_channels(), 64, 7, h, w);
+                (h, w) = (half(h), half(w)); // max pool
+                let mut c_in = 64;
+                for (layer, c) in [64, 128, 256, 512].into_iter().enumerate() {
+                    if layer > 0 {
+                        (h, w) = (half(h), half(w));
+                    }
+                    flops += conv(c_in, c, 3, h, w) + 3.0 * conv(c, c, 3, h, w);
+                    if c_in != c {
+                        flops += conv(c_in, c, 1, h, w);
+                    }
+                    c_in = c;
+                }
+            }
+        }
+        let (d, ff, k) = (self.d_model as f64, self.dim_feedforward as f64, self.chunk_size as f64);
+        let n = self.image_tokens() as f64;
+        let l = n + 2.0;
+        flops += 2.0 * self.backbone_channels() as f64 * d * n; // input projection
+        flops += 2.0 * STATE_DIM as f64 * d; // joint-state token
+        let encoder_layer = 8.0 * l * d * d + 4.0 * l * d * ff + 4.0 * l * l * d;
+        let decoder_layer = (8.0 * k * d * d + 4.0 * k * k * d)
+            + (4.0 * k * d * d + 4.0 * l * d * d + 4.0 * k * l * d)
+            + 4.0 * k * d * ff;
+        flops += self.n_encoder_layers as f64 * encoder_layer + self.n_decoder_layers as f64 * decoder_layer;
+        flops += 2.0 * k * d * ACTION_DIM as f64; // action head
+        flops * batch as f64
+    }
+
     /// (h, w) of the backbone's feature map for the configured image size.
     pub fn feature_map_size(&self) -> (i64, i64) {
         match self.backbone {

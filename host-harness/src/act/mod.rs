@@ -9,7 +9,8 @@
 //!   uses ([`policy::ActPolicy::infer`]), and checkpoints.
 //! - [`data`], [`checkpoint`], [`train`] (with the shared [`crate::optim`]): `train-act` (the data and
 //!   its batches, AdamW, atomic resumable checkpoints, the loop).
-//! - [`ship`]: `ship-act`; [`bench`]: `bench act`.
+//! - [`ship`]: `ship-act`; [`bench`]: `bench act`; [`onnx`]: the inference
+//!   graph as an ONNX model, for the runtimes `cargo xtask bench-runtimes` races.
 //!
 //! Backbones train from scratch: no pretrained weights can be downloaded here.
 
@@ -19,6 +20,7 @@ pub mod checkpoint;
 pub mod config;
 pub mod data;
 pub mod model;
+pub mod onnx;
 pub mod policy;
 pub mod ship;
 pub mod train;

@@ -20,6 +20,7 @@ use tch::nn;
 use tch::{Kind, Tensor};
 
 use super::config::{ActConfig, ACTION_DIM, STATE_DIM};
+use crate::numerics::kernels::apply_linear;
 
 /// Index of the style token in the encoder's token sequence.
 pub const STYLE_TOKEN: i64 = 0;
@@ -28,7 +29,7 @@ pub const STATE_TOKEN: i64 = 1;
 /// Index of the first image token in the encoder's token sequence.
 pub const FIRST_IMAGE_TOKEN: i64 = 2;
 
-use super::backbone::Backbone;
+use super::backbone::{Backbone, Conv2d};
 use super::transformer::{DecoderLayer, EncoderLayer};
 
 /// DETR's normalised 2-D sine position embedding of an h x w feature map:
@@ -118,7 +119,7 @@ pub struct LossTerms {
 pub struct ActModel {
     config: ActConfig,
     backbone: Backbone,
-    input_proj: nn::Conv2D,
+    input_proj: Conv2d,
     latent_proj: nn::Linear,
     state_proj: nn::Linear,
     /// Learned position embeddings of the style and joint-state tokens [2, d].
@@ -161,7 +162,7 @@ impl ActModel {
         Ok(Self {
             config: c.clone(),
             backbone: Backbone::new(p / "backbone", c),
-            input_proj: nn::conv2d(p / "input_proj", c.backbone_channels(), d, 1, Default::default()),
+            input_proj: Conv2d::new(p / "input_proj", c.backbone_channels(), d, 1, 1, 0, true),
             latent_proj: nn::linear(p / "latent_proj", c.latent_dim, d, Default::default()),
             state_proj: nn::linear(p / "state_proj", STATE_DIM, d, Default::default()),
             token_pos: p.randn("token_pos", &[2, d], 0.0, 0.02),
@@ -224,7 +225,7 @@ impl ActModel {
         }
         // Frozen batch norm normalises with its running statistics even in training.
         let batch_stats = train && !self.config.frozen_batch_norm;
-        let features = self.backbone.forward(&x, batch_stats).apply(&self.input_proj); // [B, d, h, w]
+        let features = self.input_proj.forward(&self.backbone.forward(&x, batch_stats, train), train); // [B, d, h, w]
         features.flatten(2, 3).transpose(1, 2) // [B, N, d]
     }
 
@@ -232,8 +233,8 @@ impl ActModel {
     /// tokens [B, N, d] and z [B, L].
     fn encode_tokens(&self, qpos: &Tensor, image_tokens: &Tensor, z: &Tensor, train: bool) -> Tensor {
         let device = self.queries.device();
-        let style = z.apply(&self.latent_proj).unsqueeze(1); // [B, 1, d]
-        let state = qpos.to_device(device).to_kind(Kind::Float).apply(&self.state_proj).unsqueeze(1); // [B, 1, d]
+        let style = apply_linear(z, &self.latent_proj, train).unsqueeze(1); // [B, 1, d]
+        let state = apply_linear(&qpos.to_device(device).to_kind(Kind::Float), &self.state_proj, train).unsqueeze(1); // [B, 1, d]
         let mut x = Tensor::cat(&[style, state, image_tokens.shallow_clone()], 1); // [B, 2 + N, d]
         let pos = Tensor::cat(&[&self.token_pos, &self.image_pos], 0); // [2 + N, d]
         for layer in &self.encoder {
@@ -272,7 +273,7 @@ impl ActModel {
         for layer in &self.decoder {
             tgt = layer.forward(&tgt, &self.queries, memory, &pos, train);
         }
-        tgt.apply(&self.decoder_norm).apply(&self.action_head) // [B, K, 14]
+        apply_linear(&tgt.apply(&self.decoder_norm), &self.action_head, train) // [B, K, 14]
     }
 
     /// The CVAE posterior: normalised qpos [B, 14], normalised target actions
@@ -282,15 +283,15 @@ impl ActModel {
         let e = &self.latent_encoder;
         let b = qpos.size()[0];
         let cls = e.cls.unsqueeze(0).expand([b, 1, self.config.d_model], true); // [B, 1, d]
-        let state = qpos.apply(&e.state_proj).unsqueeze(1); // [B, 1, d]
-        let acts = actions.apply(&e.action_proj); // [B, K, d]
+        let state = apply_linear(qpos, &e.state_proj, train).unsqueeze(1); // [B, 1, d]
+        let acts = apply_linear(actions, &e.action_proj, train); // [B, K, d]
         let mut x = Tensor::cat(&[cls, state, acts], 1); // [B, K + 2, d]
         let keep = Tensor::zeros([b, 2], (Kind::Bool, is_pad.device()));
         let mask = Tensor::cat(&[keep, is_pad.to_kind(Kind::Bool)], 1); // [B, K + 2]
         for layer in &e.layers {
             x = layer.forward(&x, &e.pos, Some(&mask), train);
         }
-        let stats = x.select(1, 0).apply(&e.out); // [B, 2L]
+        let stats = apply_linear(&x.select(1, 0), &e.out, train); // [B, 2L]
         (stats.narrow(1, 0, e.latent_dim), stats.narrow(1, e.latent_dim, e.latent_dim))
     }
 

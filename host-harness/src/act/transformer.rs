@@ -7,6 +7,7 @@ use tch::nn;
 use tch::{Kind, Tensor};
 
 use super::config::ActConfig;
+use crate::numerics::kernels::apply_linear;
 
 /// Multi-head scaled dot-product attention with separate q, k, v and output
 /// projections.
@@ -40,16 +41,16 @@ impl MultiHeadAttention {
         let (b, lq, d) = query.size3().expect("attention query is [B, Lq, d]");
         let lk = key.size()[1];
         let heads = |x: Tensor, l: i64| x.view([b, l, self.n_heads, self.head_dim]).transpose(1, 2); // [B, H, l, d/H]
-        let q = heads(query.apply(&self.q), lq);
-        let k = heads(key.apply(&self.k), lk);
-        let v = heads(value.apply(&self.v), lk);
+        let q = heads(apply_linear(query, &self.q, train), lq);
+        let k = heads(apply_linear(key, &self.k, train), lk);
+        let v = heads(apply_linear(value, &self.v, train), lk);
         let mut scores = q.matmul(&k.transpose(-2, -1)) * (1.0 / (self.head_dim as f64).sqrt()); // [B, H, Lq, Lk]
         if let Some(mask) = key_padding {
             scores = scores.masked_fill(&mask.view([b, 1, 1, lk]), f64::NEG_INFINITY);
         }
         let weights = scores.softmax(-1, Kind::Float).dropout(self.dropout, train); // [B, H, Lq, Lk]
         let context = weights.matmul(&v); // [B, H, Lq, d/H]
-        context.transpose(1, 2).contiguous().view([b, lq, d]).apply(&self.out)
+        apply_linear(&context.transpose(1, 2).contiguous().view([b, lq, d]), &self.out, train)
     }
 }
 
@@ -72,7 +73,7 @@ impl FeedForward {
 
     /// x [B, L, d] -> [B, L, d].
     pub(super) fn forward(&self, x: &Tensor, train: bool) -> Tensor {
-        x.apply(&self.fc1).relu().dropout(self.dropout, train).apply(&self.fc2)
+        apply_linear(&apply_linear(x, &self.fc1, train).relu().dropout(self.dropout, train), &self.fc2, train)
     }
 }
 

@@ -92,8 +92,10 @@ pub struct Fingerprint {
     pub mkl: String,
     /// libtorch intra-op threads.
     pub threads: i32,
-    /// Every variable of [`DISPATCH_VARIABLES`] (`unset` where absent) and
-    /// `onednn` (`on` or `off`: whether ATen routes convolutions to oneDNN).
+    /// Every variable of [`DISPATCH_VARIABLES`] (`unset` where absent),
+    /// `onednn` (`on` or `off`: whether ATen routes convolutions to oneDNN)
+    /// and, when it is not ATen's, `act_kernels`: the [`super::ActKernels`]
+    /// of ACT's inference-time linear layers and convolutions (absent: `aten`).
     pub dispatch: BTreeMap<String, String>,
     /// The [`probe`] network's output hash.
     pub probe: String,
@@ -109,6 +111,12 @@ impl Fingerprint {
             .map(|v| (v.to_string(), std::env::var(v).unwrap_or_else(|_| "unset".to_string())))
             .collect();
         dispatch.insert("onednn".into(), if libtorch::onednn_enabled() { "on" } else { "off" }.into());
+        // Recorded only off the default, so that every fingerprint from
+        // before the choice existed (ATen's kernels) keeps its label.
+        let kernels = super::kernels::act_kernels();
+        if kernels != super::ActKernels::default() {
+            dispatch.insert("act_kernels".into(), kernels.name().into());
+        }
         Self {
             mode: super::current_mode(),
             libtorch: libtorch::libtorch_version().to_string(),

@@ -20,11 +20,13 @@
 //! every dispatch setting in force, the CPU, and a [`probe`] hash.
 
 mod fingerprint;
+pub mod kernels;
 pub mod libtorch;
 pub mod probe;
 
 use anyhow::{bail, Result};
 pub use fingerprint::{Cpu, Fingerprint};
+pub use kernels::ActKernels;
 use serde::{Deserialize, Serialize};
 
 /// How libtorch's CPU kernels are chosen.
@@ -75,11 +77,13 @@ pub struct Settings {
     pub mode: Mode,
     /// libtorch intra-op threads (`None`: the mode's default).
     pub threads: Option<i32>,
+    /// The library behind ACT's inference-time linear layers and convolutions.
+    pub act_kernels: ActKernels,
 }
 
 impl Default for Settings {
     fn default() -> Self {
-        Self { mode: Mode::Portable, threads: None }
+        Self { mode: Mode::Portable, threads: None, act_kernels: ActKernels::Aten }
     }
 }
 
@@ -95,6 +99,7 @@ pub fn apply(settings: Settings) -> Result<()> {
             bail!("--threads {n}: libtorch needs at least one thread");
         }
     }
+    kernels::set_act_kernels(settings.act_kernels);
     if settings.mode == Mode::Portable {
         for var in DISPATCH_VARIABLES {
             let wanted = PORTABLE_SETTINGS.iter().find(|(name, _)| *name == var).map(|(_, v)| *v);

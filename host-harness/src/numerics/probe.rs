@@ -54,7 +54,10 @@ fn forward(image: &Tensor) -> Tensor {
     let d = 64i64;
     // Backbone: 3x3 stride 2, batch norm (inference), ReLU, 3x3 stride 2, a
     // 3x3 stride 2 with 64 channels, then a 1x1 projection, as ACT's input_proj.
-    let mut x = image.conv2d(&fixed(&[16, 3, 3, 3], 2, 27), None::<Tensor>, [2, 2], [1, 1], [1, 1], 1);
+    let conv = |x: &Tensor, w: &Tensor, b: Option<&Tensor>, stride: i64, pad: i64| {
+        super::kernels::conv2d(x, w, b, [stride, stride], [pad, pad], [1, 1], 1)
+    };
+    let mut x = conv(image, &fixed(&[16, 3, 3, 3], 2, 27), None, 2, 1);
     x = x.batch_norm(
         Some(fixed(&[16], 3, 1) + 1.0),
         Some(fixed(&[16], 4, 1)),
@@ -66,15 +69,16 @@ fn forward(image: &Tensor) -> Tensor {
         false,
     );
     x = x.relu();
-    x = x.conv2d(&fixed(&[32, 16, 3, 3], 7, 144), Some(fixed(&[32], 8, 1)), [2, 2], [1, 1], [1, 1], 1).relu();
-    x = x.conv2d(&fixed(&[d, 32, 3, 3], 9, 288), None::<Tensor>, [2, 2], [1, 1], [1, 1], 1).relu();
-    x = x.conv2d(&fixed(&[d, d, 1, 1], 10, d), Some(fixed(&[d], 11, 1)), [1, 1], [0, 0], [1, 1], 1);
+    x = conv(&x, &fixed(&[32, 16, 3, 3], 7, 144), Some(&fixed(&[32], 8, 1)), 2, 1).relu();
+    x = conv(&x, &fixed(&[d, 32, 3, 3], 9, 288), None, 2, 1).relu();
+    x = conv(&x, &fixed(&[d, d, 1, 1], 10, d), Some(&fixed(&[d], 11, 1)), 1, 0);
     let (b, c) = (x.size()[0], x.size()[1]);
     let tokens = x.view([b, c, -1]).permute([0, 2, 1]); // [B, L, d]
                                                         // One attention block with a feed-forward layer, post-norm as ACT's.
     let heads = 4i64;
-    let linear =
-        |t: &Tensor, salt: u32, i: i64, o: i64| t.linear(&fixed(&[o, i], salt, i), Some(fixed(&[o], salt + 1, 1)));
+    let linear = |t: &Tensor, salt: u32, i: i64, o: i64| {
+        super::kernels::linear(t, &fixed(&[o, i], salt, i), Some(&fixed(&[o], salt + 1, 1)))
+    };
     let split = |t: Tensor| t.view([b, -1, heads, d / heads]).transpose(1, 2); // [B, H, L, d/H]
     let (q, k, v) =
         (split(linear(&tokens, 20, d, d)), split(linear(&tokens, 22, d, d)), split(linear(&tokens, 24, d, d)));
