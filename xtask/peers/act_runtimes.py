@@ -1,6 +1,7 @@
 """ACT's inference in ONNX Runtime and OpenVINO, for `cargo xtask bench-runtimes`.
 
-    act_runtimes.py --serve DIR --presets cpu[,smoke] --threads N
+    act_runtimes.py --serve DIR --presets cpu[,smoke] --threads N --image-sizes JSON
+    act_runtimes.py --check DIR --presets cpu,smoke --image-sizes JSON --tolerance 5e-5
 
 DIR holds what `host-harness bench act --serve` wrote on `PRESET export DIR`:
 PRESET.b{1,8}.onnx (the network and weights libtorch times) with its inputs
@@ -10,6 +11,8 @@ hint and the latency hint), runs it on the same inputs, and compares its
 outputs with libtorch's. It then prints one JSON line (versions and the
 largest differences) and answers stdin lines `RUNTIME PRESET infer1|infer8`
 (RUNTIME: ort, openvino) with one repetition's milliseconds, until `quit`.
+With --check it prints the differences and exits, non-zero when one is
+above the tolerance (`cargo xtask test` runs it).
 """
 
 import argparse
@@ -62,7 +65,10 @@ def openvino_runner(core, path, threads):
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--serve", required=True, help="the folder bench act --serve exported to")
+    mode = parser.add_mutually_exclusive_group(required=True)
+    mode.add_argument("--serve", help="the folder bench act --serve exported to: time on command")
+    mode.add_argument("--check", help="the folder bench act --serve exported to: check and exit")
+    parser.add_argument("--tolerance", type=float, default=5e-5, help="--check: largest |difference| allowed")
     parser.add_argument("--presets", required=True, help="comma-separated preset names")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--image-sizes", required=True, help="JSON {preset: [H, W]}")
@@ -72,9 +78,10 @@ def main():
     runners = {}
     inputs = {}
     checks = []
+    folder = args.serve or args.check
     for preset in args.presets.split(","):
         for batch in BATCHES:
-            stem = f"{args.serve}/{preset}.b{batch}"
+            stem = f"{folder}/{preset}.b{batch}"
             feeds = load_inputs(stem, batch, sizes[preset])
             inputs[(preset, batch)] = feeds
             for name, make in (
@@ -95,6 +102,16 @@ def main():
                         "max_abs_difference_memory": float(np.abs(memory - want_memory).max()),
                     }
                 )
+    if args.check:
+        worst = 0.0
+        for c in checks:
+            d = max(c["max_abs_difference_actions"], c["max_abs_difference_memory"])
+            worst = max(worst, d)
+            print(f"{c['runtime']} {c['preset']} batch {c['batch']}: max |difference| actions "
+                  f"{c['max_abs_difference_actions']:.2e}, memory {c['max_abs_difference_memory']:.2e}")
+        if not worst <= args.tolerance:  # NaN fails too
+            sys.exit(f"act_runtimes.py: the ONNX export differs from libtorch by {worst:e} > {args.tolerance:e}")
+        return
     ready = {
         "ready": True,
         "onnxruntime": ort.__version__,

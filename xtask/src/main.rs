@@ -29,6 +29,8 @@
 //!   oneDNN's kernels (see `numerics.rs`).
 //! * `bench-runtimes`: ACT's inference in libtorch (both kernel choices)
 //!   against ONNX Runtime and OpenVINO on the same network (see `runtimes.rs`).
+//! * `check-export`: the ONNX export in both runtimes against libtorch's
+//!   outputs (part of `test`).
 
 mod firmware;
 mod lerobot;
@@ -44,9 +46,9 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::Instant;
 
-use anyhow::{bail, Context, Result};
+use anyhow::{bail, ensure, Context, Result};
 
-const USAGE: &str = "usage: cargo xtask <setup | test | run [--task T|all] [--episodes N] [--te-episodes N] [--from-scratch --preset smoke|cpu] | fuzz [SECONDS] | firmware | flash-image --weights W.ksel --out F.bin | fw-report | manifest | render-reference | numerics-check [--cpus A,B] [--configs portable,native,portable-onednn] [--out F] | bench-numerics [--reps N] [--presets A,B] | lerobot-fixtures | bench-peers --lerobot-eval [--episodes N] [--lerobot-episodes N] | bench-peers [--rounds N] [--reps N] [--pause-ms N] [--peer-malloc system|retained] | bench-runtimes [--threads 1,2] [--reps N] [--presets cpu] [--pause-ms N]>";
+const USAGE: &str = "usage: cargo xtask <setup | test | run [--task T|all] [--episodes N] [--te-episodes N] [--from-scratch --preset smoke|cpu] | fuzz [SECONDS] | firmware | flash-image --weights W.ksel --out F.bin | fw-report | manifest | render-reference | numerics-check [--cpus A,B] [--configs portable,native,portable-onednn] [--out F] | bench-numerics [--reps N] [--presets A,B] | lerobot-fixtures | bench-peers --lerobot-eval [--episodes N] [--lerobot-episodes N] | bench-peers [--rounds N] [--reps N] [--pause-ms N] [--peer-malloc system|retained] | bench-runtimes [--threads 1,2] [--reps N] [--presets cpu] [--pause-ms N] | check-export>";
 
 fn main() {
     if let Err(e) = real_main() {
@@ -108,6 +110,12 @@ fn real_main() -> Result<()> {
             peers::bench_peers(&root, options, harness, harness_cmd)?;
             // The same LeRobot ACT under LeRobot's eval and host-harness eval.
             lerobot::bench_eval(&root, 10, 2)
+        }
+        Some("check-export") => {
+            setup::run(&root)?;
+            let status = cargo().args(["build", "-p", "host-harness"]).status()?;
+            ensure!(status.success(), "cargo build host-harness failed");
+            runtimes::check_export(&root, &root.join("target/debug/host-harness"))
         }
         Some("bench-runtimes") => {
             let options = runtimes::RuntimesOptions::parse(&args[1..])?;
@@ -217,6 +225,16 @@ fn test(root: &Path) -> Result<()> {
             // A build error or a crashed test binary: count it, never hide it.
             total.failed += 1;
             println!("xtask test: cargo test failed without a failing test (build error?)");
+        }
+    }
+
+    // The test build's binary (the suites above built it).
+    println!("xtask test: the ONNX export in ONNX Runtime and OpenVINO against libtorch");
+    match runtimes::check_export(root, &root.join("target/debug/host-harness")) {
+        Ok(()) => total.passed += 1,
+        Err(e) => {
+            println!("xtask test: the ONNX export check failed: {e:#}");
+            total.failed += 1;
         }
     }
 

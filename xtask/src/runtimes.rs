@@ -205,6 +205,43 @@ fn run_threads(root: &Path, python: &Path, options: &RuntimesOptions, threads: i
     }))
 }
 
+/// Largest |difference| from libtorch that `check_export` lets the two
+/// runtimes have, in normalised action units and encoder-output units
+/// (measured: 1.1e-5 at most, the smoke preset at batch 8).
+const EXPORT_TOLERANCE: f64 = 5e-5;
+
+/// The ONNX export run in ONNX Runtime and OpenVINO against libtorch's own
+/// outputs, for the smoke and cpu presets at batch 1 and 8 (`cargo xtask
+/// test` runs it with the test build's `harness`).
+pub fn check_export(root: &Path, harness: &Path) -> Result<()> {
+    let venv = root.join("target/runtimes-venv");
+    ensure_venv(&venv)?;
+    let presets = "smoke,cpu";
+    let mut cmd = Command::new(harness);
+    cmd.args(["bench", "act", "--serve", "--presets", presets]).env_remove("KSEL_ACT_KERNELS");
+    let mut tch = Server::spawn("host-harness bench act --serve", cmd)?;
+    let shapes: Value = serde_json::from_str(&tch.read_line()?).context("the shapes line of bench act --serve")?;
+    let dir = root.join("target/runtimes/check");
+    let mut sizes = serde_json::Map::new();
+    for row in shapes["presets"].as_array().context("no presets in the shapes line")? {
+        let preset = row["preset"].as_str().context("a preset without a name")?;
+        let answer = tch.ask(&format!("{preset} export {}", dir.display()))?;
+        ensure!(answer == "exported", "bench act --serve answered {answer:?} to export");
+        sizes.insert(preset.to_string(), row["image"].clone());
+    }
+    tch.quit()?;
+    run(
+        Command::new(venv.join("bin").join("python"))
+            .arg(root.join("xtask/peers/act_runtimes.py"))
+            .arg("--check")
+            .arg(&dir)
+            .args(["--presets", presets, "--tolerance", &EXPORT_TOLERANCE.to_string()])
+            .arg("--image-sizes")
+            .arg(Value::Object(sizes).to_string()),
+        "act_runtimes.py --check (the ONNX export against libtorch)",
+    )
+}
+
 /// Runs the comparison (see the module docs).
 pub fn bench_runtimes(root: &Path, options: RuntimesOptions) -> Result<()> {
     let venv = root.join("target/runtimes-venv");
