@@ -109,6 +109,22 @@ impl Host {
     }
 }
 
+/// Starts `host-harness bench act --serve` (`cmd`) and has it export every
+/// preset it serves into `dir`; returns the server, its shapes line and the
+/// presets' image sizes (`{preset: [H, W]}`, for act_runtimes.py).
+fn export_presets(cmd: Command, dir: &Path) -> Result<(Server, Value, Value)> {
+    let mut tch = Server::spawn("host-harness bench act --serve", cmd)?;
+    let shapes: Value = serde_json::from_str(&tch.read_line()?).context("the shapes line of bench act --serve")?;
+    let mut sizes = serde_json::Map::new();
+    for row in shapes["presets"].as_array().context("no presets in the shapes line")? {
+        let preset = row["preset"].as_str().context("a preset without a name")?;
+        let answer = tch.ask(&format!("{preset} export {}", dir.display()))?;
+        ensure!(answer == "exported", "bench act --serve answered {answer:?} to export");
+        sizes.insert(preset.to_string(), row["image"].clone());
+    }
+    Ok((tch, shapes, Value::Object(sizes)))
+}
+
 /// One thread count's run: every side and measure, and the output checks.
 fn run_threads(root: &Path, python: &Path, options: &RuntimesOptions, threads: i32) -> Result<Value> {
     let harness = root.join("target/release/host-harness");
@@ -118,23 +134,15 @@ fn run_threads(root: &Path, python: &Path, options: &RuntimesOptions, threads: i
         .args(["--presets", &presets])
         .env_remove("KSEL_ACT_KERNELS")
         .env_remove("KSEL_NUMERICS");
-    let mut tch = Server::spawn("host-harness bench act --serve", cmd)?;
-    let shapes: Value = serde_json::from_str(&tch.read_line()?).context("the shapes line of bench act --serve")?;
     let onnx = root.join("target/runtimes/onnx");
-    let mut sizes = serde_json::Map::new();
-    for row in shapes["presets"].as_array().context("no presets in the shapes line")? {
-        let preset = row["preset"].as_str().context("a preset without a name")?;
-        let answer = tch.ask(&format!("{preset} export {}", onnx.display()))?;
-        ensure!(answer == "exported", "bench act --serve answered {answer:?} to export");
-        sizes.insert(preset.to_string(), row["image"].clone());
-    }
+    let (mut tch, shapes, sizes) = export_presets(cmd, &onnx)?;
     let mut cmd = Command::new(python);
     cmd.arg(root.join("xtask/peers/act_runtimes.py"))
         .arg("--serve")
         .arg(&onnx)
         .args(["--presets", &presets, "--threads", &threads.to_string()])
         .arg("--image-sizes")
-        .arg(Value::Object(sizes).to_string());
+        .arg(sizes.to_string());
     let mut peer = Server::spawn("act_runtimes.py --serve", cmd)?;
     let ready: Value = serde_json::from_str(&peer.read_line()?).context("the ready line of act_runtimes.py")?;
     ensure!(ready["ready"] == json!(true), "act_runtimes.py said {ready}, not ready");
@@ -219,16 +227,8 @@ pub fn check_export(root: &Path, harness: &Path) -> Result<()> {
     let presets = "smoke,cpu";
     let mut cmd = Command::new(harness);
     cmd.args(["bench", "act", "--serve", "--presets", presets]).env_remove("KSEL_ACT_KERNELS");
-    let mut tch = Server::spawn("host-harness bench act --serve", cmd)?;
-    let shapes: Value = serde_json::from_str(&tch.read_line()?).context("the shapes line of bench act --serve")?;
     let dir = root.join("target/runtimes/check");
-    let mut sizes = serde_json::Map::new();
-    for row in shapes["presets"].as_array().context("no presets in the shapes line")? {
-        let preset = row["preset"].as_str().context("a preset without a name")?;
-        let answer = tch.ask(&format!("{preset} export {}", dir.display()))?;
-        ensure!(answer == "exported", "bench act --serve answered {answer:?} to export");
-        sizes.insert(preset.to_string(), row["image"].clone());
-    }
+    let (tch, _, sizes) = export_presets(cmd, &dir)?;
     tch.quit()?;
     run(
         Command::new(venv.join("bin").join("python"))
@@ -237,7 +237,7 @@ pub fn check_export(root: &Path, harness: &Path) -> Result<()> {
             .arg(&dir)
             .args(["--presets", presets, "--tolerance", &EXPORT_TOLERANCE.to_string()])
             .arg("--image-sizes")
-            .arg(Value::Object(sizes).to_string()),
+            .arg(sizes.to_string()),
         "act_runtimes.py --check (the ONNX export against libtorch)",
     )
 }

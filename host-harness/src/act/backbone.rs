@@ -94,6 +94,15 @@ impl BasicBlock {
     }
 }
 
+/// Groups of the small CNN's group norms over `channels` channels.
+pub(super) fn group_norm_groups(channels: i64) -> i64 {
+    if channels % 8 == 0 {
+        8
+    } else {
+        1
+    }
+}
+
 /// The image backbone: [B, 3, H, W] normalised images -> [B, C, h, w].
 #[derive(Debug)]
 pub(super) enum Backbone {
@@ -127,7 +136,7 @@ impl Backbone {
                 let mut c_in = c.input_channels();
                 for (i, &c_out) in c.cnn_channels.iter().enumerate() {
                     let sp = &p / format!("stage{i}");
-                    let groups = if c_out % 8 == 0 { 8 } else { 1 };
+                    let groups = group_norm_groups(c_out);
                     let conv =
                         |name: &str, ci: i64, stride: i64| Conv2d::new(&sp / name, ci, c_out, 3, stride, 1, true);
                     stages.push((

@@ -14,6 +14,7 @@ use std::collections::HashMap;
 use anyhow::{ensure, Context, Result};
 use tch::{Kind, Tensor};
 
+use super::backbone::group_norm_groups;
 use super::config::{ActConfig, BackboneKind, ACTION_DIM, STATE_DIM};
 use super::model::sine_position_embedding_2d;
 use super::policy::ActPolicy;
@@ -249,6 +250,12 @@ impl Builder<'_> {
         Ok(self.g.op("LayerNormalization", &[x, &w, &b], &[Attr::Int("axis", -1), Attr::Float("epsilon", 1e-5)]))
     }
 
+    /// The post-norm residual step: layer norm `prefix` of `x + y`.
+    fn add_norm(&mut self, x: &str, y: &str, prefix: &str) -> Result<String> {
+        let sum = self.g.op("Add", &[x, y], &[]);
+        self.layer_norm(&sum, prefix)
+    }
+
     /// A k x k convolution of the layer `prefix` (bias if the model has one).
     fn conv(&mut self, x: &str, prefix: &str, stride: i64, padding: i64) -> Result<String> {
         let weight = self.var(&format!("{prefix}.weight"))?.shallow_clone();
@@ -273,7 +280,7 @@ impl Builder<'_> {
     /// Group norm of `x` [B, C, h, w] (eps 1e-5): instance norm over
     /// [B, G, C/G * h * w], then the per-channel affine terms.
     fn group_norm(&mut self, x: &str, prefix: &str, channels: i64, hw: (i64, i64)) -> Result<String> {
-        let groups = if channels % 8 == 0 { 8 } else { 1 };
+        let groups = group_norm_groups(channels);
         let grouped = self.g.shape(&[self.batch, groups, -1]);
         let y = self.g.op("Reshape", &[x, &grouped], &[]);
         let ones = self.g.constant("gn_scale", &Tensor::ones([groups], (Kind::Float, tch::Device::Cpu)));
@@ -448,11 +455,9 @@ pub fn export(policy: &ActPolicy, batch: i64) -> Result<Vec<u8>> {
         let p = format!("encoder.layer{i}");
         let qk = m.g.op("Add", &[&x, &pos], &[]);
         let attended = m.attention(&qk, &qk, &x, &format!("{p}.self_attn"), l, l)?;
-        let sum = m.g.op("Add", &[&x, &attended], &[]);
-        let y = m.layer_norm(&sum, &format!("{p}.norm1"))?;
+        let y = m.add_norm(&x, &attended, &format!("{p}.norm1"))?;
         let ff = m.feed_forward(&y, &format!("{p}.ff"))?;
-        let sum = m.g.op("Add", &[&y, &ff], &[]);
-        x = m.layer_norm(&sum, &format!("{p}.norm2"))?;
+        x = m.add_norm(&y, &ff, &format!("{p}.norm2"))?;
     }
     let memory = x;
 
@@ -463,15 +468,12 @@ pub fn export(policy: &ActPolicy, batch: i64) -> Result<Vec<u8>> {
         let p = format!("decoder.layer{i}");
         let q = m.g.op("Add", &[&tgt, &queries], &[]);
         let attended = m.attention(&q, &q, &tgt, &format!("{p}.self_attn"), k, k)?;
-        let sum = m.g.op("Add", &[&tgt, &attended], &[]);
-        let t = m.layer_norm(&sum, &format!("{p}.norm1"))?;
+        let t = m.add_norm(&tgt, &attended, &format!("{p}.norm1"))?;
         let q = m.g.op("Add", &[&t, &queries], &[]);
         let crossed = m.attention(&q, &keys, &memory, &format!("{p}.cross_attn"), k, l)?;
-        let sum = m.g.op("Add", &[&t, &crossed], &[]);
-        let t = m.layer_norm(&sum, &format!("{p}.norm2"))?;
+        let t = m.add_norm(&t, &crossed, &format!("{p}.norm2"))?;
         let ff = m.feed_forward(&t, &format!("{p}.ff"))?;
-        let sum = m.g.op("Add", &[&t, &ff], &[]);
-        tgt = m.layer_norm(&sum, &format!("{p}.norm3"))?;
+        tgt = m.add_norm(&t, &ff, &format!("{p}.norm3"))?;
     }
     let normed = m.layer_norm(&tgt, "decoder.norm")?;
     let actions = m.linear(&normed, "action_head")?;
@@ -480,8 +482,8 @@ pub fn export(policy: &ActPolicy, batch: i64) -> Result<Vec<u8>> {
         value_info("qpos", ElemType::Float, &[batch, STATE_DIM]),
         value_info("images", ElemType::Uint8, &[batch, h, w, 3]),
     ];
-    let outputs = [("actions", &actions, vec![batch, k, ACTION_DIM]), ("memory", &memory, vec![batch, l, d])];
-    let outputs: Vec<(&str, &str, Vec<i64>)> = outputs.iter().map(|(p, v, s)| (v.as_str(), *p, s.clone())).collect();
+    let outputs =
+        [(actions.as_str(), "actions", vec![batch, k, ACTION_DIM]), (memory.as_str(), "memory", vec![batch, l, d])];
     Ok(m.g.finish(&inputs, &outputs))
 }
 
