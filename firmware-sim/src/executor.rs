@@ -10,9 +10,12 @@
 //! * Plain execution: the first k' actions of the newest chunk, as predicted.
 //! * Ensembled execution: each of the k' targets is the temporal-ensembling
 //!   average (`selector_core::chunk::ensemble`, weights `exp(-0.01 i)`) over
-//!   every buffered chunk that covers the step. [`ENSEMBLE_SLOTS`] chunks are
-//!   buffered: with K = 100 and k' >= 25 at most 4 chunks cover a step, so
-//!   no covering chunk is ever dropped (a smaller k' drops the oldest). A
+//!   every buffered chunk that covers the step. An ensembled image averages
+//!   over [`SELECTOR_SLOTS`] chunks, the buffer it was trained with: with
+//!   K = 100 and k' >= 25 no covering chunk is ever dropped (a smaller k'
+//!   drops the oldest). Without an image all [`ENSEMBLE_SLOTS`] are used:
+//!   chunks at least 10 steps apart (the stale-plan trigger's shortest cut)
+//!   are never dropped, so the targets are temporal ensembling's exactly. A
 //!   Chunk with `first_of_episode` empties the buffer first. Past k' (the
 //!   host's Late path) the targets are the newest chunk's raw actions, as in
 //!   plain execution: the ensemble is for the steps the selector chose.
@@ -37,7 +40,9 @@ use selector_core::chunk::ensemble::{Ensemble, Weights, ACT_DECAY};
 use selector_core::chunk::stale::StaleTrigger;
 use selector_core::chunk::{LeRows, Row, ROW_BYTES};
 use selector_core::error::Dim;
-use selector_core::limits::{FIRMWARE_ENSEMBLE_SLOTS, FIRMWARE_MAX_CHUNK, FIRMWARE_MAX_HIDDEN, FIRMWARE_MAX_INPUT};
+use selector_core::limits::{
+    FIRMWARE_ENSEMBLE_SLOTS, FIRMWARE_MAX_CHUNK, FIRMWARE_MAX_HIDDEN, FIRMWARE_MAX_INPUT, SELECTOR_ENSEMBLE_SLOTS,
+};
 use selector_core::link::{
     decode_frame, read_f32s, BootInfo, ChunkPart, Counters, ExecutorConfig, HostMessage, McuMessage, Mode,
     ACTION_DIM,
@@ -54,6 +59,9 @@ pub const MAX_CHUNK: usize = FIRMWARE_MAX_CHUNK;
 pub const FALLBACK_CHUNK: usize = MAX_CHUNK;
 /// Chunks buffered for ensembled execution.
 pub const ENSEMBLE_SLOTS: usize = FIRMWARE_ENSEMBLE_SLOTS;
+/// Chunks an ensembled selector image averages over (of [`ENSEMBLE_SLOTS`]).
+pub const SELECTOR_SLOTS: usize = SELECTOR_ENSEMBLE_SLOTS;
+const _: () = assert!(SELECTOR_SLOTS >= 1 && SELECTOR_SLOTS <= ENSEMBLE_SLOTS);
 /// Chunk features need a speed at the cut, so at least two actions.
 pub const MIN_CHUNK_FOR_FEATURES: usize = 2;
 
@@ -150,7 +158,7 @@ impl Executor {
         Executor {
             model: None,
             // `boot` fills in the real values. Not all zeros (`None` of the
-            // model is a niche value), so the 45 KB executor is in .data and
+            // model is a niche value), so the 79 KB executor is in .data and
             // its initial image takes as much flash; RAM is the same either way.
             boot: BootInfo {
                 mode: Mode::Fallback,
@@ -225,6 +233,9 @@ impl Executor {
             },
         };
         self.chunks.clear();
+        let slots = if self.model.is_some() { SELECTOR_SLOTS } else { ENSEMBLE_SLOTS };
+        // Cannot fail: 1 <= slots <= ENSEMBLE_SLOTS (checked at compile time).
+        let _ = self.chunks.set_capacity(slots);
         self.wanted = Some(0);
         self.reply.clear();
         let _ = self.reply.push(McuMessage::Boot(self.boot));

@@ -8,7 +8,7 @@
 use anyhow::{ensure, Result};
 use selector_core::chunk::ensemble::{Ensemble, Weights, ACT_DECAY};
 use selector_core::chunk::Row;
-use selector_core::limits::{FIRMWARE_ENSEMBLE_SLOTS, FIRMWARE_MAX_CHUNK};
+use selector_core::limits::{FIRMWARE_MAX_CHUNK, SELECTOR_ENSEMBLE_SLOTS};
 use selector_core::Execution;
 use serde::{Deserialize, Serialize};
 
@@ -37,10 +37,10 @@ impl ExecutionMode {
 /// step (k' >= 1), so ensembling there is exactly ACT's.
 pub const EXACT_SLOTS: usize = FIRMWARE_MAX_CHUNK;
 
-/// The chunk buffer: the firmware's size, or one that never drops a chunk.
+/// The chunk buffer: a selector image's size, or one that never drops a chunk.
 #[derive(Clone)]
 enum Buffer {
-    Firmware(Box<Ensemble<FIRMWARE_ENSEMBLE_SLOTS, FIRMWARE_MAX_CHUNK>>, Weights<FIRMWARE_ENSEMBLE_SLOTS>),
+    Selector(Box<Ensemble<SELECTOR_ENSEMBLE_SLOTS, FIRMWARE_MAX_CHUNK>>, Weights<SELECTOR_ENSEMBLE_SLOTS>),
     Exact(Box<Ensemble<EXACT_SLOTS, FIRMWARE_MAX_CHUNK>>, Weights<EXACT_SLOTS>),
 }
 
@@ -52,17 +52,19 @@ pub struct ChunkStream {
 }
 
 impl ChunkStream {
-    /// The firmware's buffer ([`FIRMWARE_ENSEMBLE_SLOTS`] chunks): what the
-    /// selector policies use, so that the host and the MCU agree bit for bit.
-    pub fn firmware(execution: Execution) -> Self {
+    /// The buffer a selector image runs over ([`SELECTOR_ENSEMBLE_SLOTS`]
+    /// chunks), in training, in evaluation and on the MCU, so that the host
+    /// and the MCU agree bit for bit.
+    pub fn selector(execution: Execution) -> Self {
         let weights = Weights::new(ACT_DECAY).expect("ACT's decay is valid");
-        ChunkStream { execution, buffer: Buffer::Firmware(Box::new(Ensemble::new()), weights) }
+        ChunkStream { execution, buffer: Buffer::Selector(Box::new(Ensemble::new()), weights) }
     }
 
     /// A buffer that keeps every covering chunk, with ensembling decay `m`
-    /// (ACT's is [`ACT_DECAY`]): for the policies that never run on the MCU,
-    /// such as `fixed_k10_te` and temporal ensembling (`fixed_k1` over this
-    /// buffer).
+    /// (ACT's is [`ACT_DECAY`]): for the rules, such as `fixed_k10_te`, the
+    /// stale-plan trigger and temporal ensembling (`fixed_k1` over this
+    /// buffer). The firmware's fallback buffer equals it while chunks start
+    /// at least 10 steps apart (`FIRMWARE_ENSEMBLE_SLOTS`).
     ///
     /// # Errors
     /// `m` is not finite and >= 0.
@@ -79,7 +81,7 @@ impl ChunkStream {
     /// Forgets the previous episode's chunks.
     pub fn start_episode(&mut self) {
         match &mut self.buffer {
-            Buffer::Firmware(e, _) => e.clear(),
+            Buffer::Selector(e, _) => e.clear(),
             Buffer::Exact(e, _) => e.clear(),
         }
     }
@@ -96,7 +98,7 @@ impl ChunkStream {
         );
         let step = u32::try_from(step)?;
         let rows = match &mut self.buffer {
-            Buffer::Firmware(e, _) => e.begin(step, chunk.len())?,
+            Buffer::Selector(e, _) => e.begin(step, chunk.len())?,
             Buffer::Exact(e, _) => e.begin(step, chunk.len())?,
         };
         rows.copy_from_slice(chunk);
@@ -114,7 +116,7 @@ impl ChunkStream {
             i.map(|i| rows[i]).ok_or_else(|| anyhow::anyhow!("the newest chunk does not cover step {step}"))
         };
         Ok(match (&self.buffer, self.execution) {
-            (Buffer::Firmware(e, _), Execution::Plain) => {
+            (Buffer::Selector(e, _), Execution::Plain) => {
                 let (start, rows) = e.newest().ok_or_else(|| anyhow::anyhow!("no chunk yet"))?;
                 newest(start, rows)?
             }
@@ -122,7 +124,7 @@ impl ChunkStream {
                 let (start, rows) = e.newest().ok_or_else(|| anyhow::anyhow!("no chunk yet"))?;
                 newest(start, rows)?
             }
-            (Buffer::Firmware(e, w), Execution::Ensembled) => e.target(step, w)?,
+            (Buffer::Selector(e, w), Execution::Ensembled) => e.target(step, w)?,
             (Buffer::Exact(e, w), Execution::Ensembled) => e.target(step, w)?,
         })
     }
@@ -139,7 +141,7 @@ mod tests {
     #[test]
     fn plain_runs_the_newest_chunk_and_ensembled_averages() {
         for mut stream in
-            [ChunkStream::firmware(Execution::Plain), ChunkStream::exact(Execution::Plain, ACT_DECAY).unwrap()]
+            [ChunkStream::selector(Execution::Plain), ChunkStream::exact(Execution::Plain, ACT_DECAY).unwrap()]
         {
             stream.start_episode();
             stream.push(0, &chunk(0.0, 100)).unwrap();
@@ -147,7 +149,7 @@ mod tests {
             assert_eq!(stream.target(31).unwrap()[0], 1001.0);
             assert!(stream.target(29).is_err());
         }
-        let mut stream = ChunkStream::firmware(Execution::Ensembled);
+        let mut stream = ChunkStream::selector(Execution::Ensembled);
         stream.push(0, &chunk(0.0, 100)).unwrap();
         assert_eq!(stream.target(5).unwrap()[0], 5.0, "one chunk: its own action");
         stream.push(30, &chunk(1000.0, 100)).unwrap();
@@ -159,9 +161,9 @@ mod tests {
     }
 
     #[test]
-    fn the_firmware_buffer_keeps_four_chunks_the_exact_one_all() {
+    fn the_selector_buffer_keeps_four_chunks_the_exact_one_all() {
         let (mut fw, mut exact) =
-            (ChunkStream::firmware(Execution::Ensembled), ChunkStream::exact(Execution::Ensembled, ACT_DECAY).unwrap());
+            (ChunkStream::selector(Execution::Ensembled), ChunkStream::exact(Execution::Ensembled, ACT_DECAY).unwrap());
         for i in 0..6 {
             fw.push(i * 10, &chunk(i as f32 * 100.0, 100)).unwrap();
             exact.push(i * 10, &chunk(i as f32 * 100.0, 100)).unwrap();

@@ -1,7 +1,7 @@
-//! ACT's inference on oneDNN (`--act-kernels onednn`) against ATen's own
-//! kernels, the numerics of every committed result: the same network, other
-//! summation orders. Its own test binary, because the kernel choice is
-//! process-wide.
+//! ACT's inference on oneDNN (`--act-kernels onednn`) and on OpenVINO
+//! (`--act-kernels openvino`) against ATen's own kernels, the numerics of
+//! every committed result: the same network, other summation orders. Its own
+//! test binary, because the kernel choice is process-wide.
 
 use std::path::Path;
 
@@ -52,13 +52,20 @@ fn onednn_inference_matches_aten_and_has_its_own_fingerprint() {
         for batch in [1, 4] {
             let (q, f) = (&qpos[..batch], &frame_refs[..batch]);
             let (chunks_aten, features_aten) = infer(&policy, ActKernels::Aten, q, f);
-            let (chunks_dnn, features_dnn) = infer(&policy, ActKernels::Onednn, q, f);
-            let chunk_diff = max_abs_difference(&chunks_aten, &chunks_dnn);
-            let feature_diff = max_abs_difference(&features_aten, &features_dnn);
-            println!("{task} batch {batch}: max |difference| chunks {chunk_diff:.2e}, features {feature_diff:.2e}");
-            assert!(chunk_diff < TOLERANCE, "{task} batch {batch}: chunks differ by {chunk_diff:e}");
-            assert!(feature_diff < TOLERANCE, "{task} batch {batch}: features differ by {feature_diff:e}");
-            assert!(chunk_diff > 0.0, "{task}: the oneDNN path computed ATen's bits; is it in use?");
+            for kernels in [ActKernels::Onednn, ActKernels::Openvino] {
+                let (chunks, features) = infer(&policy, kernels, q, f);
+                let chunk_diff = max_abs_difference(&chunks_aten, &chunks);
+                let feature_diff = max_abs_difference(&features_aten, &features);
+                println!(
+                    "{task} batch {batch} {kernels}: max |difference| chunks {chunk_diff:.2e}, features {feature_diff:.2e}"
+                );
+                assert!(chunk_diff < TOLERANCE, "{task} batch {batch} {kernels}: chunks differ by {chunk_diff:e}");
+                assert!(
+                    feature_diff < TOLERANCE,
+                    "{task} batch {batch} {kernels}: features differ by {feature_diff:e}"
+                );
+                assert!(chunk_diff > 0.0, "{task} {kernels}: computed ATen's bits; is it in use?");
+            }
         }
     }
 
@@ -68,4 +75,35 @@ fn onednn_inference_matches_aten_and_has_its_own_fingerprint() {
     assert_ne!(onednn.probe, aten.probe, "the probe runs ACT's kernels, so it tells the two apart");
     assert!(!onednn.pairs_with(&aten));
     assert_ne!(onednn.label(), aten.label());
+
+    set_act_kernels(ActKernels::Openvino);
+    let openvino = Fingerprint::this_process();
+    assert_eq!(openvino.dispatch.get("act_kernels").map(String::as_str), Some("openvino"));
+    let version = openvino.dispatch.get("openvino").expect("the OpenVINO version is recorded");
+    assert!(version.starts_with("2026.5"), "{version}");
+    assert!(openvino.probe.starts_with(&aten.probe) && openvino.probe.len() > aten.probe.len(), "{}", openvino.probe);
+    assert!(!openvino.pairs_with(&aten) && !openvino.pairs_with(&onednn));
+}
+
+/// A policy whose weights may change (an optimiser holds them mutably)
+/// drops its compiled OpenVINO graphs, so inference never runs stale weights.
+#[test]
+fn openvino_recompiles_after_the_weights_change() {
+    let config = host_harness::act::config::Preset::load("smoke").unwrap().model;
+    let normalization = host_harness::act::policy::Normalization::identity();
+    tch::manual_seed(1);
+    let mut policy = ActPolicy::new(&config, normalization, Device::Cpu).unwrap();
+    let (h, w) = (config.image_height as usize, config.image_width as usize);
+    let frame: Vec<u8> = (0..h * w * 3).map(|i| (i % 251) as u8).collect();
+    let qpos = [[0.1f64; 14]];
+    let (before, _) = infer(&policy, ActKernels::Openvino, &qpos, &[&frame]);
+    tch::no_grad(|| {
+        for (_, mut t) in policy.var_store_mut().variables() {
+            let _ = t.g_mul_scalar_(1.02);
+        }
+    });
+    let (after_aten, _) = infer(&policy, ActKernels::Aten, &qpos, &[&frame]);
+    let (after, _) = infer(&policy, ActKernels::Openvino, &qpos, &[&frame]);
+    assert!(max_abs_difference(&before, &after) > 1e-4, "the new weights changed nothing");
+    assert!(max_abs_difference(&after, &after_aten) < TOLERANCE, "OpenVINO ran the old weights");
 }

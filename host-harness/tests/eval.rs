@@ -134,7 +134,7 @@ fn an_ensembled_chunk_aware_selector_runs_in_its_mode() {
     let e = run_episode(&policy, &mut env, 3, &mut Executor::selector(image.clone()).unwrap()).unwrap();
     assert!(!e.ks.is_empty() && e.ks.iter().all(|k| candidates.contains(k)), "{:?}", e.ks);
     // Run plainly, the same image is refused.
-    let mut wrong = Executor::chunked(Rule::Selector(image), ChunkStream::firmware(Execution::Plain));
+    let mut wrong = Executor::chunked(Rule::Selector(image), ChunkStream::selector(Execution::Plain));
     let err = run_episode(&policy, &mut env, 3, &mut wrong).unwrap_err().to_string();
     assert!(err.contains("trained for Ensembled execution"), "{err}");
 }
@@ -180,10 +180,11 @@ fn mcu_in_the_loop_matches_the_host_selector() {
 }
 
 /// The firmware's stale-plan trigger, fed the joints measured after every
-/// step, cuts the same chunks at the same steps as the host's, bit for bit
-/// (the host with the firmware's 4-chunk buffer): with threshold 0 every
-/// chunk at the minimum length (more chunks overlap than the buffer holds),
-/// and at a threshold where some chunks run to the cap.
+/// step, cuts the same chunks at the same steps as the host's rule, and its
+/// targets are the host's exact ensembling bit for bit: with threshold 0
+/// every chunk at the minimum length (10 chunks cover a step, the most the
+/// trigger allows, all buffered on the MCU), and at a threshold where some
+/// chunks run to the cap.
 #[test]
 fn the_stale_plan_trigger_on_the_mcu_matches_the_host() {
     use host_harness::eval::schema::MIN_CUT;
@@ -200,7 +201,8 @@ fn the_stale_plan_trigger_on_the_mcu_matches_the_host() {
         })
         .unwrap();
         let mut on_mcu = Executor::mcu_measured(mcu);
-        let mut host = Executor::chunked(Rule::Stale { k: 50, threshold }, ChunkStream::firmware(Execution::Ensembled));
+        let exact = ChunkStream::exact(Execution::Ensembled, ACT_DECAY).unwrap();
+        let mut host = Executor::chunked(Rule::Stale { k: 50, threshold }, exact);
         for seed in [3u64, 4] {
             let a = run_episode(&policy, &mut env, seed, &mut host).unwrap();
             let b = run_episode(&policy, &mut env, seed, &mut on_mcu).unwrap();

@@ -234,6 +234,13 @@ pub enum Error {
     InvalidEnsembleDecay,
     /// A stale-plan trigger's threshold is not finite or is negative.
     InvalidTriggerThreshold,
+    /// A chunk buffer's capacity outside 1..=its slots.
+    EnsembleCapacity {
+        /// The capacity asked for.
+        requested: usize,
+        /// The slots the buffer has.
+        max: usize,
+    },
 }
 
 /// Declares each variant's stable code and short name in one list: the code
@@ -315,6 +322,7 @@ error_codes! {
     ChunkOutOfOrder => "chunk out of order",
     InvalidEnsembleDecay => "invalid ensemble decay",
     InvalidTriggerThreshold => "invalid trigger threshold",
+    EnsembleCapacity => "ensemble capacity",
 }
 
 impl fmt::Display for Error {
@@ -401,6 +409,9 @@ impl fmt::Display for Error {
             }
             InvalidEnsembleDecay => write!(f, "the ensembling decay m must be finite and >= 0"),
             InvalidTriggerThreshold => write!(f, "the stale-plan trigger's threshold must be finite and >= 0"),
+            EnsembleCapacity { requested, max } => {
+                write!(f, "a chunk buffer of {max} slots cannot keep {requested} chunks (1..={max})")
+            }
         }
     }
 }
@@ -421,7 +432,8 @@ mod tests {
         assert_eq!(Error::NonFiniteInput { index: 0 }.code(), 19);
         assert_eq!(Error::FrameUnknown.code(), 29);
         assert_eq!(Error::FrameWrongDirection.code(), 34);
-        assert_eq!(Error::InvalidTriggerThreshold.code(), Error::CODES);
+        assert_eq!(Error::InvalidTriggerThreshold.code(), 42);
+        assert_eq!(Error::EnsembleCapacity { requested: 0, max: 0 }.code(), Error::CODES);
         assert_eq!(Error::code_name(Error::BadMagic.code()), "bad magic");
         assert_eq!(Error::code_name(Error::SizeOverflow.code()), "size overflow");
         assert_eq!(Error::code_name(0), "unknown error");

@@ -29,9 +29,16 @@ pub const PAPER_CHUNK_LEN: u16 = 100;
 pub const FIRMWARE_MAX_INPUT: usize = PAPER_INPUT_DIM + crate::chunk::features::PER_CANDIDATE * MAX_CANDIDATES;
 
 /// Chunks the firmware buffers for ensembled execution (the newest and the
-/// remainders of earlier ones): with K = 100 and k' >= 25 no chunk that
-/// still covers a step is ever dropped.
-pub const FIRMWARE_ENSEMBLE_SLOTS: usize = 4;
+/// remainders of earlier ones): with K = 100, chunks at least 10 steps apart
+/// (the stale-plan trigger's shortest cut) are never dropped, so the
+/// firmware's targets are temporal ensembling's exactly. 56 KB of RAM.
+pub const FIRMWARE_ENSEMBLE_SLOTS: usize = 10;
+
+/// Chunks an ensembled selector image's targets average over, here and on
+/// the firmware: the buffer every shipped ensembled selector was trained and
+/// evaluated with (with K = 100 and k' >= 25 nothing is dropped; a shorter
+/// k' drops the oldest chunk).
+pub const SELECTOR_ENSEMBLE_SLOTS: usize = 4;
 
 /// Largest H the firmware's scratch holds (the paper's).
 pub const FIRMWARE_MAX_HIDDEN: usize = PAPER_HIDDEN_DIM;

@@ -87,9 +87,27 @@ pub const RUNTIME_WHEELS: [Wheel; 3] = [
         file: "onnxruntime-1.32.0-cp311-cp311-manylinux_2_28_x86_64.whl",
         sha256: "5a34fc4dfeb5a7b4a74c95dcba1e773d722abda720b474edf1b0c419dc6d163d",
     },
-    Wheel {
-        requirement: "openvino==2026.5.0",
-        file: "openvino-2026.5.0-23836-cp311-cp311-manylinux_2_28_x86_64.whl",
-        sha256: "8cd1463a43b83c481f22dbdb661da9d8e8d8a59435a0f37ce2e877c624671778",
-    },
+    OPENVINO,
+];
+
+/// OpenVINO's wheel: its runtime for the bench and, extracted into
+/// `.deps/openvino` by setup, the libraries of ACT's OpenVINO backend
+/// (`--act-kernels openvino`).
+pub const OPENVINO: Wheel = Wheel {
+    requirement: "openvino==2026.5.0",
+    file: "openvino-2026.5.0-23836-cp311-cp311-manylinux_2_28_x86_64.whl",
+    sha256: "8cd1463a43b83c481f22dbdb661da9d8e8d8a59435a0f37ce2e877c624671778",
+};
+
+/// The files of OpenVINO's wheel (under `openvino/libs/`) that ACT's backend
+/// loads: the C API, the core, the ONNX reader, the CPU plugin and TBB.
+pub const OPENVINO_LIBS: &[&str] = &[
+    "libopenvino_c.so.2650",
+    "libopenvino.so.2650",
+    "libopenvino_onnx_frontend.so.2650",
+    "libopenvino_intel_cpu_plugin.so",
+    "libtbb.so.12",
+    "libtbbmalloc.so.2",
+    "libtbbbind_2_5.so.3",
+    "libhwloc.so.15",
 ];

@@ -4,6 +4,8 @@
 //! * `.deps/libtorch`: libtorch 2.13 CPU libraries and headers from PyPI wheels.
 //! * `.deps/mujoco`: libmujoco 3.17.0 from the PyPI wheel.
 //! * `.deps/aloha-assets`: the ALOHA MJCF scenes and meshes from gym-aloha.
+//! * `.deps/openvino`: OpenVINO 2026.5's C API, ONNX reader, CPU plugin and
+//!   TBB from its PyPI wheel (ACT's `--act-kernels openvino` backend).
 //!
 //! Each `.deps` component is built in `<name>.partial` and renamed into place
 //! only after its stamp file is written, so a killed setup is detected (no
@@ -35,6 +37,7 @@ pub fn run(root: &Path) -> Result<()> {
     component(&deps, "libtorch", &[&pins::TORCH, &pins::CUDA_RUNTIME, &pins::CUDA_CUPTI], install_libtorch)?;
     component(&deps, "mujoco", &[&pins::MUJOCO], install_mujoco)?;
     component(&deps, "aloha-assets", &[&pins::GYM_ALOHA], install_aloha_assets)?;
+    component(&deps, "openvino", &[&pins::OPENVINO], install_openvino)?;
     println!("setup: done in {:.1} s", started.elapsed().as_secs_f64());
     Ok(())
 }
@@ -267,6 +270,17 @@ fn install_mujoco(wheel: &Path, dest: &Path) -> Result<()> {
         bail!("the mujoco wheel has no mujoco/libmujoco.so.3.17.0");
     }
     std::os::unix::fs::symlink("libmujoco.so.3.17.0", dest.join("libmujoco.so"))?;
+    Ok(())
+}
+
+fn install_openvino(wheel: &Path, dest: &Path) -> Result<()> {
+    let n = extract(wheel, dest, |e| {
+        e.strip_prefix("openvino/libs/").filter(|f| pins::OPENVINO_LIBS.contains(f)).map(str::to_string)
+    })?;
+    if n != pins::OPENVINO_LIBS.len() {
+        let missing: Vec<_> = pins::OPENVINO_LIBS.iter().filter(|f| !dest.join(f).exists()).collect();
+        bail!("the openvino wheel has no openvino/libs/{missing:?}");
+    }
     Ok(())
 }
 

@@ -17,7 +17,7 @@ use selector_core::link::{encode_frame, ChunkPart, ExecutorConfig, HostMessage, 
 use selector_core::testkit::{self, Rng};
 use selector_core::{Error, Execution, FeatureSet, Kind, Profile};
 
-use super::{Board, Executor, Link, ENSEMBLE_SLOTS, FALLBACK_CHUNK, MAX_CHUNK, MAX_HIDDEN, MAX_INPUT};
+use super::{Board, Executor, Link, ENSEMBLE_SLOTS, FALLBACK_CHUNK, MAX_CHUNK, MAX_HIDDEN, MAX_INPUT, SELECTOR_SLOTS};
 
 /// A board whose timer advances by a fixed step per mark and whose stack
 /// probe returns a set value.
@@ -483,11 +483,11 @@ fn bits(q: &Row) -> [u32; ACTION_DIM] {
     q.map(f32::to_bits)
 }
 
-/// The host's side of ensembled execution: selector-core's own Ensemble fed
-/// the same chunks at the same steps.
+/// The host's side of an ensembled image: selector-core's own Ensemble, of
+/// the selector's size, fed the same chunks at the same steps.
 struct Reference {
-    chunks: Box<Ensemble<ENSEMBLE_SLOTS, MAX_CHUNK>>,
-    weights: Weights<ENSEMBLE_SLOTS>,
+    chunks: Box<Ensemble<SELECTOR_SLOTS, MAX_CHUNK>>,
+    weights: Weights<SELECTOR_SLOTS>,
 }
 
 impl Reference {
@@ -511,8 +511,8 @@ struct Run {
     next_step: u32,
     /// Targets averaged over more than one chunk.
     averaged: usize,
-    /// Targets of a step that more chunks of the episode covered than
-    /// there are slots (so the oldest had been dropped).
+    /// Targets of a step that more chunks of the episode covered than an
+    /// image's buffer holds (so the oldest had been dropped).
     beyond_slots: usize,
 }
 
@@ -544,7 +544,7 @@ fn run_scripted(rig: &mut Rig, reference: &mut Reference, script: &[(usize, bool
             assert_eq!(bits(q), bits(&reference.target(*s)), "chunk {seq}, step {s}");
             run.averaged += (reference.chunks.covering(*s) > 1) as usize;
             let sent = episode.iter().filter(|&&start| *s >= start && *s < start + k as u32).count();
-            run.beyond_slots += (sent > ENSEMBLE_SLOTS) as usize;
+            run.beyond_slots += (sent > SELECTOR_SLOTS) as usize;
         }
         step += k_prime as u32;
         assert_eq!(rig.tick(step - 1), [McuMessage::NeedChunk { seq: seq as u32 + 1 }]);
@@ -851,4 +851,39 @@ fn a_configured_fallback_executes_ensembled() {
     let expected = host.target(2, &Weights::new(ACT_DECAY).unwrap()).unwrap();
     assert_eq!(target(&sent[1]).3.to_bits(), expected[0].to_bits());
     assert_ne!(expected[0], 0.0, "the average differs from the newest chunk's own action 0");
+}
+
+/// Without an image the buffer keeps every chunk that covers a step while
+/// chunks are at least 10 steps apart (the stale-plan trigger's shortest
+/// cut): cut at 10 steps, 10 chunks cover the later steps, and every target
+/// equals a buffer that never drops a chunk, bit for bit. An image's smaller
+/// buffer would have dropped some.
+#[test]
+fn the_fallback_buffer_keeps_every_chunk_ten_steps_apart() {
+    static EMPTY: [u8; 64] = [0; 64];
+    const CUT: usize = 10;
+    let mut rig = Rig::boot(&EMPTY);
+    let config = ExecutorConfig { max_k: CUT as u16, ensembled_fallback: true, ..ExecutorConfig::default() };
+    assert_eq!(rig.send(HostMessage::Configure(config))[0], McuMessage::Configured { config, error: 0 });
+    let mut exact = Box::new(Ensemble::<MAX_CHUNK, MAX_CHUNK>::new());
+    let weights = Weights::<MAX_CHUNK>::new(ACT_DECAY).unwrap();
+    let mut rng = Rng(7);
+    let mut most_covering = 0;
+    for seq in 0..2 * ENSEMBLE_SLOTS as u32 {
+        let rows = random_rows(&mut rng, FALLBACK_CHUNK);
+        let start = seq * CUT as u32;
+        exact.begin(start, FALLBACK_CHUNK).unwrap().copy_from_slice(&rows);
+        let reply = rig.chunk_ep(seq, seq == 0, &[], &bytes_of(&rows));
+        let mut got = vec![target_q(&reply[1])];
+        for _ in 1..CUT {
+            got.push(target_q(&rig.tick(got.last().unwrap().0)[0]));
+        }
+        for (s, q) in &got {
+            most_covering = most_covering.max(exact.covering(*s));
+            assert_eq!(bits(q), bits(&exact.target(*s, &weights).unwrap()), "chunk {seq}, step {s}");
+        }
+        assert_eq!(rig.tick(start + CUT as u32 - 1), [McuMessage::NeedChunk { seq: seq + 1 }]);
+    }
+    assert_eq!(most_covering, ENSEMBLE_SLOTS, "the script never filled the buffer");
+    assert!(ENSEMBLE_SLOTS > SELECTOR_SLOTS);
 }

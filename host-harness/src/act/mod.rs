@@ -10,7 +10,8 @@
 //! - [`data`], [`checkpoint`], [`train`] (with the shared [`crate::optim`]): `train-act` (the data and
 //!   its batches, AdamW, atomic resumable checkpoints, the loop).
 //! - [`ship`]: `ship-act`; [`bench`]: `bench act`; [`onnx`]: the inference
-//!   graph as an ONNX model, for the runtimes `cargo xtask bench-runtimes` races.
+//!   graph as an ONNX model, for the runtimes `cargo xtask bench-runtimes` races;
+//!   [`openvino`]: that graph on OpenVINO's CPU plugin (`--act-kernels openvino`).
 //!
 //! Backbones train from scratch: no pretrained weights can be downloaded here.
 
@@ -21,6 +22,7 @@ pub mod config;
 pub mod data;
 pub mod model;
 pub mod onnx;
+pub mod openvino;
 pub mod policy;
 pub mod ship;
 pub mod train;

@@ -10,6 +10,7 @@
 
 use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
+use std::sync::Mutex;
 
 use anyhow::{bail, ensure, Context, Result};
 use serde::{Deserialize, Serialize};
@@ -17,7 +18,10 @@ use tch::nn;
 use tch::{Device, Kind, Tensor};
 
 use super::config::{ActConfig, STATE_DIM};
-use super::model::ActModel;
+use super::model::{ActModel, InferenceForward};
+use super::openvino::OpenVinoAct;
+use crate::numerics::kernels::act_kernels;
+use crate::numerics::ActKernels;
 
 /// Smallest standard deviation used to normalise a dimension.
 pub const MIN_STD: f32 = 1e-2;
@@ -210,6 +214,9 @@ pub struct ActPolicy {
     vs: nn::VarStore,
     model: ActModel,
     normalization: Normalization,
+    /// The network compiled for OpenVINO, once an inference under
+    /// [`ActKernels::Openvino`] asked for it; dropped when the weights may change.
+    openvino: Mutex<Option<OpenVinoAct>>,
 }
 
 impl ActPolicy {
@@ -222,7 +229,7 @@ impl ActPolicy {
         normalization.validate()?;
         let vs = nn::VarStore::new(device);
         let model = ActModel::new(&vs.root(), config)?;
-        Ok(Self { vs, model, normalization })
+        Ok(Self { vs, model, normalization, openvino: Mutex::new(None) })
     }
 
     /// The network.
@@ -240,8 +247,10 @@ impl ActPolicy {
         &self.vs
     }
 
-    /// The variables, mutably (for optimisers).
+    /// The variables, mutably (for optimisers). Drops the OpenVINO graphs,
+    /// which hold a copy of the weights.
     pub fn var_store_mut(&mut self) -> &mut nn::VarStore {
+        *self.openvino.get_mut().unwrap_or_else(|poisoned| poisoned.into_inner()) = None;
         &mut self.vs
     }
 
@@ -267,11 +276,28 @@ impl ActPolicy {
         ensure!(qs.len() == 2 && qs[1] == STATE_DIM, "qpos must be [B, {STATE_DIM}], got {qs:?}");
         tch::no_grad(|| {
             let q = self.normalization.normalize_qpos(&qpos.to_device(self.device()));
-            let out = self.model.forward_inference(&q, images)?;
+            let out = match act_kernels() {
+                ActKernels::Openvino => self.forward_openvino(&q, images)?,
+                ActKernels::Aten | ActKernels::Onednn => self.model.forward_inference(&q, images)?,
+            };
             Ok(ActInference {
                 chunks: self.normalization.denormalize_actions(&out.actions),
                 features: ActModel::selector_features(&out.memory),
             })
+        })
+    }
+
+    /// The inference forward on OpenVINO (compiled and checked on first use).
+    fn forward_openvino(&self, qpos: &Tensor, images: &Tensor) -> Result<InferenceForward> {
+        let mut runtime = self.openvino.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+        if runtime.is_none() {
+            *runtime = Some(OpenVinoAct::new(tch::get_num_threads())?);
+        }
+        let runtime = runtime.as_mut().expect("set above");
+        let out = runtime.forward(self, qpos, images)?;
+        Ok(InferenceForward {
+            actions: out.actions.to_device(self.device()),
+            memory: out.memory.to_device(self.device()),
         })
     }
 

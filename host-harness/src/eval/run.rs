@@ -625,7 +625,7 @@ impl EvalPlan {
                 Source::TemporalEnsemble(m) => Executor::temporal_ensemble(*m)?,
                 Source::Oracle(base) => Executor::oracle(*base, m)?,
                 Source::HostImage(image, execution) => {
-                    Executor::chunked(Rule::Selector(image.clone()), ChunkStream::firmware(*execution))
+                    Executor::chunked(Rule::Selector(image.clone()), ChunkStream::selector(*execution))
                 }
                 Source::McuImage(..) | Source::McuFlash(_) => self.spawn_mcu(policy)?,
                 Source::McuStale(threshold, k, execution) => {

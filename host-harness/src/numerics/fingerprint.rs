@@ -117,15 +117,28 @@ impl Fingerprint {
         if kernels != super::ActKernels::default() {
             dispatch.insert("act_kernels".into(), kernels.name().into());
         }
+        let mut probe = probe::probe_hash();
+        if kernels == super::ActKernels::Openvino {
+            // OpenVINO's version and its own probe: the network's bits come from it.
+            let (version, hash) = openvino_identity().unwrap_or_else(|e| (format!("unavailable ({e})"), "none".into()));
+            dispatch.insert("openvino".into(), version);
+            probe = format!("{probe}+{hash}");
+        }
         Self {
             mode: super::current_mode(),
             libtorch: libtorch::libtorch_version().to_string(),
             mkl: libtorch::mkl_version(),
             threads: tch::get_num_threads(),
             dispatch,
-            probe: probe::probe_hash(),
+            probe,
             cpu: Cpu::this(),
         }
+    }
+
+    /// True when the CPU decides the bits: native mode, or OpenVINO (which
+    /// picks its instruction set itself).
+    fn cpu_decides(&self) -> bool {
+        self.mode == Mode::Native || self.dispatch.get("act_kernels").is_some_and(|k| k == "openvino")
     }
 
     /// The fields that differ between `self` and `other` that matter for
@@ -149,7 +162,7 @@ impl Fingerprint {
             field(key, get(&self.dispatch), get(&other.dispatch));
         }
         field("probe", self.probe.clone(), other.probe.clone());
-        if self.mode == Mode::Native || other.mode == Mode::Native {
+        if self.cpu_decides() || other.cpu_decides() {
             field("cpu", self.cpu.model.clone(), other.cpu.model.clone());
             field("cpu vendor", self.cpu.vendor.clone(), other.cpu.vendor.clone());
             field("cpu flags", self.cpu.flags.join(" "), other.cpu.flags.join(" "));
@@ -169,17 +182,22 @@ impl Fingerprint {
         for (k, v) in &self.dispatch {
             key.push_str(&format!("|{k}={v}"));
         }
-        if self.mode == Mode::Native {
+        if self.cpu_decides() {
             key.push_str(&format!("|{}|{}|{}", self.cpu.vendor, self.cpu.model, self.cpu.flags.join(" ")));
         }
         let h = probe::fnv1a(key.bytes());
         format!("{}-{:08x}", self.mode, h as u32)
     }
 
-    /// One line for people: mode, threads, probe, CPU.
+    /// One line for people: mode, threads, ACT's kernels, probe, CPU.
     pub fn summary(&self) -> String {
+        let kernels = match (self.dispatch.get("act_kernels"), self.dispatch.get("openvino")) {
+            (Some(k), Some(version)) => format!(", ACT on {k} {version}"),
+            (Some(k), None) => format!(", ACT on {k}"),
+            (None, _) => String::new(),
+        };
         format!(
-            "{} numerics ({}), libtorch {}, {} thread(s), oneDNN {}, probe {}, CPU {} ({})",
+            "{} numerics ({}), libtorch {}, {} thread(s), oneDNN {}{kernels}, probe {}, CPU {} ({})",
             self.mode,
             self.label(),
             self.libtorch,
@@ -190,6 +208,23 @@ impl Fingerprint {
             self.cpu.flags.join(" ")
         )
     }
+}
+
+/// OpenVINO's version and its probe hash at this process's thread count,
+/// computed once per process (the first call loads OpenVINO and compiles
+/// the probe network).
+///
+/// # Errors
+/// OpenVINO is missing or its probe fails.
+pub fn openvino_identity() -> Result<(String, String), String> {
+    static IDENTITY: std::sync::OnceLock<Result<(String, String), String>> = std::sync::OnceLock::new();
+    IDENTITY
+        .get_or_init(|| {
+            let version = crate::act::openvino::version().map_err(|e| format!("{e:#}"))?;
+            let hash = crate::act::openvino::probe_hash(tch::get_num_threads()).map_err(|e| format!("{e:#}"))?;
+            Ok((version, hash))
+        })
+        .clone()
 }
 
 #[cfg(test)]
@@ -218,6 +253,22 @@ mod tests {
         d.cpu = b.cpu.clone();
         assert_eq!(c.differences(&d).len(), 3, "{:?}", c.differences(&d));
         assert_ne!(c.label(), d.label());
+    }
+
+    #[test]
+    fn openvino_fingerprints_pair_only_on_the_same_cpu() {
+        let mut a = sample(Mode::Portable);
+        a.dispatch.insert("act_kernels".into(), "openvino".into());
+        let mut b = a.clone();
+        assert!(a.pairs_with(&b));
+        b.cpu.flags.push("avx512f".into());
+        assert!(!a.pairs_with(&b), "OpenVINO picks its ISA from the CPU");
+        assert_ne!(a.label(), b.label());
+        let mut onednn = sample(Mode::Portable);
+        onednn.dispatch.insert("act_kernels".into(), "onednn".into());
+        let mut other_cpu = onednn.clone();
+        other_cpu.cpu.flags.push("avx512f".into());
+        assert!(onednn.pairs_with(&other_cpu), "portable oneDNN is capped at AVX2");
     }
 
     #[test]

@@ -11,6 +11,10 @@
 //! AVX2: ACT's inference (cpu preset, one thread) takes 23.6 ms instead of
 //! 39.7 at batch 1 (results/bench/act_runtimes.json).
 //!
+//! [`ActKernels::Openvino`] runs the whole inference graph on OpenVINO
+//! instead (15.7 ms; [`crate::act::openvino`]); the layers here then stay on
+//! ATen's kernels, for training and for its load-time check.
+//!
 //! The choice is process-wide, like the dispatch variables: [`super::apply`]
 //! sets it before any tensor work, and the [`super::Fingerprint`] records
 //! it. It applies to inference only (no autograd through oneDNN's layout);
@@ -32,6 +36,10 @@ pub enum ActKernels {
     Aten,
     /// oneDNN for every linear layer (inner product) and convolution.
     Onednn,
+    /// The whole inference graph on OpenVINO's CPU plugin, in f32
+    /// ([`crate::act::openvino`]); libtorch's own layers (ATen's kernels)
+    /// remain for training and for the check each compiled graph passes.
+    Openvino,
 }
 
 impl ActKernels {
@@ -40,6 +48,7 @@ impl ActKernels {
         match self {
             ActKernels::Aten => "aten",
             ActKernels::Onednn => "onednn",
+            ActKernels::Openvino => "openvino",
         }
     }
 }
@@ -61,7 +70,8 @@ pub fn set_act_kernels(kernels: ActKernels) {
 pub fn act_kernels() -> ActKernels {
     match ACT_KERNELS.load(Ordering::Relaxed) {
         0 => ActKernels::Aten,
-        _ => ActKernels::Onednn,
+        1 => ActKernels::Onednn,
+        _ => ActKernels::Openvino,
     }
 }
 
@@ -70,7 +80,7 @@ pub fn act_kernels() -> ActKernels {
 /// path carries no gradient.
 pub fn linear(x: &Tensor, weight: &Tensor, bias: Option<&Tensor>) -> Tensor {
     match act_kernels() {
-        ActKernels::Aten => x.linear(weight, bias),
+        ActKernels::Aten | ActKernels::Openvino => x.linear(weight, bias),
         ActKernels::Onednn => {
             let mut size = x.size();
             let (inputs, outputs) = (weight.size()[1], weight.size()[0]);
@@ -96,7 +106,7 @@ pub fn conv2d(
     groups: i64,
 ) -> Tensor {
     match act_kernels() {
-        ActKernels::Aten => x.conv2d(weight, bias, stride, padding, dilation, groups),
+        ActKernels::Aten | ActKernels::Openvino => x.conv2d(weight, bias, stride, padding, dilation, groups),
         ActKernels::Onednn => x.contiguous().mkldnn_convolution(weight, bias, padding, stride, dilation, groups),
     }
 }

@@ -122,6 +122,11 @@ pub fn apply(settings: Settings) -> Result<()> {
     } else if let Some(n) = settings.threads {
         tch::set_num_threads(n);
     }
+    if settings.act_kernels == ActKernels::Openvino {
+        // Now, before any seed is set: the probe builds a model, which draws
+        // from torch's generator. A missing OpenVINO is reported here.
+        fingerprint::openvino_identity().map_err(|e| anyhow::anyhow!("--act-kernels openvino: {e}"))?;
+    }
     Ok(())
 }
 

@@ -25,7 +25,7 @@ fn fixed(shape: &[i64], salt: u32, fan_in: i64) -> Tensor {
 }
 
 /// FNV-1a (64-bit) over `bytes`.
-pub(super) fn fnv1a(bytes: impl IntoIterator<Item = u8>) -> u64 {
+pub(crate) fn fnv1a(bytes: impl IntoIterator<Item = u8>) -> u64 {
     bytes.into_iter().fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3))
 }
 

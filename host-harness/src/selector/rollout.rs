@@ -33,7 +33,7 @@ struct Slot {
 
 impl Slot {
     fn new(env: AlohaEnv, execution: Execution) -> Self {
-        let stream = ChunkStream::firmware(execution);
+        let stream = ChunkStream::selector(execution);
         Slot { env, steps: Vec::new(), best_stage: 0, episode_return: 0.0, stream, t: 0 }
     }
 

@@ -6,10 +6,10 @@
 //! Temporal ensembling proper queries ACT at every step. Here ACT is queried
 //! only at a decision, and the unexecuted remainders of earlier chunks are
 //! kept, so the next k' targets get the smoothing of several predictions at
-//! the selector's query count. The buffer holds at most `SLOTS` chunks; when
-//! a new chunk arrives with the buffer full, the oldest is dropped. With
-//! k' >= 25 and K = 100 at most 4 chunks cover a step, so 4 slots lose
-//! nothing.
+//! the selector's query count. The buffer holds at most `SLOTS` chunks, or a
+//! smaller capacity set at run time; when a new chunk arrives with the buffer
+//! full, the oldest is dropped. With K = 100, chunks at least 100 / n steps
+//! apart are never dropped from n slots: 4 for k' >= 25, 10 for k' >= 10.
 
 use super::{joints, Joints, Row};
 use crate::error::Error;
@@ -58,6 +58,8 @@ pub struct Ensemble<const SLOTS: usize, const K: usize> {
     /// Physical slot of each buffered chunk, oldest first.
     order: [u8; SLOTS],
     count: usize,
+    /// Chunks kept at most (1..=SLOTS).
+    capacity: usize,
 }
 
 impl<const SLOTS: usize, const K: usize> Ensemble<SLOTS, K> {
@@ -70,7 +72,28 @@ impl<const SLOTS: usize, const K: usize> Ensemble<SLOTS, K> {
             len: [0; SLOTS],
             order: [0; SLOTS],
             count: 0,
+            capacity: SLOTS,
         }
+    }
+
+    /// Keeps at most `chunks` chunks from now on (the oldest go first), so a
+    /// buffer sized for one use runs another's smaller buffer bit for bit.
+    ///
+    /// # Errors
+    /// [`Error::EnsembleCapacity`] for `chunks` outside 1..=SLOTS; the
+    /// buffer is then unchanged.
+    pub fn set_capacity(&mut self, chunks: usize) -> Result<(), Error> {
+        if chunks == 0 || chunks > SLOTS {
+            return Err(Error::EnsembleCapacity { requested: chunks, max: SLOTS });
+        }
+        self.capacity = chunks;
+        self.drop_oldest_beyond(chunks);
+        Ok(())
+    }
+
+    /// Chunks kept at most.
+    pub fn capacity(&self) -> usize {
+        self.capacity
     }
 
     /// Forgets every chunk (a new episode).
@@ -116,11 +139,8 @@ impl<const SLOTS: usize, const K: usize> Ensemble<SLOTS, K> {
             }
         }
         self.count = kept;
-        if self.count == SLOTS {
-            self.order.copy_within(1..SLOTS, 0);
-            self.count -= 1;
-        }
-        // A physical slot no buffered chunk uses (one exists: count < SLOTS).
+        self.drop_oldest_beyond(self.capacity - 1);
+        // A physical slot no buffered chunk uses (one exists: count < capacity <= SLOTS).
         let free = (0..SLOTS).find(|s| !self.order[..self.count].contains(&(*s as u8))).unwrap_or(0);
         self.order[self.count] = free as u8;
         self.count += 1;
@@ -167,6 +187,15 @@ impl<const SLOTS: usize, const K: usize> Ensemble<SLOTS, K> {
         let mut out = [0.0f32; ACTION_DIM];
         out.copy_from_slice(q.as_slice());
         Ok(out)
+    }
+
+    /// Drops the oldest chunks until at most `keep` are buffered.
+    fn drop_oldest_beyond(&mut self, keep: usize) {
+        if self.count > keep {
+            let drop = self.count - keep;
+            self.order.copy_within(drop..self.count, 0);
+            self.count = keep;
+        }
     }
 
     fn covers(&self, slot: usize, step: u32) -> bool {
@@ -234,6 +263,35 @@ mod tests {
         let w = Weights::<2>::new(0.0).unwrap();
         // Step 14: chunk 6 row 8 (28.0) and chunk 13 row 1 (31.0), equal weights.
         assert_eq!(e.target(14, &w).unwrap()[0], (28.0 + 31.0) / 2.0);
+    }
+
+    #[test]
+    fn a_smaller_capacity_runs_the_smaller_buffer_bit_for_bit() {
+        let (mut big, mut small) = (Ensemble::<6, 10>::new(), Ensemble::<2, 10>::new());
+        big.set_capacity(2).unwrap();
+        assert_eq!(big.capacity(), 2);
+        let w6 = Weights::<6>::new(0.3).unwrap();
+        let w2 = Weights::<2>::new(0.3).unwrap();
+        for (i, start) in [0u32, 2, 4, 6, 8].into_iter().enumerate() {
+            fill(big.begin(start, 10).unwrap(), 10.0 * i as f32);
+            fill(small.begin(start, 10).unwrap(), 10.0 * i as f32);
+            assert_eq!(big.len(), small.len());
+            for step in start..start + 10 {
+                assert_eq!(
+                    big.target(step, &w6).unwrap().map(f32::to_bits),
+                    small.target(step, &w2).unwrap().map(f32::to_bits)
+                );
+            }
+        }
+        // Raising it keeps what is there; lowering it drops the oldest.
+        big.set_capacity(6).unwrap();
+        fill(big.begin(9, 10).unwrap(), 90.0);
+        assert_eq!(big.covering(9), 3);
+        big.set_capacity(1).unwrap();
+        assert_eq!((big.len(), big.newest().unwrap().0), (1, 9));
+        assert_eq!(big.set_capacity(0), Err(Error::EnsembleCapacity { requested: 0, max: 6 }));
+        assert_eq!(big.set_capacity(7), Err(Error::EnsembleCapacity { requested: 7, max: 6 }));
+        assert_eq!(big.capacity(), 1);
     }
 
     #[test]
