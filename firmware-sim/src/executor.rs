@@ -13,9 +13,10 @@
 //!   every buffered chunk that covers the step. An ensembled image averages
 //!   over [`SELECTOR_SLOTS`] chunks, the buffer it was trained with: with
 //!   K = 100 and k' >= 25 no covering chunk is ever dropped (a smaller k'
-//!   drops the oldest). Without an image all [`ENSEMBLE_SLOTS`] are used:
-//!   chunks at least 10 steps apart (the stale-plan trigger's shortest cut)
-//!   are never dropped, so the targets are temporal ensembling's exactly. A
+//!   drops the oldest). Without an image all [`ENSEMBLE_SLOTS`] are used, in
+//!   a pool of [`ENSEMBLE_ROWS`] rows that keeps only the rows still to
+//!   come: chunks at least 10 steps apart (the stale-plan trigger's shortest
+//!   cut) are never dropped, so the targets are temporal ensembling's exactly. A
 //!   Chunk with `first_of_episode` empties the buffer first. Past k' (the
 //!   host's Late path) the targets are the newest chunk's raw actions, as in
 //!   plain execution: the ensemble is for the steps the selector chose.
@@ -41,7 +42,8 @@ use selector_core::chunk::stale::StaleTrigger;
 use selector_core::chunk::{LeRows, Row, ROW_BYTES};
 use selector_core::error::Dim;
 use selector_core::limits::{
-    FIRMWARE_ENSEMBLE_SLOTS, FIRMWARE_MAX_CHUNK, FIRMWARE_MAX_HIDDEN, FIRMWARE_MAX_INPUT, SELECTOR_ENSEMBLE_SLOTS,
+    FIRMWARE_ENSEMBLE_ROWS, FIRMWARE_ENSEMBLE_SLOTS, FIRMWARE_MAX_CHUNK, FIRMWARE_MAX_HIDDEN, FIRMWARE_MAX_INPUT,
+    SELECTOR_ENSEMBLE_SLOTS,
 };
 use selector_core::link::{
     decode_frame, read_f32s, BootInfo, ChunkPart, Counters, ExecutorConfig, HostMessage, McuMessage, Mode,
@@ -59,9 +61,13 @@ pub const MAX_CHUNK: usize = FIRMWARE_MAX_CHUNK;
 pub const FALLBACK_CHUNK: usize = MAX_CHUNK;
 /// Chunks buffered for ensembled execution.
 pub const ENSEMBLE_SLOTS: usize = FIRMWARE_ENSEMBLE_SLOTS;
+/// Rows of their pool.
+pub const ENSEMBLE_ROWS: usize = FIRMWARE_ENSEMBLE_ROWS;
 /// Chunks an ensembled selector image averages over (of [`ENSEMBLE_SLOTS`]).
 pub const SELECTOR_SLOTS: usize = SELECTOR_ENSEMBLE_SLOTS;
+// A selector's chunks fit the pool whole, so only their count limits them.
 const _: () = assert!(SELECTOR_SLOTS >= 1 && SELECTOR_SLOTS <= ENSEMBLE_SLOTS);
+const _: () = assert!(SELECTOR_SLOTS * MAX_CHUNK <= ENSEMBLE_ROWS);
 /// Chunk features need a speed at the cut, so at least two actions.
 pub const MIN_CHUNK_FOR_FEATURES: usize = 2;
 
@@ -127,7 +133,7 @@ pub struct Executor {
     features: [f32; MAX_INPUT],
     /// The buffered chunks, newest last. Plain execution keeps only the
     /// newest; ensembled execution keeps every one that still covers a step.
-    chunks: Ensemble<ENSEMBLE_SLOTS, MAX_CHUNK>,
+    chunks: Ensemble<ENSEMBLE_SLOTS, MAX_CHUNK, ENSEMBLE_ROWS>,
     /// The ensembling weights; `Some` only for an ensembled image.
     weights: Option<Weights<ENSEMBLE_SLOTS>>,
     /// K of the current chunk; 0 before the first.
@@ -158,7 +164,7 @@ impl Executor {
         Executor {
             model: None,
             // `boot` fills in the real values. Not all zeros (`None` of the
-            // model is a niche value), so the 79 KB executor is in .data and
+            // model is a niche value), so the 54 KB executor is in .data and
             // its initial image takes as much flash; RAM is the same either way.
             boot: BootInfo {
                 mode: Mode::Fallback,

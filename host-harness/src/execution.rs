@@ -6,7 +6,7 @@
 //! evaluated, and runs on the MCU, in the same mode.
 
 use anyhow::{ensure, Result};
-use selector_core::chunk::ensemble::{Ensemble, Weights, ACT_DECAY};
+use selector_core::chunk::ensemble::{rows_for, Ensemble, Weights, ACT_DECAY};
 use selector_core::chunk::Row;
 use selector_core::limits::{FIRMWARE_MAX_CHUNK, SELECTOR_ENSEMBLE_SLOTS};
 use selector_core::Execution;
@@ -36,12 +36,19 @@ impl ExecutionMode {
 /// Chunks buffered by [`ChunkStream::exact`]: every chunk that can cover a
 /// step (k' >= 1), so ensembling there is exactly ACT's.
 pub const EXACT_SLOTS: usize = FIRMWARE_MAX_CHUNK;
+/// Its pool: every row still to come of chunks one step apart.
+const EXACT_ROWS: usize = rows_for(FIRMWARE_MAX_CHUNK, 1);
+/// A selector's pool: its chunks whole, so only their count limits it.
+const SELECTOR_ROWS: usize = SELECTOR_ENSEMBLE_SLOTS * FIRMWARE_MAX_CHUNK;
 
 /// The chunk buffer: a selector image's size, or one that never drops a chunk.
 #[derive(Clone)]
 enum Buffer {
-    Selector(Box<Ensemble<SELECTOR_ENSEMBLE_SLOTS, FIRMWARE_MAX_CHUNK>>, Weights<SELECTOR_ENSEMBLE_SLOTS>),
-    Exact(Box<Ensemble<EXACT_SLOTS, FIRMWARE_MAX_CHUNK>>, Weights<EXACT_SLOTS>),
+    Selector(
+        Box<Ensemble<SELECTOR_ENSEMBLE_SLOTS, FIRMWARE_MAX_CHUNK, SELECTOR_ROWS>>,
+        Weights<SELECTOR_ENSEMBLE_SLOTS>,
+    ),
+    Exact(Box<Ensemble<EXACT_SLOTS, FIRMWARE_MAX_CHUNK, EXACT_ROWS>>, Weights<EXACT_SLOTS>),
 }
 
 /// The chunks of one episode and the targets they give.

@@ -1,13 +1,15 @@
-"""Episodes per minute of `host-harness eval` on ATen's kernels and on
-oneDNN's (`--act-kernels onednn`), one machine, one run (issue 30, ask 4).
+"""Episodes per minute of `host-harness eval` on ATen's kernels, on oneDNN's
+(`--act-kernels onednn`) and on OpenVINO (`--act-kernels openvino`), one
+machine, one run (issue 30, ask 4).
 
-    python3 results/bench/eval_throughput.py [--rounds 2]
+    python3 results/bench/eval_throughput.py [--rounds 3]
 
 Times whole `eval` processes of sim_transfer_cube_human (portable numerics,
 one thread) for `fixed_k10_te` (40 ACT queries an episode) and
 `temporal_ensemble` (400), on seeds 900000+ (neither the test nor the
-validation range). Rounds alternate the kernel order (A B, B A) so that a
-drift of the machine hits both alike. Writes results/bench/eval_throughput.json.
+validation range). Rounds rotate the kernel order (A B C, B C A, C A B) so
+that a drift of the machine hits all alike. Writes
+results/bench/eval_throughput.json.
 """
 
 import argparse
@@ -22,6 +24,7 @@ HARNESS = os.path.join(ROOT, "target", "release", "host-harness")
 SCRATCH = os.path.join(ROOT, "target", "throughput")
 RUNS = [("fixed_k10_te", 8), ("temporal_ensemble", 3)]
 TASK = "sim_transfer_cube_human"
+KERNELS = ["aten", "onednn", "openvino"]
 
 
 def run(kernels, policy, episodes, tag):
@@ -44,13 +47,13 @@ def run(kernels, policy, episodes, tag):
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--rounds", type=int, default=2)
+    parser.add_argument("--rounds", type=int, default=3)
     args = parser.parse_args()
     shutil.rmtree(SCRATCH, ignore_errors=True)
     os.makedirs(SCRATCH)
     rows = {}
     for r in range(args.rounds):
-        order = ["aten", "onednn"] if r % 2 == 0 else ["onednn", "aten"]
+        order = KERNELS[r % len(KERNELS):] + KERNELS[:r % len(KERNELS)]
         for policy, episodes in RUNS:
             for kernels in order:
                 got = run(kernels, policy, episodes, f"round{r}")
@@ -61,7 +64,7 @@ def main():
            "command": f"python3 results/bench/eval_throughput.py --rounds {args.rounds}", "policies": {}}
     for policy, _ in RUNS:
         entry = {}
-        for kernels in ("aten", "onednn"):
+        for kernels in KERNELS:
             runs = rows[(policy, kernels)]
             seconds = sum(x["seconds"] for x in runs)
             episodes = sum(x["episodes"] for x in runs)
@@ -69,10 +72,11 @@ def main():
                               "episodes": episodes, "successes": sum(x["successes"] for x in runs),
                               "queries": sum(x["queries"] for x in runs), "probe": runs[0]["numerics"],
                               "runs": runs}
-        entry["speedup"] = entry["onednn"]["episodes_per_minute"] / entry["aten"]["episodes_per_minute"]
+        base = entry["aten"]["episodes_per_minute"]
+        entry["speedup"] = {k: entry[k]["episodes_per_minute"] / base for k in KERNELS if k != "aten"}
         out["policies"][policy] = entry
-        print(f"{policy}: {entry['aten']['episodes_per_minute']:.2f} -> {entry['onednn']['episodes_per_minute']:.2f} "
-              f"episodes/min ({entry['speedup']:.2f}x)")
+        print(f"{policy}: " + ", ".join(f"{k} {entry[k]['episodes_per_minute']:.2f}" for k in KERNELS)
+              + " episodes/min; vs aten " + ", ".join(f"{k} {v:.2f}x" for k, v in entry["speedup"].items()))
     with open(os.path.join(ROOT, "results", "bench", "eval_throughput.json"), "w") as f:
         json.dump(out, f, indent=2)
         f.write("\n")

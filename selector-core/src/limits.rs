@@ -28,11 +28,19 @@ pub const PAPER_CHUNK_LEN: u16 = 100;
 /// plus the chunk features of up to [`MAX_CANDIDATES`] candidates.
 pub const FIRMWARE_MAX_INPUT: usize = PAPER_INPUT_DIM + crate::chunk::features::PER_CANDIDATE * MAX_CANDIDATES;
 
+/// The closest chunks the firmware's buffer keeps every covering row of:
+/// the stale-plan trigger's shortest cut, in steps.
+pub const FIRMWARE_EXACT_SPACING: usize = 10;
+
 /// Chunks the firmware buffers for ensembled execution (the newest and the
-/// remainders of earlier ones): with K = 100, chunks at least 10 steps apart
-/// (the stale-plan trigger's shortest cut) are never dropped, so the
-/// firmware's targets are temporal ensembling's exactly. 56 KB of RAM.
-pub const FIRMWARE_ENSEMBLE_SLOTS: usize = 10;
+/// remainders of earlier ones): with K = 100, chunks at least
+/// [`FIRMWARE_EXACT_SPACING`] steps apart are never dropped, so the
+/// firmware's targets are temporal ensembling's exactly.
+pub const FIRMWARE_ENSEMBLE_SLOTS: usize = FIRMWARE_MAX_CHUNK.div_ceil(FIRMWARE_EXACT_SPACING);
+
+/// Rows of the firmware's chunk pool: the rows still to come of chunks
+/// [`FIRMWARE_EXACT_SPACING`] apart (100 + 90 + ... + 10 = 550, 30.8 KB).
+pub const FIRMWARE_ENSEMBLE_ROWS: usize = crate::chunk::ensemble::rows_for(FIRMWARE_MAX_CHUNK, FIRMWARE_EXACT_SPACING);
 
 /// Chunks an ensembled selector image's targets average over, here and on
 /// the firmware: the buffer every shipped ensembled selector was trained and

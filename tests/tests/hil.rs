@@ -304,7 +304,11 @@ fn ensembled_chunk_feature_targets_equal_the_hosts_bit_for_bit() {
     let refused = mcu.expect_profile(Profile::PAPER).unwrap_err();
     assert!(matches!(refused, HilError::ProfileMismatch { .. }), "{refused}");
 
-    let mut ensemble = Box::new(Ensemble::<SELECTOR_ENSEMBLE_SLOTS, FIRMWARE_MAX_CHUNK>::new());
+    let mut ensemble = Box::new(Ensemble::<
+        SELECTOR_ENSEMBLE_SLOTS,
+        FIRMWARE_MAX_CHUNK,
+        { SELECTOR_ENSEMBLE_SLOTS * FIRMWARE_MAX_CHUNK },
+    >::new());
     let weights = Weights::new(ACT_DECAY).unwrap();
     let (mut seq, mut step, mut averaged, mut late) = (0u32, 0u32, 0usize, 0usize);
     let mut ks = Vec::new();

@@ -3,13 +3,16 @@
 //! `--act-kernels onednn`) against ONNX Runtime and OpenVINO, on the same
 //! network, weights and inputs, one interleaved run per thread count.
 //!
+//! `--act-kernels openvino` (the exported graph on OpenVINO, from Rust) is
+//! a fifth side.
+//!
 //! `host-harness bench act --serve` builds each preset (random weights,
 //! seed 0) and exports it as ONNX at batch 1 and 8 with its inputs and
 //! outputs; `xtask/peers/act_runtimes.py` loads the graphs into both
 //! runtimes and checks their outputs against libtorch's. Then every
-//! repetition times the four sides once each, in an order that rotates from
+//! repetition times every side once, in an order that rotates from
 //! one repetition to the next, so that a drift in this machine's speed hits
-//! all four alike. Writes `results/bench/act_runtimes.json`: medians, the
+//! all alike. Writes `results/bench/act_runtimes.json`: medians, the
 //! ratios to libtorch and to OpenVINO, GFLOP/s and the fraction of the f32
 //! peak of the cores in use (one core's, measured by `bench act`, times the
 //! thread count), and the output differences.
@@ -82,14 +85,20 @@ fn ensure_venv(venv: &Path) -> Result<()> {
     Ok(())
 }
 
-/// The four sides: name, which server, and the command that times `measure`
-/// of `preset` on it.
-const SIDES: [(&str, Host); 4] = [
+/// The sides: name, which server, and the command that times `measure` of
+/// `preset` on it. `harness_openvino` is this project's OpenVINO backend
+/// (`--act-kernels openvino`), called from Rust; `openvino` the same runtime
+/// from Python.
+const SIDES: [(&str, Host); 5] = [
     ("tch", Host::Harness(None)),
     ("tch_onednn", Host::Harness(Some("onednn"))),
+    ("harness_openvino", Host::Harness(Some("openvino"))),
     ("onnxruntime", Host::Runtimes("ort")),
     ("openvino", Host::Runtimes("openvino")),
 ];
+
+/// The side every other is compared with besides tch: the fastest exact runtime.
+const REFERENCE_SIDE: &str = "openvino";
 
 #[derive(Clone, Copy)]
 enum Host {
@@ -175,7 +184,8 @@ fn run_threads(root: &Path, python: &Path, options: &RuntimesOptions, threads: i
                 }
             }
             let medians: Vec<f64> = times.iter().map(|t| median(t)).collect();
-            let (tch_ms, openvino_ms) = (medians[0], medians[3]);
+            let reference = SIDES.iter().position(|(n, _)| *n == REFERENCE_SIDE).expect("the reference is a side");
+            let (tch_ms, openvino_ms) = (medians[0], medians[reference]);
             let mut sides = serde_json::Map::new();
             for (side, (name, _)) in SIDES.iter().enumerate() {
                 let ms = medians[side];
@@ -252,10 +262,11 @@ pub fn bench_runtimes(root: &Path, options: RuntimesOptions) -> Result<()> {
     let runs = options.threads.iter().map(|&t| run_threads(root, &python, &options, t)).collect::<Result<Vec<_>>>()?;
     let doc = json!({
         "about": "ACT's inference (batch 1 and 8, z = 0) in libtorch (tch: ATen's kernels, the numerics of the \
-                  committed results; tch_onednn: --act-kernels onednn) against ONNX Runtime (every graph \
-                  optimisation) and OpenVINO (CPU, f32 precision hint) on the same network, weights and inputs \
-                  (host-harness's ONNX export). Portable numerics for libtorch. Each repetition times the four \
-                  sides once, in a rotating order; values are medians.",
+                  committed results; tch_onednn: --act-kernels onednn; harness_openvino: --act-kernels openvino, \
+                  the export on OpenVINO called from host-harness) against ONNX Runtime (every graph \
+                  optimisation) and OpenVINO (CPU, f32 precision hint) from Python, on the same network, weights \
+                  and inputs (host-harness's ONNX export). Portable numerics for libtorch. Each repetition times \
+                  every side once, in a rotating order; values are medians.",
         "command": format!(
             "cargo xtask bench-runtimes --threads {} --reps {} --presets {} --pause-ms {}",
             options.threads.iter().map(i32::to_string).collect::<Vec<_>>().join(","),

@@ -17,7 +17,9 @@ use selector_core::link::{encode_frame, ChunkPart, ExecutorConfig, HostMessage, 
 use selector_core::testkit::{self, Rng};
 use selector_core::{Error, Execution, FeatureSet, Kind, Profile};
 
-use super::{Board, Executor, Link, ENSEMBLE_SLOTS, FALLBACK_CHUNK, MAX_CHUNK, MAX_HIDDEN, MAX_INPUT, SELECTOR_SLOTS};
+use super::{
+    Board, Executor, Link, ENSEMBLE_ROWS, ENSEMBLE_SLOTS, FALLBACK_CHUNK, MAX_CHUNK, MAX_HIDDEN, MAX_INPUT, SELECTOR_SLOTS,
+};
 
 /// A board whose timer advances by a fixed step per mark and whose stack
 /// probe returns a set value.
@@ -486,7 +488,7 @@ fn bits(q: &Row) -> [u32; ACTION_DIM] {
 /// The host's side of an ensembled image: selector-core's own Ensemble, of
 /// the selector's size, fed the same chunks at the same steps.
 struct Reference {
-    chunks: Box<Ensemble<SELECTOR_SLOTS, MAX_CHUNK>>,
+    chunks: Box<Ensemble<SELECTOR_SLOTS, MAX_CHUNK, { SELECTOR_SLOTS * MAX_CHUNK }>>,
     weights: Weights<SELECTOR_SLOTS>,
 }
 
@@ -841,7 +843,7 @@ fn a_configured_fallback_executes_ensembled() {
     assert_eq!(target(&rig.tick(0)[0]).3, 1.0);
     assert_eq!(rig.tick(1), vec![McuMessage::NeedChunk { seq: 1 }]);
     let sent = rig.chunk(1, &[], &a);
-    let mut host = Ensemble::<ENSEMBLE_SLOTS, MAX_CHUNK>::new();
+    let mut host = Ensemble::<ENSEMBLE_SLOTS, MAX_CHUNK, ENSEMBLE_ROWS>::new();
     for start in [0u32, 2] {
         let slot = host.begin(start, FALLBACK_CHUNK).unwrap();
         for (i, row) in slot.iter_mut().enumerate() {
@@ -865,7 +867,7 @@ fn the_fallback_buffer_keeps_every_chunk_ten_steps_apart() {
     let mut rig = Rig::boot(&EMPTY);
     let config = ExecutorConfig { max_k: CUT as u16, ensembled_fallback: true, ..ExecutorConfig::default() };
     assert_eq!(rig.send(HostMessage::Configure(config))[0], McuMessage::Configured { config, error: 0 });
-    let mut exact = Box::new(Ensemble::<MAX_CHUNK, MAX_CHUNK>::new());
+    let mut exact = Box::new(Ensemble::<MAX_CHUNK, MAX_CHUNK, { MAX_CHUNK * MAX_CHUNK }>::new());
     let weights = Weights::<MAX_CHUNK>::new(ACT_DECAY).unwrap();
     let mut rng = Rng(7);
     let mut most_covering = 0;

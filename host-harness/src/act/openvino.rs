@@ -175,13 +175,16 @@ impl OpenVinoAct {
 fn run(request: &mut InferRequest, policy: &ActPolicy, qpos: &Tensor, images: &Tensor) -> Result<InferenceForward> {
     let config = policy.config();
     let b = qpos.size()[0];
-    let q: Vec<f32> = Vec::try_from(qpos.to_kind(Kind::Float).to_device(tch::Device::Cpu).contiguous().view(-1))?;
-    let pixels: Vec<u8> = Vec::try_from(images.to_device(tch::Device::Cpu).contiguous().view(-1))?;
+    // Each input is copied once, from libtorch's memory into OpenVINO's.
+    let q = qpos.to_kind(Kind::Float).to_device(tch::Device::Cpu).contiguous();
     let mut q_in = OvTensor::new(ElementType::F32, &shape(&[b, STATE_DIM])?).map_err(ov("the qpos tensor"))?;
-    q_in.get_data_mut::<f32>().map_err(ov("the qpos tensor"))?.copy_from_slice(&q);
+    let q_dst = q_in.get_data_mut::<f32>().map_err(ov("the qpos tensor"))?;
+    q.copy_data(q_dst, q_dst.len());
+    let pixels = images.to_device(tch::Device::Cpu).contiguous();
     let dims = [b, config.image_height, config.image_width, 3];
     let mut image_in = OvTensor::new(ElementType::U8, &shape(&dims)?).map_err(ov("the images tensor"))?;
-    image_in.get_raw_data_mut().map_err(ov("the images tensor"))?.copy_from_slice(&pixels);
+    let image_dst = image_in.get_raw_data_mut().map_err(ov("the images tensor"))?;
+    pixels.copy_data_u8(image_dst, image_dst.len());
     request.set_tensor("qpos", &q_in).map_err(ov("setting qpos"))?;
     request.set_tensor("images", &image_in).map_err(ov("setting images"))?;
     request.infer().map_err(ov("running ACT"))?;

@@ -36,9 +36,9 @@ pub enum ActKernels {
     Aten,
     /// oneDNN for every linear layer (inner product) and convolution.
     Onednn,
-    /// The whole inference graph on OpenVINO's CPU plugin, in f32
-    /// ([`crate::act::openvino`]); libtorch's own layers (ATen's kernels)
-    /// remain for training and for the check each compiled graph passes.
+    /// The whole inference graph on OpenVINO's CPU plugin, in f32 (see
+    /// `act::openvino`); libtorch's own layers (ATen's kernels) remain for
+    /// training and for the check each compiled graph passes.
     Openvino,
 }
 

@@ -48,29 +48,53 @@ impl<const SLOTS: usize> Weights<SLOTS> {
     }
 }
 
-/// Up to `SLOTS` chunks of at most `K` actions each, oldest first.
-/// `const`-constructible so the firmware can keep it in a static.
+/// Rows a pool needs so that chunks of `k` actions starting at least
+/// `spacing` steps apart are never dropped for room: the newest chunk whole,
+/// plus what the older ones have left (k - spacing, k - 2 spacing, ...).
+pub const fn rows_for(k: usize, spacing: usize) -> usize {
+    let mut rows = 0;
+    let mut left = k;
+    while left > 0 {
+        rows += left;
+        left = left.saturating_sub(if spacing == 0 { 1 } else { spacing });
+    }
+    rows
+}
+
+/// Up to `SLOTS` chunks of at most `K` actions each, oldest first, in a pool
+/// of `ROWS` rows. A new chunk discards the rows of every buffered chunk
+/// before its first step (no later target reads them), so the pool holds
+/// only rows still to come: [`rows_for`] gives the size that never drops a
+/// chunk at a given spacing. `const`-constructible so the firmware can keep
+/// it in a static.
 #[derive(Clone)]
-pub struct Ensemble<const SLOTS: usize, const K: usize> {
-    rows: [[Row; K]; SLOTS],
+pub struct Ensemble<const SLOTS: usize, const K: usize, const ROWS: usize> {
+    /// The buffered chunks' kept rows, oldest chunk first, packed from 0.
+    rows: [Row; ROWS],
+    /// Per buffered chunk, oldest first: the step of its first action,
     start: [u32; SLOTS],
+    /// its length as it arrived,
     len: [u16; SLOTS],
-    /// Physical slot of each buffered chunk, oldest first.
-    order: [u8; SLOTS],
+    /// how many of its first rows were discarded,
+    skipped: [u16; SLOTS],
+    /// and where its first kept row is in `rows`.
+    offset: [u16; SLOTS],
     count: usize,
     /// Chunks kept at most (1..=SLOTS).
     capacity: usize,
 }
 
-impl<const SLOTS: usize, const K: usize> Ensemble<SLOTS, K> {
-    /// An empty buffer. `SLOTS` must be 1..=255 (checked at compile time).
+impl<const SLOTS: usize, const K: usize, const ROWS: usize> Ensemble<SLOTS, K, ROWS> {
+    /// An empty buffer. `SLOTS` must be 1..=255, K at least 1 and at most
+    /// ROWS, ROWS below 65536 (checked at compile time).
     pub const fn new() -> Self {
-        const { assert!(SLOTS >= 1 && SLOTS <= 255 && K >= 1 && K <= u16::MAX as usize) };
+        const { assert!(SLOTS >= 1 && SLOTS <= 255 && K >= 1 && K <= ROWS && ROWS <= u16::MAX as usize) };
         Ensemble {
-            rows: [[[0.0; ACTION_DIM]; K]; SLOTS],
+            rows: [[0.0; ACTION_DIM]; ROWS],
             start: [0; SLOTS],
             len: [0; SLOTS],
-            order: [0; SLOTS],
+            skipped: [0; SLOTS],
+            offset: [0; SLOTS],
             count: 0,
             capacity: SLOTS,
         }
@@ -87,7 +111,9 @@ impl<const SLOTS: usize, const K: usize> Ensemble<SLOTS, K> {
             return Err(Error::EnsembleCapacity { requested: chunks, max: SLOTS });
         }
         self.capacity = chunks;
-        self.drop_oldest_beyond(chunks);
+        while self.count > chunks {
+            self.remove(0);
+        }
         Ok(())
     }
 
@@ -112,9 +138,10 @@ impl<const SLOTS: usize, const K: usize> Ensemble<SLOTS, K> {
     }
 
     /// Makes room for a chunk of `len` actions whose first action is the
-    /// target of step `start`, and returns its rows to fill. Chunks that end
-    /// before `start` are retired; when the buffer is still full, the oldest
-    /// chunk is dropped.
+    /// target of step `start`, and returns its rows to fill. Rows before
+    /// `start` are discarded and chunks that end before it retired; when the
+    /// buffer still holds `capacity` chunks, or the pool has no room for
+    /// `len` rows, the oldest chunks are dropped.
     ///
     /// # Errors
     /// [`Error::ChunkLength`] for `len` outside 1..=K, and
@@ -129,35 +156,49 @@ impl<const SLOTS: usize, const K: usize> Ensemble<SLOTS, K> {
                 return Err(Error::ChunkOutOfOrder { start, newest });
             }
         }
-        // Keep, in order, the chunks that still cover `start`.
-        let mut kept = 0;
-        for pos in 0..self.count {
-            let slot = self.order[pos] as usize;
-            if self.covers(slot, start) {
-                self.order[kept] = slot as u8;
-                kept += 1;
+        // Retire the chunks that end before `start`, discard the rows before it.
+        let mut pos = 0;
+        while pos < self.count {
+            if self.covers(pos, start) {
+                let skip = (start - self.start[pos]) as u16;
+                self.offset[pos] += skip - self.skipped[pos];
+                self.skipped[pos] = skip;
+                pos += 1;
+            } else {
+                self.remove(pos);
             }
         }
-        self.count = kept;
-        self.drop_oldest_beyond(self.capacity - 1);
-        // A physical slot no buffered chunk uses (one exists: count < capacity <= SLOTS).
-        let free = (0..SLOTS).find(|s| !self.order[..self.count].contains(&(*s as u8))).unwrap_or(0);
-        self.order[self.count] = free as u8;
+        while self.count >= self.capacity || self.kept_rows() + len > ROWS {
+            self.remove(0);
+        }
+        // Pack the kept rows from 0 (oldest first, so every move goes down).
+        let mut next = 0usize;
+        for pos in 0..self.count {
+            let (from, n) = (self.offset[pos] as usize, self.kept(pos));
+            self.rows.copy_within(from..from + n, next);
+            self.offset[pos] = next as u16;
+            next += n;
+        }
+        let pos = self.count;
+        self.start[pos] = start;
+        self.len[pos] = len as u16;
+        self.skipped[pos] = 0;
+        self.offset[pos] = next as u16;
         self.count += 1;
-        self.start[free] = start;
-        self.len[free] = len as u16;
-        Ok(&mut self.rows[free][..len])
+        Ok(&mut self.rows[next..next + len])
     }
 
-    /// The newest chunk: its first step and its rows.
+    /// The newest chunk: its first step and its rows (all of them: a chunk
+    /// keeps every row until the next one arrives).
     pub fn newest(&self) -> Option<(u32, &[Row])> {
-        let slot = *self.order[..self.count].last()? as usize;
-        Some((self.start[slot], &self.rows[slot][..self.len[slot] as usize]))
+        let pos = self.count.checked_sub(1)?;
+        let from = self.offset[pos] as usize;
+        Some((self.start[pos], &self.rows[from..from + self.len[pos] as usize]))
     }
 
     /// How many buffered chunks cover `step`.
     pub fn covering(&self, step: u32) -> usize {
-        self.order[..self.count].iter().filter(|&&s| self.covers(s as usize, step)).count()
+        (0..self.count).filter(|&pos| self.covers(pos, step)).count()
     }
 
     /// The ensembled target of `step`: the covering chunks' actions for the
@@ -170,12 +211,11 @@ impl<const SLOTS: usize, const K: usize> Ensemble<SLOTS, K> {
         let mut acc = Joints::zeros();
         let mut total = 0.0f32;
         let mut i = 0;
-        for &slot in &self.order[..self.count] {
-            let slot = slot as usize;
-            if self.covers(slot, step) {
+        for pos in 0..self.count {
+            if self.covers(pos, step) {
                 let w = weights.get(i);
-                let row = &self.rows[slot][(step - self.start[slot]) as usize];
-                acc = acc + joints(row) * w;
+                let index = self.offset[pos] as usize + (step - self.start[pos]) as usize - self.skipped[pos] as usize;
+                acc = acc + joints(&self.rows[index]) * w;
                 total = total + w;
                 i += 1;
             }
@@ -189,21 +229,35 @@ impl<const SLOTS: usize, const K: usize> Ensemble<SLOTS, K> {
         Ok(out)
     }
 
-    /// Drops the oldest chunks until at most `keep` are buffered.
-    fn drop_oldest_beyond(&mut self, keep: usize) {
-        if self.count > keep {
-            let drop = self.count - keep;
-            self.order.copy_within(drop..self.count, 0);
-            self.count = keep;
-        }
+    /// Rows of the chunk at `pos` still kept.
+    fn kept(&self, pos: usize) -> usize {
+        (self.len[pos] - self.skipped[pos]) as usize
     }
 
-    fn covers(&self, slot: usize, step: u32) -> bool {
-        step >= self.start[slot] && ((step - self.start[slot]) as usize) < self.len[slot] as usize
+    /// Rows kept over every buffered chunk.
+    fn kept_rows(&self) -> usize {
+        (0..self.count).map(|pos| self.kept(pos)).sum()
+    }
+
+    /// Forgets the chunk at `pos` (its rows are reclaimed by the next packing).
+    fn remove(&mut self, pos: usize) {
+        for a in pos + 1..self.count {
+            self.start[a - 1] = self.start[a];
+            self.len[a - 1] = self.len[a];
+            self.skipped[a - 1] = self.skipped[a];
+            self.offset[a - 1] = self.offset[a];
+        }
+        self.count -= 1;
+    }
+
+    /// True when the chunk at `pos` still holds the action of `step`.
+    fn covers(&self, pos: usize, step: u32) -> bool {
+        let first = self.start[pos] + u32::from(self.skipped[pos]);
+        step >= first && step - self.start[pos] < u32::from(self.len[pos])
     }
 }
 
-impl<const SLOTS: usize, const K: usize> Default for Ensemble<SLOTS, K> {
+impl<const SLOTS: usize, const K: usize, const ROWS: usize> Default for Ensemble<SLOTS, K, ROWS> {
     fn default() -> Self {
         Self::new()
     }
@@ -223,7 +277,7 @@ mod tests {
 
     #[test]
     fn one_chunk_is_executed_as_predicted() {
-        let mut e = Ensemble::<4, 10>::new();
+        let mut e = Ensemble::<4, 10, 40>::new();
         fill(e.begin(0, 10).unwrap(), 1.0);
         let w = Weights::new(ACT_DECAY).unwrap();
         for t in 0..10 {
@@ -234,7 +288,7 @@ mod tests {
 
     #[test]
     fn overlapping_chunks_average_oldest_first() {
-        let mut e = Ensemble::<4, 10>::new();
+        let mut e = Ensemble::<4, 10, 40>::new();
         fill(e.begin(0, 10).unwrap(), 0.0);
         fill(e.begin(4, 10).unwrap(), 100.0);
         let w = Weights::<4>::new(0.5).unwrap();
@@ -251,7 +305,7 @@ mod tests {
 
     #[test]
     fn retires_finished_chunks_and_drops_the_oldest_when_full() {
-        let mut e = Ensemble::<2, 10>::new();
+        let mut e = Ensemble::<2, 10, 20>::new();
         fill(e.begin(0, 10).unwrap(), 0.0);
         fill(e.begin(3, 10).unwrap(), 10.0);
         fill(e.begin(6, 10).unwrap(), 20.0); // full: the chunk from 0 goes
@@ -267,7 +321,7 @@ mod tests {
 
     #[test]
     fn a_smaller_capacity_runs_the_smaller_buffer_bit_for_bit() {
-        let (mut big, mut small) = (Ensemble::<6, 10>::new(), Ensemble::<2, 10>::new());
+        let (mut big, mut small) = (Ensemble::<6, 10, 60>::new(), Ensemble::<2, 10, 20>::new());
         big.set_capacity(2).unwrap();
         assert_eq!(big.capacity(), 2);
         let w6 = Weights::<6>::new(0.3).unwrap();
@@ -295,8 +349,39 @@ mod tests {
     }
 
     #[test]
+    fn a_pool_of_rows_for_a_spacing_never_drops_a_chunk_at_that_spacing() {
+        assert_eq!(rows_for(100, 10), 550);
+        assert_eq!(rows_for(10, 3), 10 + 7 + 4 + 1);
+        assert_eq!(rows_for(4, 0), 10);
+        const POOL: usize = rows_for(10, 3);
+        // Every chunk kept whole in `exact`; `pooled` holds only the rows still to come.
+        let (mut exact, mut pooled) = (Ensemble::<10, 10, 100>::new(), Ensemble::<10, 10, POOL>::new());
+        let w = Weights::<10>::new(0.2).unwrap();
+        for (i, start) in [0u32, 3, 6, 9, 12, 15, 19, 22].into_iter().enumerate() {
+            fill(exact.begin(start, 10).unwrap(), 10.0 * i as f32);
+            fill(pooled.begin(start, 10).unwrap(), 10.0 * i as f32);
+            assert_eq!(exact.len(), pooled.len(), "chunk {i}: nothing dropped");
+            for step in start..start + 10 {
+                assert_eq!(
+                    exact.target(step, &w).unwrap().map(f32::to_bits),
+                    pooled.target(step, &w).unwrap().map(f32::to_bits)
+                );
+            }
+        }
+        // Closer chunks run the pool out of room: the oldest goes.
+        let mut small = Ensemble::<10, 10, 15>::new();
+        fill(small.begin(0, 10).unwrap(), 0.0);
+        fill(small.begin(1, 10).unwrap(), 10.0); // 9 + 10 rows > 15
+        assert_eq!((small.len(), small.covering(5)), (1, 1));
+        assert_eq!(small.target(5, &w).unwrap()[0], 14.0);
+        // A discarded row is no longer covered, the newest chunk keeps all of its own.
+        assert_eq!(pooled.covering(0), 0);
+        assert_eq!(pooled.newest().unwrap().1.len(), 10);
+    }
+
+    #[test]
     fn bad_chunks_leave_the_buffer_unchanged() {
-        let mut e = Ensemble::<2, 10>::new();
+        let mut e = Ensemble::<2, 10, 20>::new();
         fill(e.begin(5, 10).unwrap(), 0.0);
         assert_eq!(e.begin(4, 10).err(), Some(Error::ChunkOutOfOrder { start: 4, newest: 5 }));
         assert_eq!(e.begin(6, 0).err(), Some(Error::ChunkLength { len: 0, min: 1, max: 10 }));
