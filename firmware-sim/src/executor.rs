@@ -43,7 +43,7 @@ use selector_core::chunk::{LeRows, Row, ROW_BYTES};
 use selector_core::error::Dim;
 use selector_core::limits::{
     FIRMWARE_ENSEMBLE_ROWS, FIRMWARE_ENSEMBLE_SLOTS, FIRMWARE_MAX_CHUNK, FIRMWARE_MAX_HIDDEN, FIRMWARE_MAX_INPUT,
-    SELECTOR_ENSEMBLE_SLOTS,
+    SELECTOR_ENSEMBLE_ROWS, SELECTOR_ENSEMBLE_SLOTS,
 };
 use selector_core::link::{
     decode_frame, read_f32s, BootInfo, ChunkPart, Counters, ExecutorConfig, HostMessage, McuMessage, Mode,
@@ -67,7 +67,7 @@ pub const ENSEMBLE_ROWS: usize = FIRMWARE_ENSEMBLE_ROWS;
 pub const SELECTOR_SLOTS: usize = SELECTOR_ENSEMBLE_SLOTS;
 // A selector's chunks fit the pool whole, so only their count limits them.
 const _: () = assert!(SELECTOR_SLOTS >= 1 && SELECTOR_SLOTS <= ENSEMBLE_SLOTS);
-const _: () = assert!(SELECTOR_SLOTS * MAX_CHUNK <= ENSEMBLE_ROWS);
+const _: () = assert!(SELECTOR_ENSEMBLE_ROWS <= ENSEMBLE_ROWS);
 /// Chunk features need a speed at the cut, so at least two actions.
 pub const MIN_CHUNK_FOR_FEATURES: usize = 2;
 

@@ -8,7 +8,7 @@
 use anyhow::{ensure, Result};
 use selector_core::chunk::ensemble::{rows_for, Ensemble, Weights, ACT_DECAY};
 use selector_core::chunk::Row;
-use selector_core::limits::{FIRMWARE_MAX_CHUNK, SELECTOR_ENSEMBLE_SLOTS};
+use selector_core::limits::{FIRMWARE_MAX_CHUNK, SELECTOR_ENSEMBLE_ROWS, SELECTOR_ENSEMBLE_SLOTS};
 use selector_core::Execution;
 use serde::{Deserialize, Serialize};
 
@@ -38,14 +38,12 @@ impl ExecutionMode {
 pub const EXACT_SLOTS: usize = FIRMWARE_MAX_CHUNK;
 /// Its pool: every row still to come of chunks one step apart.
 const EXACT_ROWS: usize = rows_for(FIRMWARE_MAX_CHUNK, 1);
-/// A selector's pool: its chunks whole, so only their count limits it.
-const SELECTOR_ROWS: usize = SELECTOR_ENSEMBLE_SLOTS * FIRMWARE_MAX_CHUNK;
 
 /// The chunk buffer: a selector image's size, or one that never drops a chunk.
 #[derive(Clone)]
 enum Buffer {
     Selector(
-        Box<Ensemble<SELECTOR_ENSEMBLE_SLOTS, FIRMWARE_MAX_CHUNK, SELECTOR_ROWS>>,
+        Box<Ensemble<SELECTOR_ENSEMBLE_SLOTS, FIRMWARE_MAX_CHUNK, SELECTOR_ENSEMBLE_ROWS>>,
         Weights<SELECTOR_ENSEMBLE_SLOTS>,
     ),
     Exact(Box<Ensemble<EXACT_SLOTS, FIRMWARE_MAX_CHUNK, EXACT_ROWS>>, Weights<EXACT_SLOTS>),

@@ -48,6 +48,10 @@ pub const FIRMWARE_ENSEMBLE_ROWS: usize = crate::chunk::ensemble::rows_for(FIRMW
 /// k' drops the oldest chunk).
 pub const SELECTOR_ENSEMBLE_SLOTS: usize = 4;
 
+/// Rows a pool needs to hold a selector's chunks whole, so that only their
+/// count limits them.
+pub const SELECTOR_ENSEMBLE_ROWS: usize = SELECTOR_ENSEMBLE_SLOTS * FIRMWARE_MAX_CHUNK;
+
 /// Largest H the firmware's scratch holds (the paper's).
 pub const FIRMWARE_MAX_HIDDEN: usize = PAPER_HIDDEN_DIM;
 

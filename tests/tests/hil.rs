@@ -10,7 +10,8 @@ use host_harness::hil::{FaultInjection, HilError, Mcu, McuOptions, StepReply, Ta
 use selector_core::chunk::ensemble::{Ensemble, Weights, ACT_DECAY};
 use selector_core::encode::AlignedImage;
 use selector_core::limits::{
-    FIRMWARE_MAX_CHUNK, FIRMWARE_MAX_HIDDEN, FIRMWARE_MAX_INPUT, INSTRUCTIONS_PER_TICK, SELECTOR_ENSEMBLE_SLOTS,
+    FIRMWARE_MAX_CHUNK, FIRMWARE_MAX_HIDDEN, FIRMWARE_MAX_INPUT, INSTRUCTIONS_PER_TICK, SELECTOR_ENSEMBLE_ROWS,
+    SELECTOR_ENSEMBLE_SLOTS,
 };
 use selector_core::link::{ChunkPart, Mode, ACTION_DIM};
 use selector_core::testkit::{encode, features, random_params, Rng};
@@ -304,11 +305,7 @@ fn ensembled_chunk_feature_targets_equal_the_hosts_bit_for_bit() {
     let refused = mcu.expect_profile(Profile::PAPER).unwrap_err();
     assert!(matches!(refused, HilError::ProfileMismatch { .. }), "{refused}");
 
-    let mut ensemble = Box::new(Ensemble::<
-        SELECTOR_ENSEMBLE_SLOTS,
-        FIRMWARE_MAX_CHUNK,
-        { SELECTOR_ENSEMBLE_SLOTS * FIRMWARE_MAX_CHUNK },
-    >::new());
+    let mut ensemble = Box::new(Ensemble::<SELECTOR_ENSEMBLE_SLOTS, FIRMWARE_MAX_CHUNK, SELECTOR_ENSEMBLE_ROWS>::new());
     let weights = Weights::new(ACT_DECAY).unwrap();
     let (mut seq, mut step, mut averaged, mut late) = (0u32, 0u32, 0usize, 0usize);
     let mut ks = Vec::new();

@@ -14,6 +14,7 @@ use selector_core::chunk::ensemble::{Ensemble, Weights, ACT_DECAY};
 use selector_core::chunk::Row;
 use selector_core::encode::{encode_f32, AlignedImage, DenseParams, SelectorParams};
 use selector_core::link::{encode_frame, ChunkPart, ExecutorConfig, HostMessage, McuMessage, Mode, ACTION_DIM};
+use selector_core::limits::SELECTOR_ENSEMBLE_ROWS;
 use selector_core::testkit::{self, Rng};
 use selector_core::{Error, Execution, FeatureSet, Kind, Profile};
 
@@ -488,7 +489,7 @@ fn bits(q: &Row) -> [u32; ACTION_DIM] {
 /// The host's side of an ensembled image: selector-core's own Ensemble, of
 /// the selector's size, fed the same chunks at the same steps.
 struct Reference {
-    chunks: Box<Ensemble<SELECTOR_SLOTS, MAX_CHUNK, { SELECTOR_SLOTS * MAX_CHUNK }>>,
+    chunks: Box<Ensemble<SELECTOR_SLOTS, MAX_CHUNK, SELECTOR_ENSEMBLE_ROWS>>,
     weights: Weights<SELECTOR_SLOTS>,
 }
 

@@ -78,8 +78,6 @@ struct Compiled {
     /// Kept alive beside its request.
     _model: CompiledModel,
     request: InferRequest,
-    /// The check's largest difference from libtorch.
-    check_difference: f32,
 }
 
 /// ACT's inference on OpenVINO for one policy: a graph per batch size.
@@ -116,13 +114,6 @@ impl OpenVinoAct {
             core.set_property(&cpu, &key, &value).map_err(|e| anyhow!("OpenVINO refused {key:?} = {value}: {e}"))?;
         }
         Ok(OpenVinoAct { core, threads, batches: HashMap::new() })
-    }
-
-    /// The check's largest difference for each compiled batch size.
-    pub fn check_differences(&self) -> Vec<(i64, f32)> {
-        let mut out: Vec<_> = self.batches.iter().map(|(b, c)| (*b, c.check_difference)).collect();
-        out.sort_by_key(|(b, _)| *b);
-        out
     }
 
     /// [`super::ActModel::forward_inference`] on OpenVINO: normalised qpos
@@ -167,7 +158,7 @@ impl OpenVinoAct {
                  above the {CHECK_TOLERANCE:e} allowed; run without --act-kernels openvino"
             );
         }
-        Ok(Compiled { _model: compiled, request, check_difference })
+        Ok(Compiled { _model: compiled, request })
     }
 }
 
@@ -175,18 +166,23 @@ impl OpenVinoAct {
 fn run(request: &mut InferRequest, policy: &ActPolicy, qpos: &Tensor, images: &Tensor) -> Result<InferenceForward> {
     let config = policy.config();
     let b = qpos.size()[0];
-    // Each input is copied once, from libtorch's memory into OpenVINO's.
+    // Each input is copied once, from libtorch's memory into the request's
+    // own input tensors (allocated with the request, at the graph's shapes).
     let q = qpos.to_kind(Kind::Float).to_device(tch::Device::Cpu).contiguous();
-    let mut q_in = OvTensor::new(ElementType::F32, &shape(&[b, STATE_DIM])?).map_err(ov("the qpos tensor"))?;
+    let mut q_in = request.get_tensor("qpos").map_err(ov("the qpos tensor"))?;
     let q_dst = q_in.get_data_mut::<f32>().map_err(ov("the qpos tensor"))?;
+    ensure!(q_dst.len() == q.numel(), "OpenVINO's qpos holds {} values, not {}", q_dst.len(), q.numel());
     q.copy_data(q_dst, q_dst.len());
     let pixels = images.to_device(tch::Device::Cpu).contiguous();
-    let dims = [b, config.image_height, config.image_width, 3];
-    let mut image_in = OvTensor::new(ElementType::U8, &shape(&dims)?).map_err(ov("the images tensor"))?;
+    let mut image_in = request.get_tensor("images").map_err(ov("the images tensor"))?;
     let image_dst = image_in.get_raw_data_mut().map_err(ov("the images tensor"))?;
+    ensure!(
+        image_dst.len() == pixels.numel(),
+        "OpenVINO's images hold {} bytes, not {}",
+        image_dst.len(),
+        pixels.numel()
+    );
     pixels.copy_data_u8(image_dst, image_dst.len());
-    request.set_tensor("qpos", &q_in).map_err(ov("setting qpos"))?;
-    request.set_tensor("images", &image_in).map_err(ov("setting images"))?;
     request.infer().map_err(ov("running ACT"))?;
     let output = |name: &str| -> Result<Tensor> {
         let t = request.get_tensor(name).map_err(ov("reading an output"))?;

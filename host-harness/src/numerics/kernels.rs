@@ -12,7 +12,7 @@
 //! 39.7 at batch 1 (results/bench/act_runtimes.json).
 //!
 //! [`ActKernels::Openvino`] runs the whole inference graph on OpenVINO
-//! instead (15.7 ms; [`crate::act::openvino`]); the layers here then stay on
+//! instead (about twice ATen's speed; [`crate::act::openvino`]); the layers here then stay on
 //! ATen's kernels, for training and for its load-time check.
 //!
 //! The choice is process-wide, like the dispatch variables: [`super::apply`]

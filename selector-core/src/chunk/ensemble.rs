@@ -241,12 +241,11 @@ impl<const SLOTS: usize, const K: usize, const ROWS: usize> Ensemble<SLOTS, K, R
 
     /// Forgets the chunk at `pos` (its rows are reclaimed by the next packing).
     fn remove(&mut self, pos: usize) {
-        for a in pos + 1..self.count {
-            self.start[a - 1] = self.start[a];
-            self.len[a - 1] = self.len[a];
-            self.skipped[a - 1] = self.skipped[a];
-            self.offset[a - 1] = self.offset[a];
-        }
+        let after = pos + 1..self.count;
+        self.start.copy_within(after.clone(), pos);
+        self.len.copy_within(after.clone(), pos);
+        self.skipped.copy_within(after.clone(), pos);
+        self.offset.copy_within(after, pos);
         self.count -= 1;
     }
 
