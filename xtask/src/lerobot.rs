@@ -163,6 +163,43 @@ fn ensure_eval_packages(venv: &Path) -> Result<()> {
 /// Threads of both sides of the eval race.
 const EVAL_THREADS: &str = "2";
 
+/// The first seed of both races (outside the demo, test and validation ranges).
+const RACE_SEED: u64 = 900_000;
+
+/// What both races against LeRobot start from: the venv, a release
+/// host-harness, and the fixture policy imported (`act`) and exported
+/// back for LeRobot (`exported`), in a fresh `target/peers/<name>`.
+struct Race {
+    venv: PathBuf,
+    harness: PathBuf,
+    work: PathBuf,
+    act: PathBuf,
+    exported: PathBuf,
+}
+
+impl Race {
+    fn prepare(root: &Path, name: &str) -> Result<Self> {
+        let venv = ensure_venv(root)?;
+        ensure_eval_packages(&venv)?;
+        run(crate::cargo().args(["build", "--release", "-p", "host-harness"]), "cargo build host-harness")?;
+        let harness = root.join("target/release/host-harness");
+        let work = root.join("target/peers").join(name);
+        let _ = std::fs::remove_dir_all(&work);
+        std::fs::create_dir_all(&work)?;
+        let (act, exported) = (work.join("act"), work.join("exported"));
+        let policy = root.join(FIXTURE_DIR).join("policy");
+        run(
+            Command::new(&harness).arg("import-lerobot").arg("--policy").arg(&policy).arg("--out").arg(&act),
+            "import-lerobot",
+        )?;
+        run(
+            Command::new(&harness).arg("export-lerobot").arg("--act").arg(&act).arg("--out").arg(&exported),
+            "export-lerobot",
+        )?;
+        Ok(Self { venv, harness, work, act, exported })
+    }
+}
+
 /// Runs `cmd` and returns its wall time in seconds and its stdout.
 fn timed(cmd: &mut Command, what: &str) -> Result<(f64, String)> {
     let start = std::time::Instant::now();
@@ -182,24 +219,8 @@ fn timed(cmd: &mut Command, what: &str) -> Result<(f64, String)> {
 /// side. Writes `results/bench/lerobot_eval.json` and its summary into
 /// `results/bench/peers.json` (key `lerobot_eval`).
 pub fn bench_eval(root: &Path, rust_episodes: usize, peer_episodes: usize) -> Result<()> {
-    let venv = ensure_venv(root)?;
-    ensure_eval_packages(&venv)?;
-    run(crate::cargo().args(["build", "--release", "-p", "host-harness"]), "cargo build host-harness")?;
-    let harness = root.join("target/release/host-harness");
-    let work = root.join("target/peers/lerobot");
-    let _ = std::fs::remove_dir_all(&work);
-    std::fs::create_dir_all(&work)?;
-    let (act, exported) = (work.join("act"), work.join("exported"));
-    let policy = root.join(FIXTURE_DIR).join("policy");
-    run(
-        Command::new(&harness).arg("import-lerobot").arg("--policy").arg(&policy).arg("--out").arg(&act),
-        "import-lerobot",
-    )?;
-    run(
-        Command::new(&harness).arg("export-lerobot").arg("--act").arg(&act).arg("--out").arg(&exported),
-        "export-lerobot",
-    )?;
-    let seed = 900_000;
+    let Race { venv, harness, work, act, exported } = Race::prepare(root, "lerobot")?;
+    let seed = RACE_SEED;
     let env = |cmd: &mut Command| {
         cmd.env("OMP_NUM_THREADS", EVAL_THREADS).env("MKL_NUM_THREADS", EVAL_THREADS).env("MUJOCO_GL", "egl");
     };
@@ -291,6 +312,145 @@ pub fn bench_eval(root: &Path, rust_episodes: usize, peer_episodes: usize) -> Re
         rust_rate / loop_rate,
         rust_rate / cli_rate,
         bench.join("lerobot_eval.json").display()
+    );
+    Ok(())
+}
+
+/// Threads of each side of the equal-work race.
+const EQUAL_THREADS: &str = "1";
+
+/// What runs ACT on the host side of the equal-work race, one command each.
+const EQUAL_KERNELS: &[&str] = &["aten", "openvino"];
+
+/// `cargo xtask bench-peers --lerobot-equal [--episodes N] [--lerobot-episodes N] [--rounds R]`:
+/// the equal-work race. The fixture's LeRobot ACT on transfer cube, one
+/// thread per side: `host-harness eval --policies fixed_k100` (once per
+/// kernel choice of [`EQUAL_KERNELS`]) against LeRobot's policy and
+/// processors in a Python loop over gym-aloha's physics that renders only
+/// the `top` camera when the policy reads an observation
+/// (`lerobot_eval_bench.py --mode equal`, which first checks that its
+/// render-free step equals gym-aloha's `env.step` bit for bit). The sides
+/// alternate for `rounds` rounds. Writes `results/bench/lerobot_equal.json`
+/// and its summary into `results/bench/peers.json` (key `lerobot_equal_work`).
+pub fn bench_equal(root: &Path, rust_episodes: usize, peer_episodes: usize, rounds: usize) -> Result<()> {
+    anyhow::ensure!(rust_episodes > 0 && peer_episodes > 0 && rounds > 0, "episodes and rounds must be positive");
+    let Race { venv, harness, work, act, exported } = Race::prepare(root, "lerobot-equal")?;
+    let env = |cmd: &mut Command| {
+        cmd.env("OMP_NUM_THREADS", EQUAL_THREADS).env("MKL_NUM_THREADS", EQUAL_THREADS).env("MUJOCO_GL", "egl");
+    };
+    let per_minute = |episodes: usize, seconds: f64| episodes as f64 * 60.0 / seconds;
+    let mut host: Vec<(String, Vec<f64>)> = EQUAL_KERNELS.iter().map(|k| (k.to_string(), Vec::new())).collect();
+    let (mut peer_rates, mut peer_details) = (Vec::new(), Vec::new());
+    for round in 0..rounds {
+        for (kernels, rates) in &mut host {
+            println!(
+                "bench-peers: round {}/{rounds}: host-harness eval ({kernels}), {rust_episodes} episodes",
+                round + 1
+            );
+            let mut cmd = Command::new(&harness);
+            // Native numerics at one thread: a speed race, like for like.
+            cmd.args(["--numerics", "native", "--threads", EQUAL_THREADS, "--act-kernels", kernels.as_str(), "eval"])
+                .args(["--task", "sim_transfer_cube_scripted", "--policies", "fixed_k100"])
+                .arg("--act")
+                .arg(&act)
+                .args(["--episodes", &rust_episodes.to_string(), "--seed-start", &RACE_SEED.to_string()])
+                .arg("--out")
+                .arg(work.join(format!("eval_{kernels}.json")))
+                .arg("--replace");
+            env(&mut cmd);
+            let (wall, _) = timed(&mut cmd, "host-harness eval")?;
+            rates.push(per_minute(rust_episodes, wall));
+        }
+        println!("bench-peers: round {}/{rounds}: LeRobot equal-work loop, {peer_episodes} episodes", round + 1);
+        let mut cmd = Command::new(venv.join("bin/python"));
+        cmd.arg(root.join("xtask/peers/lerobot_eval_bench.py"))
+            .args(["--mode", "equal", "--episodes", &peer_episodes.to_string(), "--seed", &RACE_SEED.to_string()])
+            .arg("--policy")
+            .arg(&exported)
+            .arg("--work")
+            .arg(&work)
+            .args(["--threads", EQUAL_THREADS]);
+        env(&mut cmd);
+        let (_, out) = timed(&mut cmd, "lerobot_eval_bench.py --mode equal")?;
+        let line = out.lines().last().unwrap_or_default();
+        let detail: serde_json::Value =
+            serde_json::from_str(line).with_context(|| format!("lerobot_eval_bench.py printed {line:?}"))?;
+        let seconds = detail["loop_s"].as_f64().context("loop_s")? + detail["setup_s"].as_f64().context("setup_s")?;
+        peer_rates.push(per_minute(peer_episodes, seconds));
+        peer_details.push(detail);
+    }
+
+    let median = |v: &[f64]| {
+        let mut v = v.to_vec();
+        v.sort_by(f64::total_cmp);
+        let n = v.len();
+        if n % 2 == 1 {
+            v[n / 2]
+        } else {
+            0.5 * (v[n / 2 - 1] + v[n / 2])
+        }
+    };
+    let peer_rate = median(&peer_rates);
+    let mut sides = serde_json::Map::new();
+    let mut ratios = serde_json::Map::new();
+    for (kernels, rates) in &host {
+        let rate = median(rates);
+        sides.insert(
+            kernels.clone(),
+            serde_json::json!({"episodes": rust_episodes, "episodes_per_minute": rate, "rounds": rates}),
+        );
+        ratios.insert(kernels.clone(), serde_json::json!(rate / peer_rate));
+    }
+    let result = serde_json::json!({
+        "what": "the equal-work race: the fixture's random-weight LeRobot ACT (lerobot 0.6.1 save_pretrained), imported by \
+                 import-lerobot for host-harness and exported back for LeRobot. Success is 0 on both sides: a speed comparison only.",
+        "goal": "host-harness eval >= 3x the equal-work Python loop's episodes per minute",
+        "settings": {
+            "task": "transfer cube, scripted initial poses (host-harness sim_transfer_cube_scripted, gym-aloha AlohaTransferCube-v0)",
+            "episode_steps": 400,
+            "image": [480, 640],
+            "threads": EQUAL_THREADS,
+            "mujoco_gl": "egl (Mesa, CPU)",
+            "execution": "100 actions per chunk: LeRobot's n_action_steps = 100, host-harness's fixed_k100",
+            "seeds_from": RACE_SEED,
+            "work": "the same on both sides: 400 control steps of MuJoCo 3.17 physics (10 substeps each) with the task's reward, \
+                     4 ACT queries, 4 renders of the top camera at 480x640 with the scene's shadows and 4x MSAA",
+            "python_loop": "LeRobot's ACTPolicy.select_action with its pre- and postprocessors (as eval_policy's rollout applies them), \
+                            gym-aloha's task and physics stepped as control.Environment.step does, without the observation \
+                            (checked bit-identical to env.step over 10 steps); the top camera rendered only when the action queue is empty",
+            "timing": "host-harness: the whole command (process start, ACT load and, for openvino, its export, compile and check included); \
+                       Python: policy and env setup plus the loop (interpreter start and imports excluded); median over rounds",
+            "rounds": rounds,
+        },
+        "host_harness": sides,
+        "python_equal_loop": {"episodes": peer_episodes, "episodes_per_minute": peer_rate, "rounds": peer_rates, "detail": peer_details},
+        "ratio": ratios,
+    });
+    let bench = root.join("results/bench");
+    std::fs::create_dir_all(&bench)?;
+    std::fs::write(bench.join("lerobot_equal.json"), serde_json::to_string_pretty(&result)? + "\n")?;
+    let peers_path = bench.join("peers.json");
+    let mut peers: serde_json::Value = std::fs::read_to_string(&peers_path)
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok())
+        .unwrap_or_else(|| serde_json::json!({}));
+    peers["lerobot_equal_work"] = serde_json::json!({
+        "settings": result["settings"],
+        "host_harness_episodes_per_minute": result["host_harness"],
+        "python_equal_loop_episodes_per_minute": peer_rate,
+        "ratio": result["ratio"],
+        "goal": result["goal"],
+        "detail": "results/bench/lerobot_equal.json",
+    });
+    std::fs::write(&peers_path, serde_json::to_string_pretty(&peers)? + "\n")?;
+    let summary: Vec<String> = host
+        .iter()
+        .map(|(k, rates)| format!("host-harness ({k}) {:.2} ({:.2}x)", median(rates), median(rates) / peer_rate))
+        .collect();
+    println!(
+        "bench-peers: equal work, episodes per minute: {}, Python loop {peer_rate:.2} (goal >= 3x); wrote {}",
+        summary.join(", "),
+        bench.join("lerobot_equal.json").display()
     );
     Ok(())
 }

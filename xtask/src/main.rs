@@ -48,7 +48,7 @@ use std::time::Instant;
 
 use anyhow::{bail, ensure, Context, Result};
 
-const USAGE: &str = "usage: cargo xtask <setup | test | run [--task T|all] [--episodes N] [--te-episodes N] [--from-scratch --preset smoke|cpu] | fuzz [SECONDS] | firmware | flash-image --weights W.ksel --out F.bin | fw-report | manifest | render-reference | numerics-check [--cpus A,B] [--configs portable,native,portable-onednn] [--out F] | bench-numerics [--reps N] [--presets A,B] | lerobot-fixtures | bench-peers --lerobot-eval [--episodes N] [--lerobot-episodes N] | bench-peers [--rounds N] [--reps N] [--pause-ms N] [--peer-malloc system|retained] | bench-runtimes [--threads 1,2] [--reps N] [--presets cpu] [--pause-ms N] | check-export>";
+const USAGE: &str = "usage: cargo xtask <setup | test | run [--task T|all] [--episodes N] [--te-episodes N] [--from-scratch --preset smoke|cpu] | fuzz [SECONDS] | firmware | flash-image --weights W.ksel --out F.bin | fw-report | manifest | render-reference | numerics-check [--cpus A,B] [--configs portable,native,portable-onednn] [--out F] | bench-numerics [--reps N] [--presets A,B] | lerobot-fixtures | bench-peers --lerobot-eval [--episodes N] [--lerobot-episodes N] | bench-peers --lerobot-equal [--episodes N] [--lerobot-episodes N] [--rounds R] | bench-peers [--rounds N] [--reps N] [--pause-ms N] [--peer-malloc system|retained] | bench-runtimes [--threads 1,2] [--reps N] [--presets cpu] [--pause-ms N] | check-export>";
 
 fn main() {
     if let Err(e) = real_main() {
@@ -91,7 +91,7 @@ fn real_main() -> Result<()> {
             setup::run(&root)?;
             lerobot::fixtures(&root)
         }
-        Some("bench-peers") if args.iter().any(|a| a == "--lerobot-eval") => {
+        Some("bench-peers") if args.iter().any(|a| a == "--lerobot-eval" || a == "--lerobot-equal") => {
             let number = |flag: &str, default: usize| -> Result<usize> {
                 match args.iter().position(|a| a == flag) {
                     None => Ok(default),
@@ -100,9 +100,14 @@ fn real_main() -> Result<()> {
                     }
                 }
             };
-            let (rust, peer) = (number("--episodes", 10)?, number("--lerobot-episodes", 2)?);
             setup::run(&root)?;
-            lerobot::bench_eval(&root, rust, peer)
+            if args.iter().any(|a| a == "--lerobot-equal") {
+                let (rust, peer) = (number("--episodes", 10)?, number("--lerobot-episodes", 4)?);
+                lerobot::bench_equal(&root, rust, peer, number("--rounds", 2)?)
+            } else {
+                let (rust, peer) = (number("--episodes", 10)?, number("--lerobot-episodes", 2)?);
+                lerobot::bench_eval(&root, rust, peer)
+            }
         }
         Some("bench-peers") => {
             let options = peers::PeersOptions::parse(&args[1..])?;
