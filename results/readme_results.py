@@ -89,16 +89,34 @@ for label, task in TASKS:
         matched(doc, stale_of(pol)) if stale_of(pol) else "-",
         f"`{best}` {cell(pol[best])}" if best else "-"]) + " |")
 
-# Pooled over the four tasks, one selector per task, chosen by a rule fixed
-# before looking: adaptive_f32 everywhere; adaptive_te where one is shipped.
-for label, pick in [("`adaptive_f32` on every task", lambda pol: "adaptive_f32"),
+def validation_choices(path="results/stale/selector_choice.txt"):
+    """Each task's choice over every adaptive validation row (select.py's
+    output: a `== <task>: ...` line, then `chosen: <policy>`)."""
+    chosen, task = {}, None
+    for line in open(path):
+        if line.startswith("== "):
+            task = line[3:].split(":")[0]
+        elif line.startswith("chosen: ") and task:
+            chosen[task] = line.split()[1]
+    return chosen
+
+
+CHOSEN = validation_choices()
+
+# Pooled over the four tasks, one policy per task, chosen by a rule fixed
+# before looking: adaptive_f32 everywhere; adaptive_te where one is shipped;
+# the trigger; and the validation choice over all of them (the trigger where
+# selector_choice.txt names no task).
+for label, pick in [("`adaptive_f32` on every task", lambda task, pol: "adaptive_f32"),
                     ("`adaptive_te` where shipped, else `adaptive_f32`",
-                     lambda pol: "adaptive_te" if "adaptive_te" in pol else "adaptive_f32"),
-                    ("the stale-plan trigger", stale_of)]:
+                     lambda task, pol: "adaptive_te" if "adaptive_te" in pol else "adaptive_f32"),
+                    ("the stale-plan trigger", lambda task, pol: stale_of(pol)),
+                    ("one policy per task chosen on validation (results/stale/selector_choice.txt)",
+                     lambda task, pol: CHOSEN.get(task, stale_of(pol)))]:
     won = lost = 0
     for _, task in TASKS:
         doc = json.load(open(f"results/{task}/eval.json"))
-        name = pick(doc["policies"])
+        name = pick(task, doc["policies"])
         wl = won_lost(doc, name) if name else None
         if wl:
             won, lost = won + wl[0], lost + wl[1]

@@ -13,7 +13,8 @@
 //!   every buffered chunk that covers the step. An ensembled image averages
 //!   over [`SELECTOR_SLOTS`] chunks, the buffer it was trained with: with
 //!   K = 100 and k' >= 25 no covering chunk is ever dropped (a smaller k'
-//!   drops the oldest). Without an image all [`ENSEMBLE_SLOTS`] are used, in
+//!   drops the oldest). With the stale-plan trigger configured, or without
+//!   an image, all [`ENSEMBLE_SLOTS`] are used, in
 //!   a pool of [`ENSEMBLE_ROWS`] rows that keeps only the rows still to
 //!   come: chunks at least 10 steps apart (the stale-plan trigger's shortest
 //!   cut) are never dropped, so the targets are temporal ensembling's exactly. A
@@ -276,6 +277,12 @@ impl Executor {
         if self.model.is_none() {
             // Without an image the configuration picks the execution mode.
             self.weights = if config.ensembled_fallback { Some(Weights::new(ACT_DECAY)?) } else { None };
+        } else {
+            // The trigger cuts chunks as short as its minimum: an image then
+            // ensembles over every slot, as the host's selector_with_trigger.
+            let slots = if trigger.is_some() { ENSEMBLE_SLOTS } else { SELECTOR_SLOTS };
+            // Cannot fail: 1 <= slots <= ENSEMBLE_SLOTS (checked at compile time).
+            let _ = self.chunks.set_capacity(slots);
         }
         self.config = config;
         self.trigger = trigger;

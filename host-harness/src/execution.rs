@@ -8,7 +8,9 @@
 use anyhow::{ensure, Result};
 use selector_core::chunk::ensemble::{rows_for, Ensemble, Weights, ACT_DECAY};
 use selector_core::chunk::Row;
-use selector_core::limits::{FIRMWARE_MAX_CHUNK, SELECTOR_ENSEMBLE_ROWS, SELECTOR_ENSEMBLE_SLOTS};
+use selector_core::limits::{
+    FIRMWARE_ENSEMBLE_ROWS, FIRMWARE_ENSEMBLE_SLOTS, FIRMWARE_MAX_CHUNK, SELECTOR_ENSEMBLE_SLOTS,
+};
 use selector_core::Execution;
 use serde::{Deserialize, Serialize};
 
@@ -39,13 +41,14 @@ pub const EXACT_SLOTS: usize = FIRMWARE_MAX_CHUNK;
 /// Its pool: every row still to come of chunks one step apart.
 const EXACT_ROWS: usize = rows_for(FIRMWARE_MAX_CHUNK, 1);
 
-/// The chunk buffer: a selector image's size, or one that never drops a chunk.
+/// The firmware's chunk pool: [`FIRMWARE_ENSEMBLE_SLOTS`] chunks in
+/// [`FIRMWARE_ENSEMBLE_ROWS`] rows, run at the capacity the firmware sets.
+type FirmwarePool = Ensemble<FIRMWARE_ENSEMBLE_SLOTS, FIRMWARE_MAX_CHUNK, FIRMWARE_ENSEMBLE_ROWS>;
+
+/// The chunk buffer: the firmware's, or one that never drops a chunk.
 #[derive(Clone)]
 enum Buffer {
-    Selector(
-        Box<Ensemble<SELECTOR_ENSEMBLE_SLOTS, FIRMWARE_MAX_CHUNK, SELECTOR_ENSEMBLE_ROWS>>,
-        Weights<SELECTOR_ENSEMBLE_SLOTS>,
-    ),
+    Selector(Box<FirmwarePool>, Weights<FIRMWARE_ENSEMBLE_SLOTS>),
     Exact(Box<Ensemble<EXACT_SLOTS, FIRMWARE_MAX_CHUNK, EXACT_ROWS>>, Weights<EXACT_SLOTS>),
 }
 
@@ -61,8 +64,23 @@ impl ChunkStream {
     /// chunks), in training, in evaluation and on the MCU, so that the host
     /// and the MCU agree bit for bit.
     pub fn selector(execution: Execution) -> Self {
+        Self::firmware(execution, SELECTOR_ENSEMBLE_SLOTS)
+    }
+
+    /// The buffer of a selector image whose chunks the stale-plan trigger
+    /// may end early: all [`FIRMWARE_ENSEMBLE_SLOTS`] chunks, as the
+    /// firmware holds them once the trigger is configured. It equals
+    /// [`ChunkStream::exact`] while chunks start at least 10 steps apart.
+    pub fn selector_with_trigger(execution: Execution) -> Self {
+        Self::firmware(execution, FIRMWARE_ENSEMBLE_SLOTS)
+    }
+
+    /// The firmware's pool holding at most `chunks` chunks.
+    fn firmware(execution: Execution, chunks: usize) -> Self {
         let weights = Weights::new(ACT_DECAY).expect("ACT's decay is valid");
-        ChunkStream { execution, buffer: Buffer::Selector(Box::new(Ensemble::new()), weights) }
+        let mut pool = Box::new(FirmwarePool::new());
+        pool.set_capacity(chunks).expect("the capacity is within the pool's slots");
+        ChunkStream { execution, buffer: Buffer::Selector(pool, weights) }
     }
 
     /// A buffer that keeps every covering chunk, with ensembling decay `m`
@@ -174,5 +192,18 @@ mod tests {
             exact.push(i * 10, &chunk(i as f32 * 100.0, 100)).unwrap();
         }
         assert_ne!(fw.target(55).unwrap(), exact.target(55).unwrap());
+    }
+
+    #[test]
+    fn the_trigger_buffer_is_exact_for_chunks_ten_steps_apart() {
+        let mut with_trigger = ChunkStream::selector_with_trigger(Execution::Ensembled);
+        let mut exact = ChunkStream::exact(Execution::Ensembled, ACT_DECAY).unwrap();
+        for i in 0..30 {
+            with_trigger.push(i * 10, &chunk(i as f32 * 100.0, 100)).unwrap();
+            exact.push(i * 10, &chunk(i as f32 * 100.0, 100)).unwrap();
+            for step in i * 10..i * 10 + 10 {
+                assert_eq!(with_trigger.target(step).unwrap(), exact.target(step).unwrap(), "step {step}");
+            }
+        }
     }
 }

@@ -134,7 +134,7 @@ fn an_ensembled_chunk_aware_selector_runs_in_its_mode() {
     let e = run_episode(&policy, &mut env, 3, &mut Executor::selector(image.clone()).unwrap()).unwrap();
     assert!(!e.ks.is_empty() && e.ks.iter().all(|k| candidates.contains(k)), "{:?}", e.ks);
     // Run plainly, the same image is refused.
-    let mut wrong = Executor::chunked(Rule::Selector(image), ChunkStream::selector(Execution::Plain));
+    let mut wrong = Executor::chunked(Rule::Selector { image, stale: None }, ChunkStream::selector(Execution::Plain));
     let err = run_episode(&policy, &mut env, 3, &mut wrong).unwrap_err().to_string();
     assert!(err.contains("trained for Ensembled execution"), "{err}");
 }
@@ -209,6 +209,50 @@ fn the_stale_plan_trigger_on_the_mcu_matches_the_host() {
             assert_eq!(a, b, "threshold {threshold}, seed {seed}: the MCU episode differs from the host's");
             if threshold == 0.0 {
                 assert!(a.ks[..a.ks.len() - 1].iter().all(|&k| k as usize == MIN_CUT), "{:?}", a.ks);
+            }
+        }
+    }
+}
+
+/// A selector with the stale-plan trigger (`adaptive_te_stale_<x>`): the
+/// selector picks k', the trigger ends chunks early, and the MCU (image
+/// flashed, trigger configured, joints in every Tick) equals the host bit
+/// for bit. With threshold 0 every chunk the selector gives more than
+/// MIN_CUT steps is cut at MIN_CUT, so the trigger did act.
+#[test]
+fn a_selector_with_the_stale_plan_trigger_on_the_mcu_matches_the_host() {
+    use host_harness::eval::schema::MIN_CUT;
+    use selector_core::link::ExecutorConfig;
+    let (policy, mut env) = setup();
+    let d = policy.config().feature_dim() as usize;
+    let mut rng = Rng(11);
+    let mut params = random_params(&mut rng, d, 32, &PAPER_CANDIDATES, 100);
+    params.profile = Profile { execution: Execution::Ensembled, features: FeatureSet::Encoder };
+    let image = encode(&params, Kind::F32, &features(&mut rng, &params, 8));
+    let flash = write_flash(Some(image.as_bytes()), "eval-mcu-selector-stale").unwrap();
+    let alone = run_episode(&policy, &mut env, 3, &mut Executor::selector(image.clone()).unwrap()).unwrap();
+    for threshold in [0.0f32, 0.02] {
+        let rule = Rule::Selector { image: image.clone(), stale: Some(threshold) };
+        let mut host = Executor::chunked(rule, ChunkStream::selector_with_trigger(Execution::Ensembled));
+        let mut mcu = Mcu::spawn(&flash, McuOptions::default()).unwrap();
+        mcu.configure(ExecutorConfig {
+            max_k: 0,
+            stale_threshold: Some(threshold),
+            stale_min_steps: MIN_CUT as u16,
+            ensembled_fallback: false,
+        })
+        .unwrap();
+        let mut on_mcu = Executor::mcu_measured(mcu);
+        for seed in [3u64, 4] {
+            let a = run_episode(&policy, &mut env, seed, &mut host).unwrap();
+            let b = run_episode(&policy, &mut env, seed, &mut on_mcu).unwrap();
+            assert_eq!(a, b, "threshold {threshold}, seed {seed}: the MCU episode differs from the host's");
+            if threshold == 0.0 {
+                let rest = &a.ks[..a.ks.len() - 1];
+                assert!(rest.iter().all(|&k| k as usize <= MIN_CUT), "{:?}", a.ks);
+                if seed == 3 {
+                    assert!(a.queries > alone.queries, "the trigger never cut: {:?} vs {:?}", a.ks, alone.ks);
+                }
             }
         }
     }

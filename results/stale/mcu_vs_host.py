@@ -1,6 +1,7 @@
 #!/usr/bin/env python3
-"""Each MCU trigger row (stale_mcu_cut_*) against the host's row of the same
-trigger (stale_cut_*) in results/<task>/eval.json, seed by seed: episodes
+"""Each MCU row (stale_mcu_cut_*, adaptive_mcu*) against the host's row of the
+same policy (stale_cut_*, adaptive_f32 / adaptive_te / ...) in
+results/<task>/eval.json, seed by seed: episodes
 identical bit for bit (the hash of every executed target), the same k'
 sequence, and the successes on the MCU's seeds.
 Usage: python3 results/stale/mcu_vs_host.py [results/<task>/eval.json ...]"""
@@ -14,9 +15,15 @@ print("|---|---|---|---|---|")
 for path in files:
     doc = json.load(open(path))
     for name, mcu in sorted(doc["policies"].items()):
-        if not name.startswith("stale_mcu_cut_"):
+        if name.startswith("stale_mcu_cut_"):
+            host_name = name.replace("stale_mcu_cut_", "stale_cut_")
+        elif name.startswith("adaptive_mcu"):
+            # The inverse of host-harness's mcu_name: adaptive_mcu[_te][_q8][_label].
+            rest = name[len("adaptive_mcu"):]
+            host_name = "adaptive" + (rest if rest.startswith(("_te", "_q8")) else "_f32" + rest)
+        else:
             continue
-        host = doc["policies"].get(name.replace("stale_mcu_cut_", "stale_cut_"))
+        host = doc["policies"].get(host_name)
         if host is None:
             print(f"{doc['task']}: {name} has no host row", file=sys.stderr)
             continue

@@ -1,12 +1,15 @@
 #!/usr/bin/env python3
 """Chooses the stale-plan trigger per task on the validation seeds (issue 28).
 
-For every stale_cut_<x>_k<N>_te row of a validation file, its matched
+For every stale_cut_<x>_k<N>_te row and every adaptive row (a selector,
+alone or with the trigger: adaptive_te_stale_<x>) of the validation files,
+its matched
 frontier point is the fixed_k<N>_te rule with the fewest queries at or above
 the row's, on the same seeds (the rules come from the same file or from
 results/<task>/oracle_validation.json, same seeds and numerics). The chosen
-trigger is the one with the largest paired margin (won - lost) over its
-matched rule; ties go to fewer queries. Usage: select.py VAL.json [RULES.json]
+policy is the one with the largest paired margin (won - lost) over its
+matched rule; ties go to fewer queries. Usage: select.py VAL.json [MORE.json ...]
+(a row name found in several files is read from the first).
 """
 import json
 import sys
@@ -37,7 +40,7 @@ def main():
     s = lambda r: sum(e["success"] for e in r.values())
     best = None
     for name, r in sorted(rows.items()):
-        if not name.startswith("stale_cut_"):
+        if not (name.startswith("stale_cut_") or name.startswith("adaptive")):
             continue
         seeds = set(r)
         cands = [(q(rules[m]), m) for m in rules if set(rules[m]) >= seeds and q(rules[m]) >= q(r) - 1e-9]

@@ -88,7 +88,7 @@ impl Executor {
     /// The image does not decode.
     pub fn selector(image: AlignedImage) -> Result<Self> {
         let execution = super::strategy::chunked::image_execution(&image)?;
-        Ok(Self::chunked(Rule::Selector(image), ChunkStream::selector(execution)))
+        Ok(Self::chunked(Rule::Selector { image, stale: None }, ChunkStream::selector(execution)))
     }
 
     /// The firmware under QEMU picks k' and streams the targets.

@@ -109,8 +109,8 @@ impl PolicySpec {
                 _ => {}
             }
             match (kind, site) {
-                (PolicyKind::Adaptive { numbers, site: SelectorSite::Host, execution }, SelectorSite::Mcu) => {
-                    kind = PolicyKind::Adaptive { numbers, site: SelectorSite::Mcu, execution };
+                (PolicyKind::Adaptive { numbers, site: SelectorSite::Host, execution, stale }, SelectorSite::Mcu) => {
+                    kind = PolicyKind::Adaptive { numbers, site: SelectorSite::Mcu, execution, stale };
                     name = mcu_name(&name);
                 }
                 (PolicyKind::Stale { threshold, k, execution, site: SelectorSite::Host }, SelectorSite::Mcu) => {
@@ -169,11 +169,14 @@ enum Source {
     TemporalEnsemble(f32),
     /// The rollout oracle with base rule `fixed_k<N>_te`.
     Oracle(usize),
-    HostImage(AlignedImage, Execution),
-    /// A selector image the firmware runs (flashed at run time).
-    McuImage(AlignedImage, PathBuf),
-    /// A flash binary, checked.
-    McuFlash(PathBuf),
+    /// A selector image on the host, with the stale-plan trigger's threshold
+    /// when it may end chunks early.
+    HostImage(AlignedImage, Execution, Option<f32>),
+    /// A selector image the firmware runs (flashed at run time), with the
+    /// trigger's threshold.
+    McuImage(AlignedImage, PathBuf, Option<f32>),
+    /// A flash binary, checked, with the trigger's threshold.
+    McuFlash(PathBuf, Option<f32>),
 }
 
 /// A policy whose inputs have been checked.
@@ -435,7 +438,7 @@ impl EvalPlan {
                     ensure!(base <= chunk, "policy {name}: N = {base} is longer than ACT's chunk ({chunk} actions)");
                     Source::Oracle(base)
                 }
-                (PolicyKind::Adaptive { numbers, site, execution }, Some(path)) => {
+                (PolicyKind::Adaptive { numbers, site, execution, stale }, Some(path)) => {
                     ensure!(path.is_file(), "policy {name}: the file {} does not exist", path.display());
                     hashes.selector = Some(weights::verified_sha256(path).with_context(|| format!("policy {name}"))?);
                     let is_flash = path.extension().is_some_and(|e| e == "bin");
@@ -443,7 +446,7 @@ impl EvalPlan {
                         (SelectorSite::Mcu, true) => {
                             let header = check_flash(path, &name, (numbers, execution), &act.policy)?;
                             trained_for.check(&header, path, &name)?;
-                            Source::McuFlash(path.clone())
+                            Source::McuFlash(path.clone(), stale)
                         }
                         (SelectorSite::Host, true) => bail!(
                             "policy {name}: {} is a flash binary; run it as adaptive_mcu={}",
@@ -457,9 +460,9 @@ impl EvalPlan {
                             let header = check_image(image.as_bytes(), path, &name, (numbers, execution), &act.policy)?;
                             trained_for.check(&header, path, &name)?;
                             if site == SelectorSite::Mcu {
-                                Source::McuImage(image, path.clone())
+                                Source::McuImage(image, path.clone(), stale)
                             } else {
-                                Source::HostImage(image, execution)
+                                Source::HostImage(image, execution, stale)
                             }
                         }
                     }
@@ -569,15 +572,15 @@ impl EvalPlan {
     fn spawn_mcu(&self, policy: &PreparedPolicy) -> Result<Executor> {
         let console = self.file.with_file_name(format!("{}.console.log", policy.name));
         let options = McuOptions { console_log: Some(console), ..McuOptions::default() };
-        let flash = match &policy.source {
-            Source::McuImage(image, path) => {
+        let (flash, stale) = match &policy.source {
+            Source::McuImage(image, path, stale) => {
                 let stem = path.file_stem().map_or("selector".into(), |s| s.to_string_lossy());
-                crate::hil::checks::write_flash(Some(image.as_bytes()), &format!("eval-{stem}"))?
+                (crate::hil::checks::write_flash(Some(image.as_bytes()), &format!("eval-{stem}"))?, *stale)
             }
-            Source::McuFlash(path) => path.clone(),
+            Source::McuFlash(path, stale) => (path.clone(), *stale),
             _ => unreachable!("only MCU sources boot the firmware"),
         };
-        let mcu = Mcu::spawn(&flash, options)?;
+        let mut mcu = Mcu::spawn(&flash, options)?;
         if mcu.boot.mode != selector_core::link::Mode::Adaptive {
             bail!(
                 "policy {}: the firmware rejected the selector image in {} (error {}); it would run in fallback",
@@ -595,7 +598,19 @@ impl EvalPlan {
                 execution
             );
         }
-        Ok(Executor::mcu(mcu))
+        match stale {
+            None => Ok(Executor::mcu(mcu)),
+            Some(threshold) => {
+                // The selector's k' uncapped; the trigger may end its chunks early.
+                mcu.configure(selector_core::link::ExecutorConfig {
+                    max_k: 0,
+                    stale_threshold: Some(threshold),
+                    stale_min_steps: super::schema::MIN_CUT as u16,
+                    ensembled_fallback: false,
+                })?;
+                Ok(Executor::mcu_measured(mcu))
+            }
+        }
     }
 
     /// Runs every policy's missing episodes, saving the file every
@@ -624,10 +639,15 @@ impl EvalPlan {
                 }
                 Source::TemporalEnsemble(m) => Executor::temporal_ensemble(*m)?,
                 Source::Oracle(base) => Executor::oracle(*base, m)?,
-                Source::HostImage(image, execution) => {
-                    Executor::chunked(Rule::Selector(image.clone()), ChunkStream::selector(*execution))
+                Source::HostImage(image, execution, stale) => {
+                    let rule = Rule::Selector { image: image.clone(), stale: *stale };
+                    let stream = match stale {
+                        None => ChunkStream::selector(*execution),
+                        Some(_) => ChunkStream::selector_with_trigger(*execution),
+                    };
+                    Executor::chunked(rule, stream)
                 }
-                Source::McuImage(..) | Source::McuFlash(_) => self.spawn_mcu(policy)?,
+                Source::McuImage(..) | Source::McuFlash(..) => self.spawn_mcu(policy)?,
                 Source::McuStale(threshold, k, execution) => {
                     self.spawn_mcu_stale(policy, *threshold, *k, *execution)?
                 }

@@ -425,7 +425,9 @@ pub enum SelectorSite {
 /// - `adaptive_f32`, `adaptive_q8`, `adaptive_mcu`, `adaptive_mcu_q8` (plain
 ///   execution) and `adaptive_te`, `adaptive_te_q8`, `adaptive_mcu_te`,
 ///   `adaptive_mcu_te_q8` (ensembled execution), each optionally followed by
-///   `_<label>` (for example `adaptive_f32_with_k1`).
+///   `_<label>` (for example `adaptive_f32_with_k1`). The label
+///   `_stale_<x>` adds the stale-plan trigger with threshold x: the
+///   selector picks k', the trigger may end the chunk earlier.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum PolicyKind {
     /// Execute the first k actions of every chunk (k = K is vanilla ACT).
@@ -473,6 +475,9 @@ pub enum PolicyKind {
         site: SelectorSite,
         /// Plain or ensembled (the image must say the same).
         execution: Execution,
+        /// The stale-plan trigger's threshold, when it may also end the
+        /// selector's chunks early (label `_stale_<x>`).
+        stale: Option<f32>,
     },
 }
 
@@ -610,8 +615,21 @@ impl PolicyKind {
                 return Ok(Self::Cut { rule, threshold, execution });
             }
         }
-        if let Some((numbers, site, execution, _)) = split_adaptive(name) {
-            return Ok(Self::Adaptive { numbers, site, execution });
+        if let Some((numbers, site, execution, label)) = split_adaptive(name) {
+            let stale = match label.strip_prefix("_stale_") {
+                None => None,
+                Some(x) => {
+                    let threshold: f32 = x
+                        .parse()
+                        .map_err(|_| anyhow::anyhow!("bad policy {name}: expected the label _stale_<x>, x a number"))?;
+                    ensure!(
+                        threshold.is_finite() && threshold >= 0.0,
+                        "bad policy {name}: the threshold must be a finite number >= 0"
+                    );
+                    Some(threshold)
+                }
+            };
+            return Ok(Self::Adaptive { numbers, site, execution, stale });
         }
         bail!(
             "unknown policy {name:?}: use fixed_k<N>[_te], temporal_ensemble, oracle_k<N>_te, speed_cut_<x>[_te], \
@@ -700,7 +718,8 @@ mod tests {
     #[test]
     fn every_committed_policy_name_has_a_kind() {
         let (plain, te) = (Execution::Plain, Execution::Ensembled);
-        let host_f32 = PolicyKind::Adaptive { numbers: Numbers::F32, site: SelectorSite::Host, execution: plain };
+        let host_f32 =
+            PolicyKind::Adaptive { numbers: Numbers::F32, site: SelectorSite::Host, execution: plain, stale: None };
         assert_eq!(PolicyKind::of_name("fixed_k100").unwrap(), PolicyKind::Fixed { k: 100, execution: plain });
         assert_eq!(PolicyKind::of_name("fixed_k10_te").unwrap(), PolicyKind::Fixed { k: 10, execution: te });
         assert_eq!(
@@ -713,11 +732,11 @@ mod tests {
         );
         assert_eq!(
             PolicyKind::of_name("adaptive_mcu_te").unwrap(),
-            PolicyKind::Adaptive { numbers: Numbers::F32, site: SelectorSite::Mcu, execution: te }
+            PolicyKind::Adaptive { numbers: Numbers::F32, site: SelectorSite::Mcu, execution: te, stale: None }
         );
         assert_eq!(
             PolicyKind::of_name("adaptive_te_q8_chunk").unwrap(),
-            PolicyKind::Adaptive { numbers: Numbers::Q8, site: SelectorSite::Host, execution: te }
+            PolicyKind::Adaptive { numbers: Numbers::Q8, site: SelectorSite::Host, execution: te, stale: None }
         );
         assert_eq!(PolicyKind::of_name("temporal_ensemble").unwrap(), PolicyKind::TemporalEnsemble);
         assert_eq!(ACT_M as f32, selector_core::chunk::ensemble::ACT_DECAY);
@@ -741,14 +760,26 @@ mod tests {
         for bad in ["oracle_k50", "oracle_k0_te", "oracle_kx_te", "oracle_k_te"] {
             assert!(PolicyKind::of_name(bad).is_err(), "{bad}");
         }
+        assert_eq!(
+            PolicyKind::of_name("adaptive_te_stale_0.2").unwrap(),
+            PolicyKind::Adaptive { numbers: Numbers::F32, site: SelectorSite::Host, execution: te, stale: Some(0.2) }
+        );
+        assert_eq!(mcu_name("adaptive_te_stale_0.1"), "adaptive_mcu_te_stale_0.1");
+        assert_eq!(
+            PolicyKind::of_name("adaptive_mcu_te_stale_0.1").unwrap(),
+            PolicyKind::Adaptive { numbers: Numbers::F32, site: SelectorSite::Mcu, execution: te, stale: Some(0.1) }
+        );
+        for bad in ["adaptive_te_stale_x", "adaptive_te_stale_-1", "adaptive_f32_stale_nan", "adaptive_te_stale_"] {
+            assert!(PolicyKind::of_name(bad).is_err(), "{bad}");
+        }
         assert_eq!(PolicyKind::of_name("adaptive_f32_ent_coef_0.01").unwrap(), host_f32);
         assert_eq!(
             PolicyKind::of_name("adaptive_mcu_q8").unwrap(),
-            PolicyKind::Adaptive { numbers: Numbers::Q8, site: SelectorSite::Mcu, execution: plain }
+            PolicyKind::Adaptive { numbers: Numbers::Q8, site: SelectorSite::Mcu, execution: plain, stale: None }
         );
         assert_eq!(
             PolicyKind::of_name("adaptive_mcu_with_k1").unwrap(),
-            PolicyKind::Adaptive { numbers: Numbers::F32, site: SelectorSite::Mcu, execution: plain }
+            PolicyKind::Adaptive { numbers: Numbers::F32, site: SelectorSite::Mcu, execution: plain, stale: None }
         );
         for bad in [
             "fixed_k",

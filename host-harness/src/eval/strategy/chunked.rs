@@ -23,8 +23,15 @@ type HostModel<'a> = Model<'a, FIRMWARE_MAX_INPUT, FIRMWARE_MAX_HIDDEN>;
 pub enum Rule {
     /// Execute the first `k` actions (k = K is vanilla ACT).
     Fixed(usize),
-    /// The selector (selector-core on the host, f32 or q8) picks k'.
-    Selector(AlignedImage),
+    /// The selector (selector-core on the host, f32 or q8) picks k'; with
+    /// `stale`, selector-core's stale-plan trigger with that threshold may
+    /// end the chunk earlier (never before [`MIN_CUT`] steps).
+    Selector {
+        /// The selector image.
+        image: AlignedImage,
+        /// The trigger's threshold, if any.
+        stale: Option<f32>,
+    },
     /// A training-free cut rule with its threshold.
     Cut(CutRule, f32),
     /// At most `k` actions, cut earlier when selector-core's stale-plan
@@ -75,7 +82,7 @@ impl Strategy for Chunked {
                     Ok(cuts::cut(rule, threshold, &q.chunk, q.spread.as_deref()))
                 })
             }
-            Rule::Selector(image) => {
+            Rule::Selector { image, stale } => {
                 let model = HostModel::decode(image.as_bytes()).context("the selector image does not decode")?;
                 let header = model.header();
                 ensure!(
@@ -92,7 +99,8 @@ impl Strategy for Chunked {
                 );
                 let mut scratch = Box::new(Scratch::<FIRMWARE_MAX_INPUT, FIRMWARE_MAX_HIDDEN>::new());
                 let mut input = vec![0f32; header.input_dim];
-                run_chunks(policy, env, ep, stream, false, None, |q| {
+                let mut trigger = stale.map(|x| StaleTrigger::new(x, MIN_CUT as u16)).transpose()?;
+                run_chunks(policy, env, ep, stream, false, trigger.as_mut(), |q| {
                     let x = model.input_for(&q.features, &q.chunk, &mut input)?;
                     Ok(model.select(x, &mut scratch)?.k as usize)
                 })
