@@ -287,15 +287,7 @@ pub fn bench_eval(root: &Path, rust_episodes: usize, peer_episodes: usize) -> Re
         "ratio_vs_lerobot_loop": rust_rate / loop_rate,
         "ratio_vs_lerobot_eval_cli": rust_rate / cli_rate,
     });
-    let bench = root.join("results/bench");
-    std::fs::create_dir_all(&bench)?;
-    std::fs::write(bench.join("lerobot_eval.json"), serde_json::to_string_pretty(&result)? + "\n")?;
-    let peers_path = bench.join("peers.json");
-    let mut peers: serde_json::Value = std::fs::read_to_string(&peers_path)
-        .ok()
-        .and_then(|t| serde_json::from_str(&t).ok())
-        .unwrap_or_else(|| serde_json::json!({}));
-    peers["lerobot_eval"] = serde_json::json!({
+    let summary = serde_json::json!({
         "settings": result["settings"],
         "host_harness_episodes_per_minute": rust_rate,
         "lerobot_loop_episodes_per_minute": loop_rate,
@@ -305,7 +297,7 @@ pub fn bench_eval(root: &Path, rust_episodes: usize, peer_episodes: usize) -> Re
         "goal": result["goal"],
         "detail": "results/bench/lerobot_eval.json",
     });
-    std::fs::write(&peers_path, serde_json::to_string_pretty(&peers)? + "\n")?;
+    let bench = write_race(root, "lerobot_eval", "lerobot_eval", &result, summary)?;
     println!(
         "bench-peers: episodes per minute: host-harness {rust_rate:.2}, LeRobot loop {loop_rate:.3}, lerobot-eval {cli_rate:.3}: \
          {:.1}x and {:.1}x (goal >= 3x); wrote {}",
@@ -314,6 +306,29 @@ pub fn bench_eval(root: &Path, rust_episodes: usize, peer_episodes: usize) -> Re
         bench.join("lerobot_eval.json").display()
     );
     Ok(())
+}
+
+/// Writes a race's result to `results/bench/<file>.json` and its summary
+/// into `results/bench/peers.json` under `key`, keeping the other keys;
+/// returns `results/bench`.
+fn write_race(
+    root: &Path,
+    file: &str,
+    key: &str,
+    result: &serde_json::Value,
+    summary: serde_json::Value,
+) -> Result<PathBuf> {
+    let bench = root.join("results/bench");
+    std::fs::create_dir_all(&bench)?;
+    std::fs::write(bench.join(format!("{file}.json")), serde_json::to_string_pretty(result)? + "\n")?;
+    let peers_path = bench.join("peers.json");
+    let mut peers: serde_json::Value = std::fs::read_to_string(&peers_path)
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok())
+        .unwrap_or_else(|| serde_json::json!({}));
+    peers[key] = summary;
+    std::fs::write(&peers_path, serde_json::to_string_pretty(&peers)? + "\n")?;
+    Ok(bench)
 }
 
 /// Threads of each side of the equal-work race.
@@ -426,15 +441,7 @@ pub fn bench_equal(root: &Path, rust_episodes: usize, peer_episodes: usize, roun
         "python_equal_loop": {"episodes": peer_episodes, "episodes_per_minute": peer_rate, "rounds": peer_rates, "detail": peer_details},
         "ratio": ratios,
     });
-    let bench = root.join("results/bench");
-    std::fs::create_dir_all(&bench)?;
-    std::fs::write(bench.join("lerobot_equal.json"), serde_json::to_string_pretty(&result)? + "\n")?;
-    let peers_path = bench.join("peers.json");
-    let mut peers: serde_json::Value = std::fs::read_to_string(&peers_path)
-        .ok()
-        .and_then(|t| serde_json::from_str(&t).ok())
-        .unwrap_or_else(|| serde_json::json!({}));
-    peers["lerobot_equal_work"] = serde_json::json!({
+    let summary = serde_json::json!({
         "settings": result["settings"],
         "host_harness_episodes_per_minute": result["host_harness"],
         "python_equal_loop_episodes_per_minute": peer_rate,
@@ -442,7 +449,7 @@ pub fn bench_equal(root: &Path, rust_episodes: usize, peer_episodes: usize, roun
         "goal": result["goal"],
         "detail": "results/bench/lerobot_equal.json",
     });
-    std::fs::write(&peers_path, serde_json::to_string_pretty(&peers)? + "\n")?;
+    let bench = write_race(root, "lerobot_equal", "lerobot_equal_work", &result, summary)?;
     let summary: Vec<String> = host
         .iter()
         .map(|(k, rates)| format!("host-harness ({k}) {:.2} ({:.2}x)", median(rates), median(rates) / peer_rate))
