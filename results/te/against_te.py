@@ -1,0 +1,58 @@
+#!/usr/bin/env python3
+"""Each task's chosen adaptive policy against temporal ensembling on the same
+test seeds (issue 28's "against TE" target: at least TE's success at no more
+than 1/20 of its queries). TE is read from results/<task>/eval.json, or else
+from the shard files results/te/<task>.shard-*.json while they run; the
+chosen policy is results/stale/selector_choice.txt's (the trigger where that
+file names no task). Paired on the seeds both have; McNemar exact p.
+Usage: python3 results/te/against_te.py   (from the repository root)"""
+import glob
+import json
+from math import comb
+
+TASKS = ["sim_transfer_cube_scripted", "sim_transfer_cube_human", "sim_insertion_scripted", "sim_insertion_human"]
+
+
+def mcnemar(won, lost):
+    n = won + lost
+    return 1.0 if n == 0 else min(1.0, 2 * sum(comb(n, i) for i in range(min(won, lost) + 1)) / 2 ** n)
+
+
+def chosen(path="results/stale/selector_choice.txt"):
+    picks, task = {}, None
+    for line in open(path):
+        if line.startswith("== "):
+            task = line[3:].split(":")[0]
+        elif line.startswith("chosen: ") and task:
+            picks[task] = line.split()[1]
+    return picks
+
+
+def te_episodes(task, policies):
+    if "temporal_ensemble" in policies:
+        return policies["temporal_ensemble"]["per_episode"], f"results/{task}/eval.json"
+    episodes = []
+    for path in sorted(glob.glob(f"results/te/{task}.shard-*.json")):
+        episodes += json.load(open(path))["policies"]["temporal_ensemble"]["per_episode"]
+    return episodes, "results/te shards (running)"
+
+
+picks = chosen()
+print("| task | TE: successes (queries) | chosen policy: successes (queries) on the same seeds | paired | McNemar p | queries vs TE's | TE from |")
+print("|---|---|---|---|---|---|---|")
+for task in TASKS:
+    policies = json.load(open(f"results/{task}/eval.json"))["policies"]
+    te, source = te_episodes(task, policies)
+    if not te:
+        print(f"| {task} | not run | | | | | |")
+        continue
+    name = picks.get(task) or next(n for n in policies if n.startswith("stale_cut_"))
+    mine = {e["seed"]: e for e in policies[name]["per_episode"]}
+    pairs = [(mine[e["seed"]], e) for e in te if e["seed"] in mine]
+    won = sum(a["success"] and not b["success"] for a, b in pairs)
+    lost = sum(b["success"] and not a["success"] for a, b in pairs)
+    qa = sum(a["queries"] for a, _ in pairs) / len(pairs)
+    qb = sum(b["queries"] for _, b in pairs) / len(pairs)
+    print(f"| {task} | {sum(b['success'] for _, b in pairs)}/{len(pairs)} ({qb:.0f}) | `{name}` "
+          f"{sum(a['success'] for a, _ in pairs)}/{len(pairs)} ({qa:.1f}) | +{won}/-{lost} | {mcnemar(won, lost):.3f} "
+          f"| 1/{qb / qa:.0f} | {source} |")
