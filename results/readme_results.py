@@ -8,6 +8,7 @@ the validation seeds (the one stale_cut_* row of the task's file) beside its
 matched point, and the best fixed_k<N>_te.
 Usage: python3 results/readme_results.py   (from the repository root)"""
 import json
+import sys
 import math
 import re
 
@@ -89,17 +90,8 @@ for label, task in TASKS:
         matched(doc, stale_of(pol)) if stale_of(pol) else "-",
         f"`{best}` {cell(pol[best])}" if best else "-"]) + " |")
 
-def validation_choices(path="results/stale/selector_choice.txt"):
-    """Each task's choice over every adaptive validation row (select.py's
-    output: a `== <task>: ...` line, then `chosen: <policy>`)."""
-    chosen, task = {}, None
-    for line in open(path):
-        if line.startswith("== "):
-            task = line[3:].split(":")[0]
-        elif line.startswith("chosen: ") and task:
-            chosen[task] = line.split()[1]
-    return chosen
-
+sys.path.insert(0, "results/stale")
+from choice import validation_choices  # noqa: E402
 
 CHOSEN = validation_choices()
 

@@ -131,7 +131,7 @@ fn an_ensembled_chunk_aware_selector_runs_in_its_mode() {
     let mut params = random_params(&mut rng, d, 32, &candidates, 100);
     params.profile = Profile { execution: Execution::Ensembled, features: FeatureSet::EncoderAndChunk };
     let image = encode(&params, Kind::F32, &features(&mut rng, &params, 8));
-    let e = run_episode(&policy, &mut env, 3, &mut Executor::selector(image.clone()).unwrap()).unwrap();
+    let e = run_episode(&policy, &mut env, 3, &mut Executor::selector(image.clone(), None).unwrap()).unwrap();
     assert!(!e.ks.is_empty() && e.ks.iter().all(|k| candidates.contains(k)), "{:?}", e.ks);
     // Run plainly, the same image is refused.
     let mut wrong = Executor::chunked(Rule::Selector { image, stale: None }, ChunkStream::selector(Execution::Plain));
@@ -147,7 +147,7 @@ fn mcu_in_the_loop_matches_the_host_selector() {
     let params = random_params(&mut rng, d, 32, &PAPER_CANDIDATES, 100);
     let image = encode(&params, Kind::F32, &features(&mut rng, &params, 8));
     let flash = write_flash(Some(image.as_bytes()), "eval-mcu").unwrap();
-    let mut host = Executor::selector(image).unwrap();
+    let mut host = Executor::selector(image, None).unwrap();
     let mut mcu = Executor::mcu(Mcu::spawn(&flash, McuOptions::default()).unwrap());
     let mut host_eps = Vec::new();
     for seed in [3u64, 4] {
@@ -230,10 +230,9 @@ fn a_selector_with_the_stale_plan_trigger_on_the_mcu_matches_the_host() {
     params.profile = Profile { execution: Execution::Ensembled, features: FeatureSet::Encoder };
     let image = encode(&params, Kind::F32, &features(&mut rng, &params, 8));
     let flash = write_flash(Some(image.as_bytes()), "eval-mcu-selector-stale").unwrap();
-    let alone = run_episode(&policy, &mut env, 3, &mut Executor::selector(image.clone()).unwrap()).unwrap();
+    let alone = run_episode(&policy, &mut env, 3, &mut Executor::selector(image.clone(), None).unwrap()).unwrap();
     for threshold in [0.0f32, 0.02] {
-        let rule = Rule::Selector { image: image.clone(), stale: Some(threshold) };
-        let mut host = Executor::chunked(rule, ChunkStream::selector_with_trigger(Execution::Ensembled));
+        let mut host = Executor::selector(image.clone(), Some(threshold)).unwrap();
         let mut mcu = Mcu::spawn(&flash, McuOptions::default()).unwrap();
         mcu.configure(ExecutorConfig {
             max_k: 0,

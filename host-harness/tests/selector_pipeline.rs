@@ -94,7 +94,7 @@ fn train_resume_export_and_evaluate() {
     let mut env =
         AlohaEnv::new(task.task, EnvConfig { episode_len: 100, early_termination: EarlyTermination::Never, render })
             .unwrap();
-    let record = run_episode(&act, &mut env, 42, &mut Executor::selector(f32_image).unwrap()).unwrap();
+    let record = run_episode(&act, &mut env, 42, &mut Executor::selector(f32_image, None).unwrap()).unwrap();
     assert_eq!(record.steps, 100);
     assert!(record.ks.iter().all(|k| cfg.selector.candidates.contains(k)));
     let _ = std::fs::remove_dir_all(&root);
@@ -172,7 +172,7 @@ fn an_ensembled_chunk_aware_selector_trains_exports_and_runs() {
     let mut env =
         AlohaEnv::new(task.task, EnvConfig { episode_len: 100, early_termination: EarlyTermination::Never, render })
             .unwrap();
-    let record = run_episode(&act, &mut env, 42, &mut Executor::selector(image).unwrap()).unwrap();
+    let record = run_episode(&act, &mut env, 42, &mut Executor::selector(image, None).unwrap()).unwrap();
     assert!(record.ks.iter().all(|k| cfg.selector.candidates.contains(k)));
     let _ = std::fs::remove_dir_all(&root);
 }

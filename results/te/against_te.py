@@ -8,7 +8,11 @@ file names no task). Paired on the seeds both have; McNemar exact p.
 Usage: python3 results/te/against_te.py   (from the repository root)"""
 import glob
 import json
+import sys
 from math import comb
+
+sys.path.insert(0, "results/stale")
+from choice import validation_choices  # noqa: E402
 
 TASKS = ["sim_transfer_cube_scripted", "sim_transfer_cube_human", "sim_insertion_scripted", "sim_insertion_human"]
 
@@ -16,16 +20,6 @@ TASKS = ["sim_transfer_cube_scripted", "sim_transfer_cube_human", "sim_insertion
 def mcnemar(won, lost):
     n = won + lost
     return 1.0 if n == 0 else min(1.0, 2 * sum(comb(n, i) for i in range(min(won, lost) + 1)) / 2 ** n)
-
-
-def chosen(path="results/stale/selector_choice.txt"):
-    picks, task = {}, None
-    for line in open(path):
-        if line.startswith("== "):
-            task = line[3:].split(":")[0]
-        elif line.startswith("chosen: ") and task:
-            picks[task] = line.split()[1]
-    return picks
 
 
 def te_episodes(task, policies):
@@ -37,7 +31,7 @@ def te_episodes(task, policies):
     return episodes, "results/te shards (running)"
 
 
-picks = chosen()
+picks = validation_choices()
 print("| task | TE: successes (queries) | chosen policy: successes (queries) on the same seeds | paired | McNemar p | queries vs TE's | TE from |")
 print("|---|---|---|---|---|---|---|")
 for task in TASKS:

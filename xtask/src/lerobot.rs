@@ -211,6 +211,14 @@ fn timed(cmd: &mut Command, what: &str) -> Result<(f64, String)> {
     Ok((wall, String::from_utf8_lossy(&out.stdout).to_string()))
 }
 
+/// Runs the peer script `cmd` and reads the JSON object it prints as its
+/// last line (no output at all is an error naming the empty line).
+fn peer_json(cmd: &mut Command, what: &str) -> Result<serde_json::Value> {
+    let (_, out) = timed(cmd, what)?;
+    let line = out.lines().last().unwrap_or_default();
+    serde_json::from_str(line).with_context(|| format!("{what} printed {line:?} as its last line, not a JSON object"))
+}
+
 /// `cargo xtask bench-peers --lerobot-eval [--episodes N] [--lerobot-episodes N]`:
 /// the fixture's LeRobot ACT, imported, evaluated on transfer-cube by
 /// `host-harness eval` (fixed_k100, as LeRobot's n_action_steps = 100
@@ -250,9 +258,7 @@ pub fn bench_eval(root: &Path, rust_episodes: usize, peer_episodes: usize) -> Re
             .arg(&work)
             .args(["--threads", EVAL_THREADS]);
         env(&mut cmd);
-        let (_, out) = timed(&mut cmd, "lerobot_eval_bench.py")?;
-        let line = out.lines().last().unwrap_or_default();
-        serde_json::from_str(line).with_context(|| format!("lerobot_eval_bench.py printed {line:?}"))
+        peer_json(&mut cmd, "lerobot_eval_bench.py")
     };
     let lerobot_loop = peer("loop")?;
     let lerobot_cli = peer("cli")?;
@@ -386,10 +392,7 @@ pub fn bench_equal(root: &Path, rust_episodes: usize, peer_episodes: usize, roun
             .arg(&work)
             .args(["--threads", EQUAL_THREADS]);
         env(&mut cmd);
-        let (_, out) = timed(&mut cmd, "lerobot_eval_bench.py --mode equal")?;
-        let line = out.lines().last().unwrap_or_default();
-        let detail: serde_json::Value =
-            serde_json::from_str(line).with_context(|| format!("lerobot_eval_bench.py printed {line:?}"))?;
+        let detail = peer_json(&mut cmd, "lerobot_eval_bench.py --mode equal")?;
         let seconds = detail["loop_s"].as_f64().context("loop_s")? + detail["setup_s"].as_f64().context("setup_s")?;
         peer_rates.push(per_minute(peer_episodes, seconds));
         peer_details.push(detail);

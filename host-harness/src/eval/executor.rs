@@ -82,13 +82,18 @@ impl Executor {
     }
 
     /// The selector `image` in the execution mode it was trained for, with
-    /// the firmware's chunk buffer.
+    /// the firmware's chunk buffer; with `stale`, the stale-plan trigger of
+    /// that threshold may end its chunks early, over the firmware's full pool.
     ///
     /// # Errors
     /// The image does not decode.
-    pub fn selector(image: AlignedImage) -> Result<Self> {
+    pub fn selector(image: AlignedImage, stale: Option<f32>) -> Result<Self> {
         let execution = super::strategy::chunked::image_execution(&image)?;
-        Ok(Self::chunked(Rule::Selector { image, stale: None }, ChunkStream::selector(execution)))
+        let stream = match stale {
+            None => ChunkStream::selector(execution),
+            Some(_) => ChunkStream::selector_with_trigger(execution),
+        };
+        Ok(Self::chunked(Rule::Selector { image, stale }, stream))
     }
 
     /// The firmware under QEMU picks k' and streams the targets.

@@ -158,6 +158,18 @@ pub struct EvalRequest {
     pub progress: bool,
 }
 
+/// The firmware's configuration for the stale-plan trigger with `threshold`
+/// (never before [`super::schema::MIN_CUT`] steps): k' capped at `max_k`
+/// (0: uncapped), and ensembled execution without an image if asked.
+fn trigger_config(max_k: u16, threshold: f32, ensembled_fallback: bool) -> selector_core::link::ExecutorConfig {
+    selector_core::link::ExecutorConfig {
+        max_k,
+        stale_threshold: Some(threshold),
+        stale_min_steps: super::schema::MIN_CUT as u16,
+        ensembled_fallback,
+    }
+}
+
 /// How a prepared policy executes.
 enum Source {
     Fixed(usize, Execution),
@@ -171,7 +183,7 @@ enum Source {
     Oracle(usize),
     /// A selector image on the host, with the stale-plan trigger's threshold
     /// when it may end chunks early.
-    HostImage(AlignedImage, Execution, Option<f32>),
+    HostImage(AlignedImage, Option<f32>),
     /// A selector image the firmware runs (flashed at run time), with the
     /// trigger's threshold.
     McuImage(AlignedImage, PathBuf, Option<f32>),
@@ -462,7 +474,7 @@ impl EvalPlan {
                             if site == SelectorSite::Mcu {
                                 Source::McuImage(image, path.clone(), stale)
                             } else {
-                                Source::HostImage(image, execution, stale)
+                                Source::HostImage(image, stale)
                             }
                         }
                     }
@@ -559,12 +571,7 @@ impl EvalPlan {
         let options = McuOptions { console_log: Some(console), ..McuOptions::default() };
         let flash = crate::hil::checks::write_flash(None, "eval-stale")?;
         let mut mcu = Mcu::spawn(&flash, options)?;
-        mcu.configure(selector_core::link::ExecutorConfig {
-            max_k: u16::try_from(k)?,
-            stale_threshold: Some(threshold),
-            stale_min_steps: super::schema::MIN_CUT as u16,
-            ensembled_fallback: execution == Execution::Ensembled,
-        })?;
+        mcu.configure(trigger_config(u16::try_from(k)?, threshold, execution == Execution::Ensembled))?;
         Ok(Executor::mcu_measured(mcu))
     }
 
@@ -602,12 +609,7 @@ impl EvalPlan {
             None => Ok(Executor::mcu(mcu)),
             Some(threshold) => {
                 // The selector's k' uncapped; the trigger may end its chunks early.
-                mcu.configure(selector_core::link::ExecutorConfig {
-                    max_k: 0,
-                    stale_threshold: Some(threshold),
-                    stale_min_steps: super::schema::MIN_CUT as u16,
-                    ensembled_fallback: false,
-                })?;
+                mcu.configure(trigger_config(0, threshold, false))?;
                 Ok(Executor::mcu_measured(mcu))
             }
         }
@@ -639,14 +641,7 @@ impl EvalPlan {
                 }
                 Source::TemporalEnsemble(m) => Executor::temporal_ensemble(*m)?,
                 Source::Oracle(base) => Executor::oracle(*base, m)?,
-                Source::HostImage(image, execution, stale) => {
-                    let rule = Rule::Selector { image: image.clone(), stale: *stale };
-                    let stream = match stale {
-                        None => ChunkStream::selector(*execution),
-                        Some(_) => ChunkStream::selector_with_trigger(*execution),
-                    };
-                    Executor::chunked(rule, stream)
-                }
+                Source::HostImage(image, stale) => Executor::selector(image.clone(), *stale)?,
                 Source::McuImage(..) | Source::McuFlash(..) => self.spawn_mcu(policy)?,
                 Source::McuStale(threshold, k, execution) => {
                     self.spawn_mcu_stale(policy, *threshold, *k, *execution)?
