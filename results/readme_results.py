@@ -115,6 +115,40 @@ for label, pick in [("`adaptive_f32` on every task", lambda task, pol: "adaptive
     rows.append("")
     rows.append(f"Pooled against the matched points, {label}: +{won}/\u2212{lost}, McNemar p = {fmt_p(mcnemar(won, lost))}.")
 
+# The issue's two bars for the one policy per task: its matched frontier
+# point, and temporal ensembling on the same seeds (from the eval file, or
+# from results/te's shards while they run) at no more than 1/20 of TE's queries.
+import glob  # noqa: E402
+
+rows += ["", "| task | chosen on validation: successes (queries) | its matched rule | temporal ensembling on the same seeds "
+         "(queries) | paired vs TE | at least TE's success, at most 1/20 of its queries |", "|---|---|---|---|---|---|"]
+for label, task in TASKS:
+    doc = json.load(open(f"results/{task}/eval.json"))
+    pol = doc["policies"]
+    name = CHOSEN.get(task, stale_of(pol))
+    mine = outcomes(pol[name])
+    if "temporal_ensemble" in pol:
+        te, source = pol["temporal_ensemble"]["per_episode"], ""
+    else:
+        te = [e for f in sorted(glob.glob(f"results/te/{task}.shard-*.json"))
+              for e in json.load(open(f))["policies"]["temporal_ensemble"]["per_episode"]]
+        source = f", partial: {len(te)} of {len(mine)} seeds" if te else ""
+    if te:
+        pairs = [(mine[e["seed"]], e["success"]) for e in te if e["seed"] in mine]
+        won, lost = sum(a and not b for a, b in pairs), sum(b and not a for a, b in pairs)
+        te_q = sum(e["queries"] for e in te) / len(te)
+        q = pol[name]["mean_act_queries"]
+        mine_n, te_n = sum(a for a, _ in pairs), sum(b for _, b in pairs)
+        verdict = f"{'yes' if mine_n >= te_n and q <= te_q / 20 else 'no'} ({mine_n} vs {te_n}, 1/{te_q / q:.0f} of its queries)"
+        if source:
+            verdict = "so far " + verdict
+        te_cells = [f"{te_n}/{len(pairs)} ({te_q:.0f}{source})", f"+{won}/\u2212{lost}, p = {fmt_p(mcnemar(won, lost))}", verdict]
+    elif pol[name]["successes"] == pol[name]["episodes"]:
+        te_cells = ["not run", "-", "yes: every episode succeeds, so no TE row can be above it"]
+    else:
+        te_cells = ["not run", "-", "-"]
+    rows.append(" | ".join([f"| {label}", f"`{name}` {cell(pol[name])}", matched(doc, name)] + te_cells) + " |")
+
 text = open("README.md").read()
 start, end = "<!-- readme-results -->\n", "<!-- /readme-results -->"
 a, b = text.index(start) + len(start), text.index(end)

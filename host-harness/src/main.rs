@@ -65,6 +65,10 @@ enum Command {
     TrainSelector(selector::TrainSelectorArgs),
     /// Export a trained selector as a `.ksel` flash image (f32 or q8).
     Export(selector::ExportArgs),
+    /// Record the rollout oracle's branch outcomes as training data (evaluation seeds excluded by the caller).
+    OracleLabels(selector::OracleLabelsArgs),
+    /// Train a selector on oracle labels (per-candidate branch success) instead of PPO.
+    DistillSelector(selector::DistillSelectorArgs),
     /// Evaluate policies on paired seeds (default: vanilla ACT and the shipped selector, into target/eval/<task>/eval.json).
     Eval(eval::EvalArgs),
     /// Combine the shard files of `eval --shard I/N` into one eval file.
@@ -108,6 +112,8 @@ fn main() -> ExitCode {
         Command::ShipAct(args) => act::ship_act(&args),
         Command::TrainSelector(args) => selector::train_selector(&args),
         Command::Export(args) => selector::export(&args),
+        Command::OracleLabels(args) => selector::oracle_labels(&args),
+        Command::DistillSelector(args) => selector::distill_selector(&args),
         Command::Eval(args) => eval::eval(&args),
         Command::Merge(args) => eval::merge(&args),
         Command::Table(args) => eval::table(&args),

@@ -184,6 +184,21 @@ fn cases() -> Vec<(Vec<String>, &'static str)> {
             with(s(&["eval", "--out=new.json", "--policies=oracle_k500_te"]), &[task.clone(), act_arg.clone()]),
             "longer than ACT's chunk",
         ),
+        // Oracle labels: never on test or validation seeds, never over a user's file.
+        (
+            with(s(&["oracle-labels", "--out=labels.json", "--seed-start=100000"]), &[task.clone(), act_arg.clone()]),
+            "test (100000+)",
+        ),
+        (with(s(&["oracle-labels", "--out=notes.txt"]), &[task.clone(), act_arg.clone()]), "--resume"),
+        (with(s(&["oracle-labels", "--out=eval.json", "--resume"]), &[task.clone(), act_arg.clone()]), "eval.json"),
+        (
+            with(s(&["distill-selector", "--labels=notes.txt", "--out=run"]), &[task.clone(), act_arg.clone()]),
+            "notes.txt",
+        ),
+        (
+            with(s(&["distill-selector", "--labels=missing.json", "--out=run"]), &[task.clone(), act_arg.clone()]),
+            "missing.json",
+        ),
         (s(&["frontier", "--eval=notes.txt"]), "notes.txt"),
         (s(&["frontier", "--eval=eval.json"]), "eval.json"),
         (

@@ -1,7 +1,13 @@
 """Each task's policy chosen on the validation seeds, as results/stale/select.py
 printed it into results/stale/selector_choice.txt (a `== <task>: ...` line,
-then `chosen: <policy>`). Imported by results/readme_results.py and
-results/te/against_te.py."""
+then `chosen: <policy>`; rewritten by results/stale/choices.sh). Imported by
+results/readme_results.py and results/te/against_te.py.
+
+A distilled selector's validation rows carry their length bias
+(`adaptive_te_distill_b<bias>`); the one chosen runs on the test seeds as
+`adaptive_te_distill` (results/distill/runs.sh), so that is the name
+returned."""
+import re
 
 
 def validation_choices(path="results/stale/selector_choice.txt"):
@@ -11,5 +17,5 @@ def validation_choices(path="results/stale/selector_choice.txt"):
         if line.startswith("== "):
             task = line[3:].split(":")[0]
         elif line.startswith("chosen: ") and task:
-            chosen[task] = line.split()[1]
+            chosen[task] = re.sub(r"^adaptive_te_distill_b[0-9.]+$", "adaptive_te_distill", line.split()[1])
     return chosen

@@ -1,4 +1,4 @@
-//! `train-selector`, `export`.
+//! `train-selector`, `oracle-labels`, `distill-selector`, `export`.
 
 use std::path::PathBuf;
 
@@ -155,5 +155,127 @@ pub fn export(args: &ExportArgs) -> Result<()> {
         println!("export: q8 vs f32 agree on {:.2}%", 100.0 * r.image_agrees_with_f32);
     }
     println!("export: wrote {} ({} bytes)", args.out.display(), r.bytes);
+    Ok(())
+}
+
+/// Arguments of `oracle-labels`.
+#[derive(Debug, Args)]
+pub struct OracleLabelsArgs {
+    #[command(flatten)]
+    pub act: super::ActArgs,
+    /// Output labels file (JSON, rewritten after every episode).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// N of the base rule `fixed_k<N>_te` that finishes every branch.
+    #[arg(long, default_value_t = 50, value_parser = super::at_least_one)]
+    pub base: usize,
+    /// Episodes (seeds --seed-start ..).
+    #[arg(long, default_value_t = 100, value_parser = super::at_least_one)]
+    pub episodes: usize,
+    /// First seed. Keep labels off the test (100000+) and validation
+    /// (200000+) seeds: the default 300000 is the project's label range.
+    #[arg(long, default_value_t = 300_000)]
+    pub seed_start: u64,
+    /// Ensembling decay m (ACT's 0.01).
+    #[arg(long, default_value_t = 0.01, value_parser = super::non_negative_f64)]
+    pub ensemble_m: f64,
+    /// Continue the file in --out (its missing seeds only).
+    #[arg(long)]
+    pub resume: bool,
+}
+
+/// Runs `oracle-labels`.
+pub fn oracle_labels(args: &OracleLabelsArgs) -> Result<()> {
+    use crate::selector::labels::{record, LabelRequest};
+    let (task, act_dir) = (args.act.task, args.act.dir()?);
+    anyhow::ensure!(
+        !(100_000..300_000).contains(&args.seed_start),
+        "--seed-start {} is in the test (100000+) or validation (200000+) range; labels train a selector, so \
+         record them on other seeds (the default 300000)",
+        args.seed_start
+    );
+    let act = weights::load_act(&act_dir, task, args.act.allow_task_mismatch)?;
+    println!("numerics: {}", crate::numerics::Fingerprint::this_process().summary());
+    let request = LabelRequest {
+        task,
+        base: args.base,
+        ensemble_m: args.ensemble_m as f32,
+        seed_start: args.seed_start,
+        episodes: args.episodes,
+        resume: args.resume,
+        progress: true,
+    };
+    let doc = record(&act.policy, &act.sha256, request, &args.out)?;
+    let successes = doc.episodes.iter().filter(|e| e.record.success).count();
+    println!(
+        "oracle-labels: {} episodes ({successes} successes), {} decisions with {} branches each, in {}",
+        doc.episodes.len(),
+        doc.decisions(),
+        doc.candidates.len(),
+        args.out.display()
+    );
+    Ok(())
+}
+
+/// Arguments of `distill-selector`.
+#[derive(Debug, Args)]
+pub struct DistillSelectorArgs {
+    #[command(flatten)]
+    pub act: super::ActArgs,
+    /// Labels files from `oracle-labels`, comma-separated.
+    #[arg(long, value_delimiter = ',', required = true)]
+    pub labels: Vec<PathBuf>,
+    /// Output run folder (new or empty); `export --selector` reads it.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Hidden width H.
+    #[arg(long, default_value_t = 64, value_parser = super::at_least_one)]
+    pub hidden: usize,
+    /// Passes over the training decisions.
+    #[arg(long, default_value_t = 200, value_parser = super::at_least_one)]
+    pub epochs: usize,
+    /// Preference for longer k' added to the logits: `b * k'/K`. Larger
+    /// spends fewer queries; 0 picks the likeliest success alone.
+    #[arg(long, default_value_t = 0.5)]
+    pub length_bias: f32,
+    /// Add the chunk features to ACT's encoder features.
+    #[arg(long)]
+    pub chunk_features: bool,
+    /// Seed of the initialisation, dropout and minibatch order.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+}
+
+/// Runs `distill-selector`.
+pub fn distill_selector(args: &DistillSelectorArgs) -> Result<()> {
+    use crate::selector::distill::{distill, DistillConfig};
+    use crate::selector::labels::LabelsDoc;
+    let (task, act_dir) = (args.act.task, args.act.dir()?);
+    let docs = args.labels.iter().map(|p| LabelsDoc::load(p)).collect::<Result<Vec<_>>>()?;
+    let act = weights::load_act(&act_dir, task, args.act.allow_task_mismatch)?;
+    let config = act.policy.config();
+    let settings = DistillConfig {
+        hidden_dim: args.hidden,
+        epochs: args.epochs,
+        length_bias: args.length_bias,
+        chunk_features: args.chunk_features,
+        seed: args.seed,
+        ..DistillConfig::default()
+    };
+    let dims = (config.feature_dim() as usize, config.chunk_size as u16);
+    let log = distill(&task.to_string(), &act_dir, &act.sha256, dims, &docs, &args.labels, settings, &args.out)?;
+    let last = log.epochs.iter().find(|e| e.epoch == log.kept_epoch);
+    println!(
+        "distill-selector: {} training and {} held-out decisions; kept epoch {} (held-out loss {:?}, miss rate {:?}; \
+         always k' = {}: {:?}); export it with `host-harness export --selector {} --format f32 --out IMAGE`",
+        log.decisions.0,
+        log.decisions.1,
+        log.kept_epoch,
+        last.and_then(|e| e.holdout_loss),
+        last.and_then(|e| e.holdout_miss_rate),
+        log.constant_choice.0,
+        log.constant_choice.1,
+        args.out.display()
+    );
     Ok(())
 }

@@ -78,6 +78,7 @@ impl Executor {
         Ok(Self::new(super::oracle::OracleRun {
             oracle: super::oracle::Oracle { candidates, base },
             stream: ChunkStream::exact(Execution::Ensembled, m)?,
+            labels: None,
         }))
     }
 
@@ -177,6 +178,20 @@ pub fn run_episode(
     seed: u64,
     executor: &mut Executor,
 ) -> Result<EpisodeRecord> {
+    run_strategy(policy, env, seed, executor.0.as_mut())
+}
+
+/// Runs one episode from `seed` with `strategy` (a caller that reads the
+/// strategy afterwards, such as the oracle's labels, holds it itself).
+///
+/// # Errors
+/// The environment renders another size than ACT takes, or the strategy fails.
+pub fn run_strategy(
+    policy: &ActPolicy,
+    env: &mut AlohaEnv,
+    seed: u64,
+    strategy: &mut dyn Strategy,
+) -> Result<EpisodeRecord> {
     let config = policy.config();
     let render = env.config().render;
     ensure!(
@@ -189,7 +204,7 @@ pub fn run_episode(
     );
     env.reset(seed)?;
     let mut ep = Episode::new(seed);
-    executor.0.run(policy, env, &mut ep)?;
+    strategy.run(policy, env, &mut ep)?;
     Ok(ep.finish(env))
 }
 

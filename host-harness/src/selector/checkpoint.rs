@@ -95,6 +95,23 @@ pub fn save(
     input_dim: usize,
     state: &SelectorCheckpoint,
 ) -> Result<()> {
+    save_with(out, vs, opt, memory, input_dim, state, |_| Ok(()))
+}
+
+/// [`save`], with `extra` writing more files into the folder before it is
+/// swapped in (a distilled run's log).
+///
+/// # Errors
+/// When a file cannot be written.
+pub fn save_with(
+    out: &Path,
+    vs: &nn::VarStore,
+    opt: &AdamW,
+    memory: &VecDeque<Vec<f32>>,
+    input_dim: usize,
+    state: &SelectorCheckpoint,
+    extra: impl FnOnce(&Path) -> Result<()>,
+) -> Result<()> {
     crate::checkpoint::write_dir_atomically(out, |tmp| {
         std::fs::create_dir_all(tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
         vs.save(tmp.join(WEIGHTS)).with_context(|| format!("cannot write {}", tmp.join(WEIGHTS).display()))?;
@@ -103,7 +120,8 @@ pub fn save(
         let feats = Tensor::from_slice(&flat).reshape([memory.len() as i64, input_dim as i64]);
         Tensor::write_safetensors(&[("features", feats)], tmp.join(FEATURES))
             .with_context(|| format!("cannot write {}", tmp.join(FEATURES).display()))?;
-        crate::json_file::write_atomic(&tmp.join(STATE), state)
+        crate::json_file::write_atomic(&tmp.join(STATE), state)?;
+        extra(tmp)
     })
 }
 

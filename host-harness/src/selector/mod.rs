@@ -13,10 +13,14 @@
 //! * [`rollout`]: episodes on several environments, ACT batched over them.
 //! * [`checkpoint`]: the run's folder, atomic and exactly resumable.
 //! * [`train`]: `train-selector`, the loop.
+//! * [`labels`]: `oracle-labels`, the rollout oracle's branch outcomes as data.
+//! * [`distill`]: `distill-selector`, a selector trained on those outcomes.
 
 pub mod checkpoint;
 pub mod config;
+pub mod distill;
 pub mod export;
+pub mod labels;
 pub mod network;
 pub mod options;
 pub mod ppo;

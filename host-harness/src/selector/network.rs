@@ -157,6 +157,23 @@ impl SelectorNet {
         })
     }
 
+    /// Adds `bias` (one per candidate) to the actor head's bias: a fixed
+    /// preference between candidates that the exported image keeps.
+    ///
+    /// # Errors
+    /// `bias` does not hold one value per candidate.
+    pub fn add_to_head_bias(&mut self, bias: &[f32]) -> Result<()> {
+        let c = self.config.candidates.len();
+        if bias.len() != c {
+            bail!("the head bias needs {c} values, got {}", bias.len());
+        }
+        let Some(head) = self.actor.head.bs.as_mut() else { bail!("the actor's head has no bias") };
+        tch::no_grad(|| {
+            let _ = head.g_add_(&Tensor::from_slice(bias));
+        });
+        Ok(())
+    }
+
     /// The normalisation, as (mean, std).
     pub fn normalization(&self) -> (Tensor, Tensor) {
         (self.norm_mean.shallow_clone(), self.norm_std.shallow_clone())

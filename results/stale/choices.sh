@@ -1,0 +1,23 @@
+#!/usr/bin/env bash
+# Rewrites results/stale/selector_choice.txt: per task, results/stale/select.py
+# over every validation file of that task (the triggers, the selectors, the
+# selectors with the trigger, the distilled selectors), its output under a
+# `== <task>: <command>` line. Validation seeds only (200000+).
+# Usage: bash results/stale/choices.sh   (from anywhere)
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+out=results/stale/selector_choice.txt
+tmp=$out.tmp
+: > "$tmp"
+for task in sim_insertion_scripted sim_insertion_human sim_transfer_cube_human; do
+  files=()
+  for f in results/stale/${task}_selector_val.json results/stale/${task}_val.json \
+           results/distill/${task}_val.json results/$task/oracle_validation.json; do
+    [ -f "$f" ] && files+=("$f")
+  done
+  cmd="python3 results/stale/select.py ${files[*]}"
+  echo "== $task: $cmd" >> "$tmp"
+  $cmd >> "$tmp"
+done
+mv "$tmp" "$out"
+cat "$out"
