@@ -41,7 +41,7 @@ use tch::{nn, Device, Kind, Reduction, Tensor};
 use super::checkpoint::{SelectorCheckpoint, FEATURE_MEMORY};
 use super::config::SelectorTrainConfig;
 use super::labels::LabelsDoc;
-use super::network::SelectorNet;
+use super::network::{feature_moments, SelectorNet};
 use crate::execution::ExecutionMode;
 use crate::optim::AdamW;
 
@@ -160,24 +160,23 @@ fn split(docs: &[LabelsDoc], chunk_features: bool, eps: f32) -> (Decisions, Deci
     (train, holdout)
 }
 
-/// Per-feature mean and std of `x` `[N, D]`, in f64.
-fn moments(x: &[f32], d: usize) -> (Vec<f32>, Vec<f32>) {
-    let n = (x.len() / d).max(1) as f64;
-    let mut mean = vec![0f64; d];
-    let mut sq = vec![0f64; d];
-    for row in x.chunks_exact(d) {
-        for j in 0..d {
-            mean[j] += row[j] as f64;
-            sq[j] += (row[j] as f64).powi(2);
-        }
-    }
-    let std = mean.iter().zip(&sq).map(|(m, s)| ((s / n - (m / n).powi(2)).max(0.0)).sqrt() as f32).collect();
-    (mean.iter().map(|m| (m / n) as f32).collect(), std)
-}
-
 /// The image's per-candidate bias: `length_bias * k'_c / K`.
 fn length_bias(config: &DistillConfig, candidates: &[u16], chunk_len: u16) -> Vec<f32> {
     candidates.iter().map(|&k| config.length_bias * k as f32 / chunk_len as f32).collect()
+}
+
+/// Of the decisions where some branch succeeded (`success` `[N, C]`, 0 or
+/// 1), the share where the pick failed (`picked` `[N]`: the pick's success).
+fn miss_rate(success: &Tensor, picked: &Tensor) -> f64 {
+    let solvable = success.amax(-1, false);
+    let failed = picked.ones_like() - picked;
+    let misses = (&solvable * failed).sum(Kind::Double).double_value(&[]);
+    let solvable = solvable.sum(Kind::Double).double_value(&[]);
+    if solvable > 0.0 {
+        misses / solvable
+    } else {
+        0.0
+    }
 }
 
 /// Held-out loss and miss rate of `net` (dropout off), the bias included in the pick.
@@ -187,12 +186,7 @@ fn evaluate(net: &SelectorNet, x: &Tensor, y: &Tensor, bias: &Tensor) -> (f64, f
         let loss = logits.binary_cross_entropy_with_logits::<Tensor>(y, None, None, Reduction::Mean).double_value(&[]);
         let success = y.gt(0.5).to_kind(Kind::Float);
         let pick = (&logits + bias).argmax(-1, true);
-        let picked = success.gather(-1, &pick, false).squeeze_dim(-1);
-        let solvable = success.amax(-1, false);
-        let failed = picked.ones_like() - &picked;
-        let misses = (&solvable * failed).sum(Kind::Double).double_value(&[]);
-        let solvable = solvable.sum(Kind::Double).double_value(&[]);
-        (loss, if solvable > 0.0 { misses / solvable } else { 0.0 })
+        (loss, miss_rate(&success, &success.gather(-1, &pick, false).squeeze_dim(-1)))
     })
 }
 
@@ -204,16 +198,7 @@ fn constant_choice(y: &Tensor, hy: &Tensor, holdout: usize) -> (usize, Option<f6
         let c = index.int64_value(&[]) as usize;
         let miss = (holdout > 0).then(|| {
             let success = hy.gt(0.5).to_kind(Kind::Float);
-            let solvable = success.amax(-1, false);
-            let picked = success.select(1, c as i64);
-            let failed = picked.ones_like() - &picked;
-            let solvable_n = solvable.sum(Kind::Double).double_value(&[]);
-            let misses = (&solvable * failed).sum(Kind::Double).double_value(&[]);
-            if solvable_n > 0.0 {
-                misses / solvable_n
-            } else {
-                0.0
-            }
+            miss_rate(&success, &success.select(1, c as i64))
         });
         (c, miss)
     })
@@ -295,7 +280,7 @@ pub fn distill(
     tch::manual_seed(config.seed as i64);
     let vs = nn::VarStore::new(Device::Cpu);
     let mut net = SelectorNet::new(&vs.root(), cfg.selector.clone())?;
-    let (mean, std) = moments(&train.x, d);
+    let (mean, std) = feature_moments(train.x.chunks_exact(d), d);
     net.set_normalization(&mean, &std)?;
     // Only the actor learns here; the critic stays as initialised.
     for (name, t) in vs.variables() {
@@ -310,7 +295,8 @@ pub fn distill(
 
     let (x, y) = train.tensors(d, c);
     let (hx, hy) = holdout.tensors(d, c);
-    let bias = Tensor::from_slice(&length_bias(&config, &candidates, chunk_len));
+    let head_bias = length_bias(&config, &candidates, chunk_len);
+    let bias = Tensor::from_slice(&head_bias);
     let constant = constant_choice(&y, &hy, holdout.n);
     let constant_choice = (candidates[constant.0], constant.1);
     let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
@@ -349,7 +335,7 @@ pub fn distill(
 
     let mut vs = vs;
     vs.copy(&best_vs)?;
-    net.add_to_head_bias(&length_bias(&config, &candidates, chunk_len))?;
+    net.add_to_head_bias(&head_bias)?;
     let memory: std::collections::VecDeque<Vec<f32>> =
         train.x.chunks_exact(d).take(FEATURE_MEMORY).map(<[f32]>::to_vec).collect();
     let state = SelectorCheckpoint {
@@ -389,7 +375,7 @@ mod tests {
 
     #[test]
     fn moments_are_per_feature() {
-        let (mean, std) = moments(&[1.0, 10.0, 3.0, 10.0], 2);
+        let (mean, std) = feature_moments([1.0, 10.0, 3.0, 10.0].chunks_exact(2), 2);
         assert_eq!(mean, vec![2.0, 10.0]);
         assert_eq!(std, vec![1.0, 0.0]);
     }

@@ -13,7 +13,7 @@
 use std::collections::BTreeSet;
 use std::path::Path;
 
-use anyhow::{ensure, Result};
+use anyhow::{ensure, Context, Result};
 use serde::{Deserialize, Serialize};
 
 use crate::act::policy::ActPolicy;
@@ -113,9 +113,16 @@ pub struct LabelRequest {
 /// `act_sha256`) into `out`, saving after every episode.
 ///
 /// # Errors
-/// An existing `out` without `resume`, a `resume` without one or of
-/// another run, or a failed episode or write (the episodes before it stay).
+/// A first seed in the test or validation range, an existing `out` without
+/// `resume`, a `resume` without one or of another run, or a failed episode
+/// or write (the episodes before it stay).
 pub fn record(act: &ActPolicy, act_sha256: &str, request: LabelRequest, out: &Path) -> Result<LabelsDoc> {
+    ensure!(
+        !(100_000..300_000).contains(&request.seed_start),
+        "--seed-start {} is in the test (100000+) or validation (200000+) range; labels train a selector, so \
+         record them on other seeds (the default 300000)",
+        request.seed_start
+    );
     let chunk = act.config().chunk_size as usize;
     ensure!((1..=chunk).contains(&request.base), "the base rule's N = {} must be in 1..={chunk}", request.base);
     if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
@@ -178,7 +185,7 @@ pub fn record(act: &ActPolicy, act_sha256: &str, request: LabelRequest, out: &Pa
             labels: Some(Vec::new()),
         };
         let record = run_strategy(act, &mut env, seed, &mut run)?;
-        let decisions = run.labels.take().unwrap_or_default();
+        let decisions = run.labels.take().context("the oracle run dropped its labels")?;
         doc.episodes.push(LabelledEpisode { record, decisions });
         crate::json_file::write_atomic(out, &doc)?;
         let successes = doc.episodes.iter().filter(|e| e.record.success).count();

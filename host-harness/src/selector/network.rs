@@ -63,6 +63,25 @@ impl SelectorConfig {
     }
 }
 
+/// Per-feature mean and std (population, accumulated in f64) of `rows`,
+/// each `d` features: the normalisation [`SelectorNet::set_normalization`] takes.
+pub fn feature_moments<'a>(rows: impl IntoIterator<Item = &'a [f32]>, d: usize) -> (Vec<f32>, Vec<f32>) {
+    let mut mean = vec![0f64; d];
+    let mut sq = vec![0f64; d];
+    let mut count = 0usize;
+    for row in rows {
+        for j in 0..d {
+            mean[j] += row[j] as f64;
+            sq[j] += (row[j] as f64).powi(2);
+        }
+        count += 1;
+    }
+    let n = count.max(1) as f64;
+    let mean32 = mean.iter().map(|m| (m / n) as f32).collect();
+    let std32 = mean.iter().zip(&sq).map(|(m, s)| ((s / n - (m / n).powi(2)).max(0.0)).sqrt() as f32).collect();
+    (mean32, std32)
+}
+
 /// Three hidden blocks and a head.
 struct Tower {
     hidden: Vec<nn::Linear>,

@@ -26,7 +26,7 @@ use tch::{nn, Device};
 
 pub use super::checkpoint::{load, IterationLog, SelectorCheckpoint, FEATURE_MEMORY};
 pub use super::config::{RewardKind, SelectorTrainConfig};
-use super::network::SelectorNet;
+use super::network::{feature_moments, SelectorNet};
 use super::ppo::{optimizer, update, Trajectory, UpdateStats};
 use super::rollout::{collect, Rollouts};
 use crate::act::policy::ActPolicy;
@@ -50,20 +50,8 @@ fn measure_normalization(
         Ok(((0..n).map(|_| rng.gen_range(0..c) as i64).collect(), vec![0.0; n], vec![0.0; n]))
     })?
     .features;
-    let d = cfg.selector.input_dim;
-    let mut mean = vec![0f64; d];
-    let mut sq = vec![0f64; d];
-    for f in &feats {
-        for j in 0..d {
-            mean[j] += f[j] as f64;
-            sq[j] += (f[j] as f64).powi(2);
-        }
-    }
-    let n = feats.len().max(1) as f64;
-    let mean32: Vec<f32> = mean.iter().map(|m| (m / n) as f32).collect();
-    let std32: Vec<f32> =
-        mean.iter().zip(&sq).map(|(m, s)| ((s / n - (m / n).powi(2)).max(0.0)).sqrt() as f32).collect();
-    net.set_normalization(&mean32, &std32)
+    let (mean, std) = feature_moments(feats.iter().map(Vec::as_slice), cfg.selector.input_dim);
+    net.set_normalization(&mean, &std)
 }
 
 /// The log line of iteration `it` (0-based).
