@@ -617,8 +617,26 @@ fn coordinate_channels_widen_the_first_convolution_and_init_keeps_the_function()
     train::copy_weights(widened.var_store(), plain.var_store()).unwrap();
     let a = plain.infer(&qpos, &images).unwrap().chunks;
     let b = widened.infer(&qpos, &images).unwrap().chunks;
-    assert!((&a - &b).abs().max().double_value(&[]) < 1e-5, "zero coordinate filters: the source's function");
+    // Equal up to rounding: the wider convolution sums its terms in another order, and how
+    // depends on the CPU's kernels (2e-6 of a 2.2 output here, more on an AVX-512 runner), so
+    // the bound is relative to the output's size.
+    let scale = a.abs().max().double_value(&[]).max(1.0);
+    let rounding = 1e-4 * scale;
+    let diff = (&a - &b).abs().max().double_value(&[]);
+    assert!(
+        diff < rounding,
+        "zero coordinate filters: the source's function (max difference {diff}, bound {rounding})"
+    );
     assert!((&before - &b).abs().max().double_value(&[]) > 1e-3, "the copy changed the weights");
+    // The bound does tell: coordinate filters of the init's size change the function by far more.
+    tch::no_grad(|| {
+        let mut coordinate_filters = widened.var_store().variables()["backbone.stage0.down.weight"].narrow(1, 3, 2);
+        let noise = coordinate_filters.randn_like() * 0.1;
+        coordinate_filters.copy_(&noise);
+    });
+    let c = widened.infer(&qpos, &images).unwrap().chunks;
+    let nonzero = (&a - &c).abs().max().double_value(&[]);
+    assert!(nonzero > 100.0 * rounding, "non-zero coordinate filters moved the actions by only {nonzero}");
     // The other direction cannot work: a narrower model has nowhere to put x and y.
     let err = format!("{:#}", train::copy_weights(plain.var_store(), widened.var_store()).unwrap_err());
     assert!(err.contains("backbone.stage0.down.weight"), "{err}");
