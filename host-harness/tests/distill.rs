@@ -164,7 +164,7 @@ fn a_distilled_selector_picks_the_candidate_that_succeeds() {
         &dir,
         &other_act,
         (d, 100),
-        &[doc],
+        &[doc.clone()],
         &[dir.join("l.json")],
         DistillConfig::default(),
         &dir.join("run2")
@@ -172,6 +172,19 @@ fn a_distilled_selector_picks_the_candidate_that_succeeds() {
     .unwrap_err()
     .to_string()
     .contains("another ACT"));
+    let twice = distill(
+        &TASK.to_string(),
+        &dir,
+        FAKE_SHA,
+        (d, 100),
+        &[doc.clone(), doc.clone()],
+        &[dir.join("l.json"), dir.join("m.json")],
+        DistillConfig::default(),
+        &dir.join("run3"),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(twice.contains("seed 300000 is labelled in both") && twice.contains("m.json"), "{twice}");
 
     let image = dir.join("distilled.ksel");
     export_to_file(&run, ImageFormat::F32, &image, false).unwrap();

@@ -4,9 +4,10 @@ then `chosen: <policy>`; rewritten by results/stale/choices.sh). Imported by
 results/readme_results.py and results/te/against_te.py.
 
 A distilled selector's validation rows carry their length bias
-(`adaptive_te_distill_b<bias>`); the one chosen runs on the test seeds as
-`adaptive_te_distill` (results/distill/runs.sh), so that is the name
-returned."""
+(`adaptive_te_distill_b<bias>`, `adaptive_te_distill300_b<bias>[_stale_<x>]`);
+the one chosen runs on the test seeds without it (`adaptive_te_distill`,
+`adaptive_te_distill300[_stale_<x>]`: results/distill/runs.sh, val200.sh), so
+that is the name returned."""
 import re
 
 
@@ -17,5 +18,5 @@ def validation_choices(path="results/stale/selector_choice.txt"):
         if line.startswith("== "):
             task = line[3:].split(":")[0]
         elif line.startswith("chosen: ") and task:
-            chosen[task] = re.sub(r"^adaptive_te_distill_b[0-9.]+$", "adaptive_te_distill", line.split()[1])
+            chosen[task] = re.sub(r"^adaptive_te_(distill[0-9]*)_b[0-9.]+((_stale_[0-9.]+)?)$", r"adaptive_te_\1\2", line.split()[1])
     return chosen

@@ -2,7 +2,9 @@
 # Rewrites results/stale/selector_choice.txt: per task, results/stale/select.py
 # over every validation file of that task (the triggers, the selectors, the
 # selectors with the trigger, the distilled selectors), its output under a
-# `== <task>: <command>` line. Validation seeds only (200000+).
+# `== <task>: <command>` line. Validation seeds only (200000+). A task with a
+# 200-seed validation (results/distill/<task>_val200*.json, val200.sh) is
+# chosen on those files alone, so that no row is compared on other seeds.
 # Usage: bash results/stale/choices.sh   (from anywhere)
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -11,8 +13,11 @@ tmp=$out.tmp
 : > "$tmp"
 for task in sim_insertion_scripted sim_insertion_human sim_transfer_cube_human; do
   files=()
-  for f in results/stale/${task}_selector_val.json results/stale/${task}_val.json \
-           results/distill/${task}_val.json results/$task/oracle_validation.json; do
+  candidates=(results/stale/${task}_selector_val.json results/stale/${task}_val.json
+              results/distill/${task}_val.json results/$task/oracle_validation.json)
+  [ -f "results/distill/${task}_val200.json" ] &&
+    candidates=(results/distill/${task}_val200.json results/distill/${task}_val200_rules.json)
+  for f in "${candidates[@]}"; do
     [ -f "$f" ] && files+=("$f")
   done
   cmd="python3 results/stale/select.py ${files[*]}"

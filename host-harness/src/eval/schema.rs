@@ -425,9 +425,10 @@ pub enum SelectorSite {
 /// - `adaptive_f32`, `adaptive_q8`, `adaptive_mcu`, `adaptive_mcu_q8` (plain
 ///   execution) and `adaptive_te`, `adaptive_te_q8`, `adaptive_mcu_te`,
 ///   `adaptive_mcu_te_q8` (ensembled execution), each optionally followed by
-///   `_<label>` (for example `adaptive_f32_with_k1`). The label
-///   `_stale_<x>` adds the stale-plan trigger with threshold x: the
-///   selector picks k', the trigger may end the chunk earlier.
+///   `_<label>` (for example `adaptive_f32_with_k1`). A label ending in
+///   `_stale_<x>` (alone, or after another: `adaptive_te_distill_stale_0.2`)
+///   adds the stale-plan trigger with threshold x: the selector picks k',
+///   the trigger may end the chunk earlier.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum PolicyKind {
     /// Execute the first k actions of every chunk (k = K is vanilla ACT).
@@ -616,7 +617,8 @@ impl PolicyKind {
             }
         }
         if let Some((numbers, site, execution, label)) = split_adaptive(name) {
-            let stale = match label.strip_prefix("_stale_") {
+            // `_stale_<x>` ends the label, alone or after another (`_distill_stale_0.2`).
+            let stale = match label.rfind("_stale_").map(|at| &label[at + "_stale_".len()..]) {
                 None => None,
                 Some(x) => {
                     let threshold: f32 = x
@@ -765,6 +767,16 @@ mod tests {
             PolicyKind::Adaptive { numbers: Numbers::F32, site: SelectorSite::Host, execution: te, stale: Some(0.2) }
         );
         assert_eq!(mcu_name("adaptive_te_stale_0.1"), "adaptive_mcu_te_stale_0.1");
+        assert_eq!(
+            PolicyKind::of_name("adaptive_te_distill_b0.5_stale_0.2").unwrap(),
+            PolicyKind::Adaptive { numbers: Numbers::F32, site: SelectorSite::Host, execution: te, stale: Some(0.2) }
+        );
+        assert_eq!(
+            PolicyKind::of_name("adaptive_te_distill_b0.5").unwrap(),
+            PolicyKind::Adaptive { numbers: Numbers::F32, site: SelectorSite::Host, execution: te, stale: None }
+        );
+        assert!(PolicyKind::of_name("adaptive_te_distill_stale_x").is_err());
+        assert_eq!(mcu_name("adaptive_te_distill_stale_0.2"), "adaptive_mcu_te_distill_stale_0.2");
         assert_eq!(
             PolicyKind::of_name("adaptive_mcu_te_stale_0.1").unwrap(),
             PolicyKind::Adaptive { numbers: Numbers::F32, site: SelectorSite::Mcu, execution: te, stale: Some(0.1) }

@@ -31,7 +31,7 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{ensure, Context, Result};
+use anyhow::{bail, ensure, Context, Result};
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -228,6 +228,15 @@ pub fn distill(
     ensure!(config.length_bias.is_finite(), "--length-bias must be finite");
     ensure!((0.0..0.5).contains(&config.label_smoothing), "label smoothing must be in [0, 0.5)");
     let candidates = labels[0].candidates.clone();
+    // A seed in two files would count twice and could sit on both sides of the held-out split.
+    let mut seen = std::collections::BTreeMap::new();
+    for (doc, path) in labels.iter().zip(paths) {
+        for e in &doc.episodes {
+            if let Some(first) = seen.insert(e.record.seed, path) {
+                bail!("seed {} is labelled in both {} and {}", e.record.seed, first.display(), path.display());
+            }
+        }
+    }
     for (doc, path) in labels.iter().zip(paths) {
         ensure!(doc.task == task, "{} holds labels of task {}, not {task}", path.display(), doc.task);
         ensure!(
