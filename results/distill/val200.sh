@@ -18,7 +18,8 @@
 #   bash results/distill/val200.sh labels SEED_START   100 more label episodes into
 #                                                      target/distill/<task>.labels.<SEED_START>.json
 #   bash results/distill/val200.sh train               distilled300 runs and images (biases 0.5, 1)
-#   bash results/distill/val200.sh rules | selectors   the 200-seed validation rows
+#   bash results/distill/val200.sh rules | tested | new   the 200-seed validation rows: the rules, the
+#                                                      two candidates with test rows, the three new ones
 #   bash results/distill/val200.sh test POLICY         a chosen new policy, once, on the test seeds
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -28,7 +29,7 @@ task=sim_insertion_human
 labels=target/distill/$task.labels.json,target/distill/$task.labels.300100.json,target/distill/$task.labels.300200.json
 image() { echo "target/distill/${task}_distill300_b$1.f32.ksel"; }
 val=(--episodes 200 --seed-start 200000 --resume)
-case ${1:?usage: val200.sh labels SEED_START | train | rules | selectors | test POLICY} in
+case ${1:?usage: val200.sh labels SEED_START | train | rules | tested | new | test POLICY} in
   labels)
     start=${2:?seed start}
     out=target/distill/$task.labels.$start.json
@@ -46,16 +47,18 @@ case ${1:?usage: val200.sh labels SEED_START | train | rules | selectors | test 
   rules)
     "$H" "${run[@]}" eval --task "$task" --policies fixed_k30_te,fixed_k40_te,fixed_k50_te,fixed_k70_te,fixed_k100_te \
       "${val[@]}" --out "results/distill/${task}_val200_rules.json" ;;
-  selectors)
+  tested)
     pols="stale_cut_0.2_k50_te,adaptive_te_distill_b0.5=weights/selector/$task.distill.f32.ksel"
-    pols+=",adaptive_te_distill300_b0.5=$(image 0.5),adaptive_te_distill300_b1=$(image 1)"
-    pols+=",adaptive_te_distill300_b0.5_stale_0.2=$(image 0.5)"
     "$H" "${run[@]}" eval --task "$task" --policies "$pols" "${val[@]}" --out "results/distill/${task}_val200.json" ;;
+  new)
+    pols="adaptive_te_distill300_b0.5=$(image 0.5),adaptive_te_distill300_b1=$(image 1)"
+    pols+=",adaptive_te_distill300_b0.5_stale_0.2=$(image 0.5)"
+    "$H" "${run[@]}" eval --task "$task" --policies "$pols" "${val[@]}" --out "results/distill/${task}_val200_new.json" ;;
   test)
     policy=${2:?policy, e.g. adaptive_te_distill300_b1}
     bias=$(sed -E 's/^adaptive_te_distill300_b([0-9.]+).*/\1/' <<< "$policy")
     name=$(sed -E 's/^adaptive_te_(distill300)_b[0-9.]+/adaptive_te_\1/' <<< "$policy")
     "$H" "${run[@]}" eval --task "$task" --policies "$name=$(image "$bias")" \
       --episodes 200 --seed-start 100000 --out "results/$task/eval.json" --resume ;;
-  *) echo "mode must be labels, train, rules, selectors or test, not $1" >&2; exit 2 ;;
+  *) echo "mode must be labels, train, rules, tested, new or test, not $1" >&2; exit 2 ;;
 esac

@@ -16,7 +16,8 @@ for task in sim_insertion_scripted sim_insertion_human sim_transfer_cube_human; 
   candidates=(results/stale/${task}_selector_val.json results/stale/${task}_val.json
               results/distill/${task}_val.json results/$task/oracle_validation.json)
   [ -f "results/distill/${task}_val200.json" ] &&
-    candidates=(results/distill/${task}_val200.json results/distill/${task}_val200_rules.json)
+    candidates=(results/distill/${task}_val200.json results/distill/${task}_val200_new.json
+                results/distill/${task}_val200_rules.json)
   for f in "${candidates[@]}"; do
     [ -f "$f" ] && files+=("$f")
   done
