@@ -18,6 +18,11 @@ use tch::{Device, Kind, Tensor};
 const H: usize = 24;
 const W: usize = 32;
 
+/// Torch's generator is global: the tests of this file that seed or draw
+/// from it take turns (a draw during another test's training changes that
+/// run, and the resume test compares two runs bit for bit).
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 fn temp_dir(tag: &str) -> PathBuf {
     let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_nanos();
     let dir = std::env::temp_dir().join(format!("hh-act-{tag}-{}-{nanos}", std::process::id()));
@@ -108,6 +113,7 @@ fn random_inputs(b: i64) -> (Tensor, Tensor) {
 
 #[test]
 fn shapes_and_selector_features() {
+    let _turn = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     tch::set_num_threads(2);
     tch::manual_seed(0);
     let config = tiny_config();
@@ -164,6 +170,7 @@ fn tiny_resnet_config() -> ActConfig {
 /// norm normalises with the batch's statistics when training.
 #[test]
 fn frozen_batch_norm_ignores_the_batch_and_is_not_trained() {
+    let _turn = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     tch::set_num_threads(2);
     let forward = |frozen: bool| {
         tch::manual_seed(5);
@@ -193,6 +200,7 @@ fn frozen_batch_norm_ignores_the_batch_and_is_not_trained() {
 
 #[test]
 fn resnet18_backbone_gives_stride_32_tokens() {
+    let _turn = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     tch::set_num_threads(2);
     tch::manual_seed(0);
     let config = tiny_resnet_config();
@@ -207,6 +215,7 @@ fn resnet18_backbone_gives_stride_32_tokens() {
 
 #[test]
 fn every_decoder_layer_affects_the_actions() {
+    let _turn = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     tch::set_num_threads(2);
     tch::manual_seed(1);
     let policy = ActPolicy::new(&tiny_config(), Normalization::identity(), Device::Cpu).unwrap();
@@ -226,6 +235,7 @@ fn every_decoder_layer_affects_the_actions() {
 
 #[test]
 fn tiny_model_overfits_two_episodes() {
+    let _turn = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     tch::set_num_threads(2);
     let data = two_episodes();
     let preset = Preset { description: String::new(), model: tiny_config(), train: tiny_train(300) };
@@ -253,6 +263,7 @@ fn tiny_model_overfits_two_episodes() {
 
 #[test]
 fn padded_targets_do_not_change_the_loss() {
+    let _turn = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     tch::set_num_threads(2);
     tch::manual_seed(2);
     let data = two_episodes();
@@ -289,6 +300,7 @@ fn clone_batch(b: &train::Batch) -> train::Batch {
 
 #[test]
 fn save_then_load_gives_identical_outputs() {
+    let _turn = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     tch::set_num_threads(2);
     tch::manual_seed(4);
     let data = two_episodes();
@@ -320,6 +332,7 @@ fn save_then_load_gives_identical_outputs() {
 
 #[test]
 fn corrupt_or_mismatched_checkpoints_give_clear_errors() {
+    let _turn = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     tch::set_num_threads(2);
     tch::manual_seed(5);
     let policy = ActPolicy::new(&tiny_config(), Normalization::identity(), Device::Cpu).unwrap();
@@ -369,6 +382,7 @@ fn corrupt_or_mismatched_checkpoints_give_clear_errors() {
 
 #[test]
 fn same_seed_same_batches_and_resume_matches_an_uninterrupted_run() {
+    let _turn = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     tch::set_num_threads(2);
     let data = DataSet::from_episodes((0..5).map(|e| synthetic_episode(e % 2, 20 + e)).collect()).unwrap();
     let a = sample_batch(&data, &[0, 1, 2, 3], 8, 10, 32, &mut batch_rng(7, 3));
@@ -448,6 +462,7 @@ fn presets_parse_and_bad_presets_are_rejected() {
 
 #[test]
 fn smoke_preset_trains_on_recorded_episodes_and_drives_the_sim() {
+    let _turn = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     tch::set_num_threads(2);
     let task: TaskId = "sim_transfer_cube_scripted".parse().unwrap();
     let preset = Preset::load("smoke").unwrap();
@@ -534,6 +549,7 @@ fn learning_rate_schedule_warms_up_then_decays_by_cosine() {
 
 #[test]
 fn init_starts_from_a_checkpoints_weights_and_refuses_another_architecture() {
+    let _turn = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     tch::set_num_threads(2);
     let data = two_episodes();
     let source_dir = temp_dir("init-source");
@@ -586,6 +602,7 @@ fn init_starts_from_a_checkpoints_weights_and_refuses_another_architecture() {
 
 #[test]
 fn early_starts_draw_from_the_first_steps_and_zero_changes_nothing() {
+    let _turn = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     use host_harness::act::train::{sample_batch_from, EarlyStarts};
     let data = DataSet::from_episodes((0..4).map(|e| synthetic_episode(e, 60)).collect()).unwrap();
     let eps = [0, 1, 2, 3];
@@ -604,6 +621,7 @@ fn early_starts_draw_from_the_first_steps_and_zero_changes_nothing() {
 
 #[test]
 fn coordinate_channels_widen_the_first_convolution_and_init_keeps_the_function() {
+    let _turn = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     tch::set_num_threads(2);
     tch::manual_seed(5);
     let plain = ActPolicy::new(&tiny_config(), Normalization::identity(), Device::Cpu).unwrap();
@@ -644,6 +662,7 @@ fn coordinate_channels_widen_the_first_convolution_and_init_keeps_the_function()
 
 #[test]
 fn in_place_adamw_follows_the_formula() {
+    let _turn = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     use host_harness::act::train::{adamw_update, BETA1, BETA2, EPS};
     tch::manual_seed(3);
     let opts = (tch::Kind::Float, tch::Device::Cpu);
@@ -687,6 +706,7 @@ fn in_place_adamw_follows_the_formula() {
 
 #[test]
 fn training_steps_equal_the_accumulated_grad_path_bit_for_bit() {
+    let _turn = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     use host_harness::act::train::{adamw_update, batch_loss, AdamW, Batch, BETA1, BETA2};
     let preset = Preset::load("smoke").unwrap();
     let m = &preset.model;
