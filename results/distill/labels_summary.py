@@ -1,9 +1,11 @@
 #!/usr/bin/env python3
 """What the oracle's labels say about the headroom (issue 28, part 3).
 
-Reads an oracle-labels file (bash results/distill/runs.sh labels TASK, which
-writes target/distill/<task>.labels.json; 16 MB, so not committed: the
-command rebuilds it bit for bit under the same numerics) and writes a small
+Reads a task's oracle-labels files (target/distill/<task>.labels*.json:
+bash results/distill/runs.sh labels TASK writes <task>.labels.json, and
+results/distill/val200.sh labels START <task>.labels.START.json; 9 to 16 MB
+each, so not committed: the commands rebuild them bit for bit under the same
+numerics) and writes a small
 summary beside this script, results/distill/<task>_labels_summary.json:
 
 - how many decisions had every branch succeed, none, or some (only those
@@ -15,12 +17,20 @@ summary beside this script, results/distill/<task>_labels_summary.json:
 
 Usage: python3 results/distill/labels_summary.py TASK
 """
+import glob
 import json
 import sys
 from collections import Counter
 
 task = sys.argv[1]
-doc = json.load(open(f"target/distill/{task}.labels.json"))
+paths = sorted(glob.glob(f"target/distill/{task}.labels*.json"))
+if not paths:
+    sys.exit(f"no labels for {task} under target/distill/ (bash results/distill/runs.sh labels {task})")
+docs = [json.load(open(p)) for p in paths]
+doc = docs[0]
+if any(d["candidates"] != doc["candidates"] or d["base"] != doc["base"] for d in docs):
+    sys.exit(f"{paths}: the files try other candidates or base rules")
+doc["episodes"] = [e for d in docs for e in d["episodes"]]
 ks = doc["candidates"]
 decisions = [d for e in doc["episodes"] for d in e["decisions"]]
 wins = [[o["success"] for o in d["outcomes"]] for d in decisions]
@@ -31,7 +41,7 @@ agree = {
 }
 summary = {
     "task": task,
-    "labels": f"target/distill/{task}.labels.json",
+    "labels": paths,
     "base": doc["base"],
     "episodes": len(doc["episodes"]),
     "oracle_successes": sum(e["record"]["success"] for e in doc["episodes"]),
