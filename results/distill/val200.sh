@@ -21,6 +21,8 @@
 #   bash results/distill/val200.sh rules | tested | new   the 200-seed validation rows: the rules, the
 #                                                      two candidates with test rows, the three new ones
 #   bash results/distill/val200.sh test POLICY         a chosen new policy, once, on the test seeds
+#   bash results/distill/val200.sh oracle I/2          the headroom: oracle_k50_te on the first 100
+#                                                      validation seeds, shard I of 2 (then host-harness merge)
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 H=${HOST_HARNESS:-target/release/host-harness}
@@ -29,7 +31,7 @@ task=sim_insertion_human
 labels=target/distill/$task.labels.json,target/distill/$task.labels.300100.json,target/distill/$task.labels.300200.json
 image() { echo "target/distill/${task}_distill300_b$1.f32.ksel"; }
 val=(--episodes 200 --seed-start 200000 --resume)
-case ${1:?usage: val200.sh labels SEED_START | train | rules | tested | new | test POLICY} in
+case ${1:?usage: val200.sh labels SEED_START | train | rules | tested | new | test POLICY | oracle I/2} in
   labels)
     start=${2:?seed start}
     out=target/distill/$task.labels.$start.json
@@ -60,5 +62,10 @@ case ${1:?usage: val200.sh labels SEED_START | train | rules | tested | new | te
     name=$(sed -E 's/^adaptive_te_(distill300)_b[0-9.]+/adaptive_te_\1/' <<< "$policy")
     "$H" "${run[@]}" eval --task "$task" --policies "$name=$(image "$bias")" \
       --episodes 200 --seed-start 100000 --out "results/$task/eval.json" --resume ;;
-  *) echo "mode must be labels, train, rules, tested, new or test, not $1" >&2; exit 2 ;;
+  oracle)
+    shard=${2:?shard, 0/2 or 1/2}
+    resume=(); [ -f "results/distill/${task}_oracle_val.shard-${shard%/*}-of-${shard#*/}.json" ] && resume=(--resume)
+    "$H" "${run[@]}" eval --task "$task" --policies oracle_k50_te --episodes 100 --seed-start 200000 \
+      --shard "$shard" --out "results/distill/${task}_oracle_val.json" "${resume[@]}" ;;
+  *) echo "mode must be labels, train, rules, tested, new, test or oracle, not $1" >&2; exit 2 ;;
 esac
