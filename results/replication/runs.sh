@@ -1,10 +1,10 @@
 #!/usr/bin/env bash
-# A replication of the distilled selectors' test results on 200 seeds that no
+# A replication of the chosen selectors' test results on 200 seeds that no
 # choice, label or test run has used (400000-400199: labels live on 300000+
 # below 300300, validation on 200000+, test on 100000+). Each selector runs
 # beside its matched test rule and the rules next to it; nothing here feeds a
 # choice. Portable numerics, one thread, resumable.
-#   bash results/replication/runs.sh sim_insertion_scripted | sim_insertion_human
+#   bash results/replication/runs.sh sim_insertion_scripted | sim_insertion_human | sim_transfer_cube_human
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 H=${HOST_HARNESS:-target/release/host-harness}
@@ -12,6 +12,8 @@ task=${1:?task}
 case $task in
   sim_insertion_scripted)
     pols="adaptive_te_distill=weights/selector/$task.distill.f32.ksel,fixed_k70_te,fixed_k50_te" ;;
+  sim_transfer_cube_human)
+    pols="adaptive_f32=weights/selector/$task.f32.ksel,fixed_k70_te,fixed_k50_te" ;;
   sim_insertion_human)
     pols="adaptive_te_distill300=weights/selector/$task.distill300.f32.ksel,fixed_k70_te,fixed_k50_te,stale_cut_0.2_k50_te" ;;
   *) echo "no replication set for $task" >&2; exit 2 ;;
