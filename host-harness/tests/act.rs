@@ -636,7 +636,7 @@ fn coordinate_channels_widen_the_first_convolution_and_init_keeps_the_function()
     let a = plain.infer(&qpos, &images).unwrap().chunks;
     let b = widened.infer(&qpos, &images).unwrap().chunks;
     // Equal up to rounding: the wider convolution sums its terms in another order, and how
-    // depends on the CPU's kernels (2e-6 of a 2.2 output here, more on an AVX-512 runner), so
+    // depends on the CPU's kernels (2e-6 of a 2.2 output here, over 1e-5 on a CI runner), so
     // the bound is relative to the output's size.
     let scale = a.abs().max().double_value(&[]).max(1.0);
     let rounding = 1e-4 * scale;
