@@ -32,33 +32,34 @@ def outcomes(p):
     return {e["seed"]: e["success"] for e in p["per_episode"]}
 
 
-def matched(doc, name):
-    p = doc["policies"][name]
-    mine = outcomes(p)
-    rules = [(r["mean_act_queries"], -int(n[len("fixed_k"):-len("_te")]), n) for n, r in doc["policies"].items()
-             if re.fullmatch(r"fixed_k\d+_te", n) and set(mine) <= set(outcomes(r))]
-    rules = sorted(r for r in rules if r[0] >= p["mean_act_queries"])
-    if not rules:
-        return "none at this budget"
-    rule = rules[0][2]
-    theirs = outcomes(doc["policies"][rule])
-    won = sum(1 for s in mine if mine[s] and not theirs[s])
-    lost = sum(1 for s in mine if theirs[s] and not mine[s])
-    rs = sum(theirs[s] for s in mine)
-    return f"`{rule}` {rs} ({doc['policies'][rule]['mean_act_queries']:.0f}): +{won}/\u2212{lost}, p = {fmt_p(mcnemar(won, lost))}"
-
-
-def won_lost(doc, name):
-    """(won, lost) of policy `name` against its matched rule, or None."""
+def matched_rule(doc, name):
+    """The fixed_k<N>_te rule with the fewest queries at or above policy
+    `name`'s on its seeds (ties to the larger N), or None."""
     p = doc["policies"][name]
     mine = outcomes(p)
     rules = sorted((r["mean_act_queries"], -int(n[len("fixed_k"):-len("_te")]), n) for n, r in doc["policies"].items()
                    if re.fullmatch(r"fixed_k\d+_te", n) and set(mine) <= set(outcomes(r))
                    and r["mean_act_queries"] >= p["mean_act_queries"])
-    if not rules:
+    return rules[0][2] if rules else None
+
+
+def won_lost(doc, name):
+    """(won, lost) of policy `name` against its matched rule, or None."""
+    rule = matched_rule(doc, name)
+    if rule is None:
         return None
-    theirs = outcomes(doc["policies"][rules[0][2]])
+    mine, theirs = outcomes(doc["policies"][name]), outcomes(doc["policies"][rule])
     return (sum(1 for s in mine if mine[s] and not theirs[s]), sum(1 for s in mine if theirs[s] and not mine[s]))
+
+
+def matched(doc, name):
+    rule = matched_rule(doc, name)
+    if rule is None:
+        return "none at this budget"
+    won, lost = won_lost(doc, name)
+    theirs = outcomes(doc["policies"][rule])
+    rs = sum(theirs[s] for s in outcomes(doc["policies"][name]))
+    return f"`{rule}` {rs} ({doc['policies'][rule]['mean_act_queries']:.0f}): +{won}/\u2212{lost}, p = {fmt_p(mcnemar(won, lost))}"
 
 
 def cell(p):

@@ -55,6 +55,22 @@ pub struct SelectorCheckpoint {
     pub numerics: Option<crate::numerics::Fingerprint>,
 }
 
+impl SelectorCheckpoint {
+    /// The state of a new run: no iteration done yet, on the ACT in
+    /// `act_dir` (weights hash `act_sha256`), under this process's numerics.
+    pub fn fresh(config: SelectorTrainConfig, task: &str, act_dir: &Path, act_sha256: &str) -> Self {
+        Self {
+            config,
+            task: task.to_string(),
+            act: act_dir.to_path_buf(),
+            iteration: 0,
+            log: Vec::new(),
+            act_sha256: Some(act_sha256.to_string()),
+            numerics: Some(crate::numerics::Fingerprint::this_process()),
+        }
+    }
+}
+
 /// The state file of the run in `out`, without its tensors.
 ///
 /// # Errors

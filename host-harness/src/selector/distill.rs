@@ -231,13 +231,6 @@ pub fn distill(
     // A seed in two files would count twice and could sit on both sides of the held-out split.
     let mut seen = std::collections::BTreeMap::new();
     for (doc, path) in labels.iter().zip(paths) {
-        for e in &doc.episodes {
-            if let Some(first) = seen.insert(e.record.seed, path) {
-                bail!("seed {} is labelled in both {} and {}", e.record.seed, first.display(), path.display());
-            }
-        }
-    }
-    for (doc, path) in labels.iter().zip(paths) {
         ensure!(doc.task == task, "{} holds labels of task {}, not {task}", path.display(), doc.task);
         ensure!(
             doc.act_sha256 == act_sha256,
@@ -255,6 +248,9 @@ pub fn distill(
             candidates
         );
         for e in &doc.episodes {
+            if let Some(first) = seen.insert(e.record.seed, path) {
+                bail!("seed {} is labelled in both {} and {}", e.record.seed, first.display(), path.display());
+            }
             for d in &e.decisions {
                 ensure!(
                     d.features.len() == encoder_dim,
@@ -347,15 +343,7 @@ pub fn distill(
     net.add_to_head_bias(&head_bias)?;
     let memory: std::collections::VecDeque<Vec<f32>> =
         train.x.chunks_exact(d).take(FEATURE_MEMORY).map(<[f32]>::to_vec).collect();
-    let state = SelectorCheckpoint {
-        config: cfg,
-        task: task.to_string(),
-        act: act_dir.to_path_buf(),
-        iteration: 0,
-        log: Vec::new(),
-        act_sha256: Some(act_sha256.to_string()),
-        numerics: Some(crate::numerics::Fingerprint::this_process()),
-    };
+    let state = SelectorCheckpoint::fresh(cfg, task, act_dir, act_sha256);
     let report = DistillLog {
         config,
         labels: paths.to_vec(),

@@ -177,15 +177,7 @@ pub fn train(
         (state, memory)
     } else {
         measure_normalization(act, &mut envs, &cfg, &mut net)?;
-        let state = SelectorCheckpoint {
-            config: cfg.clone(),
-            task: task.to_string(),
-            act: act_dir.to_path_buf(),
-            iteration: 0,
-            log: Vec::new(),
-            act_sha256: Some(act_sha256.clone()),
-            numerics: Some(crate::numerics::Fingerprint::this_process()),
-        };
+        let state = SelectorCheckpoint::fresh(cfg.clone(), &task.to_string(), act_dir, &act_sha256);
         (state, VecDeque::new())
     };
 
