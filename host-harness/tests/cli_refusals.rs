@@ -96,6 +96,11 @@ fn cases() -> Vec<(Vec<String>, &'static str)> {
         // Outputs that are not the command's own.
         (with(s(&["train-selector", "--out=notes.txt"]), &[task.clone(), act_arg.clone()]), "notes.txt"),
         (with(s(&["train-selector", "--out=user"]), &[task.clone(), act_arg.clone()]), "user"),
+        // A budget moves the semi-Markov reward's query cost; the paper's has none.
+        (
+            with(s(&["train-selector", "--out=new_run", "--query-budget=10"]), &[task.clone(), act_arg.clone()]),
+            "add --reward semi-markov",
+        ),
         (with(s(&["train-act", "--out=notes.txt", "--data=user"]), &[task.clone()]), ""),
         (with(s(&["train-act", "--out=user", "--data=user"]), &[task.clone()]), ""),
         (s(&["export", "--selector=user", "--format=f32", "--out=notes.txt", "--replace"]), ""),

@@ -6,7 +6,7 @@ use host_harness::act::config::Preset;
 use host_harness::act::policy::{ActPolicy, CheckpointConfig, Normalization};
 use host_harness::eval::executor::{run_episode, Executor};
 use host_harness::selector::export::{export_f32, export_q8};
-use host_harness::selector::train::{load, train, SelectorTrainConfig};
+use host_harness::selector::train::{load, train, SelectorCheckpoint, SelectorTrainConfig};
 use host_harness::sim::env::{AlohaEnv, EarlyTermination, EnvConfig, RenderSettings};
 use host_harness::sim::task::TaskId;
 use selector_core::PaperModel;
@@ -100,9 +100,42 @@ fn train_resume_export_and_evaluate() {
     let _ = std::fs::remove_dir_all(&root);
 }
 
-/// N iterations, a stop (a kill after the iteration-N checkpoint), then a
-/// resume to 2N equals 2N uninterrupted iterations, bit for bit: weights,
-/// optimiser state and every logged number.
+/// A run small enough for a test: `iterations` PPO iterations of 2 episodes
+/// on 2 environments, hidden width 16.
+fn tiny_run(act: &ActPolicy, iterations: usize) -> SelectorTrainConfig {
+    let mut cfg = SelectorTrainConfig::new(act.config().feature_dim() as usize, iterations, 2);
+    cfg.selector.hidden_dim = 16;
+    cfg.num_envs = 2;
+    cfg.warmup_episodes = 1;
+    cfg.ppo.num_minibatches = 2;
+    cfg
+}
+
+/// Trains `cfg` uninterrupted into `root/whole`, and into `root/split` with
+/// a stop (a kill after the first iteration's checkpoint) and a resume;
+/// asserts that both give the same log, weights, optimiser state and
+/// features, bit for bit. Returns the two final states.
+fn stop_and_resume(
+    act: &ActPolicy,
+    act_dir: &std::path::Path,
+    root: &std::path::Path,
+    cfg: &SelectorTrainConfig,
+) -> (SelectorCheckpoint, SelectorCheckpoint) {
+    let task: TaskId = "sim_transfer_cube_scripted".parse().unwrap();
+    let (whole, split) = (root.join("whole"), root.join("split"));
+    let uninterrupted = train(task, act, act_dir, &whole, cfg.clone(), false, false).unwrap();
+    train(task, act, act_dir, &split, SelectorTrainConfig { iterations: 1, ..cfg.clone() }, false, false).unwrap();
+    let resumed = train(task, act, act_dir, &split, cfg.clone(), true, false).unwrap();
+    assert_eq!(serde_json::to_string(&resumed.log).unwrap(), serde_json::to_string(&uninterrupted.log).unwrap());
+    for file in ["selector.safetensors", "optimizer.safetensors", "features.safetensors"] {
+        let (a, b) = (std::fs::read(whole.join(file)).unwrap(), std::fs::read(split.join(file)).unwrap());
+        assert!(a == b, "{file} differs after the resume");
+    }
+    (uninterrupted, resumed)
+}
+
+/// N iterations, a stop, then a resume to 2N equals 2N uninterrupted
+/// iterations, bit for bit: weights, optimiser state and every logged number.
 #[test]
 fn a_resumed_run_equals_an_uninterrupted_one_bit_for_bit() {
     let _turn = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
@@ -111,23 +144,35 @@ fn a_resumed_run_equals_an_uninterrupted_one_bit_for_bit() {
     let root = std::env::temp_dir().join(format!("selector-resume-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&root);
     let (act, act_dir) = smoke_act(&root);
-    let task: TaskId = "sim_transfer_cube_scripted".parse().unwrap();
-    let mut cfg = SelectorTrainConfig::new(act.config().feature_dim() as usize, 2, 2);
-    cfg.selector.hidden_dim = 16;
-    cfg.num_envs = 2;
-    cfg.warmup_episodes = 1;
-    cfg.ppo.num_minibatches = 2;
+    stop_and_resume(&act, &act_dir, &root, &tiny_run(&act, 2));
+    let _ = std::fs::remove_dir_all(&root);
+}
 
-    let whole = root.join("whole");
-    let uninterrupted = train(task, &act, &act_dir, &whole, cfg.clone(), false, false).unwrap();
-    let split = root.join("split");
-    train(task, &act, &act_dir, &split, SelectorTrainConfig { iterations: 1, ..cfg.clone() }, false, false).unwrap();
-    let resumed = train(task, &act, &act_dir, &split, cfg.clone(), true, false).unwrap();
-    assert_eq!(serde_json::to_string(&resumed.log).unwrap(), serde_json::to_string(&uninterrupted.log).unwrap());
-    for file in ["selector.safetensors", "optimizer.safetensors", "features.safetensors"] {
-        let (a, b) = (std::fs::read(whole.join(file)).unwrap(), std::fs::read(split.join(file)).unwrap());
-        assert!(a == b, "{file} differs after the resume");
-    }
+/// Under a query budget the cost per query is dual ascent's state: above
+/// the budget it rises every iteration, it is logged, and a resumed run
+/// continues from the saved cost, bit for bit.
+#[test]
+fn a_budgeted_run_raises_its_query_cost_and_resumes_bit_for_bit() {
+    use host_harness::selector::budget::QueryBudget;
+    use host_harness::selector::train::RewardKind;
+    let _turn = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    tch::set_num_threads(1);
+    tch::manual_seed(5);
+    let root = std::env::temp_dir().join(format!("selector-budget-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    let (act, act_dir) = smoke_act(&root);
+    let mut cfg = tiny_run(&act, 3);
+    cfg.reward = RewardKind::SemiMarkov;
+    // One query per episode: any k' below the episode length is over budget.
+    cfg.query_budget = Some(QueryBudget { queries: 1.0, step: 0.01 });
+
+    let (uninterrupted, resumed) = stop_and_resume(&act, &act_dir, &root, &cfg);
+    let costs: Vec<f32> = uninterrupted.log.iter().map(|l| l.query_cost.unwrap()).collect();
+    assert_eq!(costs[0], cfg.query_cost, "the first iteration pays the starting cost");
+    assert!(costs.windows(2).all(|w| w[1] > w[0]), "over budget the cost rises: {costs:?}");
+    assert!(uninterrupted.log.iter().all(|l| l.queries_per_episode.unwrap() > 1.0));
+    assert!(uninterrupted.query_cost.unwrap() > costs[2]);
+    assert_eq!(resumed.query_cost, uninterrupted.query_cost);
     let _ = std::fs::remove_dir_all(&root);
 }
 

@@ -7,7 +7,7 @@ use clap::Args;
 
 use crate::execution::ExecutionMode;
 use crate::selector::export::{export_to_file, ImageFormat};
-use crate::selector::options::{check_candidates, check_weight, query_cost, reward_weights};
+use crate::selector::options::{check_candidates, check_weight, query_budget, query_cost, reward_weights};
 use crate::selector::preset::SelectorPreset;
 use crate::selector::train::{train, RewardKind, SelectorTrainConfig};
 use crate::weights;
@@ -59,6 +59,15 @@ pub struct TrainSelectorArgs {
     /// success bonus of 1); smaller buys more queries for a success.
     #[arg(long)]
     pub query_cost: Option<f32>,
+    /// Train to a target mean number of ACT queries per episode instead of a
+    /// fixed price: the query cost starts at --query-cost and moves by dual
+    /// ascent after every iteration (semi-Markov reward only).
+    #[arg(long)]
+    pub query_budget: Option<f32>,
+    /// Dual ascent's step under --query-budget (default 0.001): the cost
+    /// moves by step * (queries - budget) / budget per iteration.
+    #[arg(long)]
+    pub budget_step: Option<f32>,
     /// How the chosen k' actions run: plain (the newest chunk's actions) or
     /// ensembled (each target averages every buffered chunk that covers the
     /// step, ACT's temporal-ensembling weights; the MCU keeps 4 chunks).
@@ -79,7 +88,10 @@ pub struct TrainSelectorArgs {
 
 /// Runs `train-selector`: ACT is loaded (and verified) once.
 pub fn train_selector(args: &TrainSelectorArgs) -> Result<()> {
+    // Every option is checked before ACT loads.
     let (stage_shaping, exploration_weight) = reward_weights(args.reward, args.stage_shaping, args.exploration_weight)?;
+    let (cost, budget) =
+        (query_cost(args.reward, args.query_cost)?, query_budget(args.reward, args.query_budget, args.budget_step)?);
     let mut preset = SelectorPreset::load(&args.preset)?;
     preset.iterations = args.iterations.unwrap_or(preset.iterations);
     preset.episodes_per_iteration = args.episodes_per_iteration.unwrap_or(preset.episodes_per_iteration);
@@ -102,7 +114,7 @@ pub fn train_selector(args: &TrainSelectorArgs) -> Result<()> {
         cfg.ppo.ent_coef = ent_coef;
     }
     (cfg.stage_shaping, cfg.exploration_weight) = (stage_shaping, exploration_weight);
-    cfg.query_cost = query_cost(args.reward, args.query_cost)?;
+    (cfg.query_cost, cfg.query_budget) = (cost, budget);
     if let Some(candidates) = &args.candidates {
         check_candidates(candidates, cfg.selector.chunk_len)?;
         cfg.selector.candidates = candidates.clone();
@@ -120,6 +132,13 @@ pub fn train_selector(args: &TrainSelectorArgs) -> Result<()> {
             100.0 * last.success_rate,
             last.mean_k
         );
+        if let (Some(budget), Some(cost)) = (state.config.query_budget, state.query_cost) {
+            println!(
+                "train-selector: budget {} queries per episode; last iteration {:.1}; the next cost would be {cost:.5}",
+                budget.queries,
+                last.queries_per_episode.unwrap_or(f64::NAN)
+            );
+        }
     }
     Ok(())
 }

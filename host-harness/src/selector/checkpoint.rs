@@ -53,6 +53,10 @@ pub struct SelectorCheckpoint {
     /// fingerprints); a resume must run under the same.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub numerics: Option<crate::numerics::Fingerprint>,
+    /// Under a query budget, the cost per query the next iteration pays
+    /// (dual ascent's state); absent without a budget.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub query_cost: Option<f32>,
 }
 
 impl SelectorCheckpoint {
@@ -67,6 +71,7 @@ impl SelectorCheckpoint {
             log: Vec::new(),
             act_sha256: Some(act_sha256.to_string()),
             numerics: Some(crate::numerics::Fingerprint::this_process()),
+            query_cost: None,
         }
     }
 }
@@ -96,6 +101,13 @@ pub struct IterationLog {
     pub entropy: f64,
     /// Approximate KL of the update.
     pub approx_kl: f64,
+    /// Under a query budget: the cost per query this iteration paid.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub query_cost: Option<f32>,
+    /// Under a query budget: ACT queries per episode at this iteration's
+    /// query rate (what dual ascent compares with the budget).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub queries_per_episode: Option<f64>,
 }
 
 /// Writes the checkpoint folder `out` atomically: weights, optimiser,

@@ -6,6 +6,7 @@
 use selector_core::reward::{RewardConfig, SemiMarkovConfig};
 use serde::{Deserialize, Serialize};
 
+use super::budget::QueryBudget;
 use super::network::SelectorConfig;
 use super::ppo::PpoConfig;
 
@@ -36,6 +37,11 @@ pub struct SelectorTrainConfig {
     /// 0.005 against a success bonus of 1). Not used by the paper's reward.
     #[serde(default = "semi_markov_query_cost")]
     pub query_cost: f32,
+    /// A target mean number of ACT queries per episode: `query_cost` is then
+    /// only the first iteration's cost, and dual ascent moves it after every
+    /// iteration (see [`super::budget`]). Semi-Markov reward only.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub query_budget: Option<QueryBudget>,
     /// Weight of the paper reward's R_exploration (the paper: 0.5).
     #[serde(default = "paper_exploration_weight")]
     pub exploration_weight: f32,
@@ -70,6 +76,7 @@ impl SelectorTrainConfig {
             reward: RewardKind::Paper,
             stage_shaping: 0.0,
             query_cost: semi_markov_query_cost(),
+            query_budget: None,
             exploration_weight: paper_exploration_weight(),
             iterations,
             episodes_per_iteration,

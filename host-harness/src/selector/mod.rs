@@ -3,6 +3,8 @@
 //!
 //! * [`config`]: the run's configuration (a leaf: the presets deserialize
 //!   into it, every other module reads it).
+//! * [`budget`]: a target number of queries, reached by dual ascent on the
+//!   query cost.
 //! * [`network`]: actor (the selector MLP) and critic, shapes matching
 //!   selector-core's so the actor exports one-to-one.
 //! * [`ppo`]: PPO-clip with GAE(lambda), in one place with every equation visible.
@@ -16,6 +18,7 @@
 //! * [`labels`]: `oracle-labels`, the rollout oracle's branch outcomes as data.
 //! * [`distill`]: `distill-selector`, a selector trained on those outcomes.
 
+pub mod budget;
 pub mod checkpoint;
 pub mod config;
 pub mod distill;

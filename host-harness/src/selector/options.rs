@@ -3,6 +3,7 @@
 
 use anyhow::{ensure, Result};
 
+use super::budget::{QueryBudget, DEFAULT_STEP};
 use super::config::RewardKind;
 
 /// Checks a candidate set: 1 to [`selector_core::MAX_CANDIDATES`] values,
@@ -67,9 +68,30 @@ pub fn query_cost(reward: RewardKind, cost: Option<f32>) -> Result<f32> {
     Ok(cost.unwrap_or(selector_core::reward::SemiMarkovConfig::default().query_cost))
 }
 
+/// The query budget a run trains to: `queries` ACT queries per episode,
+/// dual ascent's step `step` (default [`DEFAULT_STEP`]); none without
+/// `--query-budget`.
+///
+/// # Errors
+/// A budget or step that is not a finite number above 0, a step without a
+/// budget, or a budget for the paper's reward (it has no query cost).
+pub fn query_budget(reward: RewardKind, queries: Option<f32>, step: Option<f32>) -> Result<Option<QueryBudget>> {
+    for (flag, value) in [("--query-budget", queries), ("--budget-step", step)] {
+        if let Some(v) = value {
+            ensure!(v.is_finite() && v > 0.0, "{flag} must be a finite number > 0, got {v}");
+        }
+    }
+    ensure!(step.is_none() || queries.is_some(), "--budget-step moves the cost towards a budget: add --query-budget");
+    ensure!(
+        queries.is_none() || reward == RewardKind::SemiMarkov,
+        "--query-budget moves the semi-Markov reward's query cost: add --reward semi-markov"
+    );
+    Ok(queries.map(|queries| QueryBudget { queries, step: step.unwrap_or(DEFAULT_STEP) }))
+}
+
 #[cfg(test)]
 mod tests {
-    use super::{check_candidates, query_cost, reward_weights};
+    use super::{check_candidates, query_budget, query_cost, reward_weights};
     use crate::selector::config::RewardKind;
 
     #[test]
@@ -101,6 +123,25 @@ mod tests {
         ] {
             let err = query_cost(reward, cost).unwrap_err().to_string();
             assert!(err.contains(why), "{reward:?} {cost:?}: {err}");
+        }
+    }
+
+    #[test]
+    fn a_query_budget_is_positive_and_belongs_to_the_semi_markov_reward() {
+        assert_eq!(query_budget(RewardKind::SemiMarkov, None, None).unwrap(), None);
+        let b = query_budget(RewardKind::SemiMarkov, Some(10.0), None).unwrap().unwrap();
+        assert_eq!((b.queries, b.step), (10.0, super::DEFAULT_STEP));
+        assert_eq!(query_budget(RewardKind::SemiMarkov, Some(20.0), Some(0.01)).unwrap().unwrap().step, 0.01);
+        for (reward, queries, step, why) in [
+            (RewardKind::Paper, Some(10.0), None, "add --reward semi-markov"),
+            (RewardKind::SemiMarkov, None, Some(0.01), "add --query-budget"),
+            (RewardKind::SemiMarkov, Some(0.0), None, "> 0"),
+            (RewardKind::SemiMarkov, Some(f32::NAN), None, "> 0"),
+            (RewardKind::SemiMarkov, Some(10.0), Some(-1.0), "> 0"),
+            (RewardKind::SemiMarkov, Some(10.0), Some(f32::INFINITY), "> 0"),
+        ] {
+            let err = query_budget(reward, queries, step).unwrap_err().to_string();
+            assert!(err.contains(why), "{reward:?} {queries:?} {step:?}: {err}");
         }
     }
 

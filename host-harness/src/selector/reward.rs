@@ -95,8 +95,10 @@ impl ChunkReward for SemiMarkovReward {
     }
 }
 
-/// The reward a training run uses.
-pub fn for_run(cfg: &SelectorTrainConfig) -> Box<dyn ChunkReward> {
+/// The reward a training run uses, at `query_cost` per ACT query (the run's
+/// fixed cost, or under a budget the current iteration's; the paper's reward
+/// has none).
+pub fn for_run(cfg: &SelectorTrainConfig, query_cost: f32) -> Box<dyn ChunkReward> {
     let candidates = &cfg.selector.candidates;
     let gamma = cfg.ppo.gamma as f32;
     match cfg.reward {
@@ -111,7 +113,7 @@ pub fn for_run(cfg: &SelectorTrainConfig) -> Box<dyn ChunkReward> {
             gamma,
         }),
         RewardKind::SemiMarkov => {
-            let config = SemiMarkovConfig { query_cost: cfg.query_cost, ..SemiMarkovConfig::default() };
+            let config = SemiMarkovConfig { query_cost, ..SemiMarkovConfig::default() };
             Box::new(SemiMarkovReward { config, shaping: cfg.stage_shaping, gamma })
         }
     }

@@ -43,7 +43,8 @@ fn measure_normalization(
 ) -> Result<()> {
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
     let c = cfg.selector.candidates.len();
-    let scorer = super::reward::for_run(cfg);
+    // Only the features are kept: the rewards (and so the cost) do not matter.
+    let scorer = super::reward::for_run(cfg, cfg.query_cost);
     let first_seed = cfg.seed * 1_000_000 + 900_000;
     let feats = collect(act, envs, cfg, scorer.as_ref(), first_seed, cfg.warmup_episodes.max(1), |x| {
         let n = x.size()[0] as usize;
@@ -78,6 +79,8 @@ fn iteration_log(
         k_share: counts.iter().map(|&n| n as f64 / decisions).collect(),
         entropy: stats.entropy,
         approx_kl: stats.approx_kl,
+        query_cost: None,
+        queries_per_episode: None,
     }
 }
 
@@ -181,7 +184,8 @@ pub fn train(
         (state, VecDeque::new())
     };
 
-    let scorer = super::reward::for_run(&cfg);
+    // Fixed, or under a budget dual ascent's current multiplier.
+    let mut query_cost = state.query_cost.unwrap_or(cfg.query_cost);
     let bar = if progress { ProgressBar::new(cfg.iterations as u64) } else { ProgressBar::hidden() };
     bar.set_style(
         ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} {msg}")
@@ -199,15 +203,24 @@ pub fn train(
             opt.lr_backbone = opt.lr;
         }
         let first_seed = cfg.seed * 1_000_000 + (it * cfg.episodes_per_iteration) as u64;
+        let scorer = super::reward::for_run(&cfg, query_cost);
         let Rollouts { trajectories, outcomes, features } =
             collect(act, &mut envs, &cfg, scorer.as_ref(), first_seed, cfg.episodes_per_iteration, |x| {
                 let (i, lp, v) = net.act(x);
                 Ok((Vec::try_from(i)?, Vec::try_from(lp)?, Vec::try_from(v)?))
             })?;
         let stats = update(&net, &mut opt, &trajectories, &cfg.ppo, cfg.seed ^ it as u64);
-        let log = iteration_log(it, &cfg, &trajectories, &outcomes, &stats);
+        let mut log = iteration_log(it, &cfg, &trajectories, &outcomes, &stats);
+        let mut budget_note = String::new();
+        if let Some(budget) = cfg.query_budget {
+            let measured = super::budget::queries_per_episode(task.episode_len(), log.mean_k);
+            (log.query_cost, log.queries_per_episode) = (Some(query_cost), Some(measured));
+            budget_note = format!(" queries {measured:.1}/{} cost {query_cost:.5}", budget.queries);
+            query_cost = budget.next_cost(query_cost, measured);
+            state.query_cost = Some(query_cost);
+        }
         let summary = format!(
-            "return {:.2} success {:.0}% k' {:.0} {:?} H {:.2} KL {:.4}",
+            "return {:.2} success {:.0}% k' {:.0} {:?} H {:.2} KL {:.4}{budget_note}",
             log.mean_return,
             100.0 * log.success_rate,
             log.mean_k,
