@@ -432,6 +432,7 @@ fn trainers_never_replace_what_they_do_not_own() {
         log: Vec::new(),
         act_sha256: None,
         numerics: None,
+        query_cost: None,
     };
     std::fs::write(run.join(STATE), serde_json::to_string(&state).unwrap()).unwrap();
     let run_s = run.display().to_string();

@@ -3,8 +3,9 @@
 # over every validation file of that task (the triggers, the selectors, the
 # selectors with the trigger, the distilled selectors), its output under a
 # `== <task>: <command>` line. Validation seeds only (200000+). A task with a
-# 200-seed validation (results/distill/<task>_val200*.json, val200.sh) is
-# chosen on those files alone, so that no row is compared on other seeds.
+# 200-seed validation (results/distill/<task>_val200*.json, val200.sh;
+# results/budget/<task>_val200*.json, budget/runs.sh) is chosen on those
+# files alone, so that no row is compared on other seeds.
 # Usage: bash results/stale/choices.sh   (from anywhere)
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -15,9 +16,12 @@ for task in sim_insertion_scripted sim_insertion_human sim_transfer_cube_human; 
   files=()
   candidates=(results/stale/${task}_selector_val.json results/stale/${task}_val.json
               results/distill/${task}_val.json results/$task/oracle_validation.json)
-  [ -f "results/distill/${task}_val200.json" ] &&
-    candidates=(results/distill/${task}_val200.json results/distill/${task}_val200_new.json
-                results/distill/${task}_val200_rules.json)
+  val200=(results/distill/${task}_val200.json results/distill/${task}_val200_new.json
+          results/distill/${task}_val200_rules.json results/budget/${task}_val200.json
+          results/budget/${task}_val200_rules.json)
+  for f in "${val200[@]}"; do
+    [ -f "$f" ] && { candidates=("${val200[@]}"); break; }
+  done
   for f in "${candidates[@]}"; do
     [ -f "$f" ] && files+=("$f")
   done

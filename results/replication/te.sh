@@ -1,0 +1,19 @@
+#!/usr/bin/env bash
+# Temporal ensembling on the replication seeds (400000+), paired with the
+# rows of results/replication/<task>.json: does the test seeds' comparison
+# with TE (results/te_runs.sh) hold on seeds nothing else uses? TE costs
+# about 40-55 s an episode here, so it runs as two resumable shards into
+# results/replication/te/, merged into the task's replication file when both
+# are complete:
+#   host-harness merge results/replication/te/<task>.shard-0-of-2.json results/replication/te/<task>.shard-1-of-2.json --out results/replication/<task>.json
+# Portable numerics, one thread.
+# Usage: bash results/replication/te.sh TASK EPISODES SHARD   (SHARD 0/2 or 1/2)
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+H=${HOST_HARNESS:-target/release/host-harness}
+task=${1:?task} episodes=${2:?episodes} shard=${3:?shard, 0/2 or 1/2}
+mkdir -p results/replication/te
+resume=()
+[ -f "results/replication/te/$task.shard-${shard%/*}-of-${shard#*/}.json" ] && resume=(--resume)
+"$H" --numerics portable --threads 1 eval --task "$task" --policies temporal_ensemble \
+  --episodes "$episodes" --seed-start 400000 --shard "$shard" --out "results/replication/te/$task.json" "${resume[@]}"
