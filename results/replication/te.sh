@@ -3,9 +3,9 @@
 # rows of results/replication/<task>.json: does the test seeds' comparison
 # with TE (results/te_runs.sh) hold on seeds nothing else uses? TE costs
 # about 40-55 s an episode here, so it runs as two resumable shards into
-# results/replication/te/, merged into the task's replication file when both
-# are complete:
-#   host-harness merge results/replication/te/<task>.shard-0-of-2.json results/replication/te/<task>.shard-1-of-2.json --out results/replication/<task>.json
+# results/replication/te/, which results/replication/against_te.py reads
+# (the replication file itself is left as it is). Run for insertion-human on
+# its first 100 replication seeds: bash results/replication/te.sh sim_insertion_human 100 0/2 (and 1/2).
 # Portable numerics, one thread.
 # Usage: bash results/replication/te.sh TASK EPISODES SHARD   (SHARD 0/2 or 1/2)
 set -euo pipefail
