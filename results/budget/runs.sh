@@ -42,12 +42,7 @@ spec() {
   esac
 }
 image() { echo "target/budget/$1.f32.ksel"; }
-val_file() {
-  case $1 in
-    sim_insertion_human) echo results/budget/sim_insertion_human_val200.json ;;
-    *) echo "results/budget/${1}_val200.json" ;;
-  esac
-}
+val_file() { echo "results/budget/${1}_val200.json"; }
 
 case ${1:?usage: runs.sh train NAME | val NAME | rules TASK | test NAME} in
   train)

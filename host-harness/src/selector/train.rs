@@ -184,8 +184,6 @@ pub fn train(
         (state, VecDeque::new())
     };
 
-    // Fixed, or under a budget dual ascent's current multiplier.
-    let mut query_cost = state.query_cost.unwrap_or(cfg.query_cost);
     let bar = if progress { ProgressBar::new(cfg.iterations as u64) } else { ProgressBar::hidden() };
     bar.set_style(
         ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} {msg}")
@@ -203,6 +201,8 @@ pub fn train(
             opt.lr_backbone = opt.lr;
         }
         let first_seed = cfg.seed * 1_000_000 + (it * cfg.episodes_per_iteration) as u64;
+        // Fixed, or under a budget dual ascent's current multiplier.
+        let query_cost = state.query_cost.unwrap_or(cfg.query_cost);
         let scorer = super::reward::for_run(&cfg, query_cost);
         let Rollouts { trajectories, outcomes, features } =
             collect(act, &mut envs, &cfg, scorer.as_ref(), first_seed, cfg.episodes_per_iteration, |x| {
@@ -216,8 +216,7 @@ pub fn train(
             let measured = super::budget::queries_per_episode(task.episode_len(), log.mean_k);
             (log.query_cost, log.queries_per_episode) = (Some(query_cost), Some(measured));
             budget_note = format!(" queries {measured:.1}/{} cost {query_cost:.5}", budget.queries);
-            query_cost = budget.next_cost(query_cost, measured);
-            state.query_cost = Some(query_cost);
+            state.query_cost = Some(budget.next_cost(query_cost, measured));
         }
         let summary = format!(
             "return {:.2} success {:.0}% k' {:.0} {:?} H {:.2} KL {:.4}{budget_note}",
