@@ -342,25 +342,28 @@ fn table_has_a_row_per_task_and_policy_and_keeps_the_text_around_its_markers() {
 }
 
 #[test]
-fn the_committed_results_table_is_the_one_its_eval_files_give() {
-    // results/README.md is rewritten by `table --out`; a row added to an
-    // eval file without regenerating it once left the chosen selector out.
+fn the_committed_results_tables_are_the_ones_their_eval_files_give() {
+    // `table --out` rewrites these; a row added to an eval file without
+    // regenerating results/README.md once left the chosen selector out.
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-    let readme = std::fs::read_to_string(root.join("results/README.md")).unwrap();
-    let (start, end) = host_harness::eval::table::MARKERS;
-    let committed = readme
-        .split_once(start)
-        .and_then(|(_, rest)| rest.split_once(end))
-        .map(|(table, _)| table.trim_start_matches('\n'))
-        .expect("results/README.md has the table markers");
-    let files = host_harness::commands::eval::eval_files(&root.join("results")).unwrap();
-    let regenerated = host_harness::eval::table::markdown(&files, false).unwrap();
-    assert!(
-        committed == regenerated,
-        "results/README.md's table is stale: run `host-harness table --out results/README.md` \
-         and commit it (its first differing line: {:?})",
-        committed.lines().zip(regenerated.lines()).find(|(a, b)| a != b)
-    );
+    for results in ["results", "results/onednn"] {
+        let readme_path = root.join(results).join("README.md");
+        let readme = std::fs::read_to_string(&readme_path).unwrap();
+        let (start, end) = host_harness::eval::table::MARKERS;
+        let committed = readme
+            .split_once(start)
+            .and_then(|(_, rest)| rest.split_once(end))
+            .map(|(table, _)| table.trim_start_matches('\n'))
+            .unwrap_or_else(|| panic!("{results}/README.md has no table markers"));
+        let files = host_harness::commands::eval::eval_files(&root.join(results)).unwrap();
+        let regenerated = host_harness::eval::table::markdown(&files, false).unwrap();
+        assert!(
+            committed == regenerated,
+            "{results}/README.md's table is stale: run `host-harness table --results {results} --out \
+             {results}/README.md` and commit it (its first differing line: {:?})",
+            committed.lines().zip(regenerated.lines()).find(|(a, b)| a != b)
+        );
+    }
 }
 
 #[test]
