@@ -9,19 +9,13 @@ matched point, and the best fixed_k<N>_te.
 Usage: python3 results/readme_results.py   (from the repository root)"""
 import json
 import sys
-import math
 import re
+import os
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from paired import mcnemar  # noqa: E402
 
 TASKS = [("transfer-scripted", "sim_transfer_cube_scripted"), ("transfer-human", "sim_transfer_cube_human"),
          ("insertion-scripted", "sim_insertion_scripted"), ("insertion-human", "sim_insertion_human")]
-
-
-def mcnemar(b, c):
-    n = b + c
-    if n == 0:
-        return 1.0
-    tail = sum(math.comb(n, k) for k in range(min(b, c) + 1)) / 2 ** n
-    return min(1.0, 2 * tail)
 
 
 def fmt_p(p):

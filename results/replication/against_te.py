@@ -7,12 +7,9 @@ Usage: python3 results/replication/against_te.py TASK   (from the repository roo
 import glob
 import json
 import sys
-from math import comb
-
-
-def mcnemar(won, lost):
-    n = won + lost
-    return 1.0 if n == 0 else min(1.0, 2 * sum(comb(n, i) for i in range(min(won, lost) + 1)) / 2 ** n)
+import os
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+from paired import mcnemar  # noqa: E402
 
 
 def main():

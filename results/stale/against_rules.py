@@ -4,13 +4,9 @@ file (same seeds): successes, queries, won/lost, exact McNemar p.
 Usage: against_rules.py EVAL.json POLICY"""
 import json
 import sys
-from math import comb
-
-
-def mcnemar(won, lost):
-    n = won + lost
-    k = min(won, lost)
-    return 1.0 if n == 0 else min(1.0, 2 * sum(comb(n, i) for i in range(k + 1)) / 2 ** n)
+import os
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+from paired import mcnemar  # noqa: E402
 
 
 doc = json.load(open(sys.argv[1]))["policies"]

@@ -13,15 +13,9 @@ matched rule; ties go to fewer queries. Usage: select.py VAL.json [MORE.json ...
 """
 import json
 import sys
-from math import comb
-
-
-def mcnemar(won, lost):
-    n = won + lost
-    if n == 0:
-        return 1.0
-    k = min(won, lost)
-    return min(1.0, 2 * sum(comb(n, i) for i in range(k + 1)) / 2 ** n)
+import os
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+from paired import mcnemar  # noqa: E402
 
 
 def load(paths):

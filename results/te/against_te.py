@@ -9,17 +9,14 @@ Usage: python3 results/te/against_te.py   (from the repository root)"""
 import glob
 import json
 import sys
-from math import comb
+import os
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+from paired import mcnemar  # noqa: E402
 
 sys.path.insert(0, "results/stale")
 from choice import validation_choices  # noqa: E402
 
 TASKS = ["sim_transfer_cube_scripted", "sim_transfer_cube_human", "sim_insertion_scripted", "sim_insertion_human"]
-
-
-def mcnemar(won, lost):
-    n = won + lost
-    return 1.0 if n == 0 else min(1.0, 2 * sum(comb(n, i) for i in range(min(won, lost) + 1)) / 2 ** n)
 
 
 def te_episodes(task, policies):
