@@ -32,13 +32,14 @@ struct Cli {
     /// in native mode). Part of the numerics fingerprint.
     #[arg(long, global = true, value_parser = clap::value_parser!(i32).range(1..=1024))]
     threads: Option<i32>,
-    /// What runs ACT's inference: `aten` (ATen's dispatch, the numerics of
-    /// the committed results), `onednn` (oneDNN's linear layers and
-    /// convolutions: 1.3x to 1.7x faster under portable numerics, other
-    /// bits) or `openvino` (the whole graph on OpenVINO, checked against
-    /// libtorch at load: about 2x faster; bits tied to the CPU). Part of the
-    /// numerics fingerprint.
-    #[arg(long, global = true, value_enum, default_value_t = numerics::ActKernels::Aten, env = "KSEL_ACT_KERNELS")]
+    /// What runs ACT's inference: `onednn` (oneDNN's linear layers and
+    /// convolutions, the numerics of the committed results), `aten` (ATen's
+    /// own dispatch: 1.3x to 1.7x slower under portable numerics, other
+    /// bits; the numerics of results/history/aten/) or `openvino` (the whole
+    /// graph on OpenVINO, checked against libtorch at load: about 1.5x
+    /// faster than `onednn`; bits tied to the CPU). Part of the numerics
+    /// fingerprint.
+    #[arg(long, global = true, value_enum, default_value_t = numerics::ActKernels::default(), env = "KSEL_ACT_KERNELS")]
     act_kernels: numerics::ActKernels,
     #[command(subcommand)]
     command: Command,

@@ -31,7 +31,7 @@ fn max_abs_difference(a: &Tensor, b: &Tensor) -> f64 {
 
 #[test]
 fn onednn_inference_matches_aten_and_has_its_own_fingerprint() {
-    numerics::apply(Settings::default()).unwrap();
+    numerics::apply(Settings { act_kernels: ActKernels::Aten, ..Settings::default() }).unwrap();
     let aten = Fingerprint::this_process();
     assert!(!aten.dispatch.contains_key("act_kernels"), "ATen's kernels keep the fingerprint of earlier results");
 

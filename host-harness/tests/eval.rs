@@ -346,7 +346,7 @@ fn the_committed_results_tables_are_the_ones_their_eval_files_give() {
     // `table --out` rewrites these; a row added to an eval file without
     // regenerating results/README.md once left the chosen selector out.
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-    for results in ["results", "results/onednn"] {
+    for results in ["results", "results/history/aten"] {
         let readme_path = root.join(results).join("README.md");
         let readme = std::fs::read_to_string(&readme_path).unwrap();
         let (start, end) = host_harness::eval::table::MARKERS;

@@ -26,20 +26,21 @@ const GOLDEN_SEED: u64 = 900_000;
 
 /// Per scene and kernel choice (`--act-kernels`): the policies whose episode
 /// is pinned. Both scenes, plain, ensembled (fixed and selector) and
-/// temporal-ensembling execution on ATen's kernels; plain and ensembled on
-/// oneDNN's, the fast path.
+/// temporal-ensembling execution on oneDNN's kernels, the default and the
+/// committed tables' numerics; plain and ensembled on ATen's, the numerics
+/// of results/history/aten/.
 const GOLDEN_RUNS: [(&str, &str, &str); 3] = [
     (
         "sim_transfer_cube_human",
-        "aten",
+        "onednn",
         "fixed_k100,adaptive_f32=weights/selector/sim_transfer_cube_human.f32.ksel,fixed_k10_te,temporal_ensemble",
     ),
     (
         "sim_insertion_scripted",
-        "aten",
+        "onednn",
         "fixed_k100,adaptive_te=weights/selector/sim_insertion_scripted.te.f32.ksel,fixed_k20_te,temporal_ensemble",
     ),
-    ("sim_transfer_cube_human", "onednn", "fixed_k100,fixed_k10_te"),
+    ("sim_transfer_cube_human", "aten", "fixed_k100,fixed_k10_te"),
 ];
 
 /// The kernel choice of episodes recorded before it existed.
@@ -69,7 +70,7 @@ struct GoldenEpisode {
 struct Golden {
     /// What this file is.
     about: String,
-    /// The numerics of the machine that wrote it (ATen's kernels).
+    /// The numerics of the machine that wrote it (the default kernels).
     recorded_under: Fingerprint,
     episodes: Vec<GoldenEpisode>,
 }
@@ -79,7 +80,7 @@ fn repo_root() -> PathBuf {
 }
 
 /// Runs the golden evaluations in portable mode; returns the episodes and
-/// the fingerprint the eval files on ATen's kernels recorded.
+/// the fingerprint the eval files on the default kernels recorded.
 fn run_golden(scratch: &Path) -> (Vec<GoldenEpisode>, Fingerprint) {
     let mut episodes = Vec::new();
     let mut numerics = None;
@@ -100,7 +101,7 @@ fn run_golden(scratch: &Path) -> (Vec<GoldenEpisode>, Fingerprint) {
         let doc = EvalDoc::load(&out).unwrap();
         for name in doc.ordered_policies() {
             let p = &doc.policies[name];
-            if kernels == "aten" {
+            if kernels == host_harness::numerics::ActKernels::default().name() {
                 numerics = numerics.or_else(|| p.numerics.clone());
             }
             for e in &p.per_episode {
@@ -190,11 +191,31 @@ fn golden_episodes_reproduce_bit_for_bit() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// The label of every row in an eval file (one per file: tables refuse two).
+fn committed_labels(file: &str) -> Vec<String> {
+    let doc = EvalDoc::load(&repo_root().join(file)).unwrap();
+    let mut labels: Vec<String> =
+        doc.policies.values().filter_map(|p| p.numerics.as_ref()).map(Fingerprint::label).collect();
+    labels.dedup();
+    labels
+}
+
+#[test]
+fn the_default_numerics_are_the_committed_tables_and_aten_keeps_its_label() {
+    // A red here after a change of defaults or of the fingerprint's rule:
+    // the committed rows would no longer pair with a fresh run.
+    let default = fingerprint(&[], &[]).unwrap();
+    assert_eq!(committed_labels("results/sim_transfer_cube_human/eval.json"), vec![default.label()]);
+    let aten = fingerprint(&["--act-kernels", "aten"], &[]).unwrap();
+    assert_eq!(committed_labels("results/history/aten/sim_transfer_cube_human/eval.json"), vec![aten.label()]);
+    assert_ne!(default.label(), aten.label());
+}
+
 /// The fingerprint `host-harness [ARGS] numerics` prints, with extra
 /// environment variables.
 fn fingerprint(args: &[&str], env: &[(&str, &str)]) -> Result<Fingerprint, String> {
     let mut cmd = Command::new(HARNESS);
-    cmd.env_remove("KSEL_NUMERICS").args(args).arg("numerics");
+    cmd.env_remove("KSEL_NUMERICS").env_remove("KSEL_ACT_KERNELS").args(args).arg("numerics");
     for var in host_harness::numerics::DISPATCH_VARIABLES {
         cmd.env_remove(var);
     }

@@ -1,8 +1,8 @@
 #!/usr/bin/env python3
-"""Each row re-run on oneDNN's kernels (results/onednn/<task>/eval.json,
-from results/onednn/runs.sh) against the same policy in the committed table
-(results/<task>/eval.json, ATen's kernels), paired by seed on the seeds both
-hold. The two differ only in ACT's float bits, so the paired differences are
+"""Each row of the committed table, on oneDNN's kernels (results/<task>/eval.json,
+from results/onednn/runs.sh), against the same policy in the table before it
+on ATen's kernels (results/history/aten/<task>/eval.json), paired by seed on
+the seeds both hold. The two differ only in ACT's float bits, so the paired differences are
 what a change of numerics alone does to a row: the noise floor below which
 no gain between two policies means anything. Rows still running are paired
 on the episodes they have; TE shards in results/onednn/te/ are read until
@@ -16,12 +16,14 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 from paired import mcnemar  # noqa: E402
 
 TASKS = ["sim_transfer_cube_scripted", "sim_transfer_cube_human", "sim_insertion_scripted", "sim_insertion_human"]
+ONEDNN = "results/{task}/eval.json"
+ATEN = "results/history/aten/{task}/eval.json"
 
 
 def onednn_policies(task):
     """The re-run's policies, with TE from its shards while they are unmerged."""
     try:
-        policies = dict(json.load(open(f"results/onednn/{task}/eval.json"))["policies"])
+        policies = dict(json.load(open(ONEDNN.format(task=task)))["policies"])
     except FileNotFoundError:
         policies = {}
     if "temporal_ensemble" not in policies:
@@ -37,7 +39,7 @@ def rows():
     total_won = total_lost = total_pairs = identical = 0
     lines = []
     for task in TASKS:
-        aten = json.load(open(f"results/{task}/eval.json"))["policies"]
+        aten = json.load(open(ATEN.format(task=task)))["policies"]
         for name, policy in sorted(onednn_policies(task).items()):
             if name not in aten:
                 continue

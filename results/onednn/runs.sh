@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
-# Issue 30, ask 5: every row of results/README.md's table re-run on the fast
-# inference path, oneDNN's kernels (`--act-kernels onednn`, portable numerics,
-# one thread), into results/onednn/<task>/eval.json. Same ACTs, same selector
-# images, same test seeds (100000+) as the committed table: a re-measurement
-# of shipped artefacts under other numerics, not a new choice.
+# Every row of results/README.md's table, on the fast inference path:
+# oneDNN's kernels (`--act-kernels onednn`, the default since issue 30 ask 5),
+# portable numerics, one thread, into results/<task>/eval.json. Same ACTs,
+# same selector images, same test seeds (100000+) as the table on ATen's
+# kernels before it (results/history/aten/): a re-measurement of shipped
+# artefacts under other numerics, not a new choice.
 #
 # oneDNN's portable numerics give the same bits on every AVX2 CPU checked
 # (docs/numerics.md), so the parts may run in different sessions on
@@ -16,12 +17,12 @@
 #   mcu    the 20-episode rows with the selector or the trigger on the
 #          firmware under QEMU
 #   te     temporal ensembling, 200 episodes as the two shards te:0/2 and
-#          te:1/2 in results/onednn/te/ (each may run in its own process),
-#          then te-merge into the task's file (TE costs 20 to 50 s an
-#          episode)
+#          te:1/2 in results/onednn/te/ (each may run in its own process;
+#          te:I/N splits finer), then te-merge of one split's shards into
+#          the task's file (TE costs 15 to 30 s an episode)
 #
-# Then: host-harness --act-kernels onednn table --results results/onednn
-# Usage: bash results/onednn/runs.sh TASK [PART ...]   (PART: rows, mcu, te, te:I/2,
+# Then: host-harness table --out results/README.md (results/onednn/README.md)
+# Usage: bash results/onednn/runs.sh TASK [PART ...]   (PART: rows, mcu, te, te:I/N,
 #        te-merge; default: rows mcu te)
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -61,9 +62,9 @@ esac
 
 frontier=()
 for n in 100 70 50 40 30 20 10 5; do frontier+=("fixed_k$n" "fixed_k${n}_te"); done
-out=results/onednn/$task/eval.json
+out=results/$task/eval.json
 numerics=(--numerics portable --threads 1 --act-kernels onednn)
-mkdir -p "results/onednn/$task" results/onednn/te
+mkdir -p "results/$task" results/onednn/te
 
 # eval [--resume when OUT exists] ARGS...
 run() {
@@ -90,8 +91,15 @@ for part in "${parts[@]}"; do
         --episodes 200 --seed-start 100000 --shard "$shard" \
         --out "results/onednn/te/$task.json" "${resume[@]}" ;;
     te-merge)
-      "$H" "${numerics[@]}" merge --out "$out" \
-        "results/onednn/te/$task.shard-0-of-2.json" "results/onednn/te/$task.shard-1-of-2.json" ;;
-    *) echo "unknown part $part (rows, mcu, te, te:I/2 or te-merge)" >&2; exit 2 ;;
+      # Every shard of one split (te:I/N for one N); merge refuses a missing
+      # or unfinished one.
+      shopt -s nullglob
+      shards=(results/onednn/te/"$task".shard-*-of-*.json)
+      splits=$(printf '%s\n' "${shards[@]}" | sed 's/.*-of-//' | sort -u | wc -l)
+      if [ "${#shards[@]}" -eq 0 ] || [ "$splits" -ne 1 ]; then
+        echo "te-merge: want the shards of one split in results/onednn/te/, found: ${shards[*]:-none}" >&2; exit 2
+      fi
+      "$H" "${numerics[@]}" merge --out "$out" "${shards[@]}" ;;
+    *) echo "unknown part $part (rows, mcu, te, te:I/N or te-merge)" >&2; exit 2 ;;
   esac
 done

@@ -111,10 +111,11 @@ impl Fingerprint {
             .map(|v| (v.to_string(), std::env::var(v).unwrap_or_else(|_| "unset".to_string())))
             .collect();
         dispatch.insert("onednn".into(), if libtorch::onednn_enabled() { "on" } else { "off" }.into());
-        // Recorded only off the default, so that every fingerprint from
-        // before the choice existed (ATen's kernels) keeps its label.
+        // Recorded only off ATen's kernels, so that every fingerprint from
+        // before the choice existed keeps its label (not off the default,
+        // which has moved).
         let kernels = super::kernels::act_kernels();
-        if kernels != super::ActKernels::default() {
+        if kernels != super::ActKernels::Aten {
             dispatch.insert("act_kernels".into(), kernels.name().into());
         }
         let mut probe = probe::probe_hash();

@@ -31,10 +31,11 @@ use tch::{nn, Tensor};
 pub enum ActKernels {
     /// ATen's own dispatch: MKL's GEMM for linear layers, oneDNN or im2col
     /// for convolutions (the numerics of every result recorded before the
-    /// choice existed).
-    #[default]
+    /// choice existed; results/history/aten/).
     Aten,
-    /// oneDNN for every linear layer (inner product) and convolution.
+    /// oneDNN for every linear layer (inner product) and convolution: the
+    /// default, and the numerics of the committed result tables.
+    #[default]
     Onednn,
     /// The whole inference graph on OpenVINO's CPU plugin, in f32 (see
     /// `act::openvino`); libtorch's own layers (ATen's kernels) remain for

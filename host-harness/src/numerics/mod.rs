@@ -83,7 +83,7 @@ pub struct Settings {
 
 impl Default for Settings {
     fn default() -> Self {
-        Self { mode: Mode::Portable, threads: None, act_kernels: ActKernels::Aten }
+        Self { mode: Mode::Portable, threads: None, act_kernels: ActKernels::default() }
     }
 }
 
