@@ -196,6 +196,7 @@ fn committed_labels(file: &str) -> Vec<String> {
     let doc = EvalDoc::load(&repo_root().join(file)).unwrap();
     let mut labels: Vec<String> =
         doc.policies.values().filter_map(|p| p.numerics.as_ref()).map(Fingerprint::label).collect();
+    labels.sort();
     labels.dedup();
     labels
 }
