@@ -4,6 +4,8 @@
 //! - [`act`]: ACT in libtorch (model, policy, checkpoints, training, benchmarks).
 //! - [`dataset`]: episodes in ACT's HDF5 layout.
 //! - [`demos`]: scripted and human-proxy demonstrations, and `record`.
+//! - [`policy`]: what a policy name means, and the one episode loop every
+//!   policy runs (below both `eval` and `selector`).
 //! - [`eval`]: paired-seed evaluation, its typed result files, tables and plots.
 //! - [`hil`]: the Cortex-M4F firmware under QEMU, in the loop over its UART link.
 //! - [`selector`]: the selector's actor-critic, PPO, presets and export.
@@ -31,6 +33,7 @@ pub mod machine;
 pub mod malloc;
 pub mod numerics;
 pub mod optim;
+pub mod policy;
 pub mod presets;
 pub mod progress;
 pub mod selector;

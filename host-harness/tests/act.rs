@@ -10,7 +10,7 @@ use host_harness::act::policy::{ActPolicy, CheckpointConfig, Normalization, Weig
 use host_harness::act::train::{self, batch_rng, make_batch, sample_batch, DataSet, TrainOptions};
 use host_harness::dataset::{write_episode, Episode, EpisodeMetadata};
 use host_harness::demos::{DemoGenerator, DemoOptions};
-use host_harness::eval::executor::{run_episode, Executor};
+use host_harness::policy::{run_episode, Policy, Setup};
 use host_harness::sim::env::{AlohaEnv, EnvConfig, RenderSettings};
 use host_harness::sim::task::TaskId;
 use tch::{Device, Kind, Tensor};
@@ -522,7 +522,7 @@ fn smoke_preset_trains_on_recorded_episodes_and_drives_the_sim() {
     assert!(config.val_loss.is_some());
 
     let mut env = AlohaEnv::new(task.task, EnvConfig { episode_len: 120, render, ..EnvConfig::default() }).unwrap();
-    let result = run_episode(&policy, &mut env, 1000, &mut Executor::fixed(50)).unwrap();
+    let result = run_episode(&policy, &mut env, 1000, &mut Policy::parse("fixed_k50").unwrap().build(&Setup::rules(100, 0.01)).unwrap()).unwrap();
     assert_eq!(result.steps, 120);
     assert_eq!(result.queries, 3);
     let _ = std::fs::remove_dir_all(&data_dir);

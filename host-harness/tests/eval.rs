@@ -4,10 +4,15 @@
 
 use host_harness::act::config::Preset;
 use host_harness::act::policy::{ActPolicy, Normalization};
-use host_harness::eval::executor::{run_episode, Executor, Rule};
-use host_harness::eval::schema::{CutRule, MIN_CUT};
 use host_harness::eval::schema::{EvalDoc, PolicyIdentity};
-use host_harness::execution::ChunkStream;
+use host_harness::policy::name::PolicyRule;
+use host_harness::policy::strategies::firmware::OnMcu;
+use host_harness::policy::strategies::gripper_cut::GripperCut;
+use host_harness::policy::strategies::selector::OnHost;
+use host_harness::policy::strategies::speed_cut::SpeedCut;
+use host_harness::policy::strategies::uncertainty_cut::UncertaintyCut;
+use host_harness::policy::strategies::CutParams;
+use host_harness::policy::{run_episode, Policy, Setup, Strategy, MIN_CUT};
 use host_harness::hil::checks::write_flash;
 use host_harness::hil::{Mcu, McuOptions};
 use host_harness::sim::env::{AlohaEnv, EarlyTermination, EnvConfig, RenderSettings};
@@ -17,6 +22,11 @@ use selector_core::testkit::{encode, features, random_params, Rng};
 use selector_core::{Execution, FeatureSet, Kind, Profile, PAPER_CANDIDATES};
 
 const STEPS: usize = 120;
+
+/// The registry's runner of the rule `name`, on chunks of 100 actions with ACT's decay.
+fn rule(name: &str) -> Box<dyn Strategy> {
+    Policy::parse(name).unwrap().build(&Setup::rules(100, ACT_DECAY)).unwrap()
+}
 
 fn setup() -> (ActPolicy, AlohaEnv) {
     tch::manual_seed(11);
@@ -34,27 +44,28 @@ fn setup() -> (ActPolicy, AlohaEnv) {
 #[test]
 fn query_counts_follow_the_strategy() {
     let (policy, mut env) = setup();
-    let fixed100 = run_episode(&policy, &mut env, 7, &mut Executor::fixed(100)).unwrap();
+    let fixed100 = run_episode(&policy, &mut env, 7, &mut rule("fixed_k100")).unwrap();
     assert_eq!((fixed100.steps, fixed100.queries), (STEPS, 2));
-    let fixed30 = run_episode(&policy, &mut env, 7, &mut Executor::fixed(30)).unwrap();
+    let fixed30 = run_episode(&policy, &mut env, 7, &mut rule("fixed_k30")).unwrap();
     assert_eq!(fixed30.queries, 4);
-    let ensemble = run_episode(&policy, &mut env, 7, &mut Executor::temporal_ensemble(0.01).unwrap()).unwrap();
+    let ensemble = run_episode(&policy, &mut env, 7, &mut rule("temporal_ensemble")).unwrap();
     assert_eq!(ensemble.queries, STEPS);
     // The same seed and strategy give the same episode.
-    let again = run_episode(&policy, &mut env, 7, &mut Executor::fixed(30)).unwrap();
+    let again = run_episode(&policy, &mut env, 7, &mut rule("fixed_k30")).unwrap();
     assert_eq!(again, fixed30);
-    assert!(run_episode(&policy, &mut env, 7, &mut Executor::fixed(101)).is_err());
+    let err = Policy::parse("fixed_k101").unwrap().build(&Setup::rules(100, ACT_DECAY)).err().unwrap();
+    assert!(err.to_string().contains("k = 101 is longer than ACT's chunk (100 actions)"), "{err:#}");
 }
 
 #[test]
 fn ensembled_execution_keeps_the_query_count_and_equals_plain_when_chunks_do_not_overlap() {
     let (policy, mut env) = setup();
-    let ensembled = |k| Executor::chunked(Rule::Fixed(k), ChunkStream::exact(Execution::Ensembled, ACT_DECAY).unwrap());
+    let ensembled = |k| rule(&format!("fixed_k{k}_te"));
     // k = K: one chunk covers each step, so the targets are the chunk's own.
-    let plain = run_episode(&policy, &mut env, 7, &mut Executor::fixed(100)).unwrap();
+    let plain = run_episode(&policy, &mut env, 7, &mut rule("fixed_k100")).unwrap();
     assert_eq!(run_episode(&policy, &mut env, 7, &mut ensembled(100)).unwrap(), plain);
     // k = 10: ten times the queries, and the average of overlapping chunks moves the targets.
-    let plain10 = run_episode(&policy, &mut env, 7, &mut Executor::fixed(10)).unwrap();
+    let plain10 = run_episode(&policy, &mut env, 7, &mut rule("fixed_k10")).unwrap();
     let te10 = run_episode(&policy, &mut env, 7, &mut ensembled(10)).unwrap();
     assert_eq!((te10.queries, plain10.queries), (12, 12));
     assert_ne!(te10.targets_hash, plain10.targets_hash);
@@ -68,18 +79,17 @@ fn the_rollout_oracle_is_never_worse_than_its_base_rule() {
     let (policy, mut env) = setup();
     let base = 30;
     for seed in [7, 8] {
-        let rule = Executor::chunked(Rule::Fixed(base), ChunkStream::exact(Execution::Ensembled, ACT_DECAY).unwrap());
-        let rule = run_episode(&policy, &mut env, seed, &mut { rule }).unwrap();
-        let oracle = run_episode(&policy, &mut env, seed, &mut Executor::oracle(base, ACT_DECAY).unwrap()).unwrap();
-        assert!(oracle.success >= rule.success, "seed {seed}");
-        if !rule.success {
-            assert!(oracle.queries <= rule.queries, "seed {seed}: {} > {}", oracle.queries, rule.queries);
+        let base_rule = run_episode(&policy, &mut env, seed, &mut rule(&format!("fixed_k{base}_te"))).unwrap();
+        let oracle = run_episode(&policy, &mut env, seed, &mut rule(&format!("oracle_k{base}_te"))).unwrap();
+        assert!(oracle.success >= base_rule.success, "seed {seed}");
+        if !base_rule.success {
+            assert!(oracle.queries <= base_rule.queries, "seed {seed}: {} > {}", oracle.queries, base_rule.queries);
         }
         assert_eq!(oracle.steps, STEPS, "the executed path runs the whole episode");
         assert_eq!(oracle.queries, oracle.ks.len(), "only the executed path's queries count");
-        let candidates = host_harness::eval::oracle::ORACLE_CANDIDATES;
+        let candidates = host_harness::policy::strategies::oracle::ORACLE_CANDIDATES;
         assert!(oracle.ks.iter().all(|k| candidates.contains(k)), "{:?}", oracle.ks);
-        let again = run_episode(&policy, &mut env, seed, &mut Executor::oracle(base, ACT_DECAY).unwrap()).unwrap();
+        let again = run_episode(&policy, &mut env, seed, &mut rule(&format!("oracle_k{base}_te"))).unwrap();
         assert_eq!(again, oracle, "seed {seed}: the oracle is deterministic");
     }
 }
@@ -87,14 +97,19 @@ fn the_rollout_oracle_is_never_worse_than_its_base_rule() {
 #[test]
 fn cut_rules_cut_within_the_chunk_and_the_uncertainty_cut_counts_its_samples() {
     let (policy, mut env) = setup();
-    for (rule, threshold) in [(CutRule::Speed, 1e6), (CutRule::Gripper, -1.0), (CutRule::Uncertainty, 0.0)] {
-        let mut executor =
-            Executor::chunked(Rule::Cut(rule, threshold), ChunkStream::exact(Execution::Plain, ACT_DECAY).unwrap());
-        let e = run_episode(&policy, &mut env, 7, &mut executor).unwrap();
+    let at = |threshold| CutParams { threshold, execution: Execution::Plain };
+    let rules: [(&str, Box<dyn PolicyRule>); 3] = [
+        ("speed", Box::new(SpeedCut(at(1e6)))),
+        ("gripper", Box::new(GripperCut(at(-1.0)))),
+        ("uncertainty", Box::new(UncertaintyCut(at(0.0)))),
+    ];
+    for (rule, cut) in rules {
+        let mut strategy = cut.build(&Setup::rules(100, ACT_DECAY)).unwrap();
+        let e = run_episode(&policy, &mut env, 7, &mut strategy).unwrap();
         // Each threshold makes its rule cut at the first step it may: the
         // minimum length (the gripper cut right after a change at step 9).
         assert!(e.ks.iter().all(|&k| k as usize == MIN_CUT), "{rule:?}: {:?}", e.ks);
-        let samples = (rule == CutRule::Uncertainty).then_some(e.queries * 9);
+        let samples = (rule == "uncertainty").then_some(e.queries * 9);
         assert_eq!(e.act_samples, samples, "{rule:?}");
     }
 }
@@ -106,12 +121,9 @@ fn cut_rules_cut_within_the_chunk_and_the_uncertainty_cut_counts_its_samples() {
 #[test]
 fn the_stale_plan_trigger_shortens_chunks_and_is_its_base_rule_when_it_never_fires() {
     let (policy, mut env) = setup();
-    let stream = || ChunkStream::exact(Execution::Ensembled, ACT_DECAY).unwrap();
-    let base = run_episode(&policy, &mut env, 7, &mut Executor::chunked(Rule::Fixed(50), stream())).unwrap();
-    let never = Executor::chunked(Rule::Stale { k: 50, threshold: 1e9 }, stream());
-    assert_eq!(run_episode(&policy, &mut env, 7, &mut { never }).unwrap(), base);
-    let always = Executor::chunked(Rule::Stale { k: 50, threshold: 0.0 }, stream());
-    let cut = run_episode(&policy, &mut env, 7, &mut { always }).unwrap();
+    let base = run_episode(&policy, &mut env, 7, &mut rule("fixed_k50_te")).unwrap();
+    assert_eq!(run_episode(&policy, &mut env, 7, &mut rule("stale_cut_1e9_k50_te")).unwrap(), base);
+    let cut = run_episode(&policy, &mut env, 7, &mut rule("stale_cut_0_k50_te")).unwrap();
     assert_eq!(cut.steps, STEPS);
     assert_eq!(cut.queries, cut.ks.len());
     assert!(cut.queries > base.queries, "{} <= {}", cut.queries, base.queries);
@@ -131,10 +143,10 @@ fn an_ensembled_chunk_aware_selector_runs_in_its_mode() {
     let mut params = random_params(&mut rng, d, 32, &candidates, 100);
     params.profile = Profile { execution: Execution::Ensembled, features: FeatureSet::EncoderAndChunk };
     let image = encode(&params, Kind::F32, &features(&mut rng, &params, 8));
-    let e = run_episode(&policy, &mut env, 3, &mut Executor::selector(image.clone(), None).unwrap()).unwrap();
+    let e = run_episode(&policy, &mut env, 3, &mut OnHost::new(image.clone(), None).unwrap()).unwrap();
     assert!(!e.ks.is_empty() && e.ks.iter().all(|k| candidates.contains(k)), "{:?}", e.ks);
     // Run plainly, the same image is refused.
-    let mut wrong = Executor::chunked(Rule::Selector { image, stale: None }, ChunkStream::selector(Execution::Plain));
+    let mut wrong = OnHost::in_mode(image, Execution::Plain, None).unwrap();
     let err = run_episode(&policy, &mut env, 3, &mut wrong).unwrap_err().to_string();
     assert!(err.contains("trained for Ensembled execution"), "{err}");
 }
@@ -147,8 +159,8 @@ fn mcu_in_the_loop_matches_the_host_selector() {
     let params = random_params(&mut rng, d, 32, &PAPER_CANDIDATES, 100);
     let image = encode(&params, Kind::F32, &features(&mut rng, &params, 8));
     let flash = write_flash(Some(image.as_bytes()), "eval-mcu").unwrap();
-    let mut host = Executor::selector(image, None).unwrap();
-    let mut mcu = Executor::mcu(Mcu::spawn(&flash, McuOptions::default()).unwrap());
+    let mut host = OnHost::new(image, None).unwrap();
+    let mut mcu = OnMcu::new(Mcu::spawn(&flash, McuOptions::default()).unwrap());
     let mut host_eps = Vec::new();
     for seed in [3u64, 4] {
         let a = run_episode(&policy, &mut env, seed, &mut host).unwrap();
@@ -162,7 +174,7 @@ fn mcu_in_the_loop_matches_the_host_selector() {
     let path = dir.join("eval.json");
     let _ = std::fs::remove_file(&path);
     let vanilla: Vec<_> =
-        [3u64, 4].iter().map(|&s| run_episode(&policy, &mut env, s, &mut Executor::fixed(100)).unwrap()).collect();
+        [3u64, 4].iter().map(|&s| run_episode(&policy, &mut env, s, &mut rule("fixed_k100")).unwrap()).collect();
     let mut doc = EvalDoc::load_or_new(&path, "sim_transfer_cube_scripted", 3).unwrap();
     doc.set_policy("fixed_k100", vanilla, PolicyIdentity::default(), None);
     doc.save(&path).unwrap();
@@ -187,7 +199,6 @@ fn mcu_in_the_loop_matches_the_host_selector() {
 /// chunks run to the cap.
 #[test]
 fn the_stale_plan_trigger_on_the_mcu_matches_the_host() {
-    use host_harness::eval::schema::MIN_CUT;
     use selector_core::link::ExecutorConfig;
     let (policy, mut env) = setup();
     let flash = write_flash(None, "eval-mcu-stale").unwrap();
@@ -200,9 +211,8 @@ fn the_stale_plan_trigger_on_the_mcu_matches_the_host() {
             ensembled_fallback: true,
         })
         .unwrap();
-        let mut on_mcu = Executor::mcu_measured(mcu);
-        let exact = ChunkStream::exact(Execution::Ensembled, ACT_DECAY).unwrap();
-        let mut host = Executor::chunked(Rule::Stale { k: 50, threshold }, exact);
+        let mut on_mcu = OnMcu::new(mcu).measured();
+        let mut host = rule(&format!("stale_cut_{threshold}_k50_te"));
         for seed in [3u64, 4] {
             let a = run_episode(&policy, &mut env, seed, &mut host).unwrap();
             let b = run_episode(&policy, &mut env, seed, &mut on_mcu).unwrap();
@@ -221,7 +231,6 @@ fn the_stale_plan_trigger_on_the_mcu_matches_the_host() {
 /// MIN_CUT steps is cut at MIN_CUT, so the trigger did act.
 #[test]
 fn a_selector_with_the_stale_plan_trigger_on_the_mcu_matches_the_host() {
-    use host_harness::eval::schema::MIN_CUT;
     use selector_core::link::ExecutorConfig;
     let (policy, mut env) = setup();
     let d = policy.config().feature_dim() as usize;
@@ -230,9 +239,9 @@ fn a_selector_with_the_stale_plan_trigger_on_the_mcu_matches_the_host() {
     params.profile = Profile { execution: Execution::Ensembled, features: FeatureSet::Encoder };
     let image = encode(&params, Kind::F32, &features(&mut rng, &params, 8));
     let flash = write_flash(Some(image.as_bytes()), "eval-mcu-selector-stale").unwrap();
-    let alone = run_episode(&policy, &mut env, 3, &mut Executor::selector(image.clone(), None).unwrap()).unwrap();
+    let alone = run_episode(&policy, &mut env, 3, &mut OnHost::new(image.clone(), None).unwrap()).unwrap();
     for threshold in [0.0f32, 0.02] {
-        let mut host = Executor::selector(image.clone(), Some(threshold)).unwrap();
+        let mut host = OnHost::new(image.clone(), Some(threshold)).unwrap();
         let mut mcu = Mcu::spawn(&flash, McuOptions::default()).unwrap();
         mcu.configure(ExecutorConfig {
             max_k: 0,
@@ -241,7 +250,7 @@ fn a_selector_with_the_stale_plan_trigger_on_the_mcu_matches_the_host() {
             ensembled_fallback: false,
         })
         .unwrap();
-        let mut on_mcu = Executor::mcu_measured(mcu);
+        let mut on_mcu = OnMcu::new(mcu).measured();
         for seed in [3u64, 4] {
             let a = run_episode(&policy, &mut env, seed, &mut host).unwrap();
             let b = run_episode(&policy, &mut env, seed, &mut on_mcu).unwrap();
@@ -370,7 +379,7 @@ fn the_committed_results_tables_are_the_ones_their_eval_files_give() {
 fn resumed_and_sharded_runs_fill_in_the_missing_seeds_only() {
     use host_harness::act::policy::CheckpointConfig;
     use host_harness::commands::eval::{eval, merge, EvalArgs, MergeArgs};
-    use host_harness::eval::schema::SelectorSite;
+    use host_harness::policy::SelectorSite;
     let (policy, _) = setup();
     let dir = std::env::temp_dir().join(format!("eval-resume-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);

@@ -4,7 +4,8 @@
 
 use host_harness::act::config::Preset;
 use host_harness::act::policy::{ActPolicy, CheckpointConfig, Normalization};
-use host_harness::eval::executor::{run_episode, Executor};
+use host_harness::policy::run_episode;
+use host_harness::policy::strategies::selector::OnHost;
 use host_harness::selector::export::{export_f32, export_q8};
 use host_harness::selector::train::{load, train, SelectorCheckpoint, SelectorTrainConfig};
 use host_harness::sim::env::{AlohaEnv, EarlyTermination, EnvConfig, RenderSettings};
@@ -94,7 +95,7 @@ fn train_resume_export_and_evaluate() {
     let mut env =
         AlohaEnv::new(task.task, EnvConfig { episode_len: 100, early_termination: EarlyTermination::Never, render })
             .unwrap();
-    let record = run_episode(&act, &mut env, 42, &mut Executor::selector(f32_image, None).unwrap()).unwrap();
+    let record = run_episode(&act, &mut env, 42, &mut OnHost::new(f32_image, None).unwrap()).unwrap();
     assert_eq!(record.steps, 100);
     assert!(record.ks.iter().all(|k| cfg.selector.candidates.contains(k)));
     let _ = std::fs::remove_dir_all(&root);
@@ -217,7 +218,7 @@ fn an_ensembled_chunk_aware_selector_trains_exports_and_runs() {
     let mut env =
         AlohaEnv::new(task.task, EnvConfig { episode_len: 100, early_termination: EarlyTermination::Never, render })
             .unwrap();
-    let record = run_episode(&act, &mut env, 42, &mut Executor::selector(image, None).unwrap()).unwrap();
+    let record = run_episode(&act, &mut env, 42, &mut OnHost::new(image, None).unwrap()).unwrap();
     assert!(record.ks.iter().all(|k| cfg.selector.candidates.contains(k)));
     let _ = std::fs::remove_dir_all(&root);
 }

@@ -6,7 +6,7 @@ use anyhow::{bail, Context, Result};
 use clap::Args;
 
 use crate::eval::run::{EvalPlan, EvalRequest, PolicySpec, SeedRange};
-use crate::eval::schema::SelectorSite;
+use crate::policy::{Registry, SelectorSite};
 use crate::eval::shard::{merge_shards, Shard};
 use crate::weights;
 
@@ -15,18 +15,9 @@ use crate::weights;
 pub struct EvalArgs {
     #[command(flatten)]
     pub act: super::ActArgs,
-    /// Comma-separated policies: fixed_k<N>, temporal_ensemble (one ACT
-    /// query per step: about 2 min per 10 episodes here),
-    /// adaptive_f32=IMAGE.ksel / adaptive_q8=IMAGE.ksel (selector-core on
-    /// the host; with `--executor mcu` on the firmware) or
-    /// adaptive_mcu=FLASH.bin (a flash binary under QEMU, slow);
-    /// adaptive_te=IMAGE.ksel / adaptive_te_q8=IMAGE.ksel for images trained
-    /// with ensembled execution; the training-free baselines
-    /// speed_cut_<x>, gripper_cut_<x>, uncertainty_cut_<x>; and `_te` after
-    /// fixed_k<N> or a cut rule for ensembled execution. Adaptive names may
-    /// carry a label: adaptive_f32_<label>=FILE. Default: fixed_k100, plus
-    /// adaptive_f32 with the shipped selector when there is one.
-    #[arg(long)]
+    /// Comma-separated policies (the list: --help). Default: fixed_k100,
+    /// plus adaptive_f32 with the shipped selector when there is one.
+    #[arg(long, long_help = policies_help())]
     pub policies: Option<String>,
     /// Episodes per policy; episode i starts from seed `seed_start + i`.
     #[arg(long, default_value_t = 200)]
@@ -76,6 +67,15 @@ pub struct EvalArgs {
     /// (a deliberate transfer experiment); without it eval refuses them.
     #[arg(long)]
     pub allow_selector_mismatch: bool,
+}
+
+/// `--policies`' long help: the registry's families, one a line.
+pub fn policies_help() -> String {
+    format!(
+        "Comma-separated policies, each NAME or NAME=FILE:\n{}\nDefault: fixed_k100, plus adaptive_f32 with the \
+         shipped selector when there is one.",
+        Registry::shipped().help()
+    )
 }
 
 impl EvalArgs {

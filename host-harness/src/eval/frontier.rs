@@ -8,7 +8,8 @@ use std::collections::BTreeMap;
 
 use selector_core::Execution;
 
-use super::schema::{numerics_differences, EvalDoc, PolicyKind, PolicySummary};
+use super::schema::{numerics_differences, EvalDoc, PolicySummary};
+use crate::policy::Policy;
 use super::stats::{discordant, mcnemar_exact, p_value};
 
 /// One fixed-schedule rule of the file.
@@ -31,10 +32,10 @@ pub fn rules(doc: &EvalDoc, execution: Execution) -> Vec<RulePoint> {
     let mut points: Vec<RulePoint> = doc
         .policies
         .iter()
-        .filter_map(|(name, p)| match PolicyKind::of_name(name).ok()? {
-            PolicyKind::Fixed { k, execution: e } if e == execution => Some(RulePoint {
+        .filter_map(|(name, p)| match Policy::parse(name).ok()?.traits() {
+            t if t.execution == execution && t.fixed_k.is_some() => Some(RulePoint {
                 name: name.clone(),
-                k,
+                k: t.fixed_k?,
                 queries: p.mean_act_queries?,
                 success_rate: p.success_rate,
                 wilson95: p.wilson95,
@@ -133,7 +134,7 @@ pub fn matched(doc: &EvalDoc, name: &str) -> Result<Matched, NoMatch> {
 pub fn matched_all(doc: &EvalDoc) -> Vec<(String, Result<Matched, NoMatch>)> {
     doc.ordered_policies()
         .into_iter()
-        .filter(|n| PolicyKind::of_name(n).is_ok_and(PolicyKind::chooses_k))
+        .filter(|n| Policy::parse(n).is_ok_and(|p| p.traits().chooses_k))
         .map(|n| (n.to_string(), matched(doc, n)))
         .collect()
 }

@@ -16,7 +16,8 @@ use std::path::{Path, PathBuf};
 use selector_core::Execution;
 
 use super::frontier;
-use super::schema::{EpisodeRecord, EvalDoc, PolicyKind};
+use super::schema::{EpisodeRecord, EvalDoc};
+use crate::policy::Policy;
 use anyhow::{bail, Context, Result};
 use plotters::prelude::*;
 
@@ -87,7 +88,7 @@ fn success_bars(tasks: &[TaskResults], path: &Path) -> Result<PathBuf> {
     let drawn = |name: &str| {
         name == "fixed_k100"
             || matched.iter().any(|m| m == name)
-            || !matches!(PolicyKind::of_name(name), Ok(PolicyKind::Fixed { .. }))
+            || !is_fixed(name)
     };
     let names: Vec<String> = {
         let mut all: Vec<String> = Vec::new();
@@ -174,7 +175,7 @@ fn pareto(t: &TaskResults, path: &Path) -> Result<PathBuf> {
         .ordered_policies()
         .into_iter()
         .filter(|name| !name.starts_with("adaptive_mcu"))
-        .filter(|name| !matches!(PolicyKind::of_name(name), Ok(PolicyKind::Fixed { .. })))
+        .filter(|name| !is_fixed(name))
         .filter_map(|name| {
             let p = t.doc.policies.get(name)?;
             let q = p.mean_act_queries?.max(1.0);
@@ -368,6 +369,11 @@ fn k_by_stage(task: &str, policy: &str, episodes: &[EpisodeRecord], path: &Path)
     draw_legend(&mut chart)?;
     root.present().map_err(draw_err)?;
     Ok(path.to_path_buf())
+}
+
+/// True for the fixed schedules (`fixed_k<N>[_te]`).
+fn is_fixed(name: &str) -> bool {
+    Policy::parse(name).is_ok_and(|p| p.traits().fixed_k.is_some())
 }
 
 #[cfg(test)]

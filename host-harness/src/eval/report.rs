@@ -2,7 +2,8 @@
 
 use std::collections::BTreeMap;
 
-use super::schema::{numerics_differences, EpisodeRecord, PolicyKind, PolicySummary};
+use super::schema::{numerics_differences, EpisodeRecord, PolicySummary};
+use crate::policy::Policy;
 use super::stats::{discordant, mcnemar_exact, wilson95};
 
 /// The summary of one policy's episodes (no weight hashes: the caller sets them).
@@ -66,7 +67,7 @@ pub fn mcnemar_against_vanilla(
     let Some(vanilla_summary) = policies.get("fixed_k100") else { return tests };
     let vanilla = vanilla_summary.outcomes();
     for (name, summary) in policies {
-        if !PolicyKind::of_name(name).is_ok_and(PolicyKind::is_adaptive) {
+        if !Policy::parse(name).is_ok_and(|p| p.is_selector()) {
             continue;
         }
         let paired = numerics_differences(summary.numerics.as_ref(), vanilla_summary.numerics.as_ref()).is_empty();

@@ -9,7 +9,8 @@ use std::collections::BTreeMap;
 use anyhow::{bail, ensure, Result};
 
 use super::frontier::{self, NoMatch};
-use super::schema::{EvalDoc, PolicyKind, PolicySummary};
+use super::schema::{EvalDoc, PolicySummary};
+use crate::policy::Policy;
 use super::stats::p_value;
 use crate::numerics::Fingerprint;
 
@@ -36,7 +37,7 @@ fn task_rows(path: &Path, out: &mut String, labels: &mut BTreeMap<String, Vec<St
         let wilson = format!("[{:.1}, {:.1}]", 100.0 * p.wilson95[0], 100.0 * p.wilson95[1]);
         let held = 100.0 * p.held_successes as f64 / p.episodes.max(1) as f64;
         let mcnemar = doc.mcnemar_p.get(&format!("{name}_vs_vanilla")).copied();
-        let k_mix = if PolicyKind::of_name(name)?.is_adaptive() {
+        let k_mix = if Policy::parse(name)?.is_selector() {
             format!("{} / {}", num(Some(p.k_entropy), 2), num(Some(100.0 * p.top_k_share), 0))
         } else {
             "-".to_string()

@@ -17,10 +17,9 @@ use anyhow::{ensure, Context, Result};
 use serde::{Deserialize, Serialize};
 
 use crate::act::policy::ActPolicy;
-use crate::eval::executor::{run_strategy, EpisodeRecord};
-use crate::eval::oracle::{Oracle, OracleDecision, OracleRun, ORACLE_CANDIDATES};
-use crate::execution::ChunkStream;
 use crate::numerics::Fingerprint;
+use crate::policy::strategies::oracle::{Oracle, OracleDecision, OracleRun, ORACLE_CANDIDATES};
+use crate::policy::{run_episode, EpisodeRecord};
 use crate::sim::env::{AlohaEnv, EarlyTermination, EnvConfig};
 use crate::sim::task::TaskId;
 
@@ -172,19 +171,15 @@ pub fn record(act: &ActPolicy, act_sha256: &str, request: LabelRequest, out: &Pa
         task.task,
         EnvConfig { episode_len: task.episode_len(), early_termination: EarlyTermination::Never, render },
     )?;
-    let oracle = Oracle { candidates: ORACLE_CANDIDATES.iter().map(|&k| k as usize).collect(), base: request.base };
+    let oracle = Oracle::with_base(request.base);
     let bar = if request.progress {
         crate::progress::bar(todo.len() as u64, "oracle-labels")
     } else {
         indicatif::ProgressBar::hidden()
     };
     for seed in todo {
-        let mut run = OracleRun {
-            oracle: oracle.clone(),
-            stream: ChunkStream::exact(selector_core::Execution::Ensembled, request.ensemble_m)?,
-            labels: Some(Vec::new()),
-        };
-        let record = run_strategy(act, &mut env, seed, &mut run)?;
+        let mut run = OracleRun::labelling(oracle.clone(), request.ensemble_m)?;
+        let record = run_episode(act, &mut env, seed, &mut run)?;
         let decisions = run.labels.take().context("the oracle run dropped its labels")?;
         doc.episodes.push(LabelledEpisode { record, decisions });
         crate::json_file::write_atomic(out, &doc)?;

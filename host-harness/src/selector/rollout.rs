@@ -1,9 +1,9 @@
 //! PPO rollouts for the selector: episodes on several environments at once,
-//! ACT batched over every environment that needs a decision, k' targets of
-//! each chunk run in MuJoCo (plain, or ensembled through the firmware's
-//! [`ChunkStream`]), each decision scored by a [`ChunkReward`]. The input is
-//! ACT's encoder features, followed by the chunk features when the config
-//! asks for them.
+//! ACT batched over every environment that needs a decision, each run by
+//! the one episode loop ([`ChunkRunner`]) over the firmware's chunk buffer
+//! in the selector's execution mode, exactly as `eval` runs the selector;
+//! each decision scored by a [`ChunkReward`]. The input is ACT's encoder
+//! features, followed by the chunk features when the config asks for them.
 
 use anyhow::{Context, Result};
 use selector_core::chunk::features;
@@ -16,25 +16,35 @@ use super::ppo::{Trajectory, Transition};
 use super::reward::{ChunkResult, ChunkReward};
 use crate::act::policy::ActPolicy;
 use crate::execution::ChunkStream;
+use crate::policy::chunk_loop::ChunkRunner;
+use crate::policy::episode::{Episode, Observation, Query};
 use crate::sim::env::AlohaEnv;
 
 /// One environment's episode in progress.
 struct Slot {
     env: AlohaEnv,
+    episode: Episode,
+    runner: ChunkRunner,
     steps: Vec<Transition>,
     /// Best stage reward reached so far (success, and the shaping potential).
     best_stage: u8,
     episode_return: f64,
-    /// The episode's chunks (ensembled execution).
-    stream: ChunkStream,
-    /// Control steps run.
-    t: usize,
 }
 
 impl Slot {
-    fn new(env: AlohaEnv, execution: Execution) -> Self {
-        let stream = ChunkStream::selector(execution);
-        Slot { env, steps: Vec::new(), best_stage: 0, episode_return: 0.0, stream, t: 0 }
+    /// Resets `env` to `seed` and starts an episode on it.
+    fn start(mut env: AlohaEnv, seed: u64, execution: Execution, stop_on_success: bool) -> Result<Self> {
+        env.reset(seed)?;
+        let mut runner = ChunkRunner::new(ChunkStream::selector(execution)).stopping_on_success(stop_on_success);
+        runner.start_episode();
+        Ok(Slot {
+            env,
+            episode: Episode::new(seed),
+            runner,
+            steps: Vec::new(),
+            best_stage: 0,
+            episode_return: 0.0,
+        })
     }
 
     /// Whether the episode has reached the final stage.
@@ -74,11 +84,10 @@ pub fn collect(
     let mut idle: Vec<AlohaEnv> = Vec::new();
     let mut slots: Vec<Option<Slot>> = Vec::new();
     let mut next_episode = 0usize;
-    for mut env in envs.drain(..) {
+    let start = |env, i: usize| Slot::start(env, first_seed + i as u64, execution, cfg.stop_on_success);
+    for env in envs.drain(..) {
         if next_episode < episodes {
-            let seed = first_seed + next_episode as u64;
-            env.reset(seed)?;
-            slots.push(Some(Slot::new(env, execution)));
+            slots.push(Some(start(env, next_episode)?));
             next_episode += 1;
         } else {
             idle.push(env);
@@ -87,23 +96,20 @@ pub fn collect(
     while slots.iter().any(Option::is_some) {
         // Batch ACT over every environment that needs a decision (all active ones).
         let active: Vec<usize> = (0..slots.len()).filter(|&i| slots[i].is_some()).collect();
-        let mut qpos = Vec::new();
-        let mut frames = Vec::new();
+        let mut observations: Vec<Observation> = Vec::with_capacity(active.len());
         for &i in &active {
             let slot = slots[i].as_mut().context("slot")?;
-            qpos.push(slot.env.observation().qpos);
-            frames.push(slot.env.render_top()?.to_vec());
+            observations.push(slot.episode.observe(&mut slot.env)?);
         }
-        let frame_refs: Vec<&[u8]> = frames.iter().map(Vec::as_slice).collect();
-        let inference = act.infer_frames(&qpos, &frame_refs)?;
-        let chunks: Vec<Vec<[f64; 14]>> = (0..active.len()).map(|b| inference.chunk(b)).collect();
-        let chunks32: Vec<Vec<[f32; 14]>> =
-            chunks.iter().map(|c| c.iter().map(|r| std::array::from_fn(|j| r[j] as f32)).collect()).collect();
-        let mut feats: Vec<Vec<f32>> = (0..active.len()).map(|b| inference.features_of(b)).collect();
+        let qpos: Vec<[f64; 14]> = observations.iter().map(|o| o.qpos).collect();
+        let frames: Vec<&[u8]> = observations.iter().map(|o| o.frame.as_slice()).collect();
+        let inference = act.infer_frames(&qpos, &frames)?;
+        let queries: Vec<Query> = (0..active.len()).map(|b| Query::of_batch(&inference, b)).collect();
+        let mut feats: Vec<Vec<f32>> = queries.iter().map(|q| q.features.clone()).collect();
         if cfg.selector.chunk_features {
-            for (f, chunk) in feats.iter_mut().zip(&chunks32) {
+            for (f, q) in feats.iter_mut().zip(&queries) {
                 let mut extra = vec![0f32; features::PER_CANDIDATE * candidates.len()];
-                features::compute(chunk, candidates, &mut extra)?;
+                features::compute(&q.chunk, candidates, &mut extra)?;
                 f.extend_from_slice(&extra);
             }
         }
@@ -112,31 +118,13 @@ pub fn collect(
         for (b, &i) in active.iter().enumerate() {
             let slot = slots[i].as_mut().context("slot")?;
             let k = candidates[indices[b] as usize];
-            let mut stages = Vec::with_capacity(k as usize);
-            let mut done = false;
-            // Plain execution steps with ACT's f64 rows; ensembled with the
-            // f32 targets the firmware computes.
-            let start = slot.t;
-            if execution == Execution::Ensembled {
-                slot.stream.push(start, &chunks32[b])?;
-            }
-            for (i, action) in chunks[b].iter().take(k as usize).enumerate() {
-                let out = if execution == Execution::Ensembled {
-                    let q = slot.stream.target(start + i)?;
-                    slot.env.step(&q.map(f64::from))?
-                } else {
-                    slot.env.step(action)?
-                };
-                slot.t += 1;
-                stages.push(out.reward);
-                done = out.done || (cfg.stop_on_success && out.success);
-                if done {
-                    break;
-                }
-            }
-            let chunk = ChunkResult { stage_rewards: &stages, k, best_stage_before: slot.best_stage, done };
+            // The one loop's body: buffer the chunk, run k' of its targets.
+            slot.runner.push(&slot.episode, &queries[b].chunk)?;
+            let run = slot.runner.run(&mut slot.env, &mut slot.episode, (k as usize).min(queries[b].chunk.len()))?;
+            let chunk =
+                ChunkResult { stage_rewards: &run.stage_rewards, k, best_stage_before: slot.best_stage, done: run.over };
             let (reward, discount) = scorer.reward(&chunk)?;
-            slot.best_stage = best_stage(slot.best_stage, &stages);
+            slot.best_stage = best_stage(slot.best_stage, &run.stage_rewards);
             slot.episode_return += reward as f64;
             all_features.push(feats[b].clone());
             slot.steps.push(Transition {
@@ -146,20 +134,17 @@ pub fn collect(
                 value: values[b],
                 reward,
                 discount,
-                done,
+                done: run.over,
             });
-            if done {
+            if run.over {
                 let finished = slots[i].take().context("slot")?;
                 outcomes.push((finished.episode_return, finished.succeeded(max_stage)));
                 trajectories.push(Trajectory { steps: finished.steps, last_value: 0.0 });
-                let mut env = finished.env;
                 if next_episode < episodes {
-                    let seed = first_seed + next_episode as u64;
-                    env.reset(seed)?;
-                    slots[i] = Some(Slot::new(env, execution));
+                    slots[i] = Some(start(finished.env, next_episode)?);
                     next_episode += 1;
                 } else {
-                    idle.push(env);
+                    idle.push(finished.env);
                 }
             }
         }
