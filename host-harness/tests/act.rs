@@ -522,7 +522,13 @@ fn smoke_preset_trains_on_recorded_episodes_and_drives_the_sim() {
     assert!(config.val_loss.is_some());
 
     let mut env = AlohaEnv::new(task.task, EnvConfig { episode_len: 120, render, ..EnvConfig::default() }).unwrap();
-    let result = run_episode(&policy, &mut env, 1000, &mut Policy::parse("fixed_k50").unwrap().build(&Setup::rules(100, 0.01)).unwrap()).unwrap();
+    let result = run_episode(
+        &policy,
+        &mut env,
+        1000,
+        &mut Policy::parse("fixed_k50").unwrap().build(&Setup::rules(100, 0.01)).unwrap(),
+    )
+    .unwrap();
     assert_eq!(result.steps, 120);
     assert_eq!(result.queries, 3);
     let _ = std::fs::remove_dir_all(&data_dir);

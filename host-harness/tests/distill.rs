@@ -7,9 +7,9 @@ use std::path::PathBuf;
 
 use host_harness::act::config::Preset;
 use host_harness::act::policy::{ActPolicy, Normalization};
+use host_harness::numerics::Fingerprint;
 use host_harness::policy::strategies::oracle::{BranchOutcome, Oracle, OracleDecision, OracleRun, ORACLE_CANDIDATES};
 use host_harness::policy::{run_episode, EpisodeRecord};
-use host_harness::numerics::Fingerprint;
 use host_harness::selector::distill::{distill, DistillConfig};
 use host_harness::selector::export::{export_to_file, ImageFormat};
 use host_harness::selector::labels::{record, LabelRequest, LabelledEpisode, LabelsDoc};
@@ -54,7 +54,9 @@ fn labels_are_the_oracles_episodes_with_every_branch() {
     )
     .unwrap();
     for e in &doc.episodes {
-        let oracle = run_episode(&act, &mut env, e.record.seed, &mut OracleRun::new(Oracle::with_base(50), ACT_DECAY).unwrap()).unwrap();
+        let oracle =
+            run_episode(&act, &mut env, e.record.seed, &mut OracleRun::new(Oracle::with_base(50), ACT_DECAY).unwrap())
+                .unwrap();
         assert_eq!(e.record, oracle, "seed {}: the labelled episode is the oracle's", e.record.seed);
         assert!(!e.decisions.is_empty(), "an untrained ACT does not succeed at once, so the oracle branches");
         for (i, d) in e.decisions.iter().enumerate() {

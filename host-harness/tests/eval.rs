@@ -5,6 +5,8 @@
 use host_harness::act::config::Preset;
 use host_harness::act::policy::{ActPolicy, Normalization};
 use host_harness::eval::schema::{EvalDoc, PolicyIdentity};
+use host_harness::hil::checks::write_flash;
+use host_harness::hil::{Mcu, McuOptions};
 use host_harness::policy::name::PolicyRule;
 use host_harness::policy::strategies::firmware::OnMcu;
 use host_harness::policy::strategies::gripper_cut::GripperCut;
@@ -13,8 +15,6 @@ use host_harness::policy::strategies::speed_cut::SpeedCut;
 use host_harness::policy::strategies::uncertainty_cut::UncertaintyCut;
 use host_harness::policy::strategies::CutParams;
 use host_harness::policy::{run_episode, Policy, Setup, Strategy, MIN_CUT};
-use host_harness::hil::checks::write_flash;
-use host_harness::hil::{Mcu, McuOptions};
 use host_harness::sim::env::{AlohaEnv, EarlyTermination, EnvConfig, RenderSettings};
 use host_harness::sim::task::Task;
 use selector_core::chunk::ensemble::ACT_DECAY;

@@ -6,8 +6,8 @@ use anyhow::{bail, Context, Result};
 use clap::Args;
 
 use crate::eval::run::{EvalPlan, EvalRequest, PolicySpec, SeedRange};
-use crate::policy::{Registry, SelectorSite};
 use crate::eval::shard::{merge_shards, Shard};
+use crate::policy::{Registry, SelectorSite};
 use crate::weights;
 
 /// Arguments of `eval`.

@@ -8,44 +8,11 @@ use std::collections::BTreeMap;
 
 use selector_core::Execution;
 
+use super::hull;
+pub use super::rules::{rules, NoMatch, RulePoint};
 use super::schema::{numerics_differences, EvalDoc, PolicySummary};
-use crate::policy::Policy;
 use super::stats::{discordant, mcnemar_exact, p_value};
-
-/// One fixed-schedule rule of the file.
-#[derive(Debug, Clone, PartialEq)]
-pub struct RulePoint {
-    /// Its policy name, `fixed_k<N>` or `fixed_k<N>_te`.
-    pub name: String,
-    /// N: steps between queries.
-    pub k: usize,
-    /// Mean ACT queries per episode.
-    pub queries: f64,
-    /// Success rate.
-    pub success_rate: f64,
-    /// Wilson 95% interval of the success rate.
-    pub wilson95: [f64; 2],
-}
-
-/// The file's fixed rules of one execution mode, by increasing queries.
-pub fn rules(doc: &EvalDoc, execution: Execution) -> Vec<RulePoint> {
-    let mut points: Vec<RulePoint> = doc
-        .policies
-        .iter()
-        .filter_map(|(name, p)| match Policy::parse(name).ok()?.traits() {
-            t if t.execution == execution && t.fixed_k.is_some() => Some(RulePoint {
-                name: name.clone(),
-                k: t.fixed_k?,
-                queries: p.mean_act_queries?,
-                success_rate: p.success_rate,
-                wilson95: p.wilson95,
-            }),
-            _ => None,
-        })
-        .collect();
-    points.sort_by(|a, b| a.queries.total_cmp(&b.queries).then(b.k.cmp(&a.k)));
-    points
-}
+use crate::policy::Policy;
 
 /// An adaptive policy against its matched frontier point, on the seeds both ran.
 #[derive(Debug, Clone, PartialEq)]
@@ -75,19 +42,6 @@ impl Matched {
     pub fn paired(&self) -> String {
         format!("+{}/\u{2212}{}", self.won, self.lost)
     }
-}
-
-/// Why a policy has no matched point.
-#[derive(Debug, Clone, PartialEq)]
-pub enum NoMatch {
-    /// The policy has no queries recorded (no episodes).
-    NoQueries,
-    /// No `fixed_k<N>_te` rule with paired numerics and the policy's seeds
-    /// uses at least the policy's queries.
-    NoRuleAtBudget {
-        /// The policy's queries per episode.
-        queries: f64,
-    },
 }
 
 /// The matched frontier point of policy `name` in `doc`. A rule counts
@@ -129,6 +83,19 @@ pub fn matched(doc: &EvalDoc, name: &str) -> Result<Matched, NoMatch> {
     })
 }
 
+/// The hull comparison of `name`, in words.
+fn hull_text(doc: &EvalDoc, name: &str) -> String {
+    match hull::compare(doc, name) {
+        Ok(h) => format!(
+            "vs the hull at its queries ({}: {:.1}%): {} pp",
+            h.mixture(),
+            100.0 * h.hull.success_rate,
+            h.difference_pp()
+        ),
+        Err(_) => "no hull point at its queries".to_string(),
+    }
+}
+
 /// Every policy of `doc` that chooses k' (selectors, the oracle) with its matched point (or why it has none),
 /// in reading order.
 pub fn matched_all(doc: &EvalDoc) -> Vec<(String, Result<Matched, NoMatch>)> {
@@ -146,7 +113,7 @@ pub fn report_lines(doc: &EvalDoc) -> Vec<String> {
         .into_iter()
         .map(|(name, m)| match m {
             Ok(m) => format!(
-                "{name}: {}/{} ({:.1} queries) vs matched {}: {}/{} ({:.1} queries), paired {}, McNemar p = {}",
+                "{name}: {}/{} ({:.1} queries) vs matched {}: {}/{} ({:.1} queries), paired {}, McNemar p = {}; {}",
                 m.policy_successes,
                 m.episodes,
                 m.policy_queries,
@@ -155,7 +122,8 @@ pub fn report_lines(doc: &EvalDoc) -> Vec<String> {
                 m.episodes,
                 m.rule_queries,
                 m.paired(),
-                p_value(m.p)
+                p_value(m.p),
+                hull_text(doc, &name)
             ),
             Err(NoMatch::NoQueries) => format!("{name}: no episodes"),
             Err(NoMatch::NoRuleAtBudget { queries }) => format!(

@@ -7,6 +7,9 @@
 //! * [`inputs`]: the seeds, the policy list and the selector files, checked.
 //! * [`frontier`]: the fixed-schedule frontier and each adaptive row's
 //!   matched frontier point.
+//! * [`hull`]: the frontier's upper concave hull at a policy's queries,
+//!   the bar a "beats the frontier" claim is made against.
+//! * [`rules`]: the fixed-schedule frontier's points.
 //! * [`report`]: per-policy summaries and the McNemar tests.
 //! * [`run`]: an evaluation checked before it runs.
 //! * [`shard`]: shard files of one evaluation, and their merge.
@@ -14,9 +17,11 @@
 //! * [`plots`]: the comparison figures (PNG) from the eval files.
 
 pub mod frontier;
+pub mod hull;
 pub mod inputs;
 pub mod plots;
 pub mod report;
+pub mod rules;
 pub mod run;
 pub mod schema;
 pub mod shard;

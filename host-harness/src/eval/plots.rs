@@ -85,11 +85,7 @@ fn draw_err(e: impl std::fmt::Display) -> anyhow::Error {
 fn success_bars(tasks: &[TaskResults], path: &Path) -> Result<PathBuf> {
     let matched: Vec<String> =
         tasks.iter().flat_map(|t| frontier::matched_all(&t.doc)).filter_map(|(_, m)| m.ok().map(|m| m.rule)).collect();
-    let drawn = |name: &str| {
-        name == "fixed_k100"
-            || matched.iter().any(|m| m == name)
-            || !is_fixed(name)
-    };
+    let drawn = |name: &str| name == "fixed_k100" || matched.iter().any(|m| m == name) || !is_fixed(name);
     let names: Vec<String> = {
         let mut all: Vec<String> = Vec::new();
         for t in tasks {

@@ -3,8 +3,8 @@
 use std::collections::BTreeMap;
 
 use super::schema::{numerics_differences, EpisodeRecord, PolicySummary};
-use crate::policy::Policy;
 use super::stats::{discordant, mcnemar_exact, wilson95};
+use crate::policy::Policy;
 
 /// The summary of one policy's episodes (no weight hashes: the caller sets them).
 pub fn summarize(episodes: &[EpisodeRecord]) -> PolicySummary {

@@ -10,8 +10,8 @@ use std::path::{Path, PathBuf};
 use anyhow::{ensure, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 
-pub use super::inputs::{PolicySpec, SeedRange, DEMO_SEEDS_END, MAX_EPISODES};
 use super::inputs::{check_writable, checked_file, TrainedFor};
+pub use super::inputs::{PolicySpec, SeedRange, DEMO_SEEDS_END, MAX_EPISODES};
 use super::schema::{numerics_differences, EvalDoc, PolicyIdentity, PolicySummary, ShardInfo};
 pub use super::shard::Shard;
 use crate::act::policy::ActPolicy;

@@ -9,10 +9,11 @@ use std::collections::BTreeMap;
 use anyhow::{bail, ensure, Result};
 
 use super::frontier::{self, NoMatch};
+use super::hull;
 use super::schema::{EvalDoc, PolicySummary};
-use crate::policy::Policy;
 use super::stats::p_value;
 use crate::numerics::Fingerprint;
+use crate::policy::Policy;
 
 /// Formats `x` with `digits` decimals, or `-` when absent.
 fn num(x: Option<f64>, digits: usize) -> String {
@@ -106,9 +107,13 @@ fn matched_rows(eval_files: &[PathBuf]) -> Result<String> {
     for path in eval_files {
         let doc = EvalDoc::load(path)?;
         for (name, m) in frontier::matched_all(&doc) {
+            let hull = match hull::compare(&doc, &name) {
+                Ok(h) => format!("{} | {:.1} | {}", h.mixture(), 100.0 * h.hull.success_rate, h.difference_pp()),
+                Err(_) => "none at this budget | - | -".to_string(),
+            };
             let line = match m {
                 Ok(m) => format!(
-                    "| {} | {name} | {} ({:.1}) | {} | {} ({:.1}) | {} | {} | {} |",
+                    "| {} | {name} | {} ({:.1}) | {} | {} ({:.1}) | {} | {} | {} | {hull} |",
                     doc.task,
                     m.policy_successes,
                     m.policy_queries,
@@ -120,9 +125,10 @@ fn matched_rows(eval_files: &[PathBuf]) -> Result<String> {
                     p_value(m.p)
                 ),
                 Err(NoMatch::NoQueries) => continue,
-                Err(NoMatch::NoRuleAtBudget { queries }) => {
-                    format!("| {} | {name} | - ({queries:.1}) | none at this budget | - | - | - | - |", doc.task)
-                }
+                Err(NoMatch::NoRuleAtBudget { queries }) => format!(
+                    "| {} | {name} | - ({queries:.1}) | none at this budget | - | - | - | - | {hull} |",
+                    doc.task
+                ),
             };
             writeln!(rows, "{line}")?;
         }
@@ -132,9 +138,15 @@ fn matched_rows(eval_files: &[PathBuf]) -> Result<String> {
     }
     Ok(format!(
         "\nEach adaptive row against its matched frontier point: the `fixed_k<N>_te` rule with the fewest ACT \
-         queries per episode at or above the row's, on the same seeds under the same numerics.\n\n\
+         queries per episode at or above the row's, on the same seeds under the same numerics; and against the \
+         frontier's upper concave hull at the row's own queries: the best per-episode random mixture of two \
+         `fixed_k<N>_te` rules with the row's mean queries. The last column is the row's success rate minus the \
+         hull's, in percentage points, with a seed-bootstrap 95% interval ({} resamples, the hull rebuilt in \
+         each). A row beats the frontier only where that interval is above 0.\n\n\
          | task | policy | successes (queries) | matched rule | its successes (queries) | paired episodes | \
-         won/lost | McNemar p |\n|---|---|---|---|---|---|---|---|\n{rows}"
+         won/lost | McNemar p | hull at its queries | hull success % | vs hull, pp [95%] |\n\
+         |---|---|---|---|---|---|---|---|---|---|---|\n{rows}",
+        hull::RESAMPLES
     ))
 }
 

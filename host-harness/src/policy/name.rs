@@ -247,7 +247,8 @@ pub fn split_execution(name: &str) -> (&str, Execution) {
 /// # Errors
 /// Names the policy and what the threshold must be.
 pub fn threshold(name: &str, text: &str) -> Result<f32> {
-    let x: f32 = text.parse().map_err(|_| anyhow::anyhow!("bad policy {name}: the threshold {text:?} is not a number"))?;
+    let x: f32 =
+        text.parse().map_err(|_| anyhow::anyhow!("bad policy {name}: the threshold {text:?} is not a number"))?;
     ensure!(x.is_finite() && x >= 0.0, "bad policy {name}: the threshold must be a finite number >= 0");
     Ok(x)
 }

@@ -150,7 +150,10 @@ mod tests {
             params::<StaleCut>("stale_mcu_cut_0.2_k70_te"),
             StaleCut { threshold: 0.2, k: 70, execution: te, site: mcu }
         );
-        assert_eq!(params::<StaleCut>("stale_cut_1_k100"), StaleCut { threshold: 1.0, k: 100, execution: plain, site: host });
+        assert_eq!(
+            params::<StaleCut>("stale_cut_1_k100"),
+            StaleCut { threshold: 1.0, k: 100, execution: plain, site: host }
+        );
         assert_eq!(params::<Selector>("adaptive_te_stale_0.2"), selector(Numbers::F32, host, te, Some(0.2)));
         assert_eq!(
             params::<Selector>("adaptive_te_distill_b0.5_stale_0.2"),

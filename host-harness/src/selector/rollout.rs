@@ -37,14 +37,7 @@ impl Slot {
         env.reset(seed)?;
         let mut runner = ChunkRunner::new(ChunkStream::selector(execution)).stopping_on_success(stop_on_success);
         runner.start_episode();
-        Ok(Slot {
-            env,
-            episode: Episode::new(seed),
-            runner,
-            steps: Vec::new(),
-            best_stage: 0,
-            episode_return: 0.0,
-        })
+        Ok(Slot { env, episode: Episode::new(seed), runner, steps: Vec::new(), best_stage: 0, episode_return: 0.0 })
     }
 
     /// Whether the episode has reached the final stage.
@@ -121,8 +114,12 @@ pub fn collect(
             // The one loop's body: buffer the chunk, run k' of its targets.
             slot.runner.push(&slot.episode, &queries[b].chunk)?;
             let run = slot.runner.run(&mut slot.env, &mut slot.episode, (k as usize).min(queries[b].chunk.len()))?;
-            let chunk =
-                ChunkResult { stage_rewards: &run.stage_rewards, k, best_stage_before: slot.best_stage, done: run.over };
+            let chunk = ChunkResult {
+                stage_rewards: &run.stage_rewards,
+                k,
+                best_stage_before: slot.best_stage,
+                done: run.over,
+            };
             let (reward, discount) = scorer.reward(&chunk)?;
             slot.best_stage = best_stage(slot.best_stage, &run.stage_rewards);
             slot.episode_return += reward as f64;

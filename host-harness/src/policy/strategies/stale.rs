@@ -18,7 +18,9 @@ use super::MIN_CUT;
 use crate::execution::ChunkStream;
 use crate::policy::chunk_loop::{ChunkRunner, Looped};
 use crate::policy::episode::Strategy;
-use crate::policy::name::{count, split_execution, threshold, within_chunk, Decay, PolicyRule, SelectorSite, Setup, Traits};
+use crate::policy::name::{
+    count, split_execution, threshold, within_chunk, Decay, PolicyRule, SelectorSite, Setup, Traits,
+};
 use crate::policy::registry::Family;
 
 /// The family on the host.
