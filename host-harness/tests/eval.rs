@@ -185,9 +185,10 @@ fn mcu_in_the_loop_matches_the_host_selector() {
     assert_eq!(doc.policies["fixed_k100"].episodes, 2, "merging must keep earlier policies");
     assert_eq!(doc.policies["adaptive_f32"].episodes, 2);
     assert!(doc.mcnemar_p.contains_key("adaptive_f32_vs_vanilla"));
+    let err = EvalDoc::load_or_new(&path, "sim_insertion_scripted", 3).unwrap_err().to_string();
     assert!(
-        EvalDoc::load_or_new(&path, "sim_insertion_scripted", 3).is_err(),
-        "a file of another task must not be merged into"
+        err.contains("holds task sim_transfer_cube_scripted, not sim_insertion_scripted"),
+        "a file of another task must not be merged into: {err}"
     );
 }
 
@@ -331,6 +332,7 @@ fn table_has_a_row_per_task_and_policy_and_keeps_the_text_around_its_markers() {
         results: dir.clone(),
         out: Some(readme.clone()),
         allow_mixed_numerics: false,
+        readme: None,
     };
     host_harness::commands::eval::table(&args).unwrap();
     let text = std::fs::read_to_string(&readme).unwrap();
@@ -343,6 +345,7 @@ fn table_has_a_row_per_task_and_policy_and_keeps_the_text_around_its_markers() {
         results: dir.clone(),
         out: Some(notes.clone()),
         allow_mixed_numerics: false,
+        readme: None,
     };
     let err = host_harness::commands::eval::table(&args).unwrap_err().to_string();
     assert!(err.contains("markers"), "{err}");

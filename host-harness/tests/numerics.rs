@@ -254,5 +254,6 @@ fn portable_mode_refuses_a_conflicting_dispatch_variable() {
     assert!(err.contains("need it unset"), "{err}");
     let native = fingerprint(&["--numerics", "native"], &[("ATEN_CPU_CAPABILITY", "default")]).unwrap();
     assert_eq!(native.dispatch["ATEN_CPU_CAPABILITY"], "default");
-    assert!(fingerprint(&["--threads", "0"], &[]).is_err());
+    let err = fingerprint(&["--threads", "0"], &[]).unwrap_err();
+    assert!(err.contains("invalid value '0' for '--threads <THREADS>'"), "{err}");
 }

@@ -97,7 +97,8 @@ fn a_new_rule_is_one_file_and_one_registry_line() {
     let b = run_episode(&act, &mut env, 7, &mut shipped).unwrap();
     assert_eq!(a, b);
     assert_eq!(a.ks, vec![30; 4]);
-    assert!(registry.parse("half_k400").unwrap().build(&rules).is_err(), "N/2 = 200 is longer than the chunk");
+    let err = registry.parse("half_k400").unwrap().build(&rules).err().unwrap().to_string();
+    assert!(err.contains("N/2 = 200 is longer than ACT's chunk"), "{err}");
 }
 
 /// The policy table in docs/commands.md is the registry's, between its

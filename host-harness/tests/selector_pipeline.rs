@@ -59,7 +59,8 @@ fn train_resume_export_and_evaluate() {
     // Another configuration is refused.
     let mut other = cfg.clone();
     other.ppo.clip_coef = 0.3;
-    assert!(train(task, &act, &act_dir, &out, other, true, false).is_err());
+    let err = train(task, &act, &act_dir, &out, other, true, false).unwrap_err().to_string();
+    assert!(err.contains("has another configuration"), "{err}");
 
     let (_vs, net, _state, features) = load(&out).unwrap();
     // The checkpoint keeps the features of every iteration's decisions (up to

@@ -94,13 +94,17 @@ fn bad_actions_and_misuse_give_errors() {
     assert!(err.contains("entry 4") && err.contains("NaN"), "{err}");
     let mut inf = wiggle(0);
     inf[13] = f64::INFINITY;
-    assert!(env.step(&inf).is_err());
-    assert!(env.reset_with_objects(&[0.0; 14]).is_err(), "transfer has one object (7 entries)");
-    assert!(env.reset_with_objects(&[f64::NAN, 0.5, 0.05, 1.0, 0.0, 0.0, 0.0]).is_err());
+    let err = env.step(&inf).unwrap_err().to_string();
+    assert!(err.contains("action entry 13 is inf (not finite)"), "{err}");
+    let err = env.reset_with_objects(&[0.0; 14]).unwrap_err().to_string();
+    assert!(err.contains("has 7 object qpos entries, got 14"), "transfer has one object (7 entries): {err}");
+    let err = env.reset_with_objects(&[f64::NAN, 0.5, 0.05, 1.0, 0.0, 0.0, 0.0]).unwrap_err().to_string();
+    assert!(err.contains("object poses must be finite"), "{err}");
     // A rejected action leaves the episode untouched.
     assert_eq!(env.steps(), 0);
     let bad = EnvConfig { render: RenderSettings::plain(0, 160), ..EnvConfig::default() };
-    assert!(AlohaEnv::new(Task::Insertion, bad).is_err());
+    let err = AlohaEnv::new(Task::Insertion, bad).err().unwrap().to_string();
+    assert!(err.contains("cannot render a 0x160 image"), "{err}");
 }
 
 #[test]
@@ -114,7 +118,8 @@ fn episode_ends_after_its_length_and_idle_arms_score_zero() {
         assert_eq!(out.reward, 0);
         assert_eq!(out.done, t == 29);
     }
-    assert!(env.step(&hold).is_err(), "stepping past the end must fail");
+    let err = env.step(&hold).unwrap_err().to_string();
+    assert!(err.contains("the episode is over"), "stepping past the end must fail: {err}");
     env.reset(5).unwrap();
     assert!(env.step(&hold).is_ok(), "reset starts a new episode");
 }
@@ -189,7 +194,8 @@ fn a_huge_render_is_an_error_not_a_mujoco_fatal() {
     let err = format!("{:#}", render_scene(scene, 0, "top", wide, &out).unwrap_err());
     assert!(err.contains("at most 8192"), "{err}");
     let config = EnvConfig { render: huge, ..EnvConfig::default() };
-    assert!(AlohaEnv::new(Task::Insertion, config).is_err());
+    let err = format!("{:#}", AlohaEnv::new(Task::Insertion, config).err().unwrap());
+    assert!(err.contains("at most 8192"), "{err}");
     assert!(!out.exists());
     assert!(!std::path::Path::new("MUJOCO_LOG.TXT").exists(), "MuJoCo logged a fatal error");
     std::fs::remove_dir_all(&dir).unwrap();

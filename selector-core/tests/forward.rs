@@ -123,7 +123,8 @@ fn bad_inputs_are_errors_not_decisions() {
         assert_eq!(model.select(&x, &mut scratch), Err(Error::NonFiniteInput { index: 5 }));
     }
     x[5] = f32::MAX; // finite, but normalisation overflows
-    assert!(matches!(model.select(&x, &mut scratch), Err(Error::NonFiniteActivation { .. }) | Ok(_)));
+    let r = model.select(&x, &mut scratch);
+    assert!(matches!(r, Err(Error::NonFiniteActivation { .. })), "{r:?}");
     x[5] = 0.0;
     assert_eq!(model.select_sampled(&x, 1.0, &mut scratch), Err(Error::InvalidUniform));
 }

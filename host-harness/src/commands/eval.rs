@@ -109,6 +109,7 @@ impl EvalArgs {
             shard: self.shard,
             allow_mixed_numerics: self.allow_mixed_numerics,
             progress: true,
+            experiment: None,
         })
     }
 }
@@ -180,6 +181,12 @@ pub struct TableArgs {
     /// table (listed under it); without it such a table is refused.
     #[arg(long)]
     pub allow_mixed_numerics: bool,
+    /// Also write the headline block (per task: vanilla ACT, the policy
+    /// chosen on validation in `<results>/chosen.toml`, its matched point,
+    /// the hull at its queries, temporal ensembling) into this Markdown file,
+    /// between its `<!-- readme-results -->` markers.
+    #[arg(long)]
+    pub readme: Option<PathBuf>,
 }
 
 /// Runs `table`: prints the comparison table and optionally writes it.
@@ -188,6 +195,11 @@ pub fn table(args: &TableArgs) -> Result<()> {
     print!("{table}");
     if let Some(path) = &args.out {
         crate::eval::table::write_between_markers(path, &table)?;
+        println!("wrote {}", path.display());
+    }
+    if let Some(path) = &args.readme {
+        let block = crate::eval::headline::block(&args.results)?;
+        crate::eval::table::write_between(path, crate::eval::headline::MARKERS, &block)?;
         println!("wrote {}", path.display());
     }
     Ok(())

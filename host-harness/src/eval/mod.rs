@@ -7,25 +7,28 @@
 //! * [`inputs`]: the seeds, the policy list and the selector files, checked.
 //! * [`frontier`]: the fixed-schedule frontier and each adaptive row's
 //!   matched frontier point.
+//! * [`headline`]: the README's results block.
 //! * [`hull`]: the frontier's upper concave hull at a policy's queries,
 //!   the bar a "beats the frontier" claim is made against.
 //! * [`rules`]: the fixed-schedule frontier's points.
-//! * [`report`]: per-policy summaries and the McNemar tests.
+//! * [`summary`]: a policy's summary of its episodes, and the McNemar
+//!   tests against vanilla ACT.
 //! * [`run`]: an evaluation checked before it runs.
 //! * [`shard`]: shard files of one evaluation, and their merge.
 //! * [`table`]: the Markdown table of every task and policy.
 //! * [`plots`]: the comparison figures (PNG) from the eval files.
 
 pub mod frontier;
+pub mod headline;
 pub mod hull;
 pub mod inputs;
 pub mod plots;
-pub mod report;
 pub mod rules;
 pub mod run;
 pub mod schema;
 pub mod shard;
 pub mod stats;
+pub mod summary;
 pub mod table;
 
 /// First evaluation seed by default. Demonstrations are recorded from seed 0

@@ -12,7 +12,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 use super::inputs::{check_writable, checked_file, TrainedFor};
 pub use super::inputs::{PolicySpec, SeedRange, DEMO_SEEDS_END, MAX_EPISODES};
-use super::schema::{numerics_differences, EvalDoc, PolicyIdentity, PolicySummary, ShardInfo};
+use super::schema::{numerics_differences, EvalDoc, ExperimentStamp, PolicyIdentity, PolicySummary, ShardInfo};
 pub use super::shard::Shard;
 use crate::act::policy::ActPolicy;
 use crate::numerics::Fingerprint;
@@ -56,6 +56,9 @@ pub struct EvalRequest {
     pub allow_mixed_numerics: bool,
     /// Show progress bars.
     pub progress: bool,
+    /// The experiment this evaluation is part of, recorded with each policy
+    /// it runs (`host-harness experiment run`).
+    pub experiment: Option<ExperimentStamp>,
 }
 
 /// A policy whose inputs have been checked.
@@ -170,75 +173,107 @@ impl EvalPlan {
     /// A failed episode or write; what was saved before it stays.
     pub fn run(mut self) -> Result<EvalDoc> {
         let config = self.act.config();
-        let render = config.render_settings();
         let task = self.request.task;
-        let env_config =
-            EnvConfig { episode_len: task.episode_len(), early_termination: EarlyTermination::Never, render };
+        let env_config = EnvConfig {
+            episode_len: task.episode_len(),
+            early_termination: EarlyTermination::Never,
+            render: config.render_settings(),
+        };
         let mut env = AlohaEnv::new(task.task, env_config)?;
         println!("numerics: {}", self.numerics.summary());
         let policies = std::mem::take(&mut self.policies);
         for policy in &policies {
-            let console_log = self.file.with_file_name(format!("{}.console.log", policy.name));
-            let setup = Setup {
-                chunk_len: self.act.config().chunk_size as usize,
-                ensemble_m: self.request.ensemble_m as f32,
-                file: policy.file.as_ref(),
-                console_log: Some(&console_log),
-            };
-            let mut strategy = policy.policy.build(&setup).with_context(|| format!("policy {}", policy.name))?;
-            let mut episodes = match self.doc.policies.get(&policy.name) {
-                Some(old) if self.request.resume => old.per_episode.clone(),
-                _ => Vec::new(),
-            };
-            let done: BTreeSet<u64> = episodes.iter().map(|e| e.seed).collect();
-            let seeds = self.request.seeds;
-            let shard = self.request.shard;
-            let todo: Vec<u64> = (0..seeds.episodes)
-                .filter(|&i| shard.is_none_or(|s| s.owns(i)))
-                .map(|i| seeds.seed(i))
-                .filter(|s| !done.contains(s))
-                .collect();
-            if self.request.resume {
-                println!("{}: {} episodes recorded, {} to run", policy.name, policy.recorded, todo.len());
-            }
-            let bar = self.progress_bar(&policy.name, todo.len());
-            let mut successes = 0usize;
-            for (i, &seed) in todo.iter().enumerate() {
-                let record = run_episode(&self.act, &mut env, seed, strategy.as_mut())
-                    .with_context(|| format!("policy {}, seed {seed}", policy.name))?;
-                successes += usize::from(record.success);
-                episodes.push(record);
-                bar.set_message(format!("success {successes}/{}", i + 1));
-                bar.inc(1);
-                if bar.is_hidden() && self.request.progress && (i + 1) % 25 == 0 {
-                    eprintln!("eval {}: {}/{} episodes, success {successes}", policy.name, i + 1, todo.len());
-                }
-                if (i + 1) % SAVE_EVERY == 0 {
-                    self.doc.set_policy(
-                        &policy.name,
-                        episodes.clone(),
-                        policy.hashes.clone(),
-                        Some(self.numerics.clone()),
-                    );
-                    self.doc.save(&self.file)?;
-                }
-            }
-            bar.finish_and_clear();
-            self.doc.set_policy(&policy.name, episodes, policy.hashes.clone(), Some(self.numerics.clone()));
-            self.doc.save(&self.file)?;
-            let p = &self.doc.policies[&policy.name];
-            println!(
-                "{:>18}: {}/{} success ({:.1}%, Wilson 95% [{:.1}, {:.1}]), {} ACT queries/episode",
-                policy.name,
-                p.successes,
-                p.episodes,
-                100.0 * p.success_rate,
-                100.0 * p.wilson95[0],
-                100.0 * p.wilson95[1],
-                p.mean_act_queries.map_or("-".to_string(), |q| format!("{q:.1}"))
-            );
+            self.run_policy(&mut env, policy)?;
         }
         Ok(self.doc)
+    }
+
+    /// The seeds of `policy` this process still has to run.
+    fn todo(&self, policy: &PreparedPolicy) -> Vec<u64> {
+        let done: BTreeSet<u64> = match self.doc.policies.get(&policy.name) {
+            Some(old) if self.request.resume => old.per_episode.iter().map(|e| e.seed).collect(),
+            _ => BTreeSet::new(),
+        };
+        let (seeds, shard) = (self.request.seeds, self.request.shard);
+        (0..seeds.episodes)
+            .filter(|&i| shard.is_none_or(|s| s.owns(i)))
+            .map(|i| seeds.seed(i))
+            .filter(|s| !done.contains(s))
+            .collect()
+    }
+
+    /// Runs `policy`'s missing episodes, saving as it goes. A policy with
+    /// nothing left to run is left as it is (no firmware boots, no write),
+    /// except that an experiment stamps it once.
+    fn run_policy(&mut self, env: &mut AlohaEnv, policy: &PreparedPolicy) -> Result<()> {
+        let todo = self.todo(policy);
+        if self.request.resume {
+            println!("{}: {} episodes recorded, {} to run", policy.name, policy.recorded, todo.len());
+        }
+        if todo.is_empty() && self.doc.policies.contains_key(&policy.name) {
+            let stamp = &self.request.experiment;
+            let summary = self.doc.policies.get_mut(&policy.name).context("the recorded policy")?;
+            if let (Some(stamp), None) = (stamp, &summary.experiment) {
+                summary.experiment = Some(stamp.clone());
+                self.doc.purpose.get_or_insert_with(|| format!("experiment {}", stamp.file));
+                self.doc.save(&self.file)?;
+            }
+            return Ok(());
+        }
+        let console_log = self.file.with_file_name(format!("{}.console.log", policy.name));
+        let setup = Setup {
+            chunk_len: self.act.config().chunk_size as usize,
+            ensemble_m: self.request.ensemble_m as f32,
+            file: policy.file.as_ref(),
+            console_log: Some(&console_log),
+        };
+        let mut strategy = policy.policy.build(&setup).with_context(|| format!("policy {}", policy.name))?;
+        let mut episodes = match self.doc.policies.get(&policy.name) {
+            Some(old) if self.request.resume => old.per_episode.clone(),
+            _ => Vec::new(),
+        };
+        let bar = self.progress_bar(&policy.name, todo.len());
+        let mut successes = 0usize;
+        for (i, &seed) in todo.iter().enumerate() {
+            let record = run_episode(&self.act, env, seed, strategy.as_mut())
+                .with_context(|| format!("policy {}, seed {seed}", policy.name))?;
+            successes += usize::from(record.success);
+            episodes.push(record);
+            bar.set_message(format!("success {successes}/{}", i + 1));
+            bar.inc(1);
+            if bar.is_hidden() && self.request.progress && (i + 1) % 25 == 0 {
+                eprintln!("eval {}: {}/{} episodes, success {successes}", policy.name, i + 1, todo.len());
+            }
+            if (i + 1) % SAVE_EVERY == 0 {
+                self.record(policy, episodes.clone())?;
+            }
+        }
+        bar.finish_and_clear();
+        self.record(policy, episodes)?;
+        let p = &self.doc.policies[&policy.name];
+        println!(
+            "{:>18}: {}/{} success ({:.1}%, Wilson 95% [{:.1}, {:.1}]), {} ACT queries/episode",
+            policy.name,
+            p.successes,
+            p.episodes,
+            100.0 * p.success_rate,
+            100.0 * p.wilson95[0],
+            100.0 * p.wilson95[1],
+            p.mean_act_queries.map_or("-".to_string(), |q| format!("{q:.1}"))
+        );
+        Ok(())
+    }
+
+    /// Sets `policy`'s episodes, with its identity, this process's numerics
+    /// and the experiment (if any), and saves the file.
+    fn record(&mut self, policy: &PreparedPolicy, episodes: Vec<crate::policy::EpisodeRecord>) -> Result<()> {
+        self.doc.set_policy(&policy.name, episodes, policy.hashes.clone(), Some(self.numerics.clone()));
+        self.doc.policies.get_mut(&policy.name).context("the policy just set")?.experiment =
+            self.request.experiment.clone();
+        if let Some(stamp) = &self.request.experiment {
+            self.doc.purpose.get_or_insert_with(|| format!("experiment {}", stamp.file));
+        }
+        self.doc.save(&self.file)
     }
 
     fn progress_bar(&self, name: &str, len: usize) -> ProgressBar {

@@ -27,66 +27,8 @@ use crate::numerics::Fingerprint;
 use crate::policy::name::Decay;
 use crate::policy::{Policy, ACT_M};
 
-/// Reads an `Option` field that must be present (as `null` or a value):
-/// serde would otherwise take a missing field for `None`.
-fn present<'de, D, T>(de: D) -> Result<Option<T>, D::Error>
-where
-    D: serde::Deserializer<'de>,
-    T: Deserialize<'de>,
-{
-    Option::<T>::deserialize(de)
-}
-
+pub use super::summary::{numerics_differences, ExperimentStamp, PolicySummary};
 pub use crate::policy::EpisodeRecord;
-
-/// The summary of one policy's episodes, with the episodes.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct PolicySummary {
-    /// SHA-256 of the ACT checkpoint's weights file (absent in files
-    /// written before weights were hashed).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub act_sha256: Option<String>,
-    /// SHA-256 of the selector image or flash binary (adaptive policies).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub selector_sha256: Option<String>,
-    /// Temporal-ensembling decay m of an ensembled policy (absent for plain
-    /// execution, and in files written before m was recorded).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub ensemble_m: Option<f64>,
-    /// The numerics the episodes ran under (absent in files written before
-    /// fingerprints were recorded).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub numerics: Option<Fingerprint>,
-    /// Episodes run.
-    pub episodes: usize,
-    /// Episodes that reached reward 4.
-    pub successes: usize,
-    /// `successes / episodes`.
-    pub success_rate: f64,
-    /// Wilson 95% interval of the success rate.
-    pub wilson95: [f64; 2],
-    /// Episodes that held reward 4 for 10 steps.
-    pub held_successes: usize,
-    /// Mean ACT queries per episode (`None` for no episodes).
-    #[serde(deserialize_with = "present")]
-    pub mean_act_queries: Option<f64>,
-    /// Mean ACT forward samples per episode, for policies whose queries
-    /// decode several chunks (the uncertainty cut); absent otherwise.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub mean_act_samples: Option<f64>,
-    /// Mean steps to the first success over successful episodes.
-    #[serde(deserialize_with = "present")]
-    pub mean_steps_to_success: Option<f64>,
-    /// Decisions per k' (keys are k' in decimal).
-    pub k_histogram: BTreeMap<String, usize>,
-    /// Entropy of the k' distribution (nats).
-    pub k_entropy: f64,
-    /// Share of the most frequent k'.
-    pub top_k_share: f64,
-    /// The episodes, by seed.
-    pub per_episode: Vec<EpisodeRecord>,
-}
 
 /// Which part of an evaluation a shard file holds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -227,13 +169,13 @@ impl EvalDoc {
         numerics: Option<Fingerprint>,
     ) {
         episodes.sort_by_key(|e| e.seed);
-        let mut summary = super::report::summarize(&episodes);
+        let mut summary = super::summary::summarize(&episodes);
         summary.act_sha256 = hashes.act;
         summary.selector_sha256 = hashes.selector;
         summary.ensemble_m = hashes.ensemble_m;
         summary.numerics = numerics;
         self.policies.insert(name.to_string(), summary);
-        self.mcnemar_p = super::report::mcnemar_against_vanilla(&self.policies, self.mixed_numerics);
+        self.mcnemar_p = super::summary::mcnemar_against_vanilla(&self.policies, self.mixed_numerics);
     }
 
     /// Why `numerics` may not join this file's policies other than those in
@@ -259,76 +201,6 @@ impl EvalDoc {
         names.sort_by_key(|n| (reading_rank(n), *n));
         names
     }
-}
-
-impl PolicySummary {
-    /// Checks the counts against the episodes.
-    ///
-    /// # Errors
-    /// Names the field that disagrees.
-    pub fn validate(&self) -> Result<()> {
-        let n = self.per_episode.len();
-        ensure!(self.episodes == n, "episodes is {} but per_episode holds {n}", self.episodes);
-        let successes = self.per_episode.iter().filter(|e| e.success).count();
-        ensure!(self.successes == successes, "successes is {} but {successes} episodes succeeded", self.successes);
-        let held = self.per_episode.iter().filter(|e| e.held_success).count();
-        ensure!(self.held_successes == held, "held_successes is {} but {held} episodes held", self.held_successes);
-        let mut seeds = BTreeSet::new();
-        for e in &self.per_episode {
-            ensure!(seeds.insert(e.seed), "per_episode holds seed {} twice", e.seed);
-        }
-        let decisions: usize = self.per_episode.iter().map(|e| e.ks.len()).sum();
-        let histogram_total: usize = self.k_histogram.values().sum();
-        ensure!(
-            decisions == histogram_total,
-            "k_histogram counts {histogram_total} decisions but the episodes hold {decisions}"
-        );
-        for key in self.k_histogram.keys() {
-            key.parse::<u16>().map_err(|_| anyhow::anyhow!("k_histogram key {key:?} is not a chunk length"))?;
-        }
-        for (field, value) in [
-            ("success_rate", self.success_rate),
-            ("wilson95[0]", self.wilson95[0]),
-            ("wilson95[1]", self.wilson95[1]),
-            ("top_k_share", self.top_k_share),
-        ] {
-            ensure!((0.0..=1.0).contains(&value), "{field} = {value} is not in [0, 1]");
-        }
-        ensure!(self.k_entropy.is_finite() && self.k_entropy > -1e-12, "k_entropy = {} is not >= 0", self.k_entropy);
-        for (field, value) in
-            [("mean_act_queries", self.mean_act_queries), ("mean_steps_to_success", self.mean_steps_to_success)]
-        {
-            if let Some(v) = value {
-                ensure!(v.is_finite() && v >= 0.0, "{field} = {v} is not a finite count");
-            }
-        }
-        for (field, hash) in [("act_sha256", &self.act_sha256), ("selector_sha256", &self.selector_sha256)] {
-            if let Some(h) = hash {
-                ensure!(is_sha256_hex(h), "{field} {h:?} is not a SHA-256 in hex");
-            }
-        }
-        Ok(())
-    }
-
-    /// Successes per seed.
-    pub fn outcomes(&self) -> BTreeMap<u64, bool> {
-        self.per_episode.iter().map(|e| (e.seed, e.success)).collect()
-    }
-}
-
-/// Why two recorded numerics do not pair (empty when they do): both
-/// absent pair (files from before fingerprints), one absent never does.
-pub fn numerics_differences(a: Option<&Fingerprint>, b: Option<&Fingerprint>) -> Vec<String> {
-    match (a, b) {
-        (None, None) => Vec::new(),
-        (Some(a), Some(b)) => a.differences(b),
-        (Some(_), None) | (None, Some(_)) => vec!["one was recorded without a numerics fingerprint".into()],
-    }
-}
-
-/// True for 64 lowercase hex digits.
-fn is_sha256_hex(text: &str) -> bool {
-    text.len() == 64 && text.bytes().all(|b| b.is_ascii_digit() || (b'a'..=b'f').contains(&b))
 }
 
 /// What a policy ran with, beyond its name: the weights and the settings
@@ -401,34 +273,56 @@ mod tests {
 mod committed_files {
     use super::EvalDoc;
 
-    /// Every committed eval file loads, validates, and is written back byte
-    /// for byte as it is: the typed schema holds everything the files hold.
+    /// Every committed file in the eval format (every JSON file under
+    /// results/ whose top level has `seed_start` and `policies`) loads,
+    /// validates, and is written back byte for byte as it is: the typed
+    /// schema holds everything the files hold.
     #[test]
     fn committed_eval_files_round_trip_byte_for_byte() {
-        let results = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../results");
-        let mut checked = 0;
-        let task_dirs = |root: std::path::PathBuf| std::fs::read_dir(root).unwrap().map(|e| e.unwrap().path());
-        for dir in task_dirs(results.clone()).chain(task_dirs(results.join("history"))) {
-            for name in ["eval.json", "validation.json"] {
-                let path = dir.join(name);
-                if !path.is_file() {
-                    continue;
+        fn walk(dir: &std::path::Path, out: &mut Vec<std::path::PathBuf>) {
+            for entry in std::fs::read_dir(dir).unwrap() {
+                let path = entry.unwrap().path();
+                if path.is_dir() {
+                    walk(&path, out);
+                } else if path.extension().is_some_and(|e| e == "json") {
+                    out.push(path);
                 }
-                let doc = EvalDoc::load(&path).unwrap();
-                if name == "eval.json" {
-                    let (ours, theirs) = (doc.to_text().unwrap(), std::fs::read_to_string(&path).unwrap());
-                    let first = ours.lines().zip(theirs.lines()).position(|(a, b)| a != b);
-                    assert!(
-                        ours == theirs,
-                        "{} line {first:?}: {:?}",
-                        path.display(),
-                        first.map(|i| (ours.lines().nth(i), theirs.lines().nth(i)))
-                    );
-                }
-                checked += 1;
             }
         }
-        assert!(checked >= 6, "only {checked} committed eval files found");
+        let results = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../results");
+        let mut files = Vec::new();
+        walk(&results, &mut files);
+        files.sort();
+        let (mut checked, mut byte_for_byte) = (0, 0);
+        for path in files {
+            let theirs = std::fs::read_to_string(&path).unwrap();
+            let value: serde_json::Value = serde_json::from_str(&theirs).unwrap();
+            if value.get("seed_start").is_none() || value.get("policies").is_none() {
+                continue;
+            }
+            let doc = EvalDoc::load(&path).unwrap_or_else(|e| panic!("{e:#}"));
+            let ours = doc.to_text().unwrap();
+            // Files from eval are in the sorted layout and come back byte for
+            // byte; a few older ones (written by scripts) in another key order
+            // come back value for value.
+            let sorted = crate::json_file::to_sorted_text(&value).unwrap();
+            if sorted == theirs {
+                let first = ours.lines().zip(theirs.lines()).position(|(a, b)| a != b);
+                assert!(
+                    ours == theirs,
+                    "{} line {first:?}: {:?}",
+                    path.display(),
+                    first.map(|i| (ours.lines().nth(i), theirs.lines().nth(i)))
+                );
+                byte_for_byte += 1;
+            } else {
+                let back: serde_json::Value = serde_json::from_str(&ours).unwrap();
+                assert_eq!(back, value, "{}: the typed schema changes a value", path.display());
+            }
+            checked += 1;
+        }
+        assert!(checked >= 50, "only {checked} committed eval files found");
+        assert!(byte_for_byte >= 45, "only {byte_for_byte} of {checked} came back byte for byte");
     }
 
     /// A damaged file is an error naming the file and the field, never a default.

@@ -160,7 +160,15 @@ pub const MARKERS: (&str, &str) = ("<!-- table -->", "<!-- /table -->");
 /// An existing file without both markers (it is never replaced whole), or
 /// an unreadable or unwritable file.
 pub fn write_between_markers(path: &Path, table: &str) -> Result<()> {
-    let (start, end) = MARKERS;
+    write_between(path, MARKERS, table)
+}
+
+/// Writes `text` into the Markdown file `path` between `markers`, keeping
+/// the text around them; a new file gets the markers.
+///
+/// # Errors
+/// As [`write_between_markers`].
+pub fn write_between(path: &Path, (start, end): (&str, &str), table: &str) -> Result<()> {
     let text = match std::fs::read_to_string(path) {
         Ok(old) => match (old.find(start), old.find(end)) {
             (Some(a), Some(b)) if a < b => format!("{}{start}\n{table}{}", &old[..a], &old[b..]),

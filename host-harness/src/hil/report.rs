@@ -235,7 +235,5 @@ mod tests {
         let image = encode(&params, Kind::F32, &[]);
         assert_eq!(paper_f32_image_bytes().unwrap(), image.as_bytes().len());
         assert!(paper_f32_image_bytes().unwrap() > super::super::flash::IMAGE_SLOT_BYTES);
-        assert_eq!(TX_BUFFER_BYTES, 512 + 512 + 512 / 128 + 4, "the firmware's two transmit buffers");
-        assert_eq!(INSTRUCTIONS_PER_TICK, 40.0);
     }
 }

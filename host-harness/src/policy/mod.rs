@@ -30,3 +30,7 @@ pub use strategies::MIN_CUT;
 /// default); as f32 it is selector-core's `ACT_DECAY`, what every ensembled
 /// buffer computes with.
 pub const ACT_M: f64 = 0.01;
+
+// The flag's default and the firmware's decay are one number: a build in
+// which they part fails here, not in a result.
+const _: () = assert!(ACT_M as f32 == selector_core::chunk::ensemble::ACT_DECAY);
