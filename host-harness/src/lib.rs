@@ -6,6 +6,8 @@
 //! - [`demos`]: scripted and human-proxy demonstrations, and `record`.
 //! - [`policy`]: what a policy name means, and the one episode loop every
 //!   policy runs (below both `eval` and `selector`).
+//! - [`experiment`]: experiments as data: a TOML file of evaluations, run
+//!   and checked by `host-harness experiment`.
 //! - [`eval`]: paired-seed evaluation, its typed result files, tables and plots.
 //! - [`hil`]: the Cortex-M4F firmware under QEMU, in the loop over its UART link.
 //! - [`selector`]: the selector's actor-critic, PPO, presets and export.
@@ -25,6 +27,7 @@ pub mod dataset;
 pub mod demos;
 pub mod eval;
 pub mod execution;
+pub mod experiment;
 pub mod hil;
 pub mod json_file;
 pub mod lerobot;

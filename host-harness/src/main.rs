@@ -5,7 +5,7 @@
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
-use host_harness::commands::{act, bench, eval, lerobot, selector, sim};
+use host_harness::commands::{act, bench, eval, experiment, lerobot, selector, sim};
 use host_harness::numerics::{self, Mode};
 
 /// `host-harness numerics`: the fingerprint, as results record it.
@@ -72,6 +72,9 @@ enum Command {
     DistillSelector(selector::DistillSelectorArgs),
     /// Evaluate policies on paired seeds (default: vanilla ACT and the shipped selector, into target/eval/<task>/eval.json).
     Eval(eval::EvalArgs),
+    /// Run an experiment file (experiments/*.toml), or say what it has recorded.
+    #[command(subcommand)]
+    Experiment(experiment::ExperimentCommand),
     /// Combine the shard files of `eval --shard I/N` into one eval file.
     Merge(eval::MergeArgs),
     /// Print the Markdown table of every task and policy (<results>/<task>/eval.json).
@@ -116,6 +119,7 @@ fn main() -> ExitCode {
         Command::OracleLabels(args) => selector::oracle_labels(&args),
         Command::DistillSelector(args) => selector::distill_selector(&args),
         Command::Eval(args) => eval::eval(&args),
+        Command::Experiment(which) => experiment::run(&which),
         Command::Merge(args) => eval::merge(&args),
         Command::Table(args) => eval::table(&args),
         Command::Frontier(args) => eval::frontier(&args),

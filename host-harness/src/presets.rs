@@ -57,7 +57,7 @@ pub fn text(family: Family, name_or_path: &str) -> Result<(String, String)> {
 /// text in errors.
 ///
 /// # Errors
-/// Fails on bad TOML or on dates and arrays of tables (presets use neither).
+/// Fails on bad TOML or on dates (nothing here uses them).
 pub fn toml_to_json(text: &str, origin: &str) -> Result<serde_json::Value> {
     let doc: toml_edit::DocumentMut = text.parse().with_context(|| format!("{origin}: not valid TOML"))?;
     table_to_json(doc.as_table()).with_context(|| format!("{origin}: unsupported TOML value"))
@@ -77,7 +77,9 @@ fn item_to_json(item: &toml_edit::Item) -> Result<serde_json::Value> {
         toml_edit::Item::Value(v) => value_to_json(v),
         toml_edit::Item::Table(t) => table_to_json(t),
         toml_edit::Item::None => Ok(serde_json::Value::Null),
-        toml_edit::Item::ArrayOfTables(_) => bail!("arrays of tables are not used in presets"),
+        toml_edit::Item::ArrayOfTables(a) => {
+            Ok(serde_json::Value::Array(a.iter().map(table_to_json).collect::<Result<_>>()?))
+        }
     }
 }
 

@@ -5,6 +5,7 @@
 //! - [`act`]: `train-act`, `ship-act`.
 //! - [`selector`]: `train-selector`, `export`.
 //! - [`eval`]: `eval`, `merge`, `table`, `plot`.
+//! - [`experiment`]: `experiment run`, `experiment status`.
 //! - [`bench`]: `bench env`, `bench act`.
 //! - [`lerobot`]: `import-lerobot`, `export-lerobot`, `import-dataset`.
 //!
@@ -13,6 +14,7 @@
 pub mod act;
 pub mod bench;
 pub mod eval;
+pub mod experiment;
 pub mod lerobot;
 pub mod selector;
 pub mod sim;

@@ -204,7 +204,7 @@ impl EvalPlan {
 
     /// Runs `policy`'s missing episodes, saving as it goes. A policy with
     /// nothing left to run is left as it is (no firmware boots, no write),
-    /// except that an experiment stamps it once.
+    /// except that an experiment stamps it (once per version of its file).
     fn run_policy(&mut self, env: &mut AlohaEnv, policy: &PreparedPolicy) -> Result<()> {
         let todo = self.todo(policy);
         if self.request.resume {
@@ -213,7 +213,8 @@ impl EvalPlan {
         if todo.is_empty() && self.doc.policies.contains_key(&policy.name) {
             let stamp = &self.request.experiment;
             let summary = self.doc.policies.get_mut(&policy.name).context("the recorded policy")?;
-            if let (Some(stamp), None) = (stamp, &summary.experiment) {
+            // Stamped once, and again only when the experiment file changed.
+            if let Some(stamp) = stamp.as_ref().filter(|s| !same_experiment(summary.experiment.as_ref(), s)) {
                 summary.experiment = Some(stamp.clone());
                 self.doc.purpose.get_or_insert_with(|| format!("experiment {}", stamp.file));
                 self.doc.save(&self.file)?;
@@ -288,6 +289,11 @@ impl EvalPlan {
         bar.set_prefix(name.to_string());
         bar
     }
+}
+
+/// True when `recorded` names the experiment file of `stamp`, at the same hash.
+pub fn same_experiment(recorded: Option<&ExperimentStamp>, stamp: &ExperimentStamp) -> bool {
+    recorded.is_some_and(|r| (&r.file, &r.sha256) == (&stamp.file, &stamp.sha256))
 }
 
 /// The output file's document: what `file` holds, or a new one; refuses a
