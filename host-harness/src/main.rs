@@ -81,6 +81,8 @@ enum Command {
     Table(eval::TableArgs),
     /// Each adaptive policy of an eval file against its matched frontier point (cheapest fixed_k<N>_te with at least its queries).
     Frontier(eval::FrontierArgs),
+    /// On validation files: every trigger and selector row against its matched point, and the one chosen (largest won - lost).
+    Choose(eval::ChooseArgs),
     /// Draw the comparison figures (PNG) from <results>/<task>/eval.json files.
     Plot(eval::PlotArgs),
     /// Import a LeRobot ACT policy folder (lerobot 0.6.1 `save_pretrained`) as an ACT checkpoint.
@@ -123,6 +125,7 @@ fn main() -> ExitCode {
         Command::Merge(args) => eval::merge(&args),
         Command::Table(args) => eval::table(&args),
         Command::Frontier(args) => eval::frontier(&args),
+        Command::Choose(args) => eval::choose(&args),
         Command::Plot(args) => eval::plot(&args),
         Command::ImportLerobot(args) => lerobot::import_lerobot(&args),
         Command::ExportLerobot(args) => lerobot::export_lerobot(&args),

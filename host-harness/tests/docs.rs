@@ -56,3 +56,28 @@ fn the_readme_is_a_guide_not_a_log() {
     let lines = readme().lines().count();
     assert!(lines < 150, "README.md has {lines} lines; keep it a user's guide (< 150) and move detail to docs/");
 }
+
+/// Each task's choice in results/chosen.toml is what the choice rule
+/// (`host-harness choose`, in Rust) picks on its validation files today,
+/// and every one of those files is on validation seeds.
+#[test]
+fn the_chosen_policies_are_the_choice_rules_on_their_validation_files() {
+    std::env::set_current_dir(root()).unwrap();
+    let choices = host_harness::eval::headline::choices(std::path::Path::new("results/chosen.toml")).unwrap();
+    assert_eq!(choices.len(), 4, "one choice per task");
+    for (task, choice) in &choices {
+        let doc = host_harness::eval::choice::pooled(&choice.chosen_from).unwrap();
+        assert_eq!(&doc.task, task);
+        assert!(
+            doc.policies.values().flat_map(|p| &p.per_episode).all(|e| (200_000..300_000).contains(&e.seed)),
+            "{task}: a choice file holds a seed off the validation range"
+        );
+        let (_, chosen) = host_harness::eval::choice::choose(&doc);
+        assert_eq!(chosen.as_deref(), Some(choice.validation_row.as_str()), "{task}");
+        // The shipped name is the validation row without its length bias.
+        let (stem, rest) = choice.validation_row.split_once("_b").unwrap_or((&choice.validation_row, ""));
+        let shipped =
+            if rest.chars().next().is_some_and(|c| c.is_ascii_digit()) { stem } else { &choice.validation_row };
+        assert_eq!(choice.policy, shipped, "{task}");
+    }
+}

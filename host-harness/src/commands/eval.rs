@@ -205,6 +205,30 @@ pub fn table(args: &TableArgs) -> Result<()> {
     Ok(())
 }
 
+/// Options of `choose`.
+#[derive(Debug, Args)]
+pub struct ChooseArgs {
+    /// Validation eval files of one task (a row found in several is read
+    /// from the first).
+    #[arg(required = true)]
+    pub files: Vec<PathBuf>,
+}
+
+/// Runs `choose`: every trigger and selector row against its matched
+/// point, then the chosen one.
+pub fn choose(args: &ChooseArgs) -> Result<()> {
+    let doc = crate::eval::choice::pooled(&args.files)?;
+    let (candidates, chosen) = crate::eval::choice::choose(&doc);
+    for c in &candidates {
+        println!("{}", c.line());
+    }
+    match chosen {
+        Some(name) => println!("chosen: {name}"),
+        None => bail!("no trigger or selector row of these files has a matched point"),
+    }
+    Ok(())
+}
+
 /// Options of `frontier`.
 #[derive(Debug, Args)]
 pub struct FrontierArgs {

@@ -17,11 +17,27 @@ use super::{frontier, hull};
 /// The markers of the README's block.
 pub const MARKERS: (&str, &str) = ("<!-- readme-results -->", "<!-- /readme-results -->");
 
-/// One task's choice.
-#[derive(Debug, Deserialize)]
+/// One task's choice, as `results/chosen.toml` records it.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
-struct Choice {
-    policy: String,
+pub struct Choice {
+    /// The policy's name on the test seeds.
+    pub policy: String,
+    /// The validation row the choice rule picked.
+    pub validation_row: String,
+    /// The validation files it was chosen from.
+    pub chosen_from: Vec<std::path::PathBuf>,
+}
+
+/// The choices of `results/chosen.toml` (`path`), by task.
+///
+/// # Errors
+/// A missing or malformed file.
+pub fn choices(path: &Path) -> Result<BTreeMap<String, Choice>> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let value = crate::presets::toml_to_json(&text, &path.display().to_string())?;
+    serde_json::from_value(value)
+        .with_context(|| format!("{} is not a table of [task] policy, validation_row, chosen_from", path.display()))
 }
 
 /// The block for the results folder `results` (its `chosen.toml` and task folders).

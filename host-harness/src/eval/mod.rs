@@ -5,6 +5,7 @@
 //! * [`stats`]: Wilson 95% intervals and the exact McNemar test.
 //! * [`schema`]: the typed eval file ([`schema::EvalDoc`]).
 //! * [`inputs`]: the seeds, the policy list and the selector files, checked.
+//! * [`choice`]: the choice rule over validation files.
 //! * [`frontier`]: the fixed-schedule frontier and each adaptive row's
 //!   matched frontier point.
 //! * [`headline`]: the README's results block.
@@ -18,6 +19,7 @@
 //! * [`table`]: the Markdown table of every task and policy.
 //! * [`plots`]: the comparison figures (PNG) from the eval files.
 
+pub mod choice;
 pub mod frontier;
 pub mod headline;
 pub mod hull;
