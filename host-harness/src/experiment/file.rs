@@ -16,7 +16,8 @@
 //! episodes = 200
 //! policies = ["fixed_k100", "adaptive_f32=weights/selector/sim_transfer_cube_human.f32.ksel"]
 //! # optional: executor = "mcu", act = "DIR", ensemble_m = 0.01,
-//! #           shards = 2, shard_out = "results/te/sim_transfer_cube_human.json"
+//! #           shards = 2, shard_out = "results/te/sim_transfer_cube_human.json",
+//! #           unshipped = ["adaptive_te_budget10"]   (rows whose image was never shipped)
 //! ```
 //!
 //! Paths are relative to the folder `host-harness` runs in (the repository
@@ -108,6 +109,11 @@ pub struct Run {
     /// The shard files' `--out` (they are written beside it); needed with `shards`.
     #[serde(default)]
     pub shard_out: Option<PathBuf>,
+    /// Rows the eval file holds from this run whose inputs were never
+    /// shipped (a losing candidate's selector image): kept, accounted for
+    /// by `status`, and not re-run.
+    #[serde(default)]
+    pub unshipped: Vec<String>,
 }
 
 impl Run {
@@ -190,7 +196,11 @@ impl Experiment {
                 allowed.start,
                 allowed.end
             );
-            ensure!(!run.policies.is_empty(), "{}: policies is empty", at());
+            ensure!(
+                !run.policies.is_empty() || !run.unshipped.is_empty(),
+                "{}: policies is empty (a run of only unshipped rows lists them in unshipped)",
+                at()
+            );
             match run.executor.as_deref() {
                 None | Some("host") | Some("mcu") => {}
                 Some(other) => bail!("{}: executor {other:?} is not host or mcu", at()),

@@ -122,6 +122,9 @@ pub fn run(exp: &Experiment, task: Option<TaskId>, shard: Option<usize>, progres
     // when the command started, not after its first write.
     let stamp = stamp(exp);
     for run in exp.run.iter().filter(|r| task.is_none_or(|t| r.task == t.to_string())) {
+        if run.policies.is_empty() {
+            continue; // only rows whose inputs were never shipped
+        }
         println!("experiment {}: {} -> {}", exp.path.display(), run.task, run.out.display());
         let (Some(count), Some(shard_out)) = (run.shards, &run.shard_out) else {
             if shard.is_none() {
@@ -181,14 +184,24 @@ fn stamp_unstamped(run: &Run, stamp: &ExperimentStamp) -> Result<()> {
 pub fn uncovered(exp: &Experiment) -> Result<Vec<(PathBuf, String)>> {
     let mut named: std::collections::BTreeMap<PathBuf, std::collections::BTreeSet<String>> = Default::default();
     for run in &exp.run {
-        let specs = PolicySpec::parse_list(&run.policies.join(","), site(run))?;
-        named.entry(run.out.clone()).or_default().extend(specs.iter().map(|s| s.name().to_string()));
+        let names = named.entry(run.out.clone()).or_default();
+        if !run.policies.is_empty() {
+            let specs = PolicySpec::parse_list(&run.policies.join(","), site(run))?;
+            names.extend(specs.iter().map(|s| s.name().to_string()));
+        }
     }
     let mut extra = Vec::new();
     for (out, names) in &named {
         if out.exists() {
             let doc = EvalDoc::load(out)?;
-            extra.extend(doc.policies.keys().filter(|n| !names.contains(*n)).map(|n| (out.clone(), n.clone())));
+            let unshipped: std::collections::BTreeSet<&String> =
+                exp.run.iter().filter(|r| &r.out == out).flat_map(|r| &r.unshipped).collect();
+            extra.extend(
+                doc.policies
+                    .keys()
+                    .filter(|n| !names.contains(*n) && !unshipped.contains(n))
+                    .map(|n| (out.clone(), n.clone())),
+            );
         }
     }
     Ok(extra)
@@ -216,7 +229,8 @@ impl RunStatus {
 
 /// What `run` of `exp` has recorded in its `out`.
 fn status_of(exp: &Experiment, run: &Run) -> Result<RunStatus> {
-    let specs = PolicySpec::parse_list(&run.policies.join(","), site(run))?;
+    let specs =
+        if run.policies.is_empty() { Vec::new() } else { PolicySpec::parse_list(&run.policies.join(","), site(run))? };
     let doc = if run.out.exists() { Some(EvalDoc::load(&run.out)?) } else { None };
     let seeds = exp.seed_start..exp.seed_start + run.episodes as u64;
     let policies = specs
