@@ -61,6 +61,11 @@ pub fn run(command: &ExperimentCommand) -> Result<()> {
                     missing += want - have.min(want);
                 }
             }
+            for run in exp.run.iter().filter(|r| !r.unshipped.is_empty()) {
+                for name in &run.unshipped {
+                    println!("{:<28} {name:<44} recorded; its image was never shipped, so it is not re-run", run.task);
+                }
+            }
             let extra = experiment::runner::uncovered(&exp)?;
             for (file, name) in &extra {
                 println!("{}: policy {name} is in no run of this experiment", file.display());
