@@ -4,6 +4,7 @@ temporal ensembling on the same replication seeds (results/replication/te.sh:
 TE's shards in results/replication/te/, or its row once merged). Paired on
 the seeds both have; McNemar exact p. Nothing here feeds a choice.
 Usage: python3 results/replication/against_te.py TASK   (from the repository root)"""
+raise SystemExit(f"{__file__}: superseded by host-harness (table, frontier, choose) and experiments/*.toml; kept as a record")
 import glob
 import json
 import sys

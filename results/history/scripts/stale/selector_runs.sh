@@ -1,4 +1,11 @@
 #!/usr/bin/env bash
+# Superseded: the rows this script made are re-expressed as experiment files
+# (experiments/*.toml, `host-harness experiment run FILE`), and the
+# comparisons it printed are host-harness commands (table, frontier, choose).
+# Kept as the record of how the rows were first made; it no longer runs, so
+# that nothing here writes into a live results file.
+echo "$0: superseded by experiments/*.toml (host-harness experiment run FILE); kept as a record" >&2
+exit 2
 # The shipped selectors with the stale-plan trigger (issue 28, part 3: the
 # selector picks k', the trigger may end the chunk earlier), policy names
 # adaptive_te_stale_<x>. Portable numerics, one thread. Resumable.

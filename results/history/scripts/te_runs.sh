@@ -1,4 +1,11 @@
 #!/usr/bin/env bash
+# Superseded: the rows this script made are re-expressed as experiment files
+# (experiments/*.toml, `host-harness experiment run FILE`), and the
+# comparisons it printed are host-harness commands (table, frontier, choose).
+# Kept as the record of how the rows were first made; it no longer runs, so
+# that nothing here writes into a live results file.
+echo "$0: superseded by experiments/*.toml (host-harness experiment run FILE); kept as a record" >&2
+exit 2
 # Temporal ensembling (ACT queried every step, m = 0.01) on the 200 test
 # seeds (100000+), paired with the rows of results/<task>/eval.json: same
 # numerics (portable, one thread), same seeds. TE costs about 40-55 s an

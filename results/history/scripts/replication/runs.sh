@@ -1,4 +1,11 @@
 #!/usr/bin/env bash
+# Superseded: the rows this script made are re-expressed as experiment files
+# (experiments/*.toml, `host-harness experiment run FILE`), and the
+# comparisons it printed are host-harness commands (table, frontier, choose).
+# Kept as the record of how the rows were first made; it no longer runs, so
+# that nothing here writes into a live results file.
+echo "$0: superseded by experiments/*.toml (host-harness experiment run FILE); kept as a record" >&2
+exit 2
 # A replication of the chosen selectors' test results on 200 seeds that no
 # choice, label or test run has used (400000-400199: labels live on 300000+
 # below 300300, validation on 200000+, test on 100000+). Each selector runs

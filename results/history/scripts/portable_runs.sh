@@ -1,4 +1,11 @@
 #!/usr/bin/env bash
+# Superseded: the rows this script made are re-expressed as experiment files
+# (experiments/*.toml, `host-harness experiment run FILE`), and the
+# comparisons it printed are host-harness commands (table, frontier, choose).
+# Kept as the record of how the rows were first made; it no longer runs, so
+# that nothing here writes into a live results file.
+echo "$0: superseded by experiments/*.toml (host-harness experiment run FILE); kept as a record" >&2
+exit 2
 # The rows of results/<task>/eval.json, all under one numerics fingerprint
 # (portable mode, one thread): vanilla ACT, the shipped selectors and
 # fixed_k10_te on the 200 test seeds (100000+). Resumable: rerun it after a

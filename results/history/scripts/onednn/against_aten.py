@@ -8,6 +8,7 @@ no gain between two policies means anything. Rows still running are paired
 on the episodes they have; TE shards in results/onednn/te/ are read until
 they are merged.
 Usage: python3 results/onednn/against_aten.py [--markdown FILE]   (from the repository root)"""
+raise SystemExit(f"{__file__}: superseded by host-harness (table, frontier, choose) and experiments/*.toml; kept as a record")
 import glob
 import json
 import sys

@@ -1,4 +1,11 @@
 #!/usr/bin/env bash
+# Superseded: the rows this script made are re-expressed as experiment files
+# (experiments/*.toml, `host-harness experiment run FILE`), and the
+# comparisons it printed are host-harness commands (table, frontier, choose).
+# Kept as the record of how the rows were first made; it no longer runs, so
+# that nothing here writes into a live results file.
+echo "$0: superseded by experiments/*.toml (host-harness experiment run FILE); kept as a record" >&2
+exit 2
 # Insertion-human, chosen again on 200 validation seeds (issue 28). On 50 seeds
 # its candidates made 5 to 10 successes each, too few to tell them apart, and
 # the policy chosen there (adaptive_te_distill, bias 0.5) then lost to TE on

@@ -2,6 +2,7 @@
 """Paired comparison of one policy with every fixed_k<N>_te rule of an eval
 file (same seeds): successes, queries, won/lost, exact McNemar p.
 Usage: against_rules.py EVAL.json POLICY"""
+raise SystemExit(f"{__file__}: superseded by host-harness (table, frontier, choose) and experiments/*.toml; kept as a record")
 import json
 import sys
 import os

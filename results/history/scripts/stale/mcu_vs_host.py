@@ -5,6 +5,7 @@ results/<task>/eval.json, seed by seed: episodes
 identical bit for bit (the hash of every executed target), the same k'
 sequence, and the successes on the MCU's seeds.
 Usage: python3 results/stale/mcu_vs_host.py [results/<task>/eval.json ...]"""
+raise SystemExit(f"{__file__}: superseded by host-harness (table, frontier, choose) and experiments/*.toml; kept as a record")
 import glob
 import json
 import sys

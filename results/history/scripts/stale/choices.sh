@@ -1,4 +1,11 @@
 #!/usr/bin/env bash
+# Superseded: the rows this script made are re-expressed as experiment files
+# (experiments/*.toml, `host-harness experiment run FILE`), and the
+# comparisons it printed are host-harness commands (table, frontier, choose).
+# Kept as the record of how the rows were first made; it no longer runs, so
+# that nothing here writes into a live results file.
+echo "$0: superseded by experiments/*.toml (host-harness experiment run FILE); kept as a record" >&2
+exit 2
 # Rewrites results/stale/selector_choice.txt: per task, results/stale/select.py
 # over every validation file of that task (the triggers, the selectors, the
 # selectors with the trigger, the distilled selectors), its output under a

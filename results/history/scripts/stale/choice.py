@@ -8,6 +8,7 @@ A distilled selector's validation rows carry their length bias
 the one chosen runs on the test seeds without it (`adaptive_te_distill`,
 `adaptive_te_distill300[_stale_<x>]`: results/distill/runs.sh, val200.sh), so
 that is the name returned."""
+raise SystemExit(f"{__file__}: superseded by host-harness (table, frontier, choose) and experiments/*.toml; kept as a record")
 import re
 
 

@@ -6,6 +6,7 @@ from the shard files results/te/<task>.shard-*.json while they run; the
 chosen policy is results/stale/selector_choice.txt's (the trigger where that
 file names no task). Paired on the seeds both have; McNemar exact p.
 Usage: python3 results/te/against_te.py   (from the repository root)"""
+raise SystemExit(f"{__file__}: superseded by host-harness (table, frontier, choose) and experiments/*.toml; kept as a record")
 import glob
 import json
 import sys

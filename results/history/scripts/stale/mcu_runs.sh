@@ -1,4 +1,11 @@
 #!/usr/bin/env bash
+# Superseded: the rows this script made are re-expressed as experiment files
+# (experiments/*.toml, `host-harness experiment run FILE`), and the
+# comparisons it printed are host-harness commands (table, frontier, choose).
+# Kept as the record of how the rows were first made; it no longer runs, so
+# that nothing here writes into a live results file.
+echo "$0: superseded by experiments/*.toml (host-harness experiment run FILE); kept as a record" >&2
+exit 2
 # The stale-plan trigger on the MCU (firmware under QEMU), the first 20 test
 # seeds, into results/<task>/eval.json beside the host's row. Re-running it
 # replaces the MCU row (the firmware changed: since its 10-chunk fallback

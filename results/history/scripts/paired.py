@@ -1,5 +1,6 @@
 """Paired statistics shared by the results scripts (import it after putting
 results/ on sys.path)."""
+raise SystemExit(f"{__file__}: superseded by host-harness (table, frontier, choose) and experiments/*.toml; kept as a record")
 from math import comb
 
 

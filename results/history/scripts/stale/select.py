@@ -11,6 +11,7 @@ policy is the one with the largest paired margin (won - lost) over its
 matched rule; ties go to fewer queries. Usage: select.py VAL.json [MORE.json ...]
 (a row name found in several files is read from the first).
 """
+raise SystemExit(f"{__file__}: superseded by host-harness (table, frontier, choose) and experiments/*.toml; kept as a record")
 import json
 import sys
 import os
