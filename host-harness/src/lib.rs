@@ -18,6 +18,8 @@
 //! - [`optim`], [`checkpoint`]: the optimiser and the atomic checkpoint folders
 //!   both trainers use.
 //! - [`presets`]: the shipped TOML presets, embedded, and the TOML reader.
+//! - [`env_bench`]: the simulation's speed, replaying demonstrations (above
+//!   both `sim` and `demos`).
 //! - [`malloc`], [`machine`], [`progress`], [`smoke`], [`torch_check`]: support.
 
 pub mod act;
@@ -25,6 +27,7 @@ pub mod checkpoint;
 pub mod commands;
 pub mod dataset;
 pub mod demos;
+pub mod env_bench;
 pub mod eval;
 pub mod execution;
 pub mod experiment;

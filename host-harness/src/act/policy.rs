@@ -112,6 +112,26 @@ impl Normalization {
     }
 }
 
+/// The LeRobot feature keys and execution settings of an imported policy,
+/// kept in its checkpoint config so that `export-lerobot` writes them back.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LerobotOrigin {
+    /// The joint-state input key (LeRobot: `observation.state`).
+    pub state_key: String,
+    /// The camera input key (`observation.images.top`).
+    pub image_key: String,
+    /// The action output key (`action`).
+    pub action_key: String,
+    /// Actions LeRobot's `select_action` executes per chunk (`n_action_steps`);
+    /// this project's `fixed_k<N>` policy executes the same.
+    pub n_action_steps: i64,
+    /// LeRobot's temporal-ensembling coefficient, when the policy was saved
+    /// with it (this project's `temporal_ensemble` policy takes it as
+    /// `eval --ensemble-m`; its default is ACT's 0.01).
+    pub temporal_ensemble_coeff: Option<f64>,
+}
+
 /// How checkpoint weights are stored.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -158,7 +178,7 @@ pub struct CheckpointConfig {
     /// by `import-lerobot` (its LeRobot files are kept in the `lerobot/`
     /// sub-folder).
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub lerobot: Option<crate::lerobot::Origin>,
+    pub lerobot: Option<LerobotOrigin>,
 }
 
 impl CheckpointConfig {

@@ -48,7 +48,7 @@ pub struct BenchEnvArgs {
 
 /// Runs `bench env`.
 pub fn bench_env(args: &BenchEnvArgs) -> Result<()> {
-    let (report, episodes) = crate::sim::bench::bench_env(args.physics_steps, args.render_steps, &args.peers)?;
+    let (report, episodes) = crate::env_bench::bench_env(args.physics_steps, args.render_steps, &args.peers)?;
     if let Some(path) = &args.actions_out {
         crate::json_file::write_atomic(path, &episodes)?;
     }

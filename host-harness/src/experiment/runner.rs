@@ -6,10 +6,8 @@ use std::path::{Path, PathBuf};
 use anyhow::{ensure, Context, Result};
 
 use super::file::{Experiment, Run};
-use crate::commands::eval::EvalArgs;
-use crate::commands::ActArgs;
-use crate::eval::inputs::PolicySpec;
-use crate::eval::run::{same_experiment, EvalPlan, Shard};
+use crate::eval::inputs::{PolicySpec, SeedRange};
+use crate::eval::run::{same_experiment, EvalPlan, EvalRequest, Shard};
 use crate::eval::schema::{EvalDoc, ExperimentStamp};
 use crate::policy::SelectorSite;
 use crate::sim::task::TaskId;
@@ -73,23 +71,26 @@ fn site(run: &Run) -> SelectorSite {
     }
 }
 
-/// `eval`'s arguments for `run` into `out`, as the command line gives them.
-fn eval_args(exp: &Experiment, run: &Run, out: &Path, shard: Option<Shard>) -> Result<EvalArgs> {
+/// The evaluation of `run` into `out` (a shard of it with `shard`), resuming
+/// what the file holds: what `eval` would be asked on the command line.
+fn eval_request(exp: &Experiment, run: &Run, out: &Path, shard: Option<Shard>) -> Result<EvalRequest> {
+    let task: TaskId = run.task.parse()?;
     let file = shard.map_or(out.to_path_buf(), |s| s.file(out));
-    Ok(EvalArgs {
-        act: ActArgs { task: run.task.parse::<TaskId>()?, act: run.act.clone(), allow_task_mismatch: false },
-        policies: Some(run.policies.join(",")),
-        episodes: run.episodes,
-        seed_start: exp.seed_start,
-        allow_demo_seeds: false,
+    Ok(EvalRequest {
+        task,
+        act: crate::weights::act_dir_or_default(run.act.as_deref(), task)?,
+        allow_task_mismatch: false,
+        allow_selector_mismatch: false,
+        policies: PolicySpec::parse_list(&run.policies.join(","), site(run))?,
+        seeds: SeedRange::new(exp.seed_start, run.episodes, false)?,
         ensemble_m: run.ensemble_m.unwrap_or(crate::policy::ACT_M),
-        out: Some(out.to_path_buf()),
-        executor: site(run),
+        out: out.to_path_buf(),
         resume: file.exists(),
         replace: false,
         shard,
         allow_mixed_numerics: false,
-        allow_selector_mismatch: false,
+        progress: true,
+        experiment: None,
     })
 }
 
@@ -102,7 +103,7 @@ fn evaluate(
     stamp: &ExperimentStamp,
     progress: bool,
 ) -> Result<()> {
-    let mut request = eval_args(exp, run, out, shard)?.request()?;
+    let mut request = eval_request(exp, run, out, shard)?;
     request.progress = progress;
     request.experiment = Some(stamp.clone());
     EvalPlan::prepare(request)?.run()?;

@@ -21,27 +21,7 @@ pub mod names;
 pub mod policy;
 pub mod stats;
 
-use serde::{Deserialize, Serialize};
-
-/// The LeRobot feature keys and execution settings of an imported policy,
-/// kept in its checkpoint config so that `export-lerobot` writes them back.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Origin {
-    /// The joint-state input key (LeRobot: `observation.state`).
-    pub state_key: String,
-    /// The camera input key (`observation.images.top`).
-    pub image_key: String,
-    /// The action output key (`action`).
-    pub action_key: String,
-    /// Actions LeRobot's `select_action` executes per chunk (`n_action_steps`);
-    /// this project's `fixed_k<N>` policy executes the same.
-    pub n_action_steps: i64,
-    /// LeRobot's temporal-ensembling coefficient, when the policy was saved
-    /// with it (this project's `temporal_ensemble` policy takes it as
-    /// `eval --ensemble-m`; its default is ACT's 0.01).
-    pub temporal_ensemble_coeff: Option<f64>,
-}
+pub use crate::act::policy::LerobotOrigin as Origin;
 
 /// The sub-folder of an imported checkpoint that keeps LeRobot's own files
 /// (config and processors, verbatim), so that an export of an unchanged

@@ -14,7 +14,6 @@
 //! - [`ee`]: the end-effector (mocap) scenes used for scripted demonstrations;
 //! - [`reward`]: contact-based stage rewards and success tracking.
 
-pub mod bench;
 pub mod ee;
 pub mod env;
 pub mod image;

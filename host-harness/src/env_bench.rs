@@ -8,9 +8,9 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 
-use super::env::{AlohaEnv, EnvConfig, RenderSettings};
-use super::task::{DemoSource, Task, TaskId};
 use crate::demos::{DemoGenerator, DemoOptions};
+use crate::sim::env::{AlohaEnv, EnvConfig, RenderSettings};
+use crate::sim::task::{DemoSource, Task, TaskId};
 
 /// One task's measurements.
 #[derive(Debug, Serialize)]
@@ -157,7 +157,7 @@ pub fn bench_env(
              in this run. Renders use the plain settings (no shadows, no MSAA) unless named.",
             peers.display()
         ),
-        substeps_per_control_step: super::task::PHYSICS_SUBSTEPS,
+        substeps_per_control_step: crate::sim::task::PHYSICS_SUBSTEPS,
         cpus: crate::machine::cpus(),
         load_average_1min_at_start: load_at_start,
         tasks,
