@@ -14,7 +14,7 @@ use std::process::Command;
 
 use anyhow::{bail, Context, Result};
 
-use crate::peers::run;
+use crate::peers::{median, run};
 use crate::pins::LEROBOT;
 
 /// What the venv holds beside lerobot (installed without its
@@ -343,16 +343,6 @@ const EQUAL_THREADS: &str = "1";
 /// What runs ACT on the host side of the equal-work race, one command each.
 const EQUAL_KERNELS: &[&str] = &["aten", "openvino"];
 
-/// `cargo xtask bench-peers --lerobot-equal [--episodes N] [--lerobot-episodes N] [--rounds R]`:
-/// the equal-work race. The fixture's LeRobot ACT on transfer cube, one
-/// thread per side: `host-harness eval --policies fixed_k100` (once per
-/// kernel choice of [`EQUAL_KERNELS`]) against LeRobot's policy and
-/// processors in a Python loop over gym-aloha's physics that renders only
-/// the `top` camera when the policy reads an observation
-/// (`lerobot_eval_bench.py --mode equal`, which first checks that its
-/// render-free step equals gym-aloha's `env.step` bit for bit). The sides
-/// alternate for `rounds` rounds. Writes `results/bench/lerobot_equal.json`
-/// and its summary into `results/bench/peers.json` (key `lerobot_equal_work`).
 pub fn bench_equal(root: &Path, rust_episodes: usize, peer_episodes: usize, rounds: usize) -> Result<()> {
     anyhow::ensure!(rust_episodes > 0 && peer_episodes > 0 && rounds > 0, "episodes and rounds must be positive");
     let Race { venv, harness, work, act, exported } = Race::prepare(root, "lerobot-equal")?;
@@ -398,16 +388,6 @@ pub fn bench_equal(root: &Path, rust_episodes: usize, peer_episodes: usize, roun
         peer_details.push(detail);
     }
 
-    let median = |v: &[f64]| {
-        let mut v = v.to_vec();
-        v.sort_by(f64::total_cmp);
-        let n = v.len();
-        if n % 2 == 1 {
-            v[n / 2]
-        } else {
-            0.5 * (v[n / 2 - 1] + v[n / 2])
-        }
-    };
     let peer_rate = median(&peer_rates);
     let mut sides = serde_json::Map::new();
     let mut ratios = serde_json::Map::new();

@@ -188,15 +188,15 @@ fn save_last(
     })
 }
 
-/// Trains ACT on `data` as `options` say (see the module docs).
-///
-/// # Errors
-/// Fails on invalid settings, on a `--resume` whose preset or data differ
-/// from the run's or that finds no run, on an output folder that holds a
-/// run without `--resume`, or when a checkpoint cannot be written.
-pub fn train(data: &DataSet, options: &TrainOptions) -> Result<TrainReport> {
-    let preset = &options.preset;
-    let (mc, tc) = (&preset.model, &preset.train);
+/// Checks the preset against the data and the output folder against the
+/// run (a fresh run into a folder without one), and locks the folder.
+/// Returns the lock and the last and best checkpoint folders.
+#[allow(clippy::type_complexity)]
+fn prepare_output(
+    data: &DataSet,
+    options: &TrainOptions,
+) -> Result<(Option<crate::lock::OutputLock>, Option<std::path::PathBuf>, Option<std::path::PathBuf>)> {
+    let (mc, tc) = (&options.preset.model, &options.preset.train);
     mc.validate()?;
     tc.validate()?;
     let e0 = &data.episodes[0];
@@ -208,8 +208,7 @@ pub fn train(data: &DataSet, options: &TrainOptions) -> Result<TrainReport> {
         mc.image_height,
         mc.image_width
     );
-    // Held until training ends: a second run into the folder is refused, naming this one.
-    let _lock = match &options.out_dir {
+    let lock = match &options.out_dir {
         Some(dir) => {
             if let Some(parent) = dir.parent().filter(|d| !d.as_os_str().is_empty()) {
                 std::fs::create_dir_all(parent).with_context(|| format!("cannot create {}", parent.display()))?;
@@ -228,6 +227,20 @@ pub fn train(data: &DataSet, options: &TrainOptions) -> Result<TrainReport> {
             options.out_dir.as_ref().map_or(String::new(), |d| d.display().to_string())
         );
     }
+    Ok((lock, last_dir, best_dir))
+}
+
+/// Trains ACT on `data` as `options` say (see the module docs).
+///
+/// # Errors
+/// Fails on invalid settings, on a `--resume` whose preset or data differ
+/// from the run's or that finds no run, on an output folder that holds a
+/// run without `--resume`, or when a checkpoint cannot be written.
+pub fn train(data: &DataSet, options: &TrainOptions) -> Result<TrainReport> {
+    let preset = &options.preset;
+    let (mc, tc) = (&preset.model, &preset.train);
+    // Held until training ends: a second run into the folder is refused, naming this one.
+    let (_lock, last_dir, best_dir) = prepare_output(data, options)?;
     let (train_eps, val_eps) = split_episodes(data.episodes.len(), tc.val_fraction, tc.seed);
     let val_set = if val_eps.is_empty() { train_eps.clone() } else { val_eps.clone() };
     let k = mc.chunk_size as usize;

@@ -47,24 +47,16 @@ impl Shard {
     }
 }
 
-/// Combines shard files into one evaluation and merges it into `out`.
-///
-/// # Errors
-/// Shards of other tasks, first seeds, counts or policies; a shard missing
-/// or given twice; seeds that overlap or are missing; weight hashes that
-/// differ; numerics that do not pair (between shards, or with the policies
-/// `out` keeps) without `allow_mixed_numerics`; or `out` already holding one
-/// of the policies without `replace`.
-pub fn merge_shards(shard_files: &[PathBuf], out: &Path, replace: bool, allow_mixed_numerics: bool) -> Result<EvalDoc> {
-    ensure!(!shard_files.is_empty(), "merge needs at least one shard file");
-    let shards: Vec<(PathBuf, EvalDoc)> =
-        shard_files.iter().map(|p| Ok((p.clone(), EvalDoc::load(p)?))).collect::<Result<_>>()?;
+/// Checks that `shards` are the whole of one evaluation: one task, first
+/// seed, count and policy set, each index once. Returns the shard info and
+/// the policy names.
+fn check_shards(shards: &[(PathBuf, EvalDoc)]) -> Result<(super::schema::ShardInfo, BTreeSet<&String>)> {
     let (first_path, first) = &shards[0];
     let info =
         first.shard.with_context(|| format!("{} is not a shard file (no `shard` field)", first_path.display()))?;
     let names: BTreeSet<&String> = first.policies.keys().collect();
     let mut indices = BTreeSet::new();
-    for (path, doc) in &shards {
+    for (path, doc) in shards {
         let s = doc.shard.with_context(|| format!("{} is not a shard file (no `shard` field)", path.display()))?;
         ensure!(
             doc.task == first.task,
@@ -105,6 +97,23 @@ pub fn merge_shards(shard_files: &[PathBuf], out: &Path, replace: bool, allow_mi
     }
     let missing: Vec<usize> = (0..info.count).filter(|i| !indices.contains(i)).collect();
     ensure!(missing.is_empty(), "shards {missing:?} of {} are missing", info.count);
+    Ok((info, names))
+}
+
+/// Combines shard files into one evaluation and merges it into `out`.
+///
+/// # Errors
+/// Shards of other tasks, first seeds, counts or policies; a shard missing
+/// or given twice; seeds that overlap or are missing; weight hashes that
+/// differ; numerics that do not pair (between shards, or with the policies
+/// `out` keeps) without `allow_mixed_numerics`; or `out` already holding one
+/// of the policies without `replace`.
+pub fn merge_shards(shard_files: &[PathBuf], out: &Path, replace: bool, allow_mixed_numerics: bool) -> Result<EvalDoc> {
+    ensure!(!shard_files.is_empty(), "merge needs at least one shard file");
+    let shards: Vec<(PathBuf, EvalDoc)> =
+        shard_files.iter().map(|p| Ok((p.clone(), EvalDoc::load(p)?))).collect::<Result<_>>()?;
+    let (info, names) = check_shards(&shards)?;
+    let (first_path, first) = &shards[0];
 
     if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;

@@ -8,12 +8,17 @@
 
 pub mod checks;
 pub mod error;
+pub mod fault;
 pub mod firmware;
 pub mod flash;
 pub mod qemu;
+pub mod replies;
 pub mod report;
 
 pub use error::HilError;
+use fault::Fault;
+pub use fault::FaultInjection;
+pub use replies::{ChunkReply, HostLinkStats, StepReply, Target};
 
 use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
@@ -29,17 +34,6 @@ use selector_core::link::{
     ACTION_DIM,
 };
 use selector_core::{Logits, Profile};
-
-/// Random link faults, applied independently in both directions.
-#[derive(Debug, Clone, Copy, Default)]
-pub struct FaultInjection {
-    /// Probability that a frame is dropped whole.
-    pub drop_frame: f64,
-    /// Probability that a frame gets one random byte replaced.
-    pub corrupt_frame: f64,
-    /// Seed of the fault RNG.
-    pub seed: u64,
-}
 
 /// How to start QEMU.
 #[derive(Debug, Clone)]
@@ -80,97 +74,6 @@ pub const MAX_REPLY_WAIT: Duration = Duration::from_secs(4);
 /// Time allowed per frame byte on top of [`McuOptions::reply_timeout`]: a
 /// link at 5 KB/s, under half of what QEMU carries on an idle machine.
 pub const LINK_TIME_PER_BYTE: Duration = Duration::from_micros(200);
-
-/// Host-side link statistics.
-#[derive(Debug, Default, Clone, Copy)]
-pub struct HostLinkStats {
-    /// Frames received intact.
-    pub frames_ok: u64,
-    /// Frames received but failing COBS, CRC or decoding.
-    pub frames_bad: u64,
-    /// Host -> MCU frames the fault injector dropped.
-    pub tx_dropped: u64,
-    /// Host -> MCU frames the fault injector corrupted.
-    pub tx_corrupted: u64,
-    /// MCU -> host frames the fault injector dropped.
-    pub rx_dropped: u64,
-    /// MCU -> host frames the fault injector corrupted.
-    pub rx_corrupted: u64,
-    /// Requests sent again after a timeout.
-    pub retransmissions: u64,
-}
-
-/// What the MCU answered to a chunk.
-#[derive(Debug, Clone, PartialEq)]
-pub struct ChunkReply {
-    /// Candidate index.
-    pub index: u8,
-    /// k'.
-    pub k: u16,
-    /// Logits (empty in fallback).
-    pub logits: Logits,
-    /// SysTick ticks the selector took.
-    pub ticks: u32,
-    /// The first target.
-    pub target: Target,
-}
-
-/// One joint target the MCU streamed.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Target {
-    /// Chunk it came from.
-    pub seq: u32,
-    /// Index within the chunk.
-    pub index: u16,
-    /// Global step.
-    pub step: u32,
-    /// Joint targets.
-    pub q: [f32; ACTION_DIM],
-}
-
-/// What the MCU answered to a Tick or Late.
-#[derive(Debug, Clone, PartialEq)]
-pub enum StepReply {
-    /// The target for the next step.
-    Target(Target),
-    /// The chunk is used up: send chunk `seq`.
-    NeedChunk(u32),
-    /// No chunk and nothing buffered: the last target, held (Starved).
-    Starved(Target),
-}
-
-struct Fault {
-    cfg: FaultInjection,
-    state: u64,
-    dropped: Arc<AtomicU64>,
-    corrupted: Arc<AtomicU64>,
-}
-
-impl Fault {
-    fn new(cfg: FaultInjection, salt: u64) -> Self {
-        let state = (cfg.seed ^ salt).wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1;
-        Fault { cfg, state, dropped: Arc::default(), corrupted: Arc::default() }
-    }
-    fn uniform(&mut self) -> f64 {
-        self.state ^= self.state << 13;
-        self.state ^= self.state >> 7;
-        self.state ^= self.state << 17;
-        (self.state >> 11) as f64 / (1u64 << 53) as f64
-    }
-    /// Applies faults to one delimited frame; None means dropped.
-    fn apply(&mut self, mut frame: Vec<u8>) -> Option<Vec<u8>> {
-        if self.cfg.drop_frame > 0.0 && self.uniform() < self.cfg.drop_frame {
-            self.dropped.fetch_add(1, Ordering::Relaxed);
-            return None;
-        }
-        if self.cfg.corrupt_frame > 0.0 && self.uniform() < self.cfg.corrupt_frame && frame.len() > 1 {
-            let at = (self.uniform() * (frame.len() - 1) as f64) as usize;
-            frame[at] = frame[at].wrapping_add(1 + (self.uniform() * 254.0) as u8);
-            self.corrupted.fetch_add(1, Ordering::Relaxed);
-        }
-        Some(frame)
-    }
-}
 
 /// A running firmware instance.
 pub struct Mcu {

@@ -80,16 +80,9 @@ fn section_sizes(elf: &Path) -> Result<Vec<(String, u64)>> {
         .collect())
 }
 
-/// Runs every measurement and writes `out` (JSON) and the Markdown table beside it.
-pub fn write(out: &Path, vectors: usize) -> Result<()> {
-    let elf = firmware::elf("firmware-sim")?;
-    let sections = section_sizes(&elf)?;
-    let size_of =
-        |names: &[&str]| -> u64 { sections.iter().filter(|(n, _)| names.contains(&n.as_str())).map(|(_, s)| s).sum() };
-    let code = size_of(&[".vector_table", ".text", ".rodata"]);
-    let data = size_of(&[".data"]);
-    let bss = size_of(&[".bss", ".uninit"]);
-
+/// Runs every configuration's vectors through QEMU: the measurements, and
+/// the stack high-water of the ensembled chunk-feature path.
+fn measure(vectors: usize) -> Result<(Vec<Measured>, u64)> {
     // The other path of the executor (chunk features, ensembled targets) has
     // its own stack depth; the RAM figure takes the deeper of the two. First,
     // as it is short.
@@ -118,6 +111,54 @@ pub fn write(out: &Path, vectors: usize) -> Result<()> {
         eprintln!("  {result:?}");
         measured.push(Measured { name, kind, d, h, result });
     }
+    Ok((measured, stack_ensembled))
+}
+
+/// The Markdown table and memory line of the report.
+#[allow(clippy::too_many_arguments)]
+fn markdown(
+    measured: &[Measured],
+    code: u64,
+    data: u64,
+    ram_static: u64,
+    stack: u64,
+    stack_plain: u64,
+    stack_ensembled: u64,
+    ram_excluding_buffers: u64,
+) -> String {
+    let mut md = String::from("| configuration | kind | D x H | MACs | instructions / decision | instructions / MAC | image bytes | bit-exact |\n|---|---|---|---|---|---|---|---|\n");
+    for m in measured {
+        md += &format!(
+            "| {} | {:?} | {} x {} | {} | {:.0} | {:.2} | {} | {}/{} |\n",
+            m.name,
+            m.kind,
+            m.d,
+            m.h,
+            m.result.macs,
+            m.instructions(),
+            m.per_mac(),
+            m.result.image_bytes,
+            m.result.vectors - m.result.mismatches,
+            m.result.vectors
+        );
+    }
+    md += &format!(
+        "\nFlash: code {code} B (+{data} B .data image). RAM: static {ram_static} B (incl. {RX_BUFFER_BYTES} B receive buffer), stack high-water {stack} B ({stack_plain} B plain, {stack_ensembled} B ensembled on chunk features), {ram_excluding_buffers} B excluding message buffers.\n"
+    );
+    md
+}
+
+/// Runs every measurement and writes `out` (JSON) and the Markdown table beside it.
+pub fn write(out: &Path, vectors: usize) -> Result<()> {
+    let elf = firmware::elf("firmware-sim")?;
+    let sections = section_sizes(&elf)?;
+    let size_of =
+        |names: &[&str]| -> u64 { sections.iter().filter(|(n, _)| names.contains(&n.as_str())).map(|(_, s)| s).sum() };
+    let code = size_of(&[".vector_table", ".text", ".rodata"]);
+    let data = size_of(&[".data"]);
+    let bss = size_of(&[".bss", ".uninit"]);
+
+    let (measured, stack_ensembled) = measure(vectors)?;
     let stack_plain = measured.iter().map(|m| m.result.stack_high_water).max().unwrap_or(0) as u64;
     let stack = stack_plain.max(stack_ensembled);
     let ram_static = data + bss;
@@ -190,25 +231,7 @@ pub fn write(out: &Path, vectors: usize) -> Result<()> {
     }
     std::fs::write(out, serde_json::to_string_pretty(&report)? + "\n")?;
 
-    let mut md = String::from("| configuration | kind | D x H | MACs | instructions / decision | instructions / MAC | image bytes | bit-exact |\n|---|---|---|---|---|---|---|---|\n");
-    for m in &measured {
-        md += &format!(
-            "| {} | {:?} | {} x {} | {} | {:.0} | {:.2} | {} | {}/{} |\n",
-            m.name,
-            m.kind,
-            m.d,
-            m.h,
-            m.result.macs,
-            m.instructions(),
-            m.per_mac(),
-            m.result.image_bytes,
-            m.result.vectors - m.result.mismatches,
-            m.result.vectors
-        );
-    }
-    md += &format!(
-        "\nFlash: code {code} B (+{data} B .data image). RAM: static {ram_static} B (incl. {RX_BUFFER_BYTES} B receive buffer), stack high-water {stack} B ({stack_plain} B plain, {stack_ensembled} B ensembled on chunk features), {ram_excluding_buffers} B excluding message buffers.\n"
-    );
+    let md = markdown(&measured, code, data, ram_static, stack, stack_plain, stack_ensembled, ram_excluding_buffers);
     std::fs::write(out.with_extension("md"), &md)?;
     print!("{md}");
     println!("mcu report: wrote {} and {}", out.display(), out.with_extension("md").display());

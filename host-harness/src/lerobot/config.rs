@@ -100,55 +100,10 @@ fn features(config: &Map<String, Value>, field: &str) -> Result<Vec<Feature>> {
         .collect()
 }
 
-/// Parses the `config.json` text of a LeRobot ACT policy.
-///
-/// # Errors
-/// Names the field whose value this project cannot represent, and any
-/// field it does not know.
-pub fn parse(text: &str) -> Result<LeRobotConfig> {
-    let value: Value = serde_json::from_str(text).context("not JSON")?;
-    let c = value.as_object().context("not a JSON object")?;
-    if let Some(unknown) = c.keys().find(|k| !MAPPED.contains(&k.as_str()) && !NOT_ARCHITECTURE.contains(&k.as_str())) {
-        bail!("field `{unknown}` is not one lerobot 0.6.1's ACT writes; this project cannot tell whether it changes the network");
-    }
-    let int = |field: &str| -> Result<i64> {
-        c.get(field).and_then(Value::as_i64).with_context(|| format!("field `{field}` is missing or not an integer"))
-    };
-    let float = |field: &str| -> Result<f64> {
-        c.get(field).and_then(Value::as_f64).with_context(|| format!("field `{field}` is missing or not a number"))
-    };
-    let string = |field: &str| -> Result<&str> {
-        c.get(field).and_then(Value::as_str).with_context(|| format!("field `{field}` is missing or not a string"))
-    };
-    let boolean = |field: &str| -> Result<bool> {
-        c.get(field).and_then(Value::as_bool).with_context(|| format!("field `{field}` is missing or not a boolean"))
-    };
-
-    ensure!(string("type")? == "act", "field `type` is {:?}; only ACT policies (\"act\") can be imported", c["type"]);
-    ensure!(
-        int("n_obs_steps")? == 1,
-        "field `n_obs_steps` is {}; this project's ACT sees one observation",
-        c["n_obs_steps"]
-    );
-    ensure!(
-        string("vision_backbone")? == "resnet18",
-        "field `vision_backbone` is {:?}; only \"resnet18\" can be imported",
-        c["vision_backbone"]
-    );
-    let dilation =
-        c.get("replace_final_stride_with_dilation").context("field `replace_final_stride_with_dilation` is missing")?;
-    ensure!(
-        matches!(dilation, Value::Bool(false)) || dilation.as_i64() == Some(0),
-        "field `replace_final_stride_with_dilation` is {dilation}; this project's ResNet18 keeps the final stride"
-    );
-    ensure!(!boolean("pre_norm")?, "field `pre_norm` is true; this project's transformer layers are post-norm");
-    ensure!(
-        string("feedforward_activation")? == "relu",
-        "field `feedforward_activation` is {:?}; this project's feed-forward blocks use \"relu\"",
-        c["feedforward_activation"]
-    );
-    ensure!(boolean("use_vae")?, "field `use_vae` is false; this project's ACT always has the CVAE encoder");
-
+/// The state, camera (with its height and width) and action keys of the
+/// config's `input_features` and `output_features`: one STATE of ALOHA's
+/// joints, the `top` camera, one ACTION.
+fn feature_keys(c: &serde_json::Map<String, Value>) -> Result<(String, (String, i64, i64), String)> {
     let inputs = features(c, "input_features")?;
     let cameras: Vec<&str> = inputs.iter().filter(|f| f.kind == "VISUAL").map(|f| f.key.as_str()).collect();
     ensure!(
@@ -205,6 +160,72 @@ pub fn parse(text: &str) -> Result<LeRobotConfig> {
         action.key,
         action.shape
     );
+    Ok((state_key, (image_key, image_height, image_width), action.key.clone()))
+}
+
+/// The config's `normalization_mapping`: feature kind -> mode.
+fn normalization_mapping(c: &serde_json::Map<String, Value>) -> Result<BTreeMap<String, String>> {
+    c.get("normalization_mapping")
+        .and_then(Value::as_object)
+        .context("field `normalization_mapping` is missing or not an object")?
+        .iter()
+        .map(|(k, v)| {
+            let mode = v.as_str().with_context(|| format!("field `normalization_mapping.{k}` is not a string"))?;
+            Ok((k.clone(), mode.to_string()))
+        })
+        .collect()
+}
+
+/// Parses the `config.json` text of a LeRobot ACT policy.
+///
+/// # Errors
+/// Names the field whose value this project cannot represent, and any
+/// field it does not know.
+pub fn parse(text: &str) -> Result<LeRobotConfig> {
+    let value: Value = serde_json::from_str(text).context("not JSON")?;
+    let c = value.as_object().context("not a JSON object")?;
+    if let Some(unknown) = c.keys().find(|k| !MAPPED.contains(&k.as_str()) && !NOT_ARCHITECTURE.contains(&k.as_str())) {
+        bail!("field `{unknown}` is not one lerobot 0.6.1's ACT writes; this project cannot tell whether it changes the network");
+    }
+    let int = |field: &str| -> Result<i64> {
+        c.get(field).and_then(Value::as_i64).with_context(|| format!("field `{field}` is missing or not an integer"))
+    };
+    let float = |field: &str| -> Result<f64> {
+        c.get(field).and_then(Value::as_f64).with_context(|| format!("field `{field}` is missing or not a number"))
+    };
+    let string = |field: &str| -> Result<&str> {
+        c.get(field).and_then(Value::as_str).with_context(|| format!("field `{field}` is missing or not a string"))
+    };
+    let boolean = |field: &str| -> Result<bool> {
+        c.get(field).and_then(Value::as_bool).with_context(|| format!("field `{field}` is missing or not a boolean"))
+    };
+
+    ensure!(string("type")? == "act", "field `type` is {:?}; only ACT policies (\"act\") can be imported", c["type"]);
+    ensure!(
+        int("n_obs_steps")? == 1,
+        "field `n_obs_steps` is {}; this project's ACT sees one observation",
+        c["n_obs_steps"]
+    );
+    ensure!(
+        string("vision_backbone")? == "resnet18",
+        "field `vision_backbone` is {:?}; only \"resnet18\" can be imported",
+        c["vision_backbone"]
+    );
+    let dilation =
+        c.get("replace_final_stride_with_dilation").context("field `replace_final_stride_with_dilation` is missing")?;
+    ensure!(
+        matches!(dilation, Value::Bool(false)) || dilation.as_i64() == Some(0),
+        "field `replace_final_stride_with_dilation` is {dilation}; this project's ResNet18 keeps the final stride"
+    );
+    ensure!(!boolean("pre_norm")?, "field `pre_norm` is true; this project's transformer layers are post-norm");
+    ensure!(
+        string("feedforward_activation")? == "relu",
+        "field `feedforward_activation` is {:?}; this project's feed-forward blocks use \"relu\"",
+        c["feedforward_activation"]
+    );
+    ensure!(boolean("use_vae")?, "field `use_vae` is false; this project's ACT always has the CVAE encoder");
+
+    let (state_key, (image_key, image_height, image_width), action_key) = feature_keys(c)?;
 
     let chunk_size = int("chunk_size")?;
     let n_action_steps = int("n_action_steps")?;
@@ -216,16 +237,7 @@ pub fn parse(text: &str) -> Result<LeRobotConfig> {
         None | Some(Value::Null) => None,
         Some(v) => Some(v.as_f64().context("field `temporal_ensemble_coeff` is not a number")?),
     };
-    let normalization_mapping = c
-        .get("normalization_mapping")
-        .and_then(Value::as_object)
-        .context("field `normalization_mapping` is missing or not an object")?
-        .iter()
-        .map(|(k, v)| {
-            let mode = v.as_str().with_context(|| format!("field `normalization_mapping.{k}` is not a string"))?;
-            Ok((k.clone(), mode.to_string()))
-        })
-        .collect::<Result<BTreeMap<_, _>>>()?;
+    let normalization_mapping = normalization_mapping(c)?;
 
     let model = ActConfig {
         chunk_size,
@@ -252,13 +264,7 @@ pub fn parse(text: &str) -> Result<LeRobotConfig> {
     model.validate().context("the architecture it describes is invalid")?;
     Ok(LeRobotConfig {
         model,
-        origin: Origin {
-            state_key,
-            image_key,
-            action_key: action.key.clone(),
-            n_action_steps,
-            temporal_ensemble_coeff,
-        },
+        origin: Origin { state_key, image_key, action_key, n_action_steps, temporal_ensemble_coeff },
         normalization_mapping,
     })
 }

@@ -250,6 +250,37 @@ fn decode(video: &Path, start: f64, fps: f64, count: usize, h: usize, w: usize) 
     Ok(pixels)
 }
 
+/// Checks the dataset's state, action and camera features: 14 joints
+/// each, the camera stored as video of [height, width, 3]. Returns the
+/// camera's feature, height and width.
+fn checked_features<'a>(
+    features: &'a serde_json::Map<String, Value>,
+    keys: &Keys,
+    info_path: &Path,
+) -> Result<(&'a Value, usize, usize)> {
+    for key in [&keys.state, &keys.action] {
+        let shape = shape_of(feature(features, key, info_path)?, key, info_path)?;
+        ensure!(shape == [14], "{}: field `features.{key}.shape` is {shape:?}, expected [14]", info_path.display());
+    }
+    let camera = feature(features, &keys.image, info_path)?;
+    ensure!(
+        camera["dtype"] == "video",
+        "{}: field `features.{}.dtype` is {}; only cameras stored as video can be imported",
+        info_path.display(),
+        keys.image,
+        camera["dtype"]
+    );
+    let shape = shape_of(camera, &keys.image, info_path)?;
+    ensure!(
+        shape.len() == 3 && shape[2] == 3,
+        "{}: field `features.{}.shape` is {shape:?}, expected [height, width, 3]",
+        info_path.display(),
+        keys.image
+    );
+    let (h, w) = (shape[0], shape[1]);
+    Ok((camera, h, w))
+}
+
 /// Imports the LeRobot v3 dataset `src` into `out` as `episode_{i}.hdf5`
 /// files (written atomically; refused when `out` holds files). `progress`
 /// is called with each finished episode.
@@ -277,26 +308,7 @@ pub fn import(src: &Path, out: &Path, keys: &Keys, mut progress: impl FnMut(usiz
     let features = info["features"]
         .as_object()
         .with_context(|| format!("{}: field `features` is not an object", info_path.display()))?;
-    for key in [&keys.state, &keys.action] {
-        let shape = shape_of(feature(features, key, &info_path)?, key, &info_path)?;
-        ensure!(shape == [14], "{}: field `features.{key}.shape` is {shape:?}, expected [14]", info_path.display());
-    }
-    let camera = feature(features, &keys.image, &info_path)?;
-    ensure!(
-        camera["dtype"] == "video",
-        "{}: field `features.{}.dtype` is {}; only cameras stored as video can be imported",
-        info_path.display(),
-        keys.image,
-        camera["dtype"]
-    );
-    let shape = shape_of(camera, &keys.image, &info_path)?;
-    ensure!(
-        shape.len() == 3 && shape[2] == 3,
-        "{}: field `features.{}.shape` is {shape:?}, expected [height, width, 3]",
-        info_path.display(),
-        keys.image
-    );
-    let (h, w) = (shape[0], shape[1]);
+    let (camera, h, w) = checked_features(features, keys, &info_path)?;
     let velocity = features.contains_key(&keys.velocity);
     let template = |field: &str| -> Result<String> {
         Ok(info[field]

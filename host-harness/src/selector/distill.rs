@@ -204,29 +204,17 @@ fn constant_choice(y: &Tensor, hy: &Tensor, holdout: usize) -> (usize, Option<f6
     })
 }
 
-/// Trains a selector on `labels` (files `paths`) for `task` over the ACT in
-/// `act_dir` (weights hash `act_sha256`, `chunk_len` actions, `encoder_dim`
-/// features) and writes the run folder `out`, which must not hold anything.
-///
-/// # Errors
-/// Labels of another task or ACT, of other candidates, with no decisions,
-/// or with feature sizes other than the ACT's; an `out` that holds files; a
-/// failed write.
-#[allow(clippy::too_many_arguments)]
-pub fn distill(
+/// Checks that the label files are of one task, ACT and candidate set,
+/// with no seed in two files and features of ACT's width. Returns the
+/// candidates.
+fn check_labels(
     task: &str,
     act_dir: &Path,
     act_sha256: &str,
-    (encoder_dim, chunk_len): (usize, u16),
+    encoder_dim: usize,
     labels: &[LabelsDoc],
     paths: &[PathBuf],
-    config: DistillConfig,
-    out: &Path,
-) -> Result<DistillLog> {
-    ensure!(!labels.is_empty(), "distill-selector needs at least one --labels file");
-    ensure!(config.epochs >= 1 && config.batch_size >= 1 && config.hidden_dim >= 1, "epochs, batch and H must be >= 1");
-    ensure!(config.length_bias.is_finite(), "--length-bias must be finite");
-    ensure!((0.0..0.5).contains(&config.label_smoothing), "label smoothing must be in [0, 0.5)");
+) -> Result<Vec<u16>> {
     let candidates = labels[0].candidates.clone();
     // A seed in two files would count twice and could sit on both sides of the held-out split.
     let mut seen = std::collections::BTreeMap::new();
@@ -262,6 +250,53 @@ pub fn distill(
             }
         }
     }
+    Ok(candidates)
+}
+
+/// The selector a distillation trains: ensembled execution over the
+/// labels' candidates, with the distillation's width, dropout, inputs and seed.
+fn selector_config(
+    encoder_dim: usize,
+    chunk_len: u16,
+    candidates: &[u16],
+    config: &DistillConfig,
+) -> SelectorTrainConfig {
+    let mut cfg = SelectorTrainConfig::new(encoder_dim, 0, 0);
+    cfg.selector.hidden_dim = config.hidden_dim;
+    cfg.selector.dropout = config.dropout;
+    cfg.selector.candidates = candidates.to_vec();
+    cfg.selector.chunk_len = chunk_len;
+    cfg.selector.execution = ExecutionMode::Ensembled;
+    cfg.selector.chunk_features = config.chunk_features;
+    cfg.selector.input_dim = encoder_dim + cfg.selector.profile().features.chunk_inputs(candidates.len());
+    cfg.seed = config.seed;
+    cfg
+}
+
+/// Trains a selector on `labels` (files `paths`) for `task` over the ACT in
+/// `act_dir` (weights hash `act_sha256`, `chunk_len` actions, `encoder_dim`
+/// features) and writes the run folder `out`, which must not hold anything.
+///
+/// # Errors
+/// Labels of another task or ACT, of other candidates, with no decisions,
+/// or with feature sizes other than the ACT's; an `out` that holds files; a
+/// failed write.
+#[allow(clippy::too_many_arguments)]
+pub fn distill(
+    task: &str,
+    act_dir: &Path,
+    act_sha256: &str,
+    (encoder_dim, chunk_len): (usize, u16),
+    labels: &[LabelsDoc],
+    paths: &[PathBuf],
+    config: DistillConfig,
+    out: &Path,
+) -> Result<DistillLog> {
+    ensure!(!labels.is_empty(), "distill-selector needs at least one --labels file");
+    ensure!(config.epochs >= 1 && config.batch_size >= 1 && config.hidden_dim >= 1, "epochs, batch and H must be >= 1");
+    ensure!(config.length_bias.is_finite(), "--length-bias must be finite");
+    ensure!((0.0..0.5).contains(&config.label_smoothing), "label smoothing must be in [0, 0.5)");
+    let candidates = check_labels(task, act_dir, act_sha256, encoder_dim, labels, paths)?;
     if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     }
@@ -269,21 +304,13 @@ pub fn distill(
     crate::checkpoint::check_output_folder(out, false, "a distilled selector")?;
 
     let c = candidates.len();
-    let mut cfg = SelectorTrainConfig::new(encoder_dim, 0, 0);
-    cfg.selector.hidden_dim = config.hidden_dim;
-    cfg.selector.dropout = config.dropout;
-    cfg.selector.candidates = candidates.clone();
-    cfg.selector.chunk_len = chunk_len;
-    cfg.selector.execution = ExecutionMode::Ensembled;
-    cfg.selector.chunk_features = config.chunk_features;
-    cfg.selector.input_dim = encoder_dim + cfg.selector.profile().features.chunk_inputs(c);
-    cfg.seed = config.seed;
+    let cfg = selector_config(encoder_dim, chunk_len, &candidates, &config);
     let d = cfg.selector.input_dim;
 
     let (train, holdout) = split(labels, config.chunk_features, config.label_smoothing);
     ensure!(train.n > 0, "the labels hold no training decisions (the oracle branches only until the path succeeds)");
     tch::manual_seed(config.seed as i64);
-    let vs = nn::VarStore::new(Device::Cpu);
+    let mut vs = nn::VarStore::new(Device::Cpu);
     let mut net = SelectorNet::new(&vs.root(), cfg.selector.clone())?;
     let (mean, std) = feature_moments(train.x.chunks_exact(d), d);
     net.set_normalization(&mean, &std)?;
@@ -338,7 +365,6 @@ pub fn distill(
     }
     bar.finish();
 
-    let mut vs = vs;
     vs.copy(&best_vs)?;
     net.add_to_head_bias(&head_bias)?;
     let memory: std::collections::VecDeque<Vec<f32>> =

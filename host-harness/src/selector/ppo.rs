@@ -164,6 +164,47 @@ pub fn optimizer(vs: &tch::nn::VarStore, cfg: &PpoConfig) -> AdamW {
     opt
 }
 
+/// One update's batch, flattened over the trajectories: [N, D] features
+/// and [N] of everything else, with GAE's advantages and returns.
+struct Batch {
+    n: usize,
+    x: Tensor,
+    actions: Tensor,
+    logp: Tensor,
+    values: Tensor,
+    adv: Tensor,
+    ret: Tensor,
+}
+
+impl Batch {
+    /// The batch of `trajectories` (`d` features a step); `None` when empty.
+    fn flatten(trajectories: &[Trajectory], gae_lambda: f32, d: i64) -> Option<Self> {
+        let (mut feats, mut actions, mut old_logp, mut old_values, mut advs, mut rets) =
+            (vec![], vec![], vec![], vec![], vec![], vec![]);
+        for traj in trajectories {
+            let (a, r) = gae(traj, gae_lambda);
+            for ((s, a), r) in traj.steps.iter().zip(a).zip(r) {
+                feats.extend_from_slice(&s.features);
+                actions.push(s.action);
+                old_logp.push(s.log_prob);
+                old_values.push(s.value);
+                advs.push(a);
+                rets.push(r);
+            }
+        }
+        let n = actions.len();
+        (n > 0).then(|| Batch {
+            n,
+            x: Tensor::from_slice(&feats).reshape([n as i64, d]),
+            actions: Tensor::from_slice(&actions),
+            logp: Tensor::from_slice(&old_logp),
+            values: Tensor::from_slice(&old_values),
+            adv: Tensor::from_slice(&advs),
+            ret: Tensor::from_slice(&rets),
+        })
+    }
+}
+
 /// One PPO update on a batch of trajectories. `seed` fixes the minibatch order.
 pub fn update(
     net: &SelectorNet,
@@ -172,31 +213,11 @@ pub fn update(
     cfg: &PpoConfig,
     seed: u64,
 ) -> UpdateStats {
-    // Flatten the batch: [N, D] features and [N] everything else.
-    let (mut feats, mut actions, mut old_logp, mut old_values, mut advs, mut rets) =
-        (vec![], vec![], vec![], vec![], vec![], vec![]);
-    for traj in trajectories {
-        let (a, r) = gae(traj, cfg.gae_lambda as f32);
-        for ((s, a), r) in traj.steps.iter().zip(a).zip(r) {
-            feats.extend_from_slice(&s.features);
-            actions.push(s.action);
-            old_logp.push(s.log_prob);
-            old_values.push(s.value);
-            advs.push(a);
-            rets.push(r);
-        }
-    }
-    let n = actions.len();
-    if n == 0 {
+    let Some(Batch { n, x: b_x, actions: b_actions, logp: b_logp, values: b_values, adv: b_adv, ret: b_ret }) =
+        Batch::flatten(trajectories, cfg.gae_lambda as f32, net.config.input_dim as i64)
+    else {
         return UpdateStats::default();
-    }
-    let d = net.config.input_dim as i64;
-    let b_x = Tensor::from_slice(&feats).reshape([n as i64, d]);
-    let b_actions = Tensor::from_slice(&actions);
-    let b_logp = Tensor::from_slice(&old_logp);
-    let b_values = Tensor::from_slice(&old_values);
-    let b_adv = Tensor::from_slice(&advs);
-    let b_ret = Tensor::from_slice(&rets);
+    };
 
     let minibatch = (n / cfg.num_minibatches.max(1)).max(1);
     let mut rng = ChaCha8Rng::seed_from_u64(seed);

@@ -84,28 +84,18 @@ fn iteration_log(
     }
 }
 
-/// Trains a selector on `task` over the frozen ACT `act` (loaded from
-/// `act_dir`), writing the checkpoint folder `out` after every iteration.
-/// With `resume` the run continues from the checkpoint in `out`, which must
-/// exist; without it `out` must not hold a run yet.
-///
-/// # Errors
-/// A resume without a run or with another configuration, a fresh run into
-/// a folder that holds one, a mismatched ACT, or a failed rollout or write.
-pub fn train(
+/// Checks `out` and the ACT before any tensor is built: a fresh run into
+/// a folder without one, or a resume of a run of the same task, ACT,
+/// configuration (but its length) and numerics. Returns the ACT weights'
+/// SHA-256.
+fn check_run(
     task: TaskId,
     act: &ActPolicy,
     act_dir: &Path,
     out: &Path,
-    cfg: SelectorTrainConfig,
+    cfg: &SelectorTrainConfig,
     resume: bool,
-    progress: bool,
-) -> Result<SelectorCheckpoint> {
-    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    }
-    // Held until training ends: a second run into `out` is refused, naming this one.
-    let _lock = crate::lock::OutputLock::acquire(out)?;
+) -> Result<String> {
     let has_state = super::checkpoint::exists(out)?;
     ensure!(
         !resume || has_state,
@@ -140,7 +130,7 @@ pub fn train(
                 act_dir.display()
             );
         }
-        let same = SelectorTrainConfig { iterations: cfg.iterations, ..saved.config.clone() } == cfg;
+        let same = SelectorTrainConfig { iterations: cfg.iterations, ..saved.config.clone() } == *cfg;
         ensure!(
             same,
             "the run in {} has another configuration (only --iterations may change on --resume; its hidden width is \
@@ -164,6 +154,32 @@ pub fn train(
         act.config().chunk_size,
         cfg.selector.chunk_len
     );
+    Ok(act_sha256)
+}
+
+/// Trains a selector on `task` over the frozen ACT `act` (loaded from
+/// `act_dir`), writing the checkpoint folder `out` after every iteration.
+/// With `resume` the run continues from the checkpoint in `out`, which must
+/// exist; without it `out` must not hold a run yet.
+///
+/// # Errors
+/// A resume without a run or with another configuration, a fresh run into
+/// a folder that holds one, a mismatched ACT, or a failed rollout or write.
+pub fn train(
+    task: TaskId,
+    act: &ActPolicy,
+    act_dir: &Path,
+    out: &Path,
+    cfg: SelectorTrainConfig,
+    resume: bool,
+    progress: bool,
+) -> Result<SelectorCheckpoint> {
+    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    }
+    // Held until training ends: a second run into `out` is refused, naming this one.
+    let _lock = crate::lock::OutputLock::acquire(out)?;
+    let act_sha256 = check_run(task, act, act_dir, out, &cfg, resume)?;
     let render = act.config().render_settings();
     let env_config = EnvConfig { episode_len: task.episode_len(), early_termination: EarlyTermination::Never, render };
     let mut envs: Vec<AlohaEnv> =
