@@ -457,7 +457,8 @@ fn presets_parse_and_bad_presets_are_rejected() {
     let bad = text.replace("n_heads = 4", "n_heads = 5");
     let e = format!("{:#}", Preset::from_toml(&bad, "bad.toml").unwrap_err());
     assert!(e.contains("n_heads"), "{e}");
-    assert!(Preset::load("no_such_preset").is_err());
+    let e = format!("{:#}", Preset::load("no_such_preset").unwrap_err());
+    assert!(e.contains("smoke, cpu, paper"), "the refusal lists the shipped presets: {e}");
 }
 
 #[test]
@@ -550,7 +551,8 @@ fn learning_rate_schedule_warms_up_then_decays_by_cosine() {
     let scales: Vec<f64> = (10..=100).map(|s| cfg.lr_scale(s, 100)).collect();
     assert!(scales.windows(2).all(|w| w[1] <= w[0]), "the decay never rises");
     cfg.final_lr_fraction = Some(1.5);
-    assert!(cfg.validate().is_err(), "a final fraction above 1 is refused");
+    let e = cfg.validate().unwrap_err().to_string();
+    assert!(e.contains("final_lr_fraction must be in [0, 1], got 1.5"), "a final fraction above 1 is refused: {e}");
 }
 
 #[test]

@@ -248,7 +248,8 @@ fn record_refuses_a_folder_that_holds_episodes_unless_resumed() {
         v.extend(extra.iter().map(|e| e.to_string()));
         Record::try_parse_from(v)
     };
-    assert!(argv("0", &[]).is_err(), "--episodes 0 is refused at parse time");
+    let e = argv("0", &[]).unwrap_err().to_string();
+    assert!(e.contains("invalid value '0' for '--episodes"), "--episodes 0 is refused at parse time: {e}");
     let defaults = Record::try_parse_from(["record", "--task=sim_transfer_cube_scripted", "--episodes=1", "--out=x"]);
     let defaults = defaults.unwrap().args;
     assert_eq!((defaults.height, defaults.width, defaults.uncompressed), (120, 160, false), "the shipped recipe");
@@ -266,7 +267,8 @@ fn record_refuses_a_folder_that_holds_episodes_unless_resumed() {
         })
         .collect();
     assert!(seeds[1] > seeds[0], "the resumed episode continues after the last seed: {seeds:?}");
-    assert!(Scripted::try_parse_from(["scripted-eval", "--task=sim_transfer_cube_scripted", "--episodes=0"]).is_err());
+    let e = Scripted::try_parse_from(["scripted-eval", "--task=sim_transfer_cube_scripted", "--episodes=0"]).unwrap_err();
+    assert!(e.to_string().contains("invalid value '0' for '--episodes"), "{e}");
 }
 
 /// Writes `out` holding policy `name` with one episode, recorded under

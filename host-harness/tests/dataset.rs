@@ -63,7 +63,8 @@ fn inconsistent_episode_is_not_written() {
     let path = dir.join("episode_0.hdf5");
     let mut ep = episode(4, 8, 8, false);
     ep.action.pop();
-    assert!(write_episode(&path, &ep, false).is_err());
+    let e = write_episode(&path, &ep, false).unwrap_err().to_string();
+    assert!(e.contains("qpos, qvel and action lengths differ"), "{e}");
     assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 0, "nothing may be left behind");
 }
 

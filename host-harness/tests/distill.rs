@@ -146,7 +146,8 @@ fn a_distilled_selector_picks_the_candidate_that_succeeds() {
     assert!(kept.holdout_miss_rate.unwrap() < 0.1, "{kept:?}");
     // k' = 1 succeeds everywhere here, so no constant choice misses; 100 would miss every contact.
     assert_eq!(log.constant_choice, (1, Some(0.0)));
-    assert!(
+    let err = format!(
+        "{:#}",
         distill(
             &TASK.to_string(),
             &dir,
@@ -157,9 +158,9 @@ fn a_distilled_selector_picks_the_candidate_that_succeeds() {
             DistillConfig::default(),
             &run
         )
-        .is_err(),
-        "a second run into the same folder is refused"
+        .unwrap_err()
     );
+    assert!(err.contains("already holds"), "a second run into the same folder is refused: {err}");
     let other_act = "ff".repeat(32);
     assert!(distill(
         &TASK.to_string(),
