@@ -267,7 +267,8 @@ fn record_refuses_a_folder_that_holds_episodes_unless_resumed() {
         })
         .collect();
     assert!(seeds[1] > seeds[0], "the resumed episode continues after the last seed: {seeds:?}");
-    let e = Scripted::try_parse_from(["scripted-eval", "--task=sim_transfer_cube_scripted", "--episodes=0"]).unwrap_err();
+    let e =
+        Scripted::try_parse_from(["scripted-eval", "--task=sim_transfer_cube_scripted", "--episodes=0"]).unwrap_err();
     assert!(e.to_string().contains("invalid value '0' for '--episodes"), "{e}");
 }
 

@@ -32,18 +32,21 @@ pub enum ActKernels {
     /// ATen's own dispatch: MKL's GEMM for linear layers, oneDNN or im2col
     /// for convolutions (the numerics of every result recorded before the
     /// choice existed; results/history/aten/).
-    Aten,
+    Aten = 0,
     /// oneDNN for every linear layer (inner product) and convolution: the
     /// default, and the numerics of the committed result tables.
     #[default]
-    Onednn,
+    Onednn = 1,
     /// The whole inference graph on OpenVINO's CPU plugin, in f32 (see
     /// `act::openvino`); libtorch's own layers (ATen's kernels) remain for
     /// training and for the check each compiled graph passes.
-    Openvino,
+    Openvino = 2,
 }
 
 impl ActKernels {
+    /// The default, as a constant (the `Default` derive is not const).
+    pub const DEFAULT: ActKernels = ActKernels::Onednn;
+
     /// The name the command line and the fingerprint use.
     pub fn name(self) -> &'static str {
         match self {
@@ -60,7 +63,10 @@ impl std::fmt::Display for ActKernels {
     }
 }
 
-static ACT_KERNELS: AtomicU8 = AtomicU8::new(0);
+/// This process's kernels: the default ([`ActKernels::Onednn`]) until
+/// [`super::apply`] says otherwise, so that every entry point (the CLI, the
+/// examples, a test, a library user) runs the default unless told.
+static ACT_KERNELS: AtomicU8 = AtomicU8::new(ActKernels::DEFAULT as u8);
 
 /// Sets this process's kernels (see [`super::apply`]).
 pub fn set_act_kernels(kernels: ActKernels) {
@@ -119,5 +125,27 @@ pub fn apply_linear(x: &Tensor, layer: &nn::Linear, train: bool) -> Tensor {
         x.apply(layer)
     } else {
         linear(x, &layer.ws, layer.bs.as_ref())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_process_that_never_chose_runs_the_default_kernels() {
+        assert_eq!(ActKernels::DEFAULT, ActKernels::default());
+        for k in [ActKernels::Aten, ActKernels::Onednn, ActKernels::Openvino] {
+            assert_eq!(
+                match k as u8 {
+                    0 => ActKernels::Aten,
+                    1 => ActKernels::Onednn,
+                    _ => ActKernels::Openvino,
+                },
+                k
+            );
+        }
+        // No test of this binary calls `set_act_kernels`.
+        assert_eq!(act_kernels(), ActKernels::default());
     }
 }
