@@ -248,7 +248,7 @@ fn record_refuses_a_folder_that_holds_episodes_unless_resumed() {
         v.extend(extra.iter().map(|e| e.to_string()));
         Record::try_parse_from(v)
     };
-    let e = argv("0", &[]).unwrap_err().to_string();
+    let e = argv("0", &[]).err().expect("--episodes 0 must be refused").to_string();
     assert!(e.contains("invalid value '0' for '--episodes"), "--episodes 0 is refused at parse time: {e}");
     let defaults = Record::try_parse_from(["record", "--task=sim_transfer_cube_scripted", "--episodes=1", "--out=x"]);
     let defaults = defaults.unwrap().args;
@@ -267,8 +267,9 @@ fn record_refuses_a_folder_that_holds_episodes_unless_resumed() {
         })
         .collect();
     assert!(seeds[1] > seeds[0], "the resumed episode continues after the last seed: {seeds:?}");
-    let e =
-        Scripted::try_parse_from(["scripted-eval", "--task=sim_transfer_cube_scripted", "--episodes=0"]).unwrap_err();
+    let e = Scripted::try_parse_from(["scripted-eval", "--task=sim_transfer_cube_scripted", "--episodes=0"])
+        .err()
+        .expect("--episodes 0 must be refused");
     assert!(e.to_string().contains("invalid value '0' for '--episodes"), "{e}");
 }
 

@@ -11,7 +11,7 @@ use anyhow::{Context, Result};
 use serde::Deserialize;
 
 use super::schema::EvalDoc;
-use super::stats::p_value;
+use super::stats::{discordant, mcnemar_exact, p_value};
 use super::{frontier, hull};
 
 /// The markers of the README's block.
@@ -53,8 +53,9 @@ pub fn block(results: &Path) -> Result<String> {
         .with_context(|| format!("{} is not a table of [task] policy = NAME", path.display()))?;
     let mut out = String::from(
         "| task | vanilla ACT: successes (queries) | chosen on validation (queries) | its matched rule (queries): \
-         won/lost, McNemar p | hull at its queries | vs hull, pp [95%] | temporal ensembling (queries) |\n\
-         |---|---|---|---|---|---|---|\n",
+         won/lost, McNemar p | hull at its queries | vs hull, pp [95%] | temporal ensembling (queries) | \
+         paired vs TE |\n\
+         |---|---|---|---|---|---|---|---|\n",
     );
     for (task, choice) in &chosen {
         let file = results.join(task).join("eval.json");
@@ -88,11 +89,26 @@ pub fn block(results: &Path) -> Result<String> {
         };
         writeln!(
             out,
-            "| {task} | {} | `{name}` {} | {matched} | {hull} | {versus} | {} |",
+            "| {task} | {} | `{name}` {} | {matched} | {hull} | {versus} | {} | {} |",
             cell("fixed_k100"),
             cell(name),
-            cell("temporal_ensemble")
+            cell("temporal_ensemble"),
+            paired_with(&doc, name, "temporal_ensemble")
         )?;
     }
     Ok(out)
+}
+
+/// `name` against `other` on the seeds both ran: `+won/−lost, p = ...`, or
+/// `-` when `other` is not in the file (or they share no seed).
+fn paired_with(doc: &EvalDoc, name: &str, other: &str) -> String {
+    let (Some(a), Some(b)) = (doc.policies.get(name), doc.policies.get(other)) else { return "-".to_string() };
+    let theirs = b.outcomes();
+    let (ours, them): (Vec<bool>, Vec<bool>) =
+        a.outcomes().into_iter().filter_map(|(seed, ok)| theirs.get(&seed).map(|&t| (ok, t))).unzip();
+    if ours.is_empty() {
+        return "-".to_string();
+    }
+    let (won, lost) = discordant(&ours, &them);
+    format!("+{won}/\u{2212}{lost}, p = {}", p_value(mcnemar_exact(won, lost)))
 }
