@@ -194,8 +194,15 @@ fn frozen_batch_norm_ignores_the_batch_and_is_not_trained() {
         let eval = tch::no_grad(|| m.forward_train(&qpos, &images, &actions, &is_pad, &noise, false).unwrap().actions);
         (&train - &eval).abs().max().double_value(&[])
     };
-    assert_eq!(forward(true), 0.0, "frozen batch norm changed with the training flag");
-    assert!(forward(false) > 1e-4, "plain batch norm should use the batch's statistics when training");
+    // The training flag also moves the layers from ATen's kernels to the
+    // process's inference kernels (oneDNN by default): float rounding, far
+    // below what the batch's statistics do to plain batch norm.
+    let (frozen, plain) = (forward(true), forward(false));
+    assert!(frozen < 1e-4, "frozen batch norm changed with the training flag: {frozen} (plain: {plain})");
+    assert!(
+        plain > 100.0 * frozen.max(1e-6),
+        "plain batch norm should use the batch's statistics when training: {plain}"
+    );
 }
 
 #[test]
