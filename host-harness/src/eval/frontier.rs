@@ -135,11 +135,12 @@ pub fn report_lines(doc: &EvalDoc) -> Vec<String> {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::eval::schema::{EpisodeRecord, PolicyIdentity};
 
-    fn episode(seed: u64, success: bool, queries: usize) -> EpisodeRecord {
+    /// An episode of `seed` with `queries` decisions of k' = 1, a success or not.
+    pub(crate) fn episode(seed: u64, success: bool, queries: usize) -> EpisodeRecord {
         EpisodeRecord {
             seed,
             max_reward: if success { 4 } else { 2 },

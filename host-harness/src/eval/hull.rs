@@ -191,24 +191,8 @@ impl HullComparison {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::eval::frontier::tests::episode;
     use crate::eval::schema::PolicyIdentity;
-    use crate::policy::EpisodeRecord;
-
-    fn episode(seed: u64, success: bool, queries: usize) -> EpisodeRecord {
-        EpisodeRecord {
-            seed,
-            max_reward: if success { 4 } else { 2 },
-            success,
-            held_success: success,
-            queries,
-            steps: 400,
-            steps_to_success: success.then_some(200),
-            ks: vec![1; queries],
-            decision_stages: vec![0; queries],
-            targets_hash: seed,
-            act_samples: None,
-        }
-    }
 
     /// Rows of (name, queries per episode, successes out of 100).
     fn doc(rows: &[(&str, usize, usize)]) -> EvalDoc {
