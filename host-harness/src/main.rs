@@ -10,7 +10,7 @@ use host_harness::numerics::{self, Mode};
 
 /// `host-harness numerics`: the fingerprint, as results record it.
 fn print_numerics() -> anyhow::Result<()> {
-    let fingerprint = numerics::Fingerprint::this_process();
+    let fingerprint = host_harness::act::fingerprint::this_process();
     println!("{}", serde_json::to_string_pretty(&fingerprint)?);
     eprintln!("{}", fingerprint.summary());
     Ok(())
@@ -107,6 +107,14 @@ fn main() -> ExitCode {
     {
         eprintln!("error: {e:#}");
         return ExitCode::FAILURE;
+    }
+    if cli.act_kernels == numerics::ActKernels::Openvino {
+        // Now, before any seed is set: the probe builds a model, which draws
+        // from torch's generator. A missing OpenVINO is reported here.
+        if let Err(e) = host_harness::act::fingerprint::openvino_identity() {
+            eprintln!("error: --act-kernels openvino: {e}");
+            return ExitCode::FAILURE;
+        }
     }
     let result = match cli.command {
         Command::Smoke(args) => sim::smoke(&args),

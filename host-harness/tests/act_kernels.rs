@@ -7,7 +7,7 @@ use std::path::Path;
 
 use host_harness::act::policy::ActPolicy;
 use host_harness::numerics::kernels::set_act_kernels;
-use host_harness::numerics::{self, ActKernels, Fingerprint, Settings};
+use host_harness::numerics::{self, ActKernels, Settings};
 use host_harness::sim::env::{AlohaEnv, EnvConfig};
 use host_harness::sim::task::TaskId;
 use tch::{Device, Tensor};
@@ -32,7 +32,7 @@ fn max_abs_difference(a: &Tensor, b: &Tensor) -> f64 {
 #[test]
 fn onednn_inference_matches_aten_and_has_its_own_fingerprint() {
     numerics::apply(Settings { act_kernels: ActKernels::Aten, ..Settings::default() }).unwrap();
-    let aten = Fingerprint::this_process();
+    let aten = host_harness::act::fingerprint::this_process();
     assert!(!aten.dispatch.contains_key("act_kernels"), "ATen's kernels keep the fingerprint of earlier results");
 
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
@@ -70,14 +70,14 @@ fn onednn_inference_matches_aten_and_has_its_own_fingerprint() {
     }
 
     set_act_kernels(ActKernels::Onednn);
-    let onednn = Fingerprint::this_process();
+    let onednn = host_harness::act::fingerprint::this_process();
     assert_eq!(onednn.dispatch.get("act_kernels").map(String::as_str), Some("onednn"));
     assert_ne!(onednn.probe, aten.probe, "the probe runs ACT's kernels, so it tells the two apart");
     assert!(!onednn.pairs_with(&aten));
     assert_ne!(onednn.label(), aten.label());
 
     set_act_kernels(ActKernels::Openvino);
-    let openvino = Fingerprint::this_process();
+    let openvino = host_harness::act::fingerprint::this_process();
     assert_eq!(openvino.dispatch.get("act_kernels").map(String::as_str), Some("openvino"));
     let version = openvino.dispatch.get("openvino").expect("the OpenVINO version is recorded");
     assert!(version.starts_with("2026.5"), "{version}");

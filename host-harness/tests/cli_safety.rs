@@ -300,9 +300,9 @@ fn write_recorded(s: &Scratch, out: &Path, name: &str, numerics: host_harness::n
 #[test]
 fn episodes_under_other_numerics_are_not_paired_unless_asked_for() {
     use host_harness::eval::schema::EvalDoc;
-    use host_harness::numerics::Fingerprint;
+
     let s = Scratch::new("numerics", "sim_transfer_cube_scripted");
-    let mut elsewhere = Fingerprint::this_process();
+    let mut elsewhere = host_harness::act::fingerprint::this_process();
     elsewhere.probe = "0000000000000000".into();
     elsewhere.threads += 1;
     write_recorded(&s, &s.out(), "fixed_k100", elsewhere.clone());
@@ -327,7 +327,7 @@ fn episodes_under_other_numerics_are_not_paired_unless_asked_for() {
 
     // merge: shards of one policy under two numerics.
     let (a, b) = (s.dir.join("eval.shard-0-of-2.json"), s.dir.join("eval.shard-1-of-2.json"));
-    for (path, index, numerics) in [(&a, 0, Fingerprint::this_process()), (&b, 1, elsewhere)] {
+    for (path, index, numerics) in [(&a, 0, host_harness::act::fingerprint::this_process()), (&b, 1, elsewhere)] {
         write_recorded(&s, path, "fixed_k100", numerics);
         let mut doc = EvalDoc::load(path).unwrap();
         doc.shard = Some(host_harness::eval::schema::ShardInfo { index, count: 2, episodes: 2 });
@@ -487,12 +487,12 @@ fn a_second_writer_of_one_eval_file_is_refused_naming_the_first() {
 #[test]
 fn resume_and_merge_refuse_another_ensembling_decay() {
     use host_harness::eval::schema::{EvalDoc, PolicyIdentity};
-    use host_harness::numerics::Fingerprint;
+
     let s = Scratch::new("ensemble-m", "sim_transfer_cube_scripted");
     let prepare =
         |extra: &[&str]| s.args(extra).request().and_then(EvalPlan::prepare).map(|_| ()).map_err(|e| format!("{e:#}"));
     for name in ["fixed_k10_te", "temporal_ensemble"] {
-        write_recorded(&s, &s.out(), name, Fingerprint::this_process());
+        write_recorded(&s, &s.out(), name, host_harness::act::fingerprint::this_process());
         let mut doc = EvalDoc::load(&s.out()).unwrap();
         let p = doc.policies.remove(name).unwrap();
         let identity = PolicyIdentity { ensemble_m: Some(0.01), ..PolicyIdentity::of(name, &p) };
@@ -511,7 +511,7 @@ fn resume_and_merge_refuse_another_ensembling_decay() {
     }
     // Files from before m was recorded.
     let summary = |name: &str| {
-        write_recorded(&s, &s.out(), name, Fingerprint::this_process());
+        write_recorded(&s, &s.out(), name, host_harness::act::fingerprint::this_process());
         EvalDoc::load(&s.out()).unwrap().policies.remove(name).unwrap()
     };
     let old_rule = summary("fixed_k10_te");
@@ -527,7 +527,7 @@ fn resume_and_merge_refuse_another_ensembling_decay() {
     // merge: two shards of one policy under two m.
     let (a, b) = (s.dir.join("eval.shard-0-of-2.json"), s.dir.join("eval.shard-1-of-2.json"));
     for (path, index, m) in [(&a, 0, 0.01f64), (&b, 1, 0.9)] {
-        write_recorded(&s, path, "fixed_k10_te", Fingerprint::this_process());
+        write_recorded(&s, path, "fixed_k10_te", host_harness::act::fingerprint::this_process());
         let mut doc = EvalDoc::load(path).unwrap();
         doc.shard = Some(host_harness::eval::schema::ShardInfo { index, count: 2, episodes: 2 });
         let mut p = doc.policies.remove("fixed_k10_te").unwrap();

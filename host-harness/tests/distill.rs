@@ -7,7 +7,6 @@ use std::path::PathBuf;
 
 use host_harness::act::config::Preset;
 use host_harness::act::policy::{ActPolicy, Normalization};
-use host_harness::numerics::Fingerprint;
 use host_harness::policy::strategies::oracle::{BranchOutcome, Oracle, OracleDecision, OracleRun, ORACLE_CANDIDATES};
 use host_harness::policy::{run_episode, EpisodeRecord};
 use host_harness::selector::distill::{distill, DistillConfig};
@@ -130,7 +129,7 @@ fn a_distilled_selector_picks_the_candidate_that_succeeds() {
     let doc = LabelsDoc {
         task: TASK.to_string(),
         act_sha256: FAKE_SHA.into(),
-        numerics: Fingerprint::this_process(),
+        numerics: host_harness::act::fingerprint::this_process(),
         base: 50,
         ensemble_m: ACT_DECAY,
         candidates: ORACLE_CANDIDATES.to_vec(),

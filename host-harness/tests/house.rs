@@ -1,6 +1,7 @@
 //! The house rules a reader relies on: no source file of host-harness,
-//! selector-core or xtask is over 500 lines before its tests, and no
-//! function over 100 lines, so that each reads top to bottom.
+//! selector-core or xtask is over 500 lines before its tests, no function
+//! over 100 lines, so that each reads top to bottom; and host-harness's
+//! layers import only downwards (docs/design.md).
 
 use std::path::{Path, PathBuf};
 
@@ -77,4 +78,46 @@ fn the_rule_sees_a_long_function() {
     let text = format!("fn short() {{\n}}\n\npub fn long() {{\n{}\n}}\n", body.join("\n"));
     let lines: Vec<&str> = text.lines().collect();
     assert_eq!(long_functions(&lines, 100), vec![("long".to_string(), 121)]);
+}
+
+/// The `crate::<module>` paths a host-harness module's code (not its
+/// comments, not its tests) names.
+fn imports_of(dir: &Path) -> std::collections::BTreeSet<String> {
+    let mut files = Vec::new();
+    if dir.is_dir() {
+        sources(dir, &mut files);
+    } else {
+        files.push(dir.with_extension("rs"));
+    }
+    let mut names = std::collections::BTreeSet::new();
+    for file in files {
+        let text = std::fs::read_to_string(&file).unwrap();
+        for line in before_tests(&text).into_iter().filter(|l| !l.trim_start().starts_with("//")) {
+            for (at, _) in line.match_indices("crate::") {
+                let rest = &line[at + "crate::".len()..];
+                let name: String = rest.chars().take_while(|c| c.is_alphanumeric() || *c == '_').collect();
+                names.insert(name);
+            }
+        }
+    }
+    names
+}
+
+#[test]
+fn the_layers_import_only_downwards() {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
+    for (module, above) in [
+        ("numerics", &["act", "sim", "policy", "selector", "eval", "experiment", "commands", "hil"][..]),
+        ("sim", &["demos", "act", "policy", "selector", "eval", "experiment", "commands"][..]),
+        ("act", &["lerobot", "policy", "selector", "eval", "experiment", "commands"][..]),
+        ("hil", &["policy", "selector", "eval", "experiment", "commands"][..]),
+        ("policy", &["selector", "eval", "experiment", "commands"][..]),
+        ("selector", &["eval", "experiment", "commands"][..]),
+        ("eval", &["experiment", "commands"][..]),
+        ("experiment", &["commands"][..]),
+    ] {
+        let imports = imports_of(&src.join(module));
+        let upward: Vec<&&str> = above.iter().filter(|m| imports.contains(**m)).collect();
+        assert!(upward.is_empty(), "{module} imports {upward:?}, which sit above it (docs/design.md)");
+    }
 }

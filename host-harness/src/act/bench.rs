@@ -238,7 +238,7 @@ pub fn bench_act(args: &ActBenchOptions) -> Result<()> {
     ensure!(args.reps > 0, "--reps must be positive");
     let load_at_start = load_average_1min();
     tch::set_num_threads(args.threads);
-    let numerics = crate::numerics::Fingerprint::this_process();
+    let numerics = crate::act::fingerprint::this_process();
     let peak = crate::machine::f32_peak_gflops();
     let report = |presets| Report {
         threads: args.threads,

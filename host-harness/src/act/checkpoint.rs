@@ -50,7 +50,7 @@ impl TrainState {
             train_history: Vec::new(),
             val_history: Vec::new(),
             init_from,
-            numerics: Some(crate::numerics::Fingerprint::this_process()),
+            numerics: Some(crate::act::fingerprint::this_process()),
         }
     }
 }

@@ -20,6 +20,7 @@ pub mod bench;
 pub mod checkpoint;
 pub mod config;
 pub mod data;
+pub mod fingerprint;
 pub mod model;
 pub mod onnx;
 pub mod openvino;

@@ -163,7 +163,7 @@ fn resume_from(
     );
     let (loaded, _) = ActPolicy::load(last, device)?;
     ensure!(loaded.normalization() == policy.normalization(), "cannot resume: the normalisation differs");
-    crate::numerics::check_resume(saved.numerics.as_ref(), last)?;
+    crate::act::fingerprint::check_resume(saved.numerics.as_ref(), last)?;
     load_weights(policy.var_store(), &last.join(super::policy::WEIGHTS_FILE))?;
     opt.load(&last.join(OPTIMIZER_FILE))?;
     saved.preset = preset.clone();

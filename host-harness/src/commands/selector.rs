@@ -208,7 +208,7 @@ pub fn oracle_labels(args: &OracleLabelsArgs) -> Result<()> {
     use crate::selector::labels::{record, LabelRequest};
     let (task, act_dir) = (args.act.task, args.act.dir()?);
     let act = weights::load_act(&act_dir, task, args.act.allow_task_mismatch)?;
-    println!("numerics: {}", crate::numerics::Fingerprint::this_process().summary());
+    println!("numerics: {}", crate::act::fingerprint::this_process().summary());
     let request = LabelRequest {
         task,
         base: args.base,

@@ -103,7 +103,7 @@ impl EvalPlan {
         check_writable(&file)?;
         let lock = crate::lock::OutputLock::acquire(&file)?;
         let mut doc = open_output(&request, &file)?;
-        let numerics = Fingerprint::this_process();
+        let numerics = crate::act::fingerprint::this_process();
         let trained_for =
             TrainedFor { task: request.task, act_sha256: &act.sha256, allow_mismatch: request.allow_selector_mismatch };
         let mut policies = Vec::new();

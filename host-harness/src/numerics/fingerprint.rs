@@ -4,7 +4,7 @@ use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
 
-use super::{libtorch, probe, Mode, DISPATCH_VARIABLES};
+use super::{probe, Mode};
 
 /// The CPU, as its CPUID instruction describes it (what libtorch's
 /// dispatch sees, also under an emulator). Recorded to explain a
@@ -104,38 +104,6 @@ pub struct Fingerprint {
 }
 
 impl Fingerprint {
-    /// This process's fingerprint (runs the probe: a few milliseconds).
-    pub fn this_process() -> Self {
-        let mut dispatch: BTreeMap<String, String> = DISPATCH_VARIABLES
-            .iter()
-            .map(|v| (v.to_string(), std::env::var(v).unwrap_or_else(|_| "unset".to_string())))
-            .collect();
-        dispatch.insert("onednn".into(), if libtorch::onednn_enabled() { "on" } else { "off" }.into());
-        // Recorded only off ATen's kernels, so that every fingerprint from
-        // before the choice existed keeps its label (not off the default,
-        // which has moved).
-        let kernels = super::kernels::act_kernels();
-        if kernels != super::ActKernels::Aten {
-            dispatch.insert("act_kernels".into(), kernels.name().into());
-        }
-        let mut probe = probe::probe_hash();
-        if kernels == super::ActKernels::Openvino {
-            // OpenVINO's version and its own probe: the network's bits come from it.
-            let (version, hash) = openvino_identity().unwrap_or_else(|e| (format!("unavailable ({e})"), "none".into()));
-            dispatch.insert("openvino".into(), version);
-            probe = format!("{probe}+{hash}");
-        }
-        Self {
-            mode: super::current_mode(),
-            libtorch: libtorch::libtorch_version().to_string(),
-            mkl: libtorch::mkl_version(),
-            threads: tch::get_num_threads(),
-            dispatch,
-            probe,
-            cpu: Cpu::this(),
-        }
-    }
-
     /// True when the CPU decides the bits: native mode, or OpenVINO (which
     /// picks its instruction set itself).
     fn cpu_decides(&self) -> bool {
@@ -209,23 +177,6 @@ impl Fingerprint {
             self.cpu.flags.join(" ")
         )
     }
-}
-
-/// OpenVINO's version and its probe hash at this process's thread count,
-/// computed once per process (the first call loads OpenVINO and compiles
-/// the probe network).
-///
-/// # Errors
-/// OpenVINO is missing or its probe fails.
-pub fn openvino_identity() -> Result<(String, String), String> {
-    static IDENTITY: std::sync::OnceLock<Result<(String, String), String>> = std::sync::OnceLock::new();
-    IDENTITY
-        .get_or_init(|| {
-            let version = crate::act::openvino::version().map_err(|e| format!("{e:#}"))?;
-            let hash = crate::act::openvino::probe_hash(tch::get_num_threads()).map_err(|e| format!("{e:#}"))?;
-            Ok((version, hash))
-        })
-        .clone()
 }
 
 #[cfg(test)]

@@ -122,11 +122,6 @@ pub fn apply(settings: Settings) -> Result<()> {
     } else if let Some(n) = settings.threads {
         tch::set_num_threads(n);
     }
-    if settings.act_kernels == ActKernels::Openvino {
-        // Now, before any seed is set: the probe builds a model, which draws
-        // from torch's generator. A missing OpenVINO is reported here.
-        fingerprint::openvino_identity().map_err(|e| anyhow::anyhow!("--act-kernels openvino: {e}"))?;
-    }
     Ok(())
 }
 
@@ -139,29 +134,4 @@ pub fn current_mode() -> Mode {
     } else {
         Mode::Native
     }
-}
-
-/// Checks that a training run recorded under `recorded` (in `dir`) may be
-/// resumed in this process: a resumed run repeats the uninterrupted one bit
-/// for bit only under the same numerics. A run from before fingerprints is
-/// resumed with a warning.
-///
-/// # Errors
-/// The fingerprints differ; the message names the fields.
-pub fn check_resume(recorded: Option<&Fingerprint>, dir: &std::path::Path) -> Result<()> {
-    let Some(recorded) = recorded else {
-        eprintln!("warning: {} records no numerics fingerprint; resuming without checking it", dir.display());
-        return Ok(());
-    };
-    let here = Fingerprint::this_process();
-    let why = recorded.differences(&here);
-    if !why.is_empty() {
-        bail!(
-            "cannot resume {}: it was trained under other numerics ({}); resume it with the same --numerics and \
-             --threads on a machine whose fingerprint matches (`host-harness numerics`), or start a new --out",
-            dir.display(),
-            why.join("; ")
-        );
-    }
-    Ok(())
 }

@@ -70,7 +70,7 @@ impl SelectorCheckpoint {
             iteration: 0,
             log: Vec::new(),
             act_sha256: Some(act_sha256.to_string()),
-            numerics: Some(crate::numerics::Fingerprint::this_process()),
+            numerics: Some(crate::act::fingerprint::this_process()),
             query_cost: None,
         }
     }

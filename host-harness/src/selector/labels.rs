@@ -131,7 +131,7 @@ pub fn record(act: &ActPolicy, act_sha256: &str, request: LabelRequest, out: &Pa
     let fresh = LabelsDoc {
         task: request.task.to_string(),
         act_sha256: act_sha256.to_string(),
-        numerics: Fingerprint::this_process(),
+        numerics: crate::act::fingerprint::this_process(),
         base: request.base,
         ensemble_m: request.ensemble_m,
         candidates: ORACLE_CANDIDATES.to_vec(),
@@ -158,7 +158,7 @@ pub fn record(act: &ActPolicy, act_sha256: &str, request: LabelRequest, out: &Pa
                 old.ensemble_m,
                 old.candidates
             );
-            crate::numerics::check_resume(Some(&old.numerics), out)?;
+            crate::act::fingerprint::check_resume(Some(&old.numerics), out)?;
             old
         }
     };

@@ -139,7 +139,7 @@ fn check_run(
             saved.config.selector.hidden_dim,
             cfg.selector.hidden_dim
         );
-        crate::numerics::check_resume(saved.numerics.as_ref(), out)?;
+        crate::act::fingerprint::check_resume(saved.numerics.as_ref(), out)?;
     }
     ensure!(
         act.config().feature_dim() as usize == cfg.selector.encoder_dim(),
