@@ -94,3 +94,48 @@ pub fn choose(doc: &EvalDoc) -> (Vec<Candidate>, Option<String>) {
     }
     (candidates, best.map(|(_, name)| name))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::eval::frontier::tests::episode;
+    use crate::eval::schema::PolicyIdentity;
+
+    /// Rows of (name, queries per episode, the seeds among 0..20 it solves).
+    fn doc(rows: &[(&str, usize, &[u64])]) -> EvalDoc {
+        let mut doc = EvalDoc::new("sim_insertion_scripted", 0);
+        for &(name, queries, solved) in rows {
+            let eps = (0..20).map(|s| episode(s, solved.contains(&s), queries)).collect();
+            doc.set_policy(name, eps, PolicyIdentity::default(), None);
+        }
+        doc
+    }
+
+    #[test]
+    fn the_largest_margin_over_the_matched_rule_wins_and_ties_go_to_fewer_queries() {
+        let d = doc(&[
+            ("fixed_k100_te", 4, &[0, 1]),
+            ("fixed_k50_te", 8, &[0, 1, 2, 3]),
+            // +2 over fixed_k50_te at 6 queries, and +2 at 5: the cheaper one wins.
+            ("stale_cut_0.2_k70_te", 6, &[0, 1, 2, 3, 4, 5]),
+            ("adaptive_te", 5, &[0, 1, 2, 3, 6, 7]),
+            // +1 only; fixed rules and cuts are never candidates.
+            ("adaptive_f32", 7, &[0, 1, 2, 3, 8]),
+            ("speed_cut_0.1_te", 5, &[0, 1, 2, 3, 4, 5, 6, 7, 8, 9]),
+        ]);
+        let (candidates, chosen) = choose(&d);
+        assert_eq!(chosen.as_deref(), Some("adaptive_te"));
+        let names: Vec<&str> = candidates.iter().map(|c| c.name.as_str()).collect();
+        assert_eq!(names, ["adaptive_f32", "adaptive_te", "stale_cut_0.2_k70_te"]);
+        let line = candidates[1].line();
+        assert!(line.starts_with("adaptive_te: 6/20 at 5.0 q vs fixed_k50_te 4 at 8: +2/"), "{line}");
+    }
+
+    #[test]
+    fn a_row_above_every_rules_queries_has_no_match_and_is_not_chosen() {
+        let d = doc(&[("fixed_k100_te", 4, &[0]), ("adaptive_te", 9, &[0, 1, 2])]);
+        let (candidates, chosen) = choose(&d);
+        assert_eq!(chosen, None);
+        assert!(candidates[0].line().ends_with("no rule at or above its queries"), "{}", candidates[0].line());
+    }
+}
