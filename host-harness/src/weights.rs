@@ -27,7 +27,12 @@ pub const MANIFEST: &str = "manifest.json";
 /// Names the file when it cannot be read.
 pub fn sha256_file(path: &Path) -> Result<String> {
     let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
-    Ok(sha256_hex(&Sha256::digest(&bytes).into()))
+    Ok(sha256_of(&bytes))
+}
+
+/// The SHA-256 of `bytes`, in lowercase hex.
+pub fn sha256_of(bytes: &[u8]) -> String {
+    sha256_hex(&Sha256::digest(bytes).into())
 }
 
 /// A SHA-256 written as 64 hex digits, as bytes.

@@ -211,13 +211,11 @@ impl EvalPlan {
             println!("{}: {} episodes recorded, {} to run", policy.name, policy.recorded, todo.len());
         }
         if todo.is_empty() && self.doc.policies.contains_key(&policy.name) {
-            let stamp = &self.request.experiment;
-            let summary = self.doc.policies.get_mut(&policy.name).context("the recorded policy")?;
             // Stamped once, and again only when the experiment file changed.
-            if let Some(stamp) = stamp.as_ref().filter(|s| !same_experiment(summary.experiment.as_ref(), s)) {
-                summary.experiment = Some(stamp.clone());
-                self.doc.purpose.get_or_insert_with(|| format!("experiment {}", stamp.file));
-                self.doc.save(&self.file)?;
+            if let Some(stamp) = &self.request.experiment {
+                if self.doc.stamp(&policy.name, stamp) {
+                    self.doc.save(&self.file)?;
+                }
             }
             return Ok(());
         }
@@ -268,11 +266,11 @@ impl EvalPlan {
     /// Sets `policy`'s episodes, with its identity, this process's numerics
     /// and the experiment (if any), and saves the file.
     fn record(&mut self, policy: &PreparedPolicy, episodes: Vec<crate::policy::EpisodeRecord>) -> Result<()> {
+        // A new summary carries no stamp: episodes a plain eval adds leave
+        // the policy unstamped.
         self.doc.set_policy(&policy.name, episodes, policy.hashes.clone(), Some(self.numerics.clone()));
-        self.doc.policies.get_mut(&policy.name).context("the policy just set")?.experiment =
-            self.request.experiment.clone();
         if let Some(stamp) = &self.request.experiment {
-            self.doc.purpose.get_or_insert_with(|| format!("experiment {}", stamp.file));
+            self.doc.stamp(&policy.name, stamp);
         }
         self.doc.save(&self.file)
     }
@@ -289,11 +287,6 @@ impl EvalPlan {
         bar.set_prefix(name.to_string());
         bar
     }
-}
-
-/// True when `recorded` names the experiment file of `stamp`, at the same hash.
-pub fn same_experiment(recorded: Option<&ExperimentStamp>, stamp: &ExperimentStamp) -> bool {
-    recorded.is_some_and(|r| (&r.file, &r.sha256) == (&stamp.file, &stamp.sha256))
 }
 
 /// The output file's document: what `file` holds, or a new one; refuses a

@@ -178,6 +178,20 @@ impl EvalDoc {
         self.mcnemar_p = super::summary::mcnemar_against_vanilla(&self.policies, self.mixed_numerics);
     }
 
+    /// Stamps policy `name` with the experiment `stamp` unless it carries a
+    /// stamp of the same experiment file already (so a complete
+    /// experiment's rerun writes nothing), and gives the file its purpose.
+    /// True when the document changed.
+    pub fn stamp(&mut self, name: &str, stamp: &ExperimentStamp) -> bool {
+        let Some(p) = self.policies.get_mut(name) else { return false };
+        if p.experiment.as_ref().is_some_and(|s| s.same_file(stamp)) {
+            return false;
+        }
+        p.experiment = Some(stamp.clone());
+        self.purpose.get_or_insert_with(|| format!("experiment {}", stamp.file));
+        true
+    }
+
     /// Why `numerics` may not join this file's policies other than those in
     /// `except`: one line per policy whose numerics differ, with the fields;
     /// empty when all pair. A policy recorded without numerics never pairs

@@ -176,10 +176,9 @@ pub fn merge_shards(shard_files: &[PathBuf], out: &Path, replace: bool, allow_mi
         target.mixed_numerics |= mixed;
         target.set_policy(name, episodes, hashes, numerics);
         // The shards' experiment, when they all ran under the same one.
-        let stamps: BTreeSet<_> = shards.iter().map(|(_, d)| d.policies[name].experiment.clone()).collect();
-        if stamps.len() == 1 {
-            target.policies.get_mut(name).context("the merged policy")?.experiment =
-                stamps.into_iter().next().flatten();
+        let stamp = &first.policies[name].experiment;
+        if shards.iter().all(|(_, d)| &d.policies[name].experiment == stamp) {
+            target.policies.get_mut(name).context("the merged policy")?.experiment = stamp.clone();
         }
     }
     target.save(out)?;

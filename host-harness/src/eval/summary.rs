@@ -22,7 +22,7 @@ where
 }
 
 /// Which experiment recorded a policy's episodes, and how.
-#[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ExperimentStamp {
     /// The experiment file, as the command named it.
@@ -36,6 +36,13 @@ pub struct ExperimentStamp {
     /// The commit it ran at (`+dirty` with uncommitted changes; `unknown`
     /// outside a git checkout).
     pub commit: String,
+}
+
+impl ExperimentStamp {
+    /// True when `self` and `other` name the same experiment file at the same hash.
+    pub fn same_file(&self, other: &ExperimentStamp) -> bool {
+        (&self.file, &self.sha256) == (&other.file, &other.sha256)
+    }
 }
 
 /// The summary of one policy's episodes, with the episodes.

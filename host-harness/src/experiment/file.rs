@@ -159,7 +159,7 @@ impl Experiment {
         let mut experiment: Experiment = serde_path_to_error::deserialize(value)
             .map_err(|e| anyhow::anyhow!("{}: {} (at {})", path.display(), e.inner(), e.path()))?;
         experiment.path = path.to_path_buf();
-        experiment.sha256 = crate::weights::sha256_hex(&sha256(&bytes));
+        experiment.sha256 = crate::weights::sha256_of(&bytes);
         experiment.check().with_context(|| format!("{} is not a valid experiment", path.display()))?;
         Ok(experiment)
     }
@@ -171,13 +171,13 @@ impl Experiment {
     pub fn check(&self) -> Result<()> {
         ensure!(!self.run.is_empty(), "it has no [[run]]");
         ensure!(
-            ["portable", "native"].contains(&self.numerics.mode.as_str()),
+            <crate::numerics::Mode as clap::ValueEnum>::from_str(&self.numerics.mode, false).is_ok(),
             "numerics.mode {:?} is not portable or native",
             self.numerics.mode
         );
         ensure!(self.numerics.threads >= 1, "numerics.threads must be at least 1");
         ensure!(
-            ["aten", "onednn", "openvino"].contains(&self.numerics.act_kernels.as_str()),
+            <crate::numerics::ActKernels as clap::ValueEnum>::from_str(&self.numerics.act_kernels, false).is_ok(),
             "numerics.act_kernels {:?} is not aten, onednn or openvino",
             self.numerics.act_kernels
         );
@@ -214,10 +214,4 @@ impl Experiment {
         }
         Ok(())
     }
-}
-
-/// SHA-256 of `bytes`.
-fn sha256(bytes: &[u8]) -> [u8; 32] {
-    use sha2::Digest;
-    sha2::Sha256::digest(bytes).into()
 }

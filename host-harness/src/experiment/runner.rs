@@ -7,7 +7,7 @@ use anyhow::{ensure, Context, Result};
 
 use super::file::{Experiment, Run};
 use crate::eval::inputs::{PolicySpec, SeedRange};
-use crate::eval::run::{same_experiment, EvalPlan, EvalRequest, Shard};
+use crate::eval::run::{EvalPlan, EvalRequest, Shard};
 use crate::eval::schema::{EvalDoc, ExperimentStamp};
 use crate::policy::SelectorSite;
 use crate::sim::task::TaskId;
@@ -53,12 +53,18 @@ fn commit() -> String {
 
 /// The stamp of this process's run of `exp`.
 fn stamp(exp: &Experiment) -> ExperimentStamp {
+    ExperimentStamp { command: std::env::args().collect::<Vec<_>>().join(" "), commit: commit(), ..stamp_identity(exp) }
+}
+
+/// The part of `exp`'s stamp that names the file (what
+/// [`ExperimentStamp::same_file`] compares); no command or commit.
+fn stamp_identity(exp: &Experiment) -> ExperimentStamp {
     ExperimentStamp {
         file: exp.path.display().to_string(),
         sha256: exp.sha256.clone(),
         role: exp.role.name().to_string(),
-        command: std::env::args().collect::<Vec<_>>().join(" "),
-        commit: commit(),
+        command: String::new(),
+        commit: String::new(),
     }
 }
 
@@ -71,6 +77,15 @@ fn site(run: &Run) -> SelectorSite {
     }
 }
 
+/// The run's `--policies`, parsed for its site (none for a run of only
+/// unshipped rows).
+fn specs(run: &Run) -> Result<Vec<PolicySpec>> {
+    if run.policies.is_empty() {
+        return Ok(Vec::new());
+    }
+    PolicySpec::parse_list(&run.policies.join(","), site(run))
+}
+
 /// The evaluation of `run` into `out` (a shard of it with `shard`), resuming
 /// what the file holds: what `eval` would be asked on the command line.
 fn eval_request(exp: &Experiment, run: &Run, out: &Path, shard: Option<Shard>) -> Result<EvalRequest> {
@@ -81,7 +96,7 @@ fn eval_request(exp: &Experiment, run: &Run, out: &Path, shard: Option<Shard>) -
         act: crate::weights::act_dir_or_default(run.act.as_deref(), task)?,
         allow_task_mismatch: false,
         allow_selector_mismatch: false,
-        policies: PolicySpec::parse_list(&run.policies.join(","), site(run))?,
+        policies: specs(run)?,
         seeds: SeedRange::new(exp.seed_start, run.episodes, false)?,
         ensemble_m: run.ensemble_m.unwrap_or(crate::policy::ACT_M),
         out: out.to_path_buf(),
@@ -159,19 +174,13 @@ pub fn run(exp: &Experiment, task: Option<TaskId>, shard: Option<usize>, progres
 /// experiment file as it is (rows merged before experiments existed, or
 /// before the file changed); writes nothing when every one has one.
 fn stamp_unstamped(run: &Run, stamp: &ExperimentStamp) -> Result<()> {
-    let specs = PolicySpec::parse_list(&run.policies.join(","), site(run))?;
     let _lock = crate::lock::OutputLock::acquire(&run.out)?;
     let mut doc = EvalDoc::load(&run.out)?;
     let mut changed = false;
-    for spec in &specs {
-        let stale = |p: &&mut crate::eval::schema::PolicySummary| !same_experiment(p.experiment.as_ref(), stamp);
-        if let Some(p) = doc.policies.get_mut(spec.name()).filter(stale) {
-            p.experiment = Some(stamp.clone());
-            changed = true;
-        }
+    for spec in specs(run)? {
+        changed |= doc.stamp(spec.name(), stamp);
     }
     if changed {
-        doc.purpose.get_or_insert_with(|| format!("experiment {}", stamp.file));
         doc.save(&run.out)?;
     }
     Ok(())
@@ -186,10 +195,7 @@ pub fn uncovered(exp: &Experiment) -> Result<Vec<(PathBuf, String)>> {
     let mut named: std::collections::BTreeMap<PathBuf, std::collections::BTreeSet<String>> = Default::default();
     for run in &exp.run {
         let names = named.entry(run.out.clone()).or_default();
-        if !run.policies.is_empty() {
-            let specs = PolicySpec::parse_list(&run.policies.join(","), site(run))?;
-            names.extend(specs.iter().map(|s| s.name().to_string()));
-        }
+        names.extend(specs(run)?.iter().map(|s| s.name().to_string()));
     }
     let mut extra = Vec::new();
     for (out, names) in &named {
@@ -230,18 +236,16 @@ impl RunStatus {
 
 /// What `run` of `exp` has recorded in its `out`.
 fn status_of(exp: &Experiment, run: &Run) -> Result<RunStatus> {
-    let specs =
-        if run.policies.is_empty() { Vec::new() } else { PolicySpec::parse_list(&run.policies.join(","), site(run))? };
+    let specs = specs(run)?;
     let doc = if run.out.exists() { Some(EvalDoc::load(&run.out)?) } else { None };
     let seeds = exp.seed_start..exp.seed_start + run.episodes as u64;
+    let this = stamp_identity(exp);
     let policies = specs
         .iter()
         .map(|spec| {
             let recorded = doc.as_ref().and_then(|d| d.policies.get(spec.name()));
             let have = recorded.map_or(0, |p| p.per_episode.iter().filter(|e| seeds.contains(&e.seed)).count());
-            let stamped = recorded
-                .and_then(|p| p.experiment.as_ref())
-                .is_some_and(|s| Path::new(&s.file) == exp.path && s.sha256 == exp.sha256);
+            let stamped = recorded.and_then(|p| p.experiment.as_ref()).is_some_and(|s| s.same_file(&this));
             (spec.name().to_string(), have, run.episodes, stamped)
         })
         .collect();

@@ -198,7 +198,6 @@ impl Selector {
 pub struct OnHost {
     image: AlignedImage,
     runner: ChunkRunner,
-    stale: Option<f32>,
 }
 
 impl OnHost {
@@ -210,7 +209,7 @@ impl OnHost {
     /// The image does not decode, or the threshold is bad.
     pub fn new(image: AlignedImage, stale: Option<f32>) -> Result<Self> {
         let execution = image_execution(&image)?;
-        Ok(Self::in_mode(image, execution, stale)?)
+        Self::in_mode(image, execution, stale)
     }
 
     /// The same in `execution`, whatever the image was trained for (each
@@ -224,12 +223,7 @@ impl OnHost {
             Some(_) => ChunkStream::selector_with_trigger(execution),
         };
         let trigger = stale.map(|x| StaleTrigger::new(x, MIN_CUT as u16)).transpose()?;
-        Ok(OnHost { image, runner: ChunkRunner::new(stream).with_trigger(trigger), stale })
-    }
-
-    /// The trigger's threshold, if any.
-    pub fn stale(&self) -> Option<f32> {
-        self.stale
+        Ok(OnHost { image, runner: ChunkRunner::new(stream).with_trigger(trigger) })
     }
 }
 
