@@ -77,7 +77,8 @@ impl<'de> Visitor<'de> for UniqueKeys<'_> {
         while let Some(key) = map.next_key::<String>()? {
             let at = if self.at.is_empty() { key.clone() } else { format!("{}.{key}", self.at) };
             if !seen.insert(key.clone()) {
-                let object = if self.at.is_empty() { "the top-level object".to_string() } else { format!("`{}`", self.at) };
+                let object =
+                    if self.at.is_empty() { "the top-level object".to_string() } else { format!("`{}`", self.at) };
                 return Err(de::Error::custom(format!(
                     "key `{key}` appears twice in {object}; a file this project wrote never repeats a key, so \
                      the file was edited: keep one of the two"
@@ -146,9 +147,13 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(err.contains("f.json") && err.contains("key `a` appears twice in `inner`"), "{err}");
-        let err = parse_json::<serde_json::Value>(r#"[{"x": 1}, {"x": 1, "y": [1, {"z": 1, "z": 1}]}]"#, Path::new("f.json"), "t")
-            .unwrap_err()
-            .to_string();
+        let err = parse_json::<serde_json::Value>(
+            r#"[{"x": 1}, {"x": 1, "y": [1, {"z": 1, "z": 1}]}]"#,
+            Path::new("f.json"),
+            "t",
+        )
+        .unwrap_err()
+        .to_string();
         assert!(err.contains("key `z` appears twice in `[1].y[1]`"), "{err}");
         parse_json::<Outer>(r#"{"inner": {"a": 1, "b": 2}}"#, Path::new("f.json"), "t").unwrap();
     }

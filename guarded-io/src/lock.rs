@@ -100,6 +100,23 @@ impl OutputLock {
     }
 }
 
+/// Who holds the lock of `output` (the holder's process and command line),
+/// or `None` when no one does. Takes nothing and creates nothing.
+pub fn held_by(output: &Path) -> Option<String> {
+    let path = lock_path(output).ok()?;
+    let mut file = OpenOptions::new().read(true).open(&path).ok()?;
+    // SAFETY: flock on a file descriptor this File owns; LOCK_NB never blocks.
+    let held = unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_SH | libc::LOCK_NB) } != 0;
+    if !held {
+        // SAFETY: as above; we release what we just took.
+        unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_UN) };
+        return None;
+    }
+    let mut text = String::new();
+    let _ = file.read_to_string(&mut text);
+    Some(text.lines().nth(1).unwrap_or("holder unknown").trim().to_string())
+}
+
 /// Opens the lock file, creating it when absent; true when this call created it.
 fn open_lock_file(path: &Path) -> Result<(File, bool)> {
     let not_writable = || {

@@ -12,9 +12,9 @@
 //! - the one-writer lock ([`crate::lock::OutputLock`]) is taken, which also
 //!   proves the folder writable.
 //!
-//! Every write goes to a temporary sibling (`.NAME.partial`), is flushed,
-//! and is renamed over its target; the temporary is removed on every error
-//! path. Side files (a console log beside an eval file) are reserved when
+//! Every write goes to a temporary sibling (`.NAME.partial/NAME`), is
+//! flushed, and is renamed over its target; the temporary is removed on
+//! every error path. Side files (a console log beside an eval file) are reserved when
 //! the output opens, under the same checks. The names `.NAME.partial`,
 //! `.NAME.old` and `.NAME.lock` beside an output are the project's.
 
@@ -101,17 +101,12 @@ impl fmt::Display for OutputError {
                 path.display(),
                 path.join("result.json").display()
             ),
-            Self::FileWhereFolderGoes { flag, path } => write!(
-                f,
-                "{flag} {} is a file, but a folder is written there; choose another {flag}",
-                path.display()
-            ),
-            Self::ParentNotFolder { flag, path, parent } => write!(
-                f,
-                "{flag} {} cannot be written: {} is a file, not a folder",
-                path.display(),
-                parent.display()
-            ),
+            Self::FileWhereFolderGoes { flag, path } => {
+                write!(f, "{flag} {} is a file, but a folder is written there; choose another {flag}", path.display())
+            }
+            Self::ParentNotFolder { flag, path, parent } => {
+                write!(f, "{flag} {} cannot be written: {} is a file, not a folder", path.display(), parent.display())
+            }
             Self::Exists { flag, path, advice } => {
                 write!(f, "{flag} {} already exists and is not replaced; {advice}", path.display())
             }
@@ -132,7 +127,11 @@ impl fmt::Display for OutputError {
                 write!(f, "'{name}' is not a plain name inside the output folder {}", path.display())
             }
             Self::NotReserved { path } => {
-                write!(f, "{} was not reserved when its output opened (a bug: reserve side files up front)", path.display())
+                write!(
+                    f,
+                    "{} was not reserved when its output opened (a bug: reserve side files up front)",
+                    path.display()
+                )
             }
         }
     }
@@ -207,7 +206,8 @@ impl OutputRequest {
             ways.push("pass --replace to replace it".to_string());
         }
         if self.resume.is_some() {
-            ways.push("--resume to continue it".to_string());
+            let pass = if ways.is_empty() { "pass " } else { "" };
+            ways.push(format!("{pass}--resume to continue it"));
         }
         ways.push(format!("choose another {}", self.flag));
         let last = ways.pop().unwrap_or_default();
@@ -216,6 +216,26 @@ impl OutputRequest {
         } else {
             format!("{}, or {last}", ways.join(", "))
         }
+    }
+
+    /// Checks the destination and its side files as [`OutputRequest::open`]
+    /// does, without creating or locking anything: for a command that
+    /// checks its output before loading its inputs and opens it later.
+    ///
+    /// # Errors
+    /// As [`OutputRequest::open`], less the lock's.
+    pub fn check(&self) -> Result<()> {
+        let existing = self.existing();
+        let slash = self.path.as_os_str().as_bytes().ends_with(b"/");
+        if slash && self.kind == Kind::File {
+            return Err(OutputError::TrailingSlash { flag: self.flag.clone(), path: self.path.clone() }.into());
+        }
+        let path: PathBuf = self.path.components().collect();
+        check_target(&path, self.kind, existing, &self.flag, || self.advice())?;
+        for name in &self.sides {
+            check_target(&path.with_file_name(name), Kind::File, existing, &self.flag, || self.advice())?;
+        }
+        Ok(())
     }
 
     /// Checks the destination and its side files, creates missing parent
@@ -252,7 +272,12 @@ fn checked_path(raw: &Path, kind: Kind, flag: &str) -> Result<PathBuf> {
     if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
         for ancestor in parent.ancestors().filter(|a| !a.as_os_str().is_empty()) {
             if ancestor.exists() && !ancestor.is_dir() {
-                return Err(OutputError::ParentNotFolder { flag: flag.into(), path: path.clone(), parent: ancestor.into() }.into());
+                return Err(OutputError::ParentNotFolder {
+                    flag: flag.into(),
+                    path: path.clone(),
+                    parent: ancestor.into(),
+                }
+                .into());
             }
         }
         std::fs::create_dir_all(parent).with_context(|| format!("cannot create the folder {}", parent.display()))?;
@@ -261,13 +286,7 @@ fn checked_path(raw: &Path, kind: Kind, flag: &str) -> Result<PathBuf> {
 }
 
 /// Checks what stands at `path`; true when something does.
-fn check_target(
-    path: &Path,
-    kind: Kind,
-    existing: Existing,
-    flag: &str,
-    advice: impl Fn() -> String,
-) -> Result<bool> {
+fn check_target(path: &Path, kind: Kind, existing: Existing, flag: &str, advice: impl Fn() -> String) -> Result<bool> {
     let Ok(meta) = std::fs::symlink_metadata(path) else { return Ok(false) };
     let flag = flag.to_string();
     if meta.file_type().is_symlink() {
@@ -451,6 +470,17 @@ impl Output {
         write_file(&self.file_in(name)?, write)
     }
 
+    /// Copies the file `from` to `name` inside the folder output, atomically.
+    ///
+    /// # Errors
+    /// As [`Output::file_in`], or when `from` cannot be read.
+    pub fn copy_in(&self, name: &str, from: &Path) -> Result<()> {
+        self.write_in_with(name, |tmp| {
+            std::fs::copy(from, tmp).with_context(|| format!("cannot copy {}", from.display()))?;
+            Ok(())
+        })
+    }
+
     /// Replaces the whole folder output atomically: `write` fills an empty
     /// temporary folder, which is then swapped in (see [`crate::folder`]).
     ///
@@ -485,37 +515,30 @@ fn pretty_json<T: Serialize + ?Sized>(value: &T, path: &Path) -> Result<String> 
     Ok(serde_json::to_string_pretty(value).with_context(|| format!("cannot serialise {}", path.display()))? + "\n")
 }
 
-/// A temporary file removed when dropped unless it was renamed into place.
-struct Partial {
-    path: PathBuf,
-    renamed: bool,
-}
+/// A temporary folder removed when dropped.
+struct Partial(PathBuf);
 
 impl Drop for Partial {
     fn drop(&mut self) {
-        if !self.renamed {
-            let _ = std::fs::remove_file(&self.path);
-        }
+        let _ = std::fs::remove_dir_all(&self.0);
     }
 }
 
-/// `write` fills `.NAME.partial` beside `path`; it is flushed and renamed
-/// over `path`.
+/// `write` fills `.NAME.partial/NAME` beside `path` (the file keeps its
+/// name, so a library that goes by the extension writes the right format);
+/// it is flushed and renamed over `path`, and the folder removed.
 fn write_file(path: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
-    let name = path.file_name().map_or("out".into(), |n| n.to_string_lossy().to_string());
-    let mut partial = Partial { path: path.with_file_name(format!(".{name}.partial")), renamed: false };
-    let _ = std::fs::remove_file(&partial.path);
-    write(&partial.path).with_context(|| format!("cannot write {}", path.display()))?;
-    let file = std::fs::OpenOptions::new()
-        .append(true)
-        .open(&partial.path)
-        .with_context(|| format!("{} was not written", partial.path.display()))?;
-    file.sync_all().with_context(|| format!("cannot flush {}", partial.path.display()))?;
+    let name = path.file_name().context("the output has no file name")?;
+    let folder = Partial(path.with_file_name(format!(".{}.partial", name.to_string_lossy())));
+    let _ = std::fs::remove_dir_all(&folder.0);
+    let _ = std::fs::remove_file(&folder.0);
+    std::fs::create_dir(&folder.0).with_context(|| format!("cannot create {}", folder.0.display()))?;
+    let tmp = folder.0.join(name);
+    write(&tmp).with_context(|| format!("cannot write {}", path.display()))?;
+    let file = std::fs::File::open(&tmp).with_context(|| format!("{} was not written", tmp.display()))?;
+    file.sync_all().with_context(|| format!("cannot flush {}", tmp.display()))?;
     drop(file);
-    std::fs::rename(&partial.path, path)
-        .with_context(|| format!("cannot rename {} to {}", partial.path.display(), path.display()))?;
-    partial.renamed = true;
-    Ok(())
+    std::fs::rename(&tmp, path).with_context(|| format!("cannot rename {} to {}", tmp.display(), path.display()))
 }
 
 #[cfg(test)]

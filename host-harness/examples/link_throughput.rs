@@ -7,6 +7,7 @@
 //!
 //! K = 6 (candidates 1..6) is the bit-exactness tests' chunk; K = 100 (the
 //! paper's candidates) is a real ACT chunk, as in the recorded-feature test.
+// direct-writes: a scratch flash binary in the system temp dir, named by process id
 
 use std::time::Instant;
 

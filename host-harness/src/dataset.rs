@@ -124,19 +124,21 @@ pub fn episode_file_name(index: usize) -> String {
 /// Fails when the episode is inconsistent or the file cannot be written.
 pub fn write_episode(path: &Path, episode: &Episode, compress_images: bool) -> Result<()> {
     episode.validate()?;
-    let tmp = temporary_path(path)?;
-    let result = write_to(&tmp, episode, compress_images);
-    if let Err(e) = result {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(e.context(format!("cannot write episode {}", path.display())));
-    }
-    std::fs::rename(&tmp, path).with_context(|| format!("cannot rename {} to {}", tmp.display(), path.display()))
+    // The caller decided `path` may be written (it owns the folder).
+    let out = guarded_io::Output::file(path).continues().open()?;
+    out.write_with(|tmp| write_to(tmp, episode, compress_images))
+        .with_context(|| format!("cannot write episode {}", path.display()))
 }
 
-/// The hidden temporary name beside `path` (`.name.partial`).
-fn temporary_path(path: &Path) -> Result<PathBuf> {
-    let name = path.file_name().with_context(|| format!("{} has no file name", path.display()))?;
-    Ok(path.with_file_name(format!(".{}.partial", name.to_string_lossy())))
+/// Writes `episode` as `name` inside the folder output `out` (temporary
+/// name, then rename), as [`write_episode`] does.
+///
+/// # Errors
+/// As [`write_episode`].
+pub fn write_episode_in(out: &guarded_io::Output, name: &str, episode: &Episode, compress_images: bool) -> Result<()> {
+    episode.validate()?;
+    out.write_in_with(name, |tmp| write_to(tmp, episode, compress_images))
+        .with_context(|| format!("cannot write episode {}", out.path().join(name).display()))
 }
 
 fn rows_f32(rows: &[[f32; ACTION_DIM]]) -> Vec<f32> {
@@ -331,7 +333,6 @@ pub fn replay(episode_path: &Path, target: &ReplayTarget, every: usize, progress
             crate::sim::image::write_gif(path, &images, episode.height, episode.width, delay_ms)?;
         }
         ReplayTarget::PngFolder(dir) => {
-            std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
             let bar = if progress {
                 crate::progress::bar(frames.len() as u64, "frames")
             } else {

@@ -77,7 +77,7 @@ pub fn peer_physics_rate(peers: &Path, task: Task) -> Result<Option<f64>> {
     if !peers.exists() {
         return Ok(None);
     }
-    let file: PeerFile = crate::json_file::read(peers)?;
+    let file: PeerFile = guarded_io::input::read_json(peers, "a peer benchmark file (from `cargo xtask bench-peers`)")?;
     Ok(file.tasks.iter().find(|t| t.task == task.name()).map(|t| t.physics_only_control_steps_per_s))
 }
 

@@ -13,17 +13,14 @@
 //! - [`selector`]: the selector's actor-critic, PPO, presets and export.
 //! - [`sim`]: the ALOHA MuJoCo scenes, stepped and rendered offscreen.
 //! - [`weights`]: hashes of the weights a result ran, and the shipped manifest.
-//! - [`json_file`]: atomic writes and field-naming reads of JSON files.
-//! - [`lock`]: one writer per output (advisory locks).
-//! - [`optim`], [`checkpoint`]: the optimiser and the atomic checkpoint folders
-//!   both trainers use.
+//! - [`optim`]: the optimiser both trainers use. Files are written and
+//!   read through the `guarded-io` crate.
 //! - [`presets`]: the shipped TOML presets, embedded, and the TOML reader.
 //! - [`env_bench`]: the simulation's speed, replaying demonstrations (above
 //!   both `sim` and `demos`).
 //! - [`malloc`], [`machine`], [`progress`], [`smoke`], [`torch_check`]: support.
 
 pub mod act;
-pub mod checkpoint;
 pub mod commands;
 pub mod dataset;
 pub mod demos;
@@ -32,9 +29,7 @@ pub mod eval;
 pub mod execution;
 pub mod experiment;
 pub mod hil;
-pub mod json_file;
 pub mod lerobot;
-pub mod lock;
 pub mod machine;
 pub mod malloc;
 pub mod numerics;

@@ -1,6 +1,7 @@
 //! `smoke`: the first thing to run. Checks that MuJoCo loads, steps and
 //! renders both ALOHA task scenes offscreen, and that libtorch trains and
 //! round-trips safetensors (about 5 s).
+// direct-writes: a scratch folder in the system temp dir, named by process id and removed after the check
 
 use std::time::Instant;
 

@@ -102,7 +102,7 @@ pub fn verified_sha256(path: &Path) -> Result<String> {
     let sha = sha256_file(path)?;
     let Some((weights, relative)) = shipped_location(path)? else { return Ok(sha) };
     let manifest_path = weights.join(MANIFEST);
-    let manifest: Manifest = crate::json_file::read(&manifest_path)?;
+    let manifest: Manifest = guarded_io::input::read_json(&manifest_path, "the weights manifest")?;
     let entry = manifest.files.iter().find(|e| e.path == relative).with_context(|| {
         format!(
             "{} lies in {} but {} does not list it: ship files with `cargo xtask manifest`",
@@ -138,7 +138,7 @@ pub fn shipped_selector_trained_for(path: &Path) -> Result<Option<(String, Strin
     let Some((weights, relative)) = shipped_location(path)? else { return Ok(None) };
     let Some(name) = relative.strip_prefix("selector/") else { return Ok(None) };
     let Some((task, _)) = name.split_once('.') else { return Ok(None) };
-    let manifest: Manifest = crate::json_file::read(&weights.join(MANIFEST))?;
+    let manifest: Manifest = guarded_io::input::read_json(&weights.join(MANIFEST), "the weights manifest")?;
     let act = format!("act/{task}/{}", crate::act::policy::WEIGHTS_FILE);
     Ok(manifest.files.iter().find(|e| e.path == act).map(|e| (task.to_string(), e.sha256.clone())))
 }
@@ -159,6 +159,15 @@ pub struct LoadedAct {
 /// # Errors
 /// A missing, corrupt or altered checkpoint, or one of another task.
 pub fn load_act(dir: &Path, task: TaskId, allow_task_mismatch: bool) -> Result<LoadedAct> {
+    if dir.is_file() {
+        let folder = dir.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+        anyhow::bail!(
+            "--act {} is a file; --act takes the checkpoint folder that holds it ({}, with {CONFIG_FILE} and \
+             {WEIGHTS_FILE})",
+            dir.display(),
+            folder.display()
+        );
+    }
     ensure!(dir.is_dir(), "ACT checkpoint folder {} not found", dir.display());
     check_act_folder(dir)?;
     verify_if_shipped(&dir.join(CONFIG_FILE))?;
@@ -294,7 +303,7 @@ mod tests {
     #[test]
     fn the_shipped_weights_verify() {
         let weights = Path::new(env!("CARGO_MANIFEST_DIR")).join("../weights");
-        let manifest: Manifest = crate::json_file::read(&weights.join(MANIFEST)).unwrap();
+        let manifest: Manifest = guarded_io::input::read_json(&weights.join(MANIFEST), "the weights manifest").unwrap();
         for entry in &manifest.files {
             verify_if_shipped(&weights.join(&entry.path)).unwrap();
         }

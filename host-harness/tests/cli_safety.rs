@@ -199,7 +199,7 @@ fn an_unwritable_output_is_found_before_any_episode() {
     .unwrap()
     .eval;
     let err = format!("{:#}", EvalPlan::prepare(args.request().unwrap()).err().expect("refused"));
-    assert_contains(&err, "cannot create the output folder");
+    assert_contains(&err, "is a file, not a folder");
 }
 
 #[test]
@@ -292,9 +292,9 @@ fn write_recorded(s: &Scratch, out: &Path, name: &str, numerics: host_harness::n
         act_samples: None,
     };
     let act_sha = host_harness::weights::sha256_file(&s.act.join(host_harness::act::policy::WEIGHTS_FILE)).unwrap();
-    let hashes = PolicyIdentity { act: Some(act_sha), selector: None, ensemble_m: None };
+    let hashes = PolicyIdentity { act: Some(act_sha), ..Default::default() };
     doc.set_policy(name, vec![episode], hashes, Some(numerics));
-    doc.save(out).unwrap();
+    std::fs::write(out, doc.to_text().unwrap()).unwrap();
 }
 
 #[test]
@@ -335,10 +335,16 @@ fn episodes_under_other_numerics_are_not_paired_unless_asked_for() {
         p.per_episode[0].seed = 100_000 + index as u64;
         let (numerics, hashes) = (p.numerics.clone(), host_harness::eval::schema::PolicyIdentity::of("fixed_k100", &p));
         doc.set_policy("fixed_k100", p.per_episode, hashes, numerics);
-        doc.save(path).unwrap();
+        std::fs::write(path, doc.to_text().unwrap()).unwrap();
     }
     let merged = s.dir.join("merged.json");
-    let merge = |allow| host_harness::eval::shard::merge_shards(&[a.clone(), b.clone()], &merged, false, allow);
+    let merge = |allow| {
+        host_harness::eval::shard::merge_shards(
+            &[a.clone(), b.clone()],
+            &merged,
+            host_harness::eval::shard::MergeAllows { mixed_numerics: allow, ..Default::default() },
+        )
+    };
     assert_contains(&format!("{:#}", merge(false).unwrap_err()), "ran under other numerics");
     assert!(!merged.exists(), "a refused merge wrote its output");
     assert!(merge(true).unwrap().mixed_numerics);
@@ -348,7 +354,10 @@ fn episodes_under_other_numerics_are_not_paired_unless_asked_for() {
     let results = s.dir.join("results");
     for (task, file) in [("sim_transfer_cube_scripted", &s.out()), ("sim_insertion_scripted", &merged)] {
         std::fs::create_dir_all(results.join(task)).unwrap();
-        std::fs::copy(file, results.join(task).join("eval.json")).unwrap();
+        // Each file under its own task's folder (a file's place must name its task).
+        let mut doc: serde_json::Value = serde_json::from_slice(&std::fs::read(file).unwrap()).unwrap();
+        doc["task"] = task.into();
+        std::fs::write(results.join(task).join("eval.json"), doc.to_string()).unwrap();
     }
     let files = host_harness::commands::eval::eval_files(&results).unwrap();
     let err = format!("{:#}", host_harness::eval::table::markdown(&files, false).unwrap_err());
@@ -405,14 +414,17 @@ fn trainers_never_replace_what_they_do_not_own() {
     let task = "sim_transfer_cube_scripted";
     for (args, want) in [
         (vec!["train-selector", "--task", task, "--preset", "smoke", "--out", &mine_s], "already holds 2 entries"),
-        (vec!["train-selector", "--task", task, "--preset", "smoke", "--out", &file_s], "is a file, not a folder"),
+        (
+            vec!["train-selector", "--task", task, "--preset", "smoke", "--out", &file_s],
+            "is a file, but a folder is written there",
+        ),
         (
             vec!["train-act", "--task", task, "--preset", "smoke", "--data", &data_s, "--out", &mine_s],
             "already holds 2 entries",
         ),
         (
             vec!["train-act", "--task", task, "--preset", "smoke", "--data", &data_s, "--out", &file_s],
-            "is a file, not a folder",
+            "is a file, but a folder is written there",
         ),
     ] {
         let (ok, err) = harness(&args);
@@ -497,7 +509,7 @@ fn resume_and_merge_refuse_another_ensembling_decay() {
         let p = doc.policies.remove(name).unwrap();
         let identity = PolicyIdentity { ensemble_m: Some(0.01), ..PolicyIdentity::of(name, &p) };
         doc.set_policy(name, p.per_episode, identity, p.numerics);
-        doc.save(&s.out()).unwrap();
+        std::fs::write(&s.out(), doc.to_text().unwrap()).unwrap();
         assert!(std::fs::read_to_string(s.out()).unwrap().contains("\"ensemble_m\": 0.01"), "m is written");
         let before = std::fs::read(s.out()).unwrap();
         let policies = format!("--policies={name}");
@@ -534,10 +546,10 @@ fn resume_and_merge_refuse_another_ensembling_decay() {
         p.per_episode[0].seed = 100_000 + index as u64;
         let identity = PolicyIdentity { ensemble_m: Some(m), ..PolicyIdentity::of("fixed_k10_te", &p) };
         doc.set_policy("fixed_k10_te", p.per_episode, identity, p.numerics);
-        doc.save(path).unwrap();
+        std::fs::write(path, doc.to_text().unwrap()).unwrap();
     }
     let merged = s.dir.join("merged.json");
-    let err = host_harness::eval::shard::merge_shards(&[a, b], &merged, false, false).unwrap_err();
+    let err = host_harness::eval::shard::merge_shards(&[a, b], &merged, Default::default()).unwrap_err();
     assert_contains(&format!("{err:#}"), "ensembling decay m");
     assert!(!merged.exists(), "a refused merge wrote its output");
 }
@@ -575,4 +587,89 @@ fn act_folders_one_level_off_say_what_to_pass() {
     std::fs::create_dir_all(&empty).unwrap();
     assert_contains(&eval(&empty), "is not an ACT checkpoint: it has no config.json and model.safetensors");
     assert!(!s.out().exists());
+}
+
+#[test]
+fn the_doors_refuse_each_class_with_what_to_do() {
+    use host_harness::eval::schema::EvalDoc;
+    let s = Scratch::new("doors", "sim_transfer_cube_scripted");
+
+    // A row of another ACT: refused unless on purpose, and then marked.
+    write_recorded(&s, &s.out(), "fixed_k100", host_harness::act::fingerprint::this_process());
+    let mut doc: serde_json::Value = serde_json::from_slice(&std::fs::read(s.out()).unwrap()).unwrap();
+    doc["policies"]["fixed_k100"]["act_sha256"] = "ab".repeat(32).into();
+    std::fs::write(s.out(), doc.to_string()).unwrap();
+    let before = std::fs::read(s.out()).unwrap();
+    let prepare = |extra: &[&str]| s.args(extra).request().and_then(EvalPlan::prepare).map_err(|e| format!("{e:#}"));
+    let err = prepare(&["--policies=fixed_k30"]).err().unwrap();
+    assert_contains(&err, "holds policies of another ACT");
+    assert_contains(&err, "--allow-mixed-acts");
+    assert!(prepare(&["--policies=fixed_k30", "--allow-mixed-acts"]).is_ok());
+    assert_eq!(std::fs::read(s.out()).unwrap(), before, "a prepared run wrote nothing");
+    // A file that mixes ACTs without the mark is refused on read.
+    let mut mixed = EvalDoc::load(&s.out()).unwrap();
+    let mut other = mixed.policies["fixed_k100"].clone();
+    other.act_sha256 = Some("cd".repeat(32));
+    mixed.policies.insert("fixed_k30".into(), other);
+    std::fs::write(s.out(), mixed.to_text().unwrap()).unwrap();
+    assert_contains(&format!("{:#}", EvalDoc::load(&s.out()).unwrap_err()), "is not marked `mixed_acts`");
+
+    // A repeated key: refused, not last-one-wins.
+    let text = std::fs::read_to_string(s.out()).unwrap();
+    let twice = text.replacen("\"policies\": {", "\"policies\": {\n\"fixed_k30\": {},", 1);
+    std::fs::write(s.out(), twice).unwrap();
+    assert_contains(&format!("{:#}", EvalDoc::load(&s.out()).unwrap_err()), "key `fixed_k30` appears twice");
+
+    // Not an eval file at all.
+    std::fs::write(s.out(), b"my notes").unwrap();
+    assert_contains(
+        &s.args(&[]).request().and_then(EvalPlan::prepare).err().map(|e| format!("{e:#}")).unwrap(),
+        "is not an eval file",
+    );
+    assert_eq!(std::fs::read(s.out()).unwrap(), b"my notes");
+    std::fs::remove_file(s.out()).unwrap();
+
+    // A user's file where the lock goes is neither taken nor removed.
+    let lock = s.dir.join(".eval.json.lock");
+    std::fs::write(&lock, b"mine").unwrap();
+    assert_contains(&s.refusal(&[]), "is not a lock this project wrote");
+    assert_eq!(std::fs::read(&lock).unwrap(), b"mine");
+    std::fs::remove_file(&lock).unwrap();
+
+    // A link is never written through; a trailing slash names a folder.
+    let target = s.dir.join("real.json");
+    std::fs::write(&target, b"{}").unwrap();
+    let link = s.dir.join("link.json");
+    std::os::unix::fs::symlink(&target, &link).unwrap();
+    let eval = |out: String| {
+        let argv =
+            ["eval".into(), "--task=sim_transfer_cube_scripted".into(), format!("--act={}", s.act.display()), out];
+        let args = Cli::try_parse_from(argv).unwrap().eval;
+        format!("{:#}", args.request().and_then(EvalPlan::prepare).err().expect("refused"))
+    };
+    assert_contains(&eval(format!("--out={}", link.display())), "is a symbolic link");
+    assert!(std::fs::symlink_metadata(&link).unwrap().file_type().is_symlink());
+    assert_contains(&eval(format!("--out={}/new/", s.dir.display())), "ends in '/'");
+    assert!(!s.dir.join("new").exists());
+
+    // --act naming the weights file, and a config that would allocate without bound.
+    let weights = s.act.join(host_harness::act::policy::WEIGHTS_FILE);
+    let task = "sim_transfer_cube_scripted".parse().unwrap();
+    let err = format!("{:#}", host_harness::weights::load_act(&weights, task, false).err().unwrap());
+    assert_contains(&err, "is a file; --act takes the checkpoint folder");
+    let config = s.act.join(host_harness::act::policy::CONFIG_FILE);
+    let good = std::fs::read_to_string(&config).unwrap();
+    for (field, value) in [("chunk_size", "100000000000"), ("d_model", "-2"), ("n_encoder_layers", "100000")] {
+        let mut json: serde_json::Value = serde_json::from_str(&good).unwrap();
+        json["model"][field] = serde_json::from_str(value).unwrap();
+        std::fs::write(&config, json.to_string()).unwrap();
+        let err = format!("{:#}", host_harness::weights::load_act(&s.act, task, false).err().unwrap());
+        assert_contains(&err, &format!("`{field}` = {value} is outside"));
+        assert_contains(&err, "config.json");
+    }
+    let mut json: serde_json::Value = serde_json::from_str(&good).unwrap();
+    (json["model"]["d_model"], json["model"]["dim_feedforward"]) = (8192.into(), 65536.into());
+    std::fs::write(&config, json.to_string()).unwrap();
+    let err = format!("{:#}", host_harness::weights::load_act(&s.act, task, false).err().unwrap());
+    assert_contains(&err, "GB of f32 weights, over the 8 GB");
 }

@@ -189,7 +189,7 @@ fn a_distilled_selector_picks_the_candidate_that_succeeds() {
     assert!(twice.contains("seed 300000 is labelled in both") && twice.contains("m.json"), "{twice}");
 
     let image = dir.join("distilled.ksel");
-    export_to_file(&run, ImageFormat::F32, &image, false).unwrap();
+    export_to_file(&run, ImageFormat::F32, &image, false, false).unwrap();
     let bytes = selector_core::encode::AlignedImage::from_bytes(&std::fs::read(&image).unwrap());
     let model = selector_core::PaperModel::decode(bytes.as_bytes()).unwrap();
     assert_eq!(model.header().profile.execution, selector_core::Execution::Ensembled);

@@ -122,7 +122,7 @@ fn cut_rules_cut_within_the_chunk_and_the_uncertainty_cut_counts_its_samples() {
 fn the_stale_plan_trigger_shortens_chunks_and_is_its_base_rule_when_it_never_fires() {
     let (policy, mut env) = setup();
     let base = run_episode(&policy, &mut env, 7, &mut rule("fixed_k50_te")).unwrap();
-    assert_eq!(run_episode(&policy, &mut env, 7, &mut rule("stale_cut_1e9_k50_te")).unwrap(), base);
+    assert_eq!(run_episode(&policy, &mut env, 7, &mut rule("stale_cut_1000000000_k50_te")).unwrap(), base);
     let cut = run_episode(&policy, &mut env, 7, &mut rule("stale_cut_0_k50_te")).unwrap();
     assert_eq!(cut.steps, STEPS);
     assert_eq!(cut.queries, cut.ks.len());
@@ -173,14 +173,15 @@ fn mcu_in_the_loop_matches_the_host_selector() {
     let dir = std::env::temp_dir().join(format!("eval-merge-{}", std::process::id()));
     let path = dir.join("eval.json");
     let _ = std::fs::remove_file(&path);
+    std::fs::create_dir_all(&dir).unwrap();
     let vanilla: Vec<_> =
         [3u64, 4].iter().map(|&s| run_episode(&policy, &mut env, s, &mut rule("fixed_k100")).unwrap()).collect();
     let mut doc = EvalDoc::load_or_new(&path, "sim_transfer_cube_scripted", 3).unwrap();
     doc.set_policy("fixed_k100", vanilla, PolicyIdentity::default(), None);
-    doc.save(&path).unwrap();
+    std::fs::write(&path, doc.to_text().unwrap()).unwrap();
     let mut doc = EvalDoc::load_or_new(&path, "sim_transfer_cube_scripted", 3).unwrap();
     doc.set_policy("adaptive_f32", host_eps, PolicyIdentity::default(), None);
-    doc.save(&path).unwrap();
+    std::fs::write(&path, doc.to_text().unwrap()).unwrap();
     let doc = EvalDoc::load(&path).unwrap();
     assert_eq!(doc.policies["fixed_k100"].episodes, 2, "merging must keep earlier policies");
     assert_eq!(doc.policies["adaptive_f32"].episodes, 2);
@@ -310,7 +311,8 @@ fn table_has_a_row_per_task_and_policy_and_keeps_the_text_around_its_markers() {
         doc
     };
     for (task, rate) in [("sim_insertion_scripted", 0.4), ("sim_transfer_cube_scripted", 0.8)] {
-        doc(task, rate).save(&dir.join(task).join("eval.json")).unwrap();
+        let out = guarded_io::Output::file(&dir.join(task).join("eval.json")).open().unwrap();
+        doc(task, rate).save(&out).unwrap();
     }
     let files = vec![dir.join("sim_insertion_scripted/eval.json"), dir.join("sim_transfer_cube_scripted/eval.json")];
     let table = host_harness::eval::table::markdown(&files, false).unwrap();
@@ -423,6 +425,7 @@ fn resumed_and_sharded_runs_fill_in_the_missing_seeds_only() {
         out: out.clone(),
         replace: false,
         allow_mixed_numerics: false,
+        allow_mixed_acts: false,
     };
     let err = merge(&merge_args(vec![shard1.clone()])).unwrap_err().to_string();
     assert!(err.contains("missing"), "a merge without every shard is refused: {err}");

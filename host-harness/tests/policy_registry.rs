@@ -46,6 +46,7 @@ impl PolicyRule for HalfK {
             chooses_k: false,
             selector: None,
             decay: Decay::None,
+            on_mcu: false,
         }
     }
 
@@ -130,5 +131,22 @@ fn eval_help_lists_every_family() {
     let help = String::from_utf8_lossy(&out.stdout);
     for family in Registry::shipped().families() {
         assert!(help.contains(family.pattern), "eval --help lacks {}:\n{help}", family.pattern);
+    }
+}
+
+#[test]
+fn one_policy_has_one_spelling() {
+    for (name, want) in [
+        ("fixed_k050", "write N \"050\" as 50"),
+        ("fixed_k+50_te", "as 50"),
+        ("gripper_cut_3e-2", "write the threshold \"3e-2\" as 0.03"),
+        ("gripper_cut_0.030", "as 0.03"),
+        ("stale_cut_0.10_k100", "as 0.1"),
+    ] {
+        let err = format!("{:#}", Policy::parse(name).unwrap_err());
+        assert!(err.contains(want), "{name}: expected {want:?} in: {err}");
+    }
+    for name in ["fixed_k50", "gripper_cut_0.03", "stale_cut_0.1_k100_te", "speed_cut_0.0005"] {
+        assert_eq!(Policy::parse(name).unwrap().name(), name);
     }
 }

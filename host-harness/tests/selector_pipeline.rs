@@ -70,13 +70,13 @@ fn train_resume_export_and_evaluate() {
     // with --replace, and leaves a user's file as it was.
     use host_harness::selector::export::{export_to_file, ImageFormat};
     let image_path = root.join("a.ksel");
-    export_to_file(&out, ImageFormat::F32, &image_path, false).unwrap();
-    let err = format!("{:#}", export_to_file(&out, ImageFormat::F32, &image_path, false).unwrap_err());
+    export_to_file(&out, ImageFormat::F32, &image_path, false, false).unwrap();
+    let err = format!("{:#}", export_to_file(&out, ImageFormat::F32, &image_path, false, false).unwrap_err());
     assert!(err.contains("pass --replace"), "{err}");
-    export_to_file(&out, ImageFormat::Q8, &image_path, true).unwrap();
+    export_to_file(&out, ImageFormat::Q8, &image_path, true, false).unwrap();
     let notes = root.join("notes.txt");
     std::fs::write(&notes, b"a user's notes").unwrap();
-    let err = format!("{:#}", export_to_file(&out, ImageFormat::F32, &notes, true).unwrap_err());
+    let err = format!("{:#}", export_to_file(&out, ImageFormat::F32, &notes, true, false).unwrap_err());
     assert!(err.contains("is not a selector image"), "{err}");
     assert_eq!(std::fs::read(&notes).unwrap(), b"a user's notes");
     // The image says what it was trained for: the run's task and its ACT's hash.

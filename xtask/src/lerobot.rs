@@ -13,8 +13,11 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use anyhow::{bail, Context, Result};
+use guarded_io::child::dies_with_parent;
+use guarded_io::Output;
 
-use crate::peers::{median, run};
+use crate::outputs::{fresh_folder, owned_file, result_file};
+use crate::peers::{median, read_report, run};
 use crate::pins::LEROBOT;
 
 /// What the venv holds beside lerobot (installed without its
@@ -92,12 +95,11 @@ pub fn ensure_venv(root: &Path) -> Result<PathBuf> {
         venv.display(),
         python.display()
     );
-    let _ = std::fs::remove_dir_all(&venv);
-    run(Command::new(&python).args(["-m", "venv"]).arg(&venv), "python -m venv")?;
+    // --clear: a venv of other pins (or a half-made one) starts empty.
+    run(Command::new(&python).args(["-m", "venv", "--clear"]).arg(&venv), "python -m venv")?;
     let pip = venv.join("bin/pip");
     run(Command::new(&pip).args(["install", "-q"]).args(REQUIREMENTS), "pip install")?;
-    let wheels = root.join(".deps/wheels");
-    std::fs::create_dir_all(&wheels)?;
+    let wheels = crate::setup::wheel_cache(root)?;
     let wheel = wheels.join(LEROBOT.file);
     if !wheel.exists() {
         run(
@@ -105,13 +107,9 @@ pub fn ensure_venv(root: &Path) -> Result<PathBuf> {
             "pip download lerobot",
         )?;
     }
-    let got = crate::setup::sha256(&wheel)?;
-    if got != LEROBOT.sha256 {
-        let _ = std::fs::remove_file(&wheel);
-        bail!("sha256 mismatch for {}: expected {}, got {got}", LEROBOT.file, LEROBOT.sha256);
-    }
+    crate::setup::check_wheel(&wheel, &LEROBOT)?;
     run(Command::new(&pip).args(["install", "-q", "--no-deps"]).arg(&wheel), "pip install lerobot")?;
-    std::fs::write(&stamp, want)?;
+    owned_file(&stamp, want.as_bytes())?;
     Ok(venv)
 }
 
@@ -123,7 +121,7 @@ pub fn fixtures(root: &Path) -> Result<()> {
     let out = root.join(FIXTURE_DIR);
     let work = root.join("target/lerobot-fixtures");
     run(
-        Command::new(venv.join("bin/python"))
+        dies_with_parent(&mut Command::new(venv.join("bin/python")))
             .arg(root.join("xtask/lerobot/make_fixtures.py"))
             .arg("--out")
             .arg(&out)
@@ -156,8 +154,7 @@ fn ensure_eval_packages(venv: &Path) -> Result<()> {
     let pip = venv.join("bin/pip");
     run(Command::new(&pip).args(["install", "-q"]).args(EVAL_REQUIREMENTS), "pip install (lerobot-eval's simulator)")?;
     run(Command::new(&pip).args(["install", "-q", "--no-deps"]).args(EVAL_NO_DEPS), "pip install gym-aloha")?;
-    std::fs::write(&stamp, want)?;
-    Ok(())
+    owned_file(&stamp, want.as_bytes())
 }
 
 /// Threads of both sides of the eval race.
@@ -166,44 +163,94 @@ const EVAL_THREADS: &str = "2";
 /// The first seed of both races (outside the demo, test and validation ranges).
 const RACE_SEED: u64 = 900_000;
 
-/// What both races against LeRobot start from: the venv, a release
-/// host-harness, and the fixture policy imported (`act`) and exported
-/// back for LeRobot (`exported`), in a fresh `target/peers/<name>`.
+/// The key of `bench-peers --lerobot-eval`'s summary in results/bench/peers.json.
+const EVAL_KEY: &str = "lerobot_eval";
+/// The key of `bench-peers --lerobot-equal`'s summary there.
+const EQUAL_KEY: &str = "lerobot_equal_work";
+/// Both: plain `bench-peers` rewrites peers.json and keeps these.
+pub const RACE_KEYS: [&str; 2] = [EVAL_KEY, EQUAL_KEY];
+
+/// What both races against LeRobot start from: their results opened, the
+/// venv, a release host-harness, and the fixture policy imported (`act`)
+/// and exported back for LeRobot (`exported`), in a fresh
+/// `target/peers/<name>` (locked while `_work` lives).
 struct Race {
+    out: RaceOutputs,
     venv: PathBuf,
     harness: PathBuf,
     work: PathBuf,
+    _work: Output,
     act: PathBuf,
     exported: PathBuf,
 }
 
 impl Race {
-    fn prepare(root: &Path, name: &str) -> Result<Self> {
+    /// Prepares the race of scratch folder `name` whose detail goes to
+    /// `results/bench/<file>.json`.
+    fn prepare(root: &Path, name: &str, file: &str) -> Result<Self> {
+        let out = RaceOutputs::open(root, file)?;
         let venv = ensure_venv(root)?;
         ensure_eval_packages(&venv)?;
         run(crate::cargo().args(["build", "--release", "-p", "host-harness"]), "cargo build host-harness")?;
         let harness = root.join("target/release/host-harness");
         let work = root.join("target/peers").join(name);
-        let _ = std::fs::remove_dir_all(&work);
-        std::fs::create_dir_all(&work)?;
+        let _work = fresh_folder(&work)?;
         let (act, exported) = (work.join("act"), work.join("exported"));
         let policy = root.join(FIXTURE_DIR).join("policy");
         run(
-            Command::new(&harness).arg("import-lerobot").arg("--policy").arg(&policy).arg("--out").arg(&act),
+            dies_with_parent(&mut Command::new(&harness))
+                .arg("import-lerobot")
+                .arg("--policy")
+                .arg(&policy)
+                .arg("--out")
+                .arg(&act),
             "import-lerobot",
         )?;
         run(
-            Command::new(&harness).arg("export-lerobot").arg("--act").arg(&act).arg("--out").arg(&exported),
+            dies_with_parent(&mut Command::new(&harness))
+                .arg("export-lerobot")
+                .arg("--act")
+                .arg(&act)
+                .arg("--out")
+                .arg(&exported),
             "export-lerobot",
         )?;
-        Ok(Self { venv, harness, work, act, exported })
+        Ok(Self { out, venv, harness, work, _work, act, exported })
     }
 }
 
-/// Runs `cmd` and returns its wall time in seconds and its stdout.
+/// A race's results, checked and locked before it runs: its detail file
+/// and results/bench/peers.json, whose other keys are kept.
+struct RaceOutputs {
+    detail: Output,
+    peers: Output,
+    report: serde_json::Value,
+}
+
+impl RaceOutputs {
+    fn open(root: &Path, file: &str) -> Result<Self> {
+        let bench = root.join("results/bench");
+        let detail = result_file(&bench.join(format!("{file}.json")))?;
+        let peers = result_file(&bench.join("peers.json"))?;
+        let report = read_report(peers.path())?;
+        Ok(Self { detail, peers, report })
+    }
+
+    /// Writes `result` to the detail file and `summary` into peers.json
+    /// under `key`; returns the detail file's path.
+    fn write(mut self, key: &str, result: &serde_json::Value, summary: serde_json::Value) -> Result<PathBuf> {
+        self.detail.write_json(result)?;
+        self.report[key] = summary;
+        self.peers.write_json(&self.report)?;
+        Ok(self.detail.path().to_path_buf())
+    }
+}
+
+/// Runs `cmd` (which dies with xtask) and returns its wall time in seconds
+/// and its stdout.
 fn timed(cmd: &mut Command, what: &str) -> Result<(f64, String)> {
     let start = std::time::Instant::now();
-    let out = cmd.output().with_context(|| format!("cannot start {what}"))?;
+    let out = dies_with_parent(cmd).output().with_context(|| format!("cannot start {what}"))?;
     let wall = start.elapsed().as_secs_f64();
     if !out.status.success() {
         bail!("{what} failed ({}):\n{}", out.status, String::from_utf8_lossy(&out.stderr));
@@ -227,7 +274,7 @@ fn peer_json(cmd: &mut Command, what: &str) -> Result<serde_json::Value> {
 /// side. Writes `results/bench/lerobot_eval.json` and its summary into
 /// `results/bench/peers.json` (key `lerobot_eval`).
 pub fn bench_eval(root: &Path, rust_episodes: usize, peer_episodes: usize) -> Result<()> {
-    let Race { venv, harness, work, act, exported } = Race::prepare(root, "lerobot")?;
+    let Race { out, venv, harness, work, _work, act, exported } = Race::prepare(root, "lerobot", "lerobot_eval")?;
     let seed = RACE_SEED;
     let env = |cmd: &mut Command| {
         cmd.env("OMP_NUM_THREADS", EVAL_THREADS).env("MKL_NUM_THREADS", EVAL_THREADS).env("MUJOCO_GL", "egl");
@@ -303,38 +350,15 @@ pub fn bench_eval(root: &Path, rust_episodes: usize, peer_episodes: usize) -> Re
         "goal": result["goal"],
         "detail": "results/bench/lerobot_eval.json",
     });
-    let bench = write_race(root, "lerobot_eval", "lerobot_eval", &result, summary)?;
+    let detail = out.write(EVAL_KEY, &result, summary)?;
     println!(
         "bench-peers: episodes per minute: host-harness {rust_rate:.2}, LeRobot loop {loop_rate:.3}, lerobot-eval {cli_rate:.3}: \
          {:.1}x and {:.1}x (goal >= 3x); wrote {}",
         rust_rate / loop_rate,
         rust_rate / cli_rate,
-        bench.join("lerobot_eval.json").display()
+        detail.display()
     );
     Ok(())
-}
-
-/// Writes a race's result to `results/bench/<file>.json` and its summary
-/// into `results/bench/peers.json` under `key`, keeping the other keys;
-/// returns `results/bench`.
-fn write_race(
-    root: &Path,
-    file: &str,
-    key: &str,
-    result: &serde_json::Value,
-    summary: serde_json::Value,
-) -> Result<PathBuf> {
-    let bench = root.join("results/bench");
-    std::fs::create_dir_all(&bench)?;
-    std::fs::write(bench.join(format!("{file}.json")), serde_json::to_string_pretty(result)? + "\n")?;
-    let peers_path = bench.join("peers.json");
-    let mut peers: serde_json::Value = std::fs::read_to_string(&peers_path)
-        .ok()
-        .and_then(|t| serde_json::from_str(&t).ok())
-        .unwrap_or_else(|| serde_json::json!({}));
-    peers[key] = summary;
-    std::fs::write(&peers_path, serde_json::to_string_pretty(&peers)? + "\n")?;
-    Ok(bench)
 }
 
 /// Threads of each side of the equal-work race.
@@ -343,9 +367,26 @@ const EQUAL_THREADS: &str = "1";
 /// What runs ACT on the host side of the equal-work race, one command each.
 const EQUAL_KERNELS: &[&str] = &["aten", "openvino"];
 
+/// The host side of one equal-work round: `host-harness eval` of `act`
+/// with `kernels`, native numerics at one thread (a speed race, like for
+/// like), into `out` (replaced each round).
+fn equal_eval(harness: &Path, act: &Path, kernels: &str, episodes: usize, out: &Path) -> Command {
+    let mut cmd = Command::new(harness);
+    cmd.args(["--numerics", "native", "--threads", EQUAL_THREADS, "--act-kernels", kernels, "eval"])
+        .args(["--task", "sim_transfer_cube_scripted", "--policies", "fixed_k100"])
+        .arg("--act")
+        .arg(act)
+        .args(["--episodes", &episodes.to_string(), "--seed-start", &RACE_SEED.to_string()])
+        .arg("--out")
+        .arg(out)
+        .arg("--replace");
+    cmd
+}
+
 pub fn bench_equal(root: &Path, rust_episodes: usize, peer_episodes: usize, rounds: usize) -> Result<()> {
     anyhow::ensure!(rust_episodes > 0 && peer_episodes > 0 && rounds > 0, "episodes and rounds must be positive");
-    let Race { venv, harness, work, act, exported } = Race::prepare(root, "lerobot-equal")?;
+    let Race { out, venv, harness, work, _work, act, exported } =
+        Race::prepare(root, "lerobot-equal", "lerobot_equal")?;
     let env = |cmd: &mut Command| {
         cmd.env("OMP_NUM_THREADS", EQUAL_THREADS).env("MKL_NUM_THREADS", EQUAL_THREADS).env("MUJOCO_GL", "egl");
     };
@@ -358,16 +399,8 @@ pub fn bench_equal(root: &Path, rust_episodes: usize, peer_episodes: usize, roun
                 "bench-peers: round {}/{rounds}: host-harness eval ({kernels}), {rust_episodes} episodes",
                 round + 1
             );
-            let mut cmd = Command::new(&harness);
-            // Native numerics at one thread: a speed race, like for like.
-            cmd.args(["--numerics", "native", "--threads", EQUAL_THREADS, "--act-kernels", kernels.as_str(), "eval"])
-                .args(["--task", "sim_transfer_cube_scripted", "--policies", "fixed_k100"])
-                .arg("--act")
-                .arg(&act)
-                .args(["--episodes", &rust_episodes.to_string(), "--seed-start", &RACE_SEED.to_string()])
-                .arg("--out")
-                .arg(work.join(format!("eval_{kernels}.json")))
-                .arg("--replace");
+            let mut cmd =
+                equal_eval(&harness, &act, kernels, rust_episodes, &work.join(format!("eval_{kernels}.json")));
             env(&mut cmd);
             let (wall, _) = timed(&mut cmd, "host-harness eval")?;
             rates.push(per_minute(rust_episodes, wall));
@@ -432,7 +465,7 @@ pub fn bench_equal(root: &Path, rust_episodes: usize, peer_episodes: usize, roun
         "goal": result["goal"],
         "detail": "results/bench/lerobot_equal.json",
     });
-    let bench = write_race(root, "lerobot_equal", "lerobot_equal_work", &result, summary)?;
+    let detail = out.write(EQUAL_KEY, &result, summary)?;
     let summary: Vec<String> = host
         .iter()
         .map(|(k, rates)| format!("host-harness ({k}) {:.2} ({:.2}x)", median(rates), median(rates) / peer_rate))
@@ -440,7 +473,7 @@ pub fn bench_equal(root: &Path, rust_episodes: usize, peer_episodes: usize, roun
     println!(
         "bench-peers: equal work, episodes per minute: {}, Python loop {peer_rate:.2} (goal >= 3x); wrote {}",
         summary.join(", "),
-        bench.join("lerobot_equal.json").display()
+        detail.display()
     );
     Ok(())
 }

@@ -15,31 +15,37 @@
 //! * `fuzz [SECONDS]`: fuzz the `.ksel` decoder and the link decoder (both
 //!   directions) for SECONDS (default 60); prints the input counts.
 //! * `firmware`: build the firmware and boot its smoke image under QEMU.
-//! * `flash-image --weights FILE.ksel --out FILE.bin`: the binary one would
-//!   flash (firmware at 0, selector image at its slot).
-//! * `fw-report`: measure the firmware; writes `results/firmware.{json,md}`.
+//! * `flash-image --weights FILE.ksel --out FILE.bin [--replace]`: the binary
+//!   one would flash (firmware at 0, selector image at its slot).
+//! * `fw-report`: measure the firmware; regenerates `results/firmware.{json,md}`.
 //! * `manifest`: hash every file under `weights/` into `weights/manifest.json`.
 //! * `bench-peers`: the simulation and ACT against gym-aloha and PyTorch
 //!   eager on this machine (see `peers.rs`).
 //! * `render-reference`: gym-aloha's frames for the renderer test (see `render.rs`).
 //! * `bench-numerics [--reps N]`: ACT's inference, portable against native
-//!   numerics, interleaved (see `peers.rs`).
-//! * `numerics-check [--cpus A,B] [--configs ..]`: the golden episodes under
-//!   emulated CPUs, portable against native numerics and portable with
-//!   oneDNN's kernels (see `numerics.rs`).
+//!   numerics, interleaved (see `numerics.rs`).
+//! * `numerics-check [--cpus A,B] [--configs ..] [--out F [--replace]]`:
+//!   the golden episodes under emulated CPUs, portable against native
+//!   numerics and portable with oneDNN's kernels (see `numerics.rs`).
 //! * `bench-runtimes`: ACT's inference in libtorch (both kernel choices)
 //!   against ONNX Runtime and OpenVINO on the same network (see `runtimes.rs`).
 //! * `check-export`: the ONNX export in both runtimes against libtorch's
 //!   outputs (part of `test`).
+//!
+//! Every file and folder xtask writes goes through `guarded_io::Output`
+//! (see `outputs.rs`); only setup's `.deps/` is written directly. The long
+//! children (host-harness, QEMU, the Python peers) die with xtask.
 
 mod firmware;
 mod lerobot;
 mod numerics;
+mod outputs;
 mod peers;
 mod pins;
 mod pipeline;
 mod render;
 mod runtimes;
+mod server;
 mod setup;
 
 use std::path::{Path, PathBuf};
@@ -47,8 +53,10 @@ use std::process::{Command, Stdio};
 use std::time::Instant;
 
 use anyhow::{bail, ensure, Context, Result};
+use guarded_io::child::dies_with_parent;
+use guarded_io::input::read_json;
 
-const USAGE: &str = "usage: cargo xtask <setup | test | run [--task T|all] [--episodes N] [--te-episodes N] [--from-scratch --preset smoke|cpu] | fuzz [SECONDS] | firmware | flash-image --weights W.ksel --out F.bin | fw-report | manifest | render-reference | numerics-check [--cpus A,B] [--configs portable,native,portable-onednn] [--out F] | bench-numerics [--reps N] [--presets A,B] | lerobot-fixtures | bench-peers --lerobot-eval [--episodes N] [--lerobot-episodes N] | bench-peers --lerobot-equal [--episodes N] [--lerobot-episodes N] [--rounds R] | bench-peers [--rounds N] [--reps N] [--pause-ms N] [--peer-malloc system|retained] | bench-runtimes [--threads 1,2] [--reps N] [--presets cpu] [--pause-ms N] | check-export>";
+const USAGE: &str = "usage: cargo xtask <setup | test | run [--task T|all] [--episodes N] [--te-episodes N] [--from-scratch --preset smoke|cpu] | fuzz [SECONDS] | firmware | flash-image --weights W.ksel --out F.bin [--replace] | fw-report | manifest | render-reference | numerics-check [--cpus A,B] [--configs portable,native,portable-onednn] [--out F [--replace]] | bench-numerics [--reps N] [--presets A,B] | lerobot-fixtures | bench-peers --lerobot-eval [--episodes N] [--lerobot-episodes N] | bench-peers --lerobot-equal [--episodes N] [--lerobot-episodes N] [--rounds R] | bench-peers [--rounds N] [--reps N] [--pause-ms N] [--peer-malloc system|retained] | bench-runtimes [--threads 1,2] [--reps N] [--presets cpu] [--pause-ms N] | check-export>";
 
 fn main() {
     if let Err(e) = real_main() {
@@ -85,7 +93,7 @@ fn real_main() -> Result<()> {
         Some("bench-numerics") => {
             let reps = flag_value(&args, "--reps").map(|v| v.parse::<usize>()).transpose()?.unwrap_or(20);
             let presets = flag_value(&args, "--presets").unwrap_or_else(|| "cpu,paper".into());
-            peers::bench_numerics(&root, reps, &presets)
+            numerics::bench(&root, reps, &presets)
         }
         Some("lerobot-fixtures") => {
             setup::run(&root)?;
@@ -130,7 +138,8 @@ fn real_main() -> Result<()> {
         Some("fw-report") => {
             setup::run(&root)?;
             firmware::build_for_children(&root)?;
-            mcu_tool(&["report", "--out", "results/firmware.json"])
+            // The command regenerates the committed report (documented).
+            mcu_tool(&["report", "--out", "results/firmware.json", "--replace"])
         }
         _ => bail!("{USAGE}"),
     }
@@ -149,6 +158,14 @@ fn repo_root() -> PathBuf {
 fn cargo() -> Command {
     let mut cmd = Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()));
     cmd.current_dir(repo_root());
+    cmd
+}
+
+/// `cargo run <args>`: cargo becomes the program it runs (it execs it), so
+/// the program dies with xtask.
+fn cargo_run(args: &[&str]) -> Command {
+    let mut cmd = cargo();
+    dies_with_parent(&mut cmd).arg("run").args(args);
     cmd
 }
 
@@ -261,9 +278,7 @@ fn test(root: &Path) -> Result<()> {
 }
 
 fn fuzz(_root: &Path, seconds: f64) -> Result<()> {
-    let mut cmd = cargo();
-    cmd.args([
-        "run",
+    let mut cmd = cargo_run(&[
         "--quiet",
         "--release",
         "-p",
@@ -273,8 +288,8 @@ fn fuzz(_root: &Path, seconds: f64) -> Result<()> {
         "--example",
         "fuzz_decode",
         "--",
-    ])
-    .arg(format!("{seconds}"));
+    ]);
+    cmd.arg(format!("{seconds}"));
     // The fuzzer prints its input counts (image inputs, link frames in both
     // directions); they pass through to this command's output.
     let status = cmd.status().context("running the fuzzer")?;
@@ -286,8 +301,8 @@ fn fuzz(_root: &Path, seconds: f64) -> Result<()> {
 
 /// Runs the host-harness `mcu` tool (firmware build, QEMU, reports).
 fn mcu_tool(args: &[&str]) -> Result<()> {
-    let mut cmd = cargo();
-    cmd.args(["run", "--quiet", "--release", "-p", "host-harness", "--bin", "mcu", "--"]).args(args);
+    let mut cmd = cargo_run(&["--quiet", "--release", "-p", "host-harness", "--bin", "mcu", "--"]);
+    cmd.args(args);
     let status = cmd.status().context("running host-harness mcu")?;
     if !status.success() {
         bail!("`mcu {}` failed ({status})", args.join(" "));
@@ -301,8 +316,8 @@ fn firmware_smoke() -> Result<()> {
 
 /// The command that runs `host-harness <args>` (release build).
 fn harness_cmd(args: &[String]) -> Command {
-    let mut cmd = cargo();
-    cmd.args(["run", "--quiet", "--release", "-p", "host-harness", "--"]).args(args);
+    let mut cmd = cargo_run(&["--quiet", "--release", "-p", "host-harness", "--"]);
+    cmd.args(args);
     cmd
 }
 
@@ -323,9 +338,7 @@ fn harness(args: &[String]) -> Result<()> {
 /// Names each file that is missing, unlisted, or whose size or hash differs.
 fn verify_manifest(root: &Path) -> Result<()> {
     let path = root.join("weights").join("manifest.json");
-    let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
-    let committed: serde_json::Value =
-        serde_json::from_str(&text).with_context(|| format!("{} is not JSON", path.display()))?;
+    let committed: serde_json::Value = read_json(&path, MANIFEST)?;
     let now = manifest_doc(root)?;
     let rows = |doc: &serde_json::Value| -> Result<std::collections::BTreeMap<String, serde_json::Value>> {
         let files = doc["files"].as_array().with_context(|| format!("{}: no `files` list", path.display()))?;
@@ -362,22 +375,23 @@ fn manifest_doc(root: &Path) -> Result<serde_json::Value> {
     use sha2::{Digest, Sha256};
     let weights = root.join("weights");
     let path = weights.join("manifest.json");
-    let notes = match std::fs::read_to_string(&path) {
-        Ok(text) => {
-            let old: serde_json::Value =
-                serde_json::from_str(&text).with_context(|| format!("{} is not JSON", path.display()))?;
-            old.get("notes").cloned().unwrap_or_else(|| serde_json::json!({}))
-        }
-        Err(_) => serde_json::json!({}),
+    let notes = if path.exists() {
+        let old: serde_json::Value = read_json(&path, MANIFEST)?;
+        old.get("notes").cloned().unwrap_or_else(|| serde_json::json!({}))
+    } else {
+        serde_json::json!({})
     };
     let mut files = Vec::new();
     let mut stack = vec![weights.clone()];
     while let Some(dir) = stack.pop() {
         for entry in std::fs::read_dir(&dir).with_context(|| format!("reading {}", dir.display()))? {
             let p = entry?.path();
+            if p == path || p.file_name().is_some_and(|n| NOT_SHIPPED.iter().any(|s| n == *s)) {
+                continue;
+            }
             if p.is_dir() {
                 stack.push(p);
-            } else if p != path && p.file_name().is_some_and(|n| n != "README.md") {
+            } else {
                 files.push(p);
             }
         }
@@ -396,13 +410,21 @@ fn manifest_doc(root: &Path) -> Result<serde_json::Value> {
     Ok(serde_json::json!({ "files": rows, "notes": notes }))
 }
 
-/// Writes `weights/manifest.json` (see [`manifest_doc`]).
+/// Names under `weights/` that are not shipped weights: the README, and
+/// the manifest's own lock and temporary (guarded-io's) while `manifest`
+/// writes it.
+const NOT_SHIPPED: [&str; 3] = ["README.md", ".manifest.json.lock", ".manifest.json.partial"];
+
+/// What `weights/manifest.json` is, for the messages of its reader.
+const MANIFEST: &str = "the weights manifest (`cargo xtask manifest` writes it)";
+
+/// Writes `weights/manifest.json` (see [`manifest_doc`]), which the command
+/// regenerates, keeping its notes.
 fn manifest(root: &Path) -> Result<()> {
-    let path = root.join("weights").join("manifest.json");
+    let out = outputs::result_file(&root.join("weights").join("manifest.json"))?;
     let doc = manifest_doc(root)?;
-    std::fs::write(&path, serde_json::to_string_pretty(&doc)? + "\n")
-        .with_context(|| format!("writing {}", path.display()))?;
-    println!("manifest: {} files -> {}", doc["files"].as_array().map_or(0, Vec::len), path.display());
+    out.write_json(&doc)?;
+    println!("manifest: {} files -> {}", doc["files"].as_array().map_or(0, Vec::len), out.path().display());
     Ok(())
 }
 
@@ -437,5 +459,71 @@ mod tests {
         let err = super::verify_manifest(&root).unwrap_err().to_string();
         assert!(err.contains("weights/extra.ksel is not in the manifest"), "{err}");
         std::fs::remove_dir_all(&root).unwrap();
+    }
+
+    /// Calls that write, create or remove files directly, outside guarded-io.
+    const DIRECT_WRITES: &[&str] = &[
+        "fs::write(",
+        "File::create",
+        "OpenOptions",
+        "create_dir(",
+        "create_dir_all(",
+        "remove_file(",
+        "remove_dir(",
+        "remove_dir_all(",
+        "fs::rename(",
+        "fs::copy(",
+        "fs::hard_link(",
+        "fs::symlink(",
+        "set_permissions(",
+    ];
+
+    /// The direct writes in `text` before its tests, comments left out.
+    fn direct_writes(text: &str) -> Vec<String> {
+        text.lines()
+            .take_while(|l| !l.starts_with("#[cfg(test)]"))
+            .filter(|l| !l.trim_start().starts_with("//"))
+            .filter(|l| DIRECT_WRITES.iter().any(|call| l.contains(call)))
+            .map(|l| l.trim().to_string())
+            .collect()
+    }
+
+    /// Every file and folder xtask's commands write goes through
+    /// guarded_io::Output, except in files that own a tree no user keeps;
+    /// each of those says so, and why, on its first line
+    /// (`// direct-writes: <reason>`), and no other file carries the line.
+    #[test]
+    fn direct_writes_only_where_the_first_line_says_why() {
+        let src = super::repo_root().join("xtask/src");
+        let mut broken = Vec::new();
+        let mut allowed = Vec::new();
+        for entry in std::fs::read_dir(&src).unwrap() {
+            let path = entry.unwrap().path();
+            if path.extension().is_none_or(|e| e != "rs") {
+                continue;
+            }
+            let text = std::fs::read_to_string(&path).unwrap();
+            let name = path.file_name().unwrap().to_string_lossy().to_string();
+            let reason = text.lines().next().and_then(|l| l.strip_prefix("// direct-writes: ")).map(str::trim);
+            let writes = direct_writes(&text);
+            match (reason, writes.is_empty()) {
+                (Some(""), _) => broken.push(format!("{name}: its direct-writes line gives no reason")),
+                (Some(_), true) => broken.push(format!("{name}: says direct-writes but writes nothing directly")),
+                (Some(_), false) => allowed.push(name),
+                (None, false) => broken.push(format!(
+                    "{name}: writes directly ({}); use guarded_io::Output, or say why on the first line",
+                    writes.join("; ")
+                )),
+                (None, true) => {}
+            }
+        }
+        assert!(broken.is_empty(), "{}", broken.join("\n"));
+        assert_eq!(allowed, ["setup.rs"], "keep the direct writers few");
+    }
+
+    #[test]
+    fn the_rule_sees_a_direct_write_and_skips_comments() {
+        let text = "// fs::write(x)\nfn f() {\n    std::fs::remove_dir_all(&p)?;\n}\n#[cfg(test)]\nfs::write(a)\n";
+        assert_eq!(direct_writes(text), ["std::fs::remove_dir_all(&p)?;"]);
     }
 }

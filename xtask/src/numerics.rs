@@ -1,19 +1,34 @@
-//! `cargo xtask numerics-check [--cpus A,B,...] [--configs C,D] [--out FILE]`:
+//! `cargo xtask numerics-check [--cpus A,B,...] [--configs C,D] [--out FILE [--replace]]`:
 //! does portable numerics give the same bits on other CPUs? Runs
 //! `host-harness numerics` (the probe) and one golden episode (transfer-human,
 //! `fixed_k100`, seed 900000) on this CPU and under `qemu-x86_64 -cpu MODEL`
 //! for each model (another vendor, other cache sizes; TCG emulates up to
 //! AVX2), in each configuration (`portable`, `native`: ATen's kernels;
 //! `portable-onednn`: portable with `--act-kernels onednn`), and writes every
-//! hash to `results/numerics/portability.json`. A portable configuration
-//! passes when all its hashes agree; native shows what it guards against.
+//! hash to `results/numerics/portability.json` (which it regenerates; a
+//! file named by `--out` is replaced only with `--replace`). A portable
+//! configuration passes when all its hashes agree; native shows what it
+//! guards against.
+//!
+//! `cargo xtask bench-numerics` ([`bench`]) times what portable numerics
+//! cost: ACT's inference under both, interleaved.
 
 use std::path::Path;
 use std::process::Command;
 use std::time::Instant;
 
-use anyhow::{bail, Context, Result};
+use anyhow::{bail, ensure, Context, Result};
+use guarded_io::child::dies_with_parent;
+use guarded_io::input::read_json;
+use guarded_io::Output;
 use serde_json::{json, Value};
+
+use crate::outputs::{fresh_folder, result_file};
+use crate::peers::{interleaved, median};
+use crate::server::Server;
+
+/// Where the check writes unless told (`--out`): the committed result.
+const DEFAULT_OUT: &str = "results/numerics/portability.json";
 
 /// Emulated CPU models by default: Intel client and server parts and AMD.
 const DEFAULT_CPUS: &str = "Haswell-v4,Skylake-Client-v4,EPYC-Rome-v2";
@@ -43,20 +58,24 @@ fn harness(root: &Path, cpu: &str, args: &[&str]) -> Result<String> {
         c
     };
     cmd.current_dir(root).args(args).env_remove("KSEL_NUMERICS").env_remove("KSEL_ACT_KERNELS");
-    let out = cmd.output().with_context(|| format!("cannot run host-harness on {cpu} (is qemu-user installed?)"))?;
+    let out = dies_with_parent(&mut cmd)
+        .output()
+        .with_context(|| format!("cannot run host-harness on {cpu} (is qemu-user installed?)"))?;
     if !out.status.success() {
         bail!("host-harness {} on {cpu} failed:\n{}", args.join(" "), String::from_utf8_lossy(&out.stderr));
     }
     Ok(String::from_utf8_lossy(&out.stdout).to_string())
 }
 
-fn measure(root: &Path, scratch: &Path, cpu: &str, config: (&'static str, &str, &str)) -> Result<Row> {
+/// Runs the probe and the golden episode on `cpu` in `config`; the eval
+/// file goes to `scratch/<run>-<cpu>-<config>.json` (`run` numbers them,
+/// so that no run continues another's file).
+fn measure(root: &Path, scratch: &Path, run: usize, cpu: &str, config: (&'static str, &str, &str)) -> Result<Row> {
     let (name, mode, kernels) = config;
     let started = Instant::now();
     let numerics = ["--numerics", mode, "--act-kernels", kernels, "--threads", "1"];
     let fingerprint: Value = serde_json::from_str(&harness(root, cpu, &[&numerics[..], &["numerics"]].concat())?)?;
-    let out = scratch.join(format!("{cpu}-{name}.json"));
-    let _ = std::fs::remove_file(&out);
+    let out = scratch.join(format!("{run:02}-{cpu}-{name}.json"));
     let out_arg = out.to_string_lossy().to_string();
     harness(
         root,
@@ -79,7 +98,7 @@ fn measure(root: &Path, scratch: &Path, cpu: &str, config: (&'static str, &str, 
         ]
         .concat(),
     )?;
-    let doc: Value = serde_json::from_str(&std::fs::read_to_string(&out)?)?;
+    let doc: Value = read_json(&out, "an eval file")?;
     let episode = &doc["policies"]["fixed_k100"]["per_episode"][0];
     Ok(Row {
         cpu: cpu.to_string(),
@@ -94,7 +113,8 @@ fn measure(root: &Path, scratch: &Path, cpu: &str, config: (&'static str, &str, 
 /// Runs the check (see the module docs).
 pub fn check(root: &Path, args: &[String]) -> Result<()> {
     let mut cpus = DEFAULT_CPUS.to_string();
-    let mut out = root.join("results/numerics/portability.json");
+    let mut out = root.join(DEFAULT_OUT);
+    let (mut named, mut replace) = (false, false);
     let mut configs: Vec<(&'static str, &str, &str)> = CONFIGS.to_vec();
     let mut it = args.iter();
     while let Some(arg) = it.next() {
@@ -112,22 +132,29 @@ pub fn check(root: &Path, args: &[String]) -> Result<()> {
                     })
                     .collect::<Result<_>>()?;
             }
-            "--out" => out = it.next().context("--out needs a file")?.into(),
+            "--out" => {
+                out = it.next().context("--out needs a file")?.into();
+                named = true;
+            }
+            "--replace" => replace = true,
             other => bail!("numerics-check: unknown option {other}"),
         }
     }
+    // Checked and locked before the minutes under QEMU: the committed
+    // result is this command's to regenerate, a file the user named is not.
+    let out = Output::file(&out).replace(replace || !named).open()?;
     crate::setup::run(root)?;
     let status = crate::cargo().args(["build", "--release", "-p", "host-harness"]).status()?;
     if !status.success() {
         bail!("cargo build host-harness failed");
     }
     let scratch = root.join("target/numerics-check");
-    std::fs::create_dir_all(&scratch)?;
+    let _scratch = fresh_folder(&scratch)?;
     let mut rows = Vec::new();
     for cpu in std::iter::once("host").chain(cpus.split(',').map(str::trim).filter(|c| !c.is_empty())) {
         for &config in &configs {
             println!("numerics-check: {cpu}, {} (under QEMU: minutes)", config.0);
-            let row = measure(root, &scratch, cpu, config)?;
+            let row = measure(root, &scratch, rows.len(), cpu, config)?;
             println!(
                 "  {} probe {} episode targets {:016x} ({:.0} s)",
                 row.cpu_model, row.probe, row.targets_hash, row.seconds
@@ -154,15 +181,68 @@ pub fn check(root: &Path, args: &[String]) -> Result<()> {
             "targets_hash": format!("{:016x}", r.targets_hash), "seconds": (r.seconds * 10.0).round() / 10.0,
         })).collect::<Vec<_>>(),
     });
-    if let Some(dir) = out.parent() {
-        std::fs::create_dir_all(dir)?;
-    }
-    std::fs::write(&out, serde_json::to_string_pretty(&doc)? + "\n")?;
-    println!("numerics-check: distinct results per configuration {per_config:?}; wrote {}", out.display());
+    out.write_json(&doc)?;
+    println!("numerics-check: distinct results per configuration {per_config:?}; wrote {}", out.path().display());
     let differing: Vec<&str> =
         configs.iter().filter(|c| c.1 == "portable" && distinct(c.0) != 1).map(|c| c.0).collect();
     if !differing.is_empty() {
-        bail!("portable numerics differ between CPUs ({}): see {}", differing.join(", "), out.display());
+        bail!("portable numerics differ between CPUs ({}): see {}", differing.join(", "), out.path().display());
     }
+    Ok(())
+}
+
+/// `cargo xtask bench-numerics [--reps N] [--presets A,B]`: ACT's inference
+/// in portable against native numerics, one thread each, two
+/// `host-harness bench act --serve` processes timed repetition by
+/// repetition (A B, B A, ...). Writes `results/bench/numerics.json`.
+pub fn bench(root: &Path, reps: usize, presets: &str) -> Result<()> {
+    let out = result_file(&root.join("results/bench/numerics.json"))?;
+    let status = crate::cargo().args(["build", "--release", "-p", "host-harness"]).status()?;
+    ensure!(status.success(), "cargo build host-harness failed");
+    let harness = root.join("target/release/host-harness");
+    let spawn = |mode: &str| -> Result<(Server, Value)> {
+        let mut cmd = Command::new(&harness);
+        cmd.current_dir(root).env_remove("KSEL_NUMERICS");
+        cmd.args(["--numerics", mode, "--threads", "1", "bench", "act", "--serve", "--presets", presets]);
+        let mut server = Server::spawn(&format!("host-harness --numerics {mode} bench act --serve"), cmd)?;
+        let shapes: Value = serde_json::from_str(&server.read_line()?).context("the shapes line of bench act")?;
+        Ok((server, shapes))
+    };
+    let (mut portable, shapes) = spawn("portable")?;
+    let (mut native, native_shapes) = spawn("native")?;
+    let mut rows = Vec::new();
+    for row in shapes["presets"].as_array().context("no presets in the shapes line")? {
+        let preset = row["preset"].as_str().context("a preset without a name")?.to_string();
+        let mut out = json!({"preset": preset, "image": row["image"], "parameters": row["parameters"]});
+        for (measure, key) in [("infer1", "inference_batch1_ms"), ("infer8", "inference_batch8_ms")] {
+            let (a, b) = interleaved(
+                |_, _| reps,
+                || portable.time_ms(&preset, measure),
+                || native.time_ms(&preset, measure),
+                || std::thread::sleep(std::time::Duration::from_millis(50)),
+            )?;
+            let (pa, na) = (median(&a), median(&b));
+            println!("bench-numerics: {preset} {key}: portable {pa:.1} ms, native {na:.1} ms ({:.2}x)", pa / na);
+            out[format!("portable_{key}")] = json!(pa);
+            out[format!("native_{key}")] = json!(na);
+            out[format!("portable_over_native_{key}")] = json!(pa / na);
+            out[format!("portable_{key}_reps")] = json!(a);
+            out[format!("native_{key}_reps")] = json!(b);
+        }
+        rows.push(out);
+    }
+    portable.quit()?;
+    native.quit()?;
+    let doc = json!({
+        "about": "ACT inference (z = 0, random inputs) under portable and native numerics, one thread each; \
+                  medians of interleaved repetitions (A B, B A, ...)",
+        "command": format!("cargo xtask bench-numerics --reps {reps} --presets {presets}"),
+        "load_average_1min_at_start": shapes["load_average_1min_at_start"],
+        "portable": shapes["numerics"],
+        "native": native_shapes["numerics"],
+        "presets": rows,
+    });
+    out.write_json(&doc)?;
+    println!("bench-numerics: wrote {}", out.path().display());
     Ok(())
 }

@@ -24,15 +24,20 @@
 //! `--peer-malloc retained` gives it the same settings.
 //!
 //! The Python side lives in a throwaway venv, `target/peers-venv`. Writes
-//! the rounds to `target/peers/` and the medians to
-//! `results/bench/{env,env_peers,act,act_peers,peers}.json`.
+//! this run's rounds to `target/peers/` (emptied first) and the medians to
+//! `results/bench/{env,env_peers,act,act_peers,peers}.json`, which it
+//! regenerates; peers.json keeps the LeRobot races' summaries.
 
-use std::io::{BufRead, BufReader, Write};
 use std::path::Path;
-use std::process::{Child, ChildStdin, ChildStdout, Command, Stdio};
+use std::process::Command;
 
 use anyhow::{bail, ensure, Context, Result};
+use guarded_io::child::dies_with_parent;
+use guarded_io::input::read_json;
 use serde_json::{json, Value};
+
+use crate::outputs::{fresh_folder, owned_file, result_file};
+use crate::server::Server;
 
 /// What the venv holds; pip installs the first group with dependencies.
 const REQUIREMENTS: &[&str] = &["mujoco==3.17.0", "dm_control==1.0.50", "gymnasium==1.4.0", "torch==2.13.0"];
@@ -51,8 +56,7 @@ fn ensure_venv(venv: &Path) -> Result<()> {
     let pip = venv.join("bin").join("pip");
     run(Command::new(&pip).args(["install", "-q"]).args(REQUIREMENTS), "pip install")?;
     run(Command::new(&pip).args(["install", "-q", "--no-deps"]).args(NO_DEPS), "pip install --no-deps")?;
-    std::fs::write(&stamp, want)?;
-    Ok(())
+    owned_file(&stamp, want.as_bytes())
 }
 
 /// Runs `cmd`, failing with `what` when it cannot start or exits non-zero.
@@ -62,11 +66,6 @@ pub fn run(cmd: &mut Command, what: &str) -> Result<()> {
         bail!("{what} failed ({status})");
     }
     Ok(())
-}
-
-fn read_json(path: &Path) -> Result<Value> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-    serde_json::from_str(&text).with_context(|| format!("{} is not JSON", path.display()))
 }
 
 /// `rust[key] / peer[key]` for the rows of `rust` and `peer` with the same
@@ -237,60 +236,6 @@ fn print_rows(rows: &Value, id: &str, keys: &[&str], sides: (&str, &str)) {
     }
 }
 
-/// A bench process that times one repetition per command line
-/// (`host-harness bench act --serve` or `act_bench.py --serve`).
-pub(crate) struct Server {
-    name: String,
-    child: Child,
-    stdin: ChildStdin,
-    stdout: BufReader<ChildStdout>,
-}
-
-impl Server {
-    pub(crate) fn spawn(name: &str, mut cmd: Command) -> Result<Self> {
-        let mut child =
-            cmd.stdin(Stdio::piped()).stdout(Stdio::piped()).spawn().with_context(|| format!("cannot start {name}"))?;
-        let stdin = child.stdin.take().context("piped stdin")?;
-        let stdout = BufReader::new(child.stdout.take().context("piped stdout")?);
-        Ok(Server { name: name.to_string(), child, stdin, stdout })
-    }
-
-    pub(crate) fn read_line(&mut self) -> Result<String> {
-        let mut line = String::new();
-        if self.stdout.read_line(&mut line)? == 0 {
-            bail!("{} exited before answering (its error is above)", self.name);
-        }
-        Ok(line.trim().to_string())
-    }
-
-    /// Sends one command line and returns the answer line.
-    pub(crate) fn ask(&mut self, command: &str) -> Result<String> {
-        writeln!(self.stdin, "{command}")
-            .and_then(|()| self.stdin.flush())
-            .with_context(|| format!("{} stopped listening", self.name))?;
-        self.read_line()
-    }
-
-    /// Milliseconds of the one repetition that `command` asks for.
-    pub(crate) fn time_command(&mut self, command: &str) -> Result<f64> {
-        let answer = self.ask(command)?;
-        answer.parse().with_context(|| format!("{} answered {answer:?} to {command:?}, not milliseconds", self.name))
-    }
-
-    /// Milliseconds of one repetition of `measure` on `preset`.
-    fn time_ms(&mut self, preset: &str, measure: &str) -> Result<f64> {
-        self.time_command(&format!("{preset} {measure}"))
-    }
-
-    pub(crate) fn quit(mut self) -> Result<()> {
-        writeln!(self.stdin, "quit")?;
-        drop(self.stdin);
-        let status = self.child.wait()?;
-        ensure!(status.success(), "{} failed ({status})", self.name);
-        Ok(())
-    }
-}
-
 /// Warm-ups under this many milliseconds on both sides mark a cheap measure.
 const CHEAP_MS: f64 = 100.0;
 /// Cheap measures get this many times the pairs: their single pairs spread
@@ -310,7 +255,7 @@ fn pair_count(reps: usize, warm_a: f64, warm_b: f64) -> usize {
 /// Repetitions of each side, alternating A B, B A, A B, ... after one
 /// warm-up of each; `reps` gets the two warm-ups' milliseconds and says how
 /// many pairs; `pause` runs between any two repetitions.
-fn interleaved(
+pub(crate) fn interleaved(
     reps: impl FnOnce(f64, f64) -> usize,
     mut a: impl FnMut() -> Result<f64>,
     mut b: impl FnMut() -> Result<f64>,
@@ -357,9 +302,8 @@ fn act_interleaved(
     let mut rust = Server::spawn("host-harness bench act --serve", serve_cmd(&args))?;
     let mut rust_doc: Value =
         serde_json::from_str(&rust.read_line()?).context("the shapes line of bench act --serve")?;
-    std::fs::create_dir_all(scratch)?;
     let shapes = scratch.join("act_shapes.json");
-    std::fs::write(&shapes, serde_json::to_string_pretty(&rust_doc)?)?;
+    owned_file(&shapes, (serde_json::to_string_pretty(&rust_doc)? + "\n").as_bytes())?;
     let mut cmd = Command::new(python);
     cmd.arg(root.join("xtask/peers/act_bench.py")).arg("--serve").arg(&shapes);
     if options.peer_retains_memory {
@@ -412,28 +356,32 @@ pub fn bench_peers(
     harness: impl Fn(&[String]) -> Result<()>,
     serve_cmd: impl Fn(&[String]) -> Command,
 ) -> Result<()> {
+    // Checked and locked before any work: the command regenerates these.
+    let bench = root.join("results").join("bench");
+    let open = |name: &str| result_file(&bench.join(name));
+    let (env_out, env_peers_out, act_out, act_peers_out, peers_out) =
+        (open("env.json")?, open("env_peers.json")?, open("act.json")?, open("act_peers.json")?, open("peers.json")?);
+    let old_report = read_report(peers_out.path())?;
     let venv = root.join("target").join("peers-venv");
     ensure_venv(&venv)?;
     let python = venv.join("bin").join("python");
-    let bench = root.join("results").join("bench");
     let scratch = root.join("target").join("peers");
+    // This run's rounds only: a stale round of an earlier run is never read.
+    let _scratch = fresh_folder(&scratch)?;
     let episodes = scratch.join("episodes.json");
     let s = |p: &Path| p.display().to_string();
     let file = |side: &str, round: usize| scratch.join(format!("{side}.round{round}.json"));
 
     let rust_env = |round: usize| {
-        harness(&[
-            "bench".into(),
-            "env".into(),
-            "--out".into(),
-            s(&file("env", round)),
-            "--actions-out".into(),
-            s(&episodes),
-        ])
+        let mut args: Vec<String> = vec!["bench".into(), "env".into(), "--out".into(), s(&file("env", round))];
+        if round == 0 {
+            args.extend(["--actions-out".into(), s(&episodes)]);
+        }
+        harness(&args)
     };
     let peer_env = |round: usize| {
         run(
-            Command::new(&python)
+            dies_with_parent(&mut Command::new(&python))
                 .arg(root.join("xtask/peers/env_bench.py"))
                 .arg(&episodes)
                 .arg(file("env_peers", round))
@@ -463,18 +411,16 @@ pub fn bench_peers(
         "render_top_every_step_480x640_shadows_msaa4_control_steps_per_s",
     ];
     let act_keys = ["inference_batch1_ms", "inference_batch8_ms", "train_step_ms"];
-    let read_rounds =
-        |side: &str| -> Result<Vec<Value>> { (0..options.rounds).map(|r| read_json(&file(side, r))).collect() };
+    let read_rounds = |side: &str| -> Result<Vec<Value>> {
+        (0..options.rounds).map(|r| read_json(&file(side, r), "a bench env report")).collect()
+    };
     let (env_rust, env_peer) = (read_rounds("env")?, read_rounds("env_peers")?);
-    for (name, docs) in [("env.json", &env_rust), ("env_peers.json", &env_peer)] {
-        let merged = median_of_rounds(docs, "tasks", "task", &env_keys);
-        std::fs::write(bench.join(name), serde_json::to_string_pretty(&merged)? + "\n")?;
-    }
-    for (name, doc) in [("act.json", &act_rust), ("act_peers.json", &act_peer)] {
-        std::fs::write(bench.join(name), serde_json::to_string_pretty(doc)? + "\n")?;
-    }
+    env_out.write_json(&median_of_rounds(&env_rust, "tasks", "task", &env_keys))?;
+    env_peers_out.write_json(&median_of_rounds(&env_peer, "tasks", "task", &env_keys))?;
+    act_out.write_json(&act_rust)?;
+    act_peers_out.write_json(&act_peer)?;
     let act = ratios(&act_rust, &act_peer, "presets", "preset", &act_keys);
-    let report = json!({
+    let mut report = json!({
         "note": "Same machine, one run. env: interleaved rounds of the two simulators (Rust first in even rounds, the peer first in odd ones); each value is the median over the rounds, *_ratio_rounds the single rounds' ratios; ratios are Rust rate / gym-aloha rate (higher is better for Rust; goal physics >= 2, rendering >= 1). act: both sides serve single repetitions and alternate repetition by repetition (A B, B A, ...; 4x the pairs for measures whose warm-ups took under 100 ms on both sides); each value is the median repetition, *_ratio_rounds the ratios of the pairs of repetitions; ratios are tch time / PyTorch-eager time (lower is better for Rust; goal <= 1).",
         "rounds": options.rounds,
         "act_reps": options.reps,
@@ -486,12 +432,31 @@ pub fn bench_peers(
         "env": paired_ratios(&env_rust, &env_peer, "tasks", "task", &env_keys),
         "act": act,
     });
-    let path = bench.join("peers.json");
-    std::fs::write(&path, serde_json::to_string_pretty(&report)? + "\n")?;
+    // The LeRobot races' summaries are theirs to replace (lerobot.rs).
+    for key in crate::lerobot::RACE_KEYS {
+        if let Some(summary) = old_report.get(key) {
+            report[key] = summary.clone();
+        }
+    }
+    peers_out.write_json(&report)?;
     print_rows(&report["env"], "task", &env_keys, ("rust", "gym-aloha"));
     print_rows(&report["act"], "preset", &act_keys, ("tch", "PyTorch"));
-    println!("bench-peers: wrote {}", path.display());
+    println!("bench-peers: wrote {}", peers_out.path().display());
     Ok(())
+}
+
+/// The report `path` (results/bench/peers.json) as it stands, or an empty
+/// object where there is none yet.
+///
+/// # Errors
+/// It is not JSON, or repeats a key.
+pub(crate) fn read_report(path: &Path) -> Result<Value> {
+    if !path.exists() {
+        return Ok(json!({}));
+    }
+    let report: Value = read_json(path, "bench-peers's report (a JSON object)")?;
+    ensure!(report.is_object(), "{} is not bench-peers's report: it is not a JSON object", path.display());
+    Ok(report)
 }
 
 #[cfg(test)]
@@ -570,24 +535,6 @@ mod tests {
     }
 
     #[test]
-    fn a_server_answers_and_a_dead_one_is_an_error() {
-        let fake = |script: &str| {
-            let mut cmd = Command::new("bash");
-            cmd.args(["-c", script]);
-            Server::spawn("fake", cmd).unwrap()
-        };
-        let mut server = fake("echo ready; while read p m; do [ \"$p\" = quit ] && exit 0; echo 2.5; done");
-        assert_eq!(server.read_line().unwrap(), "ready");
-        assert_eq!(server.time_ms("smoke", "infer1").unwrap(), 2.5);
-        server.quit().unwrap();
-        let mut server = fake("read p m; echo not-a-number");
-        let err = format!("{:#}", server.time_ms("smoke", "infer1").unwrap_err());
-        assert!(err.contains("not milliseconds"), "{err}");
-        let err = format!("{:#}", server.time_ms("smoke", "infer1").unwrap_err());
-        assert!(err.contains("exited before answering") || err.contains("stopped listening"), "{err}");
-    }
-
-    #[test]
     fn options_parse_and_reject_bad_input() {
         let args = |a: &[&str]| a.iter().map(|s| s.to_string()).collect::<Vec<_>>();
         assert_eq!(
@@ -603,60 +550,4 @@ mod tests {
         assert!(PeersOptions::parse(&args(&["--reps"])).is_err());
         assert!(PeersOptions::parse(&args(&["--speed", "1"])).is_err());
     }
-}
-
-/// `cargo xtask bench-numerics [--reps N] [--presets A,B]`: ACT's inference
-/// in portable against native numerics, one thread each, two
-/// `host-harness bench act --serve` processes timed repetition by
-/// repetition (A B, B A, ...). Writes `results/bench/numerics.json`.
-pub fn bench_numerics(root: &Path, reps: usize, presets: &str) -> Result<()> {
-    let status = crate::cargo().args(["build", "--release", "-p", "host-harness"]).status()?;
-    ensure!(status.success(), "cargo build host-harness failed");
-    let harness = root.join("target/release/host-harness");
-    let spawn = |mode: &str| -> Result<(Server, Value)> {
-        let mut cmd = Command::new(&harness);
-        cmd.current_dir(root).env_remove("KSEL_NUMERICS");
-        cmd.args(["--numerics", mode, "--threads", "1", "bench", "act", "--serve", "--presets", presets]);
-        let mut server = Server::spawn(&format!("host-harness --numerics {mode} bench act --serve"), cmd)?;
-        let shapes: Value = serde_json::from_str(&server.read_line()?).context("the shapes line of bench act")?;
-        Ok((server, shapes))
-    };
-    let (mut portable, shapes) = spawn("portable")?;
-    let (mut native, native_shapes) = spawn("native")?;
-    let mut rows = Vec::new();
-    for row in shapes["presets"].as_array().context("no presets in the shapes line")? {
-        let preset = row["preset"].as_str().context("a preset without a name")?.to_string();
-        let mut out = json!({"preset": preset, "image": row["image"], "parameters": row["parameters"]});
-        for (measure, key) in [("infer1", "inference_batch1_ms"), ("infer8", "inference_batch8_ms")] {
-            let (a, b) = interleaved(
-                |_, _| reps,
-                || portable.time_ms(&preset, measure),
-                || native.time_ms(&preset, measure),
-                || std::thread::sleep(std::time::Duration::from_millis(50)),
-            )?;
-            let (pa, na) = (median(&a), median(&b));
-            println!("bench-numerics: {preset} {key}: portable {pa:.1} ms, native {na:.1} ms ({:.2}x)", pa / na);
-            out[format!("portable_{key}")] = json!(pa);
-            out[format!("native_{key}")] = json!(na);
-            out[format!("portable_over_native_{key}")] = json!(pa / na);
-            out[format!("portable_{key}_reps")] = json!(a);
-            out[format!("native_{key}_reps")] = json!(b);
-        }
-        rows.push(out);
-    }
-    portable.quit()?;
-    native.quit()?;
-    let doc = json!({
-        "about": "ACT inference (z = 0, random inputs) under portable and native numerics, one thread each; \
-                  medians of interleaved repetitions (A B, B A, ...)",
-        "command": format!("cargo xtask bench-numerics --reps {reps} --presets {presets}"),
-        "load_average_1min_at_start": shapes["load_average_1min_at_start"],
-        "portable": shapes["numerics"],
-        "native": native_shapes["numerics"],
-        "presets": rows,
-    });
-    let path = root.join("results/bench/numerics.json");
-    std::fs::write(&path, serde_json::to_string_pretty(&doc)? + "\n")?;
-    println!("bench-numerics: wrote {}", path.display());
-    Ok(())
 }

@@ -4,7 +4,9 @@
 use std::path::Path;
 
 use anyhow::{bail, Context, Result};
+use guarded_io::input::read_json;
 
+use crate::outputs::fresh_folder;
 use crate::{firmware, harness, mcu_tool, setup, verify_manifest};
 
 /// Options of `cargo xtask run`.
@@ -86,10 +88,8 @@ fn parse_run(args: &[String]) -> Result<RunOptions> {
 fn pipeline(root: &Path, o: &RunOptions) -> Result<()> {
     let s = |x: &str| x.to_string();
     let work = root.join("target").join("pipeline").join(&o.preset).join(&o.task);
-    // A fresh scratch folder each run: the commands refuse to overwrite results.
-    if work.exists() {
-        std::fs::remove_dir_all(&work).with_context(|| format!("cannot clear {}", work.display()))?;
-    }
+    // A fresh folder each run (documented): the commands refuse to overwrite results.
+    let _work = fresh_folder(&work)?;
     let p = |name: &str| work.join(name).display().to_string();
     let smoke = o.preset == "smoke";
     // Smoke: a few tiny episodes; cpu: 200 demonstrations (the CPU preset's
@@ -219,9 +219,9 @@ fn main_job(root: &Path, o: &RunOptions) -> Result<()> {
             continue;
         }
         let dir = out_root.join(task);
-        std::fs::create_dir_all(&dir)?;
+        // A fresh comparison, not a merge into an old one.
+        let _dir = fresh_folder(&dir)?;
         let eval = dir.join("eval.json");
-        let _ = std::fs::remove_file(&eval); // a fresh comparison, not a merge into an old one
         let d = |p: &Path| p.display().to_string();
         // The ensembled selector, where one is shipped for the task.
         let te_image = root.join("weights").join("selector").join(format!("{task}.te.f32.ksel"));
@@ -283,6 +283,8 @@ fn main_job(root: &Path, o: &RunOptions) -> Result<()> {
         harness(&[s("frontier"), s("--eval"), eval.display().to_string()])?;
     }
     harness(&[s("table"), s("--results"), results.clone()])?;
+    // Every task's plots anew; plot itself writes the folder (and locks it).
+    drop(fresh_folder(&out_root.join("plots"))?);
     harness(&[s("plot"), s("--results"), results.clone(), s("--out"), format!("{results}/plots")])?;
     println!("xtask run: done ({}); results and plots in {results}", ran.join(", "));
     Ok(())
@@ -292,9 +294,7 @@ fn main_job(root: &Path, o: &RunOptions) -> Result<()> {
 /// with its episodes, ACT queries per episode, and the queries as a share of
 /// TE's.
 fn print_comparison(eval: &Path) -> Result<()> {
-    let text = std::fs::read_to_string(eval).with_context(|| format!("cannot read {}", eval.display()))?;
-    let doc: serde_json::Value =
-        serde_json::from_str(&text).with_context(|| format!("{} is not JSON", eval.display()))?;
+    let doc: serde_json::Value = read_json(eval, "an eval file")?;
     let policies = doc["policies"].as_object().with_context(|| format!("{}: no policies", eval.display()))?;
     let queries = |p: &serde_json::Value| p["mean_act_queries"].as_f64();
     let te = policies.get("temporal_ensemble").and_then(queries);

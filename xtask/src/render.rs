@@ -12,6 +12,9 @@ use std::path::Path;
 use std::process::Command;
 
 use anyhow::{bail, Context, Result};
+use guarded_io::child::dies_with_parent;
+
+use crate::outputs::owned_file;
 
 /// Installed with their dependencies (the versions gym-aloha 0.1.5 runs on
 /// with this project's MuJoCo).
@@ -38,8 +41,7 @@ fn ensure_venv(venv: &Path) -> Result<()> {
     let pip = venv.join("bin/pip");
     run(Command::new(&pip).args(["install", "-q"]).args(REQUIREMENTS), "pip install (gym-aloha's simulator)")?;
     run(Command::new(&pip).args(["install", "-q", "--no-deps"]).args(NO_DEPS), "pip install gym-aloha")?;
-    std::fs::write(&stamp, want)?;
-    Ok(())
+    owned_file(&stamp, want.as_bytes())
 }
 
 /// Writes the reference frames into host-harness/tests/fixtures/render/.
@@ -48,7 +50,7 @@ pub fn reference_frames(root: &Path) -> Result<()> {
     ensure_venv(&venv)?;
     let fixtures = root.join("host-harness/tests/fixtures/render");
     run(
-        Command::new(venv.join("bin/python"))
+        dies_with_parent(&mut Command::new(venv.join("bin/python")))
             .arg(root.join("xtask/render/gym_aloha_frames.py"))
             .arg(fixtures.join("poses.json"))
             .arg(&fixtures)

@@ -24,10 +24,13 @@ use std::path::Path;
 use std::process::Command;
 
 use anyhow::{bail, ensure, Context, Result};
+use guarded_io::child::dies_with_parent;
 use serde_json::{json, Value};
 
-use crate::peers::{median, run, Server};
+use crate::outputs::{owned_file, result_file};
+use crate::peers::{median, run};
 use crate::pins::RUNTIME_WHEELS;
+use crate::server::Server;
 
 /// What one run measures.
 pub struct RuntimesOptions {
@@ -74,15 +77,14 @@ fn ensure_venv(venv: &Path) -> Result<()> {
     println!("bench-runtimes: creating {} (ONNX Runtime, OpenVINO, numpy: about 120 MB)", venv.display());
     run(Command::new("python3").args(["-m", "venv"]).arg(venv), "python3 -m venv")?;
     let file = venv.join("requirements.txt");
-    std::fs::write(&file, &requirements)?;
+    owned_file(&file, requirements.as_bytes())?;
     run(
         Command::new(venv.join("bin").join("pip"))
             .args(["install", "-q", "--no-deps", "--require-hashes", "--only-binary", ":all:", "-r"])
             .arg(&file),
         "pip install (pinned runtime wheels)",
     )?;
-    std::fs::write(&stamp, requirements)?;
-    Ok(())
+    owned_file(&stamp, requirements.as_bytes())
 }
 
 /// The sides: name, which server, and the command that times `measure` of
@@ -241,7 +243,7 @@ pub fn check_export(root: &Path, harness: &Path) -> Result<()> {
     let (tch, _, sizes) = export_presets(cmd, &dir)?;
     tch.quit()?;
     run(
-        Command::new(venv.join("bin").join("python"))
+        dies_with_parent(&mut Command::new(venv.join("bin").join("python")))
             .arg(root.join("xtask/peers/act_runtimes.py"))
             .arg("--check")
             .arg(&dir)
@@ -254,6 +256,8 @@ pub fn check_export(root: &Path, harness: &Path) -> Result<()> {
 
 /// Runs the comparison (see the module docs).
 pub fn bench_runtimes(root: &Path, options: RuntimesOptions) -> Result<()> {
+    // Checked and locked before any work: the command regenerates it.
+    let out = result_file(&root.join("results/bench/act_runtimes.json"))?;
     let venv = root.join("target/runtimes-venv");
     ensure_venv(&venv)?;
     let status = crate::cargo().args(["build", "--release", "-p", "host-harness"]).status()?;
@@ -277,9 +281,7 @@ pub fn bench_runtimes(root: &Path, options: RuntimesOptions) -> Result<()> {
         "reps": options.reps,
         "runs": runs,
     });
-    let out = root.join("results/bench/act_runtimes.json");
-    std::fs::create_dir_all(out.parent().context("results/bench")?)?;
-    std::fs::write(&out, serde_json::to_string_pretty(&doc)? + "\n")?;
-    println!("bench-runtimes: wrote {}", out.display());
+    out.write_json(&doc)?;
+    println!("bench-runtimes: wrote {}", out.path().display());
     Ok(())
 }

@@ -1,3 +1,4 @@
+// direct-writes: installs the pinned native stacks and their wheel cache into .deps/, a tree this project owns
 //! `cargo xtask setup`: installs the three native stacks, idempotently.
 //!
 //! * Debian packages (firmware toolchain, QEMU, Mesa EGL, HDF5), via apt-get.
@@ -191,13 +192,28 @@ fn download(cache: &Path, wheel: &Wheel) -> Result<PathBuf> {
                 wheel.requirement
             );
         }
-        let got = sha256(&file)?;
-        if got != wheel.sha256 {
-            let _ = fs::remove_file(&file);
-            bail!("sha256 mismatch for {}: expected {}, got {got}", wheel.file, wheel.sha256);
-        }
+        check_wheel(&file, wheel)?;
     }
     Ok(file)
+}
+
+/// The wheel cache, `.deps/wheels`, created when missing (for wheels that
+/// another pip fetches, such as LeRobot's into its venv).
+pub fn wheel_cache(root: &Path) -> Result<PathBuf> {
+    let cache = root.join(".deps").join("wheels");
+    fs::create_dir_all(&cache).with_context(|| format!("creating {}", cache.display()))?;
+    Ok(cache)
+}
+
+/// Checks a downloaded wheel against its pinned sha256; one that differs
+/// is removed from the cache, so the next run downloads it again.
+pub fn check_wheel(file: &Path, wheel: &Wheel) -> Result<()> {
+    let got = sha256(file)?;
+    if got != wheel.sha256 {
+        let _ = fs::remove_file(file);
+        bail!("sha256 mismatch for {}: expected {}, got {got}", wheel.file, wheel.sha256);
+    }
+    Ok(())
 }
 
 pub fn sha256(path: &Path) -> Result<String> {

@@ -76,7 +76,10 @@ fn a_folder_output_starts_only_empty_unless_told_and_keeps_what_it_does_not_name
     out.write_in("a/b.json", b"1").unwrap();
     out.write_json_in("c.json", &serde_json::json!({"k": 1})).unwrap();
     out.replace_folder_in("last", |tmp| Ok(std::fs::write(tmp.join("w"), b"2")?)).unwrap();
-    assert!(matches!(out.write_in("../escape", b"x").unwrap_err().downcast::<OutputError>(), Ok(OutputError::Outside { .. })));
+    assert!(matches!(
+        out.write_in("../escape", b"x").unwrap_err().downcast::<OutputError>(),
+        Ok(OutputError::Outside { .. })
+    ));
     drop(out);
     assert_eq!(names(&run), ["a", "c.json", "last", "mine.txt"]);
     assert_eq!(std::fs::read(run.join("mine.txt")).unwrap(), b"mine");

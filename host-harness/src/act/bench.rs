@@ -20,10 +20,10 @@ use anyhow::{bail, ensure, Context, Result};
 use serde::Serialize;
 use tch::{Device, Kind, Tensor};
 
-use crate::json_file::{write_atomic, write_bytes_atomic};
 use crate::machine::load_average_1min;
 use crate::numerics::kernels::{act_kernels, set_act_kernels};
 use crate::numerics::ActKernels;
+use guarded_io::Output;
 
 /// What `bench act` measures.
 #[derive(Debug, Clone)]
@@ -36,6 +36,8 @@ pub struct ActBenchOptions {
     pub threads: i32,
     /// Output JSON file.
     pub out: PathBuf,
+    /// Replace an existing `out`.
+    pub replace: bool,
     /// Time single repetitions on command from stdin (see the module docs)
     /// instead of writing `out`.
     pub serve: bool,
@@ -178,20 +180,21 @@ impl Case {
     /// files (`.qpos.f32`, `.images.u8`, `.actions.f32`, `.memory.f32`), so
     /// that another runtime is checked on the same numbers it is timed on.
     fn export(&self, dir: &std::path::Path) -> Result<()> {
-        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+        // The folder is the peer benchmark's scratch (xtask names it): replaced.
+        let out = Output::folder(dir).replace(true).open()?;
         for (batch, (qpos, images)) in [(1, &self.single), (8, &self.eight)] {
-            let file = |ext: &str| dir.join(format!("{}.b{batch}.{ext}", self.name));
-            write_bytes_atomic(&file("onnx"), &crate::act::onnx::export(&self.policy, batch)?)?;
-            let out = tch::no_grad(|| self.policy.model().forward_inference(qpos, images))?;
+            let file = |ext: &str| format!("{}.b{batch}.{ext}", self.name);
+            out.write_in(&file("onnx"), &crate::act::onnx::export(&self.policy, batch)?)?;
+            let forward = tch::no_grad(|| self.policy.model().forward_inference(qpos, images))?;
             let f32_bytes = |t: &Tensor| -> Result<Vec<u8>> {
                 let v = Vec::<f32>::try_from(t.to_kind(Kind::Float).contiguous().view(-1))?;
                 Ok(v.iter().flat_map(|x| x.to_le_bytes()).collect())
             };
-            write_bytes_atomic(&file("qpos.f32"), &f32_bytes(qpos)?)?;
-            write_bytes_atomic(&file("actions.f32"), &f32_bytes(&out.actions)?)?;
-            write_bytes_atomic(&file("memory.f32"), &f32_bytes(&out.memory)?)?;
+            out.write_in(&file("qpos.f32"), &f32_bytes(qpos)?)?;
+            out.write_in(&file("actions.f32"), &f32_bytes(&forward.actions)?)?;
+            out.write_in(&file("memory.f32"), &f32_bytes(&forward.memory)?)?;
             let pixels = Vec::<u8>::try_from(images.contiguous().view(-1))?;
-            write_bytes_atomic(&file("images.u8"), &pixels)?;
+            out.write_in(&file("images.u8"), &pixels)?;
         }
         Ok(())
     }
@@ -250,6 +253,7 @@ pub fn bench_act(args: &ActBenchOptions) -> Result<()> {
         f32_peak_gflops: peak,
         presets,
     };
+    let out = if args.serve { None } else { Some(Output::file(&args.out).replace(args.replace).open()?) };
     if args.serve {
         let mut cases = args.presets.iter().map(|name| Case::new(name, args.reps)).collect::<Result<Vec<_>>>()?;
         let shapes = serde_json::to_string(&report(cases.iter().map(|c| c.row(None)).collect()))?;
@@ -272,7 +276,7 @@ pub fn bench_act(args: &ActBenchOptions) -> Result<()> {
         );
         rows.push(case.row(Some([infer1, infer8, step])));
     }
-    write_atomic(&args.out, &report(rows))?;
+    out.context("an output outside --serve")?.write_json(&report(rows))?;
     println!("wrote {}", args.out.display());
     Ok(())
 }

@@ -23,6 +23,21 @@ pub enum BackboneKind {
     SmallCnn,
 }
 
+/// Most actions a chunk may have.
+pub const MAX_CHUNK_SIZE: i64 = 10_000;
+/// Widest `d_model`, `latent_dim` or CNN layer.
+pub const MAX_WIDTH: i64 = 8192;
+/// Most attention heads.
+pub const MAX_HEADS: i64 = 256;
+/// Widest feed-forward layer.
+pub const MAX_FEEDFORWARD: i64 = 65_536;
+/// Most layers of each stack.
+pub const MAX_LAYERS: i64 = 64;
+/// Longest image side, in pixels.
+pub const MAX_IMAGE_SIDE: i64 = 4096;
+/// Most bytes of f32 weights an ACT may need (8 GB).
+pub const MAX_WEIGHT_BYTES: u64 = 8_000_000_000;
+
 /// The architecture of an ACT model. Everything needed to rebuild the same
 /// variables lives here, so it is stored in every checkpoint.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -112,6 +127,36 @@ impl ActConfig {
     /// # Errors
     /// Names the first bad field.
     pub fn validate(&self) -> Result<()> {
+        // Bounds first: a config must never make libtorch allocate without limit.
+        for (field, value, most) in [
+            ("chunk_size", self.chunk_size, MAX_CHUNK_SIZE),
+            ("d_model", self.d_model, MAX_WIDTH),
+            ("n_heads", self.n_heads, MAX_HEADS),
+            ("dim_feedforward", self.dim_feedforward, MAX_FEEDFORWARD),
+            ("n_encoder_layers", self.n_encoder_layers, MAX_LAYERS),
+            ("n_decoder_layers", self.n_decoder_layers, MAX_LAYERS),
+            ("n_vae_encoder_layers", self.n_vae_encoder_layers, MAX_LAYERS),
+            ("latent_dim", self.latent_dim, MAX_WIDTH),
+            ("image_height", self.image_height, MAX_IMAGE_SIDE),
+            ("image_width", self.image_width, MAX_IMAGE_SIDE),
+        ] {
+            ensure!(
+                (1..=most).contains(&value),
+                "`{field}` = {value} is outside 1..={most}, the range this project builds an ACT for"
+            );
+        }
+        ensure!(self.cnn_channels.len() <= MAX_LAYERS as usize, "`cnn_channels` has more than {MAX_LAYERS} layers");
+        for &c in &self.cnn_channels {
+            ensure!((1..=MAX_WIDTH).contains(&c), "`cnn_channels` holds {c}, outside 1..={MAX_WIDTH}");
+        }
+        let bytes = self.parameter_bound().saturating_mul(4);
+        ensure!(
+            bytes <= MAX_WEIGHT_BYTES,
+            "the config's layers need about {:.1} GB of f32 weights, over the {:.0} GB this project allocates for \
+             an ACT; check `d_model`, `dim_feedforward`, the layer counts and `chunk_size`",
+            bytes as f64 / 1e9,
+            MAX_WEIGHT_BYTES as f64 / 1e9
+        );
         ensure!(self.chunk_size > 0, "chunk_size must be positive, got {}", self.chunk_size);
         ensure!(self.d_model > 0 && self.d_model % 2 == 0, "d_model must be positive and even, got {}", self.d_model);
         ensure!(
@@ -146,6 +191,26 @@ impl ActConfig {
             self.backbone_stride()
         );
         Ok(())
+    }
+
+    /// An upper bound on the parameter count, from the widths alone (so it
+    /// can be checked before anything is allocated): attention and
+    /// feed-forward per layer, the query and latent embeddings, the backbone.
+    pub fn parameter_bound(&self) -> u64 {
+        let (d, ff) = (self.d_model as u64, self.dim_feedforward as u64);
+        let encoder_layer = 4 * d * d + 2 * d * ff + 8 * d;
+        let decoder_layer = 8 * d * d + 2 * d * ff + 12 * d;
+        let layers = (self.n_encoder_layers + self.n_vae_encoder_layers) as u64 * encoder_layer
+            + self.n_decoder_layers as u64 * decoder_layer;
+        let embeddings = (self.chunk_size as u64 + 4) * d + 2 * self.latent_dim as u64 * d + 64 * d;
+        let cnn: u64 = std::iter::once(3)
+            .chain(self.cnn_channels.iter().copied())
+            .collect::<Vec<i64>>()
+            .windows(2)
+            .map(|w| 9 * w[0] as u64 * w[1] as u64)
+            .sum();
+        let resnet18 = 12_000_000 + 512 * d;
+        layers + embeddings + cnn + resnet18
     }
 
     /// Total downsampling of the backbone.

@@ -364,15 +364,16 @@ impl ActPolicy {
         })
     }
 
-    /// Writes the checkpoint folder `dir` (created if needed): the weights
-    /// (stored as `info.weights` says) and `info` with this policy's
-    /// architecture and normalisation. Files are written under temporary
-    /// names and renamed, so a killed save leaves the old files.
+    /// Writes the checkpoint folder `dir` (created if needed; the caller
+    /// decided it may be written): the weights (stored as `info.weights`
+    /// says) and `info` with this policy's architecture and normalisation.
+    /// Other files there are kept. Files are written under temporary names
+    /// and renamed, so a killed save leaves the old files.
     ///
     /// # Errors
     /// Fails when a file cannot be written.
     pub fn save(&self, dir: &Path, info: &CheckpointConfig) -> Result<()> {
-        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+        let out = guarded_io::Output::folder(dir).continues().open()?;
         let mut config = info.clone();
         config.model = self.config().clone();
         config.normalization = self.normalization.clone();
@@ -385,11 +386,8 @@ impl ActPolicy {
             .into_iter()
             .map(|(name, t)| (name, t.detach().to_device(Device::Cpu).to_kind(kind).contiguous()))
             .collect();
-        let weights_tmp = dir.join(format!(".{WEIGHTS_FILE}.partial"));
-        Tensor::write_safetensors(&tensors, &weights_tmp)
-            .with_context(|| format!("cannot write {}", weights_tmp.display()))?;
-        std::fs::rename(&weights_tmp, dir.join(WEIGHTS_FILE))?;
-        crate::json_file::write_atomic(&dir.join(CONFIG_FILE), &config)
+        out.write_in_with(WEIGHTS_FILE, |tmp| Ok(Tensor::write_safetensors(&tensors, tmp)?))?;
+        out.write_json_in(CONFIG_FILE, &config)
     }
 
     /// Loads the checkpoint folder `dir` onto `device`.
@@ -401,10 +399,7 @@ impl ActPolicy {
     /// does not have.
     pub fn load(dir: &Path, device: Device) -> Result<(Self, CheckpointConfig)> {
         let config_path = dir.join(CONFIG_FILE);
-        let text = std::fs::read_to_string(&config_path)
-            .with_context(|| format!("cannot read checkpoint config {}", config_path.display()))?;
-        let config: CheckpointConfig = serde_json::from_str(&text)
-            .with_context(|| format!("{}: not a valid checkpoint config", config_path.display()))?;
+        let config: CheckpointConfig = guarded_io::input::read_json(&config_path, "an ACT checkpoint config")?;
         let policy = Self::new(&config.model, config.normalization.clone(), device)
             .with_context(|| format!("{}: invalid checkpoint config", config_path.display()))?;
         let weights_path = dir.join(WEIGHTS_FILE);

@@ -31,25 +31,26 @@ pub struct ShipReport {
 /// # Errors
 /// An unreadable checkpoint, an existing non-empty `out`, or a failed check.
 pub fn ship_act(act: &Path, out: &Path, max_mb: f64) -> Result<ShipReport> {
-    ensure!(
-        !out.join(WEIGHTS_FILE).exists(),
-        "{} already holds a checkpoint; remove it first, or ship to another --out",
-        out.display()
-    );
+    let output = guarded_io::Output::folder(out).open()?;
     let (policy, mut info) = ActPolicy::load(act, tch::Device::Cpu)?;
     info.weights = WeightStorage::F16;
-    policy.save(out, &info)?;
-    let weights = out.join(WEIGHTS_FILE);
-    let megabytes = std::fs::metadata(&weights)?.len() as f64 / 1e6;
-    ensure!(megabytes <= max_mb, "{} is {megabytes:.1} MB, over the {max_mb} MB limit", weights.display());
-    let (shipped, _) = ActPolicy::load(out, tch::Device::Cpu)?;
-    let c = policy.config();
-    let (h, w) = (c.image_height as usize, c.image_width as usize);
-    let frame: Vec<u8> = (0..h * w * 3).map(|i| (i * 31 % 251) as u8).collect();
-    let qpos = [[0.1f64; 14]];
-    let a = policy.infer_frames(&qpos, &[&frame])?.chunk(0);
-    let b = shipped.infer_frames(&qpos, &[&frame])?.chunk(0);
-    let worst = a.iter().flatten().zip(b.iter().flatten()).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
-    ensure!(worst < MAX_F16_ACTION_CHANGE, "the f16 copy moves an action by {worst:.4} rad");
+    let (mut megabytes, mut worst) = (0.0, 0.0);
+    // Saved and checked in a temporary folder: a copy that fails a check never lands.
+    output.replace_folder(|tmp| {
+        policy.save(tmp, &info)?;
+        let weights = tmp.join(WEIGHTS_FILE);
+        megabytes = std::fs::metadata(&weights)?.len() as f64 / 1e6;
+        ensure!(megabytes <= max_mb, "the f16 weights are {megabytes:.1} MB, over the {max_mb} MB limit");
+        let (shipped, _) = ActPolicy::load(tmp, tch::Device::Cpu)?;
+        let c = policy.config();
+        let (h, w) = (c.image_height as usize, c.image_width as usize);
+        let frame: Vec<u8> = (0..h * w * 3).map(|i| (i * 31 % 251) as u8).collect();
+        let qpos = [[0.1f64; 14]];
+        let a = policy.infer_frames(&qpos, &[&frame])?.chunk(0);
+        let b = shipped.infer_frames(&qpos, &[&frame])?.chunk(0);
+        worst = a.iter().flatten().zip(b.iter().flatten()).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
+        ensure!(worst < MAX_F16_ACTION_CHANGE, "the f16 copy moves an action by {worst:.4} rad");
+        Ok(())
+    })?;
     Ok(ShipReport { megabytes, worst_action_change: worst, step: info.step, val_loss: info.val_loss })
 }

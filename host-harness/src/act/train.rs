@@ -27,8 +27,9 @@ pub use super::data::{
     EarlyStarts,
 };
 use super::policy::{load_weights, ActPolicy};
-pub use crate::checkpoint::{recover_dir, write_dir_atomically};
 pub use crate::optim::{adamw_update, AdamW, BETA1, BETA2, EPS};
+use guarded_io::folder::recover_dir;
+use guarded_io::Output;
 
 /// Loss values of one batch.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -142,7 +143,7 @@ fn resume_from(
     if !state_path.exists() {
         bail!("cannot resume: {} does not exist (no checkpoint written yet)", state_path.display());
     }
-    let mut saved: TrainState = crate::json_file::read(&state_path)?;
+    let mut saved: TrainState = guarded_io::input::read_json(&state_path, "an ACT training state")?;
     // Only the training length may change: extending a finished run is a
     // continuation, anything else would be a different run.
     let same_length = |p: &Preset| {
@@ -172,7 +173,7 @@ fn resume_from(
 
 /// Writes `OUT/last/`: weights, config, optimiser moments and state.
 fn save_last(
-    dir: &Path,
+    out: &Output,
     policy: &ActPolicy,
     opt: &AdamW,
     data: &DataSet,
@@ -181,21 +182,17 @@ fn save_last(
     val: Option<f64>,
 ) -> Result<()> {
     let info = checkpoint_info(policy, data, tc, state, val);
-    write_dir_atomically(dir, |tmp| {
+    out.replace_folder_in(LAST_DIR, |tmp| {
         policy.save(tmp, &info)?;
         opt.save(&tmp.join(OPTIMIZER_FILE))?;
-        crate::json_file::write_atomic(&tmp.join(STATE_FILE), state)
+        Output::folder(tmp).continues().open()?.write_json_in(STATE_FILE, state)
     })
 }
 
 /// Checks the preset against the data and the output folder against the
-/// run (a fresh run into a folder without one), and locks the folder.
-/// Returns the lock and the last and best checkpoint folders.
-#[allow(clippy::type_complexity)]
-fn prepare_output(
-    data: &DataSet,
-    options: &TrainOptions,
-) -> Result<(Option<crate::lock::OutputLock>, Option<std::path::PathBuf>, Option<std::path::PathBuf>)> {
+/// run (a fresh run into a new or empty folder), and opens the folder.
+/// Returns it and the last checkpoint's folder.
+fn prepare_output(data: &DataSet, options: &TrainOptions) -> Result<(Option<Output>, Option<std::path::PathBuf>)> {
     let (mc, tc) = (&options.preset.model, &options.preset.train);
     mc.validate()?;
     tc.validate()?;
@@ -208,17 +205,11 @@ fn prepare_output(
         mc.image_height,
         mc.image_width
     );
-    let lock = match &options.out_dir {
-        Some(dir) => {
-            if let Some(parent) = dir.parent().filter(|d| !d.as_os_str().is_empty()) {
-                std::fs::create_dir_all(parent).with_context(|| format!("cannot create {}", parent.display()))?;
-            }
-            Some(crate::lock::OutputLock::acquire(dir)?)
-        }
+    let out = match &options.out_dir {
+        Some(dir) => Some(Output::folder(dir).resume(options.resume).open()?),
         None => None,
     };
     let last_dir = options.out_dir.as_ref().map(|d| d.join(LAST_DIR));
-    let best_dir = options.out_dir.as_ref().map(|d| d.join(BEST_DIR));
     if let (Some(last), false) = (&last_dir, options.resume) {
         recover_dir(last)?;
         ensure!(
@@ -227,7 +218,7 @@ fn prepare_output(
             options.out_dir.as_ref().map_or(String::new(), |d| d.display().to_string())
         );
     }
-    Ok((lock, last_dir, best_dir))
+    Ok((out, last_dir))
 }
 
 /// Trains ACT on `data` as `options` say (see the module docs).
@@ -240,7 +231,7 @@ pub fn train(data: &DataSet, options: &TrainOptions) -> Result<TrainReport> {
     let preset = &options.preset;
     let (mc, tc) = (&preset.model, &preset.train);
     // Held until training ends: a second run into the folder is refused, naming this one.
-    let (_lock, last_dir, best_dir) = prepare_output(data, options)?;
+    let (out, last_dir) = prepare_output(data, options)?;
     let (train_eps, val_eps) = split_episodes(data.episodes.len(), tc.val_fraction, tc.seed);
     let val_set = if val_eps.is_empty() { train_eps.clone() } else { val_eps.clone() };
     let k = mc.chunk_size as usize;
@@ -300,14 +291,14 @@ pub fn train(data: &DataSet, options: &TrainOptions) -> Result<TrainReport> {
             if state.best_val_loss.is_none_or(|b| val < b) {
                 state.best_val_loss = Some(val);
                 state.best_step = Some(state.step);
-                if let Some(dir) = &best_dir {
+                if let Some(out) = &out {
                     let info = checkpoint_info(&policy, data, tc, &state, Some(val));
-                    write_dir_atomically(dir, |tmp| policy.save(tmp, &info))?;
+                    out.replace_folder_in(BEST_DIR, |tmp| policy.save(tmp, &info))?;
                 }
             }
         }
-        if let (Some(dir), true) = (&last_dir, state.step % tc.checkpoint_every == 0 || state.step == total) {
-            save_last(dir, &policy, &opt, data, tc, &state, last_val)?;
+        if let (Some(out), true) = (&out, state.step % tc.checkpoint_every == 0 || state.step == total) {
+            save_last(out, &policy, &opt, data, tc, &state, last_val)?;
         }
         let val_text = last_val.map_or("-".to_string(), |v| format!("{v:.4}"));
         let summary =

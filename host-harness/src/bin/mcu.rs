@@ -33,12 +33,18 @@ enum Cmd {
         /// Output binary.
         #[arg(long)]
         out: PathBuf,
+        /// Replace an existing `--out`.
+        #[arg(long)]
+        replace: bool,
     },
     /// Measure the firmware and write the report JSON and README table.
     Report {
-        /// Where the JSON goes.
+        /// Where the JSON goes (the Markdown table goes beside it, `.md`).
         #[arg(long, default_value = "target/firmware.json")]
         out: PathBuf,
+        /// Replace existing report files outside target/.
+        #[arg(long)]
+        replace: bool,
         /// Feature vectors per bit-exactness check.
         #[arg(long, default_value_t = 1000)]
         vectors: usize,
@@ -64,7 +70,8 @@ fn run(cli: Cli) -> Result<()> {
             println!("mcu: {} booted on qemu mps2-an386 and exited cleanly", elf.display());
             Ok(())
         }
-        Cmd::FlashImage { weights, out } => {
+        Cmd::FlashImage { weights, out, replace } => {
+            let output = guarded_io::Output::file(&out).replace(replace).open()?;
             let image = match &weights {
                 Some(path) => {
                     let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
@@ -77,12 +84,12 @@ fn run(cli: Cli) -> Result<()> {
             };
             let elf = firmware::elf("firmware-sim")?;
             let bytes = flash::build_flash_image(&elf, image.as_deref())?;
-            let tmp = out.with_extension("bin.tmp");
-            std::fs::write(&tmp, &bytes)?;
-            std::fs::rename(&tmp, &out)?;
+            output.write(&bytes)?;
             println!("mcu: wrote {} ({} bytes; image at {:#x})", out.display(), bytes.len(), flash::IMAGE_SLOT_OFFSET);
             Ok(())
         }
-        Cmd::Report { out, vectors } => host_harness::hil::report::write(&out, vectors),
+        Cmd::Report { out, vectors, replace } => {
+            host_harness::hil::report::write(&out, vectors, replace || out.starts_with("target"))
+        }
     }
 }

@@ -53,7 +53,7 @@ pub struct TrainActArgs {
 /// Runs `train-act`.
 pub fn train_act(args: &TrainActArgs) -> Result<()> {
     // Before the data loads: a new run never writes into a folder a user keeps files in.
-    crate::checkpoint::check_output_folder(&args.out, args.resume, "an ACT training run")?;
+    guarded_io::Output::folder(&args.out).resume(args.resume).check()?;
     let mut preset = Preset::load(&args.preset)?;
     if let Some(steps) = args.steps {
         preset.train.max_steps = Some(steps);

@@ -44,15 +44,27 @@ pub struct BenchEnvArgs {
     /// so that a peer simulator can replay the same episode.
     #[arg(long)]
     pub actions_out: Option<PathBuf>,
+    /// Replace existing output files outside target/.
+    #[arg(long)]
+    pub replace: bool,
 }
 
 /// Runs `bench env`.
 pub fn bench_env(args: &BenchEnvArgs) -> Result<()> {
+    let replace = super::replaces(args.replace, &args.out);
+    let out = guarded_io::Output::file(&args.out).replace(replace).open()?;
+    let actions_out = match &args.actions_out {
+        Some(path) => {
+            let replace = super::replaces(args.replace, path);
+            Some(guarded_io::Output::file(path).flag("--actions-out").replace(replace).open()?)
+        }
+        None => None,
+    };
     let (report, episodes) = crate::env_bench::bench_env(args.physics_steps, args.render_steps, &args.peers)?;
-    if let Some(path) = &args.actions_out {
-        crate::json_file::write_atomic(path, &episodes)?;
+    if let Some(actions_out) = &actions_out {
+        actions_out.write_json(&episodes)?;
     }
-    crate::json_file::write_atomic(&args.out, &report)?;
+    out.write_json(&report)?;
     println!("wrote {}", args.out.display());
     Ok(())
 }
@@ -78,6 +90,9 @@ pub struct BenchActArgs {
     /// instead of writing `--out`.
     #[arg(long)]
     pub serve: bool,
+    /// Replace an existing `--out` outside target/.
+    #[arg(long)]
+    pub replace: bool,
 }
 
 /// Runs `bench act`.
@@ -87,6 +102,7 @@ pub fn act(args: &BenchActArgs) -> Result<()> {
         reps: args.reps,
         threads: tch::get_num_threads(),
         out: args.out.clone(),
+        replace: super::replaces(args.replace, &args.out),
         serve: args.serve,
     })
 }

@@ -6,7 +6,7 @@ use anyhow::{bail, Context, Result};
 use clap::Args;
 
 use crate::eval::run::{EvalPlan, EvalRequest, PolicySpec, SeedRange};
-use crate::eval::shard::{merge_shards, Shard};
+use crate::eval::shard::{merge_shards, MergeAllows, Shard};
 use crate::policy::{Registry, SelectorSite};
 use crate::weights;
 
@@ -63,6 +63,10 @@ pub struct EvalArgs {
     /// on purpose: the file is marked `mixed_numerics` and the table says so.
     #[arg(long)]
     pub allow_mixed_numerics: bool,
+    /// Add this run's policies to a file whose other policies ran another
+    /// ACT, on purpose: the file is marked `mixed_acts` and the table says so.
+    #[arg(long)]
+    pub allow_mixed_acts: bool,
     /// Run selector images that record another task or ACT than this run's
     /// (a deliberate transfer experiment); without it eval refuses them.
     #[arg(long)]
@@ -108,6 +112,7 @@ impl EvalArgs {
             replace: self.replace,
             shard: self.shard,
             allow_mixed_numerics: self.allow_mixed_numerics,
+            allow_mixed_acts: self.allow_mixed_acts,
             progress: true,
             experiment: None,
         })
@@ -139,11 +144,20 @@ pub struct MergeArgs {
     /// purpose: the file is marked `mixed_numerics` and the table says so.
     #[arg(long)]
     pub allow_mixed_numerics: bool,
+    /// Merge shards into a file whose other policies ran another ACT, on
+    /// purpose: the file is marked `mixed_acts` and the table says so.
+    #[arg(long)]
+    pub allow_mixed_acts: bool,
 }
 
 /// Runs `merge`.
 pub fn merge(args: &MergeArgs) -> Result<()> {
-    let doc = merge_shards(&args.shards, &args.out, args.replace, args.allow_mixed_numerics)?;
+    let allow = MergeAllows {
+        replace: args.replace,
+        mixed_numerics: args.allow_mixed_numerics,
+        mixed_acts: args.allow_mixed_acts,
+    };
+    let doc = merge_shards(&args.shards, &args.out, allow)?;
     println!("merged {} shards into {} ({} policies)", args.shards.len(), args.out.display(), doc.policies.len());
     Ok(())
 }
@@ -262,12 +276,19 @@ pub struct PlotArgs {
     /// written only when named, `--out results/plots`).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Replace the figures a non-empty output folder holds (other files
+    /// there are kept).
+    #[arg(long)]
+    pub replace: bool,
 }
 
 /// Runs `plot`.
 pub fn plot(args: &PlotArgs) -> Result<()> {
     let files = eval_files(&args.results)?;
     let out = args.out.clone().unwrap_or_else(|| PathBuf::from("target/plots"));
+    // The default folder under target/ is the command's own scratch.
+    let replace = args.replace || args.out.is_none();
+    let out = guarded_io::Output::folder(&out).replace(replace).open()?;
     for path in crate::eval::plots::write_all(&files, &out)? {
         println!("wrote {}", path.display());
     }

@@ -47,6 +47,13 @@ impl ActArgs {
     }
 }
 
+/// Whether an existing output is replaced: when the user said `--replace`,
+/// or when it lies under `target/`, the build tree that holds the
+/// commands' default outputs (their own scratch, never a user's file).
+pub fn replaces(replace: bool, path: &std::path::Path) -> bool {
+    replace || path.starts_with("target")
+}
+
 /// Parses a finite number for a flag (NaN and infinities are refused at
 /// parse time, before any work).
 ///

@@ -158,13 +158,16 @@ pub struct ExportArgs {
     /// Replace an existing --out (the flag every command uses for this).
     #[arg(long)]
     pub replace: bool,
+    /// Export a run that is still training (its latest checkpoint).
+    #[arg(long)]
+    pub while_training: bool,
 }
 
 /// Runs `export`: writes the image and reports the greedy agreement between
 /// the tch actor, the f32 image and (for q8) the q8 image on the recorded
 /// rollout features.
 pub fn export(args: &ExportArgs) -> Result<()> {
-    let r = export_to_file(&args.selector, args.format, &args.out, args.replace)?;
+    let r = export_to_file(&args.selector, args.format, &args.out, args.replace, args.while_training)?;
     println!(
         "export: tch vs selector-core f32 pick the same k' on {:.2}% of {} recorded decisions",
         100.0 * r.f32_agrees_with_tch,

@@ -78,6 +78,9 @@ pub struct RenderArgs {
     pub steps: usize,
     #[command(flatten)]
     pub image: ImageArgs,
+    /// Replace an existing `--out`.
+    #[arg(long)]
+    pub replace: bool,
 }
 
 /// Parses a task id (`sim_insertion_scripted`) or a bare task name (`sim_insertion`).
@@ -93,6 +96,7 @@ pub fn parse_task(s: &str) -> Result<Task> {
 
 /// Runs `render`.
 pub fn render(args: &RenderArgs) -> Result<()> {
+    guarded_io::Output::file(&args.out).replace(args.replace).check()?;
     let settings = args.image.settings();
     if let Some(task) = &args.task {
         let task = parse_task(task)?;
@@ -142,6 +146,9 @@ pub struct ScriptedEvalArgs {
     /// named, `--results results`).
     #[arg(long, default_value = "target/scripted")]
     pub results: PathBuf,
+    /// Replace an existing `scripted.json`.
+    #[arg(long)]
+    pub replace: bool,
 }
 
 /// Runs `scripted-eval`.
@@ -152,8 +159,9 @@ pub fn scripted_eval(args: &ScriptedEvalArgs) -> Result<()> {
         ..DemoOptions::default()
     };
     let path = args.results.join(args.task.to_string()).join("scripted.json");
+    let out = guarded_io::Output::file(&path).flag("--results").replace(args.replace).open()?;
     let report = crate::demos::evaluate::scripted_eval(args.task, args.episodes, args.seed_start, options, true)?;
-    crate::json_file::write_atomic(&path, &report)?;
+    out.write_json(&report)?;
     println!(
         "{} ({}): success {:.1}%, held 10 steps {:.1}% (end-effector rollouts {:.1}%) over {} episodes (torquescale {}, {} tracking iterations, mean max error {:.4} rad), {:.1} s -> {}",
         report.task,
@@ -270,11 +278,19 @@ pub struct ReplayArgs {
     /// Write every k-th frame.
     #[arg(long, default_value_t = 1, value_parser = super::at_least_one)]
     pub every: usize,
+    /// Replace an existing `.gif`, or the frames a non-empty folder holds.
+    #[arg(long)]
+    pub replace: bool,
 }
 
 /// Runs `replay`.
 pub fn replay(args: &ReplayArgs) -> Result<()> {
     let target = crate::dataset::ReplayTarget::of(&args.out)?;
+    let out = match target {
+        crate::dataset::ReplayTarget::Gif(_) => guarded_io::Output::file(&args.out),
+        crate::dataset::ReplayTarget::PngFolder(_) => guarded_io::Output::folder(&args.out),
+    };
+    out.replace(args.replace).check()?;
     let (episode, frames) = crate::dataset::replay(&args.episode, &target, args.every, true)?;
     let about = episode
         .metadata

@@ -12,7 +12,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, ensure, Context, Result};
 
 use super::{DemoGenerator, DemoOptions, Demonstration};
-use crate::dataset::{episode_file_name, read_episode, write_episode, Episode, EpisodeMetadata};
+use crate::dataset::{episode_file_name, read_episode, write_episode_in, Episode, EpisodeMetadata};
 use crate::sim::env::RenderSettings;
 use crate::sim::task::{DemoSource, Task, TaskId};
 
@@ -170,7 +170,8 @@ pub fn record(o: &RecordOptions) -> Result<RecordReport> {
         found.len(),
         o.episodes
     );
-    std::fs::create_dir_all(&o.out).with_context(|| format!("cannot create {}", o.out.display()))?;
+    // Checked above: new, empty, or a folder of record's own episodes.
+    let output = guarded_io::Output::folder(&o.out).continues().open()?;
     let first_seed = found.last().map_or(o.seed_start, |m| m.seed + 1);
     if !found.is_empty() {
         println!(
@@ -214,7 +215,7 @@ pub fn record(o: &RecordOptions) -> Result<RecordReport> {
                 "seed {seed}: the rendered replay diverged from the physics-only one"
             );
             let episode = to_episode(&demo, &o.physics, &generator_params)?;
-            write_episode(&o.out.join(episode_file_name(kept)), &episode, o.compress)?;
+            write_episode_in(&output, &episode_file_name(kept), &episode, o.compress)?;
             kept += 1;
             bar.inc(1);
         }

@@ -108,7 +108,8 @@ impl PolicySpec {
 }
 
 /// Reads and checks a selector policy's file: an image, or a flash binary
-/// for a policy on the firmware. Returns it with its SHA-256.
+/// for a policy on the firmware. Returns it with its SHA-256, and what it
+/// was trained for when that differs from this run and the mismatch is allowed.
 ///
 /// # Errors
 /// The file is missing, of the wrong kind, fails to decode, does not fit
@@ -120,15 +121,16 @@ pub fn checked_file(
     path: &Path,
     act: &ActPolicy,
     trained_for: &TrainedFor<'_>,
-) -> Result<(PolicyFile, String)> {
+) -> Result<(PolicyFile, String, Option<String>)> {
     ensure!(path.is_file(), "policy {name}: the file {} does not exist", path.display());
     let sha = weights::verified_sha256(path).with_context(|| format!("policy {name}"))?;
     let kind = (selector.numbers, execution);
     let is_flash = path.extension().is_some_and(|e| e == "bin");
+    let mismatch;
     let file = match (selector.site, is_flash) {
         (SelectorSite::Mcu, true) => {
             let header = check_flash(path, name, kind, act)?;
-            trained_for.check(&header, path, name)?;
+            mismatch = trained_for.check(&header, path, name)?;
             PolicyFile::Flash(path.to_path_buf())
         }
         (SelectorSite::Host, true) => {
@@ -138,11 +140,11 @@ pub fn checked_file(
             let image = AlignedImage::read(path)
                 .with_context(|| format!("cannot read policy {name}'s selector image {}", path.display()))?;
             let header = check_image(image.as_bytes(), path, name, kind, act)?;
-            trained_for.check(&header, path, name)?;
+            mismatch = trained_for.check(&header, path, name)?;
             PolicyFile::Image { image, path: path.to_path_buf() }
         }
     };
-    Ok((file, sha))
+    Ok((file, sha, mismatch))
 }
 
 /// Decodes the selector image `bytes` (from `path`) and checks it against the
@@ -211,9 +213,10 @@ pub struct TrainedFor<'a> {
 }
 
 impl TrainedFor<'_> {
-    /// Refuses an image that records another task or ACT (unless allowed);
-    /// says so when the image records neither (a format before version 4).
-    fn check(&self, header: &selector_core::image::Header, path: &Path, name: &str) -> Result<()> {
+    /// Refuses an image that records another task or ACT (unless allowed:
+    /// then the differences are returned, for the eval file); says so when
+    /// the image records neither (a format before version 4).
+    fn check(&self, header: &selector_core::image::Header, path: &Path, name: &str) -> Result<Option<String>> {
         // Images from before format version 4 record nothing; a shipped one
         // is known by where it is shipped.
         let (trained_task, trained_act) = match &header.provenance {
@@ -226,7 +229,7 @@ impl TrainedFor<'_> {
                          so eval cannot check what it was trained for",
                         path.display()
                     );
-                    return Ok(());
+                    return Ok(None);
                 }
             },
         };
@@ -239,7 +242,7 @@ impl TrainedFor<'_> {
             differences.push(format!("the ACT whose weights hash to {trained_act} (this run's: {})", self.act_sha256));
         }
         if differences.is_empty() {
-            return Ok(());
+            return Ok(None);
         }
         if self.allow_mismatch {
             eprintln!(
@@ -247,7 +250,7 @@ impl TrainedFor<'_> {
                 path.display(),
                 differences.join(" and ")
             );
-            return Ok(());
+            return Ok(Some(format!("trained for {}", differences.join(" and "))));
         }
         bail!(
             "policy {name}: {} was trained for {}. Pass the selector trained for this task and ACT, or \
@@ -291,20 +294,6 @@ fn check_flash(
     })?;
     check_image(&slot.as_bytes()[..len.min(slot.as_bytes().len())], path, name, numbers, act)
         .with_context(|| format!("the selector slot at {IMAGE_SLOT_OFFSET:#x} of {}", path.display()))
-}
-
-/// Checks that `dir` can take new files, before any work is done.
-pub fn check_writable(file: &Path) -> Result<()> {
-    let dir = file.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    std::fs::create_dir_all(dir).with_context(|| format!("cannot create the output folder {}", dir.display()))?;
-    let probe = dir.join(format!(".write-probe-{}", std::process::id()));
-    std::fs::write(&probe, b"").with_context(|| format!("the output folder {} is not writable", dir.display()))?;
-    let _ = std::fs::remove_file(&probe);
-    if file.exists() {
-        let meta = std::fs::metadata(file).with_context(|| format!("cannot stat {}", file.display()))?;
-        ensure!(!meta.permissions().readonly(), "{} is read-only", file.display());
-    }
-    Ok(())
 }
 
 #[cfg(test)]

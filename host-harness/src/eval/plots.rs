@@ -18,7 +18,8 @@ use selector_core::Execution;
 use super::frontier;
 use super::schema::{EpisodeRecord, EvalDoc};
 use crate::policy::Policy;
-use anyhow::{bail, Context, Result};
+use anyhow::{bail, Result};
+use guarded_io::Output;
 use plotters::prelude::*;
 
 /// Where the font comes from: Debian's fonts-dejavu-core (`cargo xtask setup`
@@ -53,24 +54,28 @@ fn load(path: &Path) -> Result<TaskResults> {
 ///
 /// # Errors
 /// Fails on an unreadable eval file, a missing font or a drawing error.
-pub fn write_all(eval_files: &[PathBuf], out_dir: &Path) -> Result<Vec<PathBuf>> {
+pub fn write_all(eval_files: &[PathBuf], out: &Output) -> Result<Vec<PathBuf>> {
     if eval_files.is_empty() {
         bail!("no eval.json files to plot");
     }
     register_font()?;
-    std::fs::create_dir_all(out_dir).with_context(|| format!("cannot create {}", out_dir.display()))?;
     let tasks: Vec<TaskResults> = eval_files.iter().map(|p| load(p)).collect::<Result<_>>()?;
-    let mut written = vec![success_bars(&tasks, &out_dir.join("success.png"))?];
+    // Each figure is drawn to a temporary file and renamed into `out`.
+    let figure = |name: String, draw: &dyn Fn(&Path) -> Result<PathBuf>| -> Result<PathBuf> {
+        out.write_in_with(&name, |tmp| draw(tmp).map(drop))?;
+        Ok(out.path().join(name))
+    };
+    let mut written = vec![figure("success.png".into(), &|p| success_bars(&tasks, p))?];
     for t in &tasks {
-        written.push(pareto(t, &out_dir.join(format!("pareto_{}.png", t.task)))?);
+        written.push(figure(format!("pareto_{}.png", t.task), &|p| pareto(t, p))?);
     }
     for t in &tasks {
         let found = ["adaptive_f32", "adaptive_q8", "adaptive_mcu"]
             .into_iter()
             .find_map(|p| t.doc.policies.get(p).map(|s| (p, &s.per_episode)));
         let Some((adaptive, episodes)) = found else { continue };
-        written.push(k_heatmap(&t.task, adaptive, episodes, &out_dir.join(format!("k_heatmap_{}.png", t.task)))?);
-        written.push(k_by_stage(&t.task, adaptive, episodes, &out_dir.join(format!("k_by_stage_{}.png", t.task)))?);
+        written.push(figure(format!("k_heatmap_{}.png", t.task), &|p| k_heatmap(&t.task, adaptive, episodes, p))?);
+        written.push(figure(format!("k_by_stage_{}.png", t.task), &|p| k_by_stage(&t.task, adaptive, episodes, p))?);
     }
     Ok(written)
 }
@@ -404,8 +409,9 @@ mod tests {
             None,
         );
         let file = dir.join("eval.json");
-        doc.save(&file).unwrap();
-        let written = write_all(&[file], &dir).unwrap();
+        std::fs::write(&file, doc.to_text().unwrap()).unwrap();
+        let out = Output::folder(&dir.join("plots")).open().unwrap();
+        let written = write_all(&[file], &out).unwrap();
         // success.png, the k' heatmap, the k' by stage plot and the Pareto plot.
         assert_eq!(written.len(), 4);
         assert!(written.iter().any(|p| p.ends_with("pareto_sim_transfer_cube_scripted.png")), "{written:?}");
@@ -413,6 +419,6 @@ mod tests {
             let len = std::fs::metadata(&p).unwrap().len();
             assert!(len > 2000, "{} is only {len} bytes", p.display());
         }
-        assert!(write_all(&[], &dir).is_err());
+        assert!(write_all(&[], &out).is_err());
     }
 }

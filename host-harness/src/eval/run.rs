@@ -7,10 +7,12 @@
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 
+use guarded_io::Output;
+
 use anyhow::{ensure, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 
-use super::inputs::{check_writable, checked_file, TrainedFor};
+use super::inputs::{checked_file, TrainedFor};
 pub use super::inputs::{PolicySpec, SeedRange, DEMO_SEEDS_END, MAX_EPISODES};
 use super::schema::{numerics_differences, EvalDoc, ExperimentStamp, PolicyIdentity, PolicySummary, ShardInfo};
 pub use super::shard::Shard;
@@ -54,6 +56,9 @@ pub struct EvalRequest {
     /// Let this run's policies share the file with policies recorded under
     /// other numerics (the file is then marked `mixed_numerics`).
     pub allow_mixed_numerics: bool,
+    /// Let this run's policies share the file with policies of another ACT
+    /// (the file is then marked `mixed_acts`).
+    pub allow_mixed_acts: bool,
     /// Show progress bars.
     pub progress: bool,
     /// The experiment this evaluation is part of, recorded with each policy
@@ -75,14 +80,13 @@ struct PreparedPolicy {
 /// An evaluation whose inputs are all checked.
 pub struct EvalPlan {
     request: EvalRequest,
-    /// Held until the run ends: no second command writes the same file.
-    _lock: crate::lock::OutputLock,
+    /// The file written (`out`, or the shard's file beside it), locked
+    /// until the run ends, with the MCU policies' console logs reserved.
+    out: Output,
     /// The numerics this process runs under, recorded with every policy.
     numerics: Fingerprint,
     act: ActPolicy,
     policies: Vec<PreparedPolicy>,
-    /// The file written: `out`, or the shard's file beside it.
-    file: PathBuf,
     doc: EvalDoc,
 }
 
@@ -100,8 +104,12 @@ impl EvalPlan {
             Some(shard) => shard.file(&request.out),
             None => request.out.clone(),
         };
-        check_writable(&file)?;
-        let lock = crate::lock::OutputLock::acquire(&file)?;
+        let mut out = Output::file(&file).continues();
+        for spec in request.policies.iter().filter(|s| runs_on_mcu(&s.policy)) {
+            out = out.side(&console_log_name(spec.name()));
+        }
+        let out = out.open()?;
+        let file = out.path().to_path_buf();
         let mut doc = open_output(&request, &file)?;
         let numerics = crate::act::fingerprint::this_process();
         let trained_for =
@@ -117,12 +125,14 @@ impl EvalPlan {
                 // A selector image runs the firmware's m (ACT's), whatever the flag says.
                 Decay::Act => Some(ACT_M),
             };
-            let mut hashes = PolicyIdentity { act: Some(act.sha256.clone()), selector: None, ensemble_m };
+            let mut hashes =
+                PolicyIdentity { act: Some(act.sha256.clone()), selector: None, ensemble_m, selector_mismatch: None };
             let policy_file = match (traits.selector, &spec.file) {
                 (Some(selector), Some(path)) => {
-                    let (checked, sha) =
+                    let (checked, sha, mismatch) =
                         checked_file(&name, selector, traits.execution, path, &act.policy, &trained_for)?;
                     hashes.selector = Some(sha);
+                    hashes.selector_mismatch = mismatch;
                     Some(checked)
                 }
                 (Some(_), None) => anyhow::bail!("policy {name} needs a file"),
@@ -158,12 +168,25 @@ impl EvalPlan {
             );
             doc.mixed_numerics = true;
         }
-        Ok(Self { request, _lock: lock, numerics, act: act.policy, policies, file, doc })
+        let conflicts = doc.act_conflicts(Some(&act.sha256), &ours);
+        if !conflicts.is_empty() {
+            ensure!(
+                request.allow_mixed_acts,
+                "{} holds policies of another ACT than this run's ({}): {}. Rows of two ACTs would be paired as \
+                 if they were one model's. Evaluate into another --out, or pass --allow-mixed-acts to put them \
+                 together on purpose (the file and the table then say so)",
+                file.display(),
+                act.sha256,
+                conflicts.join(", ")
+            );
+            doc.mixed_acts = true;
+        }
+        Ok(Self { request, out, numerics, act: act.policy, policies, doc })
     }
 
     /// The file the run writes.
     pub fn file(&self) -> &Path {
-        &self.file
+        self.out.path()
     }
 
     /// Runs every policy's missing episodes, saving the file every
@@ -214,17 +237,20 @@ impl EvalPlan {
             // Stamped once, and again only when the experiment file changed.
             if let Some(stamp) = &self.request.experiment {
                 if self.doc.stamp(&policy.name, stamp) {
-                    self.doc.save(&self.file)?;
+                    self.doc.save(&self.out)?;
                 }
             }
             return Ok(());
         }
-        let console_log = self.file.with_file_name(format!("{}.console.log", policy.name));
+        let console_log = match runs_on_mcu(&policy.policy) {
+            true => Some(self.out.side(&console_log_name(&policy.name))?),
+            false => None,
+        };
         let setup = Setup {
             chunk_len: self.act.config().chunk_size as usize,
             ensemble_m: self.request.ensemble_m as f32,
             file: policy.file.as_ref(),
-            console_log: Some(&console_log),
+            console_log: console_log.as_deref(),
         };
         let mut strategy = policy.policy.build(&setup).with_context(|| format!("policy {}", policy.name))?;
         let mut episodes = match self.doc.policies.get(&policy.name) {
@@ -272,7 +298,7 @@ impl EvalPlan {
         if let Some(stamp) = &self.request.experiment {
             self.doc.stamp(&policy.name, stamp);
         }
-        self.doc.save(&self.file)
+        self.doc.save(&self.out)
     }
 
     fn progress_bar(&self, name: &str, len: usize) -> ProgressBar {
@@ -287,6 +313,16 @@ impl EvalPlan {
         bar.set_prefix(name.to_string());
         bar
     }
+}
+
+/// True when `policy` boots the firmware, which writes a console log.
+fn runs_on_mcu(policy: &Policy) -> bool {
+    policy.traits().on_mcu
+}
+
+/// The console log of an MCU policy, beside the eval file.
+fn console_log_name(policy: &str) -> String {
+    format!("{policy}.console.log")
 }
 
 /// The output file's document: what `file` holds, or a new one; refuses a

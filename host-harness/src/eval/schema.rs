@@ -66,6 +66,11 @@ pub struct EvalDoc {
     /// purpose (`--allow-mixed-numerics`): the table then says so.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub mixed_numerics: bool,
+    /// Set when a user put policies of different ACTs in one file on
+    /// purpose (`--allow-mixed-acts`): the table then says so. Without it a
+    /// file holds one ACT's policies (checked on read).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub mixed_acts: bool,
     /// The policies by name.
     pub policies: BTreeMap<String, PolicySummary>,
     /// Exact McNemar p of each adaptive policy against `fixed_k100`, on the
@@ -82,6 +87,7 @@ impl EvalDoc {
             purpose: None,
             shard: None,
             mixed_numerics: false,
+            mixed_acts: false,
             policies: BTreeMap::new(),
             mcnemar_p: BTreeMap::new(),
         }
@@ -93,8 +99,17 @@ impl EvalDoc {
     /// Names the file, and the field where one is missing, malformed or
     /// inconsistent with the episodes (see [`EvalDoc::validate`]).
     pub fn load(path: &Path) -> Result<Self> {
-        let doc: EvalDoc = crate::json_file::read(path)?;
+        let doc: EvalDoc = guarded_io::input::read_json(path, "an eval file (written by `host-harness eval`)")?;
         doc.validate().with_context(|| format!("{} is not a valid eval file", path.display()))?;
+        if let Some(named) = task_named_by(path) {
+            ensure!(
+                doc.task == named,
+                "{} holds task {}, but its place names task {named}; it would be read against the wrong \
+                 task's frontier: move it under its own task, or correct its `task`",
+                path.display(),
+                doc.task
+            );
+        }
         Ok(doc)
     }
 
@@ -137,6 +152,14 @@ impl EvalDoc {
                 );
             }
         }
+        let acts: BTreeSet<&str> = self.policies.values().filter_map(|p| p.act_sha256.as_deref()).collect();
+        ensure!(
+            acts.len() <= 1 || self.mixed_acts,
+            "the policies ran {} different ACTs ({}), and the file is not marked `mixed_acts`: its pairs would \
+             compare different models. Split it by ACT",
+            acts.len(),
+            acts.iter().map(|a| &a[..a.len().min(12)]).collect::<Vec<_>>().join(", ")
+        );
         for (key, p) in &self.mcnemar_p {
             ensure!((0.0..=1.0).contains(p), "mcnemar_p.{key} = {p} is not a probability");
         }
@@ -147,8 +170,8 @@ impl EvalDoc {
     ///
     /// # Errors
     /// Names the file that cannot be written.
-    pub fn save(&self, path: &Path) -> Result<()> {
-        crate::json_file::write_bytes_atomic(path, self.to_text()?.as_bytes())
+    pub fn save(&self, out: &guarded_io::Output) -> Result<()> {
+        out.write(self.to_text()?.as_bytes())
     }
 
     /// The file's text: pretty JSON with sorted keys and a final newline.
@@ -156,7 +179,7 @@ impl EvalDoc {
     /// # Errors
     /// When a value does not serialise (never for a validated document).
     pub fn to_text(&self) -> Result<String> {
-        crate::json_file::to_sorted_text(self)
+        guarded_io::input::to_sorted_text(self)
     }
 
     /// Sets policy `name` to `episodes` (sorted by seed) with the weight
@@ -173,6 +196,7 @@ impl EvalDoc {
         summary.act_sha256 = hashes.act;
         summary.selector_sha256 = hashes.selector;
         summary.ensemble_m = hashes.ensemble_m;
+        summary.selector_mismatch = hashes.selector_mismatch;
         summary.numerics = numerics;
         self.policies.insert(name.to_string(), summary);
         self.mcnemar_p = super::summary::mcnemar_against_vanilla(&self.policies, self.mixed_numerics);
@@ -207,6 +231,19 @@ impl EvalDoc {
             .collect()
     }
 
+    /// The policies other than those in `except` that ran another ACT
+    /// than the one whose weights hash to `act`, one line each.
+    pub fn act_conflicts(&self, act: Option<&str>, except: &BTreeSet<&str>) -> Vec<String> {
+        self.policies
+            .iter()
+            .filter(|(name, _)| !except.contains(name.as_str()))
+            .filter_map(|(name, p)| match (p.act_sha256.as_deref(), act) {
+                (Some(theirs), Some(ours)) if theirs != ours => Some(format!("{name} (ACT {theirs})")),
+                _ => None,
+            })
+            .collect()
+    }
+
     /// The policy names in reading order: vanilla ACT, the other fixed
     /// lengths (long to short), temporal ensembling, the adaptive policies,
     /// then any other name alphabetically.
@@ -215,6 +252,23 @@ impl EvalDoc {
         names.sort_by_key(|n| (reading_rank(n), *n));
         names
     }
+}
+
+/// The task a file's place names: the nearest folder named by a task id,
+/// or else a file name that starts with one (`sim_insertion_human_val.json`).
+fn task_named_by(path: &Path) -> Option<String> {
+    let ids: Vec<String> = crate::sim::task::TaskId::ALL.iter().map(ToString::to_string).collect();
+    let folder = path
+        .parent()
+        .into_iter()
+        .flat_map(Path::ancestors)
+        .filter_map(|a| a.file_name()?.to_str())
+        .find(|name| ids.iter().any(|id| id == name));
+    let named = folder.map(str::to_string).or_else(|| {
+        let file = path.file_name()?.to_str()?;
+        ids.iter().find(|id| file.starts_with(id.as_str())).cloned()
+    });
+    named
 }
 
 /// What a policy ran with, beyond its name: the weights and the settings
@@ -227,6 +281,9 @@ pub struct PolicyIdentity {
     pub selector: Option<String>,
     /// Temporal-ensembling decay m of an ensembled policy (`None`: plain).
     pub ensemble_m: Option<f64>,
+    /// What the selector was trained for, when it ran on another task or
+    /// ACT on purpose (`--allow-selector-mismatch`).
+    pub selector_mismatch: Option<String>,
 }
 
 impl PolicyIdentity {
@@ -240,7 +297,12 @@ impl PolicyIdentity {
             Ok(Decay::Flag | Decay::Act) => Some(ACT_M),
             _ => None,
         });
-        Self { act: summary.act_sha256.clone(), selector: summary.selector_sha256.clone(), ensemble_m }
+        Self {
+            act: summary.act_sha256.clone(),
+            selector: summary.selector_sha256.clone(),
+            ensemble_m,
+            selector_mismatch: summary.selector_mismatch.clone(),
+        }
     }
 }
 
@@ -319,7 +381,7 @@ mod committed_files {
             // Files from eval are in the sorted layout and come back byte for
             // byte; a few older ones (written by scripts) in another key order
             // come back value for value.
-            let sorted = crate::json_file::to_sorted_text(&value).unwrap();
+            let sorted = guarded_io::input::to_sorted_text(&value).unwrap();
             if sorted == theirs {
                 let first = ours.lines().zip(theirs.lines()).position(|(a, b)| a != b);
                 assert!(

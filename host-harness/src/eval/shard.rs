@@ -8,6 +8,8 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{ensure, Context, Result};
 
+use guarded_io::Output;
+
 use super::schema::{numerics_differences, EvalDoc, PolicyIdentity};
 
 /// One of N processes sharing an evaluation.
@@ -100,6 +102,18 @@ fn check_shards(shards: &[(PathBuf, EvalDoc)]) -> Result<(super::schema::ShardIn
     Ok((info, names))
 }
 
+/// What `merge` may do beyond adding new policies to a file of one ACT
+/// and one numerics fingerprint.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct MergeAllows {
+    /// Replace policies `out` already holds.
+    pub replace: bool,
+    /// Pair policies recorded under other numerics (the file is marked).
+    pub mixed_numerics: bool,
+    /// Put policies of another ACT in the file (the file is marked).
+    pub mixed_acts: bool,
+}
+
 /// Combines shard files into one evaluation and merges it into `out`.
 ///
 /// # Errors
@@ -108,19 +122,29 @@ fn check_shards(shards: &[(PathBuf, EvalDoc)]) -> Result<(super::schema::ShardIn
 /// differ; numerics that do not pair (between shards, or with the policies
 /// `out` keeps) without `allow_mixed_numerics`; or `out` already holding one
 /// of the policies without `replace`.
-pub fn merge_shards(shard_files: &[PathBuf], out: &Path, replace: bool, allow_mixed_numerics: bool) -> Result<EvalDoc> {
+pub fn merge_shards(shard_files: &[PathBuf], out: &Path, allow: MergeAllows) -> Result<EvalDoc> {
+    let MergeAllows { replace, mixed_numerics: allow_mixed_numerics, mixed_acts: allow_mixed_acts } = allow;
     ensure!(!shard_files.is_empty(), "merge needs at least one shard file");
     let shards: Vec<(PathBuf, EvalDoc)> =
         shard_files.iter().map(|p| Ok((p.clone(), EvalDoc::load(p)?))).collect::<Result<_>>()?;
     let (info, names) = check_shards(&shards)?;
     let (first_path, first) = &shards[0];
 
-    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    }
-    let _lock = crate::lock::OutputLock::acquire(out)?;
+    let output = Output::file(out).continues().open()?;
+    let out = output.path();
     let mut target = EvalDoc::load_or_new(out, &first.task, first.seed_start)?;
     ensure!(target.shard.is_none(), "{} is itself a shard file", out.display());
+    let act = first.policies.values().find_map(|p| p.act_sha256.as_deref());
+    let conflicts = target.act_conflicts(act, &names.iter().map(|n| n.as_str()).collect());
+    ensure!(
+        conflicts.is_empty() || allow_mixed_acts,
+        "{} holds policies of another ACT than the shards' ({}): {}; merge into another --out, or pass \
+         --allow-mixed-acts to put them together on purpose",
+        out.display(),
+        act.unwrap_or("unrecorded"),
+        conflicts.join(", ")
+    );
+    target.mixed_acts |= !conflicts.is_empty();
     let mut mixed = shards.iter().any(|(_, doc)| doc.mixed_numerics);
     let merged: BTreeSet<&str> = names.iter().map(|n| n.as_str()).collect();
     for name in &names {
@@ -181,7 +205,7 @@ pub fn merge_shards(shard_files: &[PathBuf], out: &Path, replace: bool, allow_mi
             target.policies.get_mut(name).context("the merged policy")?.experiment = stamp.clone();
         }
     }
-    target.save(out)?;
+    target.save(&output)?;
     Ok(target)
 }
 

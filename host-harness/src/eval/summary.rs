@@ -60,6 +60,10 @@ pub struct PolicySummary {
     /// SHA-256 of the selector image or flash binary (adaptive policies).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub selector_sha256: Option<String>,
+    /// What the selector was trained for, when it ran on another task or
+    /// ACT with `--allow-selector-mismatch` (absent otherwise).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub selector_mismatch: Option<String>,
     /// Temporal-ensembling decay m of an ensembled policy (absent for plain
     /// execution, and in files written before m was recorded).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -196,6 +200,7 @@ pub fn summarize(episodes: &[EpisodeRecord]) -> PolicySummary {
         experiment: None,
         act_sha256: None,
         selector_sha256: None,
+        selector_mismatch: None,
         ensemble_m: None,
         numerics: None,
         episodes: n,

@@ -26,6 +26,11 @@ fn numerics_label(p: &PolicySummary) -> String {
     p.numerics.as_ref().map_or_else(|| "not recorded".to_string(), Fingerprint::label)
 }
 
+/// The first 12 hex digits of a policy's ACT hash.
+fn short_act(p: &PolicySummary) -> String {
+    p.act_sha256.as_deref().map_or("unrecorded".into(), |a| a[..a.len().min(12)].to_string())
+}
+
 /// The table's rows for one eval file; each row's numerics label goes into
 /// `labels`, with a `*` where the file pairs numerics on purpose.
 fn task_rows(path: &Path, out: &mut String, labels: &mut BTreeMap<String, Vec<String>>) -> Result<()> {
@@ -35,6 +40,7 @@ fn task_rows(path: &Path, out: &mut String, labels: &mut BTreeMap<String, Vec<St
         let label = numerics_label(p);
         labels.entry(label.clone()).or_default().push(format!("{} {name}", doc.task));
         let numerics = if doc.mixed_numerics { format!("{label} *") } else { label };
+        let numerics = if doc.mixed_acts { format!("{numerics} (ACT {})", short_act(p)) } else { numerics };
         let wilson = format!("[{:.1}, {:.1}]", 100.0 * p.wilson95[0], 100.0 * p.wilson95[1]);
         let held = 100.0 * p.held_successes as f64 / p.episodes.max(1) as f64;
         let mcnemar = doc.mcnemar_p.get(&format!("{name}_vs_vanilla")).copied();
@@ -93,6 +99,13 @@ pub fn markdown(eval_files: &[PathBuf], allow_mixed_numerics: bool) -> Result<St
         writeln!(
             out,
             "\n`*`: the file pairs policies run under different numerics on purpose (`--allow-mixed-numerics`)."
+        )?;
+    }
+    if out.contains(" (ACT ") {
+        writeln!(
+            out,
+            "\n`(ACT …)`: the file puts policies of different ACTs together on purpose (`--allow-mixed-acts`); \
+             its pairs compare different models."
         )?;
     }
     out.push_str(&matched);
@@ -169,6 +182,9 @@ pub fn write_between_markers(path: &Path, table: &str) -> Result<()> {
 /// # Errors
 /// As [`write_between_markers`].
 pub fn write_between(path: &Path, (start, end): (&str, &str), table: &str) -> Result<()> {
+    // Only the block between the markers changes: the file is continued.
+    let out = guarded_io::Output::file(path).continues().open()?;
+    let path = out.path();
     let text = match std::fs::read_to_string(path) {
         Ok(old) => match (old.find(start), old.find(end)) {
             (Some(a), Some(b)) if a < b => format!("{}{start}\n{table}{}", &old[..a], &old[b..]),
@@ -180,5 +196,5 @@ pub fn write_between(path: &Path, (start, end): (&str, &str), table: &str) -> Re
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => format!("{start}\n{table}{end}\n"),
         Err(e) => return Err(anyhow::Error::new(e).context(format!("cannot read {}", path.display()))),
     };
-    crate::json_file::write_bytes_atomic(path, text.as_bytes())
+    out.write(text.as_bytes())
 }

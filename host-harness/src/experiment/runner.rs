@@ -104,6 +104,7 @@ fn eval_request(exp: &Experiment, run: &Run, out: &Path, shard: Option<Shard>) -
         replace: false,
         shard,
         allow_mixed_numerics: false,
+        allow_mixed_acts: false,
         progress: true,
         experiment: None,
     })
@@ -161,7 +162,7 @@ pub fn run(exp: &Experiment, task: Option<TaskId>, shard: Option<usize>, progres
         if shard.is_none() {
             if !status_of(exp, run)?.complete() {
                 let files: Vec<PathBuf> = (0..count).map(|index| Shard { index, count }.file(shard_out)).collect();
-                crate::eval::shard::merge_shards(&files, &run.out, false, false)?;
+                crate::eval::shard::merge_shards(&files, &run.out, Default::default())?;
                 println!("merged {} shards into {}", count, run.out.display());
             }
             stamp_unstamped(run, &stamp)?;
@@ -174,14 +175,14 @@ pub fn run(exp: &Experiment, task: Option<TaskId>, shard: Option<usize>, progres
 /// experiment file as it is (rows merged before experiments existed, or
 /// before the file changed); writes nothing when every one has one.
 fn stamp_unstamped(run: &Run, stamp: &ExperimentStamp) -> Result<()> {
-    let _lock = crate::lock::OutputLock::acquire(&run.out)?;
-    let mut doc = EvalDoc::load(&run.out)?;
+    let out = guarded_io::Output::file(&run.out).continues().open()?;
+    let mut doc = EvalDoc::load(out.path())?;
     let mut changed = false;
     for spec in specs(run)? {
         changed |= doc.stamp(spec.name(), stamp);
     }
     if changed {
-        doc.save(&run.out)?;
+        doc.save(&out)?;
     }
     Ok(())
 }

@@ -1,4 +1,5 @@
 //! Host-vs-firmware checks shared by the tests and `cargo xtask fw-report`.
+// direct-writes: flash binaries in the system temp dir, named by process id, for QEMU to boot
 
 use std::path::PathBuf;
 

@@ -6,6 +6,7 @@
 //! and points [`FIRMWARE_DIR_VAR`] at the ELF files. Without the variable the
 //! ELFs are looked for where that build puts them, under the current folder
 //! or a parent of it (the repository root, like `weights/`).
+// direct-writes: QEMU's scratch console files in the system temp dir, named by process id
 
 use std::io::Read;
 use std::path::{Path, PathBuf};

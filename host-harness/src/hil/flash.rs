@@ -1,4 +1,5 @@
 //! The single binary one would flash: firmware at 0, selector image at its slot.
+// direct-writes: removes objcopy's scratch binary in the system temp dir, named by process id
 
 use std::path::Path;
 use std::process::Command;

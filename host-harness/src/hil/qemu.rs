@@ -46,6 +46,8 @@ impl Qemu {
             cmd.args(["-icount", "shift=0"]);
         }
         cmd.arg("-kernel").arg(&self.kernel);
+        // A killed harness takes its QEMU with it (no emulator left at 100% CPU).
+        guarded_io::child::dies_with_parent(&mut cmd);
         if self.link {
             // stdout is the link; QEMU's own messages go to ours.
             cmd.stdin(Stdio::piped()).stdout(Stdio::piped()).stderr(Stdio::inherit());

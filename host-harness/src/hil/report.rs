@@ -149,7 +149,9 @@ fn markdown(
 }
 
 /// Runs every measurement and writes `out` (JSON) and the Markdown table beside it.
-pub fn write(out: &Path, vectors: usize) -> Result<()> {
+pub fn write(out: &Path, vectors: usize, replace: bool) -> Result<()> {
+    let md_name = out.with_extension("md").file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
+    let output = guarded_io::Output::file(out).replace(replace).side(&md_name).open()?;
     let elf = firmware::elf("firmware-sim")?;
     let sections = section_sizes(&elf)?;
     let size_of =
@@ -226,13 +228,10 @@ pub fn write(out: &Path, vectors: usize) -> Result<()> {
             "ram_excluding_buffers_le_64_kib": ram_excluding_buffers <= 64 * 1024,
         },
     });
-    if let Some(dir) = out.parent() {
-        std::fs::create_dir_all(dir)?;
-    }
-    std::fs::write(out, serde_json::to_string_pretty(&report)? + "\n")?;
+    output.write_json(&report)?;
 
     let md = markdown(&measured, code, data, ram_static, stack, stack_plain, stack_ensembled, ram_excluding_buffers);
-    std::fs::write(out.with_extension("md"), &md)?;
+    output.write_side(&output.side(&md_name)?, md.as_bytes())?;
     print!("{md}");
     println!("mcu report: wrote {} and {}", out.display(), out.with_extension("md").display());
     Ok(())

@@ -29,7 +29,7 @@ use parquet::record::{Field, Row};
 use serde::Serialize;
 use serde_json::Value;
 
-use crate::dataset::{episode_file_name, write_episode, Episode};
+use crate::dataset::{episode_file_name, Episode};
 
 /// Which dataset features become the episode's qpos, action and images.
 #[derive(Clone, Debug)]
@@ -289,13 +289,9 @@ fn checked_features<'a>(
 /// Names the file and field of bad input: a missing file or video, a
 /// feature key the dataset lacks, a wrong shape, mismatched frame counts.
 pub fn import(src: &Path, out: &Path, keys: &Keys, mut progress: impl FnMut(usize, usize)) -> Result<Report> {
-    ensure!(
-        !out.exists() || out.read_dir().is_ok_and(|mut d| d.next().is_none()),
-        "{} already exists and is not empty; remove it or choose another --out",
-        out.display()
-    );
+    let output = guarded_io::Output::folder(out).open()?;
     let info_path = src.join("meta/info.json");
-    let info: Value = crate::json_file::read(&info_path)?;
+    let info: Value = guarded_io::input::read_json(&info_path, "a LeRobot dataset's meta/info.json")?;
     let version = info["codebase_version"].as_str().unwrap_or("");
     ensure!(
         version.starts_with("v3"),
@@ -341,8 +337,8 @@ pub fn import(src: &Path, out: &Path, keys: &Keys, mut progress: impl FnMut(usiz
         velocity,
         codec,
     };
-    crate::checkpoint::write_dir_atomically(out, |dir| {
-        std::fs::create_dir_all(dir)?;
+    output.replace_folder(|tmp| {
+        let dir = guarded_io::Output::folder(tmp).continues().open()?;
         for (i, entry) in entries.iter().enumerate() {
             let mut ep_rows = rows.remove(&entry.index).unwrap_or_default();
             ep_rows.sort_by_key(|r| r.0);
@@ -373,11 +369,11 @@ pub fn import(src: &Path, out: &Path, keys: &Keys, mut progress: impl FnMut(usiz
                 images,
                 metadata: None,
             };
-            write_episode(&dir.join(episode_file_name(i)), &episode, true)?;
+            crate::dataset::write_episode_in(&dir, &episode_file_name(i), &episode, true)?;
             report.frames += entry.length;
             progress(i + 1, total);
         }
-        crate::json_file::write_atomic(&dir.join("lerobot_import.json"), &report)
+        dir.write_json_in("lerobot_import.json", &report)
     })?;
     Ok(report)
 }

@@ -124,13 +124,8 @@ fn copy_into(policy: &ActPolicy, weights: HashMap<String, Tensor>, path: &Path) 
     Ok(values)
 }
 
-fn refuse_existing(out: &Path) -> Result<()> {
-    ensure!(
-        !out.exists() || out.read_dir().is_ok_and(|mut d| d.next().is_none()),
-        "{} already exists and is not empty; remove it or choose another --out",
-        out.display()
-    );
-    Ok(())
+fn refuse_existing(out: &Path) -> Result<guarded_io::Output> {
+    guarded_io::Output::folder(out).open()
 }
 
 /// Imports the LeRobot policy folder `src` into the checkpoint folder `out`
@@ -139,7 +134,7 @@ fn refuse_existing(out: &Path) -> Result<()> {
 /// # Errors
 /// Names the file, field or tensor this project cannot represent.
 pub fn import(src: &Path, out: &Path) -> Result<Imported> {
-    refuse_existing(out)?;
+    let output = refuse_existing(out)?;
     let (parsed, processors) = read_lerobot(src)?;
     let policy = ActPolicy::new(&parsed.model, processors.normalization.clone(), Device::Cpu)
         .with_context(|| format!("{}: the normalisation", src.display()))?;
@@ -155,12 +150,11 @@ pub fn import(src: &Path, out: &Path) -> Result<Imported> {
     let mut info = CheckpointConfig::new(parsed.model.clone(), processors.normalization.clone());
     info.lerobot = Some(parsed.origin.clone());
     info.init_from = Some(format!("lerobot:{}", src.display()));
-    crate::checkpoint::write_dir_atomically(out, |dir| {
+    output.replace_folder(|dir| {
         policy.save(dir, &info)?;
-        let keep = dir.join(SOURCE_DIR);
-        std::fs::create_dir_all(&keep)?;
+        let dir = guarded_io::Output::folder(dir).continues().open()?;
         for file in lerobot_files(src)? {
-            std::fs::copy(src.join(&file), keep.join(&file)).with_context(|| format!("cannot copy {file}"))?;
+            dir.copy_in(&format!("{SOURCE_DIR}/{file}"), &src.join(&file))?;
         }
         Ok(())
     })?;
@@ -222,7 +216,7 @@ fn state_dict(policy: &ActPolicy) -> Result<Vec<(String, Tensor)>> {
 /// Names the field LeRobot cannot represent (the small CNN backbone, the
 /// coordinate channels), or the file that cannot be read or written.
 pub fn export(act: &Path, out: &Path) -> Result<()> {
-    refuse_existing(out)?;
+    let output = refuse_existing(out)?;
     let (policy, info) = ActPolicy::load(act, Device::Cpu)?;
     let model = policy.config().clone();
     config::check_exportable(&model).with_context(|| format!("{}", act.join(CONFIG_FILE).display()))?;
@@ -243,21 +237,21 @@ pub fn export(act: &Path, out: &Path) -> Result<()> {
                 && p.image_std == model.image_std
         });
     let tensors = state_dict(&policy)?;
-    crate::checkpoint::write_dir_atomically(out, |dir| {
-        std::fs::create_dir_all(dir)?;
-        Tensor::write_safetensors(&tensors, dir.join(WEIGHTS_FILE))?;
+    output.replace_folder(|tmp| {
+        let dir = guarded_io::Output::folder(tmp).continues().open()?;
+        dir.write_in_with(WEIGHTS_FILE, |w| Ok(Tensor::write_safetensors(&tensors, w)?))?;
         let (base, norm_map) = if verbatim {
             for file in lerobot_files(&kept)? {
                 if file != CONFIG_FILE {
-                    std::fs::copy(kept.join(&file), dir.join(&file)).with_context(|| format!("cannot copy {file}"))?;
+                    dir.copy_in(&file, &kept.join(&file))?;
                 }
             }
-            let base: Value = crate::json_file::read(&kept.join(CONFIG_FILE))?;
+            let base: Value = guarded_io::input::read_json(&kept.join(CONFIG_FILE), "a LeRobot policy config")?;
             let map = config::parse(&base.to_string())?.normalization_mapping;
             (Some(base), map)
         } else {
             stats::write(
-                dir,
+                tmp,
                 &origin,
                 policy.normalization(),
                 model.image_mean,
@@ -268,6 +262,6 @@ pub fn export(act: &Path, out: &Path) -> Result<()> {
             (None, map)
         };
         let json = config::to_json(&model, &origin, &norm_map, base)?;
-        crate::json_file::write_atomic(&dir.join(CONFIG_FILE), &json)
+        dir.write_json_in(CONFIG_FILE, &json)
     })
 }

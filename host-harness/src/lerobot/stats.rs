@@ -308,8 +308,9 @@ pub fn write(
         (format!("{}.std", origin.image_key), image(image_std)),
     ];
     inputs.extend(action.iter().map(|(k, t)| (k.clone(), t.shallow_clone())));
-    Tensor::write_safetensors(&inputs, dir.join(PREPROCESSOR_STATS_FILE))?;
-    Tensor::write_safetensors(&action, dir.join(POSTPROCESSOR_STATS_FILE))?;
-    crate::json_file::write_atomic(&dir.join(PREPROCESSOR_FILE), &pre)?;
-    crate::json_file::write_atomic(&dir.join(POSTPROCESSOR_FILE), &post)
+    let out = guarded_io::Output::folder(dir).continues().open()?;
+    out.write_in_with(PREPROCESSOR_STATS_FILE, |tmp| Ok(Tensor::write_safetensors(&inputs, tmp)?))?;
+    out.write_in_with(POSTPROCESSOR_STATS_FILE, |tmp| Ok(Tensor::write_safetensors(&action, tmp)?))?;
+    out.write_json_in(PREPROCESSOR_FILE, &pre)?;
+    out.write_json_in(POSTPROCESSOR_FILE, &post)
 }

@@ -29,6 +29,8 @@ pub struct Traits {
     pub selector: Option<SelectorUse>,
     /// Where its ensembling decay comes from.
     pub decay: Decay,
+    /// It boots the firmware under QEMU, which writes a console log.
+    pub on_mcu: bool,
 }
 
 /// The selector a policy runs.
@@ -250,6 +252,11 @@ pub fn threshold(name: &str, text: &str) -> Result<f32> {
     let x: f32 =
         text.parse().map_err(|_| anyhow::anyhow!("bad policy {name}: the threshold {text:?} is not a number"))?;
     ensure!(x.is_finite() && x >= 0.0, "bad policy {name}: the threshold must be a finite number >= 0");
+    // One spelling per number, so that one policy never becomes two rows.
+    ensure!(
+        format!("{x}") == text,
+        "bad policy {name}: write the threshold {text:?} as {x} (one spelling per policy, so its rows pair)"
+    );
     Ok(x)
 }
 
@@ -260,6 +267,10 @@ pub fn threshold(name: &str, text: &str) -> Result<f32> {
 pub fn count(name: &str, text: &str, form: &str) -> Result<usize> {
     let n: usize = text.parse().map_err(|_| anyhow::anyhow!("bad policy {name}: expected {form}, N a number"))?;
     ensure!(n >= 1, "bad policy {name}: N must be at least 1");
+    ensure!(
+        text == n.to_string(),
+        "bad policy {name}: write N {text:?} as {n} (one spelling per policy, so its rows pair)"
+    );
     Ok(n)
 }
 

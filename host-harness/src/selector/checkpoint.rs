@@ -13,6 +13,7 @@ use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
 
 use anyhow::{ensure, Context, Result};
+use guarded_io::Output;
 use serde::{Deserialize, Serialize};
 use tch::{nn, Device, Tensor};
 
@@ -81,7 +82,7 @@ impl SelectorCheckpoint {
 /// # Errors
 /// A missing or corrupt file, named.
 pub fn read_state(out: &Path) -> Result<SelectorCheckpoint> {
-    crate::json_file::read(&out.join(STATE))
+    guarded_io::input::read_json(&out.join(STATE), "a selector run's state")
 }
 
 /// One iteration's numbers.
@@ -116,7 +117,7 @@ pub struct IterationLog {
 /// # Errors
 /// When a file cannot be written.
 pub fn save(
-    out: &Path,
+    out: &Output,
     vs: &nn::VarStore,
     opt: &AdamW,
     memory: &VecDeque<Vec<f32>>,
@@ -132,7 +133,7 @@ pub fn save(
 /// # Errors
 /// When a file cannot be written.
 pub fn save_with(
-    out: &Path,
+    out: &Output,
     vs: &nn::VarStore,
     opt: &AdamW,
     memory: &VecDeque<Vec<f32>>,
@@ -140,15 +141,14 @@ pub fn save_with(
     state: &SelectorCheckpoint,
     extra: impl FnOnce(&Path) -> Result<()>,
 ) -> Result<()> {
-    crate::checkpoint::write_dir_atomically(out, |tmp| {
-        std::fs::create_dir_all(tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
+    out.replace_folder(|tmp| {
         vs.save(tmp.join(WEIGHTS)).with_context(|| format!("cannot write {}", tmp.join(WEIGHTS).display()))?;
         opt.save(&tmp.join(OPTIMIZER))?;
         let flat: Vec<f32> = memory.iter().flatten().copied().collect();
         let feats = Tensor::from_slice(&flat).reshape([memory.len() as i64, input_dim as i64]);
         Tensor::write_safetensors(&[("features", feats)], tmp.join(FEATURES))
             .with_context(|| format!("cannot write {}", tmp.join(FEATURES).display()))?;
-        crate::json_file::write_atomic(&tmp.join(STATE), state)?;
+        Output::folder(tmp).continues().open()?.write_json_in(STATE, state)?;
         extra(tmp)
     })
 }
@@ -158,7 +158,7 @@ pub fn save_with(
 /// # Errors
 /// When the interrupted swap cannot be finished.
 pub fn exists(out: &Path) -> Result<bool> {
-    crate::checkpoint::recover_dir(out)?;
+    guarded_io::folder::recover_dir(out)?;
     Ok(out.join(STATE).exists())
 }
 
@@ -168,7 +168,7 @@ pub fn exists(out: &Path) -> Result<bool> {
 /// # Errors
 /// A missing or corrupt file, named.
 pub fn resume(out: &Path, vs: &mut nn::VarStore, opt: &mut AdamW) -> Result<(SelectorCheckpoint, VecDeque<Vec<f32>>)> {
-    let state: SelectorCheckpoint = crate::json_file::read(&out.join(STATE))?;
+    let state = read_state(out)?;
     vs.load(out.join(WEIGHTS)).with_context(|| format!("loading {}", out.join(WEIGHTS).display()))?;
     let optimizer = out.join(OPTIMIZER);
     ensure!(
@@ -185,8 +185,8 @@ pub fn resume(out: &Path, vs: &mut nn::VarStore, opt: &mut AdamW) -> Result<(Sel
 
 /// Loads a trained selector checkpoint: the network and its recorded features.
 pub fn load(dir: &Path) -> Result<(nn::VarStore, SelectorNet, SelectorCheckpoint, Vec<Vec<f32>>)> {
-    crate::checkpoint::recover_dir(dir)?;
-    let state: SelectorCheckpoint = crate::json_file::read(&dir.join(STATE))?;
+    guarded_io::folder::recover_dir(dir)?;
+    let state = read_state(dir)?;
     let mut vs = nn::VarStore::new(Device::Cpu);
     let net = SelectorNet::new(&vs.root(), state.config.selector.clone())?;
     vs.load(dir.join(WEIGHTS)).with_context(|| format!("loading {}", dir.join(WEIGHTS).display()))?;

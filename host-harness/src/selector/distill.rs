@@ -31,7 +31,7 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{bail, ensure, Context, Result};
+use anyhow::{bail, ensure, Result};
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -297,11 +297,7 @@ pub fn distill(
     ensure!(config.length_bias.is_finite(), "--length-bias must be finite");
     ensure!((0.0..0.5).contains(&config.label_smoothing), "label smoothing must be in [0, 0.5)");
     let candidates = check_labels(task, act_dir, act_sha256, encoder_dim, labels, paths)?;
-    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    }
-    let _lock = crate::lock::OutputLock::acquire(out)?;
-    crate::checkpoint::check_output_folder(out, false, "a distilled selector")?;
+    let output = guarded_io::Output::folder(out).open()?;
 
     let c = candidates.len();
     let cfg = selector_config(encoder_dim, chunk_len, &candidates, &config);
@@ -378,8 +374,8 @@ pub fn distill(
         constant_choice,
         epochs: log,
     };
-    super::checkpoint::save_with(out, &vs, &opt, &memory, d, &state, |dir| {
-        crate::json_file::write_atomic(&dir.join(LOG), &report)
+    super::checkpoint::save_with(&output, &vs, &opt, &memory, d, &state, |dir| {
+        guarded_io::Output::folder(dir).continues().open()?.write_json_in(LOG, &report)
     })?;
     Ok(report)
 }

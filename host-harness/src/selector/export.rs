@@ -94,21 +94,28 @@ pub struct ExportReport {
 /// rollout features.
 ///
 /// # Errors
-/// A checkpoint without recorded features, an existing `out` unless
-/// `replace`, or a failed encode or write.
+/// A checkpoint without recorded features, a run still training unless
+/// `while_training`, an existing `out` unless `replace`, or a failed
+/// encode or write.
 pub fn export_to_file(
     selector: &std::path::Path,
     format: ImageFormat,
     out: &std::path::Path,
     replace: bool,
+    while_training: bool,
 ) -> Result<ExportReport> {
     use anyhow::{bail, ensure, Context};
-    ensure!(
-        replace || !out.exists(),
-        "{} exists; pass --replace to replace it, or choose another --out",
-        out.display()
-    );
-    if out.exists() {
+    let output = guarded_io::Output::file(out).replace(replace).open()?;
+    if let Some(trainer) = guarded_io::lock::held_by(selector) {
+        ensure!(
+            while_training,
+            "{} is still being trained ({trainer}); its weights change every iteration. Wait for the run to \
+             finish, or pass --while-training to export its latest checkpoint anyway",
+            selector.display()
+        );
+        eprintln!("note: exporting {} while it trains ({trainer}): its latest checkpoint", selector.display());
+    }
+    if output.existed() {
         // --replace replaces only a selector image, never another file.
         let old = std::fs::read(out).with_context(|| format!("cannot read {}", out.display()))?;
         let old = selector_core::encode::AlignedImage::from_bytes(&old);
@@ -153,7 +160,7 @@ pub fn export_to_file(
         same_f32 += usize::from(index == f32_index);
     }
     let n = features.len() as f64;
-    crate::json_file::write_bytes_atomic(out, image.as_bytes())?;
+    output.write(image.as_bytes())?;
     Ok(ExportReport {
         decisions: features.len(),
         f32_agrees_with_tch: same_tch as f64 / n,

@@ -58,7 +58,7 @@ impl LabelsDoc {
     /// # Errors
     /// A missing or corrupt file, or decisions whose sizes disagree with the header.
     pub fn load(path: &Path) -> Result<Self> {
-        let doc: LabelsDoc = crate::json_file::read(path)?;
+        let doc: LabelsDoc = guarded_io::input::read_json(path, "an oracle labels file (from `oracle-labels`)")?;
         let c = doc.candidates.len();
         for e in &doc.episodes {
             for d in &e.decisions {
@@ -124,10 +124,7 @@ pub fn record(act: &ActPolicy, act_sha256: &str, request: LabelRequest, out: &Pa
     );
     let chunk = act.config().chunk_size as usize;
     ensure!((1..=chunk).contains(&request.base), "the base rule's N = {} must be in 1..={chunk}", request.base);
-    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir)?;
-    }
-    let _lock = crate::lock::OutputLock::acquire(out)?;
+    let output = guarded_io::Output::file(out).resume(request.resume).open()?;
     let fresh = LabelsDoc {
         task: request.task.to_string(),
         act_sha256: act_sha256.to_string(),
@@ -137,10 +134,8 @@ pub fn record(act: &ActPolicy, act_sha256: &str, request: LabelRequest, out: &Pa
         candidates: ORACLE_CANDIDATES.to_vec(),
         episodes: Vec::new(),
     };
-    let mut doc = match (out.exists(), request.resume) {
-        (true, false) => {
-            anyhow::bail!("{} exists; pass --resume to continue it, or choose another --out", out.display())
-        }
+    let mut doc = match (output.existed(), request.resume) {
+        (true, false) => unreachable!("Output refuses an existing file without --resume"),
         (false, true) => anyhow::bail!("--resume: {} does not exist; drop --resume to start it", out.display()),
         (false, false) => fresh,
         (true, true) => {
@@ -182,7 +177,7 @@ pub fn record(act: &ActPolicy, act_sha256: &str, request: LabelRequest, out: &Pa
         let record = run_episode(act, &mut env, seed, &mut run)?;
         let decisions = run.labels.take().context("the oracle run dropped its labels")?;
         doc.episodes.push(LabelledEpisode { record, decisions });
-        crate::json_file::write_atomic(out, &doc)?;
+        output.write_json(&doc)?;
         let successes = doc.episodes.iter().filter(|e| e.record.success).count();
         bar.set_message(format!(
             "oracle-labels: success {successes}/{}, {} decisions",

@@ -18,7 +18,9 @@
 use std::collections::VecDeque;
 use std::path::Path;
 
-use anyhow::{ensure, Context, Result};
+use guarded_io::Output;
+
+use anyhow::{ensure, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -108,7 +110,6 @@ fn check_run(
         "{} already holds a selector run; pass --resume to continue it, or choose another --out",
         out.display()
     );
-    crate::checkpoint::check_output_folder(out, resume, "a selector run")?;
     let act_sha256 = crate::weights::sha256_file(&act_dir.join(crate::act::policy::WEIGHTS_FILE))?;
     if resume {
         // Before any tensor is built: a run of another shape would otherwise
@@ -174,12 +175,9 @@ pub fn train(
     resume: bool,
     progress: bool,
 ) -> Result<SelectorCheckpoint> {
-    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    }
     // Held until training ends: a second run into `out` is refused, naming this one.
-    let _lock = crate::lock::OutputLock::acquire(out)?;
     let act_sha256 = check_run(task, act, act_dir, out, &cfg, resume)?;
+    let output = Output::folder(out).resume(resume).open()?;
     let render = act.config().render_settings();
     let env_config = EnvConfig { episode_len: task.episode_len(), early_termination: EarlyTermination::Never, render };
     let mut envs: Vec<AlohaEnv> =
@@ -256,7 +254,7 @@ pub fn train(
         memory.extend(features);
         let excess = memory.len().saturating_sub(FEATURE_MEMORY);
         memory.drain(..excess);
-        super::checkpoint::save(out, &vs, &opt, &memory, cfg.selector.input_dim, &state)?;
+        super::checkpoint::save(&output, &vs, &opt, &memory, cfg.selector.input_dim, &state)?;
     }
     bar.finish();
     Ok(state)

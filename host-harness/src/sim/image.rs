@@ -1,7 +1,5 @@
 //! Small helpers on packed RGB frames (3 bytes per pixel, row major).
 
-use std::fs::File;
-use std::io::BufWriter;
 use std::path::Path;
 
 use anyhow::{ensure, Context, Result};
@@ -41,14 +39,15 @@ pub fn write_png(path: &Path, rgb: &[u8], height: usize, width: usize) -> Result
         height * width * 3,
         rgb.len()
     );
-    let file = File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
-    let mut encoder = png::Encoder::new(BufWriter::new(file), width as u32, height as u32);
+    let mut bytes = Vec::new();
+    let mut encoder = png::Encoder::new(&mut bytes, width as u32, height as u32);
     encoder.set_color(png::ColorType::Rgb);
     encoder.set_depth(png::BitDepth::Eight);
     let mut writer = encoder.write_header().context("PNG header")?;
     writer.write_image_data(rgb).context("PNG data")?;
     writer.finish().context("PNG end")?;
-    Ok(())
+    // The command checked `path` before its work (see `render`, `replay`).
+    guarded_io::Output::file(path).continues().open()?.write(&bytes)
 }
 
 #[cfg(test)]
@@ -83,8 +82,8 @@ pub fn write_gif(path: &Path, frames: &[&[u8]], height: usize, width: usize, del
     ensure!(!frames.is_empty(), "a GIF needs at least one frame");
     let (w, h) = (u16::try_from(width), u16::try_from(height));
     let (Ok(w), Ok(h)) = (w, h) else { anyhow::bail!("{height}x{width} is too large for a GIF") };
-    let file = File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
-    let mut encoder = gif::Encoder::new(BufWriter::new(file), w, h, &[]).context("GIF header")?;
+    let mut bytes = Vec::new();
+    let mut encoder = gif::Encoder::new(&mut bytes, w, h, &[]).context("GIF header")?;
     encoder.set_repeat(gif::Repeat::Infinite).context("GIF loop extension")?;
     let delay = u16::try_from((delay_ms / 10).max(1)).unwrap_or(u16::MAX);
     for (i, rgb) in frames.iter().enumerate() {
@@ -99,5 +98,6 @@ pub fn write_gif(path: &Path, frames: &[&[u8]], height: usize, width: usize, del
         frame.delay = delay;
         encoder.write_frame(&frame).with_context(|| format!("GIF frame {i}"))?;
     }
-    Ok(())
+    drop(encoder);
+    guarded_io::Output::file(path).continues().open()?.write(&bytes)
 }

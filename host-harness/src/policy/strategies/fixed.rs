@@ -40,7 +40,14 @@ fn parse(name: &str) -> Option<Result<Arc<dyn PolicyRule>>> {
 impl PolicyRule for Fixed {
     fn traits(&self) -> Traits {
         let decay = if self.execution == Execution::Ensembled { Decay::Flag } else { Decay::None };
-        Traits { execution: self.execution, fixed_k: Some(self.k), chooses_k: false, selector: None, decay }
+        Traits {
+            execution: self.execution,
+            fixed_k: Some(self.k),
+            chooses_k: false,
+            selector: None,
+            decay,
+            on_mcu: false,
+        }
     }
 
     fn check(&self, chunk_len: usize) -> Result<()> {

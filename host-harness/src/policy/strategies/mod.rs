@@ -61,7 +61,7 @@ impl CutParams {
     /// A cut rule's traits: it picks k' per chunk from the chunk alone.
     pub fn traits(&self) -> Traits {
         let decay = if self.execution == Execution::Ensembled { Decay::Flag } else { Decay::None };
-        Traits { execution: self.execution, fixed_k: None, chooses_k: false, selector: None, decay }
+        Traits { execution: self.execution, fixed_k: None, chooses_k: false, selector: None, decay, on_mcu: false }
     }
 
     /// The loop with `cut` picking each k' from the query.

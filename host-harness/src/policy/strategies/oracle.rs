@@ -79,7 +79,14 @@ fn parse(name: &str) -> Option<Result<Arc<dyn PolicyRule>>> {
 
 impl PolicyRule for Oracle {
     fn traits(&self) -> Traits {
-        Traits { execution: Execution::Ensembled, fixed_k: None, chooses_k: true, selector: None, decay: Decay::Flag }
+        Traits {
+            execution: Execution::Ensembled,
+            fixed_k: None,
+            chooses_k: true,
+            selector: None,
+            decay: Decay::Flag,
+            on_mcu: false,
+        }
     }
 
     fn check(&self, chunk_len: usize) -> Result<()> {

@@ -132,7 +132,8 @@ impl PolicyRule for Selector {
     fn traits(&self) -> Traits {
         let decay = if self.execution == Execution::Ensembled { Decay::Act } else { Decay::None };
         let selector = Some(SelectorUse { numbers: self.numbers, site: self.site });
-        Traits { execution: self.execution, fixed_k: None, chooses_k: true, selector, decay }
+        let on_mcu = self.site == SelectorSite::Mcu;
+        Traits { execution: self.execution, fixed_k: None, chooses_k: true, selector, decay, on_mcu }
     }
 
     fn build(&self, setup: &Setup<'_>) -> Result<Box<dyn Strategy>> {

@@ -66,7 +66,8 @@ fn parse(name: &str, prefix: &str, site: SelectorSite) -> Option<Result<Arc<dyn 
 impl PolicyRule for StaleCut {
     fn traits(&self) -> Traits {
         let decay = if self.execution == Execution::Ensembled { Decay::Flag } else { Decay::None };
-        Traits { execution: self.execution, fixed_k: None, chooses_k: true, selector: None, decay }
+        let on_mcu = self.site == SelectorSite::Mcu;
+        Traits { execution: self.execution, fixed_k: None, chooses_k: true, selector: None, decay, on_mcu }
     }
 
     fn check(&self, chunk_len: usize) -> Result<()> {

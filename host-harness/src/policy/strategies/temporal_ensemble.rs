@@ -38,6 +38,7 @@ impl PolicyRule for TemporalEnsemble {
             chooses_k: false,
             selector: None,
             decay: Decay::FlagUnrecorded,
+            on_mcu: false,
         }
     }
 
