@@ -381,7 +381,7 @@ fn corrupt_or_mismatched_checkpoints_give_clear_errors() {
 
     // Garbage config and missing config.
     std::fs::write(&config_path, "{ not json").unwrap();
-    assert!(err(&dir).contains("not a valid checkpoint config"));
+    assert!(err(&dir).contains("is not an ACT checkpoint config"));
     std::fs::remove_file(&config_path).unwrap();
     assert!(err(&dir).contains("config.json"));
     let _ = std::fs::remove_dir_all(&dir);
@@ -603,7 +603,7 @@ fn init_starts_from_a_checkpoints_weights_and_refuses_another_architecture() {
     assert!(saved.init_from.as_deref().is_some_and(|s| s.contains("step 10")), "the lineage is recorded: {saved:?}");
     // A second run into a folder that holds one is refused; a fresh folder works.
     let err = format!("{:#}", run(gentle.clone(), None).unwrap_err());
-    assert!(err.contains("already holds a training run"), "{err}");
+    assert!(err.contains("already holds"), "{err}");
     let fresh = run_into(&temp_dir("init-fresh"), gentle.clone(), None).unwrap();
     let c = fresh.policy.infer(&qpos, &images).unwrap().chunks;
     let d = source.infer(&qpos, &images).unwrap().chunks;

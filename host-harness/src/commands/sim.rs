@@ -96,6 +96,7 @@ pub fn parse_task(s: &str) -> Result<Task> {
 
 /// Runs `render`.
 pub fn render(args: &RenderArgs) -> Result<()> {
+    snapshot::check_png_path(&args.out)?;
     guarded_io::Output::file(&args.out).replace(args.replace).check()?;
     let settings = args.image.settings();
     if let Some(task) = &args.task {

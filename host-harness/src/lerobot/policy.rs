@@ -251,7 +251,7 @@ pub fn export(act: &Path, out: &Path) -> Result<()> {
             (Some(base), map)
         } else {
             stats::write(
-                tmp,
+                &dir,
                 &origin,
                 policy.normalization(),
                 model.image_mean,

@@ -254,14 +254,14 @@ fn normalizer_step(registry: &str, features: &[(&str, &str, Vec<i64>)], state_fi
 }
 
 /// Writes MEAN_STD processors for `normalization` and the image statistics
-/// into `dir` (LeRobot's file names and step layout). The normaliser's
+/// into the folder output `out` (LeRobot's file names and step layout). The normaliser's
 /// epsilon (1e-8) is not taken off the stored std: its effect is below f32
 /// resolution for stds above 1e-1 and under 1e-6 relative above 1e-2.
 ///
 /// # Errors
 /// When a file cannot be written.
 pub fn write(
-    dir: &Path,
+    out: &guarded_io::Output,
     origin: &Origin,
     normalization: &Normalization,
     image_mean: [f64; 3],
@@ -308,7 +308,6 @@ pub fn write(
         (format!("{}.std", origin.image_key), image(image_std)),
     ];
     inputs.extend(action.iter().map(|(k, t)| (k.clone(), t.shallow_clone())));
-    let out = guarded_io::Output::folder(dir).continues().open()?;
     out.write_in_with(PREPROCESSOR_STATS_FILE, |tmp| Ok(Tensor::write_safetensors(&inputs, tmp)?))?;
     out.write_in_with(POSTPROCESSOR_STATS_FILE, |tmp| Ok(Tensor::write_safetensors(&action, tmp)?))?;
     out.write_json_in(PREPROCESSOR_FILE, &pre)?;
