@@ -13,6 +13,7 @@
 //! host-harness, xtask and the examples all use it.
 
 pub mod child;
+pub mod error;
 pub mod folder;
 pub mod input;
 pub mod lock;

@@ -1,5 +1,5 @@
 //! The house rules a reader relies on: no source file of host-harness,
-//! selector-core or xtask is over 500 lines before its tests, no function
+//! selector-core, guarded-io or xtask is over 500 lines before its tests, no function
 //! over 100 lines, so that each reads top to bottom; and host-harness's
 //! layers import only downwards (docs/design.md).
 
@@ -53,7 +53,7 @@ fn long_functions(lines: &[&str], limit: usize) -> Vec<(String, usize)> {
 fn no_file_over_500_lines_and_no_function_over_100() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let mut files = Vec::new();
-    for dir in ["host-harness/src", "selector-core/src", "xtask/src"] {
+    for dir in ["host-harness/src", "selector-core/src", "xtask/src", "guarded-io/src"] {
         sources(&root.join(dir), &mut files);
     }
     let mut broken = Vec::new();

@@ -5,7 +5,8 @@
 //!   uninterrupted run (no lost or duplicated episode, no half-written file
 //!   taken as valid);
 //! - three `eval --shard I/3` processes side by side, merged, equal one
-//!   process.
+//!   process;
+//! - an MCU eval killed with SIGKILL, SIGTERM or SIGINT takes its QEMU with it.
 //!
 //! Kills per command: [`KILLS`], at moments drawn from a seeded generator.
 
@@ -260,5 +261,59 @@ fn killed_recording_and_training_resume_to_the_uninterrupted_files() {
             std::fs::read(whole_sel.join(file)).unwrap() == std::fs::read(killed_sel.join(file)).unwrap(),
             "{file} differs"
         );
+    }
+}
+
+/// The QEMU children of process `parent` that are alive (not zombies).
+fn qemu_children(parent: u32) -> Vec<u32> {
+    let mut found = Vec::new();
+    for entry in std::fs::read_dir("/proc").unwrap().flatten() {
+        let Ok(pid) = entry.file_name().to_string_lossy().parse::<u32>() else { continue };
+        let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else { continue };
+        // pid (comm) state ppid ...: comm may hold spaces, so split after the last ')'.
+        let Some((head, rest)) = stat.rsplit_once(')') else { continue };
+        let fields: Vec<&str> = rest.split_whitespace().collect();
+        let (state, ppid) = (fields.first().copied(), fields.get(1).and_then(|p| p.parse::<u32>().ok()));
+        if head.contains("qemu-system-arm") && ppid == Some(parent) && state != Some("Z") {
+            found.push(pid);
+        }
+    }
+    found
+}
+
+/// True while process `pid` runs (a zombie has stopped running).
+fn running(pid: u32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat"))
+        .is_ok_and(|stat| stat.rsplit_once(')').is_some_and(|(_, rest)| !rest.trim_start().starts_with('Z')))
+}
+
+#[test]
+fn a_killed_mcu_eval_takes_its_qemu_with_it() {
+    let dir = Scratch::new("qemu");
+    let act = dir.join("act");
+    smoke_act(&act);
+    for (i, signal) in [libc::SIGKILL, libc::SIGTERM, libc::SIGINT].into_iter().enumerate() {
+        let out = dir.join(&format!("eval-{i}.json"));
+        let mut args = eval_args(&act, &out, 50);
+        args[3] = s("--policies=stale_mcu_cut_0.05_k100");
+        let mut child = harness().args(&args).stderr(Stdio::null()).spawn().unwrap();
+        let started = Instant::now();
+        let qemu = loop {
+            let found = qemu_children(child.id());
+            if let Some(&pid) = found.first() {
+                break pid;
+            }
+            assert!(child.try_wait().unwrap().is_none(), "the eval ended before QEMU started");
+            assert!(started.elapsed() < Duration::from_secs(120), "QEMU did not start");
+            std::thread::sleep(Duration::from_millis(50));
+        };
+        // SAFETY: a signal to the child this test spawned and has not reaped.
+        assert_eq!(unsafe { libc::kill(child.id() as i32, signal) }, 0);
+        child.wait().unwrap();
+        let killed = Instant::now();
+        while running(qemu) && killed.elapsed() < Duration::from_secs(10) {
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        assert!(!running(qemu), "signal {signal}: QEMU {qemu} still runs after its harness died");
     }
 }

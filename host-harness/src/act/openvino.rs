@@ -103,7 +103,7 @@ impl OpenVinoAct {
     pub fn new(threads: i32) -> Result<Self> {
         ensure!(threads >= 1, "OpenVINO needs at least one thread, got {threads}");
         load_library()?;
-        let mut core = Core::new().map_err(|e| anyhow!("OpenVINO's core did not start: {e}"))?;
+        let mut core = Core::new().map_err(ov("starting its core"))?;
         let cpu = DeviceType::CPU;
         for (key, value) in [
             (RwPropertyKey::HintInferencePrecision, "f32".to_string()),
@@ -213,7 +213,14 @@ fn shape(dims: &[i64]) -> Result<Shape> {
 
 /// Wraps an OpenVINO error with what was being done.
 fn ov<E: std::fmt::Display>(what: &'static str) -> impl Fn(E) -> anyhow::Error {
-    move |e| anyhow!("OpenVINO: {what}: {e}")
+    move |e| {
+        let dir = library_dir().map_or_else(|_| "(unknown)".to_string(), |d| d.display().to_string());
+        anyhow!(
+            "OpenVINO: {what}: {e}. Its libraries and CPU plugin are read from {dir} (KSEL_OPENVINO_DIR, else the \
+             .deps/openvino that `cargo xtask setup` installs): rerun setup, or point KSEL_OPENVINO_DIR at a whole \
+             OpenVINO 2026.5 runtime folder (libraries .so.2650)"
+        )
+    }
 }
 
 /// Runs the probe network on OpenVINO: hashes its outputs on a fixed

@@ -158,11 +158,14 @@ fn check_image(
 ) -> Result<selector_core::image::Header> {
     let (max_input, max_hidden) = IMAGE_LIMITS;
     let header = selector_core::image::decode(bytes, max_input, max_hidden).map(|d| d.header).map_err(|e| {
-        anyhow::anyhow!(
-            "{}: not a valid selector image for policy {name}: {e} (the host and the firmware run images of at \
-             most {max_input} inputs and {max_hidden} hidden units)",
-            path.display()
-        )
+        // The size limits explain only a dimension out of range.
+        let limits = match e {
+            selector_core::Error::DimensionOutOfRange { .. } => format!(
+                " (the host and the firmware run images of at most {max_input} inputs and {max_hidden} hidden units)"
+            ),
+            _ => String::new(),
+        };
+        anyhow::anyhow!("{}: not a valid selector image for policy {name}: {e}{limits}", path.display())
     })?;
     let kind = match header.kind {
         selector_core::Kind::F32 => Numbers::F32,

@@ -97,6 +97,13 @@ impl EvalPlan {
     /// The first input that is wrong, naming the file and the policy.
     pub fn prepare(request: EvalRequest) -> Result<Self> {
         ensure!(request.ensemble_m.is_finite() && request.ensemble_m >= 0.0, "--ensemble-m must be finite and >= 0");
+        ensure!(
+            (request.ensemble_m as f32).is_finite(),
+            "--ensemble-m {} is too large: ensembling weighs in f32, as the firmware does, so m must stay below \
+             {:e}",
+            request.ensemble_m,
+            f32::MAX
+        );
         ensure!(!request.policies.is_empty(), "--policies names no policy");
         ensure!(!(request.shard.is_some() && request.replace), "--replace applies to whole runs, not to a shard");
         let act = weights::load_act(&request.act, request.task, request.allow_task_mismatch)?;

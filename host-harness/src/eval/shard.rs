@@ -132,7 +132,22 @@ pub fn merge_shards(shard_files: &[PathBuf], out: &Path, allow: MergeAllows) -> 
 
     let output = Output::file(out).continues().open()?;
     let out = output.path();
-    let mut target = EvalDoc::load_or_new(out, &first.task, first.seed_start)?;
+    let mut target = if output.existed() { EvalDoc::load(out)? } else { EvalDoc::new(&first.task, first.seed_start) };
+    ensure!(
+        target.task == first.task,
+        "{} holds task {}, the shards task {}; merge into another --out",
+        out.display(),
+        target.task,
+        first.task
+    );
+    ensure!(
+        target.seed_start == first.seed_start,
+        "{} was evaluated from seed {}, the shards from seed {}: their episodes would not pair. Merge into another \
+         --out",
+        out.display(),
+        target.seed_start,
+        first.seed_start
+    );
     ensure!(target.shard.is_none(), "{} is itself a shard file", out.display());
     let act = first.policies.values().find_map(|p| p.act_sha256.as_deref());
     let conflicts = target.act_conflicts(act, &names.iter().map(|n| n.as_str()).collect());

@@ -118,7 +118,13 @@ impl fmt::Display for HilError {
                 path.display(),
                 super::firmware::FIRMWARE_DIR_VAR
             ),
-            HilError::ToolFailed { tool, file } => write!(f, "{tool} failed on {}", file.display()),
+            HilError::ToolFailed { tool, file } => write!(
+                f,
+                "{tool} failed on {}: it is not a firmware ELF this project built. Rebuild it with `cargo xtask \
+                 firmware`, or point {} at the folder that holds the built ELF files",
+                file.display(),
+                super::firmware::FIRMWARE_DIR_VAR
+            ),
             HilError::TooLarge { what, bytes, limit } => {
                 write!(f, "{what} is {bytes} bytes, more than the {limit} bytes of its flash region")
             }
