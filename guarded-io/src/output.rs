@@ -108,6 +108,18 @@ impl OutputRequest {
         }
     }
 
+    /// What is done with an existing side file: a command that continues
+    /// its own output (eval adding policies) still replaces a side file only
+    /// when told (`--replace`, `--resume`), since the name may be a user's.
+    fn side_existing(&self) -> Existing {
+        match self.existing() {
+            Existing::Continue if self.continues && self.resume != Some(true) && self.replace != Some(true) => {
+                Existing::Refuse
+            }
+            other => other,
+        }
+    }
+
     /// What to tell a user whose output exists.
     fn advice(&self) -> String {
         let mut ways = Vec::new();
@@ -142,7 +154,7 @@ impl OutputRequest {
         let path: PathBuf = self.path.components().collect();
         check_target(&path, self.kind, existing, &self.flag, || self.advice())?;
         for name in &self.sides {
-            check_target(&path.with_file_name(name), Kind::File, existing, &self.flag, || self.advice())?;
+            check_target(&path.with_file_name(name), Kind::File, self.side_existing(), &self.flag, || self.advice())?;
         }
         Ok(())
     }
@@ -160,7 +172,7 @@ impl OutputRequest {
         let mut sides = Vec::new();
         for name in &self.sides {
             let side = path.with_file_name(name);
-            check_target(&side, Kind::File, existing, &self.flag, || self.advice())?;
+            check_target(&side, Kind::File, self.side_existing(), &self.flag, || self.advice())?;
             sides.push(side);
         }
         let lock = OutputLock::acquire(&path)?;

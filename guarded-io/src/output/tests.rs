@@ -112,6 +112,10 @@ fn side_files_are_reserved_up_front_under_the_same_checks() {
     let err = refusal(Output::file(&path).side("adaptive_mcu.console.log").open());
     assert!(matches!(err, OutputError::Exists { .. }), "{err}");
     assert!(!path.exists());
+    // A command that continues its own file still refuses a side file it was not told to replace.
+    let err = refusal(Output::file(&path).continues().side("adaptive_mcu.console.log").open());
+    assert!(matches!(err, OutputError::Exists { .. }), "{err}");
+    Output::file(&path).continues().replace(true).side("adaptive_mcu.console.log").open().unwrap();
     std::fs::remove_file(dir.join("adaptive_mcu.console.log")).unwrap();
     let out = Output::file(&path).side("adaptive_mcu.console.log").open().unwrap();
     let side = out.side("adaptive_mcu.console.log").unwrap();

@@ -111,7 +111,8 @@ impl EvalPlan {
             Some(shard) => shard.file(&request.out),
             None => request.out.clone(),
         };
-        let mut out = Output::file(&file).continues();
+        // The file is continued (eval adds policies); a console log is replaced only when told.
+        let mut out = Output::file(&file).continues().replace(request.replace).resume(request.resume);
         for spec in request.policies.iter().filter(|s| runs_on_mcu(&s.policy)) {
             out = out.side(&console_log_name(spec.name()));
         }
@@ -162,19 +163,7 @@ impl EvalPlan {
             policies.push(PreparedPolicy { name, policy: spec.policy.clone(), file: policy_file, hashes, recorded });
         }
         let ours: BTreeSet<&str> = policies.iter().map(|p| p.name.as_str()).collect();
-        let conflicts = doc.numerics_conflicts(Some(&numerics), &ours);
-        if !conflicts.is_empty() {
-            ensure!(
-                request.allow_mixed_numerics,
-                "{} holds policies recorded under other numerics than this run's ({}): {}. Their episodes and \
-                 this run's would not be paired runs. Evaluate into another --out, rerun them here, or pass \
-                 --allow-mixed-numerics to pair them on purpose (the table then says so)",
-                file.display(),
-                numerics.summary(),
-                conflicts.join(", ")
-            );
-            doc.mixed_numerics = true;
-        }
+        // The ACT first: rows of another model are the larger mix.
         let conflicts = doc.act_conflicts(Some(&act.sha256), &ours);
         if !conflicts.is_empty() {
             ensure!(
@@ -187,6 +176,19 @@ impl EvalPlan {
                 conflicts.join(", ")
             );
             doc.mixed_acts = true;
+        }
+        let conflicts = doc.numerics_conflicts(Some(&numerics), &ours);
+        if !conflicts.is_empty() {
+            ensure!(
+                request.allow_mixed_numerics,
+                "{} holds policies recorded under other numerics than this run's ({}): {}. Their episodes and \
+                 this run's would not be paired runs. Evaluate into another --out, rerun them here, or pass \
+                 --allow-mixed-numerics to pair them on purpose (the table then says so)",
+                file.display(),
+                numerics.summary(),
+                conflicts.join(", ")
+            );
+            doc.mixed_numerics = true;
         }
         Ok(Self { request, out, numerics, act: act.policy, policies, doc })
     }

@@ -114,23 +114,14 @@ pub struct MergeAllows {
     pub mixed_acts: bool,
 }
 
-/// Combines shard files into one evaluation and merges it into `out`.
-///
-/// # Errors
-/// Shards of other tasks, first seeds, counts or policies; a shard missing
-/// or given twice; seeds that overlap or are missing; weight hashes that
-/// differ; numerics that do not pair (between shards, or with the policies
-/// `out` keeps) without `allow_mixed_numerics`; or `out` already holding one
-/// of the policies without `replace`.
-pub fn merge_shards(shard_files: &[PathBuf], out: &Path, allow: MergeAllows) -> Result<EvalDoc> {
-    let MergeAllows { replace, mixed_numerics: allow_mixed_numerics, mixed_acts: allow_mixed_acts } = allow;
-    ensure!(!shard_files.is_empty(), "merge needs at least one shard file");
-    let shards: Vec<(PathBuf, EvalDoc)> =
-        shard_files.iter().map(|p| Ok((p.clone(), EvalDoc::load(p)?))).collect::<Result<_>>()?;
-    let (info, names) = check_shards(&shards)?;
-    let (first_path, first) = &shards[0];
-
-    let output = Output::file(out).continues().open()?;
+/// The document `merge` adds the shards to: what `output` holds (of the
+/// shards' task, first seed and ACT, unless `allow_mixed_acts`), or a new one.
+fn merge_target(
+    output: &Output,
+    first: &EvalDoc,
+    names: &BTreeSet<&String>,
+    allow_mixed_acts: bool,
+) -> Result<EvalDoc> {
     let out = output.path();
     let mut target = if output.existed() { EvalDoc::load(out)? } else { EvalDoc::new(&first.task, first.seed_start) };
     ensure!(
@@ -160,6 +151,29 @@ pub fn merge_shards(shard_files: &[PathBuf], out: &Path, allow: MergeAllows) -> 
         conflicts.join(", ")
     );
     target.mixed_acts |= !conflicts.is_empty();
+    Ok(target)
+}
+
+/// Combines shard files into one evaluation and merges it into `out`.
+///
+/// # Errors
+/// Shards of other tasks, first seeds, counts or policies; a shard missing
+/// or given twice; seeds that overlap or are missing; weight hashes that
+/// differ; numerics that do not pair (between shards, or with the policies
+/// `out` keeps) without `allow_mixed_numerics`; or `out` already holding one
+/// of the policies without `replace`.
+pub fn merge_shards(shard_files: &[PathBuf], out: &Path, allow: MergeAllows) -> Result<EvalDoc> {
+    let MergeAllows { replace, mixed_numerics: allow_mixed_numerics, mixed_acts: allow_mixed_acts } = allow;
+    ensure!(!shard_files.is_empty(), "merge needs at least one shard file");
+    // The destination is checked (and locked) before any shard is read.
+    let output = Output::file(out).continues().replace(replace).open()?;
+    let out = output.path();
+    let shards: Vec<(PathBuf, EvalDoc)> =
+        shard_files.iter().map(|p| Ok((p.clone(), EvalDoc::load(p)?))).collect::<Result<_>>()?;
+    let (info, names) = check_shards(&shards)?;
+    let (first_path, first) = &shards[0];
+
+    let mut target = merge_target(&output, first, &names, allow_mixed_acts)?;
     let mut mixed = shards.iter().any(|(_, doc)| doc.mixed_numerics);
     let merged: BTreeSet<&str> = names.iter().map(|n| n.as_str()).collect();
     for name in &names {
