@@ -79,6 +79,22 @@ fn shipped_location(path: &Path) -> Result<Option<(PathBuf, String)>> {
             let relative = full.strip_prefix(dir).expect("an ancestor is a prefix");
             return Ok(Some((dir.to_path_buf(), relative.to_string_lossy().replace('\\', "/"))));
         }
+        // A shipped folder (weights/act, weights/selector) without its
+        // manifest cannot be checked: never load it unchecked.
+        let shipped_folder = dir.parent().and_then(Path::file_name).is_some_and(|n| n == "weights")
+            && dir.file_name().is_some_and(|n| n == "act" || n == "selector");
+        let weights = dir.parent().unwrap_or(dir);
+        if shipped_folder && !weights.join(MANIFEST).is_file() {
+            bail!(
+                "{} lies in the shipped folder {}, but {} is missing, so it cannot be checked. Restore the \
+                 manifest (`git checkout -- {}`), or keep your own files outside a `weights/act` or \
+                 `weights/selector` folder",
+                path.display(),
+                weights.display(),
+                weights.join(MANIFEST).display(),
+                weights.join(MANIFEST).display()
+            );
+        }
     }
     Ok(None)
 }
@@ -284,6 +300,11 @@ mod tests {
         let err = verify_if_shipped(&root.join("weights/selector/b.ksel")).unwrap_err().to_string();
         assert!(err.contains("does not list it"), "{err}");
         std::fs::write(root.join("outside.ksel"), b"x").unwrap();
+        verify_if_shipped(&root.join("outside.ksel")).unwrap();
+        // Without its manifest, a shipped file is refused, never loaded unchecked.
+        std::fs::remove_file(root.join("weights").join(MANIFEST)).unwrap();
+        let err = verify_if_shipped(&file).unwrap_err().to_string();
+        assert!(err.contains("manifest.json is missing, so it cannot be checked"), "{err}");
         verify_if_shipped(&root.join("outside.ksel")).unwrap();
         std::fs::remove_dir_all(&root).unwrap();
     }
