@@ -290,6 +290,8 @@ fn write_recorded(s: &Scratch, out: &Path, name: &str, numerics: host_harness::n
         decision_stages: vec![0; 4],
         targets_hash: 1,
         act_samples: None,
+        starved_steps: 0,
+        late_choices: 0,
     };
     let act_sha = host_harness::weights::sha256_file(&s.act.join(host_harness::act::policy::WEIGHTS_FILE)).unwrap();
     let hashes = PolicyIdentity { act: Some(act_sha), ..Default::default() };
@@ -672,4 +674,28 @@ fn the_doors_refuse_each_class_with_what_to_do() {
     std::fs::write(&config, json.to_string()).unwrap();
     let err = format!("{:#}", host_harness::weights::load_act(&s.act, task, false).err().unwrap());
     assert_contains(&err, "GB of f32 weights, over the 8 GB");
+}
+
+#[test]
+fn a_latency_is_recorded_per_row_and_one_file_holds_one() {
+    use host_harness::eval::schema::EvalDoc;
+    let s = Scratch::new("latency", "sim_transfer_cube_scripted");
+    let run = |extra: &[&str]| s.args(extra).request().and_then(EvalPlan::prepare).and_then(|p| p.run());
+    run(&["--policies=fixed_k30", "--latency-steps=3", "--episodes=1"]).unwrap();
+    let doc = EvalDoc::load(&s.out()).unwrap();
+    let row = &doc.policies["fixed_k30"];
+    assert_eq!(row.latency_steps, 3);
+    assert_eq!(row.per_episode[0].starved_steps, 3, "the first chunk is waited for");
+    assert_eq!(row.mean_starved_steps, Some(3.0));
+    let err = format!("{:#}", run(&["--policies=fixed_k50", "--episodes=1"]).err().unwrap());
+    assert_contains(&err, "another latency than this run's d = 0: fixed_k30 (d = 3)");
+    // Resuming at another latency is another policy's episodes: refused.
+    let err = format!("{:#}", run(&["--policies=fixed_k30", "--episodes=2", "--resume"]).err().unwrap());
+    assert_contains(&err, "recorded at latency d = 3 and this run's is d = 0");
+    // The firmware does not request ahead yet: refused, not run at d = 0.
+    let err = format!(
+        "{:#}",
+        run(&["--policies=stale_mcu_cut_0.05_k100", "--latency-steps=3", "--episodes=1"]).err().unwrap()
+    );
+    assert_contains(&err, "runs only at --latency-steps 0 for now");
 }

@@ -123,6 +123,8 @@ fn a_distilled_selector_picks_the_candidate_that_succeeds() {
             decision_stages: vec![0; 5],
             targets_hash: 0,
             act_samples: None,
+            starved_steps: 0,
+            late_choices: 0,
         };
         episodes.push(LabelledEpisode { record, decisions });
     }

@@ -287,6 +287,8 @@ fn table_has_a_row_per_task_and_policy_and_keeps_the_text_around_its_markers() {
                     decision_stages: vec![0; queries],
                     targets_hash: 0,
                     act_samples: None,
+                    starved_steps: 0,
+                    late_choices: 0,
                 })
                 .collect()
         };

@@ -34,6 +34,12 @@ pub struct EvalArgs {
     /// firmware's m = 0.01 whatever this says.
     #[arg(long, default_value_t = 0.01, value_parser = super::non_negative_f64)]
     pub ensemble_m: f64,
+    /// Control steps from a query to its chunk's arrival: the robot runs on
+    /// what it has while ACT thinks and the chunk travels (0, the default,
+    /// is the world that stops). Recorded with each policy; one latency per
+    /// eval file.
+    #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u16).range(0..=100))]
+    pub latency_steps: u16,
     /// Output file (default target/eval/<task>/eval.json, outside the
     /// committed results/).
     #[arg(long)]
@@ -113,6 +119,7 @@ impl EvalArgs {
             shard: self.shard,
             allow_mixed_numerics: self.allow_mixed_numerics,
             allow_mixed_acts: self.allow_mixed_acts,
+            latency_steps: usize::from(self.latency_steps),
             progress: true,
             experiment: None,
         })

@@ -153,6 +153,8 @@ pub(crate) mod tests {
             decision_stages: vec![0; queries],
             targets_hash: seed,
             act_samples: None,
+            starved_steps: 0,
+            late_choices: 0,
         }
     }
 

@@ -399,6 +399,8 @@ mod tests {
             decision_stages: stages,
             targets_hash: 0,
             act_samples: None,
+            starved_steps: 0,
+            late_choices: 0,
         };
         let mut doc = EvalDoc::new("sim_transfer_cube_scripted", 1);
         doc.set_policy("fixed_k100", vec![episode(1, vec![100], vec![0])], PolicyIdentity::default(), None);

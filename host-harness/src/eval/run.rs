@@ -59,6 +59,8 @@ pub struct EvalRequest {
     /// Let this run's policies share the file with policies of another ACT
     /// (the file is then marked `mixed_acts`).
     pub allow_mixed_acts: bool,
+    /// Control steps from a query to its chunk's arrival.
+    pub latency_steps: usize,
     /// Show progress bars.
     pub progress: bool,
     /// The experiment this evaluation is part of, recorded with each policy
@@ -133,8 +135,13 @@ impl EvalPlan {
                 // A selector image runs the firmware's m (ACT's), whatever the flag says.
                 Decay::Act => Some(ACT_M),
             };
-            let mut hashes =
-                PolicyIdentity { act: Some(act.sha256.clone()), selector: None, ensemble_m, selector_mismatch: None };
+            let mut hashes = PolicyIdentity {
+                act: Some(act.sha256.clone()),
+                selector: None,
+                ensemble_m,
+                selector_mismatch: None,
+                latency_steps: request.latency_steps,
+            };
             let policy_file = match (traits.selector, &spec.file) {
                 (Some(selector), Some(path)) => {
                     let (checked, sha, mismatch) =
@@ -163,33 +170,7 @@ impl EvalPlan {
             policies.push(PreparedPolicy { name, policy: spec.policy.clone(), file: policy_file, hashes, recorded });
         }
         let ours: BTreeSet<&str> = policies.iter().map(|p| p.name.as_str()).collect();
-        // The ACT first: rows of another model are the larger mix.
-        let conflicts = doc.act_conflicts(Some(&act.sha256), &ours);
-        if !conflicts.is_empty() {
-            ensure!(
-                request.allow_mixed_acts,
-                "{} holds policies of another ACT than this run's ({}): {}. Rows of two ACTs would be paired as \
-                 if they were one model's. Evaluate into another --out, or pass --allow-mixed-acts to put them \
-                 together on purpose (the file and the table then say so)",
-                file.display(),
-                act.sha256,
-                conflicts.join(", ")
-            );
-            doc.mixed_acts = true;
-        }
-        let conflicts = doc.numerics_conflicts(Some(&numerics), &ours);
-        if !conflicts.is_empty() {
-            ensure!(
-                request.allow_mixed_numerics,
-                "{} holds policies recorded under other numerics than this run's ({}): {}. Their episodes and \
-                 this run's would not be paired runs. Evaluate into another --out, rerun them here, or pass \
-                 --allow-mixed-numerics to pair them on purpose (the table then says so)",
-                file.display(),
-                numerics.summary(),
-                conflicts.join(", ")
-            );
-            doc.mixed_numerics = true;
-        }
+        check_file_pairs(&request, &file, &mut doc, &ours, &act.sha256, &numerics)?;
         Ok(Self { request, out, numerics, act: act.policy, policies, doc })
     }
 
@@ -260,6 +241,7 @@ impl EvalPlan {
             ensemble_m: self.request.ensemble_m as f32,
             file: policy.file.as_ref(),
             console_log: console_log.as_deref(),
+            latency_steps: self.request.latency_steps,
         };
         let mut strategy = policy.policy.build(&setup).with_context(|| format!("policy {}", policy.name))?;
         let mut episodes = match self.doc.policies.get(&policy.name) {
@@ -324,6 +306,61 @@ impl EvalPlan {
     }
 }
 
+/// Checks that the policies `file` keeps beside this run's (`ours`) pair
+/// with it: the same latency, the same ACT (unless mixing is allowed, which
+/// marks the file), the same numerics (likewise).
+fn check_file_pairs(
+    request: &EvalRequest,
+    file: &Path,
+    doc: &mut EvalDoc,
+    ours: &BTreeSet<&str>,
+    act_sha256: &str,
+    numerics: &Fingerprint,
+) -> Result<()> {
+    let other_latency: Vec<String> = doc
+        .policies
+        .iter()
+        .filter(|(name, p)| !ours.contains(name.as_str()) && p.latency_steps != request.latency_steps)
+        .map(|(name, p)| format!("{name} (d = {})", p.latency_steps))
+        .collect();
+    ensure!(
+        other_latency.is_empty(),
+        "{} holds policies run at another latency than this run's d = {}: {}. One eval file holds one \
+         latency, so that its pairs compare policies in one world: evaluate into another --out",
+        file.display(),
+        request.latency_steps,
+        other_latency.join(", ")
+    );
+    // The ACT first: rows of another model are the larger mix.
+    let conflicts = doc.act_conflicts(Some(act_sha256), ours);
+    if !conflicts.is_empty() {
+        ensure!(
+            request.allow_mixed_acts,
+            "{} holds policies of another ACT than this run's ({}): {}. Rows of two ACTs would be paired as \
+             if they were one model's. Evaluate into another --out, or pass --allow-mixed-acts to put them \
+             together on purpose (the file and the table then say so)",
+            file.display(),
+            act_sha256,
+            conflicts.join(", ")
+        );
+        doc.mixed_acts = true;
+    }
+    let conflicts = doc.numerics_conflicts(Some(numerics), ours);
+    if !conflicts.is_empty() {
+        ensure!(
+            request.allow_mixed_numerics,
+            "{} holds policies recorded under other numerics than this run's ({}): {}. Their episodes and \
+             this run's would not be paired runs. Evaluate into another --out, rerun them here, or pass \
+             --allow-mixed-numerics to pair them on purpose (the table then says so)",
+            file.display(),
+            numerics.summary(),
+            conflicts.join(", ")
+        );
+        doc.mixed_numerics = true;
+    }
+    Ok(())
+}
+
 /// True when `policy` boots the firmware, which writes a console log.
 fn runs_on_mcu(policy: &Policy) -> bool {
     policy.traits().on_mcu
@@ -377,6 +414,15 @@ fn check_resumable(
         old_hashes.ensemble_m.map_or("unrecorded (a file from before m was recorded)".into(), |m| m.to_string()),
         hashes.ensemble_m.map_or("-".into(), |m| m.to_string()),
         old_hashes.ensemble_m.map_or("<m>".into(), |m| m.to_string()),
+    );
+    ensure!(
+        old_hashes.latency_steps == hashes.latency_steps,
+        "{}: policy {name} was recorded at latency d = {} and this run's is d = {}; its episodes would mix two \
+         worlds under one name. Pass --latency-steps {}, or use another --out",
+        file.display(),
+        old_hashes.latency_steps,
+        hashes.latency_steps,
+        old_hashes.latency_steps
     );
     ensure!(
         old_hashes.act.is_some(),

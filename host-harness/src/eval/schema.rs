@@ -152,6 +152,12 @@ impl EvalDoc {
                 );
             }
         }
+        let latencies: BTreeSet<usize> = self.policies.values().map(|p| p.latency_steps).collect();
+        ensure!(
+            latencies.len() <= 1,
+            "the policies ran at {} latencies ({latencies:?} control steps); one eval file holds one latency",
+            latencies.len()
+        );
         let acts: BTreeSet<&str> = self.policies.values().filter_map(|p| p.act_sha256.as_deref()).collect();
         ensure!(
             acts.len() <= 1 || self.mixed_acts,
@@ -197,6 +203,7 @@ impl EvalDoc {
         summary.selector_sha256 = hashes.selector;
         summary.ensemble_m = hashes.ensemble_m;
         summary.selector_mismatch = hashes.selector_mismatch;
+        summary.latency_steps = hashes.latency_steps;
         summary.numerics = numerics;
         self.policies.insert(name.to_string(), summary);
         self.mcnemar_p = super::summary::mcnemar_against_vanilla(&self.policies, self.mixed_numerics);
@@ -284,6 +291,8 @@ pub struct PolicyIdentity {
     /// What the selector was trained for, when it ran on another task or
     /// ACT on purpose (`--allow-selector-mismatch`).
     pub selector_mismatch: Option<String>,
+    /// Control steps from a query to its chunk's arrival.
+    pub latency_steps: usize,
 }
 
 impl PolicyIdentity {
@@ -302,6 +311,7 @@ impl PolicyIdentity {
             selector: summary.selector_sha256.clone(),
             ensemble_m,
             selector_mismatch: summary.selector_mismatch.clone(),
+            latency_steps: summary.latency_steps,
         }
     }
 }

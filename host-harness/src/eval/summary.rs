@@ -45,6 +45,11 @@ impl ExperimentStamp {
     }
 }
 
+/// Serde's test for counts left out of the file when zero.
+fn is_zero(n: &usize) -> bool {
+    *n == 0
+}
+
 /// The summary of one policy's episodes, with the episodes.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -64,6 +69,13 @@ pub struct PolicySummary {
     /// ACT with `--allow-selector-mismatch` (absent otherwise).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub selector_mismatch: Option<String>,
+    /// Control steps from a query to its chunk's arrival (`--latency-steps`;
+    /// absent for 0, the world that stops, as every file before it had).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub latency_steps: usize,
+    /// Mean starved steps per episode (the robot held its last target), under latency.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mean_starved_steps: Option<f64>,
     /// Temporal-ensembling decay m of an ensembled policy (absent for plain
     /// execution, and in files written before m was recorded).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -201,6 +213,12 @@ pub fn summarize(episodes: &[EpisodeRecord]) -> PolicySummary {
         act_sha256: None,
         selector_sha256: None,
         selector_mismatch: None,
+        latency_steps: 0,
+        mean_starved_steps: if episodes.iter().any(|e| e.starved_steps > 0) {
+            mean(episodes.iter().map(|e| e.starved_steps as f64).collect())
+        } else {
+            None
+        },
         ensemble_m: None,
         numerics: None,
         episodes: n,
@@ -269,6 +287,8 @@ mod tests {
             ks,
             targets_hash: seed,
             act_samples: None,
+            starved_steps: 0,
+            late_choices: 0,
         }
     }
 

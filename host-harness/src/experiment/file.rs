@@ -103,6 +103,10 @@ pub struct Run {
     /// `--ensemble-m` (default ACT's, 0.01).
     #[serde(default)]
     pub ensemble_m: Option<f64>,
+    /// Control steps from a query to its chunk's arrival (`--latency-steps`;
+    /// default 0, the world that stops).
+    #[serde(default)]
+    pub latency_steps: Option<usize>,
     /// Shards the run is split into (default 1: none).
     #[serde(default)]
     pub shards: Option<usize>,

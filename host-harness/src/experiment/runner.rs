@@ -105,6 +105,7 @@ fn eval_request(exp: &Experiment, run: &Run, out: &Path, shard: Option<Shard>) -
         shard,
         allow_mixed_numerics: false,
         allow_mixed_acts: false,
+        latency_steps: run.latency_steps.unwrap_or(0),
         progress: true,
         experiment: None,
     })

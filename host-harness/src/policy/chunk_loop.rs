@@ -7,6 +7,17 @@
 //! The loop body is [`ChunkRunner::push`] then [`ChunkRunner::run`]:
 //! [`run_loop`] drives it for one environment, the PPO rollouts for several
 //! at once (ACT batched over them).
+//!
+//! Under a latency of d control steps (`--latency-steps`), the world does
+//! not stop while ACT thinks and the chunk travels: a query issued at step t
+//! reads the observation at t, and its chunk arrives at t + d, aligned to
+//! absolute time (its first d actions are past and never run). Until it
+//! arrives the robot runs what is buffered, or holds its last target when
+//! nothing is (a starved step). The policy's k' counts the actions run from
+//! the chunk's arrival; the next request goes out d steps before they run
+//! out, and never before the chunk arrived (one query in flight). A k'
+//! below d is a late choice: the chunk after it arrives d steps after the
+//! decision. At d = 0 this is the loop as it always was, bit for bit.
 
 use anyhow::Result;
 use selector_core::chunk::stale::StaleTrigger;
@@ -26,6 +37,10 @@ pub struct ChunkRunner {
     pub stream: ChunkStream,
     trigger: Option<StaleTrigger>,
     stop_on_success: bool,
+    /// Control steps from a query to its chunk's arrival.
+    latency: usize,
+    /// The last target run: what the robot holds on a starved step.
+    last_target: Option<Row>,
 }
 
 /// What running one chunk came to.
@@ -42,7 +57,19 @@ impl ChunkRunner {
     /// A runner over `stream` that runs chunks to their k' and episodes to
     /// their last step.
     pub fn new(stream: ChunkStream) -> Self {
-        ChunkRunner { stream, trigger: None, stop_on_success: false }
+        ChunkRunner { stream, trigger: None, stop_on_success: false, latency: 0, last_target: None }
+    }
+
+    /// Chunks arrive `steps` control steps after their query (see the
+    /// module docs); 0, the default, is the world that stops.
+    pub fn with_latency(mut self, steps: usize) -> Self {
+        self.latency = steps;
+        self
+    }
+
+    /// The latency in control steps.
+    pub fn latency(&self) -> usize {
+        self.latency
     }
 
     /// The stale-plan `trigger` may end each chunk after any step where it
@@ -62,6 +89,7 @@ impl ChunkRunner {
     /// Forgets the previous episode's chunks.
     pub fn start_episode(&mut self) {
         self.stream.start_episode();
+        self.last_target = None;
     }
 
     /// Buffers `chunk`, whose first action is the target of the episode's
@@ -70,7 +98,16 @@ impl ChunkRunner {
     /// # Errors
     /// The chunk does not fit the buffer.
     pub fn push(&mut self, ep: &Episode, chunk: &[Row]) -> Result<()> {
-        self.stream.push(ep.record.steps, chunk)?;
+        self.push_from(ep.record.steps, chunk)
+    }
+
+    /// Buffers `chunk`, whose first action is the target of step `step`
+    /// (the step its query read: under latency, an earlier one).
+    ///
+    /// # Errors
+    /// The chunk does not fit the buffer.
+    pub fn push_from(&mut self, step: usize, chunk: &[Row]) -> Result<()> {
+        self.stream.push(step, chunk)?;
         if let Some(t) = self.trigger.as_mut() {
             t.start_chunk();
         }
@@ -97,7 +134,7 @@ impl ChunkRunner {
         let start = ep.record.steps;
         let mut stage_rewards = Vec::with_capacity(k);
         for step in start..start + k {
-            let target = self.stream.target(step)?;
+            let target = self.target(env, ep, step)?;
             let out = ep.step(env, &target)?;
             stage_rewards.push(out.reward);
             if out.done || (self.stop_on_success && out.success) {
@@ -115,6 +152,41 @@ impl ChunkRunner {
             }
         }
         Ok(ChunkRun { stage_rewards, over: false })
+    }
+
+    /// Runs `steps` steps while a query is in flight: what is buffered, or
+    /// the held target (no decision, no trigger).
+    ///
+    /// # Errors
+    /// As [`ChunkRunner::run`].
+    pub fn run_in_flight(&mut self, env: &mut AlohaEnv, ep: &mut Episode, steps: usize) -> Result<ChunkRun> {
+        let start = ep.record.steps;
+        let mut stage_rewards = Vec::with_capacity(steps);
+        for step in start..start + steps {
+            let target = self.target(env, ep, step)?;
+            let out = ep.step(env, &target)?;
+            stage_rewards.push(out.reward);
+            if out.done || (self.stop_on_success && out.success) {
+                return Ok(ChunkRun { stage_rewards, over: true });
+            }
+        }
+        Ok(ChunkRun { stage_rewards, over: false })
+    }
+
+    /// The target of `step`: the buffered chunks'; under latency, when none
+    /// covers it, the last target run (or, before any, the joints at the
+    /// episode's start), counted as a starved step.
+    fn target(&mut self, env: &AlohaEnv, ep: &mut Episode, step: usize) -> Result<Row> {
+        let target = match self.stream.target(step) {
+            Ok(target) => target,
+            Err(_) if self.latency > 0 => {
+                ep.record.starved_steps += 1;
+                self.last_target.unwrap_or_else(|| env.observation().qpos.map(|v| v as f32))
+            }
+            Err(e) => return Err(e),
+        };
+        self.last_target = Some(target);
+        Ok(target)
     }
 }
 
@@ -144,11 +216,22 @@ pub fn run_loop(
     mut decide: impl FnMut(&Query, DecisionPoint<'_>) -> Result<usize>,
 ) -> Result<()> {
     runner.start_episode();
+    let d = runner.latency();
     loop {
+        let asked = ep.record.steps;
         let q = query(act, env, ep, sampled)?;
-        runner.push(ep, &q.chunk)?;
+        // The chunk travels: the robot runs on what it has.
+        if d > 0 && runner.run_in_flight(env, ep, d)?.over {
+            return Ok(());
+        }
+        runner.push_from(asked, &q.chunk)?;
         let k = decide(&q, DecisionPoint { env, ep, runner })?.clamp(1, q.chunk.len());
-        if runner.run(env, ep, k)?.over {
+        // The next request goes out d steps before the k' actions run out.
+        if k < d {
+            ep.record.late_choices += 1;
+        }
+        ep.record.ks.push(k as u16);
+        if runner.run_unrecorded(env, ep, k.saturating_sub(d))?.over {
             return Ok(());
         }
     }

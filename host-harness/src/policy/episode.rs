@@ -73,6 +73,19 @@ pub struct EpisodeRecord {
     /// than one (the uncertainty cut); absent otherwise.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub act_samples: Option<usize>,
+    /// Steps the robot held its last target because no chunk covered them
+    /// (under latency); absent when none.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub starved_steps: usize,
+    /// Decisions whose k' was below the latency, so that the next chunk
+    /// arrived after k' actions had run; absent when none.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub late_choices: usize,
+}
+
+/// Serde's test for counts left out of the file when zero.
+fn is_zero(n: &usize) -> bool {
+    *n == 0
 }
 
 /// FNV-1a's offset basis: the hash of no targets.
@@ -103,6 +116,8 @@ impl Episode {
             decision_stages: Vec::new(),
             targets_hash: FNV_OFFSET,
             act_samples: None,
+            starved_steps: 0,
+            late_choices: 0,
         };
         Episode { record, last: None }
     }

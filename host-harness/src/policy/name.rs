@@ -108,13 +108,37 @@ pub struct Setup<'a> {
     pub file: Option<&'a PolicyFile>,
     /// Where a firmware run writes its console.
     pub console_log: Option<&'a Path>,
+    /// Control steps from a query to its chunk's arrival (see
+    /// [`super::chunk_loop`]); 0 is the world that stops.
+    pub latency_steps: usize,
 }
 
 impl Setup<'_> {
     /// A setup for the rules, which need no file: chunks of `chunk_len`
     /// actions and decay `ensemble_m`.
     pub fn rules(chunk_len: usize, ensemble_m: f32) -> Setup<'static> {
-        Setup { chunk_len, ensemble_m, file: None, console_log: None }
+        Setup { chunk_len, ensemble_m, file: None, console_log: None, latency_steps: 0 }
+    }
+
+    /// The same under a latency of `steps` control steps.
+    pub fn with_latency(mut self, steps: usize) -> Self {
+        self.latency_steps = steps;
+        self
+    }
+
+    /// A runner over `stream` with this setup's latency.
+    pub fn runner(&self, stream: crate::execution::ChunkStream) -> super::chunk_loop::ChunkRunner {
+        super::chunk_loop::ChunkRunner::new(stream).with_latency(self.latency_steps)
+    }
+
+    /// Refuses a latency for a policy (`name`) whose runner does not yet
+    /// request ahead of it.
+    ///
+    /// # Errors
+    /// A latency above 0.
+    pub fn refuse_latency(&self, name: &str, why: &str) -> Result<()> {
+        ensure!(self.latency_steps == 0, "{name} runs only at --latency-steps 0 for now: {why}");
+        Ok(())
     }
 }
 

@@ -9,7 +9,9 @@ use std::sync::Arc;
 use anyhow::{bail, Result};
 
 use super::name::{Policy, PolicyRule};
-use super::strategies::{fixed, gripper_cut, oracle, selector, speed_cut, stale, temporal_ensemble, uncertainty_cut};
+use super::strategies::{
+    fixed, gripper_cut, lerobot_async, oracle, selector, speed_cut, stale, temporal_ensemble, uncertainty_cut,
+};
 
 /// One policy family: how its names read, and what it is.
 #[derive(Clone, Copy)]
@@ -33,6 +35,7 @@ pub const SHIPPED: &[Family] = &[
     speed_cut::FAMILY,
     gripper_cut::FAMILY,
     uncertainty_cut::FAMILY,
+    lerobot_async::FAMILY,
     stale::FAMILY,
     stale::MCU_FAMILY,
     selector::FAMILY,

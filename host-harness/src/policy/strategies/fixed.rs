@@ -1,6 +1,11 @@
 //! `fixed_k<N>`: the first N actions of every chunk (N = K is vanilla
 //! ACT); `fixed_k<N>_te` runs them ensembled with the earlier chunks'
 //! remainders. A query every N steps, whatever happens.
+//!
+//! Under latency d it requests d steps before its N actions (counted from
+//! the chunk's arrival) run out, so the next chunk arrives as they do; a
+//! chunk holds K − d actions from its arrival, so N > K − d starves the
+//! robot for the rest (vanilla ACT waits d steps per chunk).
 
 use std::any::Any;
 use std::sync::Arc;
@@ -9,7 +14,7 @@ use anyhow::Result;
 use selector_core::Execution;
 
 use crate::execution::ChunkStream;
-use crate::policy::chunk_loop::{ChunkRunner, Looped};
+use crate::policy::chunk_loop::Looped;
 use crate::policy::episode::Strategy;
 use crate::policy::name::{count, split_execution, within_chunk, Decay, PolicyRule, Setup, Traits};
 use crate::policy::registry::Family;
@@ -57,7 +62,7 @@ impl PolicyRule for Fixed {
     fn build(&self, setup: &Setup<'_>) -> Result<Box<dyn Strategy>> {
         self.check(setup.chunk_len)?;
         let k = self.k;
-        let runner = ChunkRunner::new(ChunkStream::exact(self.execution, setup.ensemble_m)?);
+        let runner = setup.runner(ChunkStream::exact(self.execution, setup.ensemble_m)?);
         Ok(Box::new(Looped::new(runner, false, move |_| Ok(k))))
     }
 

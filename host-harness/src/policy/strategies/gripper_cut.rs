@@ -41,7 +41,7 @@ impl PolicyRule for GripperCut {
 
     fn build(&self, setup: &Setup<'_>) -> Result<Box<dyn Strategy>> {
         let x = self.0.threshold;
-        self.0.runner(setup.ensemble_m, false, move |q| Ok(cut(x, &q.chunk)))
+        self.0.runner(setup, false, move |q| Ok(cut(x, &q.chunk)))
     }
 
     fn as_any(&self) -> &dyn Any {

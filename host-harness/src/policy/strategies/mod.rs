@@ -7,16 +7,22 @@
 //!   cut rules of the adaptive-horizon literature;
 //! * [`stale`]: the stale-plan trigger, on the host and on the firmware;
 //! * [`selector`]: the trained selector, on the host and on the firmware;
+//! * [`lerobot_async`]: LeRobot's async client, a baseline under latency;
 //! * [`oracle`]: the rollout oracle (evaluation only);
 //! * [`firmware`]: the firmware in the loop, which the firmware forms of
 //!   the trigger and the selector run on.
 //!
 //! The `_te` suffix of a rule is its execution mode (ensembled targets),
 //! not another family.
+//!
+//! Under latency each rule's k' counts the actions run from a chunk's
+//! arrival, and the loop requests the next chunk d steps before they run
+//! out (see [`crate::policy::chunk_loop`]); a cut's k' is where it cuts.
 
 pub mod firmware;
 pub mod fixed;
 pub mod gripper_cut;
+pub mod lerobot_async;
 pub mod oracle;
 pub mod selector;
 pub mod speed_cut;
@@ -30,9 +36,10 @@ use anyhow::Result;
 use selector_core::Execution;
 
 use crate::execution::ChunkStream;
-use crate::policy::chunk_loop::{ChunkRunner, Looped};
+use crate::policy::chunk_loop::Looped;
 use crate::policy::episode::{Query, Strategy};
 use crate::policy::name::{split_execution, threshold, Decay, PolicyRule, Traits};
+use crate::policy::Setup;
 
 /// The shortest chunk a cut rule or the stale-plan trigger executes.
 pub const MIN_CUT: usize = 10;
@@ -70,11 +77,11 @@ impl CutParams {
     /// The decay `m` is not finite and >= 0.
     pub fn runner(
         &self,
-        m: f32,
+        setup: &Setup<'_>,
         sampled: bool,
         cut: impl FnMut(&Query) -> Result<usize> + 'static,
     ) -> Result<Box<dyn Strategy>> {
-        let runner = ChunkRunner::new(ChunkStream::exact(self.execution, m)?);
+        let runner = setup.runner(ChunkStream::exact(self.execution, setup.ensemble_m)?);
         Ok(Box::new(Looped::new(runner, sampled, cut)))
     }
 }

@@ -95,6 +95,7 @@ impl PolicyRule for Oracle {
 
     fn build(&self, setup: &Setup<'_>) -> Result<Box<dyn Strategy>> {
         self.check(setup.chunk_len)?;
+        setup.refuse_latency("oracle", "its branches do not yet run the latency")?;
         Ok(Box::new(OracleRun::new(self.clone(), setup.ensemble_m)?))
     }
 

@@ -6,6 +6,11 @@
 //! `adaptive_mcu_te_q8` run the firmware under QEMU. Each may carry a
 //! label, `_<label>`; a label ending in `_stale_<x>` adds the stale-plan
 //! trigger, which may end the selector's chunks early.
+//!
+//! Under latency d (host only, for now): k' is picked when a chunk arrives
+//! and counts the actions run from then; the request goes out at k' − d.
+//! A k' below d is a late choice (counted): the next chunk comes d steps
+//! after the decision.
 
 use std::any::Any;
 use std::sync::Arc;
@@ -140,12 +145,15 @@ impl PolicyRule for Selector {
         let file = setup.file.context("a selector policy needs its image or flash binary")?;
         match (self.site, file) {
             (SelectorSite::Host, PolicyFile::Image { image, .. }) => {
-                Ok(Box::new(OnHost::new(image.clone(), self.stale)?))
+                Ok(Box::new(OnHost::new(image.clone(), self.stale)?.with_latency(setup.latency_steps)))
             }
             (SelectorSite::Host, PolicyFile::Flash(path)) => {
                 bail!("{} is a flash binary; run it as adaptive_mcu={}", path.display(), path.display())
             }
-            (SelectorSite::Mcu, file) => self.boot(file, setup),
+            (SelectorSite::Mcu, file) => {
+                setup.refuse_latency("adaptive_mcu", "the firmware does not yet request ahead on its own clock")?;
+                self.boot(file, setup)
+            }
         }
     }
 
@@ -225,6 +233,12 @@ impl OnHost {
         };
         let trigger = stale.map(|x| StaleTrigger::new(x, MIN_CUT as u16)).transpose()?;
         Ok(OnHost { image, runner: ChunkRunner::new(stream).with_trigger(trigger) })
+    }
+
+    /// The same with chunks arriving `steps` control steps after their query.
+    pub fn with_latency(mut self, steps: usize) -> Self {
+        self.runner = self.runner.with_latency(steps);
+        self
     }
 }
 

@@ -4,6 +4,10 @@
 //! before [`super::MIN_CUT`] steps). An event-triggered re-query that
 //! needs no training. `stale_mcu_cut_<x>_k<N>[_te]` runs the same trigger
 //! on the firmware, which reads the joints sent with every Tick.
+//!
+//! Under latency d (host only, for now): the request goes out when the
+//! trigger fires, or d steps before the N actions run out, and the chunk
+//! runs on until the next arrives.
 
 use std::any::Any;
 use std::sync::Arc;
@@ -16,7 +20,7 @@ use selector_core::Execution;
 use super::firmware::{trigger_config, OnMcu};
 use super::MIN_CUT;
 use crate::execution::ChunkStream;
-use crate::policy::chunk_loop::{ChunkRunner, Looped};
+use crate::policy::chunk_loop::Looped;
 use crate::policy::episode::Strategy;
 use crate::policy::name::{
     count, split_execution, threshold, within_chunk, Decay, PolicyRule, SelectorSite, Setup, Traits,
@@ -87,13 +91,17 @@ impl PolicyRule for StaleCut {
             SelectorSite::Host => {
                 let trigger = StaleTrigger::new(self.threshold, MIN_CUT as u16)?;
                 let stream = ChunkStream::exact(self.execution, setup.ensemble_m)?;
-                let runner = ChunkRunner::new(stream).with_trigger(Some(trigger));
+                // Under latency: the request goes out when the trigger fires
+                // (or d steps before N actions), and the chunk runs on until
+                // the next arrives.
+                let runner = setup.runner(stream).with_trigger(Some(trigger));
                 let k = self.k;
                 Ok(Box::new(Looped::new(runner, false, move |_| Ok(k))))
             }
             SelectorSite::Mcu => {
                 // The firmware without a selector image runs the trigger over
                 // its fallback rule, ensembled when asked.
+                setup.refuse_latency("stale_mcu_cut", "the firmware does not yet request ahead on its own clock")?;
                 let mut mcu = OnMcu::boot(None, "eval-stale", setup.console_log)?;
                 let ensembled = self.execution == Execution::Ensembled;
                 mcu.configure(trigger_config(u16::try_from(self.k)?, self.threshold, ensembled))?;

@@ -1,6 +1,10 @@
 //! `temporal_ensemble`: ACT's temporal ensembling. A query every step,
 //! each target the ensemble of every chunk covering the step: `fixed_k1`
 //! over the exact ensembled buffer, the one ensembling implementation.
+//!
+//! Under latency d: a query on each chunk's arrival, so every d steps (as
+//! often as the one engine allows), each chunk joining the ensemble at the
+//! steps its query was for.
 
 use std::any::Any;
 use std::sync::Arc;
@@ -9,7 +13,7 @@ use anyhow::Result;
 use selector_core::Execution;
 
 use crate::execution::ChunkStream;
-use crate::policy::chunk_loop::{ChunkRunner, Looped};
+use crate::policy::chunk_loop::Looped;
 use crate::policy::episode::Strategy;
 use crate::policy::name::{Decay, PolicyRule, Setup, Traits};
 use crate::policy::registry::Family;
@@ -43,19 +47,13 @@ impl PolicyRule for TemporalEnsemble {
     }
 
     fn build(&self, setup: &Setup<'_>) -> Result<Box<dyn Strategy>> {
-        Ok(Box::new(temporal_ensemble(setup.ensemble_m)?))
+        // Under latency: a query as often as the one engine allows (each on
+        // the previous chunk's arrival), every chunk in the ensemble.
+        let runner = setup.runner(ChunkStream::exact(Execution::Ensembled, setup.ensemble_m)?);
+        Ok(Box::new(Looped::new(runner, false, |_| Ok(1))))
     }
 
     fn as_any(&self) -> &dyn Any {
         self
     }
-}
-
-/// Temporal ensembling with decay `m`.
-///
-/// # Errors
-/// `m` is not finite and >= 0.
-pub fn temporal_ensemble(m: f32) -> Result<impl Strategy> {
-    let runner = ChunkRunner::new(ChunkStream::exact(Execution::Ensembled, m)?);
-    Ok(Looped::new(runner, false, |_| Ok(1)))
 }

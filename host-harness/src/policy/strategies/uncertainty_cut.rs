@@ -37,7 +37,7 @@ impl PolicyRule for UncertaintyCut {
 
     fn build(&self, setup: &Setup<'_>) -> Result<Box<dyn Strategy>> {
         let x = self.0.threshold;
-        self.0.runner(setup.ensemble_m, true, move |q| {
+        self.0.runner(setup, true, move |q| {
             let spread = q.spread.as_deref().context("a sampled query gives the spread")?;
             Ok(cut(x, q.chunk.len(), spread))
         })
