@@ -96,6 +96,8 @@ enum Command {
     /// Benchmarks, written as JSON.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
+    /// The latency d in control steps of each ACT preset, runtime and link: measured forward time plus the chunk's link time.
+    Latency(bench::LatencyArgs),
 }
 
 fn main() -> ExitCode {
@@ -140,6 +142,7 @@ fn main() -> ExitCode {
         Command::ImportDataset(args) => lerobot::import_dataset(&args),
         Command::Numerics => print_numerics(),
         Command::Bench(which) => bench::run(&which),
+        Command::Latency(args) => bench::latency(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

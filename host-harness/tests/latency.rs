@@ -128,3 +128,20 @@ fn lerobot_async_requests_on_its_queue_and_at_g_0_is_vanilla_act() {
     assert_eq!(late.starved_steps, 10);
     assert_eq!(late.steps, STEPS);
 }
+
+#[test]
+fn the_latency_table_times_a_preset_on_each_link() {
+    use host_harness::act::latency::{markdown, measure, steps_of, LINKS};
+    use host_harness::numerics::kernels::ActKernels;
+    let rows = measure(&["smoke".to_string()], &[ActKernels::Onednn], 3).unwrap();
+    assert_eq!(rows.len(), LINKS.len());
+    for (row, link) in rows.iter().zip(LINKS) {
+        let forward = row.forward_ms.unwrap();
+        assert!(forward > 0.0 && row.link_ms > 0.0, "{row:?}");
+        assert_eq!(row.latency_steps, Some(steps_of(forward + row.link_ms)));
+        assert_eq!(row.link, link.name);
+    }
+    // The slower link never arrives sooner.
+    assert!(rows[0].link_ms > rows[1].link_ms && rows[1].link_ms > rows[2].link_ms);
+    assert!(markdown(&rows).contains("| smoke | onednn |"));
+}

@@ -223,3 +223,26 @@ fn an_ensembled_chunk_aware_selector_trains_exports_and_runs() {
     assert!(record.ks.iter().all(|k| cfg.selector.candidates.contains(k)));
     let _ = std::fs::remove_dir_all(&root);
 }
+
+/// Under a latency the rollouts run the loop's latency (the selector
+/// trains in the world it is deployed in): a run at d = 4 logs iterations,
+/// records its d, and resumes bit for bit; a resume at another d is refused.
+#[test]
+fn a_run_under_latency_trains_records_its_d_and_resumes_bit_for_bit() {
+    let _turn = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    tch::set_num_threads(1);
+    tch::manual_seed(6);
+    let root = std::env::temp_dir().join(format!("selector-latency-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    let (act, act_dir) = smoke_act(&root);
+    let mut cfg = tiny_run(&act, 2);
+    cfg.latency_steps = 4;
+    let (uninterrupted, _) = stop_and_resume(&act, &act_dir, &root, &cfg);
+    assert_eq!(uninterrupted.config.latency_steps, 4);
+    assert_eq!(uninterrupted.log.len(), 2);
+    let task: TaskId = "sim_transfer_cube_scripted".parse().unwrap();
+    let stops = SelectorTrainConfig { latency_steps: 0, iterations: 3, ..cfg.clone() };
+    let err = train(task, &act, &act_dir, &root.join("whole"), stops, true, false).unwrap_err().to_string();
+    assert!(err.contains("another configuration"), "{err}");
+    let _ = std::fs::remove_dir_all(&root);
+}

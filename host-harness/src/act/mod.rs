@@ -21,6 +21,7 @@ pub mod checkpoint;
 pub mod config;
 pub mod data;
 pub mod fingerprint;
+pub mod latency;
 pub mod model;
 pub mod onnx;
 pub mod openvino;

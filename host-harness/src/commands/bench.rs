@@ -106,3 +106,35 @@ pub fn act(args: &BenchActArgs) -> Result<()> {
         serve: args.serve,
     })
 }
+
+/// Options of `latency`.
+#[derive(Debug, Args)]
+pub struct LatencyArgs {
+    /// ACT presets to time (names or TOML paths).
+    #[arg(long, value_delimiter = ',', default_value = "smoke,cpu,paper")]
+    pub presets: Vec<String>,
+    /// Inference runtimes (`--act-kernels` values); one OpenVINO cannot load is reported unavailable.
+    #[arg(long, value_enum, value_delimiter = ',', default_value = "aten,onednn,openvino")]
+    pub runtimes: Vec<crate::numerics::kernels::ActKernels>,
+    /// Timed queries per preset and runtime (after one warm-up; the median is reported).
+    #[arg(long, default_value_t = 20, value_parser = super::at_least_one)]
+    pub reps: usize,
+    /// Also write the rows as JSON here (default under target/).
+    #[arg(long, default_value = "target/latency.json")]
+    pub out: PathBuf,
+    /// Replace an existing `--out` outside target/.
+    #[arg(long)]
+    pub replace: bool,
+}
+
+/// Runs `latency`: prints the measured d of each preset, runtime and link.
+pub fn latency(args: &LatencyArgs) -> Result<()> {
+    let out = guarded_io::Output::file(&args.out).replace(super::replaces(args.replace, &args.out)).open()?;
+    let rows = crate::act::latency::measure(&args.presets, &args.runtimes, args.reps)?;
+    print!("{}", crate::act::latency::markdown(&rows));
+    let numerics = crate::act::fingerprint::this_process();
+    println!("\nmachine: {}", numerics.summary());
+    out.write_json(&serde_json::json!({ "numerics": numerics, "reps": args.reps, "rows": rows }))?;
+    println!("wrote {}", args.out.display());
+    Ok(())
+}

@@ -81,6 +81,10 @@ pub struct TrainSelectorArgs {
     /// Training seed.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Control steps from a query to its chunk's arrival in the rollouts:
+    /// train for the world the selector is deployed in (0: the world that stops).
+    #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u16).range(0..=100))]
+    pub latency_steps: u16,
     /// Continue the run in --out (an error when --out holds none).
     #[arg(long)]
     pub resume: bool,
@@ -120,6 +124,7 @@ pub fn train_selector(args: &TrainSelectorArgs) -> Result<()> {
         cfg.selector.candidates = candidates.clone();
     }
     cfg.selector.execution = args.execution;
+    cfg.latency_steps = usize::from(args.latency_steps);
     cfg.selector.chunk_features = args.chunk_features;
     cfg.selector.input_dim =
         config.feature_dim() as usize + cfg.selector.profile().features.chunk_inputs(cfg.selector.candidates.len());

@@ -173,6 +173,40 @@ impl ChunkRunner {
         Ok(ChunkRun { stage_rewards, over: false })
     }
 
+    /// One decision already taken: the in-flight steps, the chunk's
+    /// arrival (its first action the target of step `asked`, where its
+    /// query read), then k' − d of its targets, with k' recorded (a late
+    /// choice when below d). The stage rewards cover every step run. For a
+    /// decision taken from the query alone (the PPO rollouts, batched);
+    /// [`run_loop`] decides after the arrival.
+    ///
+    /// # Errors
+    /// As [`ChunkRunner::run`].
+    pub fn run_decision(
+        &mut self,
+        env: &mut AlohaEnv,
+        ep: &mut Episode,
+        asked: usize,
+        chunk: &[Row],
+        k: usize,
+    ) -> Result<ChunkRun> {
+        let d = self.latency;
+        let mut ran =
+            if d > 0 { self.run_in_flight(env, ep, d)? } else { ChunkRun { stage_rewards: Vec::new(), over: false } };
+        if ran.over {
+            return Ok(ran);
+        }
+        self.push_from(asked, chunk)?;
+        if k < d {
+            ep.record.late_choices += 1;
+        }
+        ep.record.ks.push(k as u16);
+        let rest = self.run_unrecorded(env, ep, k.saturating_sub(d))?;
+        ran.stage_rewards.extend(rest.stage_rewards);
+        ran.over = rest.over;
+        Ok(ran)
+    }
+
     /// The target of `step`: the buffered chunks'; under latency, when none
     /// covers it, the last target run (or, before any, the joints at the
     /// episode's start), counted as a starved step.

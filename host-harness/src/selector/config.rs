@@ -57,6 +57,15 @@ pub struct SelectorTrainConfig {
     pub stop_on_success: bool,
     /// Training seed; rollout episode seeds start at `seed * 1_000_000`.
     pub seed: u64,
+    /// Control steps from a query to its chunk's arrival in the rollouts
+    /// (`--latency-steps`; absent for 0, the world that stops).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub latency_steps: usize,
+}
+
+/// Serde's test for a count left out of the file when zero.
+fn is_zero(n: &usize) -> bool {
+    *n == 0
 }
 
 fn semi_markov_query_cost() -> f32 {
@@ -84,6 +93,7 @@ impl SelectorTrainConfig {
             warmup_episodes: 4,
             stop_on_success: true,
             seed: 1,
+            latency_steps: 0,
         }
     }
 }

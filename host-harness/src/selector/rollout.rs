@@ -8,7 +8,6 @@
 use anyhow::{Context, Result};
 use selector_core::chunk::features;
 use selector_core::reward::best_stage;
-use selector_core::Execution;
 use tch::Tensor;
 
 use super::config::SelectorTrainConfig;
@@ -33,9 +32,11 @@ struct Slot {
 
 impl Slot {
     /// Resets `env` to `seed` and starts an episode on it.
-    fn start(mut env: AlohaEnv, seed: u64, execution: Execution, stop_on_success: bool) -> Result<Self> {
+    fn start(mut env: AlohaEnv, seed: u64, cfg: &SelectorTrainConfig) -> Result<Self> {
         env.reset(seed)?;
-        let mut runner = ChunkRunner::new(ChunkStream::selector(execution)).stopping_on_success(stop_on_success);
+        let stream = ChunkStream::selector(cfg.selector.execution.core());
+        let mut runner =
+            ChunkRunner::new(stream).stopping_on_success(cfg.stop_on_success).with_latency(cfg.latency_steps);
         runner.start_episode();
         Ok(Slot { env, episode: Episode::new(seed), runner, steps: Vec::new(), best_stage: 0, episode_return: 0.0 })
     }
@@ -69,7 +70,6 @@ pub fn collect(
     mut choose: impl FnMut(&Tensor) -> Result<(Vec<i64>, Vec<f32>, Vec<f32>)>,
 ) -> Result<Rollouts> {
     let candidates = &cfg.selector.candidates;
-    let execution = cfg.selector.execution.core();
     let max_stage = scorer.max_stage_reward();
     let (mut trajectories, mut outcomes, mut all_features) = (Vec::new(), Vec::new(), Vec::new());
     // Environments move into slots while an episode runs on them, and back
@@ -77,7 +77,7 @@ pub fn collect(
     let mut idle: Vec<AlohaEnv> = Vec::new();
     let mut slots: Vec<Option<Slot>> = Vec::new();
     let mut next_episode = 0usize;
-    let start = |env, i: usize| Slot::start(env, first_seed + i as u64, execution, cfg.stop_on_success);
+    let start = |env, i: usize| Slot::start(env, first_seed + i as u64, cfg);
     for env in envs.drain(..) {
         if next_episode < episodes {
             slots.push(Some(start(env, next_episode)?));
@@ -90,8 +90,10 @@ pub fn collect(
         // Batch ACT over every environment that needs a decision (all active ones).
         let active: Vec<usize> = (0..slots.len()).filter(|&i| slots[i].is_some()).collect();
         let mut observations: Vec<Observation> = Vec::with_capacity(active.len());
+        let mut asked: Vec<usize> = Vec::with_capacity(active.len());
         for &i in &active {
             let slot = slots[i].as_mut().context("slot")?;
+            asked.push(slot.episode.record.steps);
             observations.push(slot.episode.observe(&mut slot.env)?);
         }
         let qpos: Vec<[f64; 14]> = observations.iter().map(|o| o.qpos).collect();
@@ -111,12 +113,13 @@ pub fn collect(
         for (b, &i) in active.iter().enumerate() {
             let slot = slots[i].as_mut().context("slot")?;
             let k = candidates[indices[b] as usize];
-            // The one loop's body: buffer the chunk, run k' of its targets.
-            slot.runner.push(&slot.episode, &queries[b].chunk)?;
-            let run = slot.runner.run(&mut slot.env, &mut slot.episode, (k as usize).min(queries[b].chunk.len()))?;
+            // The one loop's body: the chunk arrives (after the latency), k' of its targets run.
+            let k_run = (k as usize).min(queries[b].chunk.len());
+            let run = slot.runner.run_decision(&mut slot.env, &mut slot.episode, asked[b], &queries[b].chunk, k_run)?;
             let chunk = ChunkResult {
                 stage_rewards: &run.stage_rewards,
-                k,
+                // A late choice (k' below the latency) ran d steps before the next decision.
+                k: k.max(u16::try_from(run.stage_rewards.len())?),
                 best_stage_before: slot.best_stage,
                 done: run.over,
             };

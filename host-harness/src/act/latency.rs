@@ -1,0 +1,197 @@
+//! The latency d of a deployment, in control steps: ACT's forward time on
+//! this machine, measured at one thread for each preset and runtime, plus
+//! the time a chunk's real encoded bytes (the link's `Chunk` frame: the
+//! selector's features and K x 14 f32 targets, postcard, CRC, COBS) take
+//! on each link. A chunk computed from the observation at step t is first
+//! usable at t + d, d = ceil((forward + link) / 20 ms) (see
+//! `policy::chunk_loop`).
+
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use serde::Serialize;
+use tch::{Device, Kind, Tensor};
+
+use super::config::Preset;
+use super::policy::{ActPolicy, Normalization};
+use crate::numerics::kernels::{act_kernels, set_act_kernels, ActKernels};
+
+/// One control step at 50 Hz, in milliseconds.
+pub const CONTROL_STEP_MS: f64 = 20.0;
+
+/// A link from the ACT host to the microcontroller.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct Link {
+    /// Its name.
+    pub name: &'static str,
+    /// Payload bytes per second it carries.
+    pub bytes_per_s: f64,
+    /// How the rate follows from the link.
+    pub rate: &'static str,
+}
+
+/// The links the table covers.
+pub const LINKS: [Link; 3] = [
+    Link { name: "UART 115200", bytes_per_s: 11_520.0, rate: "8N1: 10 bits a byte" },
+    Link { name: "UART 921600", bytes_per_s: 92_160.0, rate: "8N1: 10 bits a byte" },
+    Link { name: "USB full speed", bytes_per_s: 1_216_000.0, rate: "bulk: 19 packets of 64 B a 1 ms frame" },
+];
+
+/// The control steps `ms` milliseconds take (a partial step is a whole one).
+pub fn steps_of(ms: f64) -> usize {
+    (ms / CONTROL_STEP_MS).ceil() as usize
+}
+
+/// One row of the table: a preset on a runtime over a link.
+#[derive(Debug, Clone, Serialize)]
+pub struct LatencyRow {
+    /// ACT preset.
+    pub preset: String,
+    /// ACT's inference runtime (`--act-kernels`).
+    pub runtime: String,
+    /// Median forward time at one thread, ms (`None` when the runtime is unavailable).
+    pub forward_ms: Option<f64>,
+    /// Why the runtime could not be timed.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub unavailable: Option<String>,
+    /// The link.
+    pub link: String,
+    /// The chunk frame's bytes on the wire.
+    pub chunk_frame_bytes: usize,
+    /// The frame's time on the link, ms.
+    pub link_ms: f64,
+    /// Control steps from query to arrival: ceil((forward + link) / 20 ms).
+    pub latency_steps: Option<usize>,
+}
+
+/// The bytes of the link frame that carries `features` and `chunk` to the MCU.
+///
+/// # Errors
+/// The frame does not encode (it exceeds the scratch space).
+pub fn chunk_frame_bytes(features: &[f32], chunk: &[[f32; 14]]) -> Result<usize> {
+    use selector_core::link::{encode_frame, HostMessage};
+    let features: Vec<u8> = features.iter().flat_map(|v| v.to_le_bytes()).collect();
+    let actions: Vec<u8> = chunk.iter().flatten().flat_map(|v| v.to_le_bytes()).collect();
+    let message = HostMessage::Chunk { seq: 1, first_of_episode: false, features: &features, actions: &actions };
+    let room = 2 * (features.len() + actions.len()) + 64;
+    let (mut scratch, mut out) = (vec![0u8; room], vec![0u8; room]);
+    let frame = encode_frame(&message, &mut scratch, &mut out).map_err(|e| anyhow::anyhow!("chunk frame: {e}"))?;
+    Ok(frame.len())
+}
+
+/// A preset's randomly initialised ACT and one observation: what is timed
+/// (the weights' values do not change the time).
+struct Subject {
+    policy: ActPolicy,
+    qpos: [f64; 14],
+    frame: Vec<u8>,
+}
+
+impl Subject {
+    fn new(preset: &Preset) -> Result<Self> {
+        tch::manual_seed(0);
+        let m = &preset.model;
+        let policy = ActPolicy::new(m, Normalization::identity(), Device::Cpu)?;
+        let pixels = (m.image_height * m.image_width * 3) as usize;
+        let frame = Vec::<u8>::try_from(Tensor::randint(256, [pixels as i64], (Kind::Uint8, Device::Cpu)))?;
+        Ok(Subject { policy, qpos: [0.1; 14], frame })
+    }
+
+    /// One query's chunk and features.
+    fn query(&self) -> Result<(Vec<[f32; 14]>, Vec<f32>)> {
+        let inference = tch::no_grad(|| self.policy.infer_frames(&[self.qpos], &[&self.frame]))?;
+        let chunk = inference.chunk(0).iter().map(|r| r.map(|v| v as f32)).collect();
+        Ok((chunk, inference.features_of(0)))
+    }
+
+    /// The median forward time of `reps` queries after one warm-up, ms.
+    fn median_ms(&self, reps: usize) -> Result<f64> {
+        self.query()?;
+        let mut times = (0..reps.max(1))
+            .map(|_| {
+                let start = Instant::now();
+                self.query().map(|_| start.elapsed().as_secs_f64() * 1e3)
+            })
+            .collect::<Result<Vec<f64>>>()?;
+        times.sort_by(f64::total_cmp);
+        Ok(times[times.len() / 2])
+    }
+}
+
+/// The table for `presets` on `runtimes`, `reps` timed queries each, at one
+/// libtorch thread. The process's kernels are restored afterwards.
+///
+/// # Errors
+/// An unknown preset, or a failed query on an available runtime.
+pub fn measure(presets: &[String], runtimes: &[ActKernels], reps: usize) -> Result<Vec<LatencyRow>> {
+    let before = act_kernels();
+    tch::set_num_threads(1);
+    let mut rows = Vec::new();
+    for name in presets {
+        let preset = Preset::load(name)?;
+        let subject = Subject::new(&preset).with_context(|| format!("preset {name}"))?;
+        let (chunk, features) = subject.query()?;
+        let bytes = chunk_frame_bytes(&features, &chunk)?;
+        for &runtime in runtimes {
+            set_act_kernels(runtime);
+            let timed = subject.median_ms(reps);
+            let (forward_ms, unavailable) = match timed {
+                Ok(ms) => (Some(ms), None),
+                Err(e) if runtime == ActKernels::Openvino => (None, Some(format!("{e:#}"))),
+                Err(e) => return Err(e.context(format!("preset {name} on {runtime}"))),
+            };
+            for link in LINKS {
+                let link_ms = bytes as f64 / link.bytes_per_s * 1e3;
+                rows.push(LatencyRow {
+                    preset: name.clone(),
+                    runtime: runtime.to_string(),
+                    forward_ms,
+                    unavailable: unavailable.clone(),
+                    link: link.name.to_string(),
+                    chunk_frame_bytes: bytes,
+                    link_ms,
+                    latency_steps: forward_ms.map(|f| steps_of(f + link_ms)),
+                });
+            }
+        }
+    }
+    set_act_kernels(before);
+    Ok(rows)
+}
+
+/// The rows as a Markdown table.
+pub fn markdown(rows: &[LatencyRow]) -> String {
+    let mut out = String::from(
+        "| preset | runtime | forward ms (1 thread) | link | chunk frame bytes | link ms | d (steps of 20 ms) |\n\
+         |---|---|---|---|---|---|---|\n",
+    );
+    for r in rows {
+        let forward = r.forward_ms.map_or("unavailable".into(), |f| format!("{f:.1}"));
+        let d = r.latency_steps.map_or("-".into(), |d| d.to_string());
+        out.push_str(&format!(
+            "| {} | {} | {forward} | {} | {} | {:.1} | {d} |\n",
+            r.preset, r.runtime, r.link, r.chunk_frame_bytes, r.link_ms
+        ));
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_partial_step_counts_whole() {
+        assert_eq!((steps_of(0.0), steps_of(0.1), steps_of(20.0), steps_of(20.1)), (0, 1, 1, 2));
+    }
+
+    #[test]
+    fn a_chunk_frame_carries_the_targets_and_features_with_little_overhead() {
+        let chunk = vec![[0.25f32; 14]; 100];
+        let features = vec![0.5f32; 768];
+        let bytes = chunk_frame_bytes(&features, &chunk).unwrap();
+        let payload = 4 * (100 * 14 + 768);
+        // postcard lengths, tag, seq, flag, CRC, COBS and the delimiter: a few dozen bytes.
+        assert!(bytes > payload && bytes < payload + payload / 200 + 32, "{bytes} for {payload}");
+    }
+}
