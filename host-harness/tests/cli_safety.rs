@@ -692,7 +692,17 @@ fn a_latency_is_recorded_per_row_and_one_file_holds_one() {
     // Resuming at another latency is another policy's episodes: refused.
     let err = format!("{:#}", run(&["--policies=fixed_k30", "--episodes=2", "--resume"]).err().unwrap());
     assert_contains(&err, "recorded at latency d = 3 and this run's is d = 0");
+    // Measured: the ACT in use, this runtime, the named link; recorded with how it was obtained.
+    std::fs::remove_file(s.out()).unwrap();
+    run(&["--policies=fixed_k30", "--latency-steps=auto", "--link=usb-fs", "--episodes=1"]).unwrap();
+    let row = EvalDoc::load(&s.out()).unwrap().policies["fixed_k30"].clone();
+    let how = row.latency_source.clone().unwrap();
+    assert!(how.starts_with("measured: ") && how.contains("on USB full speed"), "{how}");
+    assert!(row.latency_steps >= 1, "a query takes time: {row:?}");
+    let bad = Cli::try_parse_from(["eval", "--task=sim_transfer_cube_scripted", "--latency-steps=1.5"]).err().unwrap();
+    assert!(bad.to_string().contains("neither `auto` nor a count of control steps"), "{bad}");
     // The firmware does not request ahead yet: refused, not run at d = 0.
+    std::fs::remove_file(s.out()).unwrap();
     let err = format!(
         "{:#}",
         run(&["--policies=stale_mcu_cut_0.05_k100", "--latency-steps=3", "--episodes=1"]).err().unwrap()

@@ -79,21 +79,19 @@ pub fn chunk_frame_bytes(features: &[f32], chunk: &[[f32; 14]]) -> Result<usize>
     Ok(frame.len())
 }
 
-/// A preset's randomly initialised ACT and one observation: what is timed
-/// (the weights' values do not change the time).
-struct Subject {
-    policy: ActPolicy,
+/// An ACT and one observation: what is timed (the weights' values do not
+/// change the time).
+struct Subject<'a> {
+    policy: &'a ActPolicy,
     qpos: [f64; 14],
     frame: Vec<u8>,
 }
 
-impl Subject {
-    fn new(preset: &Preset) -> Result<Self> {
-        tch::manual_seed(0);
-        let m = &preset.model;
-        let policy = ActPolicy::new(m, Normalization::identity(), Device::Cpu)?;
-        let pixels = (m.image_height * m.image_width * 3) as usize;
-        let frame = Vec::<u8>::try_from(Tensor::randint(256, [pixels as i64], (Kind::Uint8, Device::Cpu)))?;
+impl<'a> Subject<'a> {
+    fn new(policy: &'a ActPolicy) -> Result<Self> {
+        let m = policy.config();
+        let pixels = m.image_height * m.image_width * 3;
+        let frame = Vec::<u8>::try_from(Tensor::randint(256, [pixels], (Kind::Uint8, Device::Cpu)))?;
         Ok(Subject { policy, qpos: [0.1; 14], frame })
     }
 
@@ -118,6 +116,52 @@ impl Subject {
     }
 }
 
+/// The link `eval --latency-steps auto` assumes, by its command-line name.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum LinkKind {
+    /// A UART at 115,200 baud.
+    Uart115200,
+    /// A UART at 921,600 baud.
+    #[default]
+    Uart921600,
+    /// USB full speed, bulk transfers.
+    UsbFs,
+}
+
+impl LinkKind {
+    /// The link's rate.
+    pub fn link(self) -> Link {
+        match self {
+            LinkKind::Uart115200 => LINKS[0],
+            LinkKind::Uart921600 => LINKS[1],
+            LinkKind::UsbFs => LINKS[2],
+        }
+    }
+}
+
+/// The d of `policy` on this machine, this process's runtime and threads,
+/// over `link`: the median of `reps` timed queries plus the link time of
+/// its chunk frame. Returns d and how it was obtained, for the eval file.
+///
+/// # Errors
+/// A failed query.
+pub fn measured(policy: &ActPolicy, link: Link, reps: usize) -> Result<(usize, String)> {
+    let subject = Subject::new(policy)?;
+    let (chunk, features) = subject.query()?;
+    let bytes = chunk_frame_bytes(&features, &chunk)?;
+    let forward = subject.median_ms(reps)?;
+    let link_ms = bytes as f64 / link.bytes_per_s * 1e3;
+    let d = steps_of(forward + link_ms);
+    let how = format!(
+        "measured: {forward:.1} ms forward ({}, {} thread(s), median of {reps}) + {link_ms:.1} ms for the \
+         {bytes}-byte chunk frame on {}",
+        act_kernels(),
+        tch::get_num_threads(),
+        link.name
+    );
+    Ok((d, how))
+}
+
 /// The table for `presets` on `runtimes`, `reps` timed queries each, at one
 /// libtorch thread. The process's kernels are restored afterwards.
 ///
@@ -129,7 +173,9 @@ pub fn measure(presets: &[String], runtimes: &[ActKernels], reps: usize) -> Resu
     let mut rows = Vec::new();
     for name in presets {
         let preset = Preset::load(name)?;
-        let subject = Subject::new(&preset).with_context(|| format!("preset {name}"))?;
+        tch::manual_seed(0);
+        let policy = ActPolicy::new(&preset.model, Normalization::identity(), Device::Cpu)?;
+        let subject = Subject::new(&policy).with_context(|| format!("preset {name}"))?;
         let (chunk, features) = subject.query()?;
         let bytes = chunk_frame_bytes(&features, &chunk)?;
         for &runtime in runtimes {

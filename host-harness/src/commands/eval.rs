@@ -5,6 +5,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 use clap::Args;
 
+use crate::act::latency::LinkKind;
 use crate::eval::run::{EvalPlan, EvalRequest, PolicySpec, SeedRange};
 use crate::eval::shard::{merge_shards, MergeAllows, Shard};
 use crate::policy::{Registry, SelectorSite};
@@ -36,10 +37,14 @@ pub struct EvalArgs {
     pub ensemble_m: f64,
     /// Control steps from a query to its chunk's arrival: the robot runs on
     /// what it has while ACT thinks and the chunk travels (0, the default,
-    /// is the world that stops). Recorded with each policy; one latency per
-    /// eval file.
-    #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u16).range(0..=100))]
-    pub latency_steps: u16,
+    /// is the world that stops). `auto` measures it for this ACT, runtime
+    /// and `--link` (docs/latency.md). Recorded with each policy, with how
+    /// it was obtained; one latency per eval file.
+    #[arg(long, default_value = "0", value_parser = parse_latency)]
+    pub latency_steps: LatencyArg,
+    /// The link `--latency-steps auto` times the chunk frame on.
+    #[arg(long, value_enum, default_value_t = LinkKind::Uart921600)]
+    pub link: LinkKind,
     /// Output file (default target/eval/<task>/eval.json, outside the
     /// committed results/).
     #[arg(long)]
@@ -77,6 +82,29 @@ pub struct EvalArgs {
     /// (a deliberate transfer experiment); without it eval refuses them.
     #[arg(long)]
     pub allow_selector_mismatch: bool,
+}
+
+/// `--latency-steps`: a count of control steps, or `auto`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LatencyArg {
+    /// This many steps.
+    Steps(usize),
+    /// Measured for the ACT, runtime and link in use.
+    Auto,
+}
+
+/// Parses `--latency-steps` (clap value parser).
+///
+/// # Errors
+/// Neither `auto` nor a count in 0..=100.
+pub fn parse_latency(text: &str) -> Result<LatencyArg, String> {
+    if text == "auto" {
+        return Ok(LatencyArg::Auto);
+    }
+    match text.parse::<usize>() {
+        Ok(d) if d <= 100 && text == d.to_string() => Ok(LatencyArg::Steps(d)),
+        _ => Err(format!("{text:?} is neither `auto` nor a count of control steps in 0..=100")),
+    }
 }
 
 /// `--policies`' long help: the registry's families, one a line.
@@ -119,7 +147,11 @@ impl EvalArgs {
             shard: self.shard,
             allow_mixed_numerics: self.allow_mixed_numerics,
             allow_mixed_acts: self.allow_mixed_acts,
-            latency_steps: usize::from(self.latency_steps),
+            latency_steps: match self.latency_steps {
+                LatencyArg::Steps(d) => d,
+                LatencyArg::Auto => 0,
+            },
+            latency_auto: (self.latency_steps == LatencyArg::Auto).then_some(self.link),
             progress: true,
             experiment: None,
         })

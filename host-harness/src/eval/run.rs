@@ -28,6 +28,9 @@ use crate::weights;
 /// run loses at most this many.
 pub const SAVE_EVERY: usize = 10;
 
+/// Timed queries behind `--latency-steps auto` (the median is taken).
+pub const LATENCY_REPS: usize = 20;
+
 /// What to evaluate (the command line, parsed).
 #[derive(Debug, Clone)]
 pub struct EvalRequest {
@@ -61,6 +64,8 @@ pub struct EvalRequest {
     pub allow_mixed_acts: bool,
     /// Control steps from a query to its chunk's arrival.
     pub latency_steps: usize,
+    /// Measure the latency instead, for the ACT and runtime in use over this link.
+    pub latency_auto: Option<crate::act::latency::LinkKind>,
     /// Show progress bars.
     pub progress: bool,
     /// The experiment this evaluation is part of, recorded with each policy
@@ -89,6 +94,8 @@ pub struct EvalPlan {
     numerics: Fingerprint,
     act: ActPolicy,
     policies: Vec<PreparedPolicy>,
+    /// How `--latency-steps auto` obtained the latency, recorded with each policy.
+    latency_source: Option<String>,
     doc: EvalDoc,
 }
 
@@ -97,7 +104,7 @@ impl EvalPlan {
     ///
     /// # Errors
     /// The first input that is wrong, naming the file and the policy.
-    pub fn prepare(request: EvalRequest) -> Result<Self> {
+    pub fn prepare(mut request: EvalRequest) -> Result<Self> {
         ensure!(request.ensemble_m.is_finite() && request.ensemble_m >= 0.0, "--ensemble-m must be finite and >= 0");
         ensure!(
             (request.ensemble_m as f32).is_finite(),
@@ -109,6 +116,15 @@ impl EvalPlan {
         ensure!(!request.policies.is_empty(), "--policies names no policy");
         ensure!(!(request.shard.is_some() && request.replace), "--replace applies to whole runs, not to a shard");
         let act = weights::load_act(&request.act, request.task, request.allow_task_mismatch)?;
+        let latency_source = match request.latency_auto {
+            Some(link) => {
+                let (d, how) = crate::act::latency::measured(&act.policy, link.link(), LATENCY_REPS)?;
+                println!("latency: d = {d} control steps ({how})");
+                request.latency_steps = d;
+                Some(how)
+            }
+            None => None,
+        };
         let file = match request.shard {
             Some(shard) => shard.file(&request.out),
             None => request.out.clone(),
@@ -171,7 +187,7 @@ impl EvalPlan {
         }
         let ours: BTreeSet<&str> = policies.iter().map(|p| p.name.as_str()).collect();
         check_file_pairs(&request, &file, &mut doc, &ours, &act.sha256, &numerics)?;
-        Ok(Self { request, out, numerics, act: act.policy, policies, doc })
+        Ok(Self { request, out, numerics, act: act.policy, policies, doc, latency_source })
     }
 
     /// The file the run writes.
@@ -286,6 +302,9 @@ impl EvalPlan {
         // A new summary carries no stamp: episodes a plain eval adds leave
         // the policy unstamped.
         self.doc.set_policy(&policy.name, episodes, policy.hashes.clone(), Some(self.numerics.clone()));
+        if let Some(row) = self.doc.policies.get_mut(&policy.name) {
+            row.latency_source = self.latency_source.clone();
+        }
         if let Some(stamp) = &self.request.experiment {
             self.doc.stamp(&policy.name, stamp);
         }

@@ -73,6 +73,9 @@ pub struct PolicySummary {
     /// absent for 0, the world that stops, as every file before it had).
     #[serde(default, skip_serializing_if = "is_zero")]
     pub latency_steps: usize,
+    /// How the latency was obtained, when measured (`--latency-steps auto`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub latency_source: Option<String>,
     /// Mean starved steps per episode (the robot held its last target), under latency.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub mean_starved_steps: Option<f64>,
@@ -214,6 +217,7 @@ pub fn summarize(episodes: &[EpisodeRecord]) -> PolicySummary {
         selector_sha256: None,
         selector_mismatch: None,
         latency_steps: 0,
+        latency_source: None,
         mean_starved_steps: if episodes.iter().any(|e| e.starved_steps > 0) {
             mean(episodes.iter().map(|e| e.starved_steps as f64).collect())
         } else {

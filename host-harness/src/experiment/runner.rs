@@ -106,6 +106,7 @@ fn eval_request(exp: &Experiment, run: &Run, out: &Path, shard: Option<Shard>) -
         allow_mixed_numerics: false,
         allow_mixed_acts: false,
         latency_steps: run.latency_steps.unwrap_or(0),
+        latency_auto: None,
         progress: true,
         experiment: None,
     })
