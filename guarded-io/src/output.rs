@@ -154,7 +154,8 @@ impl OutputRequest {
         let path: PathBuf = self.path.components().collect();
         check_target(&path, self.kind, existing, &self.flag, || self.advice())?;
         for name in &self.sides {
-            check_target(&path.with_file_name(name), Kind::File, self.side_existing(), &self.flag, || self.advice())?;
+            let what = format!("{}'s side file", self.flag);
+            check_target(&path.with_file_name(name), Kind::File, self.side_existing(), &what, || self.advice())?;
         }
         Ok(())
     }
@@ -172,7 +173,8 @@ impl OutputRequest {
         let mut sides = Vec::new();
         for name in &self.sides {
             let side = path.with_file_name(name);
-            check_target(&side, Kind::File, self.side_existing(), &self.flag, || self.advice())?;
+            let what = format!("{}'s side file", self.flag);
+            check_target(&side, Kind::File, self.side_existing(), &what, || self.advice())?;
             sides.push(side);
         }
         let lock = OutputLock::acquire(&path)?;

@@ -293,17 +293,21 @@ fn a_killed_mcu_eval_takes_its_qemu_with_it() {
     let act = dir.join("act");
     smoke_act(&act);
     for (i, signal) in [libc::SIGKILL, libc::SIGTERM, libc::SIGINT].into_iter().enumerate() {
-        let out = dir.join(&format!("eval-{i}.json"));
+        // Each run in its own folder: a killed run's console log stays beside its file.
+        let out = dir.join(&format!("{i}/eval.json"));
         let mut args = eval_args(&act, &out, 50);
         args[3] = s("--policies=stale_mcu_cut_0.05_k100");
-        let mut child = harness().args(&args).stderr(Stdio::null()).spawn().unwrap();
+        let mut child = harness().args(&args).spawn().unwrap();
         let started = Instant::now();
         let qemu = loop {
             let found = qemu_children(child.id());
             if let Some(&pid) = found.first() {
                 break pid;
             }
-            assert!(child.try_wait().unwrap().is_none(), "the eval ended before QEMU started");
+            if child.try_wait().unwrap().is_some() {
+                let out = child.wait_with_output().unwrap();
+                panic!("the eval ended before QEMU started: {}", String::from_utf8_lossy(&out.stderr));
+            }
             assert!(started.elapsed() < Duration::from_secs(120), "QEMU did not start");
             std::thread::sleep(Duration::from_millis(50));
         };
