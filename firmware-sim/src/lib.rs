@@ -1,8 +1,8 @@
 //! Cortex-M4F chunk-executor firmware for QEMU's mps2-an386.
 //!
-//! * [`executor`]: the chunk executor state machine, hardware-free: generic
-//!   over a [`executor::Board`] (timer, stack probe) and a [`executor::Link`],
-//!   so it builds and is unit-tested on the host too.
+//! * [`executor`]: the chunk executor state machine (selector-core's),
+//!   hardware-free: generic over a [`executor::Board`] (timer, stack probe)
+//!   and a [`executor::Link`], unit-tested on the host in selector-core.
 //! * [`limits`]: the buffer sizes and clock, shared with the host harness
 //!   (re-exported from `selector_core::limits`).
 //! * On the microcontroller only (`target_os = "none"`): [`uart`], the CMSDK
@@ -11,10 +11,9 @@
 //!   panic report. The `#[panic_handler]` itself is in each binary.
 #![no_std]
 
-#[cfg(test)]
-extern crate std;
-
-pub mod executor;
+/// The chunk executor, which lives in selector-core so that the firmware,
+/// host-harness and Python share one implementation.
+pub use selector_core::executor;
 
 pub use selector_core::limits;
 

@@ -57,7 +57,8 @@ fn no_file_over_500_lines_and_no_function_over_100() {
         sources(&root.join(dir), &mut files);
     }
     let mut broken = Vec::new();
-    for file in &files {
+    // A module's `tests.rs` (its `#[cfg(test)] mod tests;`) is all tests.
+    for file in files.iter().filter(|f| !f.ends_with("tests.rs")) {
         let text = std::fs::read_to_string(file).unwrap();
         let lines = before_tests(&text);
         let name = file.strip_prefix(&root).unwrap().display().to_string();

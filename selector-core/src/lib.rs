@@ -18,6 +18,8 @@
 //!   chunk-aware selector inputs, in 14-dim joint-vector math.
 //! * [`profile`]: the execution mode and input an image was trained for.
 //! * [`link`]: the host <-> MCU serial protocol (COBS + postcard + CRC frames).
+//! * [`executor`]: the MCU's chunk executor (what the firmware runs), over a
+//!   [`executor::Board`] and a [`executor::Link`], so the host tests it with fakes.
 //! * [`limits`]: every size limit shared with the firmware and the host.
 //! * `encode` (feature `std`): the host-side image writer and q8 calibration.
 #![no_std]
@@ -35,6 +37,7 @@ extern crate std;
 pub mod chunk;
 pub mod decision;
 pub mod error;
+pub mod executor;
 pub mod image;
 pub mod limits;
 pub mod link;

@@ -228,10 +228,11 @@ fn test(root: &Path) -> Result<()> {
         ("host workspace (with the QEMU firmware tests)", &["test", "--workspace", "--all-features", "--no-fail-fast"]),
         // As a newcomer runs it: no features (the tests that need `std` are skipped).
         ("selector-core without features", &["test", "-p", "selector-core", "--no-fail-fast"]),
-        // The firmware's hardware-free executor, built for the host (run from
-        // the root so firmware-sim/.cargo/config.toml's thumbv7em target is not used).
+        // The firmware's library built for the host (run from the root so
+        // firmware-sim/.cargo/config.toml's thumbv7em target is not used); its
+        // executor is selector-core's, tested with the host workspace above.
         (
-            "firmware executor on the host",
+            "firmware library on the host",
             &["test", "--manifest-path", "firmware-sim/Cargo.toml", "--lib", "--no-fail-fast"],
         ),
     ];

@@ -10,16 +10,17 @@ use std::cell::Cell;
 use std::vec;
 use std::vec::Vec;
 
-use selector_core::chunk::ensemble::{Ensemble, Weights, ACT_DECAY};
-use selector_core::chunk::Row;
-use selector_core::encode::{encode_f32, AlignedImage, DenseParams, SelectorParams};
-use selector_core::link::{encode_frame, ChunkPart, ExecutorConfig, HostMessage, McuMessage, Mode, ACTION_DIM};
-use selector_core::limits::SELECTOR_ENSEMBLE_ROWS;
-use selector_core::testkit::{self, Rng};
-use selector_core::{Error, Execution, FeatureSet, Kind, Profile};
+use crate::chunk::ensemble::{Ensemble, Weights, ACT_DECAY};
+use crate::chunk::Row;
+use crate::encode::{encode_f32, AlignedImage, DenseParams, SelectorParams};
+use crate::limits::SELECTOR_ENSEMBLE_ROWS;
+use crate::link::{encode_frame, ChunkPart, ExecutorConfig, HostMessage, McuMessage, Mode, ACTION_DIM};
+use crate::testkit::{self, Rng};
+use crate::{Error, Execution, FeatureSet, Kind, Profile};
 
 use super::{
-    Board, Executor, Link, ENSEMBLE_ROWS, ENSEMBLE_SLOTS, FALLBACK_CHUNK, MAX_CHUNK, MAX_HIDDEN, MAX_INPUT, SELECTOR_SLOTS,
+    Board, Executor, Link, ENSEMBLE_ROWS, ENSEMBLE_SLOTS, FALLBACK_CHUNK, MAX_CHUNK, MAX_HIDDEN, MAX_INPUT,
+    SELECTOR_SLOTS,
 };
 
 /// A board whose timer advances by a fixed step per mark and whose stack
@@ -185,7 +186,7 @@ fn an_image_with_k_above_the_buffer_boots_in_fallback() {
     match &rig.booted[0] {
         McuMessage::Boot(info) => {
             assert_eq!(info.mode, Mode::Fallback);
-            let want = Error::DimensionOutOfRange { dim: selector_core::error::Dim::ChunkLen, value: 0, max: 0 };
+            let want = Error::DimensionOutOfRange { dim: crate::error::Dim::ChunkLen, value: 0, max: 0 };
             assert_eq!(info.image_error, want.code());
         }
         other => panic!("{other:?}"),
@@ -643,9 +644,9 @@ fn chunk_feature_images_decide_on_encoder_and_chunk_features() {
         params.profile = ENSEMBLED_ON_CHUNK;
         let calibration = testkit::features(&mut rng, &params, 64);
         let image: &'static AlignedImage = Box::leak(Box::new(testkit::encode(&params, kind, &calibration)));
-        let host = selector_core::Model::<MAX_INPUT, MAX_HIDDEN>::decode(image.as_bytes()).unwrap();
+        let host = crate::Model::<MAX_INPUT, MAX_HIDDEN>::decode(image.as_bytes()).unwrap();
         assert_eq!(host.header().encoder_dim(), e);
-        let mut scratch = Box::new(selector_core::Scratch::<MAX_INPUT, MAX_HIDDEN>::new());
+        let mut scratch = Box::new(crate::Scratch::<MAX_INPUT, MAX_HIDDEN>::new());
         let mut rig = Rig::boot(image.as_bytes());
         match &rig.booted[0] {
             McuMessage::Boot(info) => {

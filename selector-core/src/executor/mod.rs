@@ -2,14 +2,15 @@
 //! much of it to run, streams one joint target per control tick, and asks for
 //! the next chunk. Hardware-free: it talks to the host through a [`Link`] and
 //! to the board through a [`Board`] (a timer and a stack probe), so the same
-//! code runs on the Cortex-M4F and in the host unit tests below.
+//! code runs on the Cortex-M4F firmware (`firmware-sim`), on the host, and
+//! in the unit tests below.
 //!
 //! The image's profile picks how the k' actions run and what the selector
-//! reads (`selector_core::profile`):
+//! reads (`crate::profile`):
 //!
 //! * Plain execution: the first k' actions of the newest chunk, as predicted.
 //! * Ensembled execution: each of the k' targets is the temporal-ensembling
-//!   average (`selector_core::chunk::ensemble`, weights `exp(-0.01 i)`) over
+//!   average (`crate::chunk::ensemble`, weights `exp(-0.01 i)`) over
 //!   every buffered chunk that covers the step. An ensembled image averages
 //!   over [`SELECTOR_SLOTS`] chunks, the buffer it was trained with: with
 //!   K = 100 and k' >= 25 no covering chunk is ever dropped (a smaller k'
@@ -24,11 +25,11 @@
 //! * Encoder features: the Chunk carries the selector's whole input.
 //! * Encoder and chunk features: the Chunk carries the encoder features
 //!   only; the MCU appends three values per candidate computed from the
-//!   chunk's actions (`selector_core::chunk::features`).
+//!   chunk's actions (`crate::chunk::features`).
 //!
 //! The host's `Configure` adds, from the next chunk on: a cap on k' (or on K
 //! without an image), ensembled execution without an image, and the
-//! stale-plan trigger (`selector_core::chunk::stale`), which reads the joints
+//! stale-plan trigger (`crate::chunk::stale`), which reads the joints
 //! each Tick carries and ends the chunk early when the tracking error has
 //! changed by more than its threshold since the chunk began.
 //!
@@ -38,19 +39,24 @@
 //! nothing but the counters. Nothing here panics on input.
 
 use heapless::Vec;
-use selector_core::chunk::ensemble::{Ensemble, Weights, ACT_DECAY};
-use selector_core::chunk::stale::StaleTrigger;
-use selector_core::chunk::{LeRows, Row, ROW_BYTES};
-use selector_core::error::Dim;
-use selector_core::limits::{
+
+mod rejection;
+mod seams;
+
+use crate::chunk::ensemble::{Ensemble, Weights, ACT_DECAY};
+use crate::chunk::stale::StaleTrigger;
+use crate::chunk::{LeRows, Row, ROW_BYTES};
+use crate::error::Dim;
+use crate::limits::{
     FIRMWARE_ENSEMBLE_ROWS, FIRMWARE_ENSEMBLE_SLOTS, FIRMWARE_MAX_CHUNK, FIRMWARE_MAX_HIDDEN, FIRMWARE_MAX_INPUT,
     SELECTOR_ENSEMBLE_ROWS, SELECTOR_ENSEMBLE_SLOTS,
 };
-use selector_core::link::{
-    decode_frame, read_f32s, BootInfo, ChunkPart, Counters, ExecutorConfig, HostMessage, McuMessage, Mode,
-    ACTION_DIM,
+use crate::link::{
+    decode_frame, read_f32s, BootInfo, ChunkPart, Counters, ExecutorConfig, HostMessage, McuMessage, Mode, ACTION_DIM,
 };
-use selector_core::{Error, Execution, FeatureSet, Logits, Model, Profile, Scratch};
+use crate::{Error, Execution, FeatureSet, Logits, Model, Profile, Scratch};
+use rejection::{Rejection, Request};
+pub use seams::{Board, Link};
 
 /// Largest D the firmware's scratch holds (the paper's 1536).
 pub const MAX_INPUT: usize = FIRMWARE_MAX_INPUT;
@@ -74,57 +80,6 @@ pub const MIN_CHUNK_FOR_FEATURES: usize = 2;
 
 /// The selector model type the firmware runs.
 pub type FirmwareModel = Model<'static, MAX_INPUT, MAX_HIDDEN>;
-
-/// Sends messages to the host.
-pub trait Link {
-    /// Sends one message.
-    fn send(&mut self, message: &McuMessage);
-}
-
-/// What the executor needs from the board.
-pub trait Board {
-    /// An opaque start mark of the selector timer (SysTick on the MCU).
-    fn mark(&self) -> u32;
-    /// Timer ticks since `mark`.
-    fn since(&self, mark: u32) -> u32;
-    /// Deepest stack use so far, in bytes (reported in the counters).
-    fn stack_high_water(&self) -> u32;
-}
-
-/// Why a chunk was refused: the error, the array at fault, and the index of
-/// the offending value (or the number of values received, for a length).
-#[derive(Debug, Clone, Copy, PartialEq)]
-struct Rejection {
-    error: Error,
-    part: ChunkPart,
-    index: u32,
-}
-
-impl Rejection {
-    fn length(part: ChunkPart, expected: usize, bytes: usize) -> Self {
-        let found = bytes / 4;
-        Rejection { error: Error::InputLength { expected, found }, part, index: found as u32 }
-    }
-
-    /// A selector error on the features: a non-finite feature names its index.
-    fn features(error: Error) -> Self {
-        let index = match error {
-            Error::NonFiniteInput { index } => index as u32,
-            Error::InputLength { found, .. } => found as u32,
-            _ => 0,
-        };
-        Rejection { error, part: ChunkPart::Features, index }
-    }
-}
-
-/// A request, remembered to recognise retransmissions.
-#[derive(Clone, Copy, PartialEq, Eq)]
-enum Request {
-    None,
-    Chunk(u32),
-    Tick(u32),
-    Late(u32),
-}
 
 /// The executor's state. `const`-constructible so it can live in a static.
 pub struct Executor {
@@ -209,7 +164,7 @@ impl Executor {
     /// Validates the image slot and picks the mode. Never runs an image that
     /// did not decode, or one whose profile this firmware cannot run.
     pub fn boot(&mut self, slot: &'static [u8]) -> BootInfo {
-        let decoded = selector_core::image::image_len(slot, MAX_INPUT, MAX_HIDDEN)
+        let decoded = crate::image::image_len(slot, MAX_INPUT, MAX_HIDDEN)
             .and_then(|len| FirmwareModel::decode(&slot[..len]))
             .and_then(|model| {
                 let weights = Self::runnable(model.header())?;
@@ -253,7 +208,7 @@ impl Executor {
     /// Checks that this firmware can run a decoded image: K fits the chunk
     /// buffer, chunk features have the two actions they need; returns the
     /// ensembling weights an ensembled image needs.
-    fn runnable(h: &selector_core::Header) -> Result<Option<Weights<ENSEMBLE_SLOTS>>, Error> {
+    fn runnable(h: &crate::Header) -> Result<Option<Weights<ENSEMBLE_SLOTS>>, Error> {
         let k = h.chunk_len as usize;
         if k > MAX_CHUNK {
             return Err(Error::DimensionOutOfRange { dim: Dim::ChunkLen, value: k as u32, max: MAX_CHUNK as u32 });
@@ -535,5 +490,5 @@ impl Default for Executor {
     }
 }
 
-#[cfg(test)]
+#[cfg(all(test, feature = "testkit"))]
 mod tests;
