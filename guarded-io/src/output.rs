@@ -130,12 +130,11 @@ impl OutputRequest {
             let pass = if ways.is_empty() { "pass " } else { "" };
             ways.push(format!("{pass}--resume to continue it"));
         }
-        ways.push(format!("choose another {}", self.flag));
-        let last = ways.pop().unwrap_or_default();
+        let another = format!("choose another {}", self.flag);
         if ways.is_empty() {
-            format!("{last}, or move it away")
+            format!("{another}, or move it away")
         } else {
-            format!("{}, or {last}", ways.join(", "))
+            format!("{}, or {another}", ways.join(", "))
         }
     }
 
@@ -146,18 +145,22 @@ impl OutputRequest {
     /// # Errors
     /// As [`OutputRequest::open`], less the lock's.
     pub fn check(&self) -> Result<()> {
-        let existing = self.existing();
-        let slash = self.path.as_os_str().as_bytes().ends_with(b"/");
-        if slash && self.kind == Kind::File {
-            return Err(OutputError::TrailingSlash { flag: self.flag.clone(), path: self.path.clone() }.into());
-        }
-        let path: PathBuf = self.path.components().collect();
-        check_target(&path, self.kind, existing, &self.flag, || self.advice())?;
+        let path = checked_path(&self.path, self.kind, &self.flag)?;
+        self.check_targets(&path).map(drop)
+    }
+
+    /// Checks what stands at `path` and at its side files: whether
+    /// something stood at `path`, and the side files' paths.
+    fn check_targets(&self, path: &Path) -> Result<(bool, Vec<PathBuf>)> {
+        let existed = check_target(path, self.kind, self.existing(), &self.flag, || self.advice())?;
+        let what = format!("{}'s side file", self.flag);
+        let mut sides = Vec::new();
         for name in &self.sides {
-            let what = format!("{}'s side file", self.flag);
-            check_target(&path.with_file_name(name), Kind::File, self.side_existing(), &what, || self.advice())?;
+            let side = path.with_file_name(name);
+            check_target(&side, Kind::File, self.side_existing(), &what, || self.advice())?;
+            sides.push(side);
         }
-        Ok(())
+        Ok((existed, sides))
     }
 
     /// Checks the destination and its side files, creates missing parent
@@ -167,22 +170,18 @@ impl OutputRequest {
     /// An [`OutputError`] saying what is wrong and what to do, or the lock's
     /// refusal (another writer, an unwritable folder).
     pub fn open(self) -> Result<Output> {
-        let existing = self.existing();
         let path = checked_path(&self.path, self.kind, &self.flag)?;
-        let existed = check_target(&path, self.kind, existing, &self.flag, || self.advice())?;
-        let mut sides = Vec::new();
-        for name in &self.sides {
-            let side = path.with_file_name(name);
-            let what = format!("{}'s side file", self.flag);
-            check_target(&side, Kind::File, self.side_existing(), &what, || self.advice())?;
-            sides.push(side);
+        let (existed, sides) = self.check_targets(&path)?;
+        if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+            std::fs::create_dir_all(parent)
+                .with_context(|| format!("cannot create the folder {}", parent.display()))?;
         }
         let lock = OutputLock::acquire(&path)?;
-        Ok(Output { path, kind: self.kind, existing, existed, sides, _lock: lock })
+        Ok(Output { path, kind: self.kind, existing: self.existing(), existed, sides, _lock: lock })
     }
 }
 
-/// The path with a trailing `/` resolved and the parent folders made.
+/// The path with a trailing `/` resolved; a parent that is a file refused.
 fn checked_path(raw: &Path, kind: Kind, flag: &str) -> Result<PathBuf> {
     let slash = raw.as_os_str().as_bytes().ends_with(b"/");
     if slash && kind == Kind::File {
@@ -203,19 +202,25 @@ fn checked_path(raw: &Path, kind: Kind, flag: &str) -> Result<PathBuf> {
                 .into());
             }
         }
-        std::fs::create_dir_all(parent).with_context(|| format!("cannot create the folder {}", parent.display()))?;
     }
     Ok(path)
+}
+
+/// Refuses `path` when `meta` says it is a symbolic link.
+fn refuse_link(meta: &std::fs::Metadata, path: &Path, flag: &str) -> Result<()> {
+    if !meta.file_type().is_symlink() {
+        return Ok(());
+    }
+    // The message names the target; a link whose target cannot be read says so.
+    let target = std::fs::read_link(path).unwrap_or_else(|_| PathBuf::from("a target that cannot be read"));
+    Err(OutputError::Symlink { flag: flag.into(), path: path.into(), target }.into())
 }
 
 /// Checks what stands at `path`; true when something does.
 fn check_target(path: &Path, kind: Kind, existing: Existing, flag: &str, advice: impl Fn() -> String) -> Result<bool> {
     let Ok(meta) = std::fs::symlink_metadata(path) else { return Ok(false) };
     let flag = flag.to_string();
-    if meta.file_type().is_symlink() {
-        let target = std::fs::read_link(path).unwrap_or_default();
-        return Err(OutputError::Symlink { flag, path: path.into(), target }.into());
-    }
+    refuse_link(&meta, path, &flag)?;
     match (kind, meta.is_dir()) {
         (Kind::File, true) => return Err(OutputError::FolderWhereFileGoes { flag, path: path.into() }.into()),
         (Kind::Folder, false) => return Err(OutputError::FileWhereFolderGoes { flag, path: path.into() }.into()),
@@ -310,7 +315,7 @@ impl Output {
     /// Names the file that cannot be written.
     pub fn write(&self, bytes: &[u8]) -> Result<()> {
         debug_assert_eq!(self.kind, Kind::File, "write() is for file outputs; use write_in()");
-        write_file(&self.path, |tmp| Ok(std::fs::write(tmp, bytes)?))
+        write_bytes(&self.path, bytes)
     }
 
     /// Writes `value` as pretty JSON and a final newline, keys in their
@@ -339,7 +344,7 @@ impl Output {
         if !self.sides.iter().any(|s| s == side) {
             return Err(OutputError::NotReserved { path: side.into() }.into());
         }
-        write_file(side, |tmp| Ok(std::fs::write(tmp, bytes)?))
+        write_bytes(side, bytes)
     }
 
     /// The path of `name` (a relative path of plain names) inside the
@@ -355,10 +360,7 @@ impl Output {
         }
         let path = self.path.join(rel);
         if let Ok(meta) = std::fs::symlink_metadata(&path) {
-            if meta.file_type().is_symlink() {
-                let target = std::fs::read_link(&path).unwrap_or_default();
-                return Err(OutputError::Symlink { flag: "output".into(), path, target }.into());
-            }
+            refuse_link(&meta, &path, "output")?;
         }
         if let Some(parent) = path.parent() {
             std::fs::create_dir_all(parent).with_context(|| format!("cannot create {}", parent.display()))?;
@@ -371,7 +373,7 @@ impl Output {
     /// # Errors
     /// As [`Output::file_in`], or when the file cannot be written.
     pub fn write_in(&self, name: &str, bytes: &[u8]) -> Result<()> {
-        write_file(&self.file_in(name)?, |tmp| Ok(std::fs::write(tmp, bytes)?))
+        write_bytes(&self.file_in(name)?, bytes)
     }
 
     /// Writes `value` as pretty JSON to `name` inside the folder output.
@@ -381,7 +383,7 @@ impl Output {
     pub fn write_json_in<T: Serialize + ?Sized>(&self, name: &str, value: &T) -> Result<()> {
         let path = self.file_in(name)?;
         let text = pretty_json(value, &path)?;
-        write_file(&path, |tmp| Ok(std::fs::write(tmp, text.as_bytes())?))
+        write_bytes(&path, text.as_bytes())
     }
 
     /// Lets `write` fill a temporary file for `name` inside the folder
@@ -445,6 +447,11 @@ impl Drop for Partial {
     fn drop(&mut self) {
         let _ = std::fs::remove_dir_all(&self.0);
     }
+}
+
+/// Writes `bytes` to `path` through [`write_file`].
+fn write_bytes(path: &Path, bytes: &[u8]) -> Result<()> {
+    write_file(path, |tmp| Ok(std::fs::write(tmp, bytes)?))
 }
 
 /// `write` fills `.NAME.partial/NAME` beside `path` (the file keeps its

@@ -89,7 +89,7 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
         Cmd::Report { out, vectors, replace } => {
-            host_harness::hil::report::write(&out, vectors, replace || out.starts_with("target"))
+            host_harness::hil::report::write(&out, vectors, host_harness::commands::replaces(replace, &out))
         }
     }
 }

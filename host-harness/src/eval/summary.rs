@@ -45,11 +45,6 @@ impl ExperimentStamp {
     }
 }
 
-/// Serde's test for counts left out of the file when zero.
-fn is_zero(n: &usize) -> bool {
-    *n == 0
-}
-
 /// The summary of one policy's episodes, with the episodes.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -71,7 +66,7 @@ pub struct PolicySummary {
     pub selector_mismatch: Option<String>,
     /// Control steps from a query to its chunk's arrival (`--latency-steps`;
     /// absent for 0, the world that stops, as every file before it had).
-    #[serde(default, skip_serializing_if = "is_zero")]
+    #[serde(default, skip_serializing_if = "crate::policy::episode::is_zero")]
     pub latency_steps: usize,
     /// How the latency was obtained, when measured (`--latency-steps auto`).
     #[serde(default, skip_serializing_if = "Option::is_none")]

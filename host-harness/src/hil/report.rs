@@ -150,7 +150,7 @@ fn markdown(
 
 /// Runs every measurement and writes `out` (JSON) and the Markdown table beside it.
 pub fn write(out: &Path, vectors: usize, replace: bool) -> Result<()> {
-    let md_name = out.with_extension("md").file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
+    let md_name = out.with_extension("md").file_name().context("--out names no file")?.to_string_lossy().to_string();
     let output = guarded_io::Output::file(out).replace(replace).side(&md_name).open()?;
     let elf = firmware::elf("firmware-sim")?;
     let sections = section_sizes(&elf)?;

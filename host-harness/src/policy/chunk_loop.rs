@@ -67,11 +67,6 @@ impl ChunkRunner {
         self
     }
 
-    /// The latency in control steps.
-    pub fn latency(&self) -> usize {
-        self.latency
-    }
-
     /// The stale-plan `trigger` may end each chunk after any step where it
     /// fires; the decision's k' is then the steps run.
     pub fn with_trigger(mut self, trigger: Option<StaleTrigger>) -> Self {
@@ -131,6 +126,21 @@ impl ChunkRunner {
     /// # Errors
     /// As [`ChunkRunner::run`].
     pub fn run_unrecorded(&mut self, env: &mut AlohaEnv, ep: &mut Episode, k: usize) -> Result<ChunkRun> {
+        self.run_steps(env, ep, k, true)
+    }
+
+    /// Runs `steps` steps while a query is in flight: what is buffered, or
+    /// the held target (no decision, no trigger).
+    ///
+    /// # Errors
+    /// As [`ChunkRunner::run`].
+    pub fn run_in_flight(&mut self, env: &mut AlohaEnv, ep: &mut Episode, steps: usize) -> Result<ChunkRun> {
+        self.run_steps(env, ep, steps, false)
+    }
+
+    /// Runs up to `k` targets; with `triggered`, the stale-plan trigger (if
+    /// any) may end them early and rewrites the decision's k'.
+    fn run_steps(&mut self, env: &mut AlohaEnv, ep: &mut Episode, k: usize, triggered: bool) -> Result<ChunkRun> {
         let start = ep.record.steps;
         let mut stage_rewards = Vec::with_capacity(k);
         for step in start..start + k {
@@ -140,7 +150,7 @@ impl ChunkRunner {
             if out.done || (self.stop_on_success && out.success) {
                 return Ok(ChunkRun { stage_rewards, over: true });
             }
-            if let Some(t) = self.trigger.as_mut() {
+            if let Some(t) = self.trigger.as_mut().filter(|_| triggered) {
                 // What a servo bus gives the MCU: the joints after the step, as f32.
                 let measured = env.observation().qpos.map(|v| v as f32);
                 if t.step(&target, &measured)? {
@@ -149,25 +159,6 @@ impl ChunkRunner {
                     }
                     break;
                 }
-            }
-        }
-        Ok(ChunkRun { stage_rewards, over: false })
-    }
-
-    /// Runs `steps` steps while a query is in flight: what is buffered, or
-    /// the held target (no decision, no trigger).
-    ///
-    /// # Errors
-    /// As [`ChunkRunner::run`].
-    pub fn run_in_flight(&mut self, env: &mut AlohaEnv, ep: &mut Episode, steps: usize) -> Result<ChunkRun> {
-        let start = ep.record.steps;
-        let mut stage_rewards = Vec::with_capacity(steps);
-        for step in start..start + steps {
-            let target = self.target(env, ep, step)?;
-            let out = ep.step(env, &target)?;
-            stage_rewards.push(out.reward);
-            if out.done || (self.stop_on_success && out.success) {
-                return Ok(ChunkRun { stage_rewards, over: true });
             }
         }
         Ok(ChunkRun { stage_rewards, over: false })
@@ -190,21 +181,42 @@ impl ChunkRunner {
         chunk: &[Row],
         k: usize,
     ) -> Result<ChunkRun> {
-        let d = self.latency;
-        let mut ran =
-            if d > 0 { self.run_in_flight(env, ep, d)? } else { ChunkRun { stage_rewards: Vec::new(), over: false } };
+        let mut ran = self.arrive(env, ep, asked, chunk)?;
         if ran.over {
             return Ok(ran);
         }
-        self.push_from(asked, chunk)?;
-        if k < d {
-            ep.record.late_choices += 1;
-        }
-        ep.record.ks.push(k as u16);
-        let rest = self.run_unrecorded(env, ep, k.saturating_sub(d))?;
+        let rest = self.run_chosen(env, ep, k)?;
         ran.stage_rewards.extend(rest.stage_rewards);
         ran.over = rest.over;
         Ok(ran)
+    }
+
+    /// The chunk of the query that read step `asked` travels for the
+    /// latency's d steps (the robot runs on what it has), then is buffered
+    /// from step `asked`; unless the episode ended meanwhile.
+    ///
+    /// # Errors
+    /// As [`ChunkRunner::run`], or the chunk does not fit the buffer.
+    pub fn arrive(&mut self, env: &mut AlohaEnv, ep: &mut Episode, asked: usize, chunk: &[Row]) -> Result<ChunkRun> {
+        let ran = self.run_in_flight(env, ep, self.latency)?;
+        if !ran.over {
+            self.push_from(asked, chunk)?;
+        }
+        Ok(ran)
+    }
+
+    /// Records the decision `k` (a late choice when below the latency) and
+    /// runs k' − d targets: the next request goes out d steps before the k'
+    /// actions run out.
+    ///
+    /// # Errors
+    /// As [`ChunkRunner::run`].
+    pub fn run_chosen(&mut self, env: &mut AlohaEnv, ep: &mut Episode, k: usize) -> Result<ChunkRun> {
+        if k < self.latency {
+            ep.record.late_choices += 1;
+        }
+        ep.record.ks.push(k as u16);
+        self.run_unrecorded(env, ep, k.saturating_sub(self.latency))
     }
 
     /// The target of `step`: the buffered chunks'; under latency, when none
@@ -213,15 +225,19 @@ impl ChunkRunner {
     fn target(&mut self, env: &AlohaEnv, ep: &mut Episode, step: usize) -> Result<Row> {
         let target = match self.stream.target(step) {
             Ok(target) => target,
-            Err(_) if self.latency > 0 => {
-                ep.record.starved_steps += 1;
-                self.last_target.unwrap_or_else(|| env.observation().qpos.map(|v| v as f32))
-            }
+            Err(_) if self.latency > 0 => hold(self.last_target, env, ep),
             Err(e) => return Err(e),
         };
         self.last_target = Some(target);
         Ok(target)
     }
+}
+
+/// What the robot runs on a starved step, counted in `ep`: its `last`
+/// target, or before any, the joints it started from.
+pub fn hold(last: Option<Row>, env: &AlohaEnv, ep: &mut Episode) -> Row {
+    ep.record.starved_steps += 1;
+    last.unwrap_or_else(|| env.observation().qpos.map(|v| v as f32))
 }
 
 /// Where a decision is taken: what a policy that looks ahead (the oracle)
@@ -250,22 +266,14 @@ pub fn run_loop(
     mut decide: impl FnMut(&Query, DecisionPoint<'_>) -> Result<usize>,
 ) -> Result<()> {
     runner.start_episode();
-    let d = runner.latency();
     loop {
         let asked = ep.record.steps;
         let q = query(act, env, ep, sampled)?;
-        // The chunk travels: the robot runs on what it has.
-        if d > 0 && runner.run_in_flight(env, ep, d)?.over {
+        if runner.arrive(env, ep, asked, &q.chunk)?.over {
             return Ok(());
         }
-        runner.push_from(asked, &q.chunk)?;
         let k = decide(&q, DecisionPoint { env, ep, runner })?.clamp(1, q.chunk.len());
-        // The next request goes out d steps before the k' actions run out.
-        if k < d {
-            ep.record.late_choices += 1;
-        }
-        ep.record.ks.push(k as u16);
-        if runner.run_unrecorded(env, ep, k.saturating_sub(d))?.over {
+        if runner.run_chosen(env, ep, k)?.over {
             return Ok(());
         }
     }

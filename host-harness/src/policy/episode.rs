@@ -83,8 +83,9 @@ pub struct EpisodeRecord {
     pub late_choices: usize,
 }
 
-/// Serde's test for counts left out of the file when zero.
-fn is_zero(n: &usize) -> bool {
+/// Serde's test for counts left out of a file when zero (so that files
+/// written before the count existed read, and are written, unchanged).
+pub fn is_zero(n: &usize) -> bool {
     *n == 0
 }
 

@@ -59,13 +59,8 @@ pub struct SelectorTrainConfig {
     pub seed: u64,
     /// Control steps from a query to its chunk's arrival in the rollouts
     /// (`--latency-steps`; absent for 0, the world that stops).
-    #[serde(default, skip_serializing_if = "is_zero")]
+    #[serde(default, skip_serializing_if = "crate::policy::episode::is_zero")]
     pub latency_steps: usize,
-}
-
-/// Serde's test for a count left out of the file when zero.
-fn is_zero(n: &usize) -> bool {
-    *n == 0
 }
 
 fn semi_markov_query_cost() -> f32 {

@@ -21,6 +21,7 @@ use selector_core::chunk::Row;
 use selector_core::Execution;
 
 use crate::act::policy::ActPolicy;
+use crate::policy::chunk_loop::hold;
 use crate::policy::episode::{query, Episode, Strategy};
 use crate::policy::name::{threshold, Decay, PolicyRule, Setup, Traits};
 use crate::policy::registry::Family;
@@ -110,10 +111,7 @@ impl Strategy for Client {
             }
             let target = match queue.pop_front() {
                 Some(target) => target,
-                None => {
-                    ep.record.starved_steps += 1;
-                    last.unwrap_or_else(|| env.observation().qpos.map(|v| v as f32))
-                }
+                None => hold(last, env, ep),
             };
             last = Some(target);
             if let Some(k) = ep.record.ks.last_mut() {
