@@ -701,11 +701,8 @@ fn a_latency_is_recorded_per_row_and_one_file_holds_one() {
     assert!(row.latency_steps >= 1, "a query takes time: {row:?}");
     let bad = Cli::try_parse_from(["eval", "--task=sim_transfer_cube_scripted", "--latency-steps=1.5"]).err().unwrap();
     assert!(bad.to_string().contains("neither `auto` nor a count of control steps"), "{bad}");
-    // The firmware does not request ahead yet: refused, not run at d = 0.
+    // The oracle's branches do not run the latency yet: refused, not run at d = 0.
     std::fs::remove_file(s.out()).unwrap();
-    let err = format!(
-        "{:#}",
-        run(&["--policies=stale_mcu_cut_0.05_k100", "--latency-steps=3", "--episodes=1"]).err().unwrap()
-    );
+    let err = format!("{:#}", run(&["--policies=oracle_k50_te", "--latency-steps=3", "--episodes=1"]).err().unwrap());
     assert_contains(&err, "runs only at --latency-steps 0 for now");
 }

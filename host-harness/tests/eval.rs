@@ -211,6 +211,7 @@ fn the_stale_plan_trigger_on_the_mcu_matches_the_host() {
             stale_threshold: Some(threshold),
             stale_min_steps: MIN_CUT as u16,
             ensembled_fallback: true,
+            ..ExecutorConfig::default()
         })
         .unwrap();
         let mut on_mcu = OnMcu::new(mcu).measured();
@@ -250,6 +251,7 @@ fn a_selector_with_the_stale_plan_trigger_on_the_mcu_matches_the_host() {
             stale_threshold: Some(threshold),
             stale_min_steps: MIN_CUT as u16,
             ensembled_fallback: false,
+            ..ExecutorConfig::default()
         })
         .unwrap();
         let mut on_mcu = OnMcu::new(mcu).measured();

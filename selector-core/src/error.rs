@@ -241,6 +241,13 @@ pub enum Error {
         /// The slots the buffer has.
         max: usize,
     },
+    /// A configured latency leaves no action of a chunk to run.
+    LatencyTooLong {
+        /// The latency asked for, in control steps.
+        steps: u16,
+        /// The longest this firmware runs.
+        max: u16,
+    },
 }
 
 /// Declares each variant's stable code and short name in one list: the code
@@ -323,6 +330,7 @@ error_codes! {
     InvalidEnsembleDecay => "invalid ensemble decay",
     InvalidTriggerThreshold => "invalid trigger threshold",
     EnsembleCapacity => "ensemble capacity",
+    LatencyTooLong => "latency too long",
 }
 
 impl fmt::Display for Error {
@@ -412,6 +420,9 @@ impl fmt::Display for Error {
             EnsembleCapacity { requested, max } => {
                 write!(f, "a chunk buffer of {max} slots cannot keep {requested} chunks (1..={max})")
             }
+            LatencyTooLong { steps, max } => {
+                write!(f, "a latency of {steps} control steps leaves no action of a chunk to run (at most {max})")
+            }
         }
     }
 }
@@ -433,7 +444,8 @@ mod tests {
         assert_eq!(Error::FrameUnknown.code(), 29);
         assert_eq!(Error::FrameWrongDirection.code(), 34);
         assert_eq!(Error::InvalidTriggerThreshold.code(), 42);
-        assert_eq!(Error::EnsembleCapacity { requested: 0, max: 0 }.code(), Error::CODES);
+        assert_eq!(Error::EnsembleCapacity { requested: 0, max: 0 }.code(), 43);
+        assert_eq!(Error::LatencyTooLong { steps: 0, max: 0 }.code(), Error::CODES);
         assert_eq!(Error::code_name(Error::BadMagic.code()), "bad magic");
         assert_eq!(Error::code_name(Error::SizeOverflow.code()), "size overflow");
         assert_eq!(Error::code_name(0), "unknown error");

@@ -38,12 +38,28 @@
 //! Float arrays travel as little-endian bytes, borrowed from the frame, so a
 //! receiver never needs an allocator or a second copy.
 //!
-//! Wire changes: `Chunk.first_of_episode` (one byte after `seq`) and
+//! Under a latency of d steps (`ExecutorConfig::latency_steps` > 0) the robot
+//! does not stop while a chunk is computed and travels:
+//!
+//! ```text
+//! host -> MCU   Tick { step, joints }             answered by NeedChunk (when the chosen
+//!                                                 actions less d have run, or the trigger
+//!                                                 fired) and then always by the next
+//!                                                 Target, or Starved when none is left
+//! host -> MCU   Chunk { .. }                      the chunk asked for d steps ago: answered
+//!                                                 by Decision alone (the next Tick gets
+//!                                                 its first target); the episode's first
+//!                                                 by Decision, NeedChunk if k' <= d, and
+//!                                                 its first target
+//! ```
+//!
+//! Wire changes ([`LINK_VERSION`]): `Chunk.first_of_episode` (one byte after `seq`) and
 //! `BootInfo.profile` (two bytes at its end: the execution mode and the
 //! feature set) were added together with image profiles; `Tick.joints`,
 //! `Configure`, `Configured` and `Counters.bad_joints` with the stale-plan
 //! trigger. A host and a firmware from before a change do not understand
 //! each other (their frames fail to decode and are counted as unknown).
+//! Version 2 added `ExecutorConfig.latency_steps`.
 
 use serde::{Deserialize, Serialize};
 
@@ -51,6 +67,9 @@ use crate::error::Error;
 use crate::image::CRC;
 use crate::profile::Profile;
 use crate::Logits;
+
+/// The link protocol's version: raised with every wire change above.
+pub const LINK_VERSION: u16 = 2;
 
 /// Joints of the bimanual ALOHA action (2 x (6 joints + gripper)).
 pub const ACTION_DIM: usize = 14;
@@ -159,6 +178,11 @@ pub struct ExecutorConfig {
     pub stale_min_steps: u16,
     /// Without an image (fallback), execute ensembled instead of plain.
     pub ensembled_fallback: bool,
+    /// Control steps from a request to its chunk's arrival (ACT's time and
+    /// the link's): the executor then asks that many steps before the chosen
+    /// actions run out and streams on while the chunk travels (see
+    /// `executor`). 0, the default, is the lockstep world that stops.
+    pub latency_steps: u16,
 }
 
 /// Host -> MCU.

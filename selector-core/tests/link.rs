@@ -42,6 +42,7 @@ fn every_message_round_trips_in_its_direction() {
             stale_threshold: Some(0.2),
             stale_min_steps: 10,
             ensembled_fallback: true,
+            latency_steps: 6,
         }),
     ];
     for m in &host {

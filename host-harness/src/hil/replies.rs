@@ -38,6 +38,35 @@ pub struct ChunkReply {
     pub target: Target,
 }
 
+/// Under latency: what the MCU answered to a chunk that arrived while the
+/// robot ran on.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Arrival {
+    /// Candidate index.
+    pub index: u8,
+    /// k', counted from the arrival.
+    pub k: u16,
+    /// Logits (empty in fallback).
+    pub logits: Logits,
+    /// SysTick ticks the selector took.
+    pub ticks: u32,
+    /// For an episode's first chunk, what streams next; the others' first
+    /// target answers the next Tick.
+    pub next: Option<Streamed>,
+}
+
+/// Under latency: the next step's target, and the request that went out
+/// with it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Streamed {
+    /// The chunk the firmware asked for with this reply.
+    pub need: Option<u32>,
+    /// The next step's target.
+    pub target: Target,
+    /// No buffered chunk covers the step: the last target, held.
+    pub starved: bool,
+}
+
 /// One joint target the MCU streamed.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Target {

@@ -68,7 +68,9 @@ impl ChunkRunner {
     }
 
     /// The stale-plan `trigger` may end each chunk after any step where it
-    /// fires; the decision's k' is then the steps run.
+    /// fires; the decision's k' is then the steps run (under latency, plus
+    /// the d that run while the next chunk travels: its actions from the
+    /// arrival).
     pub fn with_trigger(mut self, trigger: Option<StaleTrigger>) -> Self {
         self.trigger = trigger;
         self
@@ -155,7 +157,9 @@ impl ChunkRunner {
                 let measured = env.observation().qpos.map(|v| v as f32);
                 if t.step(&target, &measured)? {
                     if let Some(last) = ep.record.ks.last_mut() {
-                        *last = (step + 1 - start) as u16;
+                        // Its actions from the arrival: those run, then the
+                        // d that run while the next chunk travels.
+                        *last = (step + 1 - start + self.latency) as u16;
                     }
                     break;
                 }

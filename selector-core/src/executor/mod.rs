@@ -33,6 +33,18 @@
 //! each Tick carries and ends the chunk early when the tracking error has
 //! changed by more than its threshold since the chunk began.
 //!
+//! Under a configured latency of d control steps (`ExecutorConfig::latency_steps`)
+//! the robot does not stop for a chunk. The executor asks for the next one
+//! when the chosen k' actions less d have run (or when the trigger fires),
+//! and streams on while it is computed and travels: the buffered chunks'
+//! targets, ensembled or plain as the mode says, then the held last target
+//! (counted as starved) when none covers the step. The chunk it asked for
+//! is aligned to the step it asked at, so its first d actions are past, and
+//! k' counts its actions from its arrival. The episode's first chunk comes
+//! after the robot held its pose for d steps (the host's side), so the
+//! executor's clock skips those. This is the host's loop under
+//! `--latency-steps d` (`policy::chunk_loop`), step for step.
+//!
 //! Invariants: every emitted target is an action of a chunk that arrived intact
 //! (CRC-checked) and passed validation, the ensembled average of such actions,
 //! or the held repeat of the last such target. A rejected chunk changes
@@ -97,15 +109,27 @@ pub struct Executor {
     seq: u32,
     /// The chunk asked for, while one is outstanding.
     wanted: Option<u32>,
-    /// k' of the current chunk.
+    /// Index into the newest chunk where its chosen actions end and the
+    /// next chunk is asked for: k' (at latency d, the arrival's index plus
+    /// k' - d); the trigger moves it forward to now.
     limit: usize,
+    /// The latency in force for the newest chunk (from `config` at its arrival).
+    lead: usize,
+    /// Under latency, the step whose target is the first action of the
+    /// chunk asked for: where it was asked.
+    asked: u32,
+    /// Under latency, the newest chunk arrived and none of its targets has
+    /// run yet (the next Tick reports an in-flight step, which the trigger
+    /// must not read).
+    fresh: bool,
     /// Index of the next action to emit.
     next: usize,
     /// Global step of the last emitted target.
     step: Option<u32>,
     last_q: [f32; ACTION_DIM],
     last_request: Request,
-    reply: Vec<McuMessage, 2>,
+    /// The last reply: at most Decision, NeedChunk and a target.
+    reply: Vec<McuMessage, 3>,
     /// What the host's Configure set.
     config: ExecutorConfig,
     /// The stale-plan trigger, when configured.
@@ -138,12 +162,21 @@ impl Executor {
             seq: 0,
             wanted: None,
             limit: 0,
+            lead: 0,
+            asked: 0,
+            fresh: false,
             next: 0,
             step: None,
             last_q: [0.0; ACTION_DIM],
             last_request: Request::None,
             reply: Vec::new(),
-            config: ExecutorConfig { max_k: 0, stale_threshold: None, stale_min_steps: 0, ensembled_fallback: false },
+            config: ExecutorConfig {
+                max_k: 0,
+                stale_threshold: None,
+                stale_min_steps: 0,
+                ensembled_fallback: false,
+                latency_steps: 0,
+            },
             trigger: None,
             counters: Counters {
                 frames_ok: 0,
@@ -223,8 +256,12 @@ impl Executor {
     }
 
     /// Applies a configuration from the next chunk on; a refused one (an
-    /// invalid trigger threshold) changes nothing.
+    /// invalid trigger threshold, a latency that leaves no action to run)
+    /// changes nothing.
     fn configure(&mut self, config: ExecutorConfig) -> Result<(), Error> {
+        if config.latency_steps as usize >= MAX_CHUNK {
+            return Err(Error::LatencyTooLong { steps: config.latency_steps, max: MAX_CHUNK as u16 - 1 });
+        }
         let trigger = match config.stale_threshold {
             Some(threshold) => Some(StaleTrigger::new(threshold, config.stale_min_steps)?),
             None => None,
@@ -314,8 +351,16 @@ impl Executor {
             Ok(decision) => {
                 self.reply.clear();
                 let _ = self.reply.push(decision);
-                let target = self.emit_next();
-                let _ = self.reply.push(target);
+                if self.lead == 0 {
+                    let target = self.emit_next();
+                    let _ = self.reply.push(target);
+                } else if first {
+                    // Nothing ran since the robot started holding: the
+                    // chunk's first target is this reply's, as at d = 0.
+                    self.stream_ahead();
+                }
+                // Otherwise the chunk arrived while the robot ran on: the
+                // next Tick reports that step and gets the first target.
             }
             Err(Rejection { error, part, index }) => {
                 self.counters.rejected += 1;
@@ -382,8 +427,18 @@ impl Executor {
             }
             None => (0, k, Logits::new(), 0),
         };
-        // Commit. The chunk's first action is the target of the next step.
-        let start = self.next_step();
+        // Commit. The chunk's first action is the target of the next step,
+        // or under latency of the step it was asked at: `past` of its
+        // actions ran out while it travelled.
+        let lead = self.config.latency_steps as usize;
+        let now = self.next_step();
+        let (start, past) = match (lead, first) {
+            (0, _) => (now, 0),
+            // The robot held its pose for `lead` steps before the episode's
+            // first chunk came; the clock counts them.
+            (_, true) => (now, lead),
+            (_, false) => (self.asked, now.wrapping_sub(self.asked) as usize),
+        };
         let ensembled = self.weights.is_some();
         // Plain execution keeps the newest chunk only. A start before the
         // newest chunk's (the u32 step count wrapped) would be refused by
@@ -403,12 +458,20 @@ impl Executor {
         self.seq = seq;
         self.wanted = None;
         let cap = self.config.max_k as usize;
-        self.limit = if cap > 0 { k_prime.min(cap) } else { k_prime };
-        self.next = 0;
+        let k_chosen = if cap > 0 { k_prime.min(cap) } else { k_prime };
+        // The next request goes out `lead` steps before the k' actions
+        // counted from the arrival run out (at once when k' <= lead).
+        self.limit = past + k_chosen.saturating_sub(lead);
+        self.lead = lead;
+        self.next = past;
+        self.fresh = lead > 0;
+        if lead > 0 && first {
+            self.step = Some(start.wrapping_add(lead as u32).wrapping_sub(1));
+        }
         if let Some(trigger) = self.trigger.as_mut() {
             trigger.start_chunk();
         }
-        Ok(McuMessage::Decision { seq, index, k: self.limit as u16, logits, ticks })
+        Ok(McuMessage::Decision { seq, index, k: k_chosen as u16, logits, ticks })
     }
 
     /// The global step of the next target.
@@ -442,7 +505,8 @@ impl Executor {
         if self.step != Some(step) {
             return false;
         }
-        if let (Some(trigger), true) = (self.trigger.as_mut(), self.wanted.is_none() && self.next < self.limit) {
+        let chosen = self.wanted.is_none() && !self.fresh && self.next < self.limit;
+        if let (Some(trigger), true) = (self.trigger.as_mut(), chosen) {
             if !joints.is_empty() {
                 // The target just executed is the last one sent.
                 let mut measured = [0.0f32; ACTION_DIM];
@@ -454,7 +518,9 @@ impl Executor {
             }
         }
         self.reply.clear();
-        if self.wanted.is_none() && self.next < self.limit {
+        if self.lead > 0 {
+            self.stream_ahead();
+        } else if self.wanted.is_none() && self.next < self.limit {
             let target = self.emit_next();
             let _ = self.reply.push(target);
         } else {
@@ -463,6 +529,41 @@ impl Executor {
             let _ = self.reply.push(McuMessage::NeedChunk { seq });
         }
         true
+    }
+
+    /// Under latency: asks for the next chunk once the chosen actions have
+    /// run, then streams the next step's target whatever comes.
+    fn stream_ahead(&mut self) {
+        if self.wanted.is_none() && self.next >= self.limit {
+            let seq = self.seq.wrapping_add(1);
+            self.wanted = Some(seq);
+            self.asked = self.next_step();
+            let _ = self.reply.push(McuMessage::NeedChunk { seq });
+        }
+        let target = self.emit_ahead();
+        let _ = self.reply.push(target);
+    }
+
+    /// The next step's target under latency: the buffered chunks' (the
+    /// ensemble's average over those covering it, or the newest chunk's
+    /// action), or when none covers it the last target held, counted as
+    /// starved.
+    fn emit_ahead(&mut self) -> McuMessage {
+        let step = self.next_step();
+        self.step = Some(step);
+        self.fresh = false;
+        if self.next >= self.chunk_len {
+            self.counters.starved += 1;
+            let index = self.chunk_len.saturating_sub(1) as u16;
+            return McuMessage::Starved { seq: self.seq, index, step, q: self.last_q };
+        }
+        // The newest chunk covers the step, so the ensemble always answers;
+        // the raw action is the never-taken fallback.
+        let ensembled = self.weights.as_ref().and_then(|weights| self.chunks.target(step, weights).ok());
+        self.last_q = ensembled.unwrap_or_else(|| self.raw(self.next));
+        let index = self.next as u16;
+        self.next += 1;
+        McuMessage::Target { seq: self.seq, index, step, q: self.last_q }
     }
 
     fn on_late(&mut self, step: u32) -> bool {

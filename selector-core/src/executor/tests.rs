@@ -793,7 +793,8 @@ fn a_chunk_for_the_other_feature_set_is_rejected() {
 fn the_stale_plan_trigger_ends_a_chunk_when_the_measured_joints_leave_the_plan() {
     static EMPTY: [u8; 64] = [0; 64];
     let mut rig = Rig::boot(&EMPTY); // fallback: K = FALLBACK_CHUNK
-    let config = ExecutorConfig { max_k: 8, stale_threshold: Some(0.5), stale_min_steps: 3, ensembled_fallback: false };
+    let config =
+        ExecutorConfig { max_k: 8, stale_threshold: Some(0.5), stale_min_steps: 3, ..ExecutorConfig::default() };
     assert_eq!(rig.send(HostMessage::Configure(config)), vec![McuMessage::Configured { config, error: 0 }]);
     let bad = ExecutorConfig { stale_threshold: Some(f32::NAN), ..config };
     assert_eq!(
@@ -890,4 +891,109 @@ fn the_fallback_buffer_keeps_every_chunk_ten_steps_apart() {
     }
     assert_eq!(most_covering, ENSEMBLE_SLOTS, "the script never filled the buffer");
     assert!(ENSEMBLE_SLOTS > SELECTOR_SLOTS);
+}
+
+/// Under latency d the executor asks d steps before the chosen actions run
+/// out and streams on while the chunk travels: the episode's first chunk
+/// comes after the robot held for d steps (the clock counts them), the
+/// next is aligned to the step it was asked at, so its first d actions are
+/// past, and its first target goes to the Tick after its arrival.
+#[test]
+fn under_latency_the_executor_asks_ahead_and_streams_on_while_the_chunk_travels() {
+    static EMPTY: [u8; 64] = [0; 64];
+    let mut rig = Rig::boot(&EMPTY); // fallback: K = 100
+    let config = ExecutorConfig { max_k: 8, latency_steps: 3, ..ExecutorConfig::default() };
+    assert_eq!(rig.send(HostMessage::Configure(config)), vec![McuMessage::Configured { config, error: 0 }]);
+    let a = actions(FALLBACK_CHUNK);
+    let sent = rig.chunk_ep(0, true, &[], &a);
+    assert!(matches!(sent[0], McuMessage::Decision { k: 8, .. }), "{:?}", sent[0]);
+    assert_eq!(target(&sent[1]), (0, 3, 3, 3.0), "steps 0..3 were held: action 3 is step 3's");
+    for step in 3..7u32 {
+        assert_eq!(rig.tick(step), vec![target_msg(0, step + 1)], "step {step}");
+    }
+    // 8 actions from the arrival: 5 chosen, then 3 in flight from the same chunk.
+    let sent = rig.tick(7);
+    assert_eq!(sent[0], McuMessage::NeedChunk { seq: 1 });
+    assert_eq!(target(&sent[1]), (0, 8, 8, 8.0));
+    assert_eq!(target(&rig.tick(8)[0]), (0, 9, 9, 9.0));
+    assert_eq!(target(&rig.tick(9)[0]), (0, 10, 10, 10.0));
+    // Chunk 1, asked at step 8, arrives after step 10: its actions 0..3 are past.
+    let sent = rig.chunk(1, &[], &a);
+    assert!(matches!(sent[..], [McuMessage::Decision { seq: 1, k: 8, .. }]), "{sent:?}");
+    assert_eq!(target(&rig.tick(10)[0]), (1, 3, 11, 3.0));
+    assert_eq!(rig.exec.counters.starved, 0);
+
+    let too_long = ExecutorConfig { latency_steps: MAX_CHUNK as u16, ..config };
+    assert_eq!(
+        rig.send(HostMessage::Configure(too_long)),
+        vec![McuMessage::Configured { config, error: Error::LatencyTooLong { steps: 0, max: 0 }.code() }]
+    );
+}
+
+/// The Target message the fallback chunk `seq` (action i = i) gives for `step`
+/// when its first action was step `step - i`'s: here chunk 0 from step 0.
+fn target_msg(seq: u32, step: u32) -> McuMessage {
+    McuMessage::Target { seq, index: step as u16, step, q: [step as f32; ACTION_DIM] }
+}
+
+/// Under latency, a chunk that runs out before the next arrives is held
+/// (Starved, counted), and a k' no longer than d asks at once, in the
+/// Decision's reply for an episode's first chunk.
+#[test]
+fn under_latency_a_short_chunk_starves_and_a_late_choice_asks_at_once() {
+    let config = |d: u16| ExecutorConfig { latency_steps: d, ..ExecutorConfig::default() };
+    // k' = 5 = K, d = 2: 3 chosen actions, then the chunk has none left.
+    let mut rig = Rig::boot(image(2, K));
+    rig.send(HostMessage::Configure(config(2)));
+    let sent = rig.chunk_ep(0, true, &features(&[0.0; D]), &actions(5));
+    assert_eq!(target(&sent[1]), (0, 2, 2, 2.0));
+    assert_eq!(target(&rig.tick(2)[0]), (0, 3, 3, 3.0));
+    assert_eq!(target(&rig.tick(3)[0]), (0, 4, 4, 4.0));
+    let sent = rig.tick(4);
+    assert_eq!(sent[0], McuMessage::NeedChunk { seq: 1 });
+    assert!(matches!(sent[1], McuMessage::Starved { seq: 0, step: 5, q, .. } if q[0] == 4.0), "{sent:?}");
+    assert!(matches!(rig.tick(5)[..], [McuMessage::Starved { step: 6, .. }]));
+    assert_eq!(rig.exec.counters.starved, 2);
+    rig.chunk(1, &features(&[0.0; D]), &actions(5));
+    assert_eq!(target(&rig.tick(6)[0]), (1, 2, 7, 2.0));
+
+    // k' = 1 < d = 2: the first chunk's reply already asks for the next.
+    let mut rig = Rig::boot(image(0, K));
+    rig.send(HostMessage::Configure(config(2)));
+    let sent = rig.chunk_ep(0, true, &features(&[0.0; D]), &actions(5));
+    assert!(matches!(sent[0], McuMessage::Decision { k: 1, .. }), "{sent:?}");
+    assert_eq!(sent[1], McuMessage::NeedChunk { seq: 1 });
+    assert_eq!(target(&sent[2]), (0, 2, 2, 2.0));
+}
+
+/// Under latency the trigger reads only the chunk's own steps: the Tick
+/// right after its arrival reports an in-flight step, whose tracking error
+/// (here large) must not become the baseline.
+#[test]
+fn under_latency_the_trigger_skips_the_step_before_the_arrival() {
+    static EMPTY: [u8; 64] = [0; 64];
+    let mut rig = Rig::boot(&EMPTY);
+    let config = ExecutorConfig {
+        max_k: 20,
+        stale_threshold: Some(0.5),
+        stale_min_steps: 1,
+        latency_steps: 2,
+        ..ExecutorConfig::default()
+    };
+    rig.send(HostMessage::Configure(config));
+    let a = actions(FALLBACK_CHUNK);
+    let lagging = |t: f32, lag: f32| [t - lag; ACTION_DIM];
+    rig.chunk_ep(0, true, &[], &a);
+    for step in 2..19u32 {
+        assert!(matches!(rig.tick_measured(step, &lagging(step as f32, 0.1))[0], McuMessage::Target { .. }));
+    }
+    assert_eq!(rig.tick_measured(19, &lagging(19.0, 0.1))[0], McuMessage::NeedChunk { seq: 1 }, "at k' - d");
+    rig.tick_measured(20, &lagging(20.0, 0.1));
+    rig.chunk(1, &[], &a);
+    // The in-flight step lagged by 2.0; the chunk's own steps by 0.1 again.
+    assert_eq!(target(&rig.tick_measured(21, &lagging(21.0, 2.0))[0]).0, 1);
+    for step in 22..30u32 {
+        let sent = rig.tick_measured(step, &lagging(step as f32, 0.1));
+        assert!(matches!(sent[..], [McuMessage::Target { seq: 1, .. }]), "step {step}: {sent:?}");
+    }
 }

@@ -150,10 +150,7 @@ impl PolicyRule for Selector {
             (SelectorSite::Host, PolicyFile::Flash(path)) => {
                 bail!("{} is a flash binary; run it as adaptive_mcu={}", path.display(), path.display())
             }
-            (SelectorSite::Mcu, file) => {
-                setup.refuse_latency("adaptive_mcu", "the firmware does not yet request ahead on its own clock")?;
-                self.boot(file, setup)
-            }
+            (SelectorSite::Mcu, file) => self.boot(file, setup),
         }
     }
 
@@ -192,12 +189,13 @@ impl Selector {
             "the firmware runs its image with {runs:?} execution, the policy name asks for {:?}",
             self.execution
         );
+        // Under latency the firmware asks ahead on its own clock, as the host's loop.
         Ok(match self.stale {
-            None => Box::new(mcu),
+            None => Box::new(mcu.with_latency(setup.latency_steps)?),
             Some(x) => {
                 // The selector's k' uncapped; the trigger may end its chunks early.
                 mcu.configure(trigger_config(0, x, false))?;
-                Box::new(mcu.measured())
+                Box::new(mcu.with_latency(setup.latency_steps)?.measured())
             }
         })
     }

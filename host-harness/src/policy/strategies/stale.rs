@@ -101,11 +101,11 @@ impl PolicyRule for StaleCut {
             SelectorSite::Mcu => {
                 // The firmware without a selector image runs the trigger over
                 // its fallback rule, ensembled when asked.
-                setup.refuse_latency("stale_mcu_cut", "the firmware does not yet request ahead on its own clock")?;
+                // Under latency it asks ahead on its own clock, as the host's rule.
                 let mut mcu = OnMcu::boot(None, "eval-stale", setup.console_log)?;
                 let ensembled = self.execution == Execution::Ensembled;
                 mcu.configure(trigger_config(u16::try_from(self.k)?, self.threshold, ensembled))?;
-                Ok(Box::new(mcu.measured()))
+                Ok(Box::new(mcu.with_latency(setup.latency_steps)?.measured()))
             }
         }
     }
