@@ -259,6 +259,9 @@ macro_rules! error_codes {
         /// Short names, indexed by code - 1.
         const NAMES: &[&str] = &[$($name,)*];
 
+        /// Variant names, indexed by code - 1.
+        const VARIANTS: &[&str] = &[$(stringify!($variant),)*];
+
         /// The list's order, as discriminants.
         #[allow(non_camel_case_types, clippy::upper_case_acronyms, dead_code)]
         #[derive(Clone, Copy)]
@@ -278,6 +281,12 @@ macro_rules! error_codes {
             /// A short name for a [`Error::code`], for host-side reports.
             pub fn code_name(code: u16) -> &'static str {
                 NAMES.get((code as usize).wrapping_sub(1)).copied().unwrap_or("unknown error")
+            }
+
+            /// The variant's name for a [`Error::code`] (`"CrcMismatch"`), for
+            /// bindings that name an exception after each kind.
+            pub fn code_variant(code: u16) -> &'static str {
+                VARIANTS.get((code as usize).wrapping_sub(1)).copied().unwrap_or("Unknown")
             }
 
             /// How many codes there are (the largest valid code).
@@ -449,6 +458,8 @@ mod tests {
         assert_eq!(Error::code_name(Error::BadMagic.code()), "bad magic");
         assert_eq!(Error::code_name(Error::SizeOverflow.code()), "size overflow");
         assert_eq!(Error::code_name(0), "unknown error");
+        assert_eq!(Error::code_variant(Error::CrcMismatch { stored: 0, computed: 0 }.code()), "CrcMismatch");
+        assert_eq!(Error::code_variant(0), "Unknown");
         assert_eq!(Error::code_name(Error::CODES + 1), "unknown error");
         let names: std::vec::Vec<&str> = (1..=Error::CODES).map(Error::code_name).collect();
         for (i, n) in names.iter().enumerate() {

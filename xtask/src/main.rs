@@ -43,6 +43,7 @@ mod outputs;
 mod peers;
 mod pins;
 mod pipeline;
+mod python;
 mod render;
 mod runtimes;
 mod server;
@@ -56,7 +57,7 @@ use anyhow::{bail, ensure, Context, Result};
 use guarded_io::child::dies_with_parent;
 use guarded_io::input::read_json;
 
-const USAGE: &str = "usage: cargo xtask <setup | test | run [--task T|all] [--episodes N] [--te-episodes N] [--from-scratch --preset smoke|cpu] | fuzz [SECONDS] | firmware | flash-image --weights W.ksel --out F.bin [--replace] | fw-report | manifest | render-reference | numerics-check [--cpus A,B] [--configs portable,native,portable-onednn] [--out F [--replace]] | bench-numerics [--reps N] [--presets A,B] | lerobot-fixtures | bench-peers --lerobot-eval [--episodes N] [--lerobot-episodes N] | bench-peers --lerobot-equal [--episodes N] [--lerobot-episodes N] [--rounds R] | bench-peers [--rounds N] [--reps N] [--pause-ms N] [--peer-malloc system|retained] | bench-runtimes [--threads 1,2] [--reps N] [--presets cpu] [--pause-ms N] | check-export>";
+const USAGE: &str = "usage: cargo xtask <setup | test | run [--task T|all] [--episodes N] [--te-episodes N] [--from-scratch --preset smoke|cpu] | fuzz [SECONDS] | firmware | flash-image --weights W.ksel --out F.bin [--replace] | fw-report | manifest | render-reference | numerics-check [--cpus A,B] [--configs portable,native,portable-onednn] [--out F [--replace]] | bench-numerics [--reps N] [--presets A,B] | python [--build-only] | lerobot-fixtures | bench-peers --lerobot-eval [--episodes N] [--lerobot-episodes N] | bench-peers --lerobot-equal [--episodes N] [--lerobot-episodes N] [--rounds R] | bench-peers [--rounds N] [--reps N] [--pause-ms N] [--peer-malloc system|retained] | bench-runtimes [--threads 1,2] [--reps N] [--presets cpu] [--pause-ms N] | check-export>";
 
 fn main() {
     if let Err(e) = real_main() {
@@ -94,6 +95,10 @@ fn real_main() -> Result<()> {
             let reps = flag_value(&args, "--reps").map(|v| v.parse::<usize>()).transpose()?.unwrap_or(20);
             let presets = flag_value(&args, "--presets").unwrap_or_else(|| "cpu,paper".into());
             numerics::bench(&root, reps, &presets)
+        }
+        Some("python") => {
+            setup::run(&root)?;
+            python::run_python(&root, args.iter().any(|a| a == "--build-only"))
         }
         Some("lerobot-fixtures") => {
             setup::run(&root)?;
@@ -257,6 +262,15 @@ fn test(root: &Path) -> Result<()> {
         Ok(()) => total.passed += 1,
         Err(e) => {
             println!("xtask test: the ONNX export check failed: {e:#}");
+            total.failed += 1;
+        }
+    }
+
+    println!("xtask test: the Python package (maturin, pytest, ruff)");
+    match python::run_python(root, false) {
+        Ok(()) => total.passed += 1,
+        Err(e) => {
+            println!("xtask test: the Python package failed: {e:#}");
             total.failed += 1;
         }
     }

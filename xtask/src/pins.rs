@@ -1,6 +1,7 @@
 //! Every file setup downloads, pinned by version and sha256.
 
 /// A pinned PyPI wheel.
+#[derive(Clone, Copy)]
 pub struct Wheel {
     /// Requirement passed to `pip download`.
     pub requirement: &'static str,
@@ -110,4 +111,47 @@ pub const OPENVINO_LIBS: &[&str] = &[
     "libtbbmalloc.so.2",
     "libtbbbind_2_5.so.3",
     "libhwloc.so.15",
+];
+
+/// The Python package's build and test tools (`cargo xtask python`), in
+/// `target/python-venv`, installed without dependencies: maturin builds the
+/// wheel, numpy is the package's one dependency, pytest (with what it
+/// imports) tests it, ruff lints it.
+pub const PYTHON_WHEELS: [Wheel; 8] = [
+    Wheel {
+        requirement: "maturin==1.16.0",
+        file: "maturin-1.16.0-py3-none-manylinux2010_x86_64.manylinux_2_12_x86_64.musllinux_1_1_x86_64.whl",
+        sha256: "837db2f4d93d4899c3ac393fb3cc9eebf35b6002336e5d574f4a4fb6c49fe283",
+    },
+    RUNTIME_WHEELS[0],
+    Wheel {
+        requirement: "pytest==8.4.2",
+        file: "pytest-8.4.2-py3-none-any.whl",
+        sha256: "872f880de3fc3a5bdc88a11b39c9710c3497a547cfa9320bc3c5e62fbf272e79",
+    },
+    Wheel {
+        requirement: "pluggy==1.7.0",
+        file: "pluggy-1.7.0-py3-none-any.whl",
+        sha256: "7dd7b0d8832ba3cb632c306926ded123429211b83641b35dc5c41ad2d34f9bec",
+    },
+    Wheel {
+        requirement: "iniconfig==2.3.1",
+        file: "iniconfig-2.3.1-py3-none-any.whl",
+        sha256: "9121e2c1fdb355232495be3194c8dfe87ccc2d5dee45947b78e68f499790d7a7",
+    },
+    Wheel {
+        requirement: "packaging==26.4",
+        file: "packaging-26.4-py3-none-any.whl",
+        sha256: "81383611a09c1bc0b08b76e0fd5829d7c6824c65b27a6aee339da133f4233ea2",
+    },
+    Wheel {
+        requirement: "pygments==2.21.1",
+        file: "pygments-2.21.1-py3-none-any.whl",
+        sha256: "25abec17e464ad42ce80606a0f2f9d9097c59868e168ec41f28620c1d74f15e6",
+    },
+    Wheel {
+        requirement: "ruff==0.17.8",
+        file: "ruff-0.17.8-py3-none-manylinux2014_x86_64.manylinux_2_17_x86_64.whl",
+        sha256: "c7bd5ecaa7d7546b337e0219be60a935b1bb9ef390fa337c7879b691bc022824",
+    },
 ];
