@@ -145,7 +145,7 @@ pub const EVAL_REQUIREMENTS: &[&str] = &["mujoco==3.17.0", "dm_control==1.0.50",
 pub const EVAL_NO_DEPS: &[&str] = &["gym-aloha==0.1.5"];
 
 /// Adds gym-aloha and its simulator to the venv unless its stamp says so.
-fn ensure_eval_packages(venv: &Path) -> Result<()> {
+pub fn ensure_eval_packages(venv: &Path) -> Result<()> {
     let stamp = venv.join("lerobot-eval-installed.txt");
     let want = format!("{EVAL_REQUIREMENTS:?} {EVAL_NO_DEPS:?}");
     if std::fs::read_to_string(&stamp).is_ok_and(|s| s == want) {
@@ -170,27 +170,21 @@ const EQUAL_KEY: &str = "lerobot_equal_work";
 /// Both: plain `bench-peers` rewrites peers.json and keeps these.
 pub const RACE_KEYS: [&str; 2] = [EVAL_KEY, EQUAL_KEY];
 
-/// What both races against LeRobot start from: their results opened, the
-/// venv, a release host-harness, and the fixture policy imported (`act`)
-/// and exported back for LeRobot (`exported`), in a fresh
-/// `target/peers/<name>` (locked while `_work` lives).
-struct Race {
-    out: RaceOutputs,
-    venv: PathBuf,
-    harness: PathBuf,
-    work: PathBuf,
+/// LeRobot's fixture ACT on both sides: a release host-harness, and the
+/// fixture policy imported (`act`) and exported back for LeRobot
+/// (`exported`), in a fresh `target/peers/<name>` (locked while `_work`
+/// lives).
+pub struct FixtureAct {
+    pub harness: PathBuf,
+    pub work: PathBuf,
     _work: Output,
-    act: PathBuf,
-    exported: PathBuf,
+    pub act: PathBuf,
+    pub exported: PathBuf,
 }
 
-impl Race {
-    /// Prepares the race of scratch folder `name` whose detail goes to
-    /// `results/bench/<file>.json`.
-    fn prepare(root: &Path, name: &str, file: &str) -> Result<Self> {
-        let out = RaceOutputs::open(root, file)?;
-        let venv = ensure_venv(root)?;
-        ensure_eval_packages(&venv)?;
+impl FixtureAct {
+    /// Builds host-harness and imports and exports the fixture in scratch folder `name`.
+    pub fn prepare(root: &Path, name: &str) -> Result<Self> {
         run(crate::cargo().args(["build", "--release", "-p", "host-harness"]), "cargo build host-harness")?;
         let harness = root.join("target/release/host-harness");
         let work = root.join("target/peers").join(name);
@@ -215,6 +209,30 @@ impl Race {
                 .arg(&exported),
             "export-lerobot",
         )?;
+        Ok(Self { harness, work, _work, act, exported })
+    }
+}
+
+/// What both races against LeRobot start from: their results opened, the
+/// venv, and the fixture ACT on both sides.
+struct Race {
+    out: RaceOutputs,
+    venv: PathBuf,
+    harness: PathBuf,
+    work: PathBuf,
+    _work: Output,
+    act: PathBuf,
+    exported: PathBuf,
+}
+
+impl Race {
+    /// Prepares the race of scratch folder `name` whose detail goes to
+    /// `results/bench/<file>.json`.
+    fn prepare(root: &Path, name: &str, file: &str) -> Result<Self> {
+        let out = RaceOutputs::open(root, file)?;
+        let venv = ensure_venv(root)?;
+        ensure_eval_packages(&venv)?;
+        let FixtureAct { harness, work, _work, act, exported } = FixtureAct::prepare(root, name)?;
         Ok(Self { out, venv, harness, work, _work, act, exported })
     }
 }

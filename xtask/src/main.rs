@@ -38,6 +38,7 @@
 
 mod firmware;
 mod lerobot;
+mod lerobot_plugin;
 mod numerics;
 mod outputs;
 mod peers;
@@ -99,6 +100,10 @@ fn real_main() -> Result<()> {
         Some("python") => {
             setup::run(&root)?;
             python::run_python(&root, args.iter().any(|a| a == "--build-only"))
+        }
+        Some("lerobot-plugin") => {
+            setup::run(&root)?;
+            lerobot_plugin::run_plugin(&root, &args[1..])
         }
         Some("lerobot-fixtures") => {
             setup::run(&root)?;

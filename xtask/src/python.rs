@@ -65,6 +65,13 @@ fn build_wheel(root: &Path, venv: &Path) -> Result<PathBuf> {
     Ok(wheel)
 }
 
+/// The ksel wheel, built now (with the pinned tools' venv).
+pub fn wheel(root: &Path) -> Result<PathBuf> {
+    let venv = root.join("target/python-venv");
+    ensure_venv(&venv)?;
+    build_wheel(root, &venv)
+}
+
 /// Builds and installs the package, then runs pytest and ruff unless `build_only`.
 pub fn run_python(root: &Path, build_only: bool) -> Result<()> {
     let venv = root.join("target/python-venv");
