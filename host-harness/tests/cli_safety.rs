@@ -556,6 +556,42 @@ fn resume_and_merge_refuse_another_ensembling_decay() {
     assert!(!merged.exists(), "a refused merge wrote its output");
 }
 
+/// Portable numerics pair across CPUs, so shards from two machines merge;
+/// the merged row names every CPU its episodes ran on, not the first only.
+#[test]
+fn a_merged_row_names_every_cpu_its_shards_ran_on() {
+    use host_harness::eval::schema::{EvalDoc, PolicyIdentity, ShardInfo};
+
+    let s = Scratch::new("shard-cpus", "sim_transfer_cube_scripted");
+    let mut here = host_harness::act::fingerprint::this_process();
+    here.mode = host_harness::numerics::Mode::Portable;
+    let mut there = here.clone();
+    there.cpu.model = "Another CPU".into();
+    there.cpu.flags.retain(|f| f != "avx512f");
+    let shard = |name: &str, index: usize, numerics: host_harness::numerics::Fingerprint| {
+        let path = s.dir.join(format!("{name}.shard-{index}-of-2.json"));
+        write_recorded(&s, &path, "fixed_k100", numerics);
+        let mut doc = EvalDoc::load(&path).unwrap();
+        doc.shard = Some(ShardInfo { index, count: 2, episodes: 2 });
+        let mut p = doc.policies.remove("fixed_k100").unwrap();
+        p.per_episode[0].seed = 100_000 + index as u64;
+        let hashes = PolicyIdentity::of("fixed_k100", &p);
+        doc.set_policy("fixed_k100", p.per_episode, hashes, p.numerics);
+        std::fs::write(&path, doc.to_text().unwrap()).unwrap();
+        path
+    };
+    let merge = |shards: [std::path::PathBuf; 2], out: &str| {
+        let out = s.dir.join(out);
+        host_harness::eval::shard::merge_shards(&shards, &out, Default::default()).unwrap();
+        EvalDoc::load(&out).unwrap().policies.remove("fixed_k100").unwrap()
+    };
+    let two = merge([shard("two", 0, here.clone()), shard("two", 1, there.clone())], "two.json");
+    assert_eq!(two.shard_cpus, vec![here.cpu.clone(), there.cpu], "both machines are named");
+    assert_eq!(two.numerics.unwrap().cpu, here.cpu);
+    let one = merge([shard("one", 0, here.clone()), shard("one", 1, here)], "one.json");
+    assert!(one.shard_cpus.is_empty(), "one CPU is the row's own numerics");
+}
+
 /// `--act` one level off a checkpoint says what to pass instead.
 #[test]
 fn act_folders_one_level_off_say_what_to_pass() {

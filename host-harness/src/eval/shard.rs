@@ -11,6 +11,8 @@ use anyhow::{ensure, Context, Result};
 use guarded_io::Output;
 
 use super::schema::{numerics_differences, EvalDoc, PolicyIdentity};
+use super::summary::PolicySummary;
+use crate::numerics::Cpu;
 
 /// One of N processes sharing an evaluation.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -228,6 +230,8 @@ pub fn merge_shards(shard_files: &[PathBuf], out: &Path, allow: MergeAllows) -> 
         );
         target.mixed_numerics |= mixed;
         target.set_policy(name, episodes, hashes, numerics);
+        let cpus = shard_cpus(shards.iter().map(|(_, doc)| &doc.policies[name]));
+        target.policies.get_mut(name).context("the merged policy")?.shard_cpus = cpus;
         // The shards' experiment, when they all ran under the same one.
         let stamp = &first.policies[name].experiment;
         if shards.iter().all(|(_, d)| &d.policies[name].experiment == stamp) {
@@ -236,6 +240,22 @@ pub fn merge_shards(shard_files: &[PathBuf], out: &Path, allow: MergeAllows) -> 
     }
     target.save(&output)?;
     Ok(target)
+}
+
+/// The distinct CPUs `rows` ran on, in shard order, when there are more
+/// than one (a single CPU is the row's own `numerics`).
+fn shard_cpus<'a>(rows: impl Iterator<Item = &'a PolicySummary>) -> Vec<Cpu> {
+    let mut cpus: Vec<Cpu> = Vec::new();
+    for cpu in rows.filter_map(|p| p.numerics.as_ref().map(|n| &n.cpu)) {
+        if !cpus.contains(cpu) {
+            cpus.push(cpu.clone());
+        }
+    }
+    if cpus.len() > 1 {
+        cpus
+    } else {
+        Vec::new()
+    }
 }
 
 #[cfg(test)]

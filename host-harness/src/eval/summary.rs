@@ -8,7 +8,7 @@ use anyhow::{ensure, Result};
 use serde::{Deserialize, Serialize};
 
 use super::stats::{discordant, mcnemar_exact, wilson95};
-use crate::numerics::Fingerprint;
+use crate::numerics::{Cpu, Fingerprint};
 use crate::policy::{EpisodeRecord, Policy};
 
 /// Reads an `Option` field that must be present (as `null` or a value):
@@ -82,6 +82,11 @@ pub struct PolicySummary {
     /// fingerprints were recorded).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub numerics: Option<Fingerprint>,
+    /// Every CPU the episodes ran on, when `merge` joined shards from more
+    /// than one (`numerics` names the first shard's; portable numerics pair
+    /// across CPUs); absent otherwise.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub shard_cpus: Vec<Cpu>,
     /// Episodes run.
     pub episodes: usize,
     /// Episodes that reached reward 4.
@@ -220,6 +225,7 @@ pub fn summarize(episodes: &[EpisodeRecord]) -> PolicySummary {
         },
         ensemble_m: None,
         numerics: None,
+        shard_cpus: Vec::new(),
         episodes: n,
         successes,
         success_rate: if n > 0 { successes as f64 / n as f64 } else { 0.0 },
