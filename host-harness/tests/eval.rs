@@ -339,6 +339,7 @@ fn table_has_a_row_per_task_and_policy_and_keeps_the_text_around_its_markers() {
         out: Some(readme.clone()),
         allow_mixed_numerics: false,
         readme: None,
+        latency: None,
     };
     host_harness::commands::eval::table(&args).unwrap();
     let text = std::fs::read_to_string(&readme).unwrap();
@@ -352,6 +353,7 @@ fn table_has_a_row_per_task_and_policy_and_keeps_the_text_around_its_markers() {
         out: Some(notes.clone()),
         allow_mixed_numerics: false,
         readme: None,
+        latency: None,
     };
     let err = host_harness::commands::eval::table(&args).unwrap_err().to_string();
     assert!(err.contains("markers"), "{err}");

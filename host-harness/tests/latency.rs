@@ -145,3 +145,28 @@ fn the_latency_table_times_a_preset_on_each_link() {
     assert!(rows[0].link_ms > rows[1].link_ms && rows[1].link_ms > rows[2].link_ms);
     assert!(markdown(&rows).contains("| smoke | onednn |"));
 }
+
+/// docs/latency.md's grid is what `table --latency results/latency` gives
+/// for the committed eval files, and a file whose rows ran at another d than
+/// its name says is refused.
+#[test]
+fn the_latency_grid_in_the_docs_is_what_its_eval_files_give() {
+    use host_harness::eval::latency_grid::{markdown, MARKERS};
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let grid = markdown(&root.join("results/latency")).unwrap();
+    let docs = std::fs::read_to_string(root.join("docs/latency.md")).unwrap();
+    let (a, b) = (docs.find(MARKERS.0).unwrap(), docs.find(MARKERS.1).unwrap());
+    assert_eq!(
+        &docs[a + MARKERS.0.len() + 1..b],
+        grid,
+        "docs/latency.md's grid is stale: run `host-harness table --latency results/latency --out docs/latency.md`"
+    );
+
+    let scratch = std::env::temp_dir().join(format!("latency-grid-{}", std::process::id()));
+    std::fs::create_dir_all(&scratch).unwrap();
+    let from = root.join("results/latency/sim_transfer_cube_scripted_d6.json");
+    std::fs::copy(&from, scratch.join("sim_transfer_cube_scripted_d2.json")).unwrap();
+    let err = format!("{:#}", markdown(&scratch).unwrap_err());
+    assert!(err.contains("ran at d = 6, the file's name says d = 2"), "{err}");
+    std::fs::remove_dir_all(&scratch).unwrap();
+}

@@ -240,10 +240,24 @@ pub struct TableArgs {
     /// between its `<!-- readme-results -->` markers.
     #[arg(long)]
     pub readme: Option<PathBuf>,
+    /// Print the latency grid of this folder's `<task>_d<d>.json` eval
+    /// files instead (per task, each policy at every d, paired with d = 0);
+    /// with --out, written between its `<!-- latency -->` markers.
+    #[arg(long, conflicts_with = "readme")]
+    pub latency: Option<PathBuf>,
 }
 
 /// Runs `table`: prints the comparison table and optionally writes it.
 pub fn table(args: &TableArgs) -> Result<()> {
+    if let Some(dir) = &args.latency {
+        let grid = crate::eval::latency_grid::markdown(dir)?;
+        print!("{grid}");
+        if let Some(path) = &args.out {
+            crate::eval::table::write_between(path, crate::eval::latency_grid::MARKERS, &grid)?;
+            println!("wrote {}", path.display());
+        }
+        return Ok(());
+    }
     let table = crate::eval::table::markdown(&eval_files(&args.results)?, args.allow_mixed_numerics)?;
     print!("{table}");
     if let Some(path) = &args.out {

@@ -17,6 +17,7 @@
 //! * [`run`]: an evaluation checked before it runs.
 //! * [`shard`]: shard files of one evaluation, and their merge.
 //! * [`table`]: the Markdown table of every task and policy.
+//! * [`latency_grid`]: each task's policies at every latency d.
 //! * [`plots`]: the comparison figures (PNG) from the eval files.
 
 pub mod choice;
@@ -24,6 +25,7 @@ pub mod frontier;
 pub mod headline;
 pub mod hull;
 pub mod inputs;
+pub mod latency_grid;
 pub mod plots;
 pub mod rules;
 pub mod run;
