@@ -14,12 +14,30 @@ import torch
 from lerobot.policies.act.modeling_act import ACTPolicy
 from lerobot.policies.pretrained import PreTrainedPolicy
 
+import ksel
+
 from .configuration_ksel import KselConfig
 from .processor_ksel import RAW_STATE, act_processors
 from .rules import ChunkRule, make_executor
 
 #: Encoder tokens before the image tokens: the latent, then the joint state.
 FIRST_IMAGE_TOKEN = 2
+
+
+def check_image(image: "ksel.Image", act_config) -> None:
+    """Refuses a selector image trained for another ACT's shape."""
+    features = 3 * act_config.dim_model
+    if image.encoder_dim != features:
+        raise ValueError(
+            f"the selector image reads {image.encoder_dim} encoder features; this ACT gives "
+            f"{features} (3 x dim_model {act_config.dim_model}): train one for it with "
+            "host-harness train-selector"
+        )
+    if image.chunk_len != act_config.chunk_size:
+        raise ValueError(
+            f"the selector image was trained on chunks of {image.chunk_len} actions; "
+            f"this ACT's are {act_config.chunk_size}"
+        )
 
 
 class KselPolicy(PreTrainedPolicy):
@@ -33,6 +51,8 @@ class KselPolicy(PreTrainedPolicy):
         config.validate_features()
         self.act = ACTPolicy.from_pretrained(config.act_path)
         self.act.eval()
+        if config.rule == "selector":
+            check_image(ksel.Image.load(config.image), self.act.config)
         # Un-normalises each chunk: the ACT's own postprocessor.
         _, self._unnormalize = act_processors(config.act_path)
         self._memory = None
