@@ -41,16 +41,18 @@ def lerobot_eval(args, rule: dict, work: Path) -> list[dict]:
     if rule.get("image"):
         cmd.append(f"--policy.image={rule['image']}")
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
-    info = json.loads((out / "eval_info.json").read_text())
-    per_episode = info.get("per_episode") or info["per_task"][0]["metrics"]["per_episode"]
+    # lerobot 0.6.1: per-episode lists under per_task; one env, so episode
+    # i ran seed `--seed` + i.
+    metrics = json.loads((out / "eval_info.json").read_text())["per_task"][0]["metrics"]
     decisions = [json.loads(line) for line in log.read_text().splitlines()]
     return [
         {
-            "seed": ep.get("seed", args.seed + i),
-            "success": bool(ep["success"]),
+            "seed": args.seed + i,
+            "success": bool(success),
+            "max_reward": int(metrics["max_rewards"][i]),
             "ks": decisions[i]["ks"] if i < len(decisions) else None,
         }
-        for i, ep in enumerate(per_episode)
+        for i, success in enumerate(metrics["successes"])
     ]
 
 
@@ -73,7 +75,7 @@ def harness_eval(args, rule: dict, work: Path) -> list[dict]:
     doc = json.loads(out.read_text())
     name = policy.split("=")[0]
     return [
-        {"seed": ep["seed"], "success": bool(ep["success"]), "ks": ep["ks"]}
+        {"seed": ep["seed"], "success": bool(ep["success"]), "max_reward": ep["max_reward"], "ks": ep["ks"]}
         for ep in doc["policies"][name]["per_episode"]
     ]
 
@@ -117,15 +119,15 @@ def main() -> None:
         ours = harness_eval(args, rule, work)
         theirs = lerobot_eval(args, rule, work)
         for a, b in zip(ours, theirs, strict=True):
-            same = a["seed"] == b["seed"] and a["success"] == b["success"] and a["ks"] == b["ks"]
+            same = all(a[key] == b[key] for key in ("seed", "success", "max_reward", "ks"))
             differing += not same
             compared.append(
                 {
                     "rule": rule["name"],
                     "seed": a["seed"],
                     "same": same,
-                    "host_harness": {"success": a["success"], "ks": a["ks"]},
-                    "lerobot_eval": {"success": b["success"], "ks": b["ks"]},
+                    "host_harness": {k: a[k] for k in ("success", "max_reward", "ks")},
+                    "lerobot_eval": {k: b[k] for k in ("success", "max_reward", "ks")},
                 }
             )
         print(f"plugin_equivalence: {rule['name']}: {len(ours)} episodes compared", flush=True)
@@ -135,7 +137,7 @@ def main() -> None:
     result = {
         "what": "lerobot-eval with the lerobot_policy_ksel plugin (--policy.type=ksel) against "
         "host-harness eval, on the same ACT (LeRobot's fixture, imported) and seeds; "
-        "an episode differs when its seed, outcome or k' sequence differs",
+        "an episode differs when its outcome, its highest stage reward or its k' sequence differs",
         "episodes": len(compared),
         "episodes_differing": differing,
         "task": {"host_harness": args.task, "lerobot": args.gym_task},

@@ -7,6 +7,7 @@ are ACT's encoder output as host-harness reads it for an imported policy:
 (3 x d_model), from the encoder's memory with the latent at zero.
 """
 
+import atexit
 import json
 
 import numpy as np
@@ -59,6 +60,8 @@ class KselPolicy(PreTrainedPolicy):
         self.act.model.encoder.register_forward_hook(self._keep_memory)
         self._episode = 0
         self._rule = None
+        # The last episode's decisions, when the process ends.
+        atexit.register(self._log)
 
     def _keep_memory(self, module, inputs, output):
         self._memory = output  # (S, B, d): latent, state, image tokens
@@ -109,7 +112,7 @@ class KselPolicy(PreTrainedPolicy):
         return torch.from_numpy(target.copy()).unsqueeze(0)  # (1, 14), joint units
 
     def _log(self):
-        if self._rule is not None and self.config.decisions_log:
+        if self._rule is not None and self._rule.ks and self.config.decisions_log:
             with open(self.config.decisions_log, "a") as f:
                 f.write(json.dumps({"episode": self._episode, "ks": self._rule.ks}) + "\n")
             self._episode += 1
