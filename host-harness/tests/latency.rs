@@ -146,6 +146,21 @@ fn the_latency_table_times_a_preset_on_each_link() {
     assert!(markdown(&rows).contains("| smoke | onednn |"));
 }
 
+/// 16-bit targets shrink the chunk frame by about 2 bytes a target, and
+/// neither encoding gives the f32 targets back bit for bit, so neither is kept.
+#[test]
+fn sixteen_bit_targets_save_link_time_but_are_not_exact() {
+    use host_harness::act::latency::{encodings16, markdown16};
+    let rows = encodings16(&["smoke".to_string()]).unwrap();
+    assert_eq!(rows.iter().map(|r| r.encoding).collect::<Vec<_>>(), ["f16", "q16"]);
+    for r in &rows {
+        let saved = r.f32_frame_bytes - r.frame_bytes;
+        assert!(saved + 64 >= 2 * r.targets && saved <= 2 * r.targets + 64, "{r:?}");
+        assert!(r.changed > 0 && r.max_error > 0.0, "{r:?}");
+    }
+    assert!(markdown16(&rows).contains("no: not exact to f32"));
+}
+
 /// docs/latency.md's grid is what `table --latency results/latency` gives
 /// for the committed eval files, and a file whose rows ran at another d than
 /// its name says is refused.

@@ -205,6 +205,109 @@ pub fn measure(presets: &[String], runtimes: &[ActKernels], reps: usize) -> Resu
     Ok(rows)
 }
 
+/// A 16-bit encoding of a chunk's targets on the link, against f32.
+#[derive(Debug, Clone, Serialize)]
+pub struct Encoding16 {
+    /// ACT preset.
+    pub preset: String,
+    /// `f16`, or `q16` (int16 with one f32 scale per joint, sent beside it).
+    pub encoding: &'static str,
+    /// The chunk frame's bytes with f32 targets.
+    pub f32_frame_bytes: usize,
+    /// The same frame with 16-bit targets (and q16's 14 scales).
+    pub frame_bytes: usize,
+    /// Targets of the chunk that do not come back bit for bit.
+    pub changed: usize,
+    /// Targets in the chunk.
+    pub targets: usize,
+    /// The largest change, in joint units.
+    pub max_error: f64,
+}
+
+/// What f16 and q16 targets would save on the link for each preset's
+/// chunk, and whether they keep the targets exact (they are kept only if
+/// every target comes back bit for bit: the policy's own rounding is f32).
+///
+/// # Errors
+/// An unknown preset, or a failed query.
+pub fn encodings16(presets: &[String]) -> Result<Vec<Encoding16>> {
+    let mut out = Vec::new();
+    for name in presets {
+        let preset = Preset::load(name)?;
+        tch::manual_seed(0);
+        let policy = ActPolicy::new(&preset.model, Normalization::identity(), Device::Cpu)?;
+        let (chunk, features) = Subject::new(&policy)?.query()?;
+        let f32_frame_bytes = chunk_frame_bytes(&features, &chunk)?;
+        let flat: Vec<f32> = chunk.iter().flatten().copied().collect();
+        // f16: libtorch's round-to-nearest-even conversion and back.
+        let half = Vec::<f32>::try_from(Tensor::from_slice(&flat).to_kind(Kind::Half).to_kind(Kind::Float))?;
+        // q16: per joint, q = round(x / s) with s = max |x| / 32767.
+        let mut scales = [0f32; 14];
+        for row in &chunk {
+            for (s, x) in scales.iter_mut().zip(row) {
+                *s = s.max(x.abs() / 32767.0);
+            }
+        }
+        let q16: Vec<f32> = chunk
+            .iter()
+            .flat_map(|row| row.iter().zip(&scales).map(|(x, s)| if *s > 0.0 { (x / s).round() * s } else { *x }))
+            .collect();
+        for (encoding, back, extra) in [("f16", half, 0), ("q16", q16, 14 * 4)] {
+            let changed = flat.iter().zip(&back).filter(|(a, b)| a.to_bits() != b.to_bits()).count();
+            let max_error = flat.iter().zip(&back).map(|(a, b)| f64::from((a - b).abs())).fold(0.0, f64::max);
+            // The same frame with half as many target bytes, plus the scales.
+            let actions = vec![0x55u8; flat.len() * 2 + extra];
+            out.push(Encoding16 {
+                preset: name.clone(),
+                encoding,
+                f32_frame_bytes,
+                frame_bytes: frame_bytes_with(&features, &actions)?,
+                changed,
+                targets: flat.len(),
+                max_error,
+            });
+        }
+    }
+    Ok(out)
+}
+
+/// The bytes of a `Chunk` frame whose actions travel as `actions`.
+fn frame_bytes_with(features: &[f32], actions: &[u8]) -> Result<usize> {
+    use selector_core::link::{encode_frame, HostMessage};
+    let features: Vec<u8> = features.iter().flat_map(|v| v.to_le_bytes()).collect();
+    let message = HostMessage::Chunk { seq: 0, first_of_episode: true, features: &features, actions };
+    let mut scratch = vec![0u8; features.len() + actions.len() + 64];
+    let mut out = vec![0u8; scratch.len() + scratch.len() / 254 + 8];
+    Ok(encode_frame(&message, &mut scratch, &mut out).map_err(|e| anyhow::anyhow!("chunk frame: {e}"))?.len())
+}
+
+/// The 16-bit encodings as a Markdown table, with the link time on the
+/// shipped UART (921,600 baud).
+pub fn markdown16(rows: &[Encoding16]) -> String {
+    let uart = LINKS[1];
+    let ms = |bytes: usize| bytes as f64 / uart.bytes_per_s * 1e3;
+    let mut out = String::from(
+        "| preset | encoding | chunk frame bytes (f32) | UART 921600 ms (f32) | targets changed | largest change | kept |\n\
+         |---|---|---|---|---|---|---|\n",
+    );
+    for r in rows {
+        out.push_str(&format!(
+            "| {} | {} | {} ({}) | {:.1} ({:.1}) | {} of {} | {:.2e} | {} |\n",
+            r.preset,
+            r.encoding,
+            r.frame_bytes,
+            r.f32_frame_bytes,
+            ms(r.frame_bytes),
+            ms(r.f32_frame_bytes),
+            r.changed,
+            r.targets,
+            r.max_error,
+            if r.changed == 0 { "yes" } else { "no: not exact to f32" }
+        ));
+    }
+    out
+}
+
 /// The rows as a Markdown table.
 pub fn markdown(rows: &[LatencyRow]) -> String {
     let mut out = String::from(

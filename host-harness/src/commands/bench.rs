@@ -132,9 +132,16 @@ pub fn latency(args: &LatencyArgs) -> Result<()> {
     let out = guarded_io::Output::file(&args.out).replace(super::replaces(args.replace, &args.out)).open()?;
     let rows = crate::act::latency::measure(&args.presets, &args.runtimes, args.reps)?;
     print!("{}", crate::act::latency::markdown(&rows));
+    let encodings = crate::act::latency::encodings16(&args.presets)?;
+    print!("\n16-bit chunk targets:\n\n{}", crate::act::latency::markdown16(&encodings));
     let numerics = crate::act::fingerprint::this_process();
     println!("\nmachine: {}", numerics.summary());
-    out.write_json(&serde_json::json!({ "numerics": numerics, "reps": args.reps, "rows": rows }))?;
+    out.write_json(&serde_json::json!({
+        "numerics": numerics,
+        "reps": args.reps,
+        "rows": rows,
+        "encodings16": encodings,
+    }))?;
     println!("wrote {}", args.out.display());
     Ok(())
 }
