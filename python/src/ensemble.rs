@@ -9,7 +9,7 @@ use selector_core::limits::{
     FIRMWARE_ENSEMBLE_ROWS, FIRMWARE_ENSEMBLE_SLOTS, FIRMWARE_MAX_CHUNK, SELECTOR_ENSEMBLE_SLOTS,
 };
 
-use crate::arrays::{chunk as chunk_rows, to_numpy};
+use crate::arrays::{chunk as chunk_values, rows, to_numpy};
 use crate::errors::to_py;
 
 type Pool = ensemble::Ensemble<FIRMWARE_ENSEMBLE_SLOTS, FIRMWARE_MAX_CHUNK, FIRMWARE_ENSEMBLE_ROWS>;
@@ -46,9 +46,10 @@ impl Ensemble {
     /// Adds `chunk` (float32, shape (K, 14)), whose first action is the
     /// target of step `start`; the oldest chunks go when the buffer is full.
     fn push(&mut self, py: Python<'_>, start: u32, chunk: &Bound<'_, PyAny>) -> PyResult<()> {
-        let rows = chunk_rows(chunk, "chunk")?;
+        let values = chunk_values(chunk, "chunk")?;
+        let rows = rows(&values);
         let slot = self.pool.begin(start, rows.len()).map_err(|e| to_py(py, e, "Ensemble.push"))?;
-        slot.copy_from_slice(&rows);
+        slot.copy_from_slice(rows);
         Ok(())
     }
 

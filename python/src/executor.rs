@@ -13,7 +13,7 @@ use pyo3::types::PyDict;
 use selector_core::executor::{self as core, Board, Link};
 use selector_core::link::{ChunkPart, ExecutorConfig, HostMessage, McuMessage, Mode, ACTION_DIM};
 
-use crate::arrays::{chunk as chunk_rows, row, to_numpy, vector};
+use crate::arrays::{chunk as chunk_values, row, to_numpy, vector};
 use crate::errors::reported;
 use crate::image::{Decision, Image};
 use crate::owned::OwnedBytes;
@@ -180,13 +180,13 @@ impl Executor {
         let seq = self.wanted.ok_or_else(|| {
             PyRuntimeError::new_err("the executor has not asked for a chunk: tick until a Step says need_chunk")
         })?;
-        let rows = chunk_rows(actions, "actions")?;
-        let features = match features {
-            Some(f) => vector(f, "features")?,
+        // The link carries little-endian bytes: the one copy a chunk takes.
+        let actions: Vec<u8> =
+            chunk_values(actions, "actions")?.as_slice().iter().flat_map(|v| v.to_le_bytes()).collect();
+        let features: Vec<u8> = match features {
+            Some(f) => vector(f, "features")?.as_slice().iter().flat_map(|v| v.to_le_bytes()).collect(),
             None => Vec::new(),
         };
-        let actions: Vec<u8> = rows.iter().flatten().flat_map(|v| v.to_le_bytes()).collect();
-        let features: Vec<u8> = features.iter().flat_map(|v| v.to_le_bytes()).collect();
         let replies = self.send(HostMessage::Chunk { seq, first_of_episode, features: &features, actions: &actions });
         let mut replies = replies.into_iter();
         let decision = match replies.next() {

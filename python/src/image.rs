@@ -11,7 +11,7 @@ use pyo3::types::{PyBytes, PyDict};
 use selector_core::executor::{MAX_HIDDEN, MAX_INPUT};
 use selector_core::{Execution, FeatureSet, Kind, Scratch};
 
-use crate::arrays::{chunk, to_numpy, vector};
+use crate::arrays::{chunk, rows as chunk_rows, to_numpy, vector};
 use crate::errors::to_py;
 use crate::owned::OwnedModel;
 
@@ -147,7 +147,7 @@ impl Image {
     /// values; see `features`); non-finite input raises `NonFiniteInput`.
     fn decide(&self, py: Python<'_>, features: &Bound<'_, PyAny>) -> PyResult<Decision> {
         let x = vector(features, "features")?;
-        self.select(py, &x)
+        self.select(py, x.as_slice())
     }
 
     /// `decide(features(encoder, chunk))`.
@@ -180,12 +180,10 @@ impl Image {
     fn input(&self, py: Python<'_>, encoder: &Bound<'_, PyAny>, rows: Option<&Bound<'_, PyAny>>) -> PyResult<Vec<f32>> {
         let model = self.owned.model();
         let encoder = vector(encoder, "encoder")?;
-        let rows = match rows {
-            Some(rows) => chunk(rows, "chunk")?,
-            None => Vec::new(),
-        };
+        let rows = rows.map(|r| chunk(r, "chunk")).transpose()?;
+        let rows = rows.as_ref().map_or(&[][..], chunk_rows);
         let mut out = vec![0.0f32; model.header().input_dim];
-        model.input_for(&encoder, &rows, &mut out).map_err(|e| to_py(py, e, "the selector's input"))?;
+        model.input_for(encoder.as_slice(), rows, &mut out).map_err(|e| to_py(py, e, "the selector's input"))?;
         Ok(out)
     }
 
