@@ -85,7 +85,8 @@ def main() -> None:
     ap.add_argument("--policy", required=True, help="the LeRobot ACT folder")
     ap.add_argument("--act", required=True, help="the same ACT, imported by host-harness")
     ap.add_argument("--harness", required=True, help="the host-harness binary")
-    ap.add_argument("--image", required=True, help="a selector image for this ACT")
+    ap.add_argument("--image", required=True, help="a selector image trained for this ACT")
+    ap.add_argument("--random-image", required=True, help="a random-weight one, whose k' varies")
     ap.add_argument("--task", default="sim_transfer_cube_scripted")
     ap.add_argument("--gym-task", default="AlohaTransferCube-v0")
     ap.add_argument("--seed", type=int, default=910000)
@@ -101,6 +102,13 @@ def main() -> None:
             "rule": "selector",
             "image": args.image,
             "harness_policy": f"adaptive_f32={args.image}",
+            "episodes": args.episodes,
+        },
+        {
+            "name": "selector_random",
+            "rule": "selector",
+            "image": args.random_image,
+            "harness_policy": f"adaptive_f32_random={args.random_image}",
             "episodes": args.episodes,
         },
         {"name": "fixed_te", "rule": "fixed_te", "k": 30, "harness_policy": "fixed_k30_te", "episodes": 2},

@@ -70,6 +70,15 @@ pub fn run_plugin(root: &Path, args: &[String]) -> Result<()> {
             .arg(&image),
         "export",
     )?;
+    // And one with random weights, whose k' follows its input.
+    let random = work.join("random.f32.ksel");
+    run(
+        crate::cargo()
+            .args(["run", "--quiet", "--release", "-p", "host-harness", "--example", "random_selector", "--"])
+            .arg(FIXTURE_FEATURES.to_string())
+            .arg(&random),
+        "random_selector",
+    )?;
     let out = work.join("plugin_equivalence.json");
     run(
         dies_with_parent(&mut Command::new(venv.join("bin/python")))
@@ -82,6 +91,8 @@ pub fn run_plugin(root: &Path, args: &[String]) -> Result<()> {
             .arg(harness)
             .arg("--image")
             .arg(&image)
+            .arg("--random-image")
+            .arg(&random)
             .args(["--task", TASK, "--episodes", &episodes.to_string()])
             .arg("--work")
             .arg(work)
@@ -96,6 +107,9 @@ pub fn run_plugin(root: &Path, args: &[String]) -> Result<()> {
     println!("lerobot-plugin: wrote {RESULT}");
     Ok(())
 }
+
+/// The fixture ACT's selector features: 3 x its d_model of 64.
+const FIXTURE_FEATURES: usize = 192;
 
 /// The task both sides run (gym-aloha's AlohaTransferCube-v0).
 const TASK: &str = "sim_transfer_cube_scripted";
