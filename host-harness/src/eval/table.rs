@@ -51,8 +51,9 @@ fn task_rows(path: &Path, out: &mut String, labels: &mut BTreeMap<String, Vec<St
         };
         writeln!(
             out,
-            "| {} | {name} | {} | {} | {wilson} | {} | {} | {} | {} | {k_mix} | {numerics} |",
+            "| {} | {name} | {} | {} | {} | {wilson} | {} | {} | {} | {} | {k_mix} | {numerics} |",
             doc.task,
+            p.latency_steps,
             p.episodes,
             num(Some(100.0 * p.success_rate), 1),
             num(Some(held), 1),
@@ -76,7 +77,7 @@ pub fn markdown(eval_files: &[PathBuf], allow_mixed_numerics: bool) -> Result<St
         bail!("no eval.json files for the table");
     }
     let mut out = String::from(
-        "| task | policy | episodes | success % | Wilson 95% | held 10 steps % | ACT queries / episode | steps to success | McNemar p vs vanilla | k' entropy (nats) / top k' share % | numerics |\n|---|---|---|---|---|---|---|---|---|---|---|\n",
+        "| task | policy | d | episodes | success % | Wilson 95% | held 10 steps % | ACT queries / episode | steps to success | McNemar p vs vanilla | k' entropy (nats) / top k' share % | numerics |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     let mut labels = BTreeMap::new();
     for path in eval_files {
