@@ -333,16 +333,27 @@ pub struct PlotArgs {
     /// there are kept).
     #[arg(long)]
     pub replace: bool,
+    /// Plot the latency grid of this folder's `<task>_d<d>.json` eval files
+    /// instead: a Pareto figure per task and d, and success against d.
+    #[arg(long)]
+    pub latency: Option<PathBuf>,
 }
 
 /// Runs `plot`.
 pub fn plot(args: &PlotArgs) -> Result<()> {
-    let files = eval_files(&args.results)?;
+    let files = match &args.latency {
+        Some(_) => Vec::new(),
+        None => eval_files(&args.results)?,
+    };
     let out = args.out.clone().unwrap_or_else(|| PathBuf::from("target/plots"));
     // The default folder under target/ is the command's own scratch.
     let replace = args.replace || args.out.is_none();
     let out = guarded_io::Output::folder(&out).replace(replace).open()?;
-    for path in crate::eval::plots::write_all(&files, &out)? {
+    let written = match &args.latency {
+        Some(dir) => crate::eval::plots::write_latency(dir, &out)?,
+        None => crate::eval::plots::write_all(&files, &out)?,
+    };
+    for path in written {
         println!("wrote {}", path.display());
     }
     Ok(())

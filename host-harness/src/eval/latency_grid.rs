@@ -23,7 +23,7 @@ struct GridFile {
 }
 
 /// `<task>_d<d>.json` under `dir`: (task, d, path), sorted.
-fn grid_files(dir: &Path) -> Result<Vec<(String, usize, PathBuf)>> {
+pub(crate) fn grid_files(dir: &Path) -> Result<Vec<(String, usize, PathBuf)>> {
     let mut files = Vec::new();
     for entry in std::fs::read_dir(dir).with_context(|| format!("cannot read {}", dir.display()))? {
         let path = entry?.path();

@@ -10,6 +10,10 @@
 //! - `pareto_<task>.png`: success (Wilson 95% bars) against ACT queries per
 //!   episode, log x: the fixed-schedule families as lines, every other host
 //!   policy as a point: what each policy's success costs in ACT queries.
+//!
+//! Under latency ([`write_latency`], the `<task>_d<d>.json` grid):
+//! `pareto_<task>_d<d>.png` for each d, and `success_vs_d_<task>.png`, each
+//! policy's success (Wilson 95% bars) against d.
 
 use std::path::{Path, PathBuf};
 
@@ -78,6 +82,94 @@ pub fn write_all(eval_files: &[PathBuf], out: &Output) -> Result<Vec<PathBuf>> {
         written.push(figure(format!("k_by_stage_{}.png", t.task), &|p| k_by_stage(&t.task, adaptive, episodes, p))?);
     }
     Ok(written)
+}
+
+/// Writes the latency grid's figures for the `<task>_d<d>.json` files in
+/// `dir`; returns the PNG paths.
+///
+/// # Errors
+/// As [`write_all`], or no grid file in `dir`.
+pub fn write_latency(dir: &Path, out: &Output) -> Result<Vec<PathBuf>> {
+    register_font()?;
+    let mut grid: std::collections::BTreeMap<String, Vec<(usize, EvalDoc)>> = Default::default();
+    for (task, d, path) in super::latency_grid::grid_files(dir)? {
+        grid.entry(task).or_default().push((d, EvalDoc::load(&path)?));
+    }
+    let mut written = Vec::new();
+    for (task, files) in &grid {
+        for (d, doc) in files {
+            let name = format!("pareto_{task}_d{d}.png");
+            let t = TaskResults { task: format!("{task} at d = {d}"), doc: doc.clone() };
+            out.write_in_with(&name, |tmp| pareto(&t, tmp).map(drop))?;
+            written.push(out.path().join(name));
+        }
+        let name = format!("success_vs_d_{task}.png");
+        out.write_in_with(&name, |tmp| success_vs_d(task, files, tmp).map(drop))?;
+        written.push(out.path().join(name));
+    }
+    Ok(written)
+}
+
+/// Each policy's success (Wilson 95% bars) against the latency d.
+fn success_vs_d(task: &str, files: &[(usize, EvalDoc)], path: &Path) -> Result<PathBuf> {
+    let mut names: Vec<&str> = Vec::new();
+    for (_, doc) in files {
+        for name in doc.ordered_policies() {
+            if !names.contains(&name) {
+                names.push(name);
+            }
+        }
+    }
+    let d_max = files.iter().map(|(d, _)| *d).max().unwrap_or(1).max(1) as f64;
+    let root = BitMapBackend::new(path, (1000, 640)).into_drawing_area();
+    root.fill(&WHITE).map_err(draw_err)?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(format!("{task}: success against latency d"), ("sans-serif", 20))
+        .margin(16)
+        .x_label_area_size(40)
+        .y_label_area_size(50)
+        .build_cartesian_2d(-0.5f64..d_max + 0.5, 0f64..100f64)
+        .map_err(draw_err)?;
+    chart
+        .configure_mesh()
+        .x_desc("d: control steps from a query to its chunk's arrival")
+        .y_desc("success % (Wilson 95%)")
+        .draw()
+        .map_err(draw_err)?;
+    for (j, name) in names.iter().enumerate() {
+        let color = Palette99::pick(j).to_rgba();
+        // Points spread a little around each d so the bars do not overlap.
+        let offset = (j as f64 - names.len() as f64 / 2.0) * 0.06;
+        let points: Vec<(f64, f64, f64, f64)> = files
+            .iter()
+            .filter_map(|(d, doc)| {
+                let p = doc.policies.get(*name)?;
+                Some((*d as f64 + offset, 100.0 * p.success_rate, 100.0 * p.wilson95[0], 100.0 * p.wilson95[1]))
+            })
+            .collect();
+        let line: Vec<(f64, f64)> = points.iter().map(|p| (p.0, p.1)).collect();
+        chart
+            .draw_series(LineSeries::new(line, color.stroke_width(2)))
+            .map_err(draw_err)?
+            .label(name.to_string())
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
+        for &(x, rate, lo, hi) in &points {
+            chart
+                .draw_series(std::iter::once(PathElement::new(vec![(x, lo), (x, hi)], color.mix(0.5))))
+                .map_err(draw_err)?;
+            chart.draw_series(std::iter::once(Circle::new((x, rate), 3, color.filled()))).map_err(draw_err)?;
+        }
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::LowerLeft)
+        .label_font(("sans-serif", 11))
+        .draw()
+        .map_err(draw_err)?;
+    root.present().map_err(draw_err)?;
+    Ok(path.to_path_buf())
 }
 
 fn draw_err(e: impl std::fmt::Display) -> anyhow::Error {
