@@ -185,3 +185,20 @@ fn the_latency_grid_in_the_docs_is_what_its_eval_files_give() {
     assert!(err.contains("ran at d = 6, the file's name says d = 2"), "{err}");
     std::fs::remove_dir_all(&scratch).unwrap();
 }
+
+/// `plot --latency` draws a Pareto figure for every grid file and one
+/// success-against-d figure per task.
+#[test]
+fn the_latency_figures_cover_every_task_and_d() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let dir = std::env::temp_dir().join(format!("latency-plots-{}", std::process::id()));
+    let out = guarded_io::Output::folder(&dir).replace(true).open().unwrap();
+    let written = host_harness::eval::plots::write_latency(&root.join("results/latency"), &out).unwrap();
+    let names: Vec<String> = written.iter().map(|p| p.file_name().unwrap().to_string_lossy().into_owned()).collect();
+    assert!(names.contains(&"success_vs_d_sim_insertion_scripted.png".to_string()), "{names:?}");
+    assert!(names.contains(&"pareto_sim_transfer_cube_human_d20.png".to_string()), "{names:?}");
+    assert_eq!(names.iter().filter(|n| n.starts_with("success_vs_d_")).count(), 4);
+    assert!(written.iter().all(|p| std::fs::metadata(p).unwrap().len() > 10_000), "an empty figure");
+    drop(out);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
