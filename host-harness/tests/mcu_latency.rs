@@ -130,8 +130,8 @@ fn the_stale_plan_trigger_under_latency_on_the_mcu_matches_the_host() {
 }
 
 /// Selectors under latency, plain and ensembled, with the paper's
-/// candidates: k' = 1 < d is a late choice (the ensembled image is pushed
-/// towards it), and the host and the MCU count it alike.
+/// candidates: k' = 1 < d is a late choice (the ensembled image always
+/// picks it), and the host and the MCU count it alike.
 #[test]
 fn selectors_under_latency_on_the_mcu_match_the_host() {
     let d = 3;
@@ -144,7 +144,8 @@ fn selectors_under_latency_on_the_mcu_match_the_host() {
             let mut params = random_params(&mut rng, dim, 32, &PAPER_CANDIDATES, 100);
             params.profile = Profile { execution, features: FeatureSet::Encoder };
             if execution == Execution::Ensembled {
-                params.layers[3].bias[0] += 4.0; // k' = 1 more often: late choices
+                // k' = 1 < d every time, whatever ACT's numerics: late choices.
+                params.layers[3].bias[0] += 1000.0;
             }
             let image = encode(&params, Kind::F32, &features(&mut rng, &params, 8));
             let mut host = OnHost::new(image.clone(), None).unwrap().with_latency(d);
