@@ -178,14 +178,17 @@ fn a_restored_snapshot_continues_bit_for_bit() {
     }
 }
 
-/// A huge image is refused before MuJoCo sees it: no fatal error, no
-/// MUJOCO_LOG.TXT in the current folder, no output file.
+/// A huge image is refused before MuJoCo sees it: no fatal error (no ERROR
+/// line added to MUJOCO_LOG.TXT in the current folder, where other tests'
+/// simulations may log warnings), no output file.
 #[test]
 fn a_huge_render_is_an_error_not_a_mujoco_fatal() {
     use host_harness::sim::snapshot::{render_scene, render_task};
     let dir = std::env::temp_dir().join(format!("huge-render-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let out = dir.join("big.png");
+    let log = std::path::Path::new("MUJOCO_LOG.TXT");
+    let logged = std::fs::read_to_string(log).unwrap_or_default();
     let huge = RenderSettings::plain(100_000, 100_000);
     let err = format!("{:#}", render_task(Task::TransferCube, 1, "top", huge, &out).unwrap_err());
     assert!(err.contains("each side must be at most 8192 pixels"), "{err}");
@@ -197,6 +200,8 @@ fn a_huge_render_is_an_error_not_a_mujoco_fatal() {
     let err = format!("{:#}", AlohaEnv::new(Task::Insertion, config).err().unwrap());
     assert!(err.contains("at most 8192"), "{err}");
     assert!(!out.exists());
-    assert!(!std::path::Path::new("MUJOCO_LOG.TXT").exists(), "MuJoCo logged a fatal error");
+    let now = std::fs::read_to_string(log).unwrap_or_default();
+    let added = now.strip_prefix(logged.as_str()).unwrap_or(&now);
+    assert!(!added.lines().any(|l| l.starts_with("ERROR")), "MuJoCo logged a fatal error:\n{added}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
