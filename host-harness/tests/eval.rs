@@ -325,7 +325,8 @@ fn table_has_a_row_per_task_and_policy_and_keeps_the_text_around_its_markers() {
     // The matched-frontier section: no fixed_k<N>_te rule in these files.
     assert!(table.contains("| sim_insertion_scripted | adaptive_f32 | - (9.5) | none at this budget |"), "{table}");
     assert!(
-        rows[0].starts_with("| sim_insertion_scripted | fixed_k100 | 0 | 200 | 40.0 | [35.0, 45.0] | 5.0 | 4.0 | 250 |"),
+        rows[0]
+            .starts_with("| sim_insertion_scripted | fixed_k100 | 0 | 200 | 40.0 | [35.0, 45.0] | 5.0 | 4.0 | 250 |"),
         "{}",
         rows[0]
     );

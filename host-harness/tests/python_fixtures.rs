@@ -242,7 +242,8 @@ fn the_python_fixtures_are_what_selector_core_gives() {
         std::fs::create_dir_all(path.parent().unwrap()).unwrap();
         std::fs::write(&path, &text).unwrap();
     }
-    let committed = std::fs::read_to_string(&path).unwrap_or_default();
+    let committed = std::fs::read_to_string(&path)
+        .unwrap_or_else(|e| panic!("{FIXTURE}: {e}; write it with KSEL_WRITE_FIXTURES=1"));
     assert!(committed == text, "{FIXTURE} is not what selector-core gives; rerun with KSEL_WRITE_FIXTURES=1");
     // The scenarios do what they are named for.
     let ex = &doc["executor"];

@@ -11,7 +11,7 @@ use pyo3::exceptions::PyRuntimeError;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use selector_core::executor::{self as core, Board, Link};
-use selector_core::link::{ChunkPart, ExecutorConfig, HostMessage, McuMessage, Mode, ACTION_DIM};
+use selector_core::link::{BootInfo, ChunkPart, ExecutorConfig, HostMessage, McuMessage, Mode, ACTION_DIM};
 
 use crate::arrays::{chunk as chunk_values, row, to_numpy, vector};
 use crate::errors::reported;
@@ -91,6 +91,8 @@ pub struct Executor {
     #[expect(dead_code, reason = "held, never read: `core` borrows it")]
     image: Option<OwnedBytes>,
     outbox: Outbox,
+    /// What it booted with.
+    booted: BootInfo,
     /// The chunk the executor asked for.
     wanted: Option<u32>,
     /// The step of the last target it streamed.
@@ -127,7 +129,8 @@ impl Executor {
         if let (Some(_), Mode::Fallback) = (&image, boot.mode) {
             return Err(reported(py, boot.image_error, "the firmware cannot run this image"));
         }
-        let mut executor = Executor { core, image, outbox: Outbox::default(), wanted: Some(0), last_step: None };
+        let mut executor =
+            Executor { core, image, outbox: Outbox::default(), booted: boot, wanted: Some(0), last_step: None };
         let config = ExecutorConfig { max_k, stale_threshold, stale_min_steps, ensembled_fallback, latency_steps };
         if config != ExecutorConfig::default() {
             match executor.send(HostMessage::Configure(config)).as_slice() {
@@ -145,15 +148,12 @@ impl Executor {
     /// dimensions, and K.
     #[getter]
     fn boot<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        let mut out = Outbox::default();
-        self.core.resend(&mut out);
+        let b = &self.booted;
         let d = PyDict::new(py);
-        if let Some(McuMessage::Boot(b)) = out.0.first() {
-            d.set_item("mode", if b.mode == Mode::Adaptive { "adaptive" } else { "fallback" })?;
-            d.set_item("chunk_len", b.chunk_len)?;
-            d.set_item("dims", b.dims.to_vec())?;
-            d.set_item("encoder_dim", b.encoder_dim())?;
-        }
+        d.set_item("mode", if b.mode == Mode::Adaptive { "adaptive" } else { "fallback" })?;
+        d.set_item("chunk_len", b.chunk_len)?;
+        d.set_item("dims", b.dims.to_vec())?;
+        d.set_item("encoder_dim", b.encoder_dim())?;
         Ok(d)
     }
 

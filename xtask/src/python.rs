@@ -13,29 +13,13 @@ use std::process::Command;
 use anyhow::{Context, Result};
 use guarded_io::child::dies_with_parent;
 
-use crate::outputs::owned_file;
 use crate::peers::run;
 use crate::pins::PYTHON_WHEELS;
+use crate::runtimes::pinned_venv;
 
 /// Creates the venv from the pinned wheels unless its stamp says it is done.
 fn ensure_venv(venv: &Path) -> Result<()> {
-    let stamp = venv.join("python-installed.txt");
-    let requirements: String =
-        PYTHON_WHEELS.iter().map(|w| format!("{} --hash=sha256:{}\n", w.requirement, w.sha256)).collect();
-    if std::fs::read_to_string(&stamp).is_ok_and(|s| s == requirements) {
-        return Ok(());
-    }
-    println!("python: creating {} (maturin, numpy, pytest, ruff: about 60 MB)", venv.display());
-    run(Command::new("python3").args(["-m", "venv"]).arg(venv), "python3 -m venv")?;
-    let file = venv.join("requirements.txt");
-    owned_file(&file, requirements.as_bytes())?;
-    run(
-        Command::new(venv.join("bin").join("pip"))
-            .args(["install", "-q", "--no-deps", "--require-hashes", "--only-binary", ":all:", "-r"])
-            .arg(&file),
-        "pip install (pinned Python tools)",
-    )?;
-    owned_file(&stamp, requirements.as_bytes())
+    pinned_venv(venv, &PYTHON_WHEELS, "python", "python: maturin, numpy, pytest, ruff: about 60 MB")
 }
 
 /// Builds the wheel with maturin into `target/python-wheels/`; returns its path.

@@ -29,7 +29,7 @@ use serde_json::{json, Value};
 
 use crate::outputs::{owned_file, result_file};
 use crate::peers::{median, run};
-use crate::pins::RUNTIME_WHEELS;
+use crate::pins::{Wheel, RUNTIME_WHEELS};
 use crate::server::Server;
 
 /// What one run measures.
@@ -68,13 +68,20 @@ impl RuntimesOptions {
 
 /// Creates the venv from the pinned wheels unless its stamp says it is done.
 fn ensure_venv(venv: &Path) -> Result<()> {
-    let stamp = venv.join("runtimes-installed.txt");
+    pinned_venv(venv, &RUNTIME_WHEELS, "runtimes", "bench-runtimes: ONNX Runtime, OpenVINO, numpy: about 120 MB")
+}
+
+/// Creates `venv` with exactly `wheels` (hash-checked, without
+/// dependencies) unless its `<name>-installed.txt` stamp says it holds them;
+/// `what` names it in the message printed when it is made.
+pub fn pinned_venv(venv: &Path, wheels: &[Wheel], name: &str, what: &str) -> Result<()> {
+    let stamp = venv.join(format!("{name}-installed.txt"));
     let requirements: String =
-        RUNTIME_WHEELS.iter().map(|w| format!("{} --hash=sha256:{}\n", w.requirement, w.sha256)).collect();
+        wheels.iter().map(|w| format!("{} --hash=sha256:{}\n", w.requirement, w.sha256)).collect();
     if std::fs::read_to_string(&stamp).is_ok_and(|s| s == requirements) {
         return Ok(());
     }
-    println!("bench-runtimes: creating {} (ONNX Runtime, OpenVINO, numpy: about 120 MB)", venv.display());
+    println!("creating {} ({what})", venv.display());
     run(Command::new("python3").args(["-m", "venv"]).arg(venv), "python3 -m venv")?;
     let file = venv.join("requirements.txt");
     owned_file(&file, requirements.as_bytes())?;
@@ -82,7 +89,7 @@ fn ensure_venv(venv: &Path) -> Result<()> {
         Command::new(venv.join("bin").join("pip"))
             .args(["install", "-q", "--no-deps", "--require-hashes", "--only-binary", ":all:", "-r"])
             .arg(&file),
-        "pip install (pinned runtime wheels)",
+        &format!("pip install ({name}: pinned wheels)"),
     )?;
     owned_file(&stamp, requirements.as_bytes())
 }

@@ -69,14 +69,8 @@ pub struct LatencyRow {
 /// # Errors
 /// The frame does not encode (it exceeds the scratch space).
 pub fn chunk_frame_bytes(features: &[f32], chunk: &[[f32; 14]]) -> Result<usize> {
-    use selector_core::link::{encode_frame, HostMessage};
-    let features: Vec<u8> = features.iter().flat_map(|v| v.to_le_bytes()).collect();
     let actions: Vec<u8> = chunk.iter().flatten().flat_map(|v| v.to_le_bytes()).collect();
-    let message = HostMessage::Chunk { seq: 1, first_of_episode: false, features: &features, actions: &actions };
-    let room = 2 * (features.len() + actions.len()) + 64;
-    let (mut scratch, mut out) = (vec![0u8; room], vec![0u8; room]);
-    let frame = encode_frame(&message, &mut scratch, &mut out).map_err(|e| anyhow::anyhow!("chunk frame: {e}"))?;
-    Ok(frame.len())
+    frame_bytes_with(features, &actions)
 }
 
 /// An ACT and one observation: what is timed (the weights' values do not
@@ -275,10 +269,11 @@ pub fn encodings16(presets: &[String]) -> Result<Vec<Encoding16>> {
 fn frame_bytes_with(features: &[f32], actions: &[u8]) -> Result<usize> {
     use selector_core::link::{encode_frame, HostMessage};
     let features: Vec<u8> = features.iter().flat_map(|v| v.to_le_bytes()).collect();
-    let message = HostMessage::Chunk { seq: 0, first_of_episode: true, features: &features, actions };
-    let mut scratch = vec![0u8; features.len() + actions.len() + 64];
-    let mut out = vec![0u8; scratch.len() + scratch.len() / 254 + 8];
-    Ok(encode_frame(&message, &mut scratch, &mut out).map_err(|e| anyhow::anyhow!("chunk frame: {e}"))?.len())
+    let message = HostMessage::Chunk { seq: 1, first_of_episode: false, features: &features, actions };
+    let room = 2 * (features.len() + actions.len()) + 64;
+    let (mut scratch, mut out) = (vec![0u8; room], vec![0u8; room]);
+    let frame = encode_frame(&message, &mut scratch, &mut out).map_err(|e| anyhow::anyhow!("chunk frame: {e}"))?;
+    Ok(frame.len())
 }
 
 /// The 16-bit encodings as a Markdown table, with the link time on the

@@ -11,7 +11,7 @@ use anyhow::{Context, Result};
 use serde::Deserialize;
 
 use super::schema::EvalDoc;
-use super::stats::{discordant, mcnemar_exact, p_value};
+use super::stats::{mcnemar_exact, p_value};
 use super::{frontier, hull};
 
 /// The markers of the README's block.
@@ -103,12 +103,6 @@ pub fn block(results: &Path) -> Result<String> {
 /// `-` when `other` is not in the file (or they share no seed).
 fn paired_with(doc: &EvalDoc, name: &str, other: &str) -> String {
     let (Some(a), Some(b)) = (doc.policies.get(name), doc.policies.get(other)) else { return "-".to_string() };
-    let theirs = b.outcomes();
-    let (ours, them): (Vec<bool>, Vec<bool>) =
-        a.outcomes().into_iter().filter_map(|(seed, ok)| theirs.get(&seed).map(|&t| (ok, t))).unzip();
-    if ours.is_empty() {
-        return "-".to_string();
-    }
-    let (won, lost) = discordant(&ours, &them);
+    let Some((won, lost)) = a.paired_with(b) else { return "-".to_string() };
     format!("+{won}/\u{2212}{lost}, p = {}", p_value(mcnemar_exact(won, lost)))
 }

@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, ensure, Context, Result};
 
 use super::schema::EvalDoc;
-use super::stats::{discordant, mcnemar_exact, p_value};
+use super::stats::{mcnemar_exact, p_value};
 use super::summary::PolicySummary;
 
 /// Where the grid goes in a Markdown file.
@@ -49,14 +49,7 @@ fn cell(row: &PolicySummary, base: Option<&PolicySummary>) -> String {
     if let Some(starved) = row.mean_starved_steps {
         let _ = write!(out, ", {starved:.1} st");
     }
-    if let Some(base) = base {
-        let at =
-            |r: &PolicySummary| -> BTreeMap<u64, bool> { r.per_episode.iter().map(|e| (e.seed, e.success)).collect() };
-        let (now, then) = (at(row), at(base));
-        let seeds: Vec<u64> = now.keys().filter(|s| then.contains_key(s)).copied().collect();
-        let a: Vec<bool> = seeds.iter().map(|s| now[s]).collect();
-        let b: Vec<bool> = seeds.iter().map(|s| then[s]).collect();
-        let (won, lost) = discordant(&a, &b);
+    if let Some((won, lost)) = base.and_then(|base| row.paired_with(base)) {
         let _ = write!(out, "; +{won}/−{lost}, p {}", p_value(mcnemar_exact(won, lost)));
     }
     out

@@ -170,6 +170,15 @@ impl PolicySummary {
     pub fn outcomes(&self) -> BTreeMap<u64, bool> {
         self.per_episode.iter().map(|e| (e.seed, e.success)).collect()
     }
+
+    /// Against `other` on the seeds both ran: (won, lost) pairs, or `None`
+    /// when they share no seed.
+    pub fn paired_with(&self, other: &PolicySummary) -> Option<(usize, usize)> {
+        let theirs = other.outcomes();
+        let (ours, them): (Vec<bool>, Vec<bool>) =
+            self.outcomes().into_iter().filter_map(|(seed, ok)| theirs.get(&seed).map(|&t| (ok, t))).unzip();
+        (!ours.is_empty()).then(|| discordant(&ours, &them))
+    }
 }
 
 /// Why two recorded numerics do not pair (empty when they do): both

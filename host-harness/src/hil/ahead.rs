@@ -4,7 +4,7 @@
 
 use selector_core::link::{HostMessage, McuMessage, ACTION_DIM};
 
-use super::{Arrival, HilError, Mcu, Result, Streamed, Target};
+use super::{le_bytes, Arrival, HilError, Mcu, Result, Streamed, Target};
 
 impl Mcu {
     /// Under latency: sends chunk `seq`, which arrives while the robot runs
@@ -20,8 +20,7 @@ impl Mcu {
         features: &[f32],
         actions: &[[f32; ACTION_DIM]],
     ) -> Result<Arrival> {
-        let features: Vec<u8> = features.iter().flat_map(|v| v.to_le_bytes()).collect();
-        let actions: Vec<u8> = actions.iter().flatten().flat_map(|v| v.to_le_bytes()).collect();
+        let (features, actions) = (le_bytes(features), le_bytes(actions.iter().flatten()));
         let request = HostMessage::Chunk { seq, first_of_episode, features: &features, actions: &actions };
         let mut decision: Option<Arrival> = None;
         let mut need = None;
@@ -66,7 +65,7 @@ impl Mcu {
     /// # Errors
     /// No reply.
     pub fn tick_ahead(&mut self, step: u32, joints: Option<&[f32; ACTION_DIM]>) -> Result<Streamed> {
-        let bytes: Vec<u8> = joints.into_iter().flatten().flat_map(|v| v.to_le_bytes()).collect();
+        let bytes = le_bytes(joints.into_iter().flatten());
         let next = step.wrapping_add(1);
         let wanted = self.accepted.map(|seq| seq.wrapping_add(1));
         let mut need = None;

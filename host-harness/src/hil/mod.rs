@@ -333,8 +333,7 @@ impl Mcu {
         features: &[f32],
         actions: &[[f32; ACTION_DIM]],
     ) -> Result<ChunkReply> {
-        let features: Vec<u8> = features.iter().flat_map(|v| v.to_le_bytes()).collect();
-        let actions: Vec<u8> = actions.iter().flatten().flat_map(|v| v.to_le_bytes()).collect();
+        let (features, actions) = (le_bytes(features), le_bytes(actions.iter().flatten()));
         let request = HostMessage::Chunk { seq, first_of_episode, features: &features, actions: &actions };
         let mut decision: Option<(u8, u16, Logits, u32)> = None;
         type Refusal = (u16, selector_core::link::ChunkPart, u32);
@@ -382,8 +381,7 @@ impl Mcu {
     /// [`Mcu::tick`] with the joints measured after the step, which the
     /// firmware's stale-plan trigger reads (when configured).
     pub fn tick_measured(&mut self, step: u32, joints: &[f32; ACTION_DIM]) -> Result<StepReply> {
-        let bytes: Vec<u8> = joints.iter().flat_map(|v| v.to_le_bytes()).collect();
-        self.step_reply(HostMessage::Tick { step, joints: &bytes }, step)
+        self.step_reply(HostMessage::Tick { step, joints: &le_bytes(joints) }, step)
     }
 
     /// Sets how the firmware runs chunks from the next one on (a k' cap,
@@ -442,6 +440,11 @@ impl Mcu {
         s.rx_corrupted = self.rx_faults.1.load(Ordering::Relaxed);
         s
     }
+}
+
+/// Floats as the link carries them: little-endian bytes.
+pub fn le_bytes<'a>(values: impl IntoIterator<Item = &'a f32>) -> Vec<u8> {
+    values.into_iter().flat_map(|v| v.to_le_bytes()).collect()
 }
 
 /// A reply in a few words (a Target without its 14 joint values).
