@@ -66,6 +66,8 @@ enum Command {
     TrainSelector(selector::TrainSelectorArgs),
     /// Export a trained selector as a `.ksel` flash image (f32 or q8).
     Export(selector::ExportArgs),
+    /// Rewrite a selector image from before format version 4 as version 4, recording the task and ACT it was trained for (weights unchanged).
+    UpgradeImage(selector::UpgradeImageArgs),
     /// Record the rollout oracle's branch outcomes as training data (evaluation seeds excluded by the caller).
     OracleLabels(selector::OracleLabelsArgs),
     /// Train a selector on oracle labels (per-candidate branch success) instead of PPO.
@@ -128,6 +130,7 @@ fn main() -> ExitCode {
         Command::ShipAct(args) => act::ship_act(&args),
         Command::TrainSelector(args) => selector::train_selector(&args),
         Command::Export(args) => selector::export(&args),
+        Command::UpgradeImage(args) => selector::upgrade_image(&args),
         Command::OracleLabels(args) => selector::oracle_labels(&args),
         Command::DistillSelector(args) => selector::distill_selector(&args),
         Command::Eval(args) => eval::eval(&args),

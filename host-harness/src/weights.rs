@@ -64,10 +64,48 @@ struct ManifestEntry {
     sha256: String,
 }
 
+/// A shipped file rewritten without changing what it computes (a selector
+/// image from before format version 4 given its provenance by
+/// `host-harness upgrade-image`): rows recorded with `from_sha256` ran the
+/// same weights as the file that now hashes to `to_sha256`.
+#[derive(Debug, Deserialize)]
+pub struct Rewrite {
+    /// SHA-256 of the file before the rewrite.
+    pub from_sha256: String,
+    /// SHA-256 of the file the rewrite wrote.
+    pub to_sha256: String,
+    /// The command that rewrote it.
+    pub command: String,
+}
+
 /// `weights/manifest.json` (its `notes` are for people, not checked).
 #[derive(Debug, Deserialize)]
 struct Manifest {
     files: Vec<ManifestEntry>,
+    /// By path relative to `weights/`.
+    #[serde(default)]
+    rewrites: std::collections::BTreeMap<String, Rewrite>,
+}
+
+/// The manifest's rewrites (by path relative to `weights_dir`).
+///
+/// # Errors
+/// An unreadable manifest.
+pub fn rewrites(weights_dir: &Path) -> Result<std::collections::BTreeMap<String, Rewrite>> {
+    let manifest: Manifest = guarded_io::input::read_json(&weights_dir.join(MANIFEST), "the weights manifest")?;
+    Ok(manifest.rewrites)
+}
+
+/// The earlier SHA-256 of the shipped file `path`, which hashes to `sha256`,
+/// when the manifest records a rewrite that kept its meaning: eval's resume
+/// takes rows recorded with it as the same weights. `None` for a file
+/// outside a shipped folder or never rewritten.
+///
+/// # Errors
+/// An unreadable manifest.
+pub fn earlier_sha256(path: &Path, sha256: &str) -> Result<Option<String>> {
+    let Some((weights, relative)) = shipped_location(path)? else { return Ok(None) };
+    Ok(rewrites(&weights)?.remove(&relative).filter(|r| r.to_sha256 == sha256).map(|r| r.from_sha256))
 }
 
 /// The `weights/` folder holding a manifest that `path` lies in, and the
@@ -140,23 +178,6 @@ pub fn verified_sha256(path: &Path) -> Result<String> {
         );
     }
     Ok(sha)
-}
-
-/// What a shipped selector image was trained for, from where it is shipped:
-/// `weights/selector/<task>.<variant>.ksel` was trained for `<task>` on the
-/// shipped ACT `weights/act/<task>`, whose hash the manifest gives. For the
-/// images shipped before the format recorded it (version 4); `None` for a
-/// file outside a shipped `weights/selector/` folder.
-///
-/// # Errors
-/// An unreadable manifest.
-pub fn shipped_selector_trained_for(path: &Path) -> Result<Option<(String, String)>> {
-    let Some((weights, relative)) = shipped_location(path)? else { return Ok(None) };
-    let Some(name) = relative.strip_prefix("selector/") else { return Ok(None) };
-    let Some((task, _)) = name.split_once('.') else { return Ok(None) };
-    let manifest: Manifest = guarded_io::input::read_json(&weights.join(MANIFEST), "the weights manifest")?;
-    let act = format!("act/{task}/{}", crate::act::policy::WEIGHTS_FILE);
-    Ok(manifest.files.iter().find(|e| e.path == act).map(|e| (task.to_string(), e.sha256.clone())))
 }
 
 /// An ACT checkpoint loaded for a command.
@@ -327,6 +348,37 @@ mod tests {
         let manifest: Manifest = guarded_io::input::read_json(&weights.join(MANIFEST), "the weights manifest").unwrap();
         for entry in &manifest.files {
             verify_if_shipped(&weights.join(&entry.path)).unwrap();
+        }
+    }
+
+    /// Every shipped selector image records the task of its name and the
+    /// shipped ACT of that task; each rewrite in the manifest is of a file
+    /// that, stripped of its provenance again, hashes to the earlier SHA-256
+    /// (so rows recorded with it ran these weights).
+    #[test]
+    fn every_shipped_image_records_its_provenance_and_each_rewrite_gives_the_earlier_bytes_back() {
+        use selector_core::encode::{with_provenance, AlignedImage};
+        let weights = Path::new(env!("CARGO_MANIFEST_DIR")).join("../weights");
+        let manifest: Manifest = guarded_io::input::read_json(&weights.join(MANIFEST), "the weights manifest").unwrap();
+        let sha_of = |path: &str| &manifest.files.iter().find(|e| e.path == path).unwrap().sha256;
+        let images: Vec<&ManifestEntry> = manifest.files.iter().filter(|e| e.path.ends_with(".ksel")).collect();
+        assert!(images.len() >= 17, "{} shipped images", images.len());
+        for entry in images {
+            let image = AlignedImage::read(&weights.join(&entry.path)).unwrap();
+            let header = selector_core::image::decode(image.as_bytes(), 65_535, 65_535).unwrap().header;
+            let p = header.provenance.unwrap_or_else(|| panic!("{} records no provenance", entry.path));
+            let task = entry.path.strip_prefix("selector/").unwrap().split('.').next().unwrap();
+            assert_eq!(p.task.as_str(), task, "{}", entry.path);
+            assert_eq!(&sha256_hex(&p.act_sha256), sha_of(&format!("act/{task}/{WEIGHTS_FILE}")), "{}", entry.path);
+            if let Some(rewrite) = manifest.rewrites.get(&entry.path) {
+                assert_eq!(rewrite.to_sha256, entry.sha256, "{}", entry.path);
+                let earlier = with_provenance(image.as_bytes(), None).unwrap();
+                assert_eq!(sha256_of(earlier.as_bytes()), rewrite.from_sha256, "{}", entry.path);
+                assert!(rewrite.command.contains("upgrade-image"), "{}", entry.path);
+            }
+        }
+        for path in manifest.rewrites.keys() {
+            assert!(manifest.files.iter().any(|e| &e.path == path), "a rewrite of unshipped {path}");
         }
     }
 }

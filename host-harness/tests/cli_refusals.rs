@@ -46,7 +46,15 @@ fn scratch() -> PathBuf {
     std::fs::write(dir.join("picture.png"), b"\x89PNG not really").unwrap();
     std::fs::write(dir.join("notes.md"), b"# my notes, no markers\n").unwrap();
     std::fs::write(dir.join("eval.json"), b"{\"not\": \"an eval file\"}\n").unwrap();
+    std::fs::write(dir.join("old.ksel"), older_image()).unwrap();
     dir
+}
+
+/// The shipped transfer-scripted image as it was before its rewrite as
+/// version 4 (no provenance).
+fn older_image() -> Vec<u8> {
+    let shipped = std::fs::read(repo().join("weights/selector/sim_transfer_cube_scripted.f32.ksel")).unwrap();
+    selector_core::encode::with_provenance(&shipped, None).unwrap().as_bytes().to_vec()
 }
 
 fn repo() -> PathBuf {
@@ -136,6 +144,17 @@ fn cases() -> Vec<(Vec<String>, &'static str)> {
         (s(&["import-dataset", "--lerobot=user", "--out=episodes"]), ""),
         (with(s(&["export-lerobot", "--out=user"]), &[act_arg.clone()]), ""),
         (s(&["replay", "--episode=notes.txt", "--out=frames"]), "notes.txt"),
+        (
+            with(s(&["upgrade-image", "--image=old.ksel", "--out=notes.txt"]), &[task.clone(), act_arg.clone()]),
+            "exists",
+        ),
+        (
+            with(
+                s(&["upgrade-image", "--image=old.ksel", "--out=notes.txt", "--replace"]),
+                &[task.clone(), act_arg.clone()],
+            ),
+            "notes.txt is not a selector image",
+        ),
         // Inputs that are wrong.
         (
             with(s(&["eval", "--policies=fixd_k100", "--out=new.json"]), &[task.clone(), act_arg.clone()]),
@@ -203,6 +222,21 @@ fn cases() -> Vec<(Vec<String>, &'static str)> {
         (
             with(s(&["distill-selector", "--labels=missing.json", "--out=run"]), &[task.clone(), act_arg.clone()]),
             "missing.json",
+        ),
+        (
+            with(s(&["upgrade-image", "--out=new.ksel"]), &[format!("--image={image}"), task.clone(), act_arg.clone()]),
+            "already format version 4",
+        ),
+        (
+            with(s(&["upgrade-image", "--image=notes.txt", "--out=new.ksel"]), &[task.clone(), act_arg.clone()]),
+            "notes.txt is not a valid selector image",
+        ),
+        (
+            with(
+                s(&["upgrade-image", "--image=old.ksel", "--out=new.ksel", "--task=sim_insertion_scripted"]),
+                &[act_arg.clone()],
+            ),
+            "--allow-task-mismatch",
         ),
         (s(&["frontier", "--eval=notes.txt"]), "notes.txt"),
         (s(&["frontier", "--eval=eval.json"]), "eval.json"),

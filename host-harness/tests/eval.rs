@@ -476,3 +476,70 @@ fn resumed_and_sharded_runs_fill_in_the_missing_seeds_only() {
     assert!(!dir.join("eval.json.lock").exists(), "no lock file is left beside the output");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A row recorded with a shipped selector image before its rewrite as
+/// version 4 (the manifest's `rewrites`) resumes as the same weights: a
+/// complete row is a no-op and the file is left byte for byte. A row of
+/// any other image is still refused.
+#[test]
+fn a_row_of_a_shipped_image_before_its_rewrite_resumes_as_the_same_weights() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let image = "weights/selector/sim_transfer_cube_scripted.f32.ksel";
+    let rewrites = host_harness::weights::rewrites(&root.join("weights")).unwrap();
+    let earlier = &rewrites[image.strip_prefix("weights/").unwrap()].from_sha256;
+    let committed = std::fs::read(root.join("results/sim_transfer_cube_scripted/eval.json")).unwrap();
+    let dir = std::env::temp_dir().join(format!("eval-rewrite-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let out = dir.join("eval.json");
+    std::fs::write(&out, &committed).unwrap();
+    assert_eq!(EvalDoc::load(&out).unwrap().policies["adaptive_f32"].selector_sha256.as_ref(), Some(earlier));
+    let resume = || {
+        std::process::Command::new(env!("CARGO_BIN_EXE_host-harness"))
+            .current_dir(&root)
+            .args(["eval", "--task", "sim_transfer_cube_scripted", "--episodes", "200", "--seed-start", "100000"])
+            .arg(format!("--policies=adaptive_f32={image}"))
+            .arg(format!("--out={}", out.display()))
+            .arg("--resume")
+            .output()
+            .unwrap()
+    };
+    let run = resume();
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(run.status.success(), "{stdout}{}", String::from_utf8_lossy(&run.stderr));
+    assert!(stdout.contains("adaptive_f32: 200 episodes recorded, 0 to run"), "{stdout}");
+    assert_eq!(std::fs::read(&out).unwrap(), committed, "a no-op resume leaves the file");
+
+    let text = String::from_utf8(committed).unwrap().replace(earlier.as_str(), &"ab".repeat(32));
+    std::fs::write(&out, text).unwrap();
+    let run = resume();
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(!run.status.success() && stderr.contains("was recorded with other weights"), "{stderr}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// `upgrade-image` turns the shipped image as it was before version 4 back
+/// into the shipped file, byte for byte, from the task and the shipped ACT.
+#[test]
+fn upgrade_image_rewrites_the_earlier_shipped_image_into_the_shipped_one() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let shipped = std::fs::read(root.join("weights/selector/sim_transfer_cube_human.te.q8.ksel")).unwrap();
+    let dir = std::env::temp_dir().join(format!("upgrade-image-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let old = dir.join("old.ksel");
+    std::fs::write(&old, selector_core::encode::with_provenance(&shipped, None).unwrap().as_bytes()).unwrap();
+    let out = dir.join("new.ksel");
+    let run = std::process::Command::new(env!("CARGO_BIN_EXE_host-harness"))
+        .current_dir(&root)
+        .args(["upgrade-image", "--task", "sim_transfer_cube_human"])
+        .arg(format!("--image={}", old.display()))
+        .arg(format!("--out={}", out.display()))
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(run.status.success(), "{stdout}{}", String::from_utf8_lossy(&run.stderr));
+    assert!(stdout.contains("(version 3,") && stdout.contains("-> "), "{stdout}");
+    assert_eq!(std::fs::read(&out).unwrap(), shipped);
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -1,6 +1,7 @@
 """The Python API's contract: versions, images and their metadata, clear
 errors for bad input, the trigger and the ensembling buffer."""
 
+import json
 import subprocess
 import sys
 
@@ -29,7 +30,14 @@ def test_an_image_reports_its_header_profile_and_provenance(root):
     assert image.candidates == [1, 30, 50, 70, 90, 100]
     assert (image.input_dim, image.chunk_len) == (image.encoder_dim, 100)
     assert image.profile == {"execution": "plain", "features": "encoder"}
-    assert image.provenance is None  # a version-2 image
+    # Shipped images are version 4: they name their task and ACT.
+    manifest = json.loads((root / "weights/manifest.json").read_text())
+    act = next(
+        f["sha256"]
+        for f in manifest["files"]
+        if f["path"] == "act/sim_transfer_cube_human/model.safetensors"
+    )
+    assert image.provenance == {"task": "sim_transfer_cube_human", "act_sha256": act}
     assert ksel.Image.from_bytes(image.to_bytes()).candidates == image.candidates
     q8 = ksel.Image.load(root / "weights/selector/sim_insertion_human.te.q8.ksel")
     assert q8.kind == "q8"

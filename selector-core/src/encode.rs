@@ -230,6 +230,37 @@ fn put_norm(bytes: &mut [u8], layout: &Layout, params: &SelectorParams) {
     }
 }
 
+/// `image` (any version) under a new header that records `provenance`: the
+/// same network, profile and payload bytes, a new header and CRC. With a
+/// provenance the image is version 4 (for images written before the format
+/// recorded what they were trained for); without one it is the version the
+/// encoder writes for that network, so the older image's bytes come back.
+/// Any provenance `image` records is replaced.
+///
+/// # Errors
+/// What [`crate::image::decode`] finds wrong with `image` (with the format's
+/// largest dimensions as limits), or [`Error::SizeOverflow`] when the new
+/// header does not fit [`MAX_HEADER_LEN`].
+pub fn with_provenance(image: &[u8], provenance: Option<Provenance>) -> Result<AlignedImage, Error> {
+    let aligned = AlignedImage::from_bytes(image);
+    let max = crate::image::FORMAT_MAX_DIM as usize;
+    let old = crate::image::decode(aligned.as_bytes(), max, max)?;
+    let payload = &old.bytes[old.layout.payload_start..old.layout.payload_end];
+    let header = Header { provenance, ..old.header.clone() };
+    let mut copied = Ok(());
+    let sealed = seal(&header, |layout, bytes| {
+        // Every array lies at the same offset from the payload's start, which
+        // both headers align to ALIGN, so the payload moves as one block.
+        let target = &mut bytes[layout.payload_start..layout.payload_end];
+        if target.len() == payload.len() {
+            target.copy_from_slice(payload);
+        } else {
+            copied = Err(Error::LengthMismatch { expected: payload.len(), found: target.len() });
+        }
+    })?;
+    copied.map(|()| sealed)
+}
+
 /// Writes an f32 image.
 pub fn encode_f32(params: &SelectorParams) -> Result<AlignedImage, Error> {
     let header = params.header(Kind::F32, [0.0; NUM_LAYERS])?;

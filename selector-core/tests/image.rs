@@ -359,3 +359,37 @@ fn provenance_round_trips_in_version_4_and_older_versions_read_without_it() {
     reseal(&mut long);
     assert_eq!(selector_core::image::decode(long.as_bytes(), 128, 64).unwrap_err(), Error::MalformedHeader);
 }
+
+/// Rewriting an image from before version 4 with a provenance gives, byte
+/// for byte, the image the encoder writes for the same network with that
+/// provenance, and back: f32 and q8, from version 2 (the paper's profile)
+/// and 3.
+#[test]
+fn an_older_image_rewritten_with_a_provenance_is_the_version_4_image_of_the_same_network() {
+    use selector_core::encode::with_provenance;
+    use selector_core::image::Provenance;
+    use selector_core::profile::{Execution, Profile};
+    let provenance = Provenance { task: "sim_transfer_cube_human".try_into().unwrap(), act_sha256: [0x5c; 32] };
+    let mut rng = Rng(71);
+    for profile in [Profile::PAPER, Profile { execution: Execution::Ensembled, ..Profile::PAPER }] {
+        let mut p = params(&mut rng, 24, 16, &PAPER, true);
+        p.profile = profile;
+        let feats = features(&mut rng, &p, 32);
+        let cal = calibrate(&p, feats.iter().map(Vec::as_slice)).unwrap();
+        let older = [encode_f32(&p).unwrap(), encode_q8(&p, &cal).unwrap()];
+        p.provenance = Some(provenance.clone());
+        let expected = [encode_f32(&p).unwrap(), encode_q8(&p, &cal).unwrap()];
+        for (old, want) in older.iter().zip(&expected) {
+            assert_ne!(old.as_bytes(), want.as_bytes());
+            let rewritten = with_provenance(old.as_bytes(), Some(provenance.clone())).unwrap();
+            assert_eq!(rewritten.as_bytes(), want.as_bytes());
+            // Without it, the older image comes back byte for byte.
+            assert_eq!(with_provenance(want.as_bytes(), None).unwrap().as_bytes(), old.as_bytes());
+        }
+    }
+    // A corrupt image is refused with the decoder's error, not rewritten.
+    let mut bad = encode_f32(&params(&mut rng, 8, 4, &PAPER, false)).unwrap();
+    let last = bad.as_bytes().len() - 1;
+    bad.as_bytes_mut()[last] ^= 1;
+    assert!(matches!(with_provenance(bad.as_bytes(), Some(provenance)), Err(Error::CrcMismatch { .. })));
+}

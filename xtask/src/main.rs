@@ -389,18 +389,17 @@ fn verify_manifest(root: &Path) -> Result<()> {
 }
 
 /// The manifest of `weights/`: every shipped file (path, bytes, sha256),
-/// sorted, and the hand-written `notes` object of the existing manifest
-/// (what each file pairs with, how it was made, how it scored).
+/// sorted, and the existing manifest's hand-written `notes` object (what
+/// each file pairs with, how it was made, how it scored) and `rewrites`
+/// (files rewritten without changing what they compute, with their earlier
+/// hash; host-harness checks each).
 fn manifest_doc(root: &Path) -> Result<serde_json::Value> {
     use sha2::{Digest, Sha256};
     let weights = root.join("weights");
     let path = weights.join("manifest.json");
-    let notes = if path.exists() {
-        let old: serde_json::Value = read_json(&path, MANIFEST)?;
-        old.get("notes").cloned().unwrap_or_else(|| serde_json::json!({}))
-    } else {
-        serde_json::json!({})
-    };
+    let old: serde_json::Value = if path.exists() { read_json(&path, MANIFEST)? } else { serde_json::json!({}) };
+    let kept = |key: &str| old.get(key).cloned().unwrap_or_else(|| serde_json::json!({}));
+    let (notes, rewrites) = (kept("notes"), kept("rewrites"));
     let mut files = Vec::new();
     let mut stack = vec![weights.clone()];
     while let Some(dir) = stack.pop() {
@@ -427,7 +426,7 @@ fn manifest_doc(root: &Path) -> Result<serde_json::Value> {
             Ok(serde_json::json!({ "path": rel, "bytes": bytes.len(), "sha256": hex }))
         })
         .collect::<Result<_>>()?;
-    Ok(serde_json::json!({ "files": rows, "notes": notes }))
+    Ok(serde_json::json!({ "files": rows, "notes": notes, "rewrites": rewrites }))
 }
 
 /// Names under `weights/` that are not shipped weights: the README, and
@@ -472,6 +471,15 @@ mod tests {
         std::fs::write(root.join("weights/act/model.safetensors"), b"weights").unwrap();
         super::manifest(&root).unwrap();
         super::verify_manifest(&root).unwrap();
+        // Regenerating keeps the hand-written notes and rewrites.
+        let path = root.join("weights/manifest.json");
+        let mut doc: serde_json::Value = serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
+        doc["rewrites"] = serde_json::json!({"act/model.safetensors": {"from_sha256": "ab"}});
+        doc["notes"] = serde_json::json!({"act": "why"});
+        std::fs::write(&path, doc.to_string()).unwrap();
+        super::manifest(&root).unwrap();
+        let kept: serde_json::Value = serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
+        assert_eq!((&kept["rewrites"], &kept["notes"]), (&doc["rewrites"], &doc["notes"]));
         std::fs::write(root.join("weights/act/model.safetensors"), b"weightz").unwrap();
         let err = super::verify_manifest(&root).unwrap_err().to_string();
         assert!(err.contains("weights/act/model.safetensors differs"), "{err}");

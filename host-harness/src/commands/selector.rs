@@ -185,6 +185,49 @@ pub fn export(args: &ExportArgs) -> Result<()> {
     Ok(())
 }
 
+/// Arguments of `upgrade-image`.
+#[derive(Debug, Args)]
+pub struct UpgradeImageArgs {
+    /// The selector image (`.ksel`) from before format version 4.
+    #[arg(long)]
+    pub image: PathBuf,
+    /// The task and the ACT it was trained on.
+    #[command(flatten)]
+    pub act: super::ActArgs,
+    /// Output `.ksel` file (may be --image itself, with --replace).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Replace an existing --out (only a selector image).
+    #[arg(long)]
+    pub replace: bool,
+}
+
+/// Runs `upgrade-image`.
+pub fn upgrade_image(args: &UpgradeImageArgs) -> Result<()> {
+    let act_dir = args.act.dir()?;
+    let u = crate::selector::upgrade::upgrade_image(
+        &args.image,
+        args.act.task,
+        &act_dir,
+        args.act.allow_task_mismatch,
+        &args.out,
+        args.replace,
+    )?;
+    println!(
+        "upgrade-image: {} (version {}, SHA-256 {}) -> {} (version 4, {} bytes, SHA-256 {}), task {} and ACT {}; \
+         the weights are byte for byte the same",
+        args.image.display(),
+        u.from_version,
+        u.from_sha256,
+        args.out.display(),
+        u.bytes,
+        u.to_sha256,
+        args.act.task,
+        act_dir.display()
+    );
+    Ok(())
+}
+
 /// Arguments of `oracle-labels`.
 #[derive(Debug, Args)]
 pub struct OracleLabelsArgs {

@@ -220,22 +220,17 @@ impl TrainedFor<'_> {
     /// then the differences are returned, for the eval file); says so when
     /// the image records neither (a format before version 4).
     fn check(&self, header: &selector_core::image::Header, path: &Path, name: &str) -> Result<Option<String>> {
-        // Images from before format version 4 record nothing; a shipped one
-        // is known by where it is shipped.
-        let (trained_task, trained_act) = match &header.provenance {
-            Some(p) => (p.task.as_str().to_string(), crate::weights::sha256_hex(&p.act_sha256)),
-            None => match crate::weights::shipped_selector_trained_for(path)? {
-                Some(shipped) => shipped,
-                None => {
-                    eprintln!(
-                        "note: policy {name}: {} records no task or ACT (an image from before format version 4), \
-                         so eval cannot check what it was trained for",
-                        path.display()
-                    );
-                    return Ok(None);
-                }
-            },
+        // Images from before format version 4 record nothing, shipped or not.
+        let Some(trained) = &header.provenance else {
+            eprintln!(
+                "note: policy {name}: {} records no task or ACT (an image from before format version 4), so eval \
+                 cannot check what it was trained for; `host-harness upgrade-image` records them",
+                path.display()
+            );
+            return Ok(None);
         };
+        let (trained_task, trained_act) =
+            (trained.task.as_str().to_string(), crate::weights::sha256_hex(&trained.act_sha256));
         let task = self.task.to_string();
         let mut differences = Vec::new();
         if trained_task != task {

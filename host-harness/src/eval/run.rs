@@ -158,10 +158,12 @@ impl EvalPlan {
                 selector_mismatch: None,
                 latency_steps: request.latency_steps,
             };
+            let mut earlier_selector = None;
             let policy_file = match (traits.selector, &spec.file) {
                 (Some(selector), Some(path)) => {
                     let (checked, sha, mismatch) =
                         checked_file(&name, selector, traits.execution, path, &act.policy, &trained_for)?;
+                    earlier_selector = crate::weights::earlier_sha256(path, &sha)?;
                     hashes.selector = Some(sha);
                     hashes.selector_mismatch = mismatch;
                     Some(checked)
@@ -171,7 +173,9 @@ impl EvalPlan {
             };
             let recorded = match doc.policies.get(&name) {
                 None => 0,
-                Some(old) if request.resume => check_resumable(&file, &name, old, &hashes, &numerics)?,
+                Some(old) if request.resume => {
+                    check_resumable(&file, &name, old, &hashes, earlier_selector.as_deref(), &numerics)?
+                }
                 Some(old) => {
                     ensure!(
                         request.replace,
@@ -417,14 +421,20 @@ fn open_output(request: &EvalRequest, file: &Path) -> Result<EvalDoc> {
 
 /// The episodes `old` holds of policy `name`, when `--resume` may keep
 /// them: recorded with the same weights, decay and numerics as this run.
+/// A selector recorded as `earlier_selector` is this run's image before a
+/// rewrite that kept its weights (the manifest's `rewrites`).
 fn check_resumable(
     file: &Path,
     name: &str,
     old: &PolicySummary,
     hashes: &PolicyIdentity,
+    earlier_selector: Option<&str>,
     numerics: &Fingerprint,
 ) -> Result<usize> {
-    let old_hashes = PolicyIdentity::of(name, old);
+    let mut old_hashes = PolicyIdentity::of(name, old);
+    if old_hashes.selector.is_some() && old_hashes.selector.as_deref() == earlier_selector {
+        old_hashes.selector.clone_from(&hashes.selector);
+    }
     ensure!(
         old_hashes.ensemble_m == hashes.ensemble_m,
         "{}: policy {name} was recorded with ensembling decay m = {} and this run uses m = {}; its episodes would \

@@ -17,6 +17,8 @@
 //! * [`train`]: `train-selector`, the loop.
 //! * [`labels`]: `oracle-labels`, the rollout oracle's branch outcomes as data.
 //! * [`distill`]: `distill-selector`, a selector trained on those outcomes.
+//! * [`upgrade`]: `upgrade-image`, an image from before format version 4
+//!   given the task and ACT it was trained for.
 
 pub mod budget;
 pub mod checkpoint;
@@ -31,3 +33,4 @@ pub mod preset;
 pub mod reward;
 pub mod rollout;
 pub mod train;
+pub mod upgrade;
