@@ -24,8 +24,10 @@ fn main() -> Result<()> {
     let pixel_diff = (frames[0].to_kind(Kind::Float) - frames[1].to_kind(Kind::Float)).abs().gt(0.0).sum(Kind::Float);
     println!("pixels that differ: {}", pixel_diff.double_value(&[]) / 3.0);
     let q = policy.normalization().normalize_qpos(&Tensor::from_slice(&qpos.map(|v| v as f32)).view([1, 14]));
-    let out: Vec<_> =
-        frames.iter().map(|f| tch::no_grad(|| policy.model().forward_inference(&q, f)).unwrap()).collect();
+    let out: Vec<_> = frames
+        .iter()
+        .map(|f| tch::no_grad(|| policy.model().forward_inference(&q, f, policy.kernels())).unwrap())
+        .collect();
     let n = out[0].memory.size()[1];
     let diff = |a: &Tensor, b: &Tensor| (a - b).abs().max().double_value(&[]);
     let scale = |a: &Tensor| a.abs().max().double_value(&[]);

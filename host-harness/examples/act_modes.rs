@@ -3,6 +3,7 @@
 //! (z = 0) against the targets.
 //! `cargo run --release -p host-harness --example act_modes -- ACT_DIR DATA_DIR [EPISODES]`
 use anyhow::Result;
+use host_harness::act::kernels::Pass;
 use host_harness::act::policy::ActPolicy;
 use host_harness::act::train::{batch_loss, batch_rng, sample_batch, DataSet};
 use tch::Kind;
@@ -26,7 +27,9 @@ fn main() -> Result<()> {
         train_mode += t.l1.double_value(&[]);
         eval_mode += e.l1.double_value(&[]);
         let norm = policy.normalization();
-        let out = tch::no_grad(|| policy.model().forward_inference(&norm.normalize_qpos(&batch.qpos), &batch.images))?;
+        let out = tch::no_grad(|| {
+            policy.model().forward_inference(&norm.normalize_qpos(&batch.qpos), &batch.images, policy.kernels())
+        })?;
         let target = norm.normalize_actions(&batch.actions);
         let valid = batch.is_pad.logical_not().to_kind(Kind::Float).unsqueeze(-1);
         let l1 = ((out.actions - &target).abs() * &valid).sum(Kind::Float) / (valid.sum(Kind::Float) * 14.0);
@@ -35,7 +38,14 @@ fn main() -> Result<()> {
         // dropout itself, not the latent, give the low training loss?
         let q = norm.normalize_qpos(&batch.qpos);
         let hidden = tch::no_grad(|| {
-            policy.model().forward_train(&q, &batch.images, &target.zeros_like(), &batch.is_pad, &batch.noise, true)
+            policy.model().forward_train(
+                &q,
+                &batch.images,
+                &target.zeros_like(),
+                &batch.is_pad,
+                &batch.noise,
+                Pass::Train,
+            )
         })?;
         let l1 = ((hidden.actions - &target).abs() * &valid).sum(Kind::Float) / (valid.sum(Kind::Float) * 14.0);
         hidden_l1 += l1.double_value(&[]);

@@ -7,5 +7,5 @@ fn main() {
         host_harness::numerics::libtorch::set_onednn_enabled(false);
     }
     tch::set_num_threads(1);
-    println!("{}", host_harness::numerics::probe::probe_hash());
+    println!("{}", host_harness::act::probe::probe_hash(host_harness::act::kernels::ActKernels::DEFAULT));
 }

@@ -5,12 +5,13 @@
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
+use host_harness::act::kernels::ActKernels;
 use host_harness::commands::{act, bench, eval, experiment, lerobot, selector, sim};
 use host_harness::numerics::{self, Mode};
 
-/// `host-harness numerics`: the fingerprint, as results record it.
-fn print_numerics() -> anyhow::Result<()> {
-    let fingerprint = host_harness::act::fingerprint::this_process();
+/// `host-harness numerics`: the fingerprint of ACT on `kernels`, as results record it.
+fn print_numerics(kernels: ActKernels) -> anyhow::Result<()> {
+    let fingerprint = host_harness::act::fingerprint::of(kernels);
     println!("{}", serde_json::to_string_pretty(&fingerprint)?);
     eprintln!("{}", fingerprint.summary());
     Ok(())
@@ -37,10 +38,13 @@ struct Cli {
     /// own dispatch: 1.3x to 1.7x slower under portable numerics, other
     /// bits; the numerics of results/history/aten/) or `openvino` (the whole
     /// graph on OpenVINO, checked against libtorch at load: about 1.5x
-    /// faster than `onednn`; bits tied to the CPU). Part of the numerics
+    /// faster than `onednn`; bits tied to the CPU). eval, experiment,
+    /// train-act (its validation loss), train-selector, oracle-labels, bench
+    /// act and numerics run it; the other commands' checks run the default.
+    /// Part of the numerics
     /// fingerprint.
-    #[arg(long, global = true, value_enum, default_value_t = numerics::ActKernels::default(), env = "KSEL_ACT_KERNELS")]
-    act_kernels: numerics::ActKernels,
+    #[arg(long, global = true, value_enum, default_value_t = ActKernels::default(), env = "KSEL_ACT_KERNELS")]
+    act_kernels: ActKernels,
     #[command(subcommand)]
     command: Command,
 }
@@ -106,13 +110,12 @@ fn main() -> ExitCode {
     host_harness::malloc::retain_freed_memory();
     let cli = Cli::parse();
     // Before any tensor work: libtorch reads its dispatch settings once.
-    if let Err(e) =
-        numerics::apply(numerics::Settings { mode: cli.numerics, threads: cli.threads, act_kernels: cli.act_kernels })
-    {
+    if let Err(e) = numerics::apply(numerics::Settings { mode: cli.numerics, threads: cli.threads }) {
         eprintln!("error: {e:#}");
         return ExitCode::FAILURE;
     }
-    if cli.act_kernels == numerics::ActKernels::Openvino {
+    let kernels = cli.act_kernels;
+    if kernels == ActKernels::Openvino {
         // Now, before any seed is set: the probe builds a model, which draws
         // from torch's generator. A missing OpenVINO is reported here.
         if let Err(e) = host_harness::act::fingerprint::openvino_identity() {
@@ -126,15 +129,15 @@ fn main() -> ExitCode {
         Command::ScriptedEval(args) => sim::scripted_eval(&args),
         Command::Record(args) => sim::record_episodes(&args),
         Command::Replay(args) => sim::replay(&args),
-        Command::TrainAct(args) => act::train_act(&args),
+        Command::TrainAct(args) => act::train_act(&args, kernels),
         Command::ShipAct(args) => act::ship_act(&args),
-        Command::TrainSelector(args) => selector::train_selector(&args),
+        Command::TrainSelector(args) => selector::train_selector(&args, kernels),
         Command::Export(args) => selector::export(&args),
         Command::UpgradeImage(args) => selector::upgrade_image(&args),
-        Command::OracleLabels(args) => selector::oracle_labels(&args),
+        Command::OracleLabels(args) => selector::oracle_labels(&args, kernels),
         Command::DistillSelector(args) => selector::distill_selector(&args),
-        Command::Eval(args) => eval::eval(&args),
-        Command::Experiment(which) => experiment::run(&which),
+        Command::Eval(args) => eval::eval(&args, kernels),
+        Command::Experiment(which) => experiment::run(&which, kernels),
         Command::Merge(args) => eval::merge(&args),
         Command::Table(args) => eval::table(&args),
         Command::Frontier(args) => eval::frontier(&args),
@@ -143,8 +146,8 @@ fn main() -> ExitCode {
         Command::ImportLerobot(args) => lerobot::import_lerobot(&args),
         Command::ExportLerobot(args) => lerobot::export_lerobot(&args),
         Command::ImportDataset(args) => lerobot::import_dataset(&args),
-        Command::Numerics => print_numerics(),
-        Command::Bench(which) => bench::run(&which),
+        Command::Numerics => print_numerics(kernels),
+        Command::Bench(which) => bench::run(&which, kernels),
         Command::Latency(args) => bench::latency(&args),
     };
     match result {

@@ -127,7 +127,9 @@ fn shapes_and_selector_features() {
     assert_eq!(out.features_of(1).len(), 48);
 
     // The features are [mean of image tokens, joint-state token, style token].
-    let forward = tch::no_grad(|| policy.model().forward_inference(&qpos, &images).unwrap());
+    let forward = tch::no_grad(|| {
+        policy.model().forward_inference(&qpos, &images, host_harness::act::kernels::ActKernels::DEFAULT).unwrap()
+    });
     assert_eq!(forward.memory.size(), [3, 2 + 48, 16]);
     let m = &forward.memory;
     let expected =
@@ -139,7 +141,10 @@ fn shapes_and_selector_features() {
     let actions = Tensor::randn([3, 10, 14], (Kind::Float, Device::Cpu));
     let is_pad = Tensor::zeros([3, 10], (Kind::Bool, Device::Cpu));
     let noise = Tensor::randn([3, 32], (Kind::Float, Device::Cpu));
-    let train = policy.model().forward_train(&qpos, &images, &actions, &is_pad, &noise, true).unwrap();
+    let train = policy
+        .model()
+        .forward_train(&qpos, &images, &actions, &is_pad, &noise, host_harness::act::kernels::Pass::Train)
+        .unwrap();
     assert_eq!(train.actions.size(), [3, 10, 14]);
     assert_eq!(train.mu.size(), [3, 32]);
     assert_eq!(train.logvar.size(), [3, 32]);
@@ -190,8 +195,23 @@ fn frozen_batch_norm_ignores_the_batch_and_is_not_trained() {
         let is_pad = Tensor::zeros([3, 10], (Kind::Bool, Device::Cpu));
         let noise = Tensor::zeros([3, 32], (Kind::Float, Device::Cpu));
         let m = policy.model();
-        let train = tch::no_grad(|| m.forward_train(&qpos, &images, &actions, &is_pad, &noise, true).unwrap().actions);
-        let eval = tch::no_grad(|| m.forward_train(&qpos, &images, &actions, &is_pad, &noise, false).unwrap().actions);
+        let train = tch::no_grad(|| {
+            m.forward_train(&qpos, &images, &actions, &is_pad, &noise, host_harness::act::kernels::Pass::Train)
+                .unwrap()
+                .actions
+        });
+        let eval = tch::no_grad(|| {
+            m.forward_train(
+                &qpos,
+                &images,
+                &actions,
+                &is_pad,
+                &noise,
+                host_harness::act::kernels::Pass::Eval(host_harness::act::kernels::ActKernels::DEFAULT),
+            )
+            .unwrap()
+            .actions
+        });
         (&train - &eval).abs().max().double_value(&[])
     };
     // The training flag also moves the layers from ATen's kernels to the
@@ -215,7 +235,9 @@ fn resnet18_backbone_gives_stride_32_tokens() {
     let policy = ActPolicy::new(&config, Normalization::identity(), Device::Cpu).unwrap();
     let qpos = Tensor::zeros([2, 14], (Kind::Float, Device::Cpu));
     let images = Tensor::zeros([2, 64, 96, 3], (Kind::Uint8, Device::Cpu));
-    let out = tch::no_grad(|| policy.model().forward_inference(&qpos, &images).unwrap());
+    let out = tch::no_grad(|| {
+        policy.model().forward_inference(&qpos, &images, host_harness::act::kernels::ActKernels::DEFAULT).unwrap()
+    });
     assert_eq!(out.memory.size(), [2, 2 + 6, 16]);
     assert_eq!(out.actions.size(), [2, 10, 14]);
 }
@@ -246,8 +268,15 @@ fn tiny_model_overfits_two_episodes() {
     tch::set_num_threads(2);
     let data = two_episodes();
     let preset = Preset { description: String::new(), model: tiny_config(), train: tiny_train(300) };
-    let options =
-        TrainOptions { preset, out_dir: None, resume: false, device: Device::Cpu, progress: false, init_from: None };
+    let options = TrainOptions {
+        preset,
+        out_dir: None,
+        resume: false,
+        device: Device::Cpu,
+        progress: false,
+        init_from: None,
+        kernels: host_harness::act::kernels::ActKernels::DEFAULT,
+    };
     let start = std::time::Instant::now();
     let report = train::train(&data, &options).unwrap();
     eprintln!("overfit: {:.1} ms/step", start.elapsed().as_secs_f64() * 1e3 / 300.0);
@@ -410,6 +439,7 @@ fn same_seed_same_batches_and_resume_matches_an_uninterrupted_run() {
         device: Device::Cpu,
         progress: false,
         init_from: None,
+        kernels: host_harness::act::kernels::ActKernels::DEFAULT,
     };
     let whole = train::train(&data, &options(&whole_dir, false)).unwrap();
     assert_eq!(whole.val_episodes.len(), 1);
@@ -521,6 +551,7 @@ fn smoke_preset_trains_on_recorded_episodes_and_drives_the_sim() {
         device: Device::Cpu,
         progress: false,
         init_from: None,
+        kernels: host_harness::act::kernels::ActKernels::DEFAULT,
     };
     let report = train::train_from_dir(&data_dir, &options).unwrap();
     assert_eq!(report.state.step, 30);
@@ -576,6 +607,7 @@ fn init_starts_from_a_checkpoints_weights_and_refuses_another_architecture() {
         device: Device::Cpu,
         progress: false,
         init_from: None,
+        kernels: host_harness::act::kernels::ActKernels::DEFAULT,
     };
     train::train(&data, &options).unwrap();
     let last = source_dir.join("last");

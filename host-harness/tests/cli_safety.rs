@@ -71,10 +71,12 @@ impl Scratch {
 
     /// The error `prepare` gives for `extra`; nothing may have been written.
     fn refusal(&self, extra: &[&str]) -> String {
-        let err = match self.args(extra).request().and_then(EvalPlan::prepare) {
-            Ok(_) => panic!("{extra:?} was accepted"),
-            Err(e) => format!("{e:#}"),
-        };
+        let err =
+            match self.args(extra).request(host_harness::act::kernels::ActKernels::DEFAULT).and_then(EvalPlan::prepare)
+            {
+                Ok(_) => panic!("{extra:?} was accepted"),
+                Err(e) => format!("{e:#}"),
+            };
         assert!(!self.out().exists(), "{extra:?}: a refused run wrote {}", self.out().display());
         err
     }
@@ -105,7 +107,12 @@ fn every_policy_is_checked_before_the_first_episode() {
     assert_contains(&s.refusal(&["--policies="]), "empty entry");
     assert_contains(&s.refusal(&["--policies=fixed_k101"]), "longer than ACT's chunk");
     // The good list is accepted.
-    EvalPlan::prepare(s.args(&[&format!("--policies=fixed_k100,{good}")]).request().unwrap()).unwrap();
+    EvalPlan::prepare(
+        s.args(&[&format!("--policies=fixed_k100,{good}")])
+            .request(host_harness::act::kernels::ActKernels::DEFAULT)
+            .unwrap(),
+    )
+    .unwrap();
 }
 
 #[test]
@@ -127,7 +134,12 @@ fn images_must_match_their_label_and_the_chunk() {
         &err,
         "was trained for Ensembled execution but policy adaptive_f32 runs Plain: name it adaptive_te",
     );
-    EvalPlan::prepare(s.args(&[&format!("--policies=adaptive_te={}", te.display())]).request().unwrap()).unwrap();
+    EvalPlan::prepare(
+        s.args(&[&format!("--policies=adaptive_te={}", te.display())])
+            .request(host_harness::act::kernels::ActKernels::DEFAULT)
+            .unwrap(),
+    )
+    .unwrap();
     let flash = s.image("a.bin", Kind::F32, &PAPER_CANDIDATES, 100);
     assert_contains(&s.refusal(&[&format!("--policies=adaptive_f32={}", flash.display())]), "is a flash binary");
     // Wider than the firmware runs: refused before the run, with the limit
@@ -169,7 +181,12 @@ fn an_act_of_another_task_is_refused_unless_asked_for() {
     let err = s.refusal(&["--policies=fixed_k100"]);
     assert_contains(&err, "trained for sim_insertion_scripted, not sim_transfer_cube_scripted");
     assert_contains(&err, "--allow-task-mismatch");
-    EvalPlan::prepare(s.args(&["--policies=fixed_k100", "--allow-task-mismatch"]).request().unwrap()).unwrap();
+    EvalPlan::prepare(
+        s.args(&["--policies=fixed_k100", "--allow-task-mismatch"])
+            .request(host_harness::act::kernels::ActKernels::DEFAULT)
+            .unwrap(),
+    )
+    .unwrap();
 }
 
 #[test]
@@ -198,14 +215,19 @@ fn an_unwritable_output_is_found_before_any_episode() {
     ])
     .unwrap()
     .eval;
-    let err = format!("{:#}", EvalPlan::prepare(args.request().unwrap()).err().expect("refused"));
+    let err = format!(
+        "{:#}",
+        EvalPlan::prepare(args.request(host_harness::act::kernels::ActKernels::DEFAULT).unwrap())
+            .err()
+            .expect("refused")
+    );
     assert_contains(&err, "is a file, not a folder");
 }
 
 #[test]
 fn the_default_output_is_outside_the_committed_results() {
     let args = Cli::try_parse_from(["eval", "--task=sim_transfer_cube_human", "--act=x"]).unwrap().eval;
-    let request = args.request().unwrap();
+    let request = args.request(host_harness::act::kernels::ActKernels::DEFAULT).unwrap();
     assert_eq!(request.out, Path::new("target/eval/sim_transfer_cube_human/eval.json"));
 }
 
@@ -304,13 +326,18 @@ fn episodes_under_other_numerics_are_not_paired_unless_asked_for() {
     use host_harness::eval::schema::EvalDoc;
 
     let s = Scratch::new("numerics", "sim_transfer_cube_scripted");
-    let mut elsewhere = host_harness::act::fingerprint::this_process();
+    let mut elsewhere = host_harness::act::fingerprint::of(host_harness::act::kernels::ActKernels::DEFAULT);
     elsewhere.probe = "0000000000000000".into();
     elsewhere.threads += 1;
     write_recorded(&s, &s.out(), "fixed_k100", elsewhere.clone());
     let before = std::fs::read(s.out()).unwrap();
-    let prepare =
-        |extra: &[&str]| s.args(extra).request().and_then(EvalPlan::prepare).map(|_| ()).map_err(|e| format!("{e:#}"));
+    let prepare = |extra: &[&str]| {
+        s.args(extra)
+            .request(host_harness::act::kernels::ActKernels::DEFAULT)
+            .and_then(EvalPlan::prepare)
+            .map(|_| ())
+            .map_err(|e| format!("{e:#}"))
+    };
     // --resume onto episodes of other numerics: refused, even with the flag.
     let err = prepare(&["--policies=fixed_k100", "--resume"]).unwrap_err();
     assert_contains(&err, "recorded under other numerics");
@@ -329,7 +356,10 @@ fn episodes_under_other_numerics_are_not_paired_unless_asked_for() {
 
     // merge: shards of one policy under two numerics.
     let (a, b) = (s.dir.join("eval.shard-0-of-2.json"), s.dir.join("eval.shard-1-of-2.json"));
-    for (path, index, numerics) in [(&a, 0, host_harness::act::fingerprint::this_process()), (&b, 1, elsewhere)] {
+    for (path, index, numerics) in [
+        (&a, 0, host_harness::act::fingerprint::of(host_harness::act::kernels::ActKernels::DEFAULT)),
+        (&b, 1, elsewhere),
+    ] {
         write_recorded(&s, path, "fixed_k100", numerics);
         let mut doc = EvalDoc::load(path).unwrap();
         doc.shard = Some(host_harness::eval::schema::ShardInfo { index, count: 2, episodes: 2 });
@@ -484,13 +514,28 @@ fn trainers_never_replace_what_they_do_not_own() {
 #[test]
 fn a_second_writer_of_one_eval_file_is_refused_naming_the_first() {
     let s = Scratch::new("two-writers", "sim_transfer_cube_scripted");
-    let first = EvalPlan::prepare(s.args(&["--policies=fixed_k100"]).request().unwrap()).unwrap();
-    let err = format!("{:#}", EvalPlan::prepare(s.args(&["--policies=fixed_k30"]).request().unwrap()).err().unwrap());
+    let first = EvalPlan::prepare(
+        s.args(&["--policies=fixed_k100"]).request(host_harness::act::kernels::ActKernels::DEFAULT).unwrap(),
+    )
+    .unwrap();
+    let err = format!(
+        "{:#}",
+        EvalPlan::prepare(
+            s.args(&["--policies=fixed_k30"]).request(host_harness::act::kernels::ActKernels::DEFAULT).unwrap()
+        )
+        .err()
+        .unwrap()
+    );
     assert_contains(&err, "is being written by another command");
     assert_contains(&err, &format!("process {}", std::process::id()));
     drop(first);
     // Done: the next writer goes ahead, and no lock file stays behind.
-    drop(EvalPlan::prepare(s.args(&["--policies=fixed_k30"]).request().unwrap()).unwrap());
+    drop(
+        EvalPlan::prepare(
+            s.args(&["--policies=fixed_k30"]).request(host_harness::act::kernels::ActKernels::DEFAULT).unwrap(),
+        )
+        .unwrap(),
+    );
     assert!(!s.dir.join(".eval.json.lock").exists());
 }
 
@@ -503,10 +548,20 @@ fn resume_and_merge_refuse_another_ensembling_decay() {
     use host_harness::eval::schema::{EvalDoc, PolicyIdentity};
 
     let s = Scratch::new("ensemble-m", "sim_transfer_cube_scripted");
-    let prepare =
-        |extra: &[&str]| s.args(extra).request().and_then(EvalPlan::prepare).map(|_| ()).map_err(|e| format!("{e:#}"));
+    let prepare = |extra: &[&str]| {
+        s.args(extra)
+            .request(host_harness::act::kernels::ActKernels::DEFAULT)
+            .and_then(EvalPlan::prepare)
+            .map(|_| ())
+            .map_err(|e| format!("{e:#}"))
+    };
     for name in ["fixed_k10_te", "temporal_ensemble"] {
-        write_recorded(&s, &s.out(), name, host_harness::act::fingerprint::this_process());
+        write_recorded(
+            &s,
+            &s.out(),
+            name,
+            host_harness::act::fingerprint::of(host_harness::act::kernels::ActKernels::DEFAULT),
+        );
         let mut doc = EvalDoc::load(&s.out()).unwrap();
         let p = doc.policies.remove(name).unwrap();
         let identity = PolicyIdentity { ensemble_m: Some(0.01), ..PolicyIdentity::of(name, &p) };
@@ -525,7 +580,12 @@ fn resume_and_merge_refuse_another_ensembling_decay() {
     }
     // Files from before m was recorded.
     let summary = |name: &str| {
-        write_recorded(&s, &s.out(), name, host_harness::act::fingerprint::this_process());
+        write_recorded(
+            &s,
+            &s.out(),
+            name,
+            host_harness::act::fingerprint::of(host_harness::act::kernels::ActKernels::DEFAULT),
+        );
         EvalDoc::load(&s.out()).unwrap().policies.remove(name).unwrap()
     };
     let old_rule = summary("fixed_k10_te");
@@ -541,7 +601,12 @@ fn resume_and_merge_refuse_another_ensembling_decay() {
     // merge: two shards of one policy under two m.
     let (a, b) = (s.dir.join("eval.shard-0-of-2.json"), s.dir.join("eval.shard-1-of-2.json"));
     for (path, index, m) in [(&a, 0, 0.01f64), (&b, 1, 0.9)] {
-        write_recorded(&s, path, "fixed_k10_te", host_harness::act::fingerprint::this_process());
+        write_recorded(
+            &s,
+            path,
+            "fixed_k10_te",
+            host_harness::act::fingerprint::of(host_harness::act::kernels::ActKernels::DEFAULT),
+        );
         let mut doc = EvalDoc::load(path).unwrap();
         doc.shard = Some(host_harness::eval::schema::ShardInfo { index, count: 2, episodes: 2 });
         let mut p = doc.policies.remove("fixed_k10_te").unwrap();
@@ -563,7 +628,7 @@ fn a_merged_row_names_every_cpu_its_shards_ran_on() {
     use host_harness::eval::schema::{EvalDoc, PolicyIdentity, ShardInfo};
 
     let s = Scratch::new("shard-cpus", "sim_transfer_cube_scripted");
-    let mut here = host_harness::act::fingerprint::this_process();
+    let mut here = host_harness::act::fingerprint::of(host_harness::act::kernels::ActKernels::DEFAULT);
     here.mode = host_harness::numerics::Mode::Portable;
     let mut there = here.clone();
     there.cpu.model = "Another CPU".into();
@@ -612,7 +677,13 @@ fn act_folders_one_level_off_say_what_to_pass() {
         ])
         .unwrap()
         .eval;
-        format!("{:#}", args.request().and_then(EvalPlan::prepare).map(|_| ()).unwrap_err())
+        format!(
+            "{:#}",
+            args.request(host_harness::act::kernels::ActKernels::DEFAULT)
+                .and_then(EvalPlan::prepare)
+                .map(|_| ())
+                .unwrap_err()
+        )
     };
     let err = eval(&run);
     assert_contains(&err, "is a train-act run folder");
@@ -633,12 +704,22 @@ fn the_doors_refuse_each_class_with_what_to_do() {
     let s = Scratch::new("doors", "sim_transfer_cube_scripted");
 
     // A row of another ACT: refused unless on purpose, and then marked.
-    write_recorded(&s, &s.out(), "fixed_k100", host_harness::act::fingerprint::this_process());
+    write_recorded(
+        &s,
+        &s.out(),
+        "fixed_k100",
+        host_harness::act::fingerprint::of(host_harness::act::kernels::ActKernels::DEFAULT),
+    );
     let mut doc: serde_json::Value = serde_json::from_slice(&std::fs::read(s.out()).unwrap()).unwrap();
     doc["policies"]["fixed_k100"]["act_sha256"] = "ab".repeat(32).into();
     std::fs::write(s.out(), doc.to_string()).unwrap();
     let before = std::fs::read(s.out()).unwrap();
-    let prepare = |extra: &[&str]| s.args(extra).request().and_then(EvalPlan::prepare).map_err(|e| format!("{e:#}"));
+    let prepare = |extra: &[&str]| {
+        s.args(extra)
+            .request(host_harness::act::kernels::ActKernels::DEFAULT)
+            .and_then(EvalPlan::prepare)
+            .map_err(|e| format!("{e:#}"))
+    };
     let err = prepare(&["--policies=fixed_k30"]).err().unwrap();
     assert_contains(&err, "holds policies of another ACT");
     assert_contains(&err, "--allow-mixed-acts");
@@ -661,7 +742,12 @@ fn the_doors_refuse_each_class_with_what_to_do() {
     // Not an eval file at all.
     std::fs::write(s.out(), b"my notes").unwrap();
     assert_contains(
-        &s.args(&[]).request().and_then(EvalPlan::prepare).err().map(|e| format!("{e:#}")).unwrap(),
+        &s.args(&[])
+            .request(host_harness::act::kernels::ActKernels::DEFAULT)
+            .and_then(EvalPlan::prepare)
+            .err()
+            .map(|e| format!("{e:#}"))
+            .unwrap(),
         "is not an eval file",
     );
     assert_eq!(std::fs::read(s.out()).unwrap(), b"my notes");
@@ -683,7 +769,13 @@ fn the_doors_refuse_each_class_with_what_to_do() {
         let argv =
             ["eval".into(), "--task=sim_transfer_cube_scripted".into(), format!("--act={}", s.act.display()), out];
         let args = Cli::try_parse_from(argv).unwrap().eval;
-        format!("{:#}", args.request().and_then(EvalPlan::prepare).err().expect("refused"))
+        format!(
+            "{:#}",
+            args.request(host_harness::act::kernels::ActKernels::DEFAULT)
+                .and_then(EvalPlan::prepare)
+                .err()
+                .expect("refused")
+        )
     };
     assert_contains(&eval(format!("--out={}", link.display())), "is a symbolic link");
     assert!(std::fs::symlink_metadata(&link).unwrap().file_type().is_symlink());
@@ -716,7 +808,12 @@ fn the_doors_refuse_each_class_with_what_to_do() {
 fn a_latency_is_recorded_per_row_and_one_file_holds_one() {
     use host_harness::eval::schema::EvalDoc;
     let s = Scratch::new("latency", "sim_transfer_cube_scripted");
-    let run = |extra: &[&str]| s.args(extra).request().and_then(EvalPlan::prepare).and_then(|p| p.run());
+    let run = |extra: &[&str]| {
+        s.args(extra)
+            .request(host_harness::act::kernels::ActKernels::DEFAULT)
+            .and_then(EvalPlan::prepare)
+            .and_then(|p| p.run())
+    };
     run(&["--policies=fixed_k30", "--latency-steps=3", "--episodes=1"]).unwrap();
     let doc = EvalDoc::load(&s.out()).unwrap();
     let row = &doc.policies["fixed_k30"];

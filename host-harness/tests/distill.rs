@@ -131,7 +131,7 @@ fn a_distilled_selector_picks_the_candidate_that_succeeds() {
     let doc = LabelsDoc {
         task: TASK.to_string(),
         act_sha256: FAKE_SHA.into(),
-        numerics: host_harness::act::fingerprint::this_process(),
+        numerics: host_harness::act::fingerprint::of(host_harness::act::kernels::ActKernels::DEFAULT),
         base: 50,
         ensemble_m: ACT_DECAY,
         candidates: ORACLE_CANDIDATES.to_vec(),

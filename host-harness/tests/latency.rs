@@ -131,8 +131,8 @@ fn lerobot_async_requests_on_its_queue_and_at_g_0_is_vanilla_act() {
 
 #[test]
 fn the_latency_table_times_a_preset_on_each_link() {
+    use host_harness::act::kernels::ActKernels;
     use host_harness::act::latency::{markdown, measure, steps_of, LINKS};
-    use host_harness::numerics::kernels::ActKernels;
     let rows = measure(&["smoke".to_string()], &[ActKernels::Onednn], 3).unwrap();
     assert_eq!(rows.len(), LINKS.len());
     for (row, link) in rows.iter().zip(LINKS) {

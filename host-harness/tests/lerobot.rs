@@ -48,7 +48,14 @@ fn chunks(policy: &ActPolicy, expected: &HashMap<String, Tensor>) -> (Tensor, Te
         let q = states.get(i).view([1, 14]);
         let img = frames.get(i).unsqueeze(0);
         let out = tch::no_grad(|| {
-            policy.model().forward_inference(&policy.normalization().normalize_qpos(&q), &img).unwrap()
+            policy
+                .model()
+                .forward_inference(
+                    &policy.normalization().normalize_qpos(&q),
+                    &img,
+                    host_harness::act::kernels::ActKernels::DEFAULT,
+                )
+                .unwrap()
         });
         normalized.push(out.actions.get(0));
         denormalized.push(policy.infer(&q, &img).unwrap().chunks.get(0));

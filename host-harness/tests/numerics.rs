@@ -101,7 +101,7 @@ fn run_golden(scratch: &Path) -> (Vec<GoldenEpisode>, Fingerprint) {
         let doc = EvalDoc::load(&out).unwrap();
         for name in doc.ordered_policies() {
             let p = &doc.policies[name];
-            if kernels == host_harness::numerics::ActKernels::default().name() {
+            if kernels == host_harness::act::kernels::ActKernels::default().name() {
                 numerics = numerics.or_else(|| p.numerics.clone());
             }
             for e in &p.per_episode {

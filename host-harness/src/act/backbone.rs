@@ -5,11 +5,10 @@ use tch::nn;
 use tch::Tensor;
 
 use super::config::{ActConfig, BackboneKind};
-use crate::numerics::kernels;
+use super::kernels::{ConvGeometry, Pass};
 
-/// A square-kernel 2-D convolution whose inference runs on the process's
-/// [`crate::numerics::ActKernels`] (tch's `nn::Conv2D` keeps its stride and
-/// padding private).
+/// A square-kernel 2-D convolution whose evaluation runs on the pass's
+/// kernels (tch's `nn::Conv2D` keeps its stride and padding private).
 #[derive(Debug)]
 pub(super) struct Conv2d {
     layer: nn::Conv2D,
@@ -24,14 +23,9 @@ impl Conv2d {
         Self { layer, stride, padding }
     }
 
-    /// [B, C_in, H, W] -> [B, C_out, H', W']: ATen's layer (with gradients)
-    /// when `train`, else the process's kernels.
-    pub(super) fn forward(&self, x: &Tensor, train: bool) -> Tensor {
-        if train {
-            return x.apply(&self.layer);
-        }
-        let (s, p) = (self.stride, self.padding);
-        kernels::conv2d(x, &self.layer.ws, self.layer.bs.as_ref(), [s, s], [p, p], [1, 1], 1)
+    /// [B, C_in, H, W] -> [B, C_out, H', W'].
+    pub(super) fn forward(&self, x: &Tensor, pass: Pass) -> Tensor {
+        pass.conv2d(x, &self.layer, ConvGeometry::square(self.stride, self.padding))
     }
 }
 
@@ -81,9 +75,9 @@ impl BasicBlock {
     }
 
     /// [B, C_in, h, w] -> [B, C_out, h / stride, w / stride]; batch norm
-    /// from the batch's statistics when `batch_stats`, gradients when `train`.
-    pub(super) fn forward(&self, x: &Tensor, batch_stats: bool, train: bool) -> Tensor {
-        let conv = |x: &Tensor, layer: &Conv2d| layer.forward(x, train);
+    /// from the batch's statistics when `batch_stats`, gradients when training.
+    pub(super) fn forward(&self, x: &Tensor, batch_stats: bool, pass: Pass) -> Tensor {
+        let conv = |x: &Tensor, layer: &Conv2d| layer.forward(x, pass);
         let y = conv(&conv(x, &self.conv1).apply_t(&self.bn1, batch_stats).relu(), &self.conv2)
             .apply_t(&self.bn2, batch_stats);
         let skip = match &self.shortcut {
@@ -153,16 +147,16 @@ impl Backbone {
     }
 
     /// [B, 3, H, W] -> [B, C, h, w]; batch norm from the batch's statistics
-    /// when `batch_stats`, gradients when `train` (inference runs on
-    /// [`crate::numerics::ActKernels`]).
-    pub(super) fn forward(&self, x: &Tensor, batch_stats: bool, train: bool) -> Tensor {
-        let conv = |x: &Tensor, layer: &Conv2d| layer.forward(x, train);
+    /// when `batch_stats`, gradients when training (evaluation runs on the
+    /// pass's kernels).
+    pub(super) fn forward(&self, x: &Tensor, batch_stats: bool, pass: Pass) -> Tensor {
+        let conv = |x: &Tensor, layer: &Conv2d| layer.forward(x, pass);
         match self {
             Backbone::Resnet18 { conv1, bn1, blocks } => {
                 let mut y =
                     conv(x, conv1).apply_t(bn1, batch_stats).relu().max_pool2d([3, 3], [2, 2], [1, 1], [1, 1], false);
                 for block in blocks {
-                    y = block.forward(&y, batch_stats, train);
+                    y = block.forward(&y, batch_stats, pass);
                 }
                 y
             }

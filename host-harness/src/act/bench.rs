@@ -20,9 +20,8 @@ use anyhow::{bail, ensure, Context, Result};
 use serde::Serialize;
 use tch::{Device, Kind, Tensor};
 
+use crate::act::kernels::ActKernels;
 use crate::machine::load_average_1min;
-use crate::numerics::kernels::{act_kernels, set_act_kernels};
-use crate::numerics::ActKernels;
 use guarded_io::Output;
 
 /// What `bench act` measures.
@@ -41,6 +40,8 @@ pub struct ActBenchOptions {
     /// Time single repetitions on command from stdin (see the module docs)
     /// instead of writing `out`.
     pub serve: bool,
+    /// The kernels ACT's inference runs on (a `--serve` command may name others).
+    pub kernels: ActKernels,
 }
 
 /// Timed training steps at d_model >= 512 (about 8 s each here).
@@ -125,11 +126,11 @@ struct Case {
 }
 
 impl Case {
-    fn new(name: &str, reps: usize) -> Result<Self> {
+    fn new(name: &str, reps: usize, kernels: ActKernels) -> Result<Self> {
         let preset = Preset::load(name)?;
         let m = preset.model.clone();
         tch::manual_seed(0);
-        let policy = ActPolicy::new(&m, Normalization::identity(), Device::Cpu)?;
+        let policy = ActPolicy::new(&m, Normalization::identity(), Device::Cpu)?.with_kernels(kernels);
         let parameters = policy.var_store().trainable_variables().iter().map(|t| t.numel() as i64).sum();
         let inputs = |b: i64| {
             (
@@ -185,7 +186,7 @@ impl Case {
         for (batch, (qpos, images)) in [(1, &self.single), (8, &self.eight)] {
             let file = |ext: &str| format!("{}.b{batch}.{ext}", self.name);
             out.write_in(&file("onnx"), &crate::act::onnx::export(&self.policy, batch)?)?;
-            let forward = tch::no_grad(|| self.policy.model().forward_inference(qpos, images))?;
+            let forward = tch::no_grad(|| self.policy.model().forward_inference(qpos, images, self.policy.kernels()))?;
             let f32_bytes = |t: &Tensor| -> Result<Vec<u8>> {
                 let v = Vec::<f32>::try_from(t.to_kind(Kind::Float).contiguous().view(-1))?;
                 Ok(v.iter().flat_map(|x| x.to_le_bytes()).collect())
@@ -241,7 +242,7 @@ pub fn bench_act(args: &ActBenchOptions) -> Result<()> {
     ensure!(args.reps > 0, "--reps must be positive");
     let load_at_start = load_average_1min();
     tch::set_num_threads(args.threads);
-    let numerics = crate::act::fingerprint::this_process();
+    let numerics = crate::act::fingerprint::of(args.kernels);
     let peak = crate::machine::f32_peak_gflops();
     let report = |presets| Report {
         threads: args.threads,
@@ -255,13 +256,14 @@ pub fn bench_act(args: &ActBenchOptions) -> Result<()> {
     };
     let out = if args.serve { None } else { Some(Output::file(&args.out).replace(args.replace).open()?) };
     if args.serve {
-        let mut cases = args.presets.iter().map(|name| Case::new(name, args.reps)).collect::<Result<Vec<_>>>()?;
+        let mut cases =
+            args.presets.iter().map(|name| Case::new(name, args.reps, args.kernels)).collect::<Result<Vec<_>>>()?;
         let shapes = serde_json::to_string(&report(cases.iter().map(|c| c.row(None)).collect()))?;
-        return serve(&mut cases, &shapes);
+        return serve(&mut cases, &shapes, args.kernels);
     }
     let mut rows = Vec::new();
     for name in &args.presets {
-        let mut case = Case::new(name, args.reps)?;
+        let mut case = Case::new(name, args.reps, args.kernels)?;
         let infer1 = case.median_ms(Measure::Infer1, args.reps)?;
         let infer8 = case.median_ms(Measure::Infer8, args.reps)?;
         let step = case.median_ms(Measure::Train, case.train_reps)?;
@@ -285,10 +287,9 @@ pub fn bench_act(args: &ActBenchOptions) -> Result<()> {
 const SERVE_COMMANDS: &str = "PRESET infer1|infer8|train [aten|onednn], PRESET export DIR, or quit";
 
 /// `--serve`: prints `shapes`, then answers `PRESET MEASURE [KERNELS]`
-/// lines with one repetition's milliseconds (under `KERNELS`, else the
-/// process's [`ActKernels`]) until `quit` or the end of input.
-fn serve(cases: &mut [Case], shapes: &str) -> Result<()> {
-    let process_kernels = act_kernels();
+/// lines with one repetition's milliseconds (under `KERNELS`, else
+/// `kernels`) until `quit` or the end of input.
+fn serve(cases: &mut [Case], shapes: &str, kernels: ActKernels) -> Result<()> {
     let mut out = std::io::stdout().lock();
     writeln!(out, "{shapes}")?;
     out.flush()?;
@@ -308,15 +309,15 @@ fn serve(cases: &mut [Case], shapes: &str) -> Result<()> {
                         writeln!(out, "exported")?;
                     }
                     [measure] => {
-                        set_act_kernels(process_kernels);
+                        case.policy.set_kernels(kernels);
                         writeln!(out, "{:.6}", case.time_ms(Measure::parse(measure)?)?)?;
                     }
-                    [measure, kernels] => {
-                        let kernels = <ActKernels as clap::ValueEnum>::from_str(kernels, false)
-                            .map_err(|e| anyhow::anyhow!("{kernels:?} is not a kernel choice: {e}"))?;
-                        set_act_kernels(kernels);
+                    [measure, named] => {
+                        let named = <ActKernels as clap::ValueEnum>::from_str(named, false)
+                            .map_err(|e| anyhow::anyhow!("{named:?} is not a kernel choice: {e}"))?;
+                        case.policy.set_kernels(named);
                         let ms = case.time_ms(Measure::parse(measure)?);
-                        set_act_kernels(process_kernels);
+                        case.policy.set_kernels(kernels);
                         writeln!(out, "{:.6}", ms?)?;
                     }
                     _ => bail!("cannot read command {line:?}: use {SERVE_COMMANDS}"),

@@ -9,6 +9,7 @@ use tch::nn;
 
 use super::config::{Preset, TrainConfig};
 use super::data::DataSet;
+use super::kernels::ActKernels;
 use super::policy::{ActPolicy, CheckpointConfig, WeightStorage};
 use super::train::StepLosses;
 
@@ -39,8 +40,8 @@ pub struct TrainState {
 }
 
 impl TrainState {
-    /// The state of a run that has not taken a step.
-    pub fn new(preset: Preset, data_hash: String, init_from: Option<String>) -> Self {
+    /// The state of a run that has not taken a step, on `kernels`.
+    pub fn new(preset: Preset, data_hash: String, init_from: Option<String>, kernels: ActKernels) -> Self {
         Self {
             step: 0,
             best_val_loss: None,
@@ -50,7 +51,7 @@ impl TrainState {
             train_history: Vec::new(),
             val_history: Vec::new(),
             init_from,
-            numerics: Some(crate::act::fingerprint::this_process()),
+            numerics: Some(crate::act::fingerprint::of(kernels)),
         }
     }
 }

@@ -1,6 +1,6 @@
-//! This process's numerics fingerprint: the environment `numerics` sets
-//! up, the kernels ACT's inference runs on, the probe through them, and
-//! OpenVINO's identity when OpenVINO runs ACT. Computed here, beside the
+//! The numerics fingerprint of a policy in this process: the environment
+//! `numerics` sets up, the kernels the policy's inference runs on, the
+//! probe through them, and OpenVINO's identity when OpenVINO runs ACT. Computed here, beside the
 //! OpenVINO network it may compile: `numerics` keeps the fingerprint's data
 //! and the environment, and builds no model.
 
@@ -8,11 +8,13 @@ use std::collections::BTreeMap;
 
 use anyhow::{bail, Result};
 
-use crate::numerics::kernels::{self, ActKernels};
-use crate::numerics::{self, libtorch, probe, Cpu, Fingerprint, DISPATCH_VARIABLES};
+use super::kernels::ActKernels;
+use super::probe;
+use crate::numerics::{self, libtorch, Cpu, Fingerprint, DISPATCH_VARIABLES};
 
-/// This process's fingerprint (runs the probe: a few milliseconds).
-pub fn this_process() -> Fingerprint {
+/// The fingerprint of ACT's inference on `kernels` in this process (runs
+/// the probe: a few milliseconds).
+pub fn of(kernels: ActKernels) -> Fingerprint {
     let mut dispatch: BTreeMap<String, String> = DISPATCH_VARIABLES
         .iter()
         .map(|v| (v.to_string(), std::env::var(v).unwrap_or_else(|_| "unset".to_string())))
@@ -21,11 +23,10 @@ pub fn this_process() -> Fingerprint {
     // Recorded only off ATen's kernels, so that every fingerprint from
     // before the choice existed keeps its label (not off the default,
     // which has moved).
-    let kernels = kernels::act_kernels();
     if kernels != ActKernels::Aten {
         dispatch.insert("act_kernels".into(), kernels.name().into());
     }
-    let mut probe = probe::probe_hash();
+    let mut probe = probe::probe_hash(kernels);
     if kernels == ActKernels::Openvino {
         // OpenVINO's version and its own probe: the network's bits come from it.
         let (version, hash) = openvino_identity().unwrap_or_else(|e| (format!("unavailable ({e})"), "none".into()));
@@ -61,18 +62,18 @@ pub fn openvino_identity() -> Result<(String, String), String> {
 }
 
 /// Checks that a training run recorded under `recorded` (in `dir`) may be
-/// resumed in this process: a resumed run repeats the uninterrupted one bit
-/// for bit only under the same numerics. A run from before fingerprints is
+/// resumed in this process on `kernels`: a resumed run repeats the
+/// uninterrupted one bit for bit only under the same numerics. A run from before fingerprints is
 /// resumed with a warning.
 ///
 /// # Errors
 /// The fingerprints differ; the message names the fields.
-pub fn check_resume(recorded: Option<&Fingerprint>, dir: &std::path::Path) -> Result<()> {
+pub fn check_resume(recorded: Option<&Fingerprint>, dir: &std::path::Path, kernels: ActKernels) -> Result<()> {
     let Some(recorded) = recorded else {
         eprintln!("warning: {} records no numerics fingerprint; resuming without checking it", dir.display());
         return Ok(());
     };
-    let here = this_process();
+    let here = of(kernels);
     let why = recorded.differences(&here);
     if !why.is_empty() {
         bail!(

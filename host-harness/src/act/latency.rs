@@ -14,7 +14,7 @@ use tch::{Device, Kind, Tensor};
 
 use super::config::Preset;
 use super::policy::{ActPolicy, Normalization};
-use crate::numerics::kernels::{act_kernels, set_act_kernels, ActKernels};
+use crate::act::kernels::ActKernels;
 
 /// One control step at 50 Hz, in milliseconds.
 pub const CONTROL_STEP_MS: f64 = 20.0;
@@ -73,6 +73,9 @@ pub fn chunk_frame_bytes(features: &[f32], chunk: &[[f32; 14]]) -> Result<usize>
     frame_bytes_with(features, &actions)
 }
 
+/// The joint positions every timed query reads.
+const QPOS: [f64; 14] = [0.1; 14];
+
 /// An ACT and one observation: what is timed (the weights' values do not
 /// change the time).
 struct Subject<'a> {
@@ -86,7 +89,7 @@ impl<'a> Subject<'a> {
         let m = policy.config();
         let pixels = m.image_height * m.image_width * 3;
         let frame = Vec::<u8>::try_from(Tensor::randint(256, [pixels], (Kind::Uint8, Device::Cpu)))?;
-        Ok(Subject { policy, qpos: [0.1; 14], frame })
+        Ok(Subject { policy, qpos: QPOS, frame })
     }
 
     /// One query's chunk and features.
@@ -149,7 +152,7 @@ pub fn measured(policy: &ActPolicy, link: Link, reps: usize) -> Result<(usize, S
     let how = format!(
         "measured: {forward:.1} ms forward ({}, {} thread(s), median of {reps}) + {link_ms:.1} ms for the \
          {bytes}-byte chunk frame on {}",
-        act_kernels(),
+        policy.kernels(),
         tch::get_num_threads(),
         link.name
     );
@@ -157,23 +160,25 @@ pub fn measured(policy: &ActPolicy, link: Link, reps: usize) -> Result<(usize, S
 }
 
 /// The table for `presets` on `runtimes`, `reps` timed queries each, at one
-/// libtorch thread. The process's kernels are restored afterwards.
+/// libtorch thread.
 ///
 /// # Errors
 /// An unknown preset, or a failed query on an available runtime.
 pub fn measure(presets: &[String], runtimes: &[ActKernels], reps: usize) -> Result<Vec<LatencyRow>> {
-    let before = act_kernels();
     tch::set_num_threads(1);
     let mut rows = Vec::new();
     for name in presets {
         let preset = Preset::load(name)?;
         tch::manual_seed(0);
-        let policy = ActPolicy::new(&preset.model, Normalization::identity(), Device::Cpu)?;
-        let subject = Subject::new(&policy).with_context(|| format!("preset {name}"))?;
-        let (chunk, features) = subject.query()?;
-        let bytes = chunk_frame_bytes(&features, &chunk)?;
+        let mut policy = ActPolicy::new(&preset.model, Normalization::identity(), Device::Cpu)?;
+        let (frame, bytes) = {
+            let subject = Subject::new(&policy).with_context(|| format!("preset {name}"))?;
+            let (chunk, features) = subject.query()?;
+            (subject.frame, chunk_frame_bytes(&features, &chunk)?)
+        };
         for &runtime in runtimes {
-            set_act_kernels(runtime);
+            policy.set_kernels(runtime);
+            let subject = Subject { policy: &policy, qpos: QPOS, frame: frame.clone() };
             let timed = subject.median_ms(reps);
             let (forward_ms, unavailable) = match timed {
                 Ok(ms) => (Some(ms), None),
@@ -195,7 +200,6 @@ pub fn measure(presets: &[String], runtimes: &[ActKernels], reps: usize) -> Resu
             }
         }
     }
-    set_act_kernels(before);
     Ok(rows)
 }
 

@@ -5,6 +5,10 @@
 //! - [`model`]: the network (CVAE encoder, the forward passes, loss), with
 //!   the tensor shapes of each step, over `backbone` (ResNet18, small CNN)
 //!   and `transformer` (attention, encoder and decoder layers).
+//! - [`kernels`]: the library behind the inference-time layers, a choice
+//!   each policy carries, and [`kernels::Pass`] (training or evaluation);
+//!   [`probe`]: the small network whose output hash the numerics
+//!   fingerprint records.
 //! - [`policy`]: normalisation, the batched inference call the selector
 //!   uses ([`policy::ActPolicy::infer`]), and checkpoints.
 //! - [`data`], [`checkpoint`], [`train`] (with the shared [`crate::optim`]): `train-act` (the data and
@@ -21,11 +25,13 @@ pub mod checkpoint;
 pub mod config;
 pub mod data;
 pub mod fingerprint;
+pub mod kernels;
 pub mod latency;
 pub mod model;
 pub mod onnx;
 pub mod openvino;
 pub mod policy;
+pub mod probe;
 pub mod ship;
 pub mod train;
 mod transformer;

@@ -20,7 +20,7 @@ use tch::nn;
 use tch::{Kind, Tensor};
 
 use super::config::{ActConfig, ACTION_DIM, STATE_DIM};
-use crate::numerics::kernels::apply_linear;
+use super::kernels::{ActKernels, Pass};
 
 /// Index of the style token in the encoder's token sequence.
 pub const STYLE_TOKEN: i64 = 0;
@@ -203,13 +203,13 @@ impl ActModel {
 
     /// Encoder memory [B, 2 + N, d] from normalised qpos [B, 14], images
     /// [B, H, W, 3] uint8 and z [B, L].
-    fn encode(&self, qpos: &Tensor, images: &Tensor, z: &Tensor, train: bool) -> Tensor {
-        let image_tokens = self.image_tokens(images, train);
-        self.encode_tokens(qpos, &image_tokens, z, train)
+    fn encode(&self, qpos: &Tensor, images: &Tensor, z: &Tensor, pass: Pass) -> Tensor {
+        let image_tokens = self.image_tokens(images, pass);
+        self.encode_tokens(qpos, &image_tokens, z, pass)
     }
 
     /// The backbone's image tokens [B, N, d] from images [B, H, W, 3] uint8.
-    fn image_tokens(&self, images: &Tensor, train: bool) -> Tensor {
+    fn image_tokens(&self, images: &Tensor, pass: Pass) -> Tensor {
         let device = self.queries.device();
         let mean =
             Tensor::from_slice(&self.config.image_mean).to_kind(Kind::Float).to_device(device).view([1, 3, 1, 1]);
@@ -224,21 +224,21 @@ impl ActModel {
             x = Tensor::cat(&[x, xs, ys], 1); // [B, 5, H, W]
         }
         // Frozen batch norm normalises with its running statistics even in training.
-        let batch_stats = train && !self.config.frozen_batch_norm;
-        let features = self.input_proj.forward(&self.backbone.forward(&x, batch_stats, train), train); // [B, d, h, w]
+        let batch_stats = pass.is_train() && !self.config.frozen_batch_norm;
+        let features = self.input_proj.forward(&self.backbone.forward(&x, batch_stats, pass), pass); // [B, d, h, w]
         features.flatten(2, 3).transpose(1, 2) // [B, N, d]
     }
 
     /// Encoder memory [B, 2 + N, d] from normalised qpos [B, 14], image
     /// tokens [B, N, d] and z [B, L].
-    fn encode_tokens(&self, qpos: &Tensor, image_tokens: &Tensor, z: &Tensor, train: bool) -> Tensor {
+    fn encode_tokens(&self, qpos: &Tensor, image_tokens: &Tensor, z: &Tensor, pass: Pass) -> Tensor {
         let device = self.queries.device();
-        let style = apply_linear(z, &self.latent_proj, train).unsqueeze(1); // [B, 1, d]
-        let state = apply_linear(&qpos.to_device(device).to_kind(Kind::Float), &self.state_proj, train).unsqueeze(1); // [B, 1, d]
+        let style = pass.linear(z, &self.latent_proj).unsqueeze(1); // [B, 1, d]
+        let state = pass.linear(&qpos.to_device(device).to_kind(Kind::Float), &self.state_proj).unsqueeze(1); // [B, 1, d]
         let mut x = Tensor::cat(&[style, state, image_tokens.shallow_clone()], 1); // [B, 2 + N, d]
         let pos = Tensor::cat(&[&self.token_pos, &self.image_pos], 0); // [2 + N, d]
         for layer in &self.encoder {
-            x = layer.forward(&x, &pos, None, train);
+            x = layer.forward(&x, &pos, None, pass);
         }
         x
     }
@@ -250,48 +250,49 @@ impl ActModel {
     ///
     /// # Errors
     /// Fails on wrong shapes.
-    pub fn forward_latents(&self, qpos: &Tensor, images: &Tensor, z: &Tensor) -> Result<Tensor> {
+    pub fn forward_latents(&self, qpos: &Tensor, images: &Tensor, z: &Tensor, kernels: ActKernels) -> Result<Tensor> {
+        let pass = Pass::Eval(kernels);
         let b = self.check_inputs(qpos, images)?;
         ensure!(b == 1, "forward_latents takes one observation, got {b}");
         let l = self.config.latent_dim;
         ensure!(z.dim() == 2 && z.size()[1] == l, "the latents must be [S, {l}], got {:?}", z.size());
         let s = z.size()[0];
-        let tokens = self.image_tokens(images, false); // [1, N, d]
+        let tokens = self.image_tokens(images, pass); // [1, N, d]
         let n = tokens.size()[1];
         let tokens = tokens.expand([s, n, self.config.d_model], true); // [S, N, d]
         let qpos = qpos.expand([s, STATE_DIM], true); // [S, 14]
-        let memory = self.encode_tokens(&qpos, &tokens, &z.to_device(self.queries.device()), false);
-        Ok(self.decode(&memory, false))
+        let memory = self.encode_tokens(&qpos, &tokens, &z.to_device(self.queries.device()), pass);
+        Ok(self.decode(&memory, pass))
     }
 
     /// Normalised actions [B, K, 14] from the encoder memory [B, 2 + N, d],
     /// through every decoder layer.
-    fn decode(&self, memory: &Tensor, train: bool) -> Tensor {
+    fn decode(&self, memory: &Tensor, pass: Pass) -> Tensor {
         let b = memory.size()[0];
         let pos = Tensor::cat(&[&self.token_pos, &self.image_pos], 0); // [2 + N, d]
         let mut tgt = Tensor::zeros([b, self.config.chunk_size, self.config.d_model], (Kind::Float, memory.device())); // [B, K, d]
         for layer in &self.decoder {
-            tgt = layer.forward(&tgt, &self.queries, memory, &pos, train);
+            tgt = layer.forward(&tgt, &self.queries, memory, &pos, pass);
         }
-        apply_linear(&tgt.apply(&self.decoder_norm), &self.action_head, train) // [B, K, 14]
+        pass.linear(&tgt.apply(&self.decoder_norm), &self.action_head) // [B, K, 14]
     }
 
     /// The CVAE posterior: normalised qpos [B, 14], normalised target actions
     /// [B, K, 14], padding mask [B, K] (true: past the episode end, ignored)
     /// -> (mu [B, L], logvar [B, L]).
-    pub fn encode_latent(&self, qpos: &Tensor, actions: &Tensor, is_pad: &Tensor, train: bool) -> (Tensor, Tensor) {
+    pub fn encode_latent(&self, qpos: &Tensor, actions: &Tensor, is_pad: &Tensor, pass: Pass) -> (Tensor, Tensor) {
         let e = &self.latent_encoder;
         let b = qpos.size()[0];
         let cls = e.cls.unsqueeze(0).expand([b, 1, self.config.d_model], true); // [B, 1, d]
-        let state = apply_linear(qpos, &e.state_proj, train).unsqueeze(1); // [B, 1, d]
-        let acts = apply_linear(actions, &e.action_proj, train); // [B, K, d]
+        let state = pass.linear(qpos, &e.state_proj).unsqueeze(1); // [B, 1, d]
+        let acts = pass.linear(actions, &e.action_proj); // [B, K, d]
         let mut x = Tensor::cat(&[cls, state, acts], 1); // [B, K + 2, d]
         let keep = Tensor::zeros([b, 2], (Kind::Bool, is_pad.device()));
         let mask = Tensor::cat(&[keep, is_pad.to_kind(Kind::Bool)], 1); // [B, K + 2]
         for layer in &e.layers {
-            x = layer.forward(&x, &e.pos, Some(&mask), train);
+            x = layer.forward(&x, &e.pos, Some(&mask), pass);
         }
-        let stats = apply_linear(&x.select(1, 0), &e.out, train); // [B, 2L]
+        let stats = pass.linear(&x.select(1, 0), &e.out); // [B, 2L]
         (stats.narrow(1, 0, e.latent_dim), stats.narrow(1, e.latent_dim, e.latent_dim))
     }
 
@@ -299,7 +300,7 @@ impl ActModel {
     /// posterior, with the caller's standard-normal `noise` [B, L] (so the
     /// sample does not depend on torch's global generator). Inputs:
     /// normalised qpos [B, 14], images [B, H, W, 3] uint8, normalised target
-    /// actions [B, K, 14], padding mask [B, K] bool. Dropout (when `train`)
+    /// actions [B, K, 14], padding mask [B, K] bool. Dropout (in a training `pass`)
     /// draws from torch's global generator.
     ///
     /// # Errors
@@ -311,7 +312,7 @@ impl ActModel {
         actions: &Tensor,
         is_pad: &Tensor,
         noise: &Tensor,
-        train: bool,
+        pass: Pass,
     ) -> Result<TrainForward> {
         let b = self.check_inputs(qpos, images)?;
         let k = self.config.chunk_size;
@@ -323,22 +324,23 @@ impl ActModel {
         ensure!(is_pad.size() == [b, k], "the padding mask must be [{b}, {k}], got {:?}", is_pad.size());
         let l = self.config.latent_dim;
         ensure!(noise.size() == [b, l], "the latent noise must be [{b}, {l}], got {:?}", noise.size());
-        let (mu, logvar) = self.encode_latent(qpos, actions, is_pad, train);
+        let (mu, logvar) = self.encode_latent(qpos, actions, is_pad, pass);
         let z = &mu + (&logvar * 0.5).exp() * noise.to_device(mu.device()); // [B, L]
-        let memory = self.encode(qpos, images, &z, train);
-        Ok(TrainForward { actions: self.decode(&memory, train), mu, logvar })
+        let memory = self.encode(qpos, images, &z, pass);
+        Ok(TrainForward { actions: self.decode(&memory, pass), mu, logvar })
     }
 
-    /// Inference forward with z = 0 (no dropout): normalised qpos [B, 14],
-    /// images [B, H, W, 3] uint8.
+    /// Inference forward with z = 0 (no dropout) on `kernels`: normalised
+    /// qpos [B, 14], images [B, H, W, 3] uint8.
     ///
     /// # Errors
     /// Fails on wrong shapes.
-    pub fn forward_inference(&self, qpos: &Tensor, images: &Tensor) -> Result<InferenceForward> {
+    pub fn forward_inference(&self, qpos: &Tensor, images: &Tensor, kernels: ActKernels) -> Result<InferenceForward> {
         let b = self.check_inputs(qpos, images)?;
         let z = Tensor::zeros([b, self.config.latent_dim], (Kind::Float, self.queries.device()));
-        let memory = self.encode(qpos, images, &z, false);
-        Ok(InferenceForward { actions: self.decode(&memory, false), memory })
+        let pass = Pass::Eval(kernels);
+        let memory = self.encode(qpos, images, &z, pass);
+        Ok(InferenceForward { actions: self.decode(&memory, pass), memory })
     }
 
     /// The selector features [B, 3d] from an encoder memory [B, 2 + N, d]:

@@ -25,6 +25,7 @@ use openvino::{CompiledModel, Core, DeviceType, ElementType, InferRequest, RwPro
 use tch::{Kind, Tensor};
 
 use super::config::STATE_DIM;
+use super::kernels::ActKernels;
 use super::model::InferenceForward;
 use super::policy::ActPolicy;
 
@@ -148,7 +149,8 @@ impl OpenVinoAct {
         let compiled = self.core.compile_model(&model, DeviceType::CPU).map_err(ov("compiling ACT for the CPU"))?;
         let mut request = compiled.create_infer_request().map_err(ov("creating an inference request"))?;
         let (qpos, images) = check_input(policy, b);
-        let want = tch::no_grad(|| policy.model().forward_inference(&qpos, &images))?;
+        // libtorch's own layers under OpenVINO are ATen's.
+        let want = tch::no_grad(|| policy.model().forward_inference(&qpos, &images, ActKernels::Aten))?;
         let got = run(&mut request, policy, &qpos, &images)?;
         let difference = |a: &Tensor, b: &Tensor| -> f32 { (a - b).abs().max().double_value(&[]) as f32 };
         let check_difference = difference(&got.actions, &want.actions).max(difference(&got.memory, &want.memory));
@@ -248,7 +250,7 @@ pub fn probe_hash(threads: i32) -> Result<String> {
         let out = runtime.forward(&policy, &qpos, &images).context("the OpenVINO probe")?;
         for t in [out.actions, out.memory] {
             let v: Vec<f32> = Vec::try_from(t.contiguous().view(-1))?;
-            h = h.rotate_left(7) ^ crate::numerics::probe::fnv1a(v.iter().flat_map(|x| x.to_bits().to_le_bytes()));
+            h = h.rotate_left(7) ^ crate::numerics::fnv1a(v.iter().flat_map(|x| x.to_bits().to_le_bytes()));
         }
     }
     Ok(format!("{h:016x}"))

@@ -18,10 +18,9 @@ use tch::nn;
 use tch::{Device, Kind, Tensor};
 
 use super::config::{ActConfig, STATE_DIM};
+use super::kernels::ActKernels;
 use super::model::{ActModel, InferenceForward};
 use super::openvino::OpenVinoAct;
-use crate::numerics::kernels::act_kernels;
-use crate::numerics::ActKernels;
 
 /// Smallest standard deviation used to normalise a dimension.
 pub const MIN_STD: f32 = 1e-2;
@@ -228,12 +227,15 @@ impl ActInference {
     }
 }
 
-/// A trained (or fresh) ACT policy: the model, its variables and its normalisation.
+/// A trained (or fresh) ACT policy: the model, its variables, its
+/// normalisation and the kernels its inference runs on.
 #[derive(Debug)]
 pub struct ActPolicy {
     vs: nn::VarStore,
     model: ActModel,
     normalization: Normalization,
+    /// Where inference runs: [`ActKernels::DEFAULT`] unless told.
+    kernels: ActKernels,
     /// The network compiled for OpenVINO, once an inference under
     /// [`ActKernels::Openvino`] asked for it; dropped when the weights may change.
     openvino: Mutex<Option<OpenVinoAct>>,
@@ -249,7 +251,7 @@ impl ActPolicy {
         normalization.validate()?;
         let vs = nn::VarStore::new(device);
         let model = ActModel::new(&vs.root(), config)?;
-        Ok(Self { vs, model, normalization, openvino: Mutex::new(None) })
+        Ok(Self { vs, model, normalization, kernels: ActKernels::DEFAULT, openvino: Mutex::new(None) })
     }
 
     /// The network.
@@ -274,6 +276,28 @@ impl ActPolicy {
         &mut self.vs
     }
 
+    /// The kernels its inference runs on.
+    pub fn kernels(&self) -> ActKernels {
+        self.kernels
+    }
+
+    /// Runs its inference on `kernels` from now on.
+    pub fn set_kernels(&mut self, kernels: ActKernels) {
+        self.kernels = kernels;
+    }
+
+    /// This policy on `kernels`.
+    pub fn with_kernels(mut self, kernels: ActKernels) -> Self {
+        self.kernels = kernels;
+        self
+    }
+
+    /// The numerics fingerprint of its inference: this process's
+    /// environment and its kernels (runs the probe: a few milliseconds).
+    pub fn fingerprint(&self) -> crate::numerics::Fingerprint {
+        super::fingerprint::of(self.kernels)
+    }
+
     /// The normalisation.
     pub fn normalization(&self) -> &Normalization {
         &self.normalization
@@ -296,9 +320,11 @@ impl ActPolicy {
         ensure!(qs.len() == 2 && qs[1] == STATE_DIM, "qpos must be [B, {STATE_DIM}], got {qs:?}");
         tch::no_grad(|| {
             let q = self.normalization.normalize_qpos(&qpos.to_device(self.device()));
-            let out = match act_kernels() {
+            let out = match self.kernels {
                 ActKernels::Openvino => self.forward_openvino(&q, images)?,
-                ActKernels::Aten | ActKernels::Onednn => self.model.forward_inference(&q, images)?,
+                kernels @ (ActKernels::Aten | ActKernels::Onednn) => {
+                    self.model.forward_inference(&q, images, kernels)?
+                }
             };
             Ok(ActInference {
                 chunks: self.normalization.denormalize_actions(&out.actions),
@@ -359,7 +385,7 @@ impl ActPolicy {
         let images = Tensor::from_slice(frame).view([1, h, w, 3]);
         tch::no_grad(|| {
             let q = self.normalization.normalize_qpos(&q.to_device(self.device()));
-            let actions = self.model.forward_latents(&q, &images, z)?;
+            let actions = self.model.forward_latents(&q, &images, z, self.kernels)?;
             Ok(self.normalization.denormalize_actions(&actions))
         })
     }

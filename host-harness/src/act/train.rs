@@ -26,6 +26,7 @@ pub use super::data::{
     batch_rng, make_batch, sample_batch, sample_batch_from, split_episodes, standard_normal, Batch, DataSet,
     EarlyStarts,
 };
+use super::kernels::{ActKernels, Pass};
 use super::policy::{load_weights, ActPolicy};
 pub use crate::optim::{adamw_update, AdamW, BETA1, BETA2, EPS};
 use guarded_io::folder::recover_dir;
@@ -42,7 +43,8 @@ pub struct StepLosses {
     pub kl: f64,
 }
 
-/// The loss terms of `batch` under `policy` (normalising inputs and targets).
+/// The loss terms of `batch` under `policy` (normalising inputs and targets):
+/// a training pass when `train`, else an evaluation on the policy's kernels.
 ///
 /// # Errors
 /// Fails on shape mismatches.
@@ -53,7 +55,8 @@ pub fn batch_loss(policy: &ActPolicy, batch: &Batch, train: bool) -> Result<supe
     let actions = norm.normalize_actions(&batch.actions.to_device(device));
     let is_pad = batch.is_pad.to_device(device);
     let noise = batch.noise.to_device(device);
-    let out = policy.model().forward_train(&qpos, &batch.images.to_device(device), &actions, &is_pad, &noise, train)?;
+    let pass = if train { Pass::Train } else { Pass::Eval(policy.kernels()) };
+    let out = policy.model().forward_train(&qpos, &batch.images.to_device(device), &actions, &is_pad, &noise, pass)?;
     Ok(policy.model().loss(&out, &actions, &is_pad))
 }
 
@@ -74,6 +77,8 @@ pub struct TrainOptions {
     /// instead of a fresh initialisation; the normalisation still comes from
     /// `data`. Ignored on `resume`.
     pub init_from: Option<PathBuf>,
+    /// The kernels of the validation loss (training runs ATen's layers).
+    pub kernels: ActKernels,
 }
 
 /// What [`train`] returns.
@@ -164,7 +169,7 @@ fn resume_from(
     );
     let (loaded, _) = ActPolicy::load(last, device)?;
     ensure!(loaded.normalization() == policy.normalization(), "cannot resume: the normalisation differs");
-    crate::act::fingerprint::check_resume(saved.numerics.as_ref(), last)?;
+    crate::act::fingerprint::check_resume(saved.numerics.as_ref(), last, policy.kernels())?;
     load_weights(policy.var_store(), &last.join(super::policy::WEIGHTS_FILE))?;
     opt.load(&last.join(OPTIMIZER_FILE))?;
     saved.preset = preset.clone();
@@ -238,7 +243,7 @@ pub fn train(data: &DataSet, options: &TrainOptions) -> Result<TrainReport> {
     let total = tc.total_steps(train_eps.len());
 
     tch::manual_seed(tc.seed as i64);
-    let policy = ActPolicy::new(mc, data.normalization(&train_eps)?, options.device)?;
+    let policy = ActPolicy::new(mc, data.normalization(&train_eps)?, options.device)?.with_kernels(options.kernels);
     let init_from = match (&options.init_from, options.resume) {
         (Some(init), false) => Some(start_from(&policy, init, preset, options.device)?),
         _ => None,
@@ -247,7 +252,7 @@ pub fn train(data: &DataSet, options: &TrainOptions) -> Result<TrainReport> {
     let mut state = match &last_dir {
         Some(last) if options.resume => resume_from(last, &policy, &mut opt, preset, data, options.device)?,
         None if options.resume => bail!("--resume needs an output folder"),
-        _ => TrainState::new(preset.clone(), data.hash.clone(), init_from),
+        _ => TrainState::new(preset.clone(), data.hash.clone(), init_from, options.kernels),
     };
 
     let bar = if options.progress { ProgressBar::new(total as u64) } else { ProgressBar::hidden() };

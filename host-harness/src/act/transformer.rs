@@ -7,7 +7,7 @@ use tch::nn;
 use tch::{Kind, Tensor};
 
 use super::config::ActConfig;
-use crate::numerics::kernels::apply_linear;
+use super::kernels::Pass;
 
 /// Multi-head scaled dot-product attention with separate q, k, v and output
 /// projections.
@@ -36,21 +36,21 @@ impl MultiHeadAttention {
         key: &Tensor,
         value: &Tensor,
         key_padding: Option<&Tensor>,
-        train: bool,
+        pass: Pass,
     ) -> Tensor {
         let (b, lq, d) = query.size3().expect("attention query is [B, Lq, d]");
         let lk = key.size()[1];
         let heads = |x: Tensor, l: i64| x.view([b, l, self.n_heads, self.head_dim]).transpose(1, 2); // [B, H, l, d/H]
-        let q = heads(apply_linear(query, &self.q, train), lq);
-        let k = heads(apply_linear(key, &self.k, train), lk);
-        let v = heads(apply_linear(value, &self.v, train), lk);
+        let q = heads(pass.linear(query, &self.q), lq);
+        let k = heads(pass.linear(key, &self.k), lk);
+        let v = heads(pass.linear(value, &self.v), lk);
         let mut scores = q.matmul(&k.transpose(-2, -1)) * (1.0 / (self.head_dim as f64).sqrt()); // [B, H, Lq, Lk]
         if let Some(mask) = key_padding {
             scores = scores.masked_fill(&mask.view([b, 1, 1, lk]), f64::NEG_INFINITY);
         }
-        let weights = scores.softmax(-1, Kind::Float).dropout(self.dropout, train); // [B, H, Lq, Lk]
+        let weights = scores.softmax(-1, Kind::Float).dropout(self.dropout, pass.is_train()); // [B, H, Lq, Lk]
         let context = weights.matmul(&v); // [B, H, Lq, d/H]
-        apply_linear(&context.transpose(1, 2).contiguous().view([b, lq, d]), &self.out, train)
+        pass.linear(&context.transpose(1, 2).contiguous().view([b, lq, d]), &self.out)
     }
 }
 
@@ -72,8 +72,8 @@ impl FeedForward {
     }
 
     /// x [B, L, d] -> [B, L, d].
-    pub(super) fn forward(&self, x: &Tensor, train: bool) -> Tensor {
-        apply_linear(&apply_linear(x, &self.fc1, train).relu().dropout(self.dropout, train), &self.fc2, train)
+    pub(super) fn forward(&self, x: &Tensor, pass: Pass) -> Tensor {
+        pass.linear(&pass.linear(x, &self.fc1).relu().dropout(self.dropout, pass.is_train()), &self.fc2)
     }
 }
 
@@ -101,12 +101,12 @@ impl EncoderLayer {
 
     /// x [B, L, d], pos [L, d] (added to queries and keys), key_padding
     /// [B, L] -> [B, L, d].
-    pub(super) fn forward(&self, x: &Tensor, pos: &Tensor, key_padding: Option<&Tensor>, train: bool) -> Tensor {
+    pub(super) fn forward(&self, x: &Tensor, pos: &Tensor, key_padding: Option<&Tensor>, pass: Pass) -> Tensor {
         let qk = x + pos;
-        let attended = self.self_attn.forward(&qk, &qk, x, key_padding, train);
-        let x = (x + attended.dropout(self.dropout, train)).apply(&self.norm1);
-        let ff = self.ff.forward(&x, train);
-        (&x + ff.dropout(self.dropout, train)).apply(&self.norm2)
+        let attended = self.self_attn.forward(&qk, &qk, x, key_padding, pass);
+        let x = (x + attended.dropout(self.dropout, pass.is_train())).apply(&self.norm1);
+        let ff = self.ff.forward(&x, pass);
+        (&x + ff.dropout(self.dropout, pass.is_train())).apply(&self.norm2)
     }
 }
 
@@ -146,15 +146,15 @@ impl DecoderLayer {
         query_pos: &Tensor,
         memory: &Tensor,
         memory_pos: &Tensor,
-        train: bool,
+        pass: Pass,
     ) -> Tensor {
         let q = tgt + query_pos;
-        let attended = self.self_attn.forward(&q, &q, tgt, None, train);
-        let tgt = (tgt + attended.dropout(self.dropout, train)).apply(&self.norm1);
+        let attended = self.self_attn.forward(&q, &q, tgt, None, pass);
+        let tgt = (tgt + attended.dropout(self.dropout, pass.is_train())).apply(&self.norm1);
         let keys = memory + memory_pos;
-        let crossed = self.cross_attn.forward(&(&tgt + query_pos), &keys, memory, None, train);
-        let tgt = (&tgt + crossed.dropout(self.dropout, train)).apply(&self.norm2);
-        let ff = self.ff.forward(&tgt, train);
-        (&tgt + ff.dropout(self.dropout, train)).apply(&self.norm3)
+        let crossed = self.cross_attn.forward(&(&tgt + query_pos), &keys, memory, None, pass);
+        let tgt = (&tgt + crossed.dropout(self.dropout, pass.is_train())).apply(&self.norm2);
+        let ff = self.ff.forward(&tgt, pass);
+        (&tgt + ff.dropout(self.dropout, pass.is_train())).apply(&self.norm3)
     }
 }

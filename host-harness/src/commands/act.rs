@@ -50,8 +50,8 @@ pub struct TrainActArgs {
     pub cuda: bool,
 }
 
-/// Runs `train-act`.
-pub fn train_act(args: &TrainActArgs) -> Result<()> {
+/// Runs `train-act` (its validation loss on `kernels`).
+pub fn train_act(args: &TrainActArgs, kernels: crate::act::kernels::ActKernels) -> Result<()> {
     // Before the data loads: a new run never writes into a folder a user keeps files in.
     guarded_io::Output::folder(&args.out).resume(args.resume).check()?;
     let mut preset = Preset::load(&args.preset)?;
@@ -87,6 +87,7 @@ pub fn train_act(args: &TrainActArgs) -> Result<()> {
         device,
         progress: true,
         init_from: args.init.clone(),
+        kernels,
     };
     let report = train::train(&data, &options)?;
     println!(

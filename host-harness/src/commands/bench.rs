@@ -16,11 +16,11 @@ pub enum BenchCommand {
     Act(BenchActArgs),
 }
 
-/// Runs one benchmark.
-pub fn run(which: &BenchCommand) -> Result<()> {
+/// Runs one benchmark (ACT's on `kernels`).
+pub fn run(which: &BenchCommand, kernels: crate::act::kernels::ActKernels) -> Result<()> {
     match which {
         BenchCommand::Env(args) => bench_env(args),
-        BenchCommand::Act(args) => act(args),
+        BenchCommand::Act(args) => act(args, kernels),
     }
 }
 
@@ -95,8 +95,8 @@ pub struct BenchActArgs {
     pub replace: bool,
 }
 
-/// Runs `bench act`.
-pub fn act(args: &BenchActArgs) -> Result<()> {
+/// Runs `bench act` on `kernels`.
+pub fn act(args: &BenchActArgs, kernels: crate::act::kernels::ActKernels) -> Result<()> {
     bench_act(&ActBenchOptions {
         presets: args.presets.clone(),
         reps: args.reps,
@@ -104,6 +104,7 @@ pub fn act(args: &BenchActArgs) -> Result<()> {
         out: args.out.clone(),
         replace: super::replaces(args.replace, &args.out),
         serve: args.serve,
+        kernels,
     })
 }
 
@@ -115,7 +116,7 @@ pub struct LatencyArgs {
     pub presets: Vec<String>,
     /// Inference runtimes (`--act-kernels` values); one OpenVINO cannot load is reported unavailable.
     #[arg(long, value_enum, value_delimiter = ',', default_value = "aten,onednn,openvino")]
-    pub runtimes: Vec<crate::numerics::kernels::ActKernels>,
+    pub runtimes: Vec<crate::act::kernels::ActKernels>,
     /// Timed queries per preset and runtime (after one warm-up; the median is reported).
     #[arg(long, default_value_t = 20, value_parser = super::at_least_one)]
     pub reps: usize,
@@ -134,7 +135,8 @@ pub fn latency(args: &LatencyArgs) -> Result<()> {
     print!("{}", crate::act::latency::markdown(&rows));
     let encodings = crate::act::latency::encodings16(&args.presets)?;
     print!("\n16-bit chunk targets:\n\n{}", crate::act::latency::markdown16(&encodings));
-    let numerics = crate::act::fingerprint::this_process();
+    // The machine's fingerprint on the default kernels; each row names its runtime.
+    let numerics = crate::act::fingerprint::of(crate::act::kernels::ActKernels::DEFAULT);
     println!("\nmachine: {}", numerics.summary());
     out.write_json(&serde_json::json!({
         "numerics": numerics,

@@ -5,6 +5,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 use clap::Args;
 
+use crate::act::kernels::ActKernels;
 use crate::act::latency::LinkKind;
 use crate::eval::run::{EvalPlan, EvalRequest, PolicySpec, SeedRange};
 use crate::eval::shard::{merge_shards, MergeAllows, Shard};
@@ -117,11 +118,12 @@ pub fn policies_help() -> String {
 }
 
 impl EvalArgs {
-    /// The checked request: defaults filled in, policies and seeds parsed.
+    /// The checked request, on `kernels`: defaults filled in, policies and
+    /// seeds parsed.
     ///
     /// # Errors
     /// A malformed policy list, a bad seed range, or no ACT to run.
-    pub fn request(&self) -> Result<EvalRequest> {
+    pub fn request(&self, kernels: ActKernels) -> Result<EvalRequest> {
         let (task, act) = (self.act.task, self.act.dir()?);
         let policies = match &self.policies {
             Some(text) => text.clone(),
@@ -154,13 +156,15 @@ impl EvalArgs {
             latency_auto: (self.latency_steps == LatencyArg::Auto).then_some(self.link),
             progress: true,
             experiment: None,
+            kernels,
         })
     }
 }
 
-/// Runs `eval`: every input is checked before the first episode.
-pub fn eval(args: &EvalArgs) -> Result<()> {
-    let plan = EvalPlan::prepare(args.request()?)?;
+/// Runs `eval` with ACT on `kernels`: every input is checked before the
+/// first episode.
+pub fn eval(args: &EvalArgs, kernels: ActKernels) -> Result<()> {
+    let plan = EvalPlan::prepare(args.request(kernels)?)?;
     let file = plan.file().to_path_buf();
     plan.run()?;
     println!("wrote {}", file.display());

@@ -40,15 +40,15 @@ pub struct StatusArgs {
     pub file: PathBuf,
 }
 
-/// Runs an experiment command.
+/// Runs an experiment command (ACT on `kernels`, which must be the pinned ones).
 ///
 /// # Errors
 /// A bad experiment file, a failing run, or (status) a missing episode.
-pub fn run(command: &ExperimentCommand) -> Result<()> {
+pub fn run(command: &ExperimentCommand, kernels: crate::act::kernels::ActKernels) -> Result<()> {
     match command {
         ExperimentCommand::Run(args) => {
             let exp = Experiment::load(&args.file)?;
-            experiment::run(&exp, args.task, args.shard, true)
+            experiment::run(&exp, args.task, args.shard, true, kernels)
         }
         ExperimentCommand::Status(args) => {
             let exp = Experiment::load(&args.file)?;

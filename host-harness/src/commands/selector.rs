@@ -5,6 +5,7 @@ use std::path::PathBuf;
 use anyhow::Result;
 use clap::Args;
 
+use crate::act::kernels::ActKernels;
 use crate::execution::ExecutionMode;
 use crate::selector::export::{export_to_file, ImageFormat};
 use crate::selector::options::{check_candidates, check_weight, query_budget, query_cost, reward_weights};
@@ -90,8 +91,8 @@ pub struct TrainSelectorArgs {
     pub resume: bool,
 }
 
-/// Runs `train-selector`: ACT is loaded (and verified) once.
-pub fn train_selector(args: &TrainSelectorArgs) -> Result<()> {
+/// Runs `train-selector` with ACT on `kernels`: ACT is loaded (and verified) once.
+pub fn train_selector(args: &TrainSelectorArgs, kernels: ActKernels) -> Result<()> {
     // Every option is checked before ACT loads.
     let (stage_shaping, exploration_weight) = reward_weights(args.reward, args.stage_shaping, args.exploration_weight)?;
     let (cost, budget) =
@@ -103,7 +104,8 @@ pub fn train_selector(args: &TrainSelectorArgs) -> Result<()> {
     preset.hidden_dim = args.hidden.unwrap_or(preset.hidden_dim);
     preset.validate()?;
     let (task, act_dir) = (args.act.task, args.act.dir()?);
-    let act = weights::load_act(&act_dir, task, args.act.allow_task_mismatch)?;
+    let mut act = weights::load_act(&act_dir, task, args.act.allow_task_mismatch)?;
+    act.policy.set_kernels(kernels);
     let config = act.policy.config();
     let mut cfg =
         SelectorTrainConfig::new(config.feature_dim() as usize, preset.iterations, preset.episodes_per_iteration);
@@ -254,12 +256,13 @@ pub struct OracleLabelsArgs {
     pub resume: bool,
 }
 
-/// Runs `oracle-labels`.
-pub fn oracle_labels(args: &OracleLabelsArgs) -> Result<()> {
+/// Runs `oracle-labels` with ACT on `kernels`.
+pub fn oracle_labels(args: &OracleLabelsArgs, kernels: ActKernels) -> Result<()> {
     use crate::selector::labels::{record, LabelRequest};
     let (task, act_dir) = (args.act.task, args.act.dir()?);
-    let act = weights::load_act(&act_dir, task, args.act.allow_task_mismatch)?;
-    println!("numerics: {}", crate::act::fingerprint::this_process().summary());
+    let mut act = weights::load_act(&act_dir, task, args.act.allow_task_mismatch)?;
+    act.policy.set_kernels(kernels);
+    println!("numerics: {}", act.policy.fingerprint().summary());
     let request = LabelRequest {
         task,
         base: args.base,

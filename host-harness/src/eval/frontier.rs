@@ -191,7 +191,8 @@ pub(crate) mod tests {
         d.set_policy("fixed_k40_te", short, PolicyIdentity::default(), None);
         d.set_policy("fixed_k30_te", d.policies["fixed_k50_te"].per_episode.clone(), PolicyIdentity::default(), None);
         // k40 ran one seed only; k30 has the seeds but not the numerics.
-        d.policies.get_mut("fixed_k30_te").unwrap().numerics = Some(crate::act::fingerprint::this_process());
+        d.policies.get_mut("fixed_k30_te").unwrap().numerics =
+            Some(crate::act::fingerprint::of(crate::act::kernels::ActKernels::DEFAULT));
         assert_eq!(matched(&d, "adaptive_f32").unwrap().rule, "fixed_k50_te");
         d.policies.remove("fixed_k50_te");
         assert_eq!(matched(&d, "adaptive_f32"), Err(NoMatch::NoRuleAtBudget { queries: 7.0 }));

@@ -71,6 +71,8 @@ pub struct EvalRequest {
     /// The experiment this evaluation is part of, recorded with each policy
     /// it runs (`host-harness experiment run`).
     pub experiment: Option<ExperimentStamp>,
+    /// The kernels ACT's inference runs on (`--act-kernels`).
+    pub kernels: crate::act::kernels::ActKernels,
 }
 
 /// A policy whose inputs have been checked.
@@ -115,7 +117,8 @@ impl EvalPlan {
         );
         ensure!(!request.policies.is_empty(), "--policies names no policy");
         ensure!(!(request.shard.is_some() && request.replace), "--replace applies to whole runs, not to a shard");
-        let act = weights::load_act(&request.act, request.task, request.allow_task_mismatch)?;
+        let mut act = weights::load_act(&request.act, request.task, request.allow_task_mismatch)?;
+        act.policy.set_kernels(request.kernels);
         let latency_source = match request.latency_auto {
             Some(link) => {
                 let (d, how) = crate::act::latency::measured(&act.policy, link.link(), LATENCY_REPS)?;
@@ -137,7 +140,7 @@ impl EvalPlan {
         let out = out.open()?;
         let file = out.path().to_path_buf();
         let mut doc = open_output(&request, &file)?;
-        let numerics = crate::act::fingerprint::this_process();
+        let numerics = act.policy.fingerprint();
         let trained_for =
             TrainedFor { task: request.task, act_sha256: &act.sha256, allow_mismatch: request.allow_selector_mismatch };
         let mut policies = Vec::new();

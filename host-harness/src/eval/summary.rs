@@ -329,7 +329,8 @@ mod tests {
         assert!((tests["adaptive_f32_vs_vanilla"] - mcnemar_exact(10, 0)).abs() < 1e-15);
         // Recorded under other numerics than vanilla: no paired test, unless
         // the file pairs them on purpose.
-        policies.get_mut("adaptive_f32").unwrap().numerics = Some(crate::act::fingerprint::this_process());
+        policies.get_mut("adaptive_f32").unwrap().numerics =
+            Some(crate::act::fingerprint::of(crate::act::kernels::ActKernels::DEFAULT));
         assert!(mcnemar_against_vanilla(&policies, false).is_empty());
         assert_eq!(mcnemar_against_vanilla(&policies, true).len(), 1);
     }

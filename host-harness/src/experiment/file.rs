@@ -80,6 +80,15 @@ impl PinnedNumerics {
     pub fn flags(&self) -> String {
         format!("--numerics {} --threads {} --act-kernels {}", self.mode, self.threads, self.act_kernels)
     }
+
+    /// The pinned ACT kernels.
+    ///
+    /// # Errors
+    /// A name that is not aten, onednn or openvino.
+    pub fn kernels(&self) -> Result<crate::act::kernels::ActKernels> {
+        <crate::act::kernels::ActKernels as clap::ValueEnum>::from_str(&self.act_kernels, false)
+            .map_err(|_| anyhow::anyhow!("numerics.act_kernels {:?} is not aten, onednn or openvino", self.act_kernels))
+    }
 }
 
 /// One evaluation of an experiment.
@@ -180,11 +189,7 @@ impl Experiment {
             self.numerics.mode
         );
         ensure!(self.numerics.threads >= 1, "numerics.threads must be at least 1");
-        ensure!(
-            <crate::numerics::ActKernels as clap::ValueEnum>::from_str(&self.numerics.act_kernels, false).is_ok(),
-            "numerics.act_kernels {:?} is not aten, onednn or openvino",
-            self.numerics.act_kernels
-        );
+        self.numerics.kernels()?;
         let allowed = self.role.seeds();
         for (i, run) in self.run.iter().enumerate() {
             let at = || format!("run {} ({}, {})", i + 1, run.task, run.out.display());

@@ -6,21 +6,23 @@ use std::path::{Path, PathBuf};
 use anyhow::{ensure, Context, Result};
 
 use super::file::{Experiment, Run};
+use crate::act::kernels::ActKernels;
 use crate::eval::inputs::{PolicySpec, SeedRange};
 use crate::eval::run::{EvalPlan, EvalRequest, Shard};
 use crate::eval::schema::{EvalDoc, ExperimentStamp};
 use crate::policy::SelectorSite;
 use crate::sim::task::TaskId;
 
-/// Refuses to run under other numerics than the experiment pins.
+/// Refuses to run under other numerics than the experiment pins: the
+/// process's mode and threads, and the `kernels` it was asked for.
 ///
 /// # Errors
 /// Says which global options give the pinned numerics.
-fn check_numerics(exp: &Experiment) -> Result<()> {
+fn check_numerics(exp: &Experiment, kernels: ActKernels) -> Result<()> {
     let pinned = &exp.numerics;
     let mode = crate::numerics::current_mode().to_string();
     let threads = tch::get_num_threads();
-    let kernels = crate::numerics::kernels::act_kernels().name();
+    let kernels = kernels.name();
     ensure!(
         (mode.as_str(), threads, kernels) == (pinned.mode.as_str(), pinned.threads, pinned.act_kernels.as_str()),
         "{} pins `{}`, and this process runs --numerics {mode} --threads {threads} --act-kernels {kernels}; run \
@@ -109,6 +111,7 @@ fn eval_request(exp: &Experiment, run: &Run, out: &Path, shard: Option<Shard>) -
         latency_auto: None,
         progress: true,
         experiment: None,
+        kernels: exp.numerics.kernels()?,
     })
 }
 
@@ -131,12 +134,19 @@ fn evaluate(
 /// Runs `exp`: every run (only `task`'s, if given), each resuming what its
 /// file holds. Sharded runs evaluate every shard, then merge them into
 /// their `out`; with `shard` = I only shard I of each sharded run runs (for
-/// N processes side by side) and nothing merges.
+/// N processes side by side) and nothing merges. `kernels` is what the
+/// command line asked for, which must be the pinned ones.
 ///
 /// # Errors
 /// Other numerics than the experiment pins, or the first failing eval or merge.
-pub fn run(exp: &Experiment, task: Option<TaskId>, shard: Option<usize>, progress: bool) -> Result<()> {
-    check_numerics(exp)?;
+pub fn run(
+    exp: &Experiment,
+    task: Option<TaskId>,
+    shard: Option<usize>,
+    progress: bool,
+    kernels: ActKernels,
+) -> Result<()> {
+    check_numerics(exp, kernels)?;
     // One stamp for the whole run: the tree is clean or dirty as it was
     // when the command started, not after its first write.
     let stamp = stamp(exp);

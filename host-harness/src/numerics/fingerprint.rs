@@ -4,7 +4,7 @@ use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
 
-use super::{probe, Mode};
+use super::Mode;
 
 /// The CPU, as its CPUID instruction describes it (what libtorch's
 /// dispatch sees, also under an emulator). Recorded to explain a
@@ -97,7 +97,7 @@ pub struct Fingerprint {
     /// and, when it is not ATen's, `act_kernels`: the [`super::ActKernels`]
     /// of ACT's inference-time linear layers and convolutions (absent: `aten`).
     pub dispatch: BTreeMap<String, String>,
-    /// The [`probe`] network's output hash.
+    /// The probe network's output hash (`act::probe`).
     pub probe: String,
     /// The CPU.
     pub cpu: Cpu,
@@ -154,7 +154,7 @@ impl Fingerprint {
         if self.cpu_decides() {
             key.push_str(&format!("|{}|{}|{}", self.cpu.vendor, self.cpu.model, self.cpu.flags.join(" ")));
         }
-        let h = probe::fnv1a(key.bytes());
+        let h = fnv1a(key.bytes());
         format!("{}-{:08x}", self.mode, h as u32)
     }
 
@@ -177,6 +177,12 @@ impl Fingerprint {
             self.cpu.flags.join(" ")
         )
     }
+}
+
+/// FNV-1a (64-bit) over `bytes`: the hash of fingerprint labels and of the
+/// probe's output bits.
+pub fn fnv1a(bytes: impl IntoIterator<Item = u8>) -> u64 {
+    bytes.into_iter().fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3))
 }
 
 #[cfg(test)]

@@ -17,16 +17,14 @@
 //! Variables are read by libtorch when it first runs a kernel, so
 //! [`apply`] must run before any tensor work: `main` calls it first.
 //! A [`Fingerprint`] records the mode, the versions, the thread count,
-//! every dispatch setting in force, the CPU, and a [`probe`] hash.
+//! every dispatch setting in force, the CPU, and the hash of a probe
+//! network (`act::probe`, which runs the kernels a policy runs).
 
 mod fingerprint;
-pub mod kernels;
 pub mod libtorch;
-pub mod probe;
 
 use anyhow::{bail, Result};
-pub use fingerprint::{Cpu, Fingerprint};
-pub use kernels::ActKernels;
+pub use fingerprint::{fnv1a, Cpu, Fingerprint};
 use serde::{Deserialize, Serialize};
 
 /// How libtorch's CPU kernels are chosen.
@@ -70,20 +68,20 @@ pub const PORTABLE_SETTINGS: [(&str, &str); 3] =
 /// libtorch's intra-op threads in portable mode unless `--threads` is given.
 pub const PORTABLE_THREADS: i32 = 1;
 
-/// The numerics a process runs with (see [`apply`]).
+/// The numerics a process runs with (see [`apply`]). Which kernels ACT's
+/// layers run on is each policy's own choice (`act::kernels`), not the
+/// process's.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Settings {
     /// The mode.
     pub mode: Mode,
     /// libtorch intra-op threads (`None`: the mode's default).
     pub threads: Option<i32>,
-    /// The library behind ACT's inference-time linear layers and convolutions.
-    pub act_kernels: ActKernels,
 }
 
 impl Default for Settings {
     fn default() -> Self {
-        Self { mode: Mode::Portable, threads: None, act_kernels: ActKernels::default() }
+        Self { mode: Mode::Portable, threads: None }
     }
 }
 
@@ -99,7 +97,6 @@ pub fn apply(settings: Settings) -> Result<()> {
             bail!("--threads {n}: libtorch needs at least one thread");
         }
     }
-    kernels::set_act_kernels(settings.act_kernels);
     if settings.mode == Mode::Portable {
         for var in DISPATCH_VARIABLES {
             let wanted = PORTABLE_SETTINGS.iter().find(|(name, _)| *name == var).map(|(_, v)| *v);

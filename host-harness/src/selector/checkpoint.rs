@@ -62,8 +62,14 @@ pub struct SelectorCheckpoint {
 
 impl SelectorCheckpoint {
     /// The state of a new run: no iteration done yet, on the ACT in
-    /// `act_dir` (weights hash `act_sha256`), under this process's numerics.
-    pub fn fresh(config: SelectorTrainConfig, task: &str, act_dir: &Path, act_sha256: &str) -> Self {
+    /// `act_dir` (weights hash `act_sha256`), under `numerics` (its policy's).
+    pub fn fresh(
+        config: SelectorTrainConfig,
+        task: &str,
+        act_dir: &Path,
+        act_sha256: &str,
+        numerics: crate::numerics::Fingerprint,
+    ) -> Self {
         Self {
             config,
             task: task.to_string(),
@@ -71,7 +77,7 @@ impl SelectorCheckpoint {
             iteration: 0,
             log: Vec::new(),
             act_sha256: Some(act_sha256.to_string()),
-            numerics: Some(crate::act::fingerprint::this_process()),
+            numerics: Some(numerics),
             query_cost: None,
         }
     }

@@ -365,7 +365,8 @@ pub fn distill(
     net.add_to_head_bias(&head_bias)?;
     let memory: std::collections::VecDeque<Vec<f32>> =
         train.x.chunks_exact(d).take(FEATURE_MEMORY).map(<[f32]>::to_vec).collect();
-    let state = SelectorCheckpoint::fresh(cfg, task, act_dir, act_sha256);
+    // Its inputs are the labels' features: it records their numerics.
+    let state = SelectorCheckpoint::fresh(cfg, task, act_dir, act_sha256, labels[0].numerics.clone());
     let report = DistillLog {
         config,
         labels: paths.to_vec(),

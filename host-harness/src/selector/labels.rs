@@ -128,7 +128,7 @@ pub fn record(act: &ActPolicy, act_sha256: &str, request: LabelRequest, out: &Pa
     let fresh = LabelsDoc {
         task: request.task.to_string(),
         act_sha256: act_sha256.to_string(),
-        numerics: crate::act::fingerprint::this_process(),
+        numerics: act.fingerprint(),
         base: request.base,
         ensemble_m: request.ensemble_m,
         candidates: ORACLE_CANDIDATES.to_vec(),
@@ -153,7 +153,7 @@ pub fn record(act: &ActPolicy, act_sha256: &str, request: LabelRequest, out: &Pa
                 old.ensemble_m,
                 old.candidates
             );
-            crate::act::fingerprint::check_resume(Some(&old.numerics), out)?;
+            crate::act::fingerprint::check_resume(Some(&old.numerics), out, act.kernels())?;
             old
         }
     };

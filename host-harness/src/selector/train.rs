@@ -140,7 +140,7 @@ fn check_run(
             saved.config.selector.hidden_dim,
             cfg.selector.hidden_dim
         );
-        crate::act::fingerprint::check_resume(saved.numerics.as_ref(), out)?;
+        crate::act::fingerprint::check_resume(saved.numerics.as_ref(), out, act.kernels())?;
     }
     ensure!(
         act.config().feature_dim() as usize == cfg.selector.encoder_dim(),
@@ -194,7 +194,7 @@ pub fn train(
         (state, memory)
     } else {
         measure_normalization(act, &mut envs, &cfg, &mut net)?;
-        let state = SelectorCheckpoint::fresh(cfg.clone(), &task.to_string(), act_dir, &act_sha256);
+        let state = SelectorCheckpoint::fresh(cfg.clone(), &task.to_string(), act_dir, &act_sha256, act.fingerprint());
         (state, VecDeque::new())
     };
 

@@ -6,6 +6,9 @@
 
 use tch::{Kind, Tensor};
 
+use super::kernels::{ActKernels, ConvGeometry};
+use crate::numerics::fnv1a;
+
 /// Deterministic values in [-scale/2, scale/2) from a multiplicative hash,
 /// computed in Rust (no random generator, no libtorch kernel).
 fn values(n: usize, salt: u32, scale: f32) -> Vec<f32> {
@@ -24,11 +27,6 @@ fn fixed(shape: &[i64], salt: u32, fan_in: i64) -> Tensor {
     Tensor::from_slice(&values(n, salt, scale)).reshape(shape)
 }
 
-/// FNV-1a (64-bit) over `bytes`.
-pub(crate) fn fnv1a(bytes: impl IntoIterator<Item = u8>) -> u64 {
-    bytes.into_iter().fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3))
-}
-
 /// FNV-1a over the f32 bits of `t`, in row-major order.
 fn tensor_hash(t: &Tensor) -> u64 {
     let flat = Vec::<f32>::try_from(t.to_kind(Kind::Float).contiguous().view(-1))
@@ -36,13 +34,13 @@ fn tensor_hash(t: &Tensor) -> u64 {
     fnv1a(flat.iter().flat_map(|x| x.to_bits().to_le_bytes()))
 }
 
-/// Runs the probe at batch 1 and batch 3 and returns the hash of both
-/// outputs, in hex (16 digits).
-pub fn probe_hash() -> String {
+/// Runs the probe on `kernels` at batch 1 and batch 3 and returns the hash
+/// of both outputs, in hex (16 digits).
+pub fn probe_hash(kernels: ActKernels) -> String {
     tch::no_grad(|| {
         let mut h = 0u64;
         for batch in [1i64, 3] {
-            let out = forward(&fixed(&[batch, 3, 48, 64], 1, 1));
+            let out = forward(&fixed(&[batch, 3, 48, 64], 1, 1), kernels);
             h = h.rotate_left(7) ^ tensor_hash(&out);
         }
         format!("{h:016x}")
@@ -50,12 +48,13 @@ pub fn probe_hash() -> String {
 }
 
 /// The probe network: image [B, 3, 48, 64] -> tokens [B, 48, 64].
-fn forward(image: &Tensor) -> Tensor {
+fn forward(image: &Tensor, kernels: ActKernels) -> Tensor {
+    let layers = kernels.layers();
     let d = 64i64;
     // Backbone: 3x3 stride 2, batch norm (inference), ReLU, 3x3 stride 2, a
     // 3x3 stride 2 with 64 channels, then a 1x1 projection, as ACT's input_proj.
     let conv = |x: &Tensor, w: &Tensor, b: Option<&Tensor>, stride: i64, pad: i64| {
-        super::kernels::conv2d(x, w, b, [stride, stride], [pad, pad], [1, 1], 1)
+        layers.conv2d(x, w, b, ConvGeometry::square(stride, pad))
     };
     let mut x = conv(image, &fixed(&[16, 3, 3, 3], 2, 27), None, 2, 1);
     x = x.batch_norm(
@@ -77,7 +76,7 @@ fn forward(image: &Tensor) -> Tensor {
                                                         // One attention block with a feed-forward layer, post-norm as ACT's.
     let heads = 4i64;
     let linear = |t: &Tensor, salt: u32, i: i64, o: i64| {
-        super::kernels::linear(t, &fixed(&[o, i], salt, i), Some(&fixed(&[o], salt + 1, 1)))
+        layers.linear(t, &fixed(&[o, i], salt, i), Some(&fixed(&[o], salt + 1, 1)))
     };
     let split = |t: Tensor| t.view([b, -1, heads, d / heads]).transpose(1, 2); // [B, H, L, d/H]
     let (q, k, v) =
@@ -93,7 +92,10 @@ fn forward(image: &Tensor) -> Tensor {
 mod tests {
     #[test]
     fn the_probe_is_a_pure_function_of_the_numerics() {
-        assert_eq!(super::probe_hash(), super::probe_hash());
-        assert_eq!(super::probe_hash().len(), 16);
+        use super::{probe_hash, ActKernels};
+        assert_eq!(probe_hash(ActKernels::Onednn), probe_hash(ActKernels::Onednn));
+        assert_eq!(probe_hash(ActKernels::Onednn).len(), 16);
+        // The hash sees the kernels: ATen's GEMM rounds otherwise.
+        assert_ne!(probe_hash(ActKernels::Aten), probe_hash(ActKernels::Onednn));
     }
 }
