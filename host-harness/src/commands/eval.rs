@@ -245,8 +245,9 @@ pub struct TableArgs {
     #[arg(long)]
     pub readme: Option<PathBuf>,
     /// Print the latency grid of this folder's `<task>_d<d>.json` eval
-    /// files instead (per task, each policy at every d, paired with d = 0);
-    /// with --out, written between its `<!-- latency -->` markers.
+    /// files instead (per task, each policy at every d, paired with d = 0,
+    /// from `--results` where the folder has no d = 0 file); with --out,
+    /// written between its `<!-- latency -->` markers.
     #[arg(long, conflicts_with = "readme")]
     pub latency: Option<PathBuf>,
 }
@@ -254,7 +255,7 @@ pub struct TableArgs {
 /// Runs `table`: prints the comparison table and optionally writes it.
 pub fn table(args: &TableArgs) -> Result<()> {
     if let Some(dir) = &args.latency {
-        let grid = crate::eval::latency_grid::markdown(dir)?;
+        let grid = crate::eval::latency_grid::markdown(dir, &args.results)?;
         print!("{grid}");
         if let Some(path) = &args.out {
             crate::eval::table::write_between(path, crate::eval::latency_grid::MARKERS, &grid)?;

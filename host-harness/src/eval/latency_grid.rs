@@ -1,6 +1,8 @@
 //! The latency grid (`table --latency DIR`): per task, each policy at every
 //! latency d its eval files hold (`DIR/<task>_d<d>.json`, one d per file),
 //! with the change from d = 0 paired seed by seed on the seeds both ran.
+//! A task without a d = 0 file in DIR takes its d = 0 rows from the
+//! results table (`<results>/<task>/eval.json`), the policies DIR runs only.
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -20,6 +22,8 @@ struct GridFile {
     task: String,
     latency: usize,
     doc: EvalDoc,
+    /// Where it came from.
+    path: PathBuf,
 }
 
 /// `<task>_d<d>.json` under `dir`: (task, d, path), sorted.
@@ -55,12 +59,25 @@ fn cell(row: &PolicySummary, base: Option<&PolicySummary>) -> String {
     out
 }
 
-/// The grid as Markdown, one table per task.
+/// The d = 0 rows of `task` from `<results>/<task>/eval.json`, of the
+/// policies `files` run, when it exists and `files` have no d = 0.
+fn d0_from_results(results: &Path, task: &str, files: &[GridFile]) -> Result<Option<GridFile>> {
+    let path = results.join(task).join("eval.json");
+    if files.iter().any(|f| f.latency == 0) || !path.is_file() {
+        return Ok(None);
+    }
+    let mut doc = EvalDoc::load(&path)?;
+    doc.policies.retain(|name, row| row.latency_steps == 0 && files.iter().any(|f| f.doc.policies.contains_key(name)));
+    Ok(Some(GridFile { task: task.to_string(), latency: 0, doc, path }))
+}
+
+/// The grid as Markdown, one table per task; d = 0 from `results` where
+/// `dir` has none.
 ///
 /// # Errors
 /// No grid file, one that does not load, or a row recorded at another d
 /// than its file's name says.
-pub fn markdown(dir: &Path) -> Result<String> {
+pub fn markdown(dir: &Path, results: &Path) -> Result<String> {
     let mut by_task: BTreeMap<String, Vec<GridFile>> = BTreeMap::new();
     for (task, latency, path) in grid_files(dir)? {
         let doc = EvalDoc::load(&path)?;
@@ -74,7 +91,12 @@ pub fn markdown(dir: &Path) -> Result<String> {
                 );
             }
         }
-        by_task.entry(task.clone()).or_default().push(GridFile { task, latency, doc });
+        by_task.entry(task.clone()).or_default().push(GridFile { task, latency, doc, path });
+    }
+    for (task, files) in by_task.iter_mut() {
+        if let Some(d0) = d0_from_results(results, task, files)? {
+            files.insert(0, d0);
+        }
     }
     let mut out = String::new();
     for (task, files) in &by_task {
@@ -110,7 +132,11 @@ pub fn markdown(dir: &Path) -> Result<String> {
             .iter()
             .map(|f| {
                 let episodes = f.doc.policies.values().map(|p| p.episodes).max().unwrap_or(0);
-                format!("d = {}: {episodes} from {}", f.latency, f.doc.seed_start)
+                let source = f.path.file_name().and_then(|n| n.to_str()).unwrap_or("?");
+                match source {
+                    "eval.json" => format!("d = 0: {episodes} from {} (the results table's rows)", f.doc.seed_start),
+                    _ => format!("d = {}: {episodes} from {}", f.latency, f.doc.seed_start),
+                }
             })
             .collect();
         let _ = writeln!(out, "\nEpisodes (seeds): {}. Files: `{}_d<d>.json`.\n", seeds.join("; "), files[0].task);
