@@ -168,7 +168,8 @@ fn sixteen_bit_targets_save_link_time_but_are_not_exact() {
 fn the_latency_grid_in_the_docs_is_what_its_eval_files_give() {
     use host_harness::eval::latency_grid::{markdown, MARKERS};
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-    let grid = markdown(&root.join("results/latency")).unwrap();
+    let results = root.join("results");
+    let grid = markdown(&root.join("results/latency"), &results).unwrap();
     let docs = std::fs::read_to_string(root.join("docs/latency.md")).unwrap();
     let (a, b) = (docs.find(MARKERS.0).unwrap(), docs.find(MARKERS.1).unwrap());
     assert_eq!(
@@ -181,7 +182,7 @@ fn the_latency_grid_in_the_docs_is_what_its_eval_files_give() {
     std::fs::create_dir_all(&scratch).unwrap();
     let from = root.join("results/latency/sim_transfer_cube_scripted_d6.json");
     std::fs::copy(&from, scratch.join("sim_transfer_cube_scripted_d2.json")).unwrap();
-    let err = format!("{:#}", markdown(&scratch).unwrap_err());
+    let err = format!("{:#}", markdown(&scratch, &results).unwrap_err());
     assert!(err.contains("ran at d = 6, the file's name says d = 2"), "{err}");
     std::fs::remove_dir_all(&scratch).unwrap();
 }
