@@ -187,6 +187,30 @@ fn the_latency_grid_in_the_docs_is_what_its_eval_files_give() {
     std::fs::remove_dir_all(&scratch).unwrap();
 }
 
+/// The test-seed grid (results/latency_test/README.md) is what `table
+/// --latency results/latency_test` gives: its d = 0 column is the results
+/// table's rows of the same seeds, of the policies the folder runs.
+#[test]
+fn the_test_seed_latency_grid_pairs_with_the_results_table() {
+    use host_harness::eval::latency_grid::{markdown, MARKERS};
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let grid = markdown(&root.join("results/latency_test"), &root.join("results")).unwrap();
+    assert!(grid.contains("d = 0: 200 from 100000 (the results table's rows)"), "{grid}");
+    assert!(grid.contains("| d = 0 | d = 6 |"), "{grid}");
+    // The chosen policy of each task pairs with its d = 0 row.
+    for row in ["| adaptive_f32 | 168/200", "| adaptive_te_distill | 124/200", "| stale_cut_0.2_k70_te | 200/200"] {
+        assert!(grid.contains(row), "{row}: {grid}");
+    }
+    let readme = std::fs::read_to_string(root.join("results/latency_test/README.md")).unwrap();
+    let (a, b) = (readme.find(MARKERS.0).unwrap(), readme.find(MARKERS.1).unwrap());
+    assert_eq!(
+        &readme[a + MARKERS.0.len() + 1..b],
+        grid,
+        "results/latency_test/README.md is stale: run `host-harness table --latency results/latency_test --out \
+         results/latency_test/README.md`"
+    );
+}
+
 /// `plot --latency` draws a Pareto figure for every grid file and one
 /// success-against-d figure per task.
 #[test]
