@@ -6,6 +6,7 @@
 use std::path::PathBuf;
 
 use host_harness::act::config::{ActConfig, BackboneKind, Preset, TrainConfig};
+use host_harness::act::kernels::{ActKernels, Pass};
 use host_harness::act::policy::{ActPolicy, CheckpointConfig, Normalization, WeightStorage, CONFIG_FILE, WEIGHTS_FILE};
 use host_harness::act::train::{self, batch_rng, make_batch, sample_batch, DataSet, TrainOptions};
 use host_harness::dataset::{write_episode, Episode, EpisodeMetadata};
@@ -127,9 +128,7 @@ fn shapes_and_selector_features() {
     assert_eq!(out.features_of(1).len(), 48);
 
     // The features are [mean of image tokens, joint-state token, style token].
-    let forward = tch::no_grad(|| {
-        policy.model().forward_inference(&qpos, &images, host_harness::act::kernels::ActKernels::DEFAULT).unwrap()
-    });
+    let forward = tch::no_grad(|| policy.model().forward_inference(&qpos, &images, ActKernels::DEFAULT).unwrap());
     assert_eq!(forward.memory.size(), [3, 2 + 48, 16]);
     let m = &forward.memory;
     let expected =
@@ -141,10 +140,7 @@ fn shapes_and_selector_features() {
     let actions = Tensor::randn([3, 10, 14], (Kind::Float, Device::Cpu));
     let is_pad = Tensor::zeros([3, 10], (Kind::Bool, Device::Cpu));
     let noise = Tensor::randn([3, 32], (Kind::Float, Device::Cpu));
-    let train = policy
-        .model()
-        .forward_train(&qpos, &images, &actions, &is_pad, &noise, host_harness::act::kernels::Pass::Train)
-        .unwrap();
+    let train = policy.model().forward_train(&qpos, &images, &actions, &is_pad, &noise, Pass::Train).unwrap();
     assert_eq!(train.actions.size(), [3, 10, 14]);
     assert_eq!(train.mu.size(), [3, 32]);
     assert_eq!(train.logvar.size(), [3, 32]);
@@ -195,22 +191,10 @@ fn frozen_batch_norm_ignores_the_batch_and_is_not_trained() {
         let is_pad = Tensor::zeros([3, 10], (Kind::Bool, Device::Cpu));
         let noise = Tensor::zeros([3, 32], (Kind::Float, Device::Cpu));
         let m = policy.model();
-        let train = tch::no_grad(|| {
-            m.forward_train(&qpos, &images, &actions, &is_pad, &noise, host_harness::act::kernels::Pass::Train)
-                .unwrap()
-                .actions
-        });
+        let train =
+            tch::no_grad(|| m.forward_train(&qpos, &images, &actions, &is_pad, &noise, Pass::Train).unwrap().actions);
         let eval = tch::no_grad(|| {
-            m.forward_train(
-                &qpos,
-                &images,
-                &actions,
-                &is_pad,
-                &noise,
-                host_harness::act::kernels::Pass::Eval(host_harness::act::kernels::ActKernels::DEFAULT),
-            )
-            .unwrap()
-            .actions
+            m.forward_train(&qpos, &images, &actions, &is_pad, &noise, Pass::Eval(ActKernels::DEFAULT)).unwrap().actions
         });
         (&train - &eval).abs().max().double_value(&[])
     };
@@ -235,9 +219,7 @@ fn resnet18_backbone_gives_stride_32_tokens() {
     let policy = ActPolicy::new(&config, Normalization::identity(), Device::Cpu).unwrap();
     let qpos = Tensor::zeros([2, 14], (Kind::Float, Device::Cpu));
     let images = Tensor::zeros([2, 64, 96, 3], (Kind::Uint8, Device::Cpu));
-    let out = tch::no_grad(|| {
-        policy.model().forward_inference(&qpos, &images, host_harness::act::kernels::ActKernels::DEFAULT).unwrap()
-    });
+    let out = tch::no_grad(|| policy.model().forward_inference(&qpos, &images, ActKernels::DEFAULT).unwrap());
     assert_eq!(out.memory.size(), [2, 2 + 6, 16]);
     assert_eq!(out.actions.size(), [2, 10, 14]);
 }
@@ -275,7 +257,7 @@ fn tiny_model_overfits_two_episodes() {
         device: Device::Cpu,
         progress: false,
         init_from: None,
-        kernels: host_harness::act::kernels::ActKernels::DEFAULT,
+        kernels: ActKernels::DEFAULT,
     };
     let start = std::time::Instant::now();
     let report = train::train(&data, &options).unwrap();
@@ -439,7 +421,7 @@ fn same_seed_same_batches_and_resume_matches_an_uninterrupted_run() {
         device: Device::Cpu,
         progress: false,
         init_from: None,
-        kernels: host_harness::act::kernels::ActKernels::DEFAULT,
+        kernels: ActKernels::DEFAULT,
     };
     let whole = train::train(&data, &options(&whole_dir, false)).unwrap();
     assert_eq!(whole.val_episodes.len(), 1);
@@ -551,7 +533,7 @@ fn smoke_preset_trains_on_recorded_episodes_and_drives_the_sim() {
         device: Device::Cpu,
         progress: false,
         init_from: None,
-        kernels: host_harness::act::kernels::ActKernels::DEFAULT,
+        kernels: ActKernels::DEFAULT,
     };
     let report = train::train_from_dir(&data_dir, &options).unwrap();
     assert_eq!(report.state.step, 30);
@@ -607,7 +589,7 @@ fn init_starts_from_a_checkpoints_weights_and_refuses_another_architecture() {
         device: Device::Cpu,
         progress: false,
         init_from: None,
-        kernels: host_harness::act::kernels::ActKernels::DEFAULT,
+        kernels: ActKernels::DEFAULT,
     };
     train::train(&data, &options).unwrap();
     let last = source_dir.join("last");

@@ -6,6 +6,8 @@ use std::path::{Path, PathBuf};
 
 use clap::Parser;
 use host_harness::act::config::Preset;
+use host_harness::act::fingerprint;
+use host_harness::act::kernels::ActKernels;
 use host_harness::act::policy::{ActPolicy, CheckpointConfig, Normalization};
 use host_harness::commands::eval::EvalArgs;
 use host_harness::eval::run::EvalPlan;
@@ -69,14 +71,17 @@ impl Scratch {
         self.dir.join("eval.json")
     }
 
+    /// The evaluation `extra` asks for, prepared (ACT on the default kernels).
+    fn plan(&self, extra: &[&str]) -> anyhow::Result<EvalPlan> {
+        self.args(extra).request(ActKernels::DEFAULT).and_then(EvalPlan::prepare)
+    }
+
     /// The error `prepare` gives for `extra`; nothing may have been written.
     fn refusal(&self, extra: &[&str]) -> String {
-        let err =
-            match self.args(extra).request(host_harness::act::kernels::ActKernels::DEFAULT).and_then(EvalPlan::prepare)
-            {
-                Ok(_) => panic!("{extra:?} was accepted"),
-                Err(e) => format!("{e:#}"),
-            };
+        let err = match self.plan(extra) {
+            Ok(_) => panic!("{extra:?} was accepted"),
+            Err(e) => format!("{e:#}"),
+        };
         assert!(!self.out().exists(), "{extra:?}: a refused run wrote {}", self.out().display());
         err
     }
@@ -107,12 +112,7 @@ fn every_policy_is_checked_before_the_first_episode() {
     assert_contains(&s.refusal(&["--policies="]), "empty entry");
     assert_contains(&s.refusal(&["--policies=fixed_k101"]), "longer than ACT's chunk");
     // The good list is accepted.
-    EvalPlan::prepare(
-        s.args(&[&format!("--policies=fixed_k100,{good}")])
-            .request(host_harness::act::kernels::ActKernels::DEFAULT)
-            .unwrap(),
-    )
-    .unwrap();
+    s.plan(&[&format!("--policies=fixed_k100,{good}")]).unwrap();
 }
 
 #[test]
@@ -134,12 +134,7 @@ fn images_must_match_their_label_and_the_chunk() {
         &err,
         "was trained for Ensembled execution but policy adaptive_f32 runs Plain: name it adaptive_te",
     );
-    EvalPlan::prepare(
-        s.args(&[&format!("--policies=adaptive_te={}", te.display())])
-            .request(host_harness::act::kernels::ActKernels::DEFAULT)
-            .unwrap(),
-    )
-    .unwrap();
+    s.plan(&[&format!("--policies=adaptive_te={}", te.display())]).unwrap();
     let flash = s.image("a.bin", Kind::F32, &PAPER_CANDIDATES, 100);
     assert_contains(&s.refusal(&[&format!("--policies=adaptive_f32={}", flash.display())]), "is a flash binary");
     // Wider than the firmware runs: refused before the run, with the limit
@@ -181,12 +176,7 @@ fn an_act_of_another_task_is_refused_unless_asked_for() {
     let err = s.refusal(&["--policies=fixed_k100"]);
     assert_contains(&err, "trained for sim_insertion_scripted, not sim_transfer_cube_scripted");
     assert_contains(&err, "--allow-task-mismatch");
-    EvalPlan::prepare(
-        s.args(&["--policies=fixed_k100", "--allow-task-mismatch"])
-            .request(host_harness::act::kernels::ActKernels::DEFAULT)
-            .unwrap(),
-    )
-    .unwrap();
+    s.plan(&["--policies=fixed_k100", "--allow-task-mismatch"]).unwrap();
 }
 
 #[test]
@@ -215,19 +205,14 @@ fn an_unwritable_output_is_found_before_any_episode() {
     ])
     .unwrap()
     .eval;
-    let err = format!(
-        "{:#}",
-        EvalPlan::prepare(args.request(host_harness::act::kernels::ActKernels::DEFAULT).unwrap())
-            .err()
-            .expect("refused")
-    );
+    let err = format!("{:#}", EvalPlan::prepare(args.request(ActKernels::DEFAULT).unwrap()).err().expect("refused"));
     assert_contains(&err, "is a file, not a folder");
 }
 
 #[test]
 fn the_default_output_is_outside_the_committed_results() {
     let args = Cli::try_parse_from(["eval", "--task=sim_transfer_cube_human", "--act=x"]).unwrap().eval;
-    let request = args.request(host_harness::act::kernels::ActKernels::DEFAULT).unwrap();
+    let request = args.request(ActKernels::DEFAULT).unwrap();
     assert_eq!(request.out, Path::new("target/eval/sim_transfer_cube_human/eval.json"));
 }
 
@@ -326,18 +311,12 @@ fn episodes_under_other_numerics_are_not_paired_unless_asked_for() {
     use host_harness::eval::schema::EvalDoc;
 
     let s = Scratch::new("numerics", "sim_transfer_cube_scripted");
-    let mut elsewhere = host_harness::act::fingerprint::of(host_harness::act::kernels::ActKernels::DEFAULT);
+    let mut elsewhere = fingerprint::of(ActKernels::DEFAULT);
     elsewhere.probe = "0000000000000000".into();
     elsewhere.threads += 1;
     write_recorded(&s, &s.out(), "fixed_k100", elsewhere.clone());
     let before = std::fs::read(s.out()).unwrap();
-    let prepare = |extra: &[&str]| {
-        s.args(extra)
-            .request(host_harness::act::kernels::ActKernels::DEFAULT)
-            .and_then(EvalPlan::prepare)
-            .map(|_| ())
-            .map_err(|e| format!("{e:#}"))
-    };
+    let prepare = |extra: &[&str]| s.plan(extra).map(|_| ()).map_err(|e| format!("{e:#}"));
     // --resume onto episodes of other numerics: refused, even with the flag.
     let err = prepare(&["--policies=fixed_k100", "--resume"]).unwrap_err();
     assert_contains(&err, "recorded under other numerics");
@@ -356,10 +335,7 @@ fn episodes_under_other_numerics_are_not_paired_unless_asked_for() {
 
     // merge: shards of one policy under two numerics.
     let (a, b) = (s.dir.join("eval.shard-0-of-2.json"), s.dir.join("eval.shard-1-of-2.json"));
-    for (path, index, numerics) in [
-        (&a, 0, host_harness::act::fingerprint::of(host_harness::act::kernels::ActKernels::DEFAULT)),
-        (&b, 1, elsewhere),
-    ] {
+    for (path, index, numerics) in [(&a, 0, fingerprint::of(ActKernels::DEFAULT)), (&b, 1, elsewhere)] {
         write_recorded(&s, path, "fixed_k100", numerics);
         let mut doc = EvalDoc::load(path).unwrap();
         doc.shard = Some(host_harness::eval::schema::ShardInfo { index, count: 2, episodes: 2 });
@@ -514,28 +490,13 @@ fn trainers_never_replace_what_they_do_not_own() {
 #[test]
 fn a_second_writer_of_one_eval_file_is_refused_naming_the_first() {
     let s = Scratch::new("two-writers", "sim_transfer_cube_scripted");
-    let first = EvalPlan::prepare(
-        s.args(&["--policies=fixed_k100"]).request(host_harness::act::kernels::ActKernels::DEFAULT).unwrap(),
-    )
-    .unwrap();
-    let err = format!(
-        "{:#}",
-        EvalPlan::prepare(
-            s.args(&["--policies=fixed_k30"]).request(host_harness::act::kernels::ActKernels::DEFAULT).unwrap()
-        )
-        .err()
-        .unwrap()
-    );
+    let first = s.plan(&["--policies=fixed_k100"]).unwrap();
+    let err = format!("{:#}", s.plan(&["--policies=fixed_k30"]).err().unwrap());
     assert_contains(&err, "is being written by another command");
     assert_contains(&err, &format!("process {}", std::process::id()));
     drop(first);
     // Done: the next writer goes ahead, and no lock file stays behind.
-    drop(
-        EvalPlan::prepare(
-            s.args(&["--policies=fixed_k30"]).request(host_harness::act::kernels::ActKernels::DEFAULT).unwrap(),
-        )
-        .unwrap(),
-    );
+    drop(s.plan(&["--policies=fixed_k30"]).unwrap());
     assert!(!s.dir.join(".eval.json.lock").exists());
 }
 
@@ -548,20 +509,9 @@ fn resume_and_merge_refuse_another_ensembling_decay() {
     use host_harness::eval::schema::{EvalDoc, PolicyIdentity};
 
     let s = Scratch::new("ensemble-m", "sim_transfer_cube_scripted");
-    let prepare = |extra: &[&str]| {
-        s.args(extra)
-            .request(host_harness::act::kernels::ActKernels::DEFAULT)
-            .and_then(EvalPlan::prepare)
-            .map(|_| ())
-            .map_err(|e| format!("{e:#}"))
-    };
+    let prepare = |extra: &[&str]| s.plan(extra).map(|_| ()).map_err(|e| format!("{e:#}"));
     for name in ["fixed_k10_te", "temporal_ensemble"] {
-        write_recorded(
-            &s,
-            &s.out(),
-            name,
-            host_harness::act::fingerprint::of(host_harness::act::kernels::ActKernels::DEFAULT),
-        );
+        write_recorded(&s, &s.out(), name, fingerprint::of(ActKernels::DEFAULT));
         let mut doc = EvalDoc::load(&s.out()).unwrap();
         let p = doc.policies.remove(name).unwrap();
         let identity = PolicyIdentity { ensemble_m: Some(0.01), ..PolicyIdentity::of(name, &p) };
@@ -580,12 +530,7 @@ fn resume_and_merge_refuse_another_ensembling_decay() {
     }
     // Files from before m was recorded.
     let summary = |name: &str| {
-        write_recorded(
-            &s,
-            &s.out(),
-            name,
-            host_harness::act::fingerprint::of(host_harness::act::kernels::ActKernels::DEFAULT),
-        );
+        write_recorded(&s, &s.out(), name, fingerprint::of(ActKernels::DEFAULT));
         EvalDoc::load(&s.out()).unwrap().policies.remove(name).unwrap()
     };
     let old_rule = summary("fixed_k10_te");
@@ -601,12 +546,7 @@ fn resume_and_merge_refuse_another_ensembling_decay() {
     // merge: two shards of one policy under two m.
     let (a, b) = (s.dir.join("eval.shard-0-of-2.json"), s.dir.join("eval.shard-1-of-2.json"));
     for (path, index, m) in [(&a, 0, 0.01f64), (&b, 1, 0.9)] {
-        write_recorded(
-            &s,
-            path,
-            "fixed_k10_te",
-            host_harness::act::fingerprint::of(host_harness::act::kernels::ActKernels::DEFAULT),
-        );
+        write_recorded(&s, path, "fixed_k10_te", fingerprint::of(ActKernels::DEFAULT));
         let mut doc = EvalDoc::load(path).unwrap();
         doc.shard = Some(host_harness::eval::schema::ShardInfo { index, count: 2, episodes: 2 });
         let mut p = doc.policies.remove("fixed_k10_te").unwrap();
@@ -628,7 +568,7 @@ fn a_merged_row_names_every_cpu_its_shards_ran_on() {
     use host_harness::eval::schema::{EvalDoc, PolicyIdentity, ShardInfo};
 
     let s = Scratch::new("shard-cpus", "sim_transfer_cube_scripted");
-    let mut here = host_harness::act::fingerprint::of(host_harness::act::kernels::ActKernels::DEFAULT);
+    let mut here = fingerprint::of(ActKernels::DEFAULT);
     here.mode = host_harness::numerics::Mode::Portable;
     let mut there = here.clone();
     there.cpu.model = "Another CPU".into();
@@ -677,13 +617,7 @@ fn act_folders_one_level_off_say_what_to_pass() {
         ])
         .unwrap()
         .eval;
-        format!(
-            "{:#}",
-            args.request(host_harness::act::kernels::ActKernels::DEFAULT)
-                .and_then(EvalPlan::prepare)
-                .map(|_| ())
-                .unwrap_err()
-        )
+        format!("{:#}", args.request(ActKernels::DEFAULT).and_then(EvalPlan::prepare).map(|_| ()).unwrap_err())
     };
     let err = eval(&run);
     assert_contains(&err, "is a train-act run folder");
@@ -704,22 +638,12 @@ fn the_doors_refuse_each_class_with_what_to_do() {
     let s = Scratch::new("doors", "sim_transfer_cube_scripted");
 
     // A row of another ACT: refused unless on purpose, and then marked.
-    write_recorded(
-        &s,
-        &s.out(),
-        "fixed_k100",
-        host_harness::act::fingerprint::of(host_harness::act::kernels::ActKernels::DEFAULT),
-    );
+    write_recorded(&s, &s.out(), "fixed_k100", fingerprint::of(ActKernels::DEFAULT));
     let mut doc: serde_json::Value = serde_json::from_slice(&std::fs::read(s.out()).unwrap()).unwrap();
     doc["policies"]["fixed_k100"]["act_sha256"] = "ab".repeat(32).into();
     std::fs::write(s.out(), doc.to_string()).unwrap();
     let before = std::fs::read(s.out()).unwrap();
-    let prepare = |extra: &[&str]| {
-        s.args(extra)
-            .request(host_harness::act::kernels::ActKernels::DEFAULT)
-            .and_then(EvalPlan::prepare)
-            .map_err(|e| format!("{e:#}"))
-    };
+    let prepare = |extra: &[&str]| s.plan(extra).map_err(|e| format!("{e:#}"));
     let err = prepare(&["--policies=fixed_k30"]).err().unwrap();
     assert_contains(&err, "holds policies of another ACT");
     assert_contains(&err, "--allow-mixed-acts");
@@ -741,15 +665,7 @@ fn the_doors_refuse_each_class_with_what_to_do() {
 
     // Not an eval file at all.
     std::fs::write(s.out(), b"my notes").unwrap();
-    assert_contains(
-        &s.args(&[])
-            .request(host_harness::act::kernels::ActKernels::DEFAULT)
-            .and_then(EvalPlan::prepare)
-            .err()
-            .map(|e| format!("{e:#}"))
-            .unwrap(),
-        "is not an eval file",
-    );
+    assert_contains(&s.plan(&[]).err().map(|e| format!("{e:#}")).unwrap(), "is not an eval file");
     assert_eq!(std::fs::read(s.out()).unwrap(), b"my notes");
     std::fs::remove_file(s.out()).unwrap();
 
@@ -769,13 +685,7 @@ fn the_doors_refuse_each_class_with_what_to_do() {
         let argv =
             ["eval".into(), "--task=sim_transfer_cube_scripted".into(), format!("--act={}", s.act.display()), out];
         let args = Cli::try_parse_from(argv).unwrap().eval;
-        format!(
-            "{:#}",
-            args.request(host_harness::act::kernels::ActKernels::DEFAULT)
-                .and_then(EvalPlan::prepare)
-                .err()
-                .expect("refused")
-        )
+        format!("{:#}", args.request(ActKernels::DEFAULT).and_then(EvalPlan::prepare).err().expect("refused"))
     };
     assert_contains(&eval(format!("--out={}", link.display())), "is a symbolic link");
     assert!(std::fs::symlink_metadata(&link).unwrap().file_type().is_symlink());
@@ -808,12 +718,7 @@ fn the_doors_refuse_each_class_with_what_to_do() {
 fn a_latency_is_recorded_per_row_and_one_file_holds_one() {
     use host_harness::eval::schema::EvalDoc;
     let s = Scratch::new("latency", "sim_transfer_cube_scripted");
-    let run = |extra: &[&str]| {
-        s.args(extra)
-            .request(host_harness::act::kernels::ActKernels::DEFAULT)
-            .and_then(EvalPlan::prepare)
-            .and_then(|p| p.run())
-    };
+    let run = |extra: &[&str]| s.plan(extra).and_then(|p| p.run());
     run(&["--policies=fixed_k30", "--latency-steps=3", "--episodes=1"]).unwrap();
     let doc = EvalDoc::load(&s.out()).unwrap();
     let row = &doc.policies["fixed_k30"];

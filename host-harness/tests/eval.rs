@@ -3,6 +3,7 @@
 //! host selector's episodes bit for bit, and eval.json merges.
 
 use host_harness::act::config::Preset;
+use host_harness::act::kernels::ActKernels;
 use host_harness::act::policy::{ActPolicy, Normalization};
 use host_harness::eval::schema::{EvalDoc, PolicyIdentity};
 use host_harness::hil::checks::write_flash;
@@ -423,7 +424,7 @@ fn resumed_and_sharded_runs_fill_in_the_missing_seeds_only() {
     let read = |path: &std::path::Path| EvalDoc::load(path).unwrap();
 
     // Two shards write their own files; merge combines them.
-    eval(&args(3, &["--shard=1/2"]), host_harness::act::kernels::ActKernels::DEFAULT).unwrap();
+    eval(&args(3, &["--shard=1/2"]), ActKernels::DEFAULT).unwrap();
     let shard1 = dir.join("eval.shard-1-of-2.json");
     assert_eq!(seeds(&read(&shard1)), vec![100041]);
     let shard0 = dir.join("eval.shard-0-of-2.json");
@@ -436,7 +437,7 @@ fn resumed_and_sharded_runs_fill_in_the_missing_seeds_only() {
     };
     let err = merge(&merge_args(vec![shard1.clone()])).unwrap_err().to_string();
     assert!(err.contains("missing"), "a merge without every shard is refused: {err}");
-    eval(&args(3, &["--shard=0/2"]), host_harness::act::kernels::ActKernels::DEFAULT).unwrap();
+    eval(&args(3, &["--shard=0/2"]), ActKernels::DEFAULT).unwrap();
     let err = merge(&merge_args(vec![shard1.clone(), shard1.clone()])).unwrap_err().to_string();
     assert!(err.contains("twice"), "{err}");
     merge(&merge_args(vec![shard0.clone(), shard1.clone()])).unwrap();
@@ -448,22 +449,22 @@ fn resumed_and_sharded_runs_fill_in_the_missing_seeds_only() {
 
     // One process gives the same file.
     let single = dir.join("single.json");
-    eval(&args_for(&act, &single, 3, &[]), host_harness::act::kernels::ActKernels::DEFAULT).unwrap();
+    eval(&args_for(&act, &single, 3, &[]), ActKernels::DEFAULT).unwrap();
     assert_eq!(read(&single).to_text().unwrap(), sharded.to_text().unwrap());
 
-    eval(&args(4, &["--resume"]), host_harness::act::kernels::ActKernels::DEFAULT).unwrap();
+    eval(&args(4, &["--resume"]), ActKernels::DEFAULT).unwrap();
     let extended = read(&out);
     assert_eq!(seeds(&extended), vec![100040, 100041, 100042, 100043]);
     let first3 = |doc: &EvalDoc| doc.policies["fixed_k100"].per_episode[..3].to_vec();
     assert_eq!(first3(&extended), first3(&sharded), "resuming must keep the recorded episodes");
     // Without --resume or --replace, recorded episodes are never replaced.
-    let err = eval(&args(2, &[]), host_harness::act::kernels::ActKernels::DEFAULT).unwrap_err().to_string();
+    let err = eval(&args(2, &[]), ActKernels::DEFAULT).unwrap_err().to_string();
     assert!(err.contains("already holds 4 episodes") && err.contains("--replace"), "{err}");
     assert_eq!(read(&out), extended, "a refused run leaves the file as it was");
     // A fresh run with --replace replaces the policy's episodes, and equals the pieced-together one.
-    eval(&args(4, &["--replace"]), host_harness::act::kernels::ActKernels::DEFAULT).unwrap();
+    eval(&args(4, &["--replace"]), ActKernels::DEFAULT).unwrap();
     assert_eq!(read(&out).policies["fixed_k100"], extended.policies["fixed_k100"]);
-    eval(&args(2, &["--replace"]), host_harness::act::kernels::ActKernels::DEFAULT).unwrap();
+    eval(&args(2, &["--replace"]), ActKernels::DEFAULT).unwrap();
     assert_eq!(seeds(&read(&out)), vec![100040, 100041], "with --replace the new episodes replace the old");
 
     // Resuming with other ACT weights is refused: the recorded hash differs.
@@ -471,9 +472,7 @@ fn resumed_and_sharded_runs_fill_in_the_missing_seeds_only() {
     let other = ActPolicy::new(policy.config(), Normalization::identity(), tch::Device::Cpu).unwrap();
     let other_dir = dir.join("other-act");
     other.save(&other_dir, &CheckpointConfig::new(other.config().clone(), Normalization::identity())).unwrap();
-    let err = eval(&args_for(&other_dir, &out, 3, &["--resume"]), host_harness::act::kernels::ActKernels::DEFAULT)
-        .unwrap_err()
-        .to_string();
+    let err = eval(&args_for(&other_dir, &out, 3, &["--resume"]), ActKernels::DEFAULT).unwrap_err().to_string();
     assert!(err.contains("other weights"), "{err}");
     assert!(!dir.join("eval.json.lock").exists(), "no lock file is left beside the output");
     let _ = std::fs::remove_dir_all(&dir);

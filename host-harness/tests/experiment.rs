@@ -5,6 +5,7 @@
 use std::path::{Path, PathBuf};
 
 use host_harness::act::config::Preset;
+use host_harness::act::kernels::ActKernels;
 use host_harness::act::policy::{ActPolicy, CheckpointConfig, Normalization};
 use host_harness::eval::schema::EvalDoc;
 use host_harness::experiment::{self, Experiment};
@@ -61,7 +62,7 @@ fn an_experiment_runs_resumes_as_a_no_op_and_merges_its_shards() {
     let (out, shard_out) = (dir.join("eval.json"), dir.join("shards/te.json"));
     // The numerics this test process runs under.
     let mode = host_harness::numerics::current_mode();
-    let kernels = host_harness::act::kernels::ActKernels::DEFAULT.name();
+    let kernels = ActKernels::DEFAULT.name();
     let threads = tch::get_num_threads();
     let text = format!(
         "description = \"a test\"\nrole = \"validation\"\nseed_start = 200000\n\n\
@@ -79,7 +80,7 @@ fn an_experiment_runs_resumes_as_a_no_op_and_merges_its_shards() {
     let file = dir.join("exp.toml");
     std::fs::write(&file, &text).unwrap();
     let exp = Experiment::load(&file).unwrap();
-    experiment::run(&exp, None, None, false, host_harness::act::kernels::ActKernels::DEFAULT).unwrap();
+    experiment::run(&exp, None, None, false, ActKernels::DEFAULT).unwrap();
     let doc = EvalDoc::load(&out).unwrap();
     assert_eq!(doc.policies["fixed_k100"].episodes, 2);
     assert_eq!(doc.policies["fixed_k50"].episodes, 2, "the two shards are merged");
@@ -90,12 +91,12 @@ fn an_experiment_runs_resumes_as_a_no_op_and_merges_its_shards() {
     assert!(experiment::status(&exp).unwrap().iter().all(|r| r.complete()));
     // A second run is a no-op: not a byte of the file changes.
     let before = std::fs::read(&out).unwrap();
-    experiment::run(&exp, None, None, false, host_harness::act::kernels::ActKernels::DEFAULT).unwrap();
+    experiment::run(&exp, None, None, false, ActKernels::DEFAULT).unwrap();
     assert_eq!(std::fs::read(&out).unwrap(), before, "a complete experiment's resume rewrote its file");
     // Another version of the file re-stamps the rows, and changes nothing else.
     std::fs::write(&file, format!("# a comment\n{text}")).unwrap();
     let edited = Experiment::load(&file).unwrap();
-    experiment::run(&edited, None, None, false, host_harness::act::kernels::ActKernels::DEFAULT).unwrap();
+    experiment::run(&edited, None, None, false, ActKernels::DEFAULT).unwrap();
     let doc = EvalDoc::load(&out).unwrap();
     assert!(doc.policies.values().all(|p| p.experiment.as_ref().unwrap().sha256 == edited.sha256));
     let restamped: EvalDoc = doc.clone();

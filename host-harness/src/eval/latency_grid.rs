@@ -22,8 +22,8 @@ struct GridFile {
     task: String,
     latency: usize,
     doc: EvalDoc,
-    /// Where it came from.
-    path: PathBuf,
+    /// The d = 0 rows of the results table, not a file of the folder.
+    from_results: bool,
 }
 
 /// `<task>_d<d>.json` under `dir`: (task, d, path), sorted.
@@ -68,7 +68,7 @@ fn d0_from_results(results: &Path, task: &str, files: &[GridFile]) -> Result<Opt
     }
     let mut doc = EvalDoc::load(&path)?;
     doc.policies.retain(|name, row| row.latency_steps == 0 && files.iter().any(|f| f.doc.policies.contains_key(name)));
-    Ok(Some(GridFile { task: task.to_string(), latency: 0, doc, path }))
+    Ok(Some(GridFile { task: task.to_string(), latency: 0, doc, from_results: true }))
 }
 
 /// The grid as Markdown, one table per task; d = 0 from `results` where
@@ -91,7 +91,7 @@ pub fn markdown(dir: &Path, results: &Path) -> Result<String> {
                 );
             }
         }
-        by_task.entry(task.clone()).or_default().push(GridFile { task, latency, doc, path });
+        by_task.entry(task.clone()).or_default().push(GridFile { task, latency, doc, from_results: false });
     }
     for (task, files) in by_task.iter_mut() {
         if let Some(d0) = d0_from_results(results, task, files)? {
@@ -132,11 +132,8 @@ pub fn markdown(dir: &Path, results: &Path) -> Result<String> {
             .iter()
             .map(|f| {
                 let episodes = f.doc.policies.values().map(|p| p.episodes).max().unwrap_or(0);
-                let source = f.path.file_name().and_then(|n| n.to_str()).unwrap_or("?");
-                match source {
-                    "eval.json" => format!("d = 0: {episodes} from {} (the results table's rows)", f.doc.seed_start),
-                    _ => format!("d = {}: {episodes} from {}", f.latency, f.doc.seed_start),
-                }
+                let source = if f.from_results { " (the results table's rows)" } else { "" };
+                format!("d = {}: {episodes} from {}{source}", f.latency, f.doc.seed_start)
             })
             .collect();
         let _ = writeln!(out, "\nEpisodes (seeds): {}. Files: `{}_d<d>.json`.\n", seeds.join("; "), files[0].task);

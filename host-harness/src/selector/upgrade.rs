@@ -24,17 +24,6 @@ pub struct Upgraded {
     pub bytes: usize,
 }
 
-/// The format version of an image without a provenance: 2 with the paper's
-/// profile, 3 with another (as the encoder writes them).
-fn version_without_provenance(header: &selector_core::image::Header) -> u16 {
-    use selector_core::image::{FORMAT_VERSION_PAPER, FORMAT_VERSION_PROFILE};
-    if header.profile == selector_core::Profile::PAPER {
-        FORMAT_VERSION_PAPER
-    } else {
-        FORMAT_VERSION_PROFILE
-    }
-}
-
 /// Writes `image` to `out` as version 4, recording `task` and the ACT in
 /// `act_dir` (which must be `task`'s unless `allow_task_mismatch`). Checked
 /// before anything is written: the image decodes, records no provenance
@@ -54,7 +43,7 @@ pub fn upgrade_image(
     replace: bool,
 ) -> Result<Upgraded> {
     let output = guarded_io::Output::file(out).replace(replace).open()?;
-    weights::verify_if_shipped(image)?;
+    let from_sha256 = weights::verified_sha256(image)?;
     let raw = std::fs::read(image).with_context(|| format!("cannot read the selector image {}", image.display()))?;
     let old = AlignedImage::from_bytes(&raw);
     let max = FORMAT_MAX_DIM as usize;
@@ -98,8 +87,8 @@ pub fn upgrade_image(
     ensure!(back.as_bytes() == old.as_bytes(), "the rewritten image does not give {} back", image.display());
     output.write(upgraded.as_bytes())?;
     Ok(Upgraded {
-        from_version: version_without_provenance(&header),
-        from_sha256: weights::sha256_of(old.as_bytes()),
+        from_version: header.to_body()?.format_version(),
+        from_sha256,
         to_sha256: weights::sha256_of(upgraded.as_bytes()),
         bytes: upgraded.as_bytes().len(),
     })

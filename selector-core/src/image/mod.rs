@@ -137,6 +137,23 @@ pub struct HeaderBody {
     pub provenance: Option<Provenance>,
 }
 
+impl HeaderBody {
+    /// Whether the profile is the paper's (plain execution, encoder features).
+    fn has_paper_profile(&self) -> bool {
+        self.execution == 0 && self.features == 0
+    }
+
+    /// The version [`write_header`] writes this header in: 4 with a
+    /// provenance; without one, 2 for the paper's profile and 3 for any other.
+    pub fn format_version(&self) -> u16 {
+        match (&self.provenance, self.has_paper_profile()) {
+            (Some(_), _) => FORMAT_VERSION,
+            (None, true) => FORMAT_VERSION_PAPER,
+            (None, false) => FORMAT_VERSION_PROFILE,
+        }
+    }
+}
+
 /// [`HeaderBody`] as format version 2 stores it: the network alone.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub(crate) struct HeaderBodyV2 {
@@ -365,13 +382,8 @@ pub const fn align_up(n: usize) -> Option<usize> {
 /// [`Error::SizeOverflow`] when `out` is too short (a header never needs
 /// more than [`MAX_HEADER_LEN`] bytes).
 pub fn write_header(body: &HeaderBody, out: &mut [u8]) -> Result<usize, Error> {
-    let paper = body.execution == 0 && body.features == 0;
-    let version = match (&body.provenance, paper) {
-        (Some(_), _) => FORMAT_VERSION,
-        (None, true) => FORMAT_VERSION_PAPER,
-        (None, false) => FORMAT_VERSION_PROFILE,
-    };
-    let preamble = Preamble { magic: MAGIC, version };
+    let paper = body.has_paper_profile();
+    let preamble = Preamble { magic: MAGIC, version: body.format_version() };
     let used = postcard::to_slice(&preamble, out).map_err(|_| Error::SizeOverflow)?.len();
     let rest = out.get_mut(used..).ok_or(Error::SizeOverflow)?;
     let written = match &body.provenance {
